@@ -1,0 +1,151 @@
+"""The backend protocol and registry. A backend solves an AllocationProblem and returns a Solution.
+
+Backends live in `solvers/`, one module each, and are imported only when first used (so that a robot that
+only runs `gpm` never imports cvxpy). Each declares the criteria it solves and whether it solves the exact
+(delta = 0) energy; `GET /v1/backends` shows this table.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+from .problem import AllocationProblem, Solution
+
+ALL_CRITERIA = frozenset({"energy", "feasible_zone", "energy_zone", "paper", "min_norm"})
+CONVEX_CRITERIA = ALL_CRITERIA - {"paper"}
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """One solver behind allocate(). Instances are created once per robot and may cache solver set-ups."""
+
+    name: str
+
+    def solve(self, problem: AllocationProblem) -> Solution:
+        """Solve the problem; report infeasibility as Solution(status="infeasible"), never raise on it."""
+        ...
+
+
+@dataclass(frozen=True)
+class BackendSpec:
+    """What the registry knows of a backend before importing it."""
+
+    name: str
+    module: str  # module in solvers/ holding the backend
+    factory: str  # callable in that module: factory(name) -> Backend
+    criteria: frozenset
+    exact: bool  # solves the exact (delta = 0) energy criteria
+    requires: tuple  # importable modules the backend needs
+    description: str
+
+    @property
+    def installed(self) -> bool:
+        return all(importlib.util.find_spec(mod) is not None for mod in self.requires)
+
+    def create(self) -> Backend:
+        module = importlib.import_module(self.module)
+        return getattr(module, self.factory)(self.name)
+
+
+class UnknownBackendError(ValueError):
+    """Unknown or unusable backend name; the message lists what exists."""
+
+    field = "backend"
+
+
+class UnsupportedCriterionError(ValueError):
+    """A backend asked for a criterion (or delta = 0) it cannot solve."""
+
+    field = "criterion"
+
+
+class BackendFailure(RuntimeError):
+    """A backend failed on a problem (numerical failure, time limit); names the backend."""
+
+    def __init__(self, backend: str, message: str):
+        super().__init__(f"backend {backend!r} failed: {message}")
+        self.backend = backend
+        self.message = message
+
+
+# qpsolvers solvers we know of and whether they take the QP as sparse or dense; solvers installed at run
+# time but not in this list are offered too.
+QPSOLVERS_KNOWN = ("clarabel", "daqp", "highs", "osqp", "piqp", "proxqp", "quadprog", "scs", "cvxopt",
+                   "ecos", "gurobi", "hpipm", "mosek", "qpalm", "qpoases", "qpswift", "qtqp", "sip")
+
+_STATIC_SPECS = (
+    BackendSpec("gpm", "solvers.gpm", "create", ALL_CRITERIA, False, ("numpy",),
+                "The paper's gradient projection method (Eqs. 31-40): projected steepest descent in the null "
+                "space of C^T with a line search that stays strictly inside the limits."),
+    BackendSpec("newton", "solvers.newton", "create", ALL_CRITERIA, False, ("numpy",),
+                "Newton's method in the null space of C^T on the smooth criteria, same barrier-safe line "
+                "search as gpm."),
+    BackendSpec("osqp", "solvers.osqp_", "create", CONVEX_CRITERIA, True, ("osqp",),
+                "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place."),
+    BackendSpec("clarabel", "solvers.clarabel_", "create", CONVEX_CRITERIA, True, ("clarabel",),
+                "Clarabel (interior-point conic solver) through its own API."),
+    BackendSpec("cvxpy", "solvers.cvxpy_", "create", CONVEX_CRITERIA, True, ("cvxpy",),
+                "cvxpy parameterised (DPP) problems cached per structure; underlying solver selectable."),
+)
+
+
+def _qpsolvers_installed() -> tuple:
+    if importlib.util.find_spec("qpsolvers") is None:
+        return ()
+    import qpsolvers
+    return tuple(qpsolvers.available_solvers)
+
+
+def _qpsolvers_spec(solver: str) -> BackendSpec:
+    return BackendSpec(f"qpsolvers:{solver}", "solvers.qpsolvers_", "create", CONVEX_CRITERIA, True,
+                       ("qpsolvers",), f"qpsolvers with the {solver} solver (QP; barrier criteria by SQP).")
+
+
+def backend_specs(include_missing: bool = True) -> dict[str, BackendSpec]:
+    """All backends by name; with include_missing, also the known ones whose packages are not installed."""
+    specs = {s.name: s for s in _STATIC_SPECS}
+    installed = set(_qpsolvers_installed())
+    names = sorted(set(QPSOLVERS_KNOWN) | installed) if include_missing else sorted(installed)
+    for solver in names:
+        spec = _qpsolvers_spec(solver)
+        specs[spec.name] = spec
+    return specs
+
+
+def qpsolvers_solver_installed(name: str) -> bool:
+    return name in _qpsolvers_installed()
+
+
+def backend_spec(name: str) -> BackendSpec:
+    """The spec of an installed backend, or UnknownBackendError listing the installed ones."""
+    if not isinstance(name, str):
+        raise UnknownBackendError(f"backend: must be a string, got {name!r}")
+    specs = backend_specs(include_missing=True)
+    spec = specs.get(name)
+    if spec is None:
+        installed = sorted(n for n, s in backend_specs(include_missing=False).items() if s.installed)
+        raise UnknownBackendError(f"backend: unknown {name!r}; available backends: {installed}")
+    ok = spec.installed and (not name.startswith("qpsolvers:") or qpsolvers_solver_installed(name.split(":", 1)[1]))
+    if not ok:
+        installed = sorted(n for n, s in backend_specs(include_missing=False).items() if s.installed)
+        raise UnknownBackendError(f"backend: {name!r} is not installed here; available backends: {installed}")
+    return spec
+
+
+def check_supports(spec: BackendSpec, criterion: str, delta: float) -> None:
+    """Raise UnsupportedCriterionError when the backend cannot solve this criterion at this smoothing."""
+    if criterion not in spec.criteria:
+        able = sorted(n for n, s in backend_specs(include_missing=False).items() if criterion in s.criteria and s.installed)
+        extra = " (it is non-convex: a local method only)" if criterion == "paper" else ""
+        raise UnsupportedCriterionError(
+            f"criterion: backend {spec.name!r} cannot solve {criterion!r}{extra}; it solves "
+            f"{sorted(spec.criteria)}; backends that solve {criterion!r}: {able}")
+    if delta == 0 and not spec.exact and criterion in ("energy", "energy_zone", "paper"):
+        able = sorted(n for n, s in backend_specs(include_missing=False).items() if s.exact and s.installed
+                      and criterion in s.criteria)
+        raise UnsupportedCriterionError(
+            f"options.delta: backend {spec.name!r} needs a smooth criterion (delta > 0); the exact criterion "
+            f"(delta = 0) is solved by {able}")

@@ -1,0 +1,50 @@
+"""The `pcw-allocator` command line. Each subcommand lives in its own module, which provides
+configure(parser) and run(args) -> exit code; heavy imports stay inside run()."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+SUBCOMMANDS = {
+    "serve": ("api.server", "run the HTTP service (uvicorn)"),
+    "scenario": ("allocator.scenario", "print the paper scenario's per-step summary"),
+    "reproduce": ("allocator.reproduce", "reproduce the paper's Tables 2-3 and Figures 9-11"),
+    "agree": ("allocator.agreement", "run the solver-agreement suite and print the report"),
+    "bench": ("allocator.bench", "benchmarks: allocation latency, service throughput, scaling"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pcw-allocator", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module, help_) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.set_defaults(_module=module)
+        try:
+            importlib.import_module(module).configure(p)
+        except ModuleNotFoundError as exc:  # a subcommand whose optional module is absent
+            if exc.name != module:
+                raise
+            p.set_defaults(_missing=str(exc))
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "_missing", None):
+        print(f"pcw-allocator {args.command}: not available: {args._missing}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"pcw-allocator {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""The allocation problem handed to a backend, and what backends and allocate() return.
+
+Shaped after qpsolvers' Problem / Solution: a backend receives one AllocationProblem, returns a Solution;
+allocate() turns it into an AllocationResult with the checks (limits, wrench residual, optimality) done once
+for every backend.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .criteria import Criterion
+from .energy import Power
+
+DEFAULT_TOLERANCE = 1e-8  # optimality (projected-gradient / KKT) tolerance, N m-scaled gradient units
+DEFAULT_MAX_ITERATIONS = 1000
+
+
+@dataclass(frozen=True, eq=False)
+class Options:
+    """Solver options common to every backend (each may ignore what does not apply to it)."""
+
+    delta: float = 0.01  # smoothing width (N m)
+    tolerance: float = DEFAULT_TOLERANCE
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
+    time_limit: float | None = None  # s
+    weights: tuple | None = None  # min_norm weights
+    zone_weight: float | None = None  # energy_zone's w
+    start: str = "auto"  # gpm: all_ones | pseudo_inverse | warm_start | auto
+    solver: str | None = None  # cvxpy: underlying solver
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class AllocationProblem:
+    """Find tau with C^T tau = wrench, lower <= tau <= upper, minimising criterion (SPEC section 4)."""
+
+    C: np.ndarray  # (m, 3)
+    wrench: np.ndarray  # (3,)
+    lower: np.ndarray  # (m,)
+    upper: np.ndarray  # (m,)
+    joint_velocity: np.ndarray  # (m,), zeros when unknown
+    criterion: Criterion
+    options: Options
+    warm_start: np.ndarray | None = None
+    structure_key: tuple = ()  # identifies problems with the same sparsity/sizes (for solver caches)
+
+    @property
+    def m(self) -> int:
+        return self.C.shape[0]
+
+
+@dataclass
+class Solution:
+    """What a backend returns: torques and its own account of the solve."""
+
+    torques: np.ndarray | None
+    status: str  # "optimal" | "infeasible" | "failed" | "max_iterations"
+    iterations: int | None = None
+    message: str = ""
+    info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class AllocationResult:
+    """The result of allocate(): SPEC section 7's fields plus diagnostics."""
+
+    torques: np.ndarray
+    status: str  # "optimal" | "saturated"
+    objective: float
+    criterion: str
+    backend: str
+    iterations: int | None
+    wrench_residual: float  # ||C^T tau - F||_inf
+    solve_time_ms: float
+    optimality: float  # KKT residual (projected gradient in the null space, sign-corrected at bounds)
+    unallocated_wrench: np.ndarray | None = None
+    power: Power | None = None  # exact (delta = 0) power when joint velocities are known
+    message: str = ""
+
+    def to_dict(self) -> dict:
+        d = {
+            "torques": self.torques.tolist(),
+            "status": self.status,
+            "objective": self.objective,
+            "criterion": self.criterion,
+            "backend": self.backend,
+            "iterations": self.iterations,
+            "wrench_residual": self.wrench_residual,
+            "solve_time_ms": self.solve_time_ms,
+            "optimality": self.optimality,
+        }
+        if self.unallocated_wrench is not None:
+            d["unallocated_wrench"] = self.unallocated_wrench.tolist()
+        if self.power is not None:
+            d["power"] = self.power._asdict()
+        if self.message:
+            d["message"] = self.message
+        return d

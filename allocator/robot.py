@@ -1,0 +1,406 @@
+"""Robot description, validation and per-step model evaluation.
+
+A Robot is built once (validated, arrays laid out in joint order) and then evaluated at every control step
+through small vectorised functions of allocator.kinematics, allocator.dynamics and allocator.limits.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import dynamics, kinematics
+from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
+from .presets import PRESETS, preset
+
+GRAVITY = 9.81
+MIN_WHEEL_SEPARATION = 1e-3  # m: steering axes closer than this are "on top of each other"
+
+# Defaults for what an inline description may leave out (documented in docs/model.md).
+WHEEL_DEFAULTS = {"mass": 0.0, "rolling_inertia": None, "steering_inertia": None}
+PLATFORM_DEFAULTS = {"inertia": None, "com": (0.0, 0.0)}
+MOTOR_DEFAULTS = {"rolling_torque": 6.0, "steering_torque": 8.0}
+TRACTION_DEFAULTS = {"rolling_coulomb": 0.6, "steering_coulomb": 0.5663, "viscous": 0.0}
+ENERGY_DEFAULTS = {
+    "rolling_kappa_a": ROLLING_KAPPA_A,
+    "rolling_kappa_b": ROLLING_KAPPA_B,
+    "steering_kappa_a": STEERING_KAPPA_A,
+    "steering_kappa_b": STEERING_KAPPA_B,
+}
+FRICTION_DEFAULTS = {"rolling_coulomb": 0.0, "rolling_viscous": 0.0, "steering_coulomb": 0.0,
+                     "steering_viscous": 0.0}
+
+
+class RobotDescriptionError(ValueError):
+    """An invalid robot description; `field` names the offending entry (e.g. "wheels[2].offset")."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+def _number(value: Any, field: str, *, positive=False, nonnegative=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise RobotDescriptionError(field, f"must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise RobotDescriptionError(field, f"must be finite, got {v}")
+    if positive and v <= 0:
+        raise RobotDescriptionError(field, f"must be > 0, got {v}")
+    if nonnegative and v < 0:
+        raise RobotDescriptionError(field, f"must be >= 0, got {v}")
+    return v
+
+
+def _section(desc: Mapping, key: str, defaults: Mapping, field: str) -> dict:
+    raw = desc.get(key, {}) if desc is not None else {}
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise RobotDescriptionError(field, f"must be an object, got {type(raw).__name__}")
+    unknown = set(raw) - set(defaults)
+    if unknown:
+        raise RobotDescriptionError(f"{field}.{sorted(unknown)[0]}",
+                                    f"unknown field; expected one of {sorted(defaults)}")
+    out = dict(defaults)
+    out.update(raw)
+    return out
+
+
+def _vector(value, length: int, field: str) -> np.ndarray:
+    if not isinstance(value, (list, tuple, np.ndarray)):
+        raise RobotDescriptionError(field, f"must be a list of {length} numbers")
+    if len(value) != length:
+        raise RobotDescriptionError(field, f"must have {length} values, got {len(value)}")
+    return np.array([_number(v, f"{field}[{k}]") for k, v in enumerate(value)])
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A validated robot with n >= 2 PCWs. Per-wheel arrays have shape (n,), per-joint arrays (2n,)."""
+
+    name: str
+    x: np.ndarray
+    y: np.ndarray
+    radius: np.ndarray
+    offset: np.ndarray
+    wheel_mass: np.ndarray
+    rolling_inertia: np.ndarray
+    steering_inertia: np.ndarray
+    platform_mass: float
+    platform_inertia: float
+    com: tuple[float, float]
+    motor_limit: np.ndarray  # per joint, symmetric motor torque limit (N m)
+    traction_coulomb: np.ndarray  # per joint, friction coefficient of Eq. 33
+    traction_viscous: float  # mu_v of Eq. 33 (s/m)
+    kappa_a: np.ndarray  # per joint, Table 1
+    kappa_b: np.ndarray
+    friction_coulomb: np.ndarray  # per joint, Eq. 8
+    friction_viscous: np.ndarray
+    explicit_lower: np.ndarray | None
+    explicit_upper: np.ndarray | None
+    description: dict
+    joint_mass: np.ndarray = field(init=False)
+    lever: np.ndarray = field(init=False)  # per joint: r_i for rolling, b_i for steering
+    normal_force: np.ndarray = field(init=False)  # per wheel (N)
+    _workspaces: dict = field(init=False, repr=False)
+    _lock: threading.Lock = field(init=False, repr=False)
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "joint_mass", dynamics.joint_mass_diagonal(self.radius, self.wheel_mass,
+                                                             self.rolling_inertia, self.steering_inertia))
+        lever = np.empty(2 * self.n)
+        lever[0::2], lever[1::2] = self.radius, self.offset
+        set_(self, "lever", lever)
+        set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
+        set_(self, "_workspaces", {})
+        set_(self, "_lock", threading.Lock())
+
+    # --- sizes and totals -------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of PCWs."""
+        return len(self.x)
+
+    @property
+    def m(self) -> int:
+        """Number of joints, 2n."""
+        return 2 * len(self.x)
+
+    @property
+    def total_mass(self) -> float:
+        return float(self.platform_mass + self.wheel_mass.sum())
+
+    @property
+    def total_com(self) -> tuple[float, float]:
+        """Mass centre of platform plus PCWs (the PCW masses taken at their steering axes)."""
+        mt = self.total_mass
+        cx = (self.platform_mass * self.com[0] + self.wheel_mass @ self.x) / mt
+        cy = (self.platform_mass * self.com[1] + self.wheel_mass @ self.y) / mt
+        return float(cx), float(cy)
+
+    # --- kinematics ------------------------------------------------------------------------------
+    def constraint_matrix(self, steering) -> np.ndarray:
+        """C (Eqs. 4-5), shape (2n, 3), SPEC section 1's convention."""
+        return kinematics.constraint_matrix(self.x, self.y, self.radius, self.offset,
+                                            self._steering(steering))
+
+    def constraint_matrix_dot(self, steering, steering_rate) -> np.ndarray:
+        """Cdot given steering rates, shape (2n, 3)."""
+        return kinematics.constraint_matrix_dot(self.x, self.y, self.radius, self.offset,
+                                                self._steering(steering),
+                                                self._per_wheel(steering_rate, "steering_rate"))
+
+    def steering_rates(self, steering, twist) -> np.ndarray:
+        """Caster rates phidot implied by the twist (the caster ODE), shape (n,)."""
+        return kinematics.steering_rates(self.x, self.y, self.offset, self._steering(steering),
+                                         _vec3(twist, "twist"))
+
+    def joint_velocity(self, steering, twist) -> np.ndarray:
+        """qdot = C xdot (Eq. 5)."""
+        return self.constraint_matrix(steering) @ _vec3(twist, "twist")
+
+    def odometry(self, steering, joint_velocity) -> np.ndarray:
+        """Least-squares twist from joint velocities."""
+        return kinematics.odometry(self.constraint_matrix(steering),
+                                   self._per_joint(joint_velocity, "joint_velocity"))
+
+    # --- dynamics --------------------------------------------------------------------------------
+    def mass_matrix(self, steering) -> np.ndarray:
+        """Augmented operational-space mass matrix Lambda (Eq. 11)."""
+        C = self.constraint_matrix(steering)
+        return dynamics.wheels_mass_matrix(C, self.joint_mass) + self.platform_mass_matrix()
+
+    def platform_mass_matrix(self) -> np.ndarray:
+        return dynamics.platform_mass_matrix(self.platform_mass, self.platform_inertia, self.com)
+
+    def bias_wrench(self, steering, twist) -> np.ndarray:
+        """Augmented Coriolis and centrifugal wrench mu (Eq. 12); steering rates follow from the twist."""
+        phi = self._steering(steering)
+        t = _vec3(twist, "twist")
+        C = kinematics.constraint_matrix(self.x, self.y, self.radius, self.offset, phi)
+        Cdot = kinematics.constraint_matrix_dot(self.x, self.y, self.radius, self.offset, phi,
+                                                (C @ t)[1::2])
+        return (dynamics.wheels_bias_wrench(C, Cdot, self.joint_mass, t)
+                + dynamics.platform_bias_wrench(self.platform_mass, self.com, t))
+
+    def required_wrench(self, steering, twist, acceleration) -> np.ndarray:
+        """F = Lambda xddot + mu (Eq. 13): the wrench the PCWs must apply for this motion."""
+        return self.mass_matrix(steering) @ _vec3(acceleration, "acceleration") + self.bias_wrench(steering, twist)
+
+    def joint_friction(self, joint_velocity) -> np.ndarray:
+        """Friction torques tau_f(qdot) of Eq. 8 (zero unless configured)."""
+        return dynamics.joint_friction(self._per_joint(joint_velocity, "joint_velocity"),
+                                       self.friction_coulomb, self.friction_viscous)
+
+    @property
+    def has_friction(self) -> bool:
+        return bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous))
+
+    # --- limits (Eq. 33) ----------------------------------------------------------------------------
+    def torque_limits(self, joint_velocity=None) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction)."""
+        if self.explicit_lower is not None:
+            return self.explicit_lower.copy(), self.explicit_upper.copy()
+        qd = np.zeros(self.m) if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
+        return traction_limits(self.motor_limit, np.repeat(self.normal_force, 2), self.traction_coulomb,
+                               self.traction_viscous, self.lever, qd)
+
+    # --- helpers -----------------------------------------------------------------------------------
+    def _steering(self, steering) -> np.ndarray:
+        return self._per_wheel(steering, "steering")
+
+    def _per_wheel(self, values, field_name) -> np.ndarray:
+        return _vector_of(values, self.n, field_name)
+
+    def _per_joint(self, values, field_name) -> np.ndarray:
+        return _vector_of(values, self.m, field_name)
+
+    def workspace(self, key, factory):
+        """A per-robot cache entry (e.g. a backend's prebuilt solver), created once by factory()."""
+        with self._lock:
+            ws = self._workspaces.get(key)
+            if ws is None:
+                ws = self._workspaces[key] = factory()
+            return ws
+
+    def to_description(self) -> dict:
+        """The full description, every default filled in (what GET /v1/robots/{name} shows)."""
+        import copy
+        return copy.deepcopy(self.description)
+
+
+def _vector_of(values, length: int, field_name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{field_name}: must be a list of {length} numbers") from None
+    if arr.shape != (length,):
+        raise ValueError(f"{field_name}: must have {length} values, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{field_name}: values must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _vec3(values, field_name) -> np.ndarray:
+    return _vector_of(values, 3, field_name)
+
+
+def static_normal_forces(x, y, total_mass, com) -> np.ndarray:
+    """Ground normal force per wheel at rest: the least-norm N >= 0 with sum N = m g and moments about com.
+
+    Exact for three non-collinear wheels; for more wheels the least-norm (evenly shared) solution.
+    """
+    A = np.vstack([np.ones_like(x), x, y])
+    b = total_mass * GRAVITY * np.array([1.0, com[0], com[1]])
+    N, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return np.maximum(N, 0.0)
+
+
+def traction_limits(motor_limit, normal_force, coulomb, viscous, lever, joint_velocity):
+    """Eq. 33: tau_max = min(motor, traction), tau_min = max(-motor, -traction), per joint.
+
+    traction = N (mu_c + mu_v |v_c|) * lever, with the contact speed v_c = lever * |qdot| and the lever r_i
+    for rolling joints, b_i for steering joints (a contact force becomes a joint torque through it).
+    """
+    contact_speed = lever * np.abs(joint_velocity)
+    traction = normal_force * (coulomb + viscous * contact_speed) * lever
+    upper = np.minimum(motor_limit, traction)
+    return -upper, upper
+
+
+def load_robot(name_or_dict) -> Robot:
+    """A Robot from a preset name (SPEC section 5) or an inline description (SPEC section 6)."""
+    if isinstance(name_or_dict, Robot):
+        return name_or_dict
+    if isinstance(name_or_dict, str):
+        if name_or_dict not in PRESETS:
+            raise RobotDescriptionError("robot", f"unknown preset {name_or_dict!r}; presets: {sorted(PRESETS)}")
+        return build_robot(preset(name_or_dict))
+    if isinstance(name_or_dict, Mapping):
+        return build_robot(dict(name_or_dict))
+    raise RobotDescriptionError("robot", "must be a preset name or a robot description object")
+
+
+def build_robot(desc: Mapping) -> Robot:
+    """Validate a robot description and lay it out in joint order. Errors name the field."""
+    known = {"name", "description", "wheels", "platform", "motor", "traction", "energy", "friction", "limits"}
+    unknown = set(desc) - known
+    if unknown:
+        raise RobotDescriptionError(sorted(unknown)[0], f"unknown field; expected one of {sorted(known)}")
+    wheels = desc.get("wheels")
+    if not isinstance(wheels, (list, tuple)):
+        raise RobotDescriptionError("wheels", "must be a list of wheel objects")
+    if len(wheels) < 2:
+        raise RobotDescriptionError("wheels", f"at least 2 PCWs are needed, got {len(wheels)}")
+    wheel_keys = {"x", "y", "radius", "offset", *WHEEL_DEFAULTS}
+    rows = []
+    for i, w in enumerate(wheels):
+        f = f"wheels[{i}]"
+        if not isinstance(w, Mapping):
+            raise RobotDescriptionError(f, "must be an object")
+        unknown = set(w) - wheel_keys
+        if unknown:
+            raise RobotDescriptionError(f"{f}.{sorted(unknown)[0]}", f"unknown field; expected {sorted(wheel_keys)}")
+        for key in ("x", "y", "radius", "offset"):
+            if key not in w:
+                raise RobotDescriptionError(f"{f}.{key}", "is required")
+        r = _number(w["radius"], f"{f}.radius", positive=True)
+        b = _number(w["offset"], f"{f}.offset", positive=True)
+        mass = _number(w.get("mass", 0.0), f"{f}.mass", nonnegative=True)
+        ir = w.get("rolling_inertia")
+        ir = 0.4 * mass * r * r if ir is None else _number(ir, f"{f}.rolling_inertia", nonnegative=True)
+        is_ = w.get("steering_inertia")
+        is_ = mass * b * b if is_ is None else _number(is_, f"{f}.steering_inertia", nonnegative=True)
+        rows.append({"x": _number(w["x"], f"{f}.x"), "y": _number(w["y"], f"{f}.y"), "radius": r,
+                     "offset": b, "mass": mass, "rolling_inertia": ir, "steering_inertia": is_})
+    n = len(rows)
+    x = np.array([w["x"] for w in rows])
+    y = np.array([w["y"] for w in rows])
+    for i in range(n):
+        for j in range(i):
+            if math.hypot(x[i] - x[j], y[i] - y[j]) < MIN_WHEEL_SEPARATION:
+                raise RobotDescriptionError(f"wheels[{i}]", f"steering axis coincides with wheels[{j}] "
+                                            f"(closer than {MIN_WHEEL_SEPARATION} m)")
+
+    platform = _section(desc, "platform", {"mass": None, **PLATFORM_DEFAULTS}, "platform")
+    if platform["mass"] is None:
+        raise RobotDescriptionError("platform.mass", "is required")
+    pm = _number(platform["mass"], "platform.mass", positive=True)
+    com = _vector(platform["com"], 2, "platform.com")
+    if platform["inertia"] is None:
+        # a uniform plate spanning the wheels' bounding box
+        lx, ly = np.ptp(x), np.ptp(y)
+        platform["inertia"] = pm * (lx * lx + ly * ly) / 12.0
+    pi = _number(platform["inertia"], "platform.inertia", nonnegative=True)
+
+    motor = _section(desc, "motor", MOTOR_DEFAULTS, "motor")
+    mr = _number(motor["rolling_torque"], "motor.rolling_torque", positive=True)
+    ms = _number(motor["steering_torque"], "motor.steering_torque", positive=True)
+    traction = _section(desc, "traction", TRACTION_DEFAULTS, "traction")
+    tr = _number(traction["rolling_coulomb"], "traction.rolling_coulomb", positive=True)
+    ts = _number(traction["steering_coulomb"], "traction.steering_coulomb", positive=True)
+    tv = _number(traction["viscous"], "traction.viscous", nonnegative=True)
+    energy = _section(desc, "energy", ENERGY_DEFAULTS, "energy")
+    ek = {k: _number(v, f"energy.{k}", nonnegative=True) for k, v in energy.items()}
+    friction = _section(desc, "friction", FRICTION_DEFAULTS, "friction")
+    fk = {k: _number(v, f"friction.{k}", nonnegative=True) for k, v in friction.items()}
+
+    m = 2 * n
+
+    def interleave(rolling, steering):
+        a = np.empty(m)
+        a[0::2], a[1::2] = rolling, steering
+        return a
+
+    lower = upper = None
+    limits = desc.get("limits")
+    if limits is not None:
+        if not isinstance(limits, Mapping) or set(limits) - {"lower", "upper"} or len(limits) != 2:
+            raise RobotDescriptionError("limits", "must be an object with 'lower' and 'upper' lists")
+        lower = _vector(limits["lower"], m, "limits.lower")
+        upper = _vector(limits["upper"], m, "limits.upper")
+        bad = np.flatnonzero(lower >= upper)
+        if bad.size:
+            raise RobotDescriptionError(f"limits.lower[{bad[0]}]", "must be below limits.upper")
+        if np.any(lower > 0) or np.any(upper < 0):
+            k = int(np.flatnonzero((lower > 0) | (upper < 0))[0])
+            raise RobotDescriptionError(f"limits.lower[{k}]", "limits must contain zero torque")
+
+    full = {
+        "name": str(desc.get("name", "inline")),
+        "description": str(desc.get("description", "")),
+        "wheels": rows,
+        "platform": {"mass": pm, "inertia": pi, "com": com.tolist()},
+        "motor": {"rolling_torque": mr, "steering_torque": ms},
+        "traction": {"rolling_coulomb": tr, "steering_coulomb": ts, "viscous": tv},
+        "energy": ek,
+        "friction": fk,
+        "limits": None if lower is None else {"lower": lower.tolist(), "upper": upper.tolist()},
+    }
+    robot = Robot(
+        name=full["name"], x=x, y=y,
+        radius=np.array([w["radius"] for w in rows]), offset=np.array([w["offset"] for w in rows]),
+        wheel_mass=np.array([w["mass"] for w in rows]),
+        rolling_inertia=np.array([w["rolling_inertia"] for w in rows]),
+        steering_inertia=np.array([w["steering_inertia"] for w in rows]),
+        platform_mass=pm, platform_inertia=pi, com=(float(com[0]), float(com[1])),
+        motor_limit=interleave(mr, ms), traction_coulomb=interleave(tr, ts), traction_viscous=tv,
+        kappa_a=interleave(ek["rolling_kappa_a"], ek["steering_kappa_a"]),
+        kappa_b=interleave(ek["rolling_kappa_b"], ek["steering_kappa_b"]),
+        friction_coulomb=interleave(fk["rolling_coulomb"], fk["steering_coulomb"]),
+        friction_viscous=interleave(fk["rolling_viscous"], fk["steering_viscous"]),
+        explicit_lower=lower, explicit_upper=upper, description=full,
+    )
+    if np.any(robot.normal_force <= 0):
+        k = int(np.flatnonzero(robot.normal_force <= 0)[0])
+        if lower is None:
+            raise RobotDescriptionError(f"wheels[{k}]", "carries no load at rest (mass centre outside the "
+                                        "wheels' support), so its traction limit is zero; give explicit limits")
+    return robot

@@ -1,0 +1,131 @@
+"""The paper's trajectory (Eq. 41) and the robot's states along it (SPEC section 5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .robot import Robot
+
+PAPER_DURATION = 40.0 * np.pi  # s, out to the end point and back
+PAPER_STEP = 0.1  # s
+
+
+@dataclass(frozen=True)
+class PaperTrajectory:
+    """x = 4 - 4 cos(k t/20), y = 3 - 3 cos(k t/10), theta = 3 - 3 cos(k t/15) (Eq. 41, speed factor k).
+
+    k = 1 is the paper's; k > 1 runs the same path faster, over t in [0, 40 pi / k].
+    """
+
+    speed: float = 1.0
+    amplitude = np.array([4.0, 3.0, 3.0])
+    period = np.array([20.0, 10.0, 15.0])
+
+    @property
+    def duration(self) -> float:
+        return PAPER_DURATION / self.speed
+
+    def _arg(self, t):
+        t = np.asarray(t, dtype=float)
+        return (self.speed * t[..., None]) / self.period, self.speed / self.period
+
+    def pose(self, t):
+        """World pose (x, y, theta), shape t.shape + (3,)."""
+        a, _ = self._arg(t)
+        return self.amplitude * (1.0 - np.cos(a))
+
+    def velocity(self, t):
+        """World-frame velocity (xdot, ydot, thetadot), analytic."""
+        a, w = self._arg(t)
+        return self.amplitude * w * np.sin(a)
+
+    def acceleration(self, t):
+        """World-frame acceleration, analytic."""
+        a, w = self._arg(t)
+        return self.amplitude * w * w * np.cos(a)
+
+    def jerk(self, t):
+        """World-frame jerk, analytic (for the platform-frame acceleration's derivative in tests)."""
+        a, w = self._arg(t)
+        return -self.amplitude * w**3 * np.sin(a)
+
+
+def platform_twist(pose, world_velocity):
+    """Twist in the platform frame: v = R(theta)^T (xdot, ydot), omega = thetadot."""
+    pose, wv = np.asarray(pose, float), np.asarray(world_velocity, float)
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    vx = c * wv[..., 0] + s * wv[..., 1]
+    vy = -s * wv[..., 0] + c * wv[..., 1]
+    return np.stack([vx, vy, wv[..., 2]], axis=-1)
+
+
+def platform_acceleration(pose, world_velocity, world_acceleration):
+    """Time derivative of the platform-frame twist: vdot = R^T a - omega z x v, omegadot = thetaddot."""
+    twist = platform_twist(pose, world_velocity)
+    rotated = platform_twist(pose, world_acceleration)  # R^T a, and thetaddot
+    w = twist[..., 2]
+    return np.stack([rotated[..., 0] + w * twist[..., 1], rotated[..., 1] - w * twist[..., 0],
+                     rotated[..., 2]], axis=-1)
+
+
+def initial_steering(robot: Robot, trajectory: PaperTrajectory, t0: float = 0.0, probe: float = 1e-3):
+    """Steering angles aligned with each caster's initial direction of travel.
+
+    At rest (t = 0 on Eq. 41) the velocity is zero; the direction of travel is the limit of v_p(t)/|v_p(t)|
+    as t -> t0+, taken from the twist a short time `probe` later.
+    """
+    t = t0 + probe
+    twist = platform_twist(trajectory.pose(t), trajectory.velocity(t))
+    vp_x = twist[0] - twist[2] * robot.y
+    vp_y = twist[1] + twist[2] * robot.x
+    return np.arctan2(vp_y, vp_x)
+
+
+@dataclass(frozen=True)
+class TrajectoryStates:
+    """Per-step states along a trajectory; arrays are indexed by step first."""
+
+    time: np.ndarray  # (T,)
+    pose: np.ndarray  # (T, 3) world
+    twist: np.ndarray  # (T, 3) platform frame
+    acceleration: np.ndarray  # (T, 3) d/dt of the platform-frame twist
+    steering: np.ndarray  # (T, n)
+    steering_rate: np.ndarray  # (T, n)
+    joint_velocity: np.ndarray  # (T, 2n)
+    wrench: np.ndarray  # (T, 3) required wrench F = Lambda xddot + mu
+
+    def __len__(self):
+        return len(self.time)
+
+
+def trajectory_states(robot: Robot, trajectory: PaperTrajectory | None = None, step: float = PAPER_STEP,
+                      duration: float | None = None, rtol: float = 1e-10, atol: float = 1e-12) -> TrajectoryStates:
+    """Integrate the caster ODE phidot = f(phi, xdot) with solve_ivp and sample every `step` seconds.
+
+    The caster aligns with time constant b/|v|, so a fixed 0.1 s Euler step would be wrong: DOP853 at tight
+    tolerances with dense output is used instead.
+    """
+    trajectory = trajectory or PaperTrajectory()
+    duration = trajectory.duration if duration is None else float(duration)
+    times = np.arange(0.0, duration + 1e-9, step)
+
+    def rhs(t, phi):
+        tw = platform_twist(trajectory.pose(t), trajectory.velocity(t))
+        return robot.steering_rates(phi, tw)
+
+    phi0 = initial_steering(robot, trajectory)
+    sol = solve_ivp(rhs, (0.0, times[-1]), phi0, method="DOP853", t_eval=times, rtol=rtol, atol=atol)
+    if not sol.success:
+        raise RuntimeError(f"caster ODE integration failed: {sol.message}")
+    steering = sol.y.T
+    pose = trajectory.pose(times)
+    wv, wa = trajectory.velocity(times), trajectory.acceleration(times)
+    twist = platform_twist(pose, wv)
+    acc = platform_acceleration(pose, wv, wa)
+    rates = np.array([robot.steering_rates(p, tw) for p, tw in zip(steering, twist)])
+    qdot = np.array([robot.joint_velocity(p, tw) for p, tw in zip(steering, twist)])
+    wrench = np.array([robot.required_wrench(p, tw, a) for p, tw, a in zip(steering, twist, acc)])
+    return TrajectoryStates(times, pose, twist, acc, steering, rates, qdot, wrench)

@@ -1,0 +1,1 @@
+"""The HTTP service (FastAPI). The application object is api.app:app."""

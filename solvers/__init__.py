@@ -1,0 +1,1 @@
+"""Backends behind allocator.allocate(), one module per solver (registered in allocator.backends)."""
