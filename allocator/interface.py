@@ -106,7 +106,7 @@ def build_problem(robot: Robot, steering, wrench, joint_velocity=None, criterion
                      delta=options.delta, weights=weights,
                      zone_weight=options.zone_weight if options.zone_weight is not None else DEFAULT_ZONE_WEIGHT)
     ws = None if warm_start is None else _vector(warm_start, robot.m, "warm_start")
-    return AllocationProblem(C, F, lower, upper, qdz, crit, options, ws,
+    return AllocationProblem(C, F, lower, upper, qdz, crit, options, ws, scaling=robot.lever,
                              structure_key=(robot.m, criterion, options.delta > 0, qd is not None))
 
 

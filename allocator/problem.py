@@ -45,6 +45,7 @@ class AllocationProblem:
     criterion: Criterion
     options: Options
     warm_start: np.ndarray | None = None
+    scaling: np.ndarray | None = None  # diagonal of B (Eq. 27): r_i for rolling, b_i for steering joints
     structure_key: tuple = ()  # identifies problems with the same sparsity/sizes (for solver caches)
 
     @property
