@@ -1,0 +1,286 @@
+"""What the null-space backends (`gpm`, `newton`) share: the null-space basis, the starting points, the
+line search that stays inside the box, and the descent loop itself (Eqs. 31-40 of the paper).
+
+Every torque is written tau = tau_p + Z y with tau_p = (C^T)^+ F (Eq. 31's particular solution) and Z an
+orthonormal basis of the null space of C^T, both from ONE SVD of C per call (no pinv): the projector of
+Eq. 31 is I - (C^T)^+ C^T = Z Z^T, never formed.
+
+The loop (descend()) is the same for both backends; they differ only in the search direction:
+- gpm: the unit projected steepest-descent direction -(Z Z^T grad H)/||.|| (Eq. 39);
+- newton: -Z (Z^T diag(H'') Z)^-1 Z^T grad H (the criteria are separable, so the Hessian is diagonal).
+
+Bounds. Barrier criteria (feasible_zone, energy_zone, paper) are +inf on the boundary: every iterate stays
+STRICTLY inside (the step is capped at FRACTION_TO_BOUNDARY of the distance to the first limit along the
+direction). The non-barrier criteria (energy, min_norm) can have their optimum ON a limit: for them the loop
+is an active-set method. A joint that the line search drives onto a limit is fixed there (snapped exactly)
+and leaves the free set; the next directions live in the null space of C_free^T. When the projected
+gradient on the current face vanishes, the multipliers of the fixed joints are checked and the joint whose
+multiplier has the wrong sign by more than the tolerance is released. Iterates never leave [l, u].
+
+Stopping rule (options.tolerance, absolute, in the criterion's gradient units, e.g. W/(N m) for energy):
+stop when ||Z_f Z_f^T grad H(tau)||_inf <= tolerance (the projected gradient on the free face) and no
+fixed joint has a multiplier of the wrong sign by more than tolerance. For an interior point this is exactly
+the optimality measure that allocate() reports (feasibility.kkt_residual).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .feasibility import strictly_feasible_point
+from .problem import AllocationProblem, Solution
+from .schemes import scheme2
+
+FRACTION_TO_BOUNDARY = 0.99  # barrier criteria: step at most this fraction of the way to the first limit
+LINE_SEARCH_ETA = 1e-3  # "exact" line search: stop when |phi'(k)| <= ETA |phi'(0)|
+LINE_SEARCH_MAX_EVALS = 30
+BOUND_TOL = 1e-12  # a joint within BOUND_TOL (1 + u - l) of a limit is on it
+STARTS = ("auto", "all_ones", "pseudo_inverse", "warm_start")
+
+
+class NullSpace:
+    """tau_p = (C^T)^+ F and an orthonormal basis Z of null(C^T), from one SVD of C (m x 3)."""
+
+    __slots__ = ("C", "wrench", "basis", "particular", "rank", "consistent")
+
+    def __init__(self, C: np.ndarray, wrench: np.ndarray):
+        U, s, Vt = np.linalg.svd(C)  # full U: its last m - rank columns span null(C^T)
+        tol = s[0] * max(C.shape) * np.finfo(float).eps if s.size else 0.0
+        r = int(np.sum(s > tol))
+        self.C, self.wrench, self.rank = C, wrench, r
+        self.basis = U[:, r:]
+        self.particular = U[:, :r] @ ((Vt[:r] @ wrench) / s[:r])
+        resid = np.max(np.abs(C.T @ self.particular - wrench)) if wrench.size else 0.0
+        self.consistent = bool(resid <= 1e-9 * (1.0 + np.max(np.abs(wrench))))
+
+    def project(self, tau: np.ndarray) -> np.ndarray:
+        """The point of {C^T tau = F} nearest tau: tau_p + Z Z^T tau (Eq. 40 applied to the whole torque)."""
+        Z = self.basis
+        return self.particular + Z @ (Z.T @ tau)
+
+    def face_basis(self, free: np.ndarray) -> np.ndarray:
+        """Orthonormal basis (m x k, zero on fixed joints) of {d : C^T d = 0, d_j = 0 for fixed j}."""
+        if free.all():
+            return self.basis
+        m = self.C.shape[0]
+        Cf = self.C[free]
+        if Cf.shape[0] == 0:
+            return np.zeros((m, 0))
+        U, s, _ = np.linalg.svd(Cf)
+        tol = (s[0] if s.size else 0.0) * max(Cf.shape) * np.finfo(float).eps
+        r = int(np.sum(s > tol))
+        Z = np.zeros((m, Cf.shape[0] - r))
+        Z[free] = U[:, r:]
+        return Z
+
+
+# --- starting points -------------------------------------------------------------------------------------
+def resolve_start(problem: AllocationProblem) -> str:
+    """The starting-point rule in effect: options.start, with "auto" = warm start if given, else Scheme 2."""
+    start = problem.options.start
+    if start not in STARTS:
+        raise ValueError(f"options.start: unknown start {start!r}; starts: {list(STARTS)}")
+    if start == "auto":
+        return "warm_start" if problem.warm_start is not None else "pseudo_inverse"
+    if start == "warm_start" and problem.warm_start is None:
+        raise ValueError("warm_start: options.start='warm_start' needs a warm_start torque vector")
+    return start
+
+
+def start_point(problem: AllocationProblem, ns: NullSpace, start: str) -> np.ndarray:
+    """The start on the affine set C^T tau = F (not yet checked against the limits).
+
+    all_ones: the vector of ones projected (Table 3's arbitrary choice); pseudo_inverse: Scheme 2 (Eq. 29,
+    B = problem.scaling) projected; warm_start: the previous torque projected onto the new affine set.
+    """
+    if start == "all_ones":
+        return ns.project(np.ones(problem.m))
+    if start == "pseudo_inverse":
+        if problem.scaling is None:
+            return ns.particular.copy()  # Scheme 2 with B = I is Scheme 1 = (C^T)^+ F
+        return ns.project(scheme2(problem.C, problem.wrench, np.asarray(problem.scaling, dtype=float)))
+    return ns.project(np.asarray(problem.warm_start, dtype=float))
+
+
+def max_step(tau, d, lower, upper):
+    """Largest k >= 0 with lower <= tau + k d <= upper, and the index of the joint that blocks it."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(d > 0, (upper - tau) / d, np.where(d < 0, (lower - tau) / d, np.inf))
+    k = np.maximum(k, 0.0)
+    j = int(np.argmin(k))
+    return float(k[j]), j
+
+
+def inside(tau, lower, upper, strict: bool) -> bool:
+    if strict:
+        return bool(np.all(tau > lower) and np.all(tau < upper))
+    return bool(np.all(tau >= lower) and np.all(tau <= upper))
+
+
+def feasible_start(problem: AllocationProblem, ns: NullSpace, tau: np.ndarray, strict: bool):
+    """A start inside the limits (strictly, for barrier criteria) on the affine set, or None if none exists.
+
+    When tau is outside, the cheap anchor is the minimum-norm solution tau_p; if that is outside too, the
+    max-margin point of the LP (feasibility.strictly_feasible_point). The start is then the point of the
+    segment anchor -> tau nearest tau that stays strictly inside (so as much of the start as possible is
+    kept). Returns (tau, how) with how in {"given", "moved", "lp"}.
+    """
+    lo, up = problem.lower, problem.upper
+    if inside(tau, lo, up, strict):
+        return tau, "given"
+    anchor, how = ns.particular, "moved"
+    if not inside(anchor, lo, up, strict=True):
+        t_lp, margin = strictly_feasible_point(problem.C, problem.wrench, lo, up)
+        if t_lp is None or margin <= 1e-9 * (1.0 + float(np.min(up - lo))):
+            return None, "infeasible"
+        anchor, how = ns.project(t_lp), "lp"
+        if not inside(anchor, lo, up, strict=True):
+            return None, "infeasible"
+    k, _ = max_step(anchor, tau - anchor, lo, up)
+    return anchor + min(1.0, FRACTION_TO_BOUNDARY * k) * (tau - anchor), how
+
+
+# --- line search -------------------------------------------------------------------------------------------
+def line_search(criterion, tau, d, kmax, barrier, k0, phi0, slope0):
+    """Minimise phi(k) = H(tau + k d) over 0 < k <= kcap (kcap = FRACTION_TO_BOUNDARY kmax for barrier
+    criteria, kmax otherwise): safeguarded 1-D Newton on phi' inside a bracket, started at k0.
+
+    Returns (k, terms at tau + k d, hit) where hit says k is the cap (the iterate reached the limit for a
+    non-barrier criterion). Never evaluates outside the box. k = 0 means no decrease was found.
+    """
+    kcap = FRACTION_TO_BOUNDARY * kmax if barrier else kmax
+    dd = d * d
+    a, b, b_known = 0.0, kcap, False  # phi'(a) < 0; phi'(b) > 0 once b_known
+    k = kcap if not (np.isfinite(k0) and 0.0 < k0 < kcap) else k0
+    best = None
+    target = LINE_SEARCH_ETA * abs(slope0)
+    slack = 8 * np.finfo(float).eps * (1.0 + abs(phi0))  # decreases below rounding of H are not visible
+    for _ in range(LINE_SEARCH_MAX_EVALS):
+        terms = criterion.terms(tau + k * d)
+        phi, dphi, d2phi = float(np.sum(terms[0])), float(terms[1] @ d), float(terms[2] @ dd)
+        if not np.isfinite(phi) or not np.isfinite(dphi):  # only possible at the cap of a barrier
+            b, b_known = k, True
+            k = 0.5 * (a + b)
+            continue
+        if phi <= phi0 + slack and (best is None or phi < best[0]):
+            best = (phi, k, terms)
+        if abs(dphi) <= target and phi <= phi0 + slack:
+            return k, terms, k >= kcap
+        if dphi < 0:
+            a = k
+            if k >= kcap:  # minimum at (or beyond) the cap
+                return k, terms, True
+        else:
+            b, b_known = k, True
+        kn = k - dphi / d2phi if d2phi > 0 else np.nan
+        if not (np.isfinite(kn) and a < kn < b):
+            kn = 0.5 * (a + b) if b_known else kcap
+        if b - a <= 1e-15 * max(1.0, kcap):
+            break
+        k = kn
+    if best is None:
+        # nonconvex criterion (paper): no decrease at the points tried; backtrack from the smallest
+        k = a if a > 0 else kcap
+        for _ in range(60):
+            k *= 0.5
+            terms = criterion.terms(tau + k * d)
+            if float(np.sum(terms[0])) < phi0:
+                return k, terms, False
+        return 0.0, criterion.terms(tau), False
+    return best[1], best[2], best[1] >= kcap
+
+
+# --- the descent loop ------------------------------------------------------------------------------------
+def _release(ns: NullSpace, g, tau, fixed, lower, upper, tol):
+    """Index of the fixed joint to release (multiplier of the wrong sign by more than tol), or None."""
+    free = ~fixed
+    if free.sum() == 0:
+        return None
+    lam, *_ = np.linalg.lstsq(ns.C[free], -g[free], rcond=None)
+    res = g + ns.C @ lam  # at an upper limit res_j = -nu_u <= 0, at a lower one res_j = nu_l >= 0
+    at_up = fixed & (tau >= upper)
+    viol = np.where(at_up, res, np.where(fixed, -res, -np.inf))
+    j = int(np.argmax(viol))
+    return j if viol[j] > tol else None
+
+
+def descend(problem: AllocationProblem, direction, name: str) -> Solution:
+    """Minimise the criterion on {C^T tau = F, l <= tau <= u} from the selected start (module docstring).
+
+    direction(Z, g, h, r) -> (d, k0): a descent direction in the face spanned by Z (g the gradient, h the
+    Hessian diagonal, r = Z Z^T g the projected gradient) and the first step to try along it.
+    """
+    opts = problem.options
+    crit = problem.criterion
+    lo, up = problem.lower, problem.upper
+    C, F = problem.C, problem.wrench
+    start = resolve_start(problem)
+    ns = NullSpace(C, F)
+    if not ns.consistent:
+        return Solution(None, "infeasible", 0, "the wrench is outside the range of C^T", {"start": start})
+    barrier = bool(crit.barrier)
+    tau, how = feasible_start(problem, ns, start_point(problem, ns, start), strict=barrier)
+    if tau is None:
+        msg = "no torque strictly inside the limits meets the wrench" if barrier else \
+            "no torque within the limits meets the wrench"
+        return Solution(None, "infeasible", 0, msg, {"start": start})
+    width = 1.0 + (up - lo)
+    if barrier:
+        fixed = np.zeros(problem.m, dtype=bool)
+    else:
+        at_lo, at_up = tau <= lo + BOUND_TOL * width, tau >= up - BOUND_TOL * width
+        tau = np.where(at_lo, lo, np.where(at_up, up, tau))
+        fixed = at_lo | at_up
+    Z = ns.face_basis(~fixed)
+    tol = opts.tolerance
+    deadline = None if opts.time_limit is None else time.perf_counter() + opts.time_limit
+    terms = crit.terms(tau)
+    it, releases, status, message = 0, 0, "optimal", ""
+    while True:
+        p, g, h = terms
+        r = Z @ (Z.T @ g)
+        pg = float(np.max(np.abs(r))) if r.size else 0.0
+        if pg <= tol:
+            j = _release(ns, g, tau, fixed, lo, up, tol) if fixed.any() else None
+            if j is None:
+                break
+            fixed[j] = False
+            releases += 1
+            Z = ns.face_basis(~fixed)
+            continue
+        if it >= opts.max_iterations:
+            status, message = "max_iterations", f"projected gradient {pg:.3g} > tolerance {tol:g}"
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            status, message = "max_iterations", f"time limit reached (projected gradient {pg:.3g})"
+            break
+        d, k0 = direction(Z, g, h, r)
+        slope = float(g @ d)
+        if not slope < 0:  # not a descent direction (e.g. an indefinite Newton model): steepest descent
+            d = -r / np.linalg.norm(r)
+            slope, k0 = float(g @ d), np.nan
+        kmax, jblock = max_step(tau, d, lo, up)
+        k, new_terms, hit = line_search(crit, tau, d, kmax, barrier, k0, float(np.sum(p)), slope)
+        it += 1
+        if k <= 0.0:
+            status, message = "max_iterations", f"line search stalled (projected gradient {pg:.3g})"
+            break
+        tau = tau + k * d
+        if hit and not barrier:
+            # onto the limit: snap the blocking joint (and any other that got there) and fix it
+            tau = np.clip(tau, lo, up)
+            near_lo, near_up = tau <= lo + BOUND_TOL * width, tau >= up - BOUND_TOL * width
+            near_lo[jblock] |= d[jblock] < 0
+            near_up[jblock] |= d[jblock] > 0
+            new_fixed = (near_lo | near_up) & ~fixed
+            tau = np.where(near_lo & new_fixed, lo, np.where(near_up & new_fixed, up, tau))
+            fixed |= new_fixed
+            Z = ns.face_basis(~fixed)
+            terms = crit.terms(tau)
+        else:
+            terms = new_terms
+    info = {"start": start, "start_found": how, "projected_gradient": pg, "active": int(fixed.sum()),
+            "releases": releases}
+    return Solution(tau, status, it, message, info)

@@ -1,0 +1,48 @@
+"""Newton's method in the null space of C^T (the `newton` backend; beyond the paper).
+
+Same loop, starting points, stopping rule and barrier-safe line search as `gpm` (allocator.nullspace); only
+the direction differs: d = -Z (Z^T diag(H'') Z)^-1 Z^T grad H, with the diagonal Hessian of the separable
+criterion (criterion.hessian_diagonal) and Z the basis of the current face (the null space of C^T, or of
+C_free^T when joints sit on a limit). The reduced Hessian is (m - 3) x (m - 3) (5 x 5 for four casters).
+Where it is not positive definite (the nonconvex `paper` criterion near the limits) its eigenvalues are
+reflected and floored (|lambda|, at least 1e-8 max |lambda|) so that d stays a descent direction. The line
+search tries the full Newton step k = 1 first.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from allocator.nullspace import descend
+from allocator.problem import AllocationProblem, Solution
+
+
+def newton_direction(Z, g, h, r):
+    """Newton step on the face spanned by Z; k0 = 1 (the full step)."""
+    gr = Z.T @ g
+    H = Z.T @ (h[:, None] * Z)
+    try:
+        L = np.linalg.cholesky(H)
+        y = np.linalg.solve(L.T, np.linalg.solve(L, gr))
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(H)
+        w = np.maximum(np.abs(w), 1e-8 * max(float(np.max(np.abs(w))), 1e-300))
+        y = V @ ((V.T @ gr) / w)
+    return -(Z @ y), 1.0
+
+
+class NewtonBackend:
+    """Newton's method in the null space of C^T (stateless; the lock is for the interface)."""
+
+    def __init__(self, name: str = "newton"):
+        self.name = name
+        self.lock = threading.Lock()
+
+    def solve(self, problem: AllocationProblem) -> Solution:
+        return descend(problem, newton_direction, self.name)
+
+
+def create(name: str = "newton") -> NewtonBackend:
+    return NewtonBackend(name)
