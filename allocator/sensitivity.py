@@ -1,0 +1,307 @@
+"""Sensitivity study of the reproduction (issue 6): the parameters the paper does not give, swept over
+physically plausible ranges, and a one-row calibration.
+
+For every sweep point the scenario is run with Scheme 1, Scheme 2, the paper's GPM (``paper`` criterion,
+warm-started) and the exact energy optimum; the study reports how the saving in total energy against
+Scheme 2 and the reductions of the positive and negative peak torque move (all energies exact).
+
+Calibration (a fair test, not a fit): each unknown *alone* is set so that Scheme 1's total energy equals
+the paper's Table 2 row for Scheme 1 (1.38e4 J); the other rows (Scheme 1's loss, Scheme 2, the optimised
+distribution), the saving and the peaks are then *predicted* at that value and set beside the paper's.
+Nothing is tuned to more than that one number.
+
+Run: ``pcw-allocator reproduce --sensitivity-only --out out`` (``--quick`` for a shortened smoke run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+from .reproduce import PAPER, robot_description, run_scenario, scheme_summary
+
+# name -> (values, unit, why the range is plausible). The preset's value is inside each range.
+SWEEPS = {
+    "speed": ([1.0, 2.0, 4.0, 8.0, 12.0, 16.0], "-",
+              "k = 1 is the paper's; the required torques grow ~k^2, so k ~ 13 brings Scheme 1's peak torque "
+              "to the traction limit the paper's Fig. 10 shows"),
+    "delta": ([0.001, 0.003, 0.01, 0.03, 0.1], "N m",
+              "SPEC's default 0.01; the paper's 0.1 at the top; affects only the GPM criteria (energies exact)"),
+    "rolling_inertia": ([0.0005, 0.002, 0.005, 0.01], "kg m^2",
+                        "a 0.05 m wheel of 0.4-4 kg (disc 1/2 m r^2) plus a hub-motor rotor"),
+    "steering_inertia": ([0.002, 0.005, 0.01, 0.02, 0.05], "kg m^2",
+                         "the 5 kg caster module about its steering axis, radius of gyration 0.02-0.1 m"),
+    "platform_inertia": ([1.0, 2.17, 4.0, 6.5], "kg m^2",
+                         "52 kg: a compact mass (1.0), a uniform 0.5 m plate (2.17), up to all of it at the "
+                         "corners, m (L/2)^2 * 2 = 6.5"),
+    "rolling_coulomb": ([0.0, 0.02, 0.05, 0.1, 0.2, 0.5], "N m",
+                        "bearing and motor drag plus tyre rolling resistance c_rr N r, with c_rr 0.005-0.05 "
+                        "and N r = 177 N * 0.05 m = 8.8 N m"),
+    "rolling_viscous": ([0.0, 0.005, 0.02, 0.05], "N m s/rad",
+                        "motor/gear damping; 0.05 doubles Coulomb 0.2 at the peak rolling rate ~8 rad/s"),
+    "steering_coulomb": ([0.0, 0.02, 0.05, 0.1, 0.2, 0.5], "N m",
+                         "steering bearing drag plus tyre scrub; scrub torque of a 0.05 m tyre under 177 N "
+                         "can reach ~0.5 N m"),
+}
+ROBOT_KEYS = ("rolling_inertia", "steering_inertia", "platform_inertia", "rolling_coulomb", "rolling_viscous",
+              "steering_coulomb", "steering_viscous")
+# search brackets for the calibration (wide on purpose: it answers "what would it take")
+CALIBRATION = {
+    "speed": (1.0, 60.0),
+    "rolling_coulomb": (0.0, 50.0),
+    "rolling_viscous": (0.0, 20.0),
+    "steering_coulomb": (0.0, 50.0),
+    "rolling_inertia": (0.0, 1e4),
+    "steering_inertia": (0.0, 1e4),
+    "platform_inertia": (0.0, 1e6),
+}
+STUDY_SCHEMES = ("scheme1", "scheme2", "paper_gpm", "energy_optimum")
+
+
+def _robot(base, overrides, key=None, value=None):
+    from .robot import load_robot
+
+    o = {k: v for k, v in (overrides or {}).items() if v is not None and k in ROBOT_KEYS}
+    if key in ROBOT_KEYS:
+        o[key] = value
+    return load_robot(robot_description(base, **o))
+
+
+def point_metrics(run) -> dict:
+    """The study's numbers for one run of the scenario."""
+    s = {k: scheme_summary(run, k) for k in run.torques}
+    out = {"scheme1_total_J": s["scheme1"]["energy_total_J"], "scheme1_loss_J": s["scheme1"]["energy_loss_J"],
+           "scheme2_total_J": s["scheme2"]["energy_total_J"], "duration_s": float(run.time[-1])}
+    for opt in ("paper_gpm", "energy_optimum"):
+        if opt not in s:
+            continue
+        o, r2 = s[opt], s["scheme2"]
+        ref_pos = max(s["scheme1"]["peak_positive_torque"], r2["peak_positive_torque"])
+        ref_neg = max(abs(s["scheme1"]["peak_negative_torque"]), abs(r2["peak_negative_torque"]))
+        out[opt] = {
+            "total_J": o["energy_total_J"],
+            "saving_vs_scheme2_percent": 100.0 * (1 - o["energy_total_J"] / r2["energy_total_J"]),
+            "peak_positive_reduction_percent": 100.0 * (1 - o["peak_positive_torque"] / ref_pos),
+            "peak_negative_reduction_percent": 100.0 * (1 - abs(o["peak_negative_torque"]) / ref_neg),
+            "steps_over_limit": o["steps_over_limit"],
+        }
+    out["scheme_steps_over_limit"] = max(s["scheme1"]["steps_over_limit"], s["scheme2"]["steps_over_limit"])
+    out["scheme1_peak_abs_torque"] = max(s["scheme1"]["peak_positive_torque"], -s["scheme1"]["peak_negative_torque"])
+    return out
+
+
+def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0.01, exact_backend="osqp",
+          progress=True) -> dict:
+    """Run every sweep point; returns {param: [{"value": v, **metrics}, ...]}."""
+    from tqdm import tqdm
+
+    from .trajectory import PaperTrajectory, TrajectoryStates, trajectory_states
+
+    names = list(sweeps or SWEEPS)
+    unknown = set(names) - set(SWEEPS)
+    if unknown:
+        raise ValueError(f"--sweep: unknown parameter(s) {sorted(unknown)}; known: {sorted(SWEEPS)}")
+    points = [(p, v) for p in names for v in SWEEPS[p][0]]
+    base_speed = float((overrides or {}).get("speed") or 1.0)
+    states_cache = {}
+    out = {p: [] for p in names}
+    bar = tqdm(points, desc="sensitivity", unit="point", disable=not progress)
+    for p, v in bar:
+        bar.set_postfix_str(f"{p}={v:g}")
+        robot = _robot(base, overrides, p, v)
+        speed = v if p == "speed" else base_speed
+        d = delta if p != "delta" else v
+        dur = None if duration is None else min(duration, PaperTrajectory(speed).duration)
+        # the kinematic states depend on geometry and speed only, not on inertias or friction
+        key = (speed, dur)
+        if key not in states_cache:
+            states_cache[key] = trajectory_states(robot, PaperTrajectory(speed), duration=dur)
+        st = states_cache[key]
+        if True:  # the cached states' wrench may belong to another robot: recompute it for this one
+            wrench = np.array([robot.required_wrench(ph, tw, a) for ph, tw, a in
+                               zip(st.steering, st.twist, st.acceleration)])
+            st = TrajectoryStates(st.time, st.pose, st.twist, st.acceleration, st.steering, st.steering_rate,
+                                  st.joint_velocity, wrench)
+        run = run_scenario(robot, speed, dur, delta=d, exact_backend=exact_backend, schemes=STUDY_SCHEMES,
+                           iterations=False, progress=False, states=st)
+        out[p].append({"value": v, **point_metrics(run)})
+    bar.close()
+    return out
+
+
+# --- calibration --------------------------------------------------------------------------------------
+def scheme1_energy(base, overrides, key, value, duration=None, _cache={}):
+    """Scheme 1's exact energy (total, loss) along the trajectory with one unknown set to value."""
+    from .energy import trajectory_energy
+    from .schemes import scheme1
+    from .trajectory import PaperTrajectory, trajectory_states
+
+    robot = _robot(base, overrides, key, value)
+    speed = value if key == "speed" else float((overrides or {}).get("speed") or 1.0)
+    dur = None if duration is None else min(duration, PaperTrajectory(speed).duration)
+    ck = (base, speed, dur)
+    if ck not in _cache:
+        _cache[ck] = trajectory_states(robot, PaperTrajectory(speed), duration=dur)
+    st = _cache[ck]
+    tau = []
+    for ph, tw, a, qd in zip(st.steering, st.twist, st.acceleration, st.joint_velocity):
+        C = robot.constraint_matrix(ph)
+        F = robot.required_wrench(ph, tw, a)
+        if robot.has_friction:
+            F = F + C.T @ robot.joint_friction(qd)
+        tau.append(scheme1(C, F))
+    e = trajectory_energy(st.time, np.array(tau), st.joint_velocity, robot.kappa_a, robot.kappa_b, 0.0)
+    return e.total, e.loss
+
+
+def calibrate(key, target, base="paper-4pcw", overrides=None, duration=None, rtol=1e-4) -> dict:
+    """The value of `key` alone at which Scheme 1's total energy equals target (J), by bisection on the
+    bracket of CALIBRATION (Scheme 1's energy grows monotonically with each of these parameters)."""
+    lo, hi = CALIBRATION[key]
+    f = lambda v: scheme1_energy(base, overrides, key, v, duration)[0]
+    e_lo, e_hi = f(lo), f(hi)
+    if not (e_lo <= target <= e_hi):
+        return {"parameter": key, "reached": False, "bracket": [lo, hi], "energy_at_bracket_J": [e_lo, e_hi]}
+    for _ in range(200):
+        mid = 0.5 * (lo + hi) if key != "speed" else math.sqrt(lo * hi)
+        e = f(mid)
+        if e < target:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= rtol * max(hi, 1e-12):
+            break
+    v = 0.5 * (lo + hi)
+    total, loss = scheme1_energy(base, overrides, key, v, duration)
+    return {"parameter": key, "reached": True, "value": v, "scheme1_total_J": total, "scheme1_loss_J": loss}
+
+
+def predict(cal: dict, base="paper-4pcw", overrides=None, duration=None, delta=0.01, exact_backend="osqp",
+            progress=True) -> dict:
+    """Run the whole scenario at a calibrated value and set the predicted rows beside the paper's."""
+    key, v = cal["parameter"], cal["value"]
+    robot = _robot(base, overrides, key, v)
+    speed = v if key == "speed" else float((overrides or {}).get("speed") or 1.0)
+    run = run_scenario(robot, speed, duration, delta=delta, exact_backend=exact_backend,
+                       schemes=("scheme1", "scheme2", "paper_gpm", "energy_zone", "energy_optimum"),
+                       iterations=False, progress=progress, desc=f"predict {key}={v:.4g}")
+    s = {k: scheme_summary(run, k) for k in run.torques}
+    rows = {k: {f: s[k][f] for f in ("energy_loss_J", "energy_output_J", "energy_total_J", "peak_positive_torque",
+                                     "peak_negative_torque", "steps_over_limit")} for k in s}
+    r2 = s["scheme2"]
+    ref_pos = max(s["scheme1"]["peak_positive_torque"], r2["peak_positive_torque"])
+    ref_neg = max(-s["scheme1"]["peak_negative_torque"], -r2["peak_negative_torque"])
+    for k in ("paper_gpm", "energy_zone", "energy_optimum"):
+        rows[k]["saving_vs_scheme2_percent"] = 100 * (1 - s[k]["energy_total_J"] / r2["energy_total_J"])
+        rows[k]["peak_positive_reduction_percent"] = 100 * (1 - s[k]["peak_positive_torque"] / ref_pos)
+        rows[k]["peak_negative_reduction_percent"] = 100 * (1 + s[k]["peak_negative_torque"] / ref_neg)
+    return {"calibration": cal, "duration_s": float(run.time[-1]), "rows": rows}
+
+
+# --- outputs ----------------------------------------------------------------------------------------------
+def figure(study: dict, path: str) -> None:
+    from .reproduce import COLORS, LABELS, _plt
+
+    plt = _plt()
+    names = list(study)
+    metrics = (("saving_vs_scheme2_percent", "total-energy saving\nvs Scheme 2 [%]"),
+               ("peak_positive_reduction_percent", "positive peak\nreduction [%]"),
+               ("peak_negative_reduction_percent", "negative peak\nreduction [%]"))
+    fig, axes = plt.subplots(len(metrics) + 1, len(names), figsize=(2.6 * len(names), 9), squeeze=False)
+    for j, p in enumerate(names):
+        xs = [pt["value"] for pt in study[p]]
+        for i, (m, label) in enumerate(metrics):
+            ax = axes[i, j]
+            for opt in ("paper_gpm", "energy_optimum"):
+                ys = [pt[opt][m] if opt in pt else np.nan for pt in study[p]]
+                ax.plot(xs, ys, "o-", color=COLORS[opt], ms=3, lw=1, label=LABELS[opt])
+            ax.axhline(0, color="k", lw=0.5)
+            if j == 0:
+                ax.set_ylabel(label, fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        ax = axes[-1, j]
+        ax.semilogy(xs, [pt["scheme1_total_J"] for pt in study[p]], "o-", color=COLORS["scheme1"], ms=3, lw=1)
+        ax.axhline(PAPER["table2"]["scheme1"]["energy_total_J"], color="r", ls=":", lw=1)
+        if j == 0:
+            ax.set_ylabel("Scheme 1 total\nenergy [J] (log)", fontsize=8)
+        ax.set_xlabel(f"{p} [{SWEEPS[p][1]}]", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        axes[0, j].set_title(p, fontsize=9)
+    axes[0, 0].legend(fontsize=6)
+    fig.suptitle("Sensitivity of the saving and the peak-torque reduction (red dotted: the paper's Scheme 1 "
+                 "total, 1.38e4 J)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=70)
+    plt.close(fig)
+
+
+def markdown(study: dict, calibrations: list, predictions: list) -> str:
+    lines = ["| parameter | value | Scheme 1 total [J] | GPM saving vs S2 [%] | optimum saving vs S2 [%] | "
+             "GPM peak+ red. [%] | GPM peak- red. [%] | optimum peak+ red. [%] | optimum peak- red. [%] | "
+             "steps over limit (schemes / GPM / optimum) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for p, pts in study.items():
+        for pt in pts:
+            g, o = pt.get("paper_gpm", {}), pt.get("energy_optimum", {})
+            lines.append(f"| {p} | {pt['value']:g} | {pt['scheme1_total_J']:.4g} | "
+                         f"{g.get('saving_vs_scheme2_percent', float('nan')):.2f} | "
+                         f"{o.get('saving_vs_scheme2_percent', float('nan')):.2f} | "
+                         f"{g.get('peak_positive_reduction_percent', float('nan')):.1f} | "
+                         f"{g.get('peak_negative_reduction_percent', float('nan')):.1f} | "
+                         f"{o.get('peak_positive_reduction_percent', float('nan')):.1f} | "
+                         f"{o.get('peak_negative_reduction_percent', float('nan')):.1f} | "
+                         f"{pt['scheme_steps_over_limit']} / {g.get('steps_over_limit', '-')} / "
+                         f"{o.get('steps_over_limit', '-')} |")
+    lines += ["", "Calibration of one unknown alone to Scheme 1's total energy (the paper's 1.38e4 J):", "",
+              "| parameter | value needed | Scheme 1 loss [J] (paper 8.37e3) |", "|---|---|---|"]
+    for c in calibrations:
+        if c["reached"]:
+            lines.append(f"| {c['parameter']} | {c['value']:.4g} | {c['scheme1_loss_J']:.4g} |")
+        else:
+            lines.append(f"| {c['parameter']} | not reached in [{c['bracket'][0]:g}, {c['bracket'][1]:g}] "
+                         f"(energy {c['energy_at_bracket_J'][1]:.3g} J at the top) | - |")
+    for pr in predictions:
+        c = pr["calibration"]
+        lines += ["", f"Prediction at {c['parameter']} = {c['value']:.4g} (calibrated on Scheme 1's total only; "
+                      f"{pr['duration_s']:.1f} s):", "",
+                  "| scheme | loss [J] | output [J] | total [J] | peak+ [N m] | peak- [N m] | steps over limit | "
+                  "saving vs S2 [%] |", "|---|---|---|---|---|---|---|---|"]
+        for k, r in pr["rows"].items():
+            lines.append(f"| {k} | {r['energy_loss_J']:.4g} | {r['energy_output_J']:.4g} | {r['energy_total_J']:.4g} "
+                         f"| {r['peak_positive_torque']:.3f} | {r['peak_negative_torque']:.3f} | "
+                         f"{r['steps_over_limit']} | {r.get('saving_vs_scheme2_percent', float('nan')):.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps=None, delta=0.01,
+              exact_backend="osqp", progress=True, quick=False, calibrate_keys=None, predict_keys=None) -> dict:
+    """The sweeps, the calibrations and the predictions; writes sensitivity.{json,md,png} into out."""
+    os.makedirs(out, exist_ok=True)
+    if quick and sweeps is None:
+        sweeps = ["speed", "rolling_coulomb"]
+    study = sweep(base, overrides, sweeps, duration, delta, exact_backend, progress)
+    figure(study, os.path.join(out, "sensitivity.png"))
+    # in a shortened run the target is scaled by the fraction of the trajectory run (a smoke test only)
+    target = PAPER["table2"]["scheme1"]["energy_total_J"]
+    if duration is not None:
+        target *= min(duration, PAPER["duration_s"]) / PAPER["duration_s"]
+    keys = calibrate_keys or (["speed", "rolling_coulomb"] if quick else list(CALIBRATION))
+    calibrations = [calibrate(k, target, base, overrides, duration) for k in keys]
+    pkeys = predict_keys or (["rolling_coulomb"] if quick else ["speed", "rolling_coulomb", "steering_coulomb"])
+    predictions = [predict(c, base, overrides, duration, delta, exact_backend, progress)
+                   for c in calibrations if c["reached"] and c["parameter"] in pkeys]
+    res = {"sweeps": study, "ranges": {p: {"values": SWEEPS[p][0], "unit": SWEEPS[p][1], "why": SWEEPS[p][2]}
+                                       for p in study},
+           "calibration_target_J": target, "calibrations": calibrations, "predictions": predictions,
+           "paper": PAPER, "duration": duration}
+    with open(os.path.join(out, "sensitivity.json"), "w") as fh:
+        json.dump(res, fh, indent=2)
+    with open(os.path.join(out, "sensitivity.md"), "w") as fh:
+        fh.write(markdown(study, calibrations, predictions))
+    print(markdown(study, calibrations, predictions))
+    return res
