@@ -1,0 +1,99 @@
+"""The FastAPI application: `api.app:app` (settings from the environment) and `create_app(settings)`."""
+
+from __future__ import annotations
+
+import json
+import logging
+
+from fastapi import Depends, FastAPI
+
+import allocator
+
+from . import errors
+from .errors import error_body
+from .routers import allocate, backends, health, robots
+from .routers.common import require_token
+from .service import RobotCache, installed_backends
+from .settings import Settings
+
+log = logging.getLogger("api")
+
+DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (SPEC section 6).
+
+POST a wrench and the robot's state, get the joint torques. Choose the criterion and the backend per
+request; `GET /v1/backends` lists them. Every error is JSON naming the field or the backend at fault.
+The service keeps no per-client state: the warm start travels with the request.
+"""
+
+
+class BodyLimit:
+    """ASGI middleware: 413 for request bodies over `max_bytes` (by Content-Length or as they stream)."""
+
+    def __init__(self, app, max_bytes: int):
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        for key, value in scope.get("headers", ()):
+            if key == b"content-length":
+                try:
+                    too_big = int(value) > self.max_bytes
+                except ValueError:
+                    too_big = False
+                if too_big:
+                    return await self._reject(send)
+        # read the body up to the limit, then replay it to the application
+        chunks, size, more = [], 0, True
+        while more:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_bytes:
+                return await self._reject(send)
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        body = b"".join(chunks)
+        sent = False
+
+        async def replay():
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        return await self.app(scope, replay, send)
+
+    async def _reject(self, send):
+        payload = json.dumps(error_body("payload_too_large",
+                                        f"request body larger than {self.max_bytes} bytes")).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(payload)).encode()),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": payload})
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """A new application with these settings (default: read from the environment)."""
+    settings = settings or Settings()
+    app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION)
+    app.state.settings = settings
+    app.state.robots = RobotCache()
+    errors.install(app)
+    app.include_router(health.router)
+    v1 = [Depends(require_token)]
+    for r in (allocate.router, backends.router, robots.router):
+        app.include_router(r, prefix="/v1", dependencies=v1)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    if settings.default_backend not in installed_backends():
+        log.warning("PCW_DEFAULT_BACKEND=%r is not installed (yet); installed: %s", settings.default_backend,
+                    installed_backends())
+    return app
+
+
+app = create_app()

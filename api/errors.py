@@ -1,0 +1,139 @@
+"""Errors of the service and their JSON form (api.models.ErrorResponse). Every error the service returns,
+including FastAPI's own validation errors and Starlette's 404/405, goes through these handlers, so every
+error body has the same shape and names the field or the backend at fault."""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from .models import ErrorResponse
+
+log = logging.getLogger("api")
+
+
+class ServiceError(Exception):
+    """An error with its HTTP status and JSON body."""
+
+    status_code = 400
+    kind = "error"
+
+    def __init__(self, message: str, *, field: str | None = None, backend: str | None = None,
+                 item: int | None = None, errors: list[dict] | None = None, headers: dict | None = None):
+        super().__init__(message)
+        self.message = message
+        self.field = field
+        self.backend = backend
+        self.item = item
+        self.errors = errors
+        self.headers = headers
+
+    def body(self) -> dict:
+        return error_body(self.kind, self.message, field=self.field, backend=self.backend, item=self.item,
+                          errors=self.errors)
+
+
+class InputError(ServiceError):
+    """Malformed input (422); `field` is the dotted path of the field in the request body."""
+
+    status_code = 422
+    kind = "invalid_input"
+
+    def __init__(self, field: str, message: str, *, item: int | None = None):
+        super().__init__(f"{field}: {message}", field=field, item=item,
+                         errors=[{"field": field, "message": message}])
+
+
+class Unauthorized(ServiceError):
+    status_code = 401
+    kind = "unauthorized"
+
+    def __init__(self, message="missing or wrong bearer token"):
+        super().__init__(message, headers={"WWW-Authenticate": "Bearer"})
+
+
+class BackendError(ServiceError):
+    """A backend failed on a valid problem (502), naming the backend."""
+
+    status_code = 502
+    kind = "backend_failure"
+
+    def __init__(self, backend: str, message: str, *, item: int | None = None):
+        super().__init__(f"backend {backend!r} failed: {message}", backend=backend, item=item)
+
+
+class BackendUnavailable(BackendError):
+    """A backend that cannot be loaded here (503)."""
+
+    status_code = 503
+    kind = "backend_unavailable"
+
+
+class TimeLimitError(ServiceError):
+    """The request used up its solve-time cap (503)."""
+
+    status_code = 503
+    kind = "time_limit"
+
+
+def error_body(kind: str, message: str, **extra) -> dict:
+    return ErrorResponse(error=kind, message=message, **extra).model_dump(exclude_none=True)
+
+
+def field_path(loc) -> str:
+    """('body', 'robot', 'inline', 'wheels', 0, 'radius') -> 'robot.wheels[0].radius'."""
+    parts = list(loc)
+    if parts and parts[0] in ("body", "query", "path", "header"):
+        parts = parts[1:] or parts[:1]
+    out = ""
+    prev = None
+    for p in parts:
+        if prev == "robot" and p in ("preset", "inline"):  # the tag of the robot union
+            continue
+        if isinstance(p, int):
+            out += f"[{p}]"
+        else:
+            out += ("." if out else "") + str(p)
+        prev = p
+    return out or "body"
+
+
+def install(app: FastAPI) -> None:
+    """Register the handlers on the application."""
+
+    @app.exception_handler(ServiceError)
+    async def _service(request: Request, exc: ServiceError):
+        return JSONResponse(exc.body(), status_code=exc.status_code, headers=exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        errors = []
+        for e in exc.errors():
+            f = field_path(e.get("loc", ()))
+            msg = str(e.get("msg", "invalid"))
+            if e.get("type") == "json_invalid":
+                f, msg = "body", "is not valid JSON: " + str(e.get("ctx", {}).get("error", msg))
+            errors.append({"field": f, "message": msg})
+        if not errors:
+            errors = [{"field": "body", "message": "invalid request"}]
+        first = errors[0]
+        return JSONResponse(error_body("invalid_input", f"{first['field']}: {first['message']}",
+                                       field=first["field"], errors=errors), status_code=422)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        kind = {404: "not_found", 401: "unauthorized", 413: "payload_too_large"}.get(exc.status_code,
+                                                                                  "http_error")
+        return JSONResponse(error_body(kind, str(exc.detail)), status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):
+        # A bug of the service: logged with its traceback; the client gets a structured 503, never a bare 500.
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return JSONResponse(error_body("internal_error", f"internal error ({type(exc).__name__}); "
+                                       "please report it"), status_code=503)

@@ -1,0 +1,351 @@
+"""Pydantic models of every request and response of the HTTP contract (SPEC section 6).
+
+Numbers are strict and finite: NaN, inf, booleans and numeric strings are refused with a 422 naming the
+field. Lengths that depend on the robot (n steering angles, m = 2n joint values) are checked by the
+endpoints once the robot is known, and their errors name the field too (e.g. `state.steering`).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+
+from allocator.criteria import CRITERIA
+from allocator.presets import PRESETS
+
+MAX_WHEELS = 32  # most PCWs an inline robot may have (64 joints)
+MAX_JOINTS = 2 * MAX_WHEELS
+
+FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
+Positive = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
+Vector = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_JOINTS)]
+Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+Name = Annotated[str, Field(strict=True, max_length=200)]
+
+CriterionName = Literal[tuple(sorted(CRITERIA))]  # type: ignore[valid-type]
+
+EXAMPLE_STATE = {"steering": [0.1, 0.2, 0.3, 0.4], "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]}
+EXAMPLE_REQUEST = {
+    "robot": "paper-4pcw",
+    "state": EXAMPLE_STATE,
+    "wrench": [20.0, -10.0, 3.0],
+    "criterion": "energy",
+    "backend": "osqp",
+}
+EXAMPLE_INLINE_ROBOT = {
+    "wheels": [
+        {"x": 0.3, "y": 0.2, "radius": 0.05, "offset": 0.04, "mass": 4.0},
+        {"x": -0.3, "y": 0.2, "radius": 0.05, "offset": 0.04, "mass": 4.0},
+        {"x": -0.3, "y": -0.2, "radius": 0.05, "offset": 0.04, "mass": 4.0},
+        {"x": 0.3, "y": -0.2, "radius": 0.05, "offset": 0.04, "mass": 4.0},
+    ],
+    "platform": {"mass": 40.0, "inertia": 1.6},
+}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# --- robots -----------------------------------------------------------------------------------------
+
+
+class Wheel(_Strict):
+    """One PCW: steering axis position, wheel radius, caster offset (the wheel trails its axis)."""
+
+    x: FiniteFloat = Field(description="steering axis x in the platform frame (m)")
+    y: FiniteFloat = Field(description="steering axis y in the platform frame (m)")
+    radius: Positive = Field(description="wheel radius r (m), > 0")
+    offset: Positive = Field(description="caster offset b (m), > 0")
+    mass: NonNegative | None = Field(None, description="PCW mass (kg); default 0")
+    rolling_inertia: NonNegative | None = Field(None, description="I_r (kg m^2); default 0.4 m r^2")
+    steering_inertia: NonNegative | None = Field(None, description="I_s (kg m^2); default m b^2")
+
+
+class Platform(_Strict):
+    mass: Positive = Field(description="platform mass without the PCWs (kg)")
+    inertia: NonNegative | None = Field(None, description="yaw inertia about the mass centre (kg m^2); "
+                                        "default: a uniform plate spanning the wheels")
+    com: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] | None = Field(
+        None, description="platform mass centre (x, y) in the platform frame (m); default (0, 0)")
+
+
+class Motor(_Strict):
+    rolling_torque: Positive | None = Field(None, description="rolling motor limit (N m); default 6")
+    steering_torque: Positive | None = Field(None, description="steering motor limit (N m); default 8")
+
+
+class Traction(_Strict):
+    rolling_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, rolling; default 0.6")
+    steering_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, steering; default 0.5663")
+    viscous: NonNegative | None = Field(None, description="Eq. 33 viscous coefficient (s/m); default 0")
+
+
+class Energy(_Strict):
+    rolling_kappa_a: NonNegative | None = None
+    rolling_kappa_b: NonNegative | None = None
+    steering_kappa_a: NonNegative | None = None
+    steering_kappa_b: NonNegative | None = None
+
+
+class Friction(_Strict):
+    rolling_coulomb: NonNegative | None = None
+    rolling_viscous: NonNegative | None = None
+    steering_coulomb: NonNegative | None = None
+    steering_viscous: NonNegative | None = None
+
+
+class Limits(_Strict):
+    """Torque limits per joint (joint order rho_1, phi_1, ..., rho_n, phi_n), lower < upper."""
+
+    lower: Vector = Field(description="m lower limits (N m)")
+    upper: Vector = Field(description="m upper limits (N m)")
+
+
+class InlineRobot(_Strict):
+    """A robot described in the request (SPEC section 6). Unknown inertias take documented defaults; without
+    `limits` the torque limits follow the motor/traction rule (Eq. 33)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_INLINE_ROBOT]})
+
+    name: Name | None = None
+    description: Annotated[str, Field(strict=True, max_length=2000)] | None = None
+    wheels: Annotated[list[Wheel], Field(min_length=2, max_length=MAX_WHEELS)]
+    platform: Platform
+    motor: Motor | None = None
+    traction: Traction | None = None
+    energy: Energy | None = None
+    friction: Friction | None = None
+    limits: Limits | None = None
+
+
+def _robot_kind(value: Any) -> str:
+    return "preset" if isinstance(value, str) else "inline"
+
+
+PresetName = Annotated[str, Field(strict=True, max_length=200, examples=sorted(PRESETS),
+                                  description="a preset name (GET /v1/robots)")]
+RobotRef = Annotated[
+    Union[Annotated[PresetName, Tag("preset")], Annotated[InlineRobot, Tag("inline")]],
+    Discriminator(_robot_kind),
+]
+
+
+# --- allocation requests ----------------------------------------------------------------------------
+
+
+class State(_Strict):
+    """The robot's state: steering angles, and optionally joint velocities or the twist."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_STATE]})
+
+    steering: Annotated[list[FiniteFloat], Field(min_length=2, max_length=MAX_WHEELS)] = Field(
+        description="n steering angles phi_i (rad)")
+    joint_velocity: Vector | None = Field(None, description="m joint velocities qdot (rad/s); feeds the "
+                                          "[tau qdot]+ term and the reported power")
+    twist: Vector3 | None = Field(None, description="(v_x, v_y, omega) at the reference point; qdot = C xdot. "
+                                  "Give joint_velocity or twist, not both")
+
+
+class AllocationOptions(_Strict):
+    """Solver options (every backend ignores what does not apply to it)."""
+
+    delta: NonNegative | None = Field(None, description="smoothing width (N m); 0 = exact (default 0.01)")
+    tolerance: Positive | None = Field(None, description="optimality tolerance (default 1e-8)")
+    max_iterations: Annotated[int, Field(strict=True, ge=1, le=1_000_000)] | None = Field(
+        None, description="iteration cap (default 1000)")
+    time_limit: Positive | None = Field(None, description="solve time limit (s); capped by the server")
+    weights: Vector | None = Field(None, description="min_norm weights w_j > 0 (m values)")
+    zone_weight: Positive | None = Field(None, description="energy_zone's w (default 1)")
+    start: Literal["auto", "all_ones", "pseudo_inverse", "warm_start"] | None = Field(
+        None, description="gpm starting point")
+    solver: Name | None = Field(None, description="cvxpy: the underlying solver")
+
+
+class _Common(_Strict):
+    robot: RobotRef = Field(description="a preset name (GET /v1/robots) or an inline robot object")
+    criterion: CriterionName | None = Field(None, description="criterion (SPEC section 4); default: the "
+                                            "server's (PCW_DEFAULT_CRITERION, energy)")
+    backend: Name | None = Field(None, description="backend (GET /v1/backends); default: the server's "
+                                 "(PCW_DEFAULT_BACKEND, osqp)")
+    options: AllocationOptions | None = None
+    limits: Limits | None = Field(None, description="torque limits overriding the robot's")
+
+
+class AllocateRequest(_Common):
+    """POST /v1/allocate: one control step."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_REQUEST]})
+
+    state: State
+    wrench: Vector3 = Field(description="(f_x, f_y, m_z) at the reference point, platform frame (N, N, N m)")
+    warm_start: Vector | None = Field(None, description="a previous torque vector (m values)")
+
+
+class BatchItem(_Strict):
+    """One step of a batch."""
+
+    state: State
+    wrench: Vector3
+
+
+class BatchRequest(_Common):
+    """POST /v1/allocate/batch: many steps of one robot, solved in order; each step's warm start is the
+    previous step's torques (the first step's is `warm_start`, if given)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
+        "robot": "paper-4pcw",
+        "criterion": "energy",
+        "backend": "osqp",
+        "items": [
+            {"state": EXAMPLE_STATE, "wrench": [20.0, -10.0, 3.0]},
+            {"state": {"steering": [0.12, 0.21, 0.3, 0.41], "twist": [0.2, 0.0, 0.1]},
+             "wrench": [21.0, -9.0, 3.1]},
+        ],
+    }]})
+
+    items: Annotated[list[BatchItem], Field(min_length=1)] = Field(
+        description="the steps, in order (at most PCW_MAX_BATCH)")
+    warm_start: Vector | None = Field(None, description="warm start of the first item (m values)")
+
+
+# --- allocation responses ---------------------------------------------------------------------------
+
+
+class Power(BaseModel):
+    """Exact (delta = 0) electrical power at the torques (W)."""
+
+    output: float = Field(description="sum [tau_j qdot_j]+, mechanical output (W)")
+    loss: float = Field(description="sum kappa_b tau^2 + kappa_a |tau|, motor loss (W)")
+    total: float = Field(description="output + loss (W)")
+
+
+class LimitsOut(BaseModel):
+    lower: list[float]
+    upper: list[float]
+
+
+class AllocateResponse(BaseModel):
+    """The torques and the solver's account of them."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "torques": [0.53, -0.44, 0.54, -0.31, 0.51, -0.14, 0.5, -0.27],
+        "status": "optimal",
+        "objective": 19.2,
+        "criterion": "energy",
+        "backend": "osqp",
+        "iterations": 25,
+        "solve_time_ms": 0.4,
+        "wrench_residual": 1.7e-15,
+        "power": {"output": 2.1, "loss": 17.1, "total": 19.2},
+    }]})
+
+    torques: list[float] = Field(description="m joint torques (N m), joint order of SPEC section 1; always "
+                                 "within the limits")
+    status: Literal["optimal", "saturated"] = Field(description="saturated: no torques within the limits "
+                                                    "meet the wrench; these come closest")
+    unallocated_wrench: list[float] | None = Field(None, description="F - C^T tau, present when saturated")
+    objective: float | None = Field(description="the criterion at the torques (smoothing included); null "
+                                    "when not finite (a barrier criterion with torques on a limit)")
+    criterion: str
+    backend: str
+    iterations: int | None = Field(description="null where a backend does not say")
+    solve_time_ms: float
+    wrench_residual: float = Field(description="||C^T tau - F||_inf")
+    power: Power | None = Field(None, description="present when joint velocities are known (exact, W)")
+    optimality: float | None = Field(None, description="KKT residual; null when saturated")
+    limits: LimitsOut | None = Field(None, description="the torque limits the torques respect")
+    message: str | None = Field(None, description="notes from the backend or the service")
+
+
+class BatchResponse(BaseModel):
+    results: list[AllocateResponse] = Field(description="one result per item, in order")
+    solve_time_ms: float = Field(description="total solve time of the batch")
+
+
+# --- errors -----------------------------------------------------------------------------------------
+
+
+class ErrorDetail(BaseModel):
+    field: str
+    message: str
+
+
+class ErrorResponse(BaseModel):
+    """Every error: a machine-readable kind, the field or backend at fault, and a message."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "error": "invalid_input", "field": "state.steering",
+        "message": "state.steering: must have 4 values, got 3",
+        "errors": [{"field": "state.steering", "message": "must have 4 values, got 3"}]}]})
+
+    error: str = Field(description="invalid_input | unauthorized | not_found | payload_too_large | "
+                       "backend_failure | time_limit | internal_error | http_error")
+    message: str
+    field: str | None = Field(None, description="the offending field (invalid_input)")
+    backend: str | None = Field(None, description="the failing backend (backend_failure, time_limit)")
+    item: int | None = Field(None, description="the batch item at fault")
+    errors: list[ErrorDetail] | None = None
+
+
+# --- backends, robots, health -----------------------------------------------------------------------
+
+
+class BackendInfo(BaseModel):
+    name: str
+    installed: bool = Field(description="usable on this server")
+    criteria: list[str] = Field(description="criteria it solves")
+    exact: bool = Field(description="solves the exact (delta = 0) energy criteria")
+    local_only: list[str] = Field(description="criteria it solves only locally (non-convex)")
+    description: str
+
+
+class BackendsResponse(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "default_backend": "osqp", "default_criterion": "energy",
+        "backends": [{"name": "osqp", "installed": True,
+                      "criteria": ["energy", "energy_zone", "feasible_zone", "min_norm"], "exact": True,
+                      "local_only": [], "description": "OSQP (ADMM QP solver) through its own API."}]}]})
+
+    default_backend: str
+    default_criterion: str
+    backends: list[BackendInfo]
+
+
+class RobotSummary(BaseModel):
+    name: str
+    description: str
+    wheels: int
+    joints: int
+
+
+class RobotsResponse(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "robots": [{"name": "paper-4pcw", "description": "The paper's simulation robot", "wheels": 4,
+                    "joints": 8}]}]})
+
+    robots: list[RobotSummary]
+
+
+class RobotDetail(BaseModel):
+    """A preset with every parameter filled in (the inline robot object, defaults included)."""
+
+    name: str
+    description: str
+    wheels: list[dict[str, float]]
+    platform: dict[str, Any]
+    motor: dict[str, float]
+    traction: dict[str, float]
+    energy: dict[str, float]
+    friction: dict[str, float]
+    limits: LimitsOut | None = Field(None, description="explicit limits, or null for the Eq. 33 rule")
+    rest_limits: LimitsOut = Field(description="the torque limits at rest (zero joint velocity)")
+    total_mass: float
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    version: str
+    backends: list[str] = Field(description="installed backends")

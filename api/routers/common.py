@@ -1,0 +1,39 @@
+"""What the /v1 routers share: the auth dependency, the robot cache dependency, documented errors."""
+
+from __future__ import annotations
+
+import secrets
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from ..errors import Unauthorized
+from ..models import ErrorResponse
+from ..service import RobotCache
+from ..settings import Settings, get_settings
+
+bearer = HTTPBearer(auto_error=False, description="required when the server sets PCW_TOKEN")
+
+
+def require_token(settings: Settings = Depends(get_settings),
+                  credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+    """401 unless the server has no token or the request carries `Authorization: Bearer <token>`."""
+    if settings.token is None:
+        return
+    if credentials is None or not secrets.compare_digest(credentials.credentials.encode(),
+                                                         settings.token.encode()):
+        raise Unauthorized()
+
+
+def get_robots(request: Request) -> RobotCache:
+    """The preset robots, built once per application."""
+    return request.app.state.robots
+
+
+def errors(*codes: int) -> dict:
+    text = {401: "missing or wrong bearer token (when the server sets PCW_TOKEN)",
+            404: "not found", 413: "request body too large (PCW_MAX_BODY_BYTES)",
+            422: "malformed input; `field` names the offending field",
+            502: "the backend failed on this problem; `backend` names it",
+            503: "backend unavailable or solve-time cap used up"}
+    return {c: {"model": ErrorResponse, "description": text[c]} for c in codes}

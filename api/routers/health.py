@@ -1,0 +1,17 @@
+"""GET /healthz: liveness (no auth)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+import allocator
+
+from ..models import Health
+from ..service import installed_backends
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", response_model=Health, summary="Liveness")
+def healthz() -> Health:
+    return Health(status="ok", version=allocator.__version__, backends=installed_backends())

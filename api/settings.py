@@ -1,0 +1,37 @@
+"""Service settings: one object, read from environment variables (prefix PCW_), handed to the endpoints
+through the `get_settings` dependency.
+
+| variable | default | meaning |
+|---|---|---|
+| PCW_DEFAULT_BACKEND | osqp | backend used when a request names none |
+| PCW_DEFAULT_CRITERION | energy | criterion used when a request names none |
+| PCW_TOKEN | (unset) | when set, every /v1 call must send `Authorization: Bearer <token>` (else 401) |
+| PCW_MAX_BODY_BYTES | 1000000 | larger request bodies get 413 |
+| PCW_MAX_BATCH | 1000 | most items in one POST /v1/allocate/batch |
+| PCW_SOLVE_TIME_LIMIT | 10.0 | seconds of solving one request may use (a batch: all its items together) |
+"""
+
+from __future__ import annotations
+
+from fastapi import Request
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Settings of the HTTP service."""
+
+    model_config = SettingsConfigDict(env_prefix="PCW_", extra="ignore", frozen=True)
+
+    default_backend: str = Field("osqp", description="backend used when a request names none")
+    default_criterion: str = Field("energy", description="criterion used when a request names none")
+    token: str | None = Field(None, description="bearer token every /v1 call must carry (unset: no auth)")
+    max_body_bytes: int = Field(1_000_000, gt=0, description="largest accepted request body (bytes)")
+    max_batch: int = Field(1000, gt=0, description="most items in one batch request")
+    solve_time_limit: float = Field(10.0, gt=0, description="solve-time cap per request (s), passed to the "
+                                    "backends as options.time_limit; a batch shares it across its items")
+
+
+def get_settings(request: Request) -> Settings:
+    """FastAPI dependency: the settings of the application serving this request."""
+    return request.app.state.settings
