@@ -183,9 +183,7 @@ def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, de
     T, m = len(states), robot.m
     opts = {"delta": delta, "zone_weight": zone_weight, "tolerance": tolerance, "max_iterations": max_iterations}
     smooth = {k: v for k, v in opts.items() if v is not None}
-    exact = {k: v for k, v in smooth.items() if k != "delta"}
-    exact["delta"] = 0.0
-    exact.pop("zone_weight", None)
+    exact = {"delta": 0.0}  # the convex backend keeps its own tolerances (the GPM's mean something else)
     fallback_exact = [exact_backend] + [b for b in ("osqp", "clarabel") if b != exact_backend]
     fallback_zone = [zone_backend] + [b for b in ("gpm", "newton") if b != zone_backend]
     fallback_gpm = [gpm_backend] + [b for b in ("gpm", "newton") if b != gpm_backend]

@@ -59,6 +59,9 @@ CALIBRATION = {
     "platform_inertia": (0.0, 1e6),
 }
 STUDY_SCHEMES = ("scheme1", "scheme2", "paper_gpm", "energy_optimum")
+# GPM stopping tolerance in the sweeps: 1e-6 changes the GPM's exact energy by < 1e-4 relative against the
+# library default 1e-8 (measured on the first 20 s at k = 1) at a third of the iterations
+SWEEP_TOLERANCE = 1e-6
 
 
 def _robot(base, overrides, key=None, value=None):
@@ -126,6 +129,7 @@ def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0
             st = TrajectoryStates(st.time, st.pose, st.twist, st.acceleration, st.steering, st.steering_rate,
                                   st.joint_velocity, wrench)
         run = run_scenario(robot, speed, dur, delta=d, exact_backend=exact_backend, schemes=STUDY_SCHEMES,
+                           tolerance=SWEEP_TOLERANCE,
                            iterations=False, progress=False, states=st)
         out[p].append({"value": v, **point_metrics(run)})
     bar.close()
@@ -185,7 +189,7 @@ def predict(cal: dict, base="paper-4pcw", overrides=None, duration=None, delta=0
     key, v = cal["parameter"], cal["value"]
     robot = _robot(base, overrides, key, v)
     speed = v if key == "speed" else float((overrides or {}).get("speed") or 1.0)
-    run = run_scenario(robot, speed, duration, delta=delta, exact_backend=exact_backend,
+    run = run_scenario(robot, speed, duration, delta=delta, exact_backend=exact_backend, tolerance=SWEEP_TOLERANCE,
                        schemes=("scheme1", "scheme2", "paper_gpm", "energy_zone", "energy_optimum"),
                        iterations=False, progress=progress, desc=f"predict {key}={v:.4g}")
     s = {k: scheme_summary(run, k) for k in run.torques}
@@ -199,6 +203,31 @@ def predict(cal: dict, base="paper-4pcw", overrides=None, duration=None, delta=0
         rows[k]["peak_positive_reduction_percent"] = 100 * (1 - s[k]["peak_positive_torque"] / ref_pos)
         rows[k]["peak_negative_reduction_percent"] = 100 * (1 + s[k]["peak_negative_torque"] / ref_neg)
     return {"calibration": cal, "duration_s": float(run.time[-1]), "rows": rows}
+
+
+# --- Table 3 against the stopping tolerance ---------------------------------------------------------------
+TABLE3_TOLERANCES = (1e-3, 1e-4, 1e-6, 1e-8)
+
+
+def table3(base="paper-4pcw", overrides=None, tolerances=TABLE3_TOLERANCES, duration=None, delta=0.01,
+           progress=True) -> list:
+    """Mean GPM iterations per step of the paper criterion from the three starts, per stopping tolerance
+    (||Z Z^T grad H||_inf <= tolerance; the paper gives no tolerance, so Table 3 is only defined up to it)."""
+    from .trajectory import PaperTrajectory, trajectory_states
+
+    robot = _robot(base, overrides)
+    speed = float((overrides or {}).get("speed") or 1.0)
+    st = trajectory_states(robot, PaperTrajectory(speed), duration=duration)
+    rows = []
+    for tol in tolerances:
+        run = run_scenario(robot, speed, duration, delta=delta, tolerance=tol, schemes=("scheme2", "paper_gpm"),
+                           iterations=True, progress=progress, desc=f"table 3, tol {tol:g}", states=st)
+        s = scheme_summary(run, "paper_gpm")
+        rows.append({"tolerance": tol, **{k: float(np.nanmean(v)) for k, v in run.iterations.items()},
+                     "max_iterations": {k: float(np.nanmax(v)) for k, v in run.iterations.items()},
+                     "paper_gpm_total_J": s["energy_total_J"],
+                     "max_start_disagreement": max(run.start_disagreement.values())})
+    return rows
 
 
 # --- outputs ----------------------------------------------------------------------------------------------
@@ -240,7 +269,7 @@ def figure(study: dict, path: str) -> None:
     plt.close(fig)
 
 
-def markdown(study: dict, calibrations: list, predictions: list) -> str:
+def markdown(study: dict, calibrations: list, predictions: list, table3_rows=()) -> str:
     lines = ["| parameter | value | Scheme 1 total [J] | GPM saving vs S2 [%] | optimum saving vs S2 [%] | "
              "GPM peak+ red. [%] | GPM peak- red. [%] | optimum peak+ red. [%] | optimum peak- red. [%] | "
              "steps over limit (schemes / GPM / optimum) |",
@@ -275,11 +304,19 @@ def markdown(study: dict, calibrations: list, predictions: list) -> str:
             lines.append(f"| {k} | {r['energy_loss_J']:.4g} | {r['energy_output_J']:.4g} | {r['energy_total_J']:.4g} "
                          f"| {r['peak_positive_torque']:.3f} | {r['peak_negative_torque']:.3f} | "
                          f"{r['steps_over_limit']} | {r.get('saving_vs_scheme2_percent', float('nan')):.2f} |")
+    if table3_rows:
+        lines += ["", "Table 3 against the GPM stopping tolerance (mean iterations per step; paper: 79.24 / 19.57 / "
+                      "4.86):", "", "| tolerance | all_ones | pseudo_inverse | warm_start | GPM total [J] | "
+                      "max start disagreement [N m] |", "|---|---|---|---|---|---|"]
+        for r in table3_rows:
+            lines.append(f"| {r['tolerance']:g} | {r['all_ones']:.2f} | {r['pseudo_inverse']:.2f} | "
+                         f"{r['warm_start']:.2f} | {r['paper_gpm_total_J']:.6g} | {r['max_start_disagreement']:.2g} |")
     return "\n".join(lines) + "\n"
 
 
 def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps=None, delta=0.01,
-              exact_backend="osqp", progress=True, quick=False, calibrate_keys=None, predict_keys=None) -> dict:
+              exact_backend="osqp", progress=True, quick=False, calibrate_keys=None, predict_keys=None,
+              tolerances=None) -> dict:
     """The sweeps, the calibrations and the predictions; writes sensitivity.{json,md,png} into out."""
     os.makedirs(out, exist_ok=True)
     if quick and sweeps is None:
@@ -295,13 +332,15 @@ def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps
     pkeys = predict_keys or (["rolling_coulomb"] if quick else ["speed", "rolling_coulomb", "steering_coulomb"])
     predictions = [predict(c, base, overrides, duration, delta, exact_backend, progress)
                    for c in calibrations if c["reached"] and c["parameter"] in pkeys]
-    res = {"sweeps": study, "ranges": {p: {"values": SWEEPS[p][0], "unit": SWEEPS[p][1], "why": SWEEPS[p][2]}
+    tolerances = tolerances if tolerances is not None else ((1e-4,) if quick else TABLE3_TOLERANCES)
+    t3 = table3(base, overrides, tolerances, duration, delta, progress) if tolerances else []
+    res = {"sweeps": study, "table3": t3, "ranges": {p: {"values": SWEEPS[p][0], "unit": SWEEPS[p][1], "why": SWEEPS[p][2]}
                                        for p in study},
            "calibration_target_J": target, "calibrations": calibrations, "predictions": predictions,
            "paper": PAPER, "duration": duration}
     with open(os.path.join(out, "sensitivity.json"), "w") as fh:
         json.dump(res, fh, indent=2)
     with open(os.path.join(out, "sensitivity.md"), "w") as fh:
-        fh.write(markdown(study, calibrations, predictions))
-    print(markdown(study, calibrations, predictions))
+        fh.write(markdown(study, calibrations, predictions, t3))
+    print(markdown(study, calibrations, predictions, t3))
     return res
