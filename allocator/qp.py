@@ -1,0 +1,429 @@
+"""The convex criteria as QPs and conic programs, formulated once for every convex backend (SPEC section 4).
+
+Canonical form (OSQP's):  minimise 1/2 x^T P x + q^T x + const  subject to  l <= A x <= u,
+with x = [tau, (w), (t)] and P diagonal. The sparsity pattern of P and A depends only on the *structure*
+(m, criterion, delta > 0), never on the data, so a solver set up once can be updated in place
+(OSQP update(Px=, Ax=, q=, l=, u=); Clarabel update(P=, A=, q=, b=)).
+
+Energy. Write A_delta(x) = min_w |x - w| + w^2 / (2 delta), the Moreau envelope of |.| (A_0 = |.|):
+A_delta(x) = x^2 / (2 delta) for |x| <= delta, |x| - delta/2 outside. Then SPEC's smoothings are
+
+    |x|_delta = A_delta(x) + delta/2,
+    s_delta(y) = min_z [z]+ + (y + delta - z)^2 / (4 delta)      (the envelope of [.]+ of width 2 delta,
+               = A_delta(y)/2 + y/2 + delta/4                      shifted by delta),
+
+and, because A_delta is even, |qd| s_delta(sign(qd) tau) = |qd| A_delta(tau)/2 + qd tau/2 + |qd| delta/4.
+So each joint's smoothed power is ONE envelope of |.|:
+
+    P_j = kb tau^2 + c_j A_delta(tau) + (qd/2) tau + ka delta/2 + |qd| delta/4,   c_j = ka + |qd|/2,
+
+lifted with w_j (the envelope's quadratic part) and t_j >= |tau_j - w_j|:
+
+    c_j A_delta(tau_j) = min { c_j t_j + c_j w_j^2 / (2 delta) : -t_j <= tau_j - w_j <= t_j }.
+
+w_j is bounded to [-delta, delta] and t_j to [0, T] (never active: the minimiser has w = clip(tau, +-delta)
+and t = |tau - w| <= max|l|, |u|); the bounds keep the optimal set bounded when c_j = 0. delta = 0 drops w
+(the exact criterion, |.| lifted by t alone).
+
+Barrier (feasible_zone, energy_zone): 1/g_j with g_j = (u_j - tau_j)(tau_j - l_j). Conic (Clarabel):
+z_j >= 1/g_j  <=>  s_j^2 <= g_j, v_j s_j >= 1, z_j >= v_j^2, three second-order cones of dimension 3:
+
+    ||(2 s_j, u_j + l_j - 2 tau_j)|| <= u_j - l_j,   ||(2, v_j - s_j)|| <= v_j + s_j,   ||(2 v_j, z_j - 1)|| <= z_j + 1.
+
+QP-only solvers solve the barrier criteria by sequential QP (allocator.sqp) on the criterion's second-order
+model, which enters this layout as extra diagonal P and linear q on the tau block (`model=`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .criteria import Criterion
+from .feasibility import closest_wrench, strictly_feasible_point
+from .problem import AllocationProblem, Solution
+
+INF = np.inf
+
+
+# --- the smoothing identities (used by the layout and checked by tests) ------------------------------
+def envelope_abs(x, delta):
+    """A_delta(x) = min_w |x - w| + w^2/(2 delta): x^2/(2 delta) inside [-delta, delta], |x| - delta/2 outside."""
+    x = np.asarray(x, dtype=float)
+    if delta <= 0:
+        return np.abs(x)
+    ax = np.abs(x)
+    return np.where(ax <= delta, x * x / (2 * delta), ax - delta / 2)
+
+
+def energy_coefficients(crit: Criterion):
+    """Per-joint (kb, c, lin, const) with P_j(tau) = kb tau^2 + c A_delta(tau) + lin tau + const_j."""
+    qd, d = crit.joint_velocity, crit.delta
+    aq = np.abs(qd)
+    c = crit.kappa_a + 0.5 * aq
+    lin = 0.5 * qd
+    const = (crit.kappa_a * d / 2 + aq * d / 4) if d > 0 else np.zeros_like(qd)
+    return crit.kappa_b, c, lin, const
+
+
+def zone_weight(crit: Criterion) -> float:
+    return 1.0 if crit.name == "feasible_zone" else float(crit.zone_weight)
+
+
+def has_energy(name: str) -> bool:
+    return name in ("energy", "energy_zone")
+
+
+def is_barrier(name: str) -> bool:
+    return name in ("feasible_zone", "energy_zone")
+
+
+# --- the layout: one fixed pattern per structure -----------------------------------------------------
+@dataclass
+class Layout:
+    """Index map and fixed sparsity of the QP for (m, criterion, smooth) (+ the barrier cones if conic)."""
+
+    m: int
+    name: str
+    smooth: bool  # delta > 0 (energy criteria only)
+    conic: bool  # barrier as second-order cones (Clarabel) rather than a QP model (SQP)
+
+    def __post_init__(self):
+        m = self.m
+        self.energy = has_energy(self.name)
+        self.barrier = is_barrier(self.name)
+        k = m
+        self.i_w = self.i_t = self.i_s = self.i_v = self.i_z = None
+        if self.energy:
+            if self.smooth:
+                self.i_w, k = k, k + m
+            self.i_t, k = k, k + m
+        if self.barrier and self.conic:
+            self.i_s, k = k, k + m
+            self.i_v, k = k, k + m
+            self.i_z, k = k, k + m
+        self.nx = k
+        self._build_pattern()
+
+    def _build_pattern(self):
+        m = self.m
+        rows, cols = [], []
+        kinds = []  # per linear row: "eq", "box" (one variable, range) or "lower" (general, >= l)
+        box_var = []  # for "box" rows: the variable
+
+        def add(r, c):
+            rows.append(r)
+            cols.append(c)
+
+        r = 0
+        # C^T tau = F: three rows, entries kept even where C has exact zeros (the pattern is fixed)
+        for i in range(3):
+            for j in range(m):
+                add(r + i, j)
+        kinds += ["eq"] * 3
+        box_var += [-1] * 3
+        r = 3
+        # tau box
+        for j in range(m):
+            add(r + j, j)
+        kinds += ["box"] * m
+        box_var += list(range(m))
+        r += m
+        if self.energy:
+            iw, it = self.i_w, self.i_t
+            # t_j + tau_j - w_j >= 0 and t_j - tau_j + w_j >= 0
+            for sgn in (1, -1):
+                for j in range(m):
+                    add(r + j, j)
+                    if self.smooth:
+                        add(r + j, iw + j)
+                    add(r + j, it + j)
+                kinds += ["lower"] * m
+                box_var += [-1] * m
+                r += m
+            if self.smooth:
+                for j in range(m):
+                    add(r + j, iw + j)
+                kinds += ["box"] * m
+                box_var += [iw + j for j in range(m)]
+                r += m
+            for j in range(m):
+                add(r + j, it + j)
+            kinds += ["box"] * m
+            box_var += [it + j for j in range(m)]
+            r += m
+        self.n_lin = r
+        self.kinds = np.array(kinds)
+        self.box_var = np.array(box_var)
+        # CSC pattern; keep a map from (row, col) entry order to CSC data positions
+        rows = np.array(rows)
+        cols = np.array(cols)
+        order = np.lexsort((rows, cols))  # by column, then row
+        self.A_rows, self.A_cols = rows[order], cols[order]
+        self.nnz = len(order)
+        indptr = np.zeros(self.nx + 1, dtype=np.int64)
+        np.add.at(indptr, self.A_cols + 1, 1)
+        self.A_indptr = np.cumsum(indptr)
+        self._pos = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(self.A_rows, self.A_cols))}
+        # positions of the C^T block and of the coefficient entries, as index arrays
+        self.pos_CT = np.array([[self._pos[(i, j)] for i in range(3)] for j in range(m)])  # (m, 3)
+        self.A_template = np.zeros(self.nnz)
+        for (rr, cc), k in self._pos.items():
+            if rr < 3:
+                continue
+            self.A_template[k] = self._coef(rr, cc)
+        self.P_indptr = np.arange(self.nx + 1, dtype=np.int64)
+        self.P_indices = np.arange(self.nx, dtype=np.int64)
+
+    def _coef(self, r, c):
+        """Constant coefficients of every row but C^T's."""
+        m = self.m
+        if r < 3 + m:
+            return 1.0  # tau box
+        if not self.energy:
+            raise AssertionError
+        k = r - 3 - m
+        if k < 2 * m:
+            sgn = 1.0 if k < m else -1.0
+            if c < m:
+                return sgn
+            if self.smooth and self.i_w <= c < self.i_w + m:
+                return -sgn
+            return 1.0  # t
+        return 1.0  # w or t box
+
+    # --- data -----------------------------------------------------------------------------------
+    def T(self, lower, upper, delta):
+        return float(max(np.max(np.abs(lower)), np.max(np.abs(upper)))) + 2 * delta + 1.0
+
+    def fill(self, p: AllocationProblem, model=None):
+        """Px (diagonal), q, A data, l, u and the objective constant for problem p.
+
+        model: optional (h1, h2) per-joint gradient and curvature added to the tau block (the SQP's
+        second-order model of the barrier term, already weighted), expanded around tau_k: the model is
+        h1 (tau - tau_k) + h2/2 (tau - tau_k)^2 and enters as P += h2, q += h1 - h2 tau_k (model[2] = tau_k).
+        """
+        m = self.m
+        crit = p.criterion
+        Px = np.zeros(self.nx)
+        q = np.zeros(self.nx)
+        const = 0.0
+        if self.name == "min_norm":
+            Px[:m] = 2.0 * crit.weights
+        if self.energy:
+            kb, c, lin, cst = energy_coefficients(crit)
+            Px[:m] += 2.0 * kb
+            q[:m] += lin
+            q[self.i_t:self.i_t + m] = c
+            if self.smooth:
+                Px[self.i_w:self.i_w + m] = c / crit.delta
+            const += float(np.sum(cst))
+        if self.barrier and self.conic:
+            q[self.i_z:self.i_z + m] = zone_weight(crit)
+        if model is not None:
+            h1, h2, tk = model
+            Px[:m] += h2
+            q[:m] += h1 - h2 * tk
+        Ax = self.A_template.copy()
+        Ax[self.pos_CT] = p.C
+        lo = np.empty(self.n_lin)
+        up = np.empty(self.n_lin)
+        lo[:3] = up[:3] = p.wrench
+        lo[3:3 + m], up[3:3 + m] = p.lower, p.upper
+        if self.energy:
+            r = 3 + m
+            lo[r:r + 2 * m], up[r:r + 2 * m] = 0.0, INF
+            r += 2 * m
+            if self.smooth:
+                lo[r:r + m], up[r:r + m] = -crit.delta, crit.delta
+                r += m
+            lo[r:r + m], up[r:r + m] = 0.0, self.T(p.lower, p.upper, crit.delta)
+        return Px, q, Ax, lo, up, const
+
+    def P_matrix(self, Px):
+        return sp.csc_matrix((Px, self.P_indices, self.P_indptr), shape=(self.nx, self.nx))
+
+    def A_matrix(self, Ax):
+        return sp.csc_matrix((Ax, self.A_rows, self.A_indptr), shape=(self.n_lin, self.nx))
+
+    def objective(self, x, Px, q, const):
+        return float(0.5 * np.sum(Px * x * x) + q @ x + const)
+
+    # --- conic form (Clarabel): A_c x + s = b, s in K ---------------------------------------------
+    def conic_data(self, p: AllocationProblem, Px, q, Ax, lo, up):
+        """(A_c as CSC data in a fixed pattern, b, cones spec) from the canonical form, plus barrier cones.
+
+        Rows, in order: zero cone (C^T tau = F); nonnegative cone (box rows as two one-sided rows, general
+        rows as -a^T x <= -l); second-order cones (3 per joint for the barrier). Pattern depends only on
+        the structure.
+        """
+        if not hasattr(self, "_conic_pattern"):
+            self._build_conic_pattern()
+        cp = self._conic_pattern
+        Acx = np.empty(cp["nnz"])
+        Acx[cp["src_idx"] >= 0] = Ax[cp["src_idx"][cp["src_idx"] >= 0]] * cp["src_sign"][cp["src_idx"] >= 0]
+        const_mask = cp["src_idx"] < 0
+        Acx[const_mask] = cp["const_val"][const_mask]
+        b = np.empty(cp["nrows"])
+        b[cp["b_src_lo"] >= 0] = 0.0
+        sel_up = cp["b_up"] >= 0
+        b[sel_up] = up[cp["b_up"][sel_up]]
+        sel_lo = cp["b_lo"] >= 0
+        b[sel_lo] = -lo[cp["b_lo"][sel_lo]]
+        if self.barrier:
+            m = self.m
+            r0 = cp["soc_start"]
+            blocks = np.zeros((m, 9))
+            blocks[:, 0] = p.upper - p.lower
+            blocks[:, 1] = 0.0
+            blocks[:, 2] = p.upper + p.lower
+            blocks[:, 3] = 0.0
+            blocks[:, 4] = 2.0
+            blocks[:, 5] = 0.0
+            blocks[:, 6] = 1.0
+            blocks[:, 7] = 0.0
+            blocks[:, 8] = -1.0
+            b[r0:] = blocks.ravel()
+        return Acx, b
+
+    def _build_conic_pattern(self):
+        """Row-by-row description of the conic constraint matrix, built once per structure."""
+        A = self.A_matrix(np.arange(self.nnz, dtype=float) + 1.0).tocsr()  # data = 1 + position in Ax
+        entries = []  # (row, col, src_idx, sign, const)
+        b_up, b_lo = [], []
+        r = 0
+        # zero cone: C^T tau = F  (A x + s = u, s = 0)
+        eq = np.flatnonzero(self.kinds == "eq")
+        for i in eq:
+            for k in range(A.indptr[i], A.indptr[i + 1]):
+                entries.append((r, A.indices[k], int(A.data[k]) - 1, 1.0, 0.0))
+            b_up.append(i)
+            b_lo.append(-1)
+            r += 1
+        n_zero = r
+        for i in range(self.n_lin):
+            kind = self.kinds[i]
+            if kind == "eq":
+                continue
+            if kind == "box":
+                # a x <= u  and  -a x <= -l
+                for sgn, is_up in ((1.0, True), (-1.0, False)):
+                    for k in range(A.indptr[i], A.indptr[i + 1]):
+                        entries.append((r, A.indices[k], int(A.data[k]) - 1, sgn, 0.0))
+                    b_up.append(i if is_up else -1)
+                    b_lo.append(-1 if is_up else i)
+                    r += 1
+            else:  # lower: -a x <= -l
+                for k in range(A.indptr[i], A.indptr[i + 1]):
+                    entries.append((r, A.indices[k], int(A.data[k]) - 1, -1.0, 0.0))
+                b_up.append(-1)
+                b_lo.append(i)
+                r += 1
+        n_nonneg = r - n_zero
+        soc_start = r
+        if self.barrier:
+            m = self.m
+            for j in range(m):
+                s, v, z = self.i_s + j, self.i_v + j, self.i_z + j
+                # SOC1: (u - l, 2 s, u + l - 2 tau) = b - A x
+                entries += [(r + 1, s, -1, 1.0, -2.0), (r + 2, j, -1, 1.0, 2.0)]
+                # SOC2: (v + s, 2, v - s)
+                entries += [(r + 3, v, -1, 1.0, -1.0), (r + 3, s, -1, 1.0, -1.0),
+                            (r + 5, v, -1, 1.0, -1.0), (r + 5, s, -1, 1.0, 1.0)]
+                # SOC3: (z + 1, 2 v, z - 1)
+                entries += [(r + 6, z, -1, 1.0, -1.0), (r + 7, v, -1, 1.0, -2.0), (r + 8, z, -1, 1.0, -1.0)]
+                r += 9
+                b_up += [-1] * 9
+                b_lo += [-1] * 9
+        nrows = r
+        ent = sorted(entries, key=lambda e: (e[1], e[0]))
+        rows = np.array([e[0] for e in ent], dtype=np.int64)
+        cols = np.array([e[1] for e in ent], dtype=np.int64)
+        indptr = np.zeros(self.nx + 1, dtype=np.int64)
+        np.add.at(indptr, cols + 1, 1)
+        self._conic_pattern = {
+            "nnz": len(ent), "rows": rows, "indptr": np.cumsum(indptr), "nrows": nrows,
+            "src_idx": np.array([e[2] for e in ent], dtype=np.int64),
+            "src_sign": np.array([e[3] for e in ent]), "const_val": np.array([e[4] for e in ent]),
+            "b_up": np.array(b_up, dtype=np.int64), "b_lo": np.array(b_lo, dtype=np.int64),
+            "b_src_lo": np.full(nrows, -1, dtype=np.int64),
+            "n_zero": n_zero, "n_nonneg": n_nonneg, "soc_start": soc_start,
+            "n_soc": (nrows - soc_start) // 3,
+        }
+
+    def conic_A_matrix(self, Acx):
+        cp = self._conic_pattern
+        return sp.csc_matrix((Acx, cp["rows"], cp["indptr"]), shape=(cp["nrows"], self.nx))
+
+    # --- qpsolvers form: min 1/2 x'Px + q'x, G x <= h, A x = b, lb <= x <= ub -----------------------
+    def qpsolvers_form(self, Px, q, Ax, lo, up):
+        A = self.A_matrix(Ax).tocsr()
+        eq = self.kinds == "eq"
+        box = self.kinds == "box"
+        gen = self.kinds == "lower"
+        lb = np.full(self.nx, -INF)
+        ub = np.full(self.nx, INF)
+        bv = self.box_var[box]
+        lb[bv] = lo[box]
+        ub[bv] = up[box]
+        G = -A[np.flatnonzero(gen)] if gen.any() else None
+        h = -lo[gen] if gen.any() else None
+        return self.P_matrix(Px), q, G, h, A[np.flatnonzero(eq)], lo[eq], lb, ub
+
+
+_LAYOUTS: dict = {}
+
+
+def layout_for(problem: AllocationProblem, conic: bool = False) -> Layout:
+    """The (cached) layout of the problem's structure."""
+    crit = problem.criterion
+    smooth = has_energy(crit.name) and crit.delta > 0
+    key = (problem.m, crit.name, smooth, bool(conic and is_barrier(crit.name)))
+    lay = _LAYOUTS.get(key)
+    if lay is None:
+        lay = _LAYOUTS[key] = Layout(problem.m, crit.name, smooth, key[3])
+    return lay
+
+
+def check_convex(problem: AllocationProblem, backend: str):
+    """Solution(status="failed") for a criterion a convex backend cannot take, else None."""
+    name = problem.criterion.name
+    if name == "paper":
+        return Solution(None, "failed", message=f"backend {backend!r} cannot solve 'paper': it is non-convex "
+                        "(a local method only); use gpm or newton")
+    return None
+
+
+def wrench_scale(problem: AllocationProblem) -> float:
+    return 1.0 + float(np.max(np.abs(problem.wrench)))
+
+
+def classify_failure(problem: AllocationProblem, backend: str, message: str) -> Solution:
+    """After a solver did not return an optimum: "infeasible" when no tau in the limits meets the wrench
+    (or, for barrier criteria, none strictly inside them), else "failed" with the solver's message."""
+    try:
+        _, unalloc = closest_wrench(problem.C, problem.wrench, problem.lower, problem.upper)
+        if np.max(np.abs(unalloc)) > 1e-7 * wrench_scale(problem):
+            return Solution(None, "infeasible", message=message)
+        if is_barrier(problem.criterion.name):
+            _, margin = strictly_feasible_point(problem.C, problem.wrench, problem.lower, problem.upper)
+            if margin <= 1e-9:
+                return Solution(None, "infeasible", message=message)
+    except Exception as exc:  # noqa: BLE001 - never let a check crash the call
+        return Solution(None, "failed", message=f"{backend}: {message}; feasibility check failed: {exc}")
+    return Solution(None, "failed", message=f"{backend}: {message}")
+
+
+def accept(problem: AllocationProblem, tau, backend: str, message: str = "", iterations=None, info=None):
+    """Solution for a solver's claimed optimum, falling back to classify_failure when tau misses the
+    wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier)."""
+    if tau is None or not np.all(np.isfinite(tau)):
+        return classify_failure(problem, backend, message or "no solution")
+    resid = float(np.max(np.abs(problem.C.T @ tau - problem.wrench)))
+    if resid > 1e-5 * wrench_scale(problem):
+        return classify_failure(problem, backend, f"solution misses the wrench by {resid:.3g}")
+    if is_barrier(problem.criterion.name) and not np.all((tau > problem.lower) & (tau < problem.upper)):
+        return classify_failure(problem, backend, "solution on the boundary of the limits")
+    return Solution(np.asarray(tau, dtype=float), "optimal", iterations, message, info or {})

@@ -1,0 +1,102 @@
+"""Sequential QP for the barrier criteria on QP-only solvers (feasible_zone, energy_zone).
+
+Each iteration keeps the energy part exact (its lifted QP of allocator.qp) and replaces the barrier
+w sum_j 1/g_j by its second-order model at tau_k (the criterion's gradient and hessian_diagonal), solves that
+QP with C^T tau = F and the box, and moves along d = tau_qp - tau_k with a backtracking line search on the
+true criterion that never leaves the open box (a barrier-safe step: H = +inf outside it). This is a proximal
+Newton method: for a smooth energy (or none) it is Newton's method in the null space of C^T and converges
+quadratically; for delta = 0 the nonsmooth energy stays exact inside each QP.
+
+Stops at the same KKT tolerance the interface reports (feasibility.kkt_residual <= options.tolerance, scaled
+by the gradient's size) or when the step stalls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from .feasibility import kkt_residual, strictly_feasible_point
+from .problem import AllocationProblem, Solution
+from .qp import Layout, layout_for, zone_weight
+
+MAX_SQP_ITERATIONS = 60
+
+
+def strict_start(problem: AllocationProblem):
+    """A tau with C^T tau = F strictly inside the limits, or (None, margin) when none exists.
+
+    Tries the warm start (moved onto C^T tau = F) and the minimum-norm solution first (no LP), then the
+    max-margin LP.
+    """
+    C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
+    width = up - lo
+    CtC = C.T @ C
+    cands = []
+    if problem.warm_start is not None:
+        cands.append(np.asarray(problem.warm_start, dtype=float))
+    cands.append(0.5 * (lo + up))
+    for t in cands:
+        try:
+            t0 = t + C @ np.linalg.solve(CtC, F - C.T @ t)
+        except np.linalg.LinAlgError:
+            break
+        if np.all(t0 - lo > 1e-3 * width) and np.all(up - t0 > 1e-3 * width):
+            return t0, float(np.min(np.minimum(t0 - lo, up - t0)))
+    tau, margin = strictly_feasible_point(C, F, lo, up)
+    if tau is None or margin <= 1e-9 * (1.0 + float(np.max(width))):
+        return None, margin
+    return tau, margin
+
+
+def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
+    """SQP driver. qp_solve(layout, Px, q, Ax, l, u, x0) -> (x or None, status message, iterations)."""
+    crit = problem.criterion
+    lay: Layout = layout_for(problem, conic=False)
+    tau, margin = strict_start(problem)
+    if tau is None:
+        return Solution(None, "infeasible", message=f"no torque strictly inside the limits meets the wrench "
+                        f"(max margin {margin:.3g})")
+    zone = replace(crit, name="feasible_zone")
+    w = zone_weight(crit)
+    tol = problem.options.tolerance
+    value = crit.value(tau)
+    x_prev = None
+    total_inner = 0
+    lo, up = problem.lower, problem.upper
+    for it in range(1, MAX_SQP_ITERATIONS + 1):
+        h1 = w * zone.gradient(tau)
+        h2 = w * zone.hessian_diagonal(tau)
+        Px, q, Ax, l, u, const = lay.fill(problem, model=(h1, h2, tau))
+        x0 = x_prev
+        if x0 is None:
+            x0 = np.zeros(lay.nx)
+            x0[:problem.m] = tau
+        x, msg, inner = qp_solve(lay, Px, q, Ax, l, u, x0)
+        total_inner += inner or 0
+        if x is None:
+            return Solution(None, "failed", it, message=f"{backend}: SQP subproblem failed: {msg}")
+        x_prev = x
+        d = x[:problem.m] - tau
+        # remove the subproblem's wrench error so every trial point meets C^T tau = F exactly
+        d -= problem.C @ np.linalg.solve(problem.C.T @ problem.C, problem.C.T @ d)
+        alpha = 1.0
+        accepted = False
+        for _ in range(60):
+            trial = tau + alpha * d
+            if np.all(trial > lo) and np.all(trial < up):
+                v = crit.value(trial)
+                if v <= value + 1e-12 * max(1.0, abs(value)):
+                    accepted = True
+                    break
+            alpha *= 0.5
+        step = float(np.max(np.abs(alpha * d))) if accepted else 0.0
+        if accepted:
+            tau, value = trial, v
+        kkt = kkt_residual(crit, problem.C, lo, up, tau)
+        gscale = 1.0 + float(np.max(np.abs(crit.gradient(tau)))) if crit.smooth else 1.0
+        if kkt <= tol * gscale or step <= 1e-13 * (1.0 + float(np.max(np.abs(tau)))):
+            return Solution(tau, "optimal", it, info={"qp_iterations": total_inner, "kkt": kkt})
+    return Solution(tau, "max_iterations", MAX_SQP_ITERATIONS, message=f"{backend}: SQP iteration cap",
+                    info={"qp_iterations": total_inner})

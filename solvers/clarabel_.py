@@ -1,0 +1,81 @@
+"""The `clarabel` backend: Clarabel (interior-point conic solver) through its own API.
+
+The QP criteria use allocator.qp's canonical layout converted to Clarabel's A x + s = b, s in K form (zero
+cone for C^T tau = F, nonnegative cone for the bounds and the |.| lifting); the barrier criteria are solved
+directly as second-order cones (z_j >= 1/((u_j - tau_j)(tau_j - l_j)), see allocator.qp), not by SQP.
+One solver per structure, updated in place (presolve off, structural zeros kept) on later calls.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import clarabel
+import numpy as np
+
+from allocator.problem import AllocationProblem, Solution
+from allocator.qp import accept, check_convex, classify_failure, layout_for
+
+TOL = 1e-10
+
+
+def _settings(time_limit=None):
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.presolve_enable = False
+    s.input_sparse_dropzeros = False
+    s.tol_gap_abs = TOL
+    s.tol_gap_rel = TOL
+    s.tol_feas = TOL
+    s.tol_ktratio = 1e-8
+    s.max_iter = 200
+    if time_limit:
+        s.time_limit = float(time_limit)
+    return s
+
+
+_SOLVED = {clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved}
+_INFEASIBLE = {clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.AlmostPrimalInfeasible}
+
+
+class ClarabelBackend:
+    def __init__(self, name: str = "clarabel"):
+        self.name = name
+        self.lock = threading.Lock()
+        self._solvers: dict = {}
+
+    def solve(self, problem: AllocationProblem) -> Solution:
+        refused = check_convex(problem, self.name)
+        if refused is not None:
+            return refused
+        try:
+            layout = layout_for(problem, conic=True)
+            Px, q, Ax, lo, up, _ = layout.fill(problem)
+            Acx, b = layout.conic_data(problem, Px, q, Ax, lo, up)
+            key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0)
+            solver = self._solvers.get(key)
+            if solver is None:
+                cp = layout._conic_pattern
+                cones = [clarabel.ZeroConeT(cp["n_zero"]), clarabel.NonnegativeConeT(cp["n_nonneg"])]
+                cones += [clarabel.SecondOrderConeT(3)] * cp["n_soc"]
+                solver = clarabel.DefaultSolver(layout.P_matrix(Px), q, layout.conic_A_matrix(Acx), b, cones,
+                                                _settings(problem.options.time_limit))
+                self._solvers[key] = solver
+            else:
+                solver.update(P=Px, q=q, A=Acx, b=b)
+            sol = solver.solve()
+            status = sol.status
+            if status in _SOLVED:
+                x = np.asarray(sol.x)
+                return accept(problem, x[:problem.m].copy(), self.name, iterations=sol.iterations,
+                              info={"status": str(status)})
+            if status in _INFEASIBLE:
+                return Solution(None, "infeasible", sol.iterations, message=str(status))
+            return classify_failure(problem, self.name, str(status))
+        except Exception as exc:  # noqa: BLE001
+            self._solvers.pop(key, None) if "key" in locals() else None
+            return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
+
+
+def create(name: str = "clarabel"):
+    return ClarabelBackend(name)

@@ -1,0 +1,98 @@
+"""The `osqp` backend: OSQP through its own API (osqp >= 1.0).
+
+One OSQP workspace per problem structure (allocator.qp.Layout: m, criterion, delta > 0), set up on first use
+and afterwards updated in place (update(q=, l=, u=, Px=, Ax=)) and warm-started from the previous solution, so
+a control loop never rebuilds it. Tight tolerances plus polishing, so that results agree with the interior
+point and active-set solvers to well under 1e-4 N m. Barrier criteria: sequential QP (allocator.sqp) on the
+same workspace.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import osqp
+
+from allocator.problem import AllocationProblem, Solution
+from allocator.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from allocator.sqp import solve_sqp
+
+SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=20000,
+                polishing=True, polish_refine_iter=5, verbose=False, warm_starting=True)
+_SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
+
+
+class _Workspace:
+    """An OSQP solver set up for one layout; update() with new data, solve() warm-started."""
+
+    def __init__(self, layout, Px, q, Ax, l, u, settings):
+        self.layout = layout
+        self.solver = osqp.OSQP()
+        self.solver.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), l, u, **settings)
+        self.fresh = True
+
+    def run(self, Px, q, Ax, l, u, x0=None):
+        s = self.solver
+        if not self.fresh:
+            s.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
+        self.fresh = False
+        if x0 is not None:
+            s.warm_start(x=x0)
+        res = s.solve(raise_error=False)
+        return res
+
+
+class OSQPBackend:
+    def __init__(self, name: str = "osqp", settings: dict | None = None):
+        self.name = name
+        self.lock = threading.Lock()
+        self.settings = dict(SETTINGS, **(settings or {}))
+        self._workspaces: dict = {}
+
+    def _workspace(self, key, layout, Px, q, Ax, l, u):
+        ws = self._workspaces.get(key)
+        if ws is None:
+            ws = self._workspaces[key] = _Workspace(layout, Px, q, Ax, l, u, self.settings)
+        return ws
+
+    def _qp(self, key):
+        def qp_solve(layout, Px, q, Ax, l, u, x0):
+            ws = self._workspace(key, layout, Px, q, Ax, l, u)
+            res = ws.run(Px, q, Ax, l, u, x0)
+            st = res.info.status_val
+            if st in _SOLVED:
+                return res.x, res.info.status, res.info.iter
+            return None, res.info.status, res.info.iter
+        return qp_solve
+
+    def solve(self, problem: AllocationProblem) -> Solution:
+        refused = check_convex(problem, self.name)
+        if refused is not None:
+            return refused
+        try:
+            key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0, "qp")
+            if is_barrier(problem.criterion.name):
+                return solve_sqp(problem, self._qp(key), self.name)
+            layout = layout_for(problem)
+            Px, q, Ax, l, u, _ = layout.fill(problem)
+            ws = self._workspace(key, layout, Px, q, Ax, l, u)
+            x0 = None
+            if problem.warm_start is not None and ws.fresh:
+                x0 = np.zeros(layout.nx)
+                x0[:problem.m] = problem.warm_start
+            res = ws.run(Px, q, Ax, l, u, x0)
+            st = res.info.status_val
+            info = {"status": res.info.status, "polish": res.info.status_polish}
+            if st in _SOLVED:
+                return accept(problem, res.x[:problem.m].copy(), self.name, iterations=res.info.iter, info=info)
+            if st in _INFEASIBLE:
+                return Solution(None, "infeasible", res.info.iter, message=res.info.status)
+            return classify_failure(problem, self.name, res.info.status)
+        except Exception as exc:  # noqa: BLE001 - solver trouble is a status, never a crash
+            return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
+
+
+def create(name: str = "osqp"):
+    return OSQPBackend(name)

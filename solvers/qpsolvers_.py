@@ -1,0 +1,82 @@
+"""The `qpsolvers:<solver>` backends: any solver installed under qpsolvers, on allocator.qp's layout.
+
+The canonical form is handed over as qpsolvers' (P, q, G, h, A, b, lb, ub): C^T tau = F as A x = b, the |.|
+lifting rows as G x <= h, every one-variable range as lb <= x <= ub. Dense solvers get dense matrices. The
+barrier criteria are solved by sequential QP (allocator.sqp). Solvers that need a positive definite P
+(quadprog) get a 1e-12 ridge on the lifting variables only (t, whose curvature is zero); its effect on the
+torques is far below the agreement tolerance (documented in docs/solvers.md).
+"""
+
+from __future__ import annotations
+
+import threading
+import warnings
+
+import numpy as np
+import qpsolvers
+
+from allocator.problem import AllocationProblem, Solution
+from allocator.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from allocator.sqp import solve_sqp
+
+# tight tolerances per solver (names as qpsolvers' keyword arguments)
+TOLERANCES = {
+    "osqp": dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000),
+    "scs": dict(eps_abs=1e-9, eps_rel=1e-9, max_iters=100000),
+    "proxqp": dict(eps_abs=1e-10, eps_rel=0.0),
+    "piqp": dict(eps_abs=1e-10, eps_rel=1e-10),
+    "clarabel": dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10),
+    "highs": dict(),
+    "daqp": dict(),
+    "quadprog": dict(),
+}
+NEEDS_DEFINITE = {"quadprog"}
+RIDGE = 1e-12
+
+
+class QpsolversBackend:
+    def __init__(self, name: str):
+        self.name = name
+        self.solver = name.split(":", 1)[1]
+        self.lock = threading.Lock()
+        self.dense = self.solver in qpsolvers.dense_solvers and self.solver not in qpsolvers.sparse_solvers
+        self.kwargs = TOLERANCES.get(self.solver, {})
+
+    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0):
+        if self.solver in NEEDS_DEFINITE:
+            Px = np.maximum(Px, RIDGE)
+        P, q, G, h, A, b, lb, ub = layout.qpsolvers_form(Px, q, Ax, lo, up)
+        if self.dense:
+            P, A = P.toarray(), A.toarray()
+            G = None if G is None else G.toarray()
+        else:
+            P, A = P.tocsc(), A.tocsc()
+            G = None if G is None else G.tocsc()
+        prob = qpsolvers.Problem(P, q, G, h, A, b, lb, ub)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **self.kwargs)
+        if not sol.found or sol.x is None:
+            return None, "not found", None
+        return np.asarray(sol.x, dtype=float), "found", None
+
+    def solve(self, problem: AllocationProblem) -> Solution:
+        refused = check_convex(problem, self.name)
+        if refused is not None:
+            return refused
+        try:
+            if is_barrier(problem.criterion.name):
+                return solve_sqp(problem, self._qp_solve, self.name)
+            layout = layout_for(problem)
+            Px, q, Ax, lo, up, _ = layout.fill(problem)
+            x0 = None
+            x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, x0)
+            if x is None:
+                return classify_failure(problem, self.name, f"{self.solver}: {msg}")
+            return accept(problem, x[:problem.m].copy(), self.name)
+        except Exception as exc:  # noqa: BLE001
+            return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
+
+
+def create(name: str):
+    return QpsolversBackend(name)
