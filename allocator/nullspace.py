@@ -106,11 +106,10 @@ def start_point(problem: AllocationProblem, ns: NullSpace, start: str) -> np.nda
 
 def max_step(tau, d, lower, upper):
     """Largest k >= 0 with lower <= tau + k d <= upper, and the index of the joint that blocks it."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k = np.where(d > 0, (upper - tau) / d, np.where(d < 0, (lower - tau) / d, np.inf))
-    k = np.maximum(k, 0.0)
-    j = int(np.argmin(k))
-    return float(k[j]), j
+    num = np.where(d > 0, upper - tau, lower - tau)
+    k = np.divide(num, d, out=np.full(d.shape, np.inf), where=d != 0)
+    j = int(k.argmin())
+    return max(float(k[j]), 0.0), j
 
 
 def inside(tau, lower, upper, strict: bool) -> bool:
@@ -159,7 +158,7 @@ def line_search(criterion, tau, d, kmax, barrier, k0, phi0, slope0):
     slack = 8 * np.finfo(float).eps * (1.0 + abs(phi0))  # decreases below rounding of H are not visible
     for _ in range(LINE_SEARCH_MAX_EVALS):
         terms = criterion.terms(tau + k * d)
-        phi, dphi, d2phi = float(np.sum(terms[0])), float(terms[1] @ d), float(terms[2] @ dd)
+        phi, dphi, d2phi = float(terms[0].sum()), float(terms[1] @ d), float(terms[2] @ dd)
         if not np.isfinite(phi) or not np.isfinite(dphi):  # only possible at the cap of a barrier
             b, b_known = k, True
             k = 0.5 * (a + b)
@@ -241,7 +240,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
     while True:
         p, g, h = terms
         r = Z @ (Z.T @ g)
-        pg = float(np.max(np.abs(r))) if r.size else 0.0
+        pg = float(np.abs(r).max()) if r.size else 0.0
         if pg <= tol:
             j = _release(ns, g, tau, fixed, lo, up, tol) if fixed.any() else None
             if j is None:
@@ -262,7 +261,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
             d = -r / np.linalg.norm(r)
             slope, k0 = float(g @ d), np.nan
         kmax, jblock = max_step(tau, d, lo, up)
-        k, new_terms, hit = line_search(crit, tau, d, kmax, barrier, k0, float(np.sum(p)), slope)
+        k, new_terms, hit = line_search(crit, tau, d, kmax, barrier, k0, float(p.sum()), slope)
         it += 1
         if k <= 0.0:
             status, message = "max_iterations", f"line search stalled (projected gradient {pg:.3g})"

@@ -1,0 +1,243 @@
+"""The GPM iteration study on the paper scenario (issue 3; the paper's Table 3).
+
+Along the whole trajectory of Eq. 41 (1257 steps of 0.1 s on `paper-4pcw`), for the `paper` criterion (and
+`energy_zone`):
+- mean and max `gpm` iterations per step for each starting point (all ones, Scheme 2 projected, previous
+  step projected by Eq. 40 = warm start), beside Table 3's 79.24 / 19.57 / 4.86;
+- `newton` iterations for the same starts;
+- per-call time (median, p99) of `gpm` and `newton`: the backend's solve alone and the whole
+  solve_with() call (polish, KKT check);
+- a tolerance sweep of the warm-started `gpm`: the tolerance at which it reaches <= 4.86 mean iterations and
+  the relative objective gap to `newton` (at its own tight tolerance) there;
+- the conditioning of the reduced Hessian Z^T diag(H'') Z at the optimum along the trajectory, which bounds
+  steepest descent's rate ((kappa - 1)/(kappa + 1))^2 per exact line search.
+
+Use study(...) -> dict from code (the benchmark calls it), or `pcw-allocator gpm-study` / `python -m
+allocator.gpm_study` through configure(parser) / run(args).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+
+import numpy as np
+
+PAPER_TABLE3 = {"all_ones": 79.24, "pseudo_inverse": 19.57, "warm_start": 4.86}
+STARTS = ("all_ones", "pseudo_inverse", "warm_start")
+DEFAULT_TOLERANCES = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+REFERENCE_TOLERANCE = 1e-12  # newton's tolerance for the reference optimum
+
+
+def scenario(robot="paper-4pcw", speed: float = 1.0, steps: int | None = None):
+    """(robot, states) of the paper scenario, optionally only the first `steps` steps."""
+    from .robot import load_robot
+    from .trajectory import PaperTrajectory, trajectory_states
+
+    robot = load_robot(robot)
+    states = trajectory_states(robot, PaperTrajectory(speed=speed))
+    if steps is not None:
+        states = dataclasses.replace(states, **{f.name: getattr(states, f.name)[:steps]
+                                                for f in dataclasses.fields(states)})
+    return robot, states
+
+
+def problems(robot, states, criterion: str, **options):
+    """The allocation problem of every step (built once; starts and warm starts are set per run)."""
+    from .interface import build_problem, make_options
+
+    opts = make_options(**options)
+    return [build_problem(robot, states.steering[k], states.wrench[k], states.joint_velocity[k], criterion,
+                          options=opts) for k in range(len(states))]
+
+
+def run_chain(backend, probs, start: str, tolerance: float | None = None, max_iterations: int | None = None):
+    """Solve every step with one backend and start rule; the warm start chains each step's result.
+
+    Returns dict of arrays: iterations, solve_ms (backend only), call_ms (solve_with), objective, torques,
+    status.
+    """
+    from .interface import solve_with
+
+    n = len(probs)
+    its = np.zeros(n, dtype=int)
+    solve_ms, call_ms, obj = np.zeros(n), np.zeros(n), np.zeros(n)
+    taus = np.zeros((n, probs[0].m))
+    status = []
+    prev = None
+    for k, p in enumerate(probs):
+        changes = {"start": start if (start != "warm_start" or prev is not None) else "pseudo_inverse"}
+        if tolerance is not None:
+            changes["tolerance"] = tolerance
+        if max_iterations is not None:
+            changes["max_iterations"] = max_iterations
+        p = dataclasses.replace(p, options=dataclasses.replace(p.options, **changes),
+                                warm_start=prev if start == "warm_start" else None)
+        t0 = time.perf_counter()
+        res = solve_with(backend, backend.name, p)
+        call_ms[k] = (time.perf_counter() - t0) * 1e3
+        solve_ms[k] = res.solve_time_ms
+        its[k] = res.iterations if res.iterations is not None else -1
+        obj[k] = res.objective
+        taus[k] = res.torques
+        status.append(res.status if not res.message else f"{res.status}: {res.message}")
+        prev = res.torques
+    return {"iterations": its, "solve_ms": solve_ms, "call_ms": call_ms, "objective": obj, "torques": taus,
+            "status": status}
+
+
+def _stats(its):
+    its = np.asarray(its)
+    return {"mean": float(np.mean(its)), "max": int(np.max(its)), "median": float(np.median(its))}
+
+
+def _times(ms):
+    ms = np.asarray(ms)
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99))}
+
+
+def reduced_hessian_condition(probs, torques):
+    """kappa(Z^T diag(H''(tau_k)) Z) per step (Z: null space of C_k^T; inf where not positive definite)."""
+    from .nullspace import NullSpace
+
+    kappa = np.zeros(len(probs))
+    for k, (p, tau) in enumerate(zip(probs, torques)):
+        Z = NullSpace(p.C, p.wrench).basis
+        h = p.criterion.hessian_diagonal(tau)
+        w = np.linalg.eigvalsh(Z.T @ (h[:, None] * Z))
+        kappa[k] = w[-1] / w[0] if w[0] > 0 else np.inf
+    return kappa
+
+
+def _rel_gap(obj, ref):
+    return np.abs(obj - ref) / np.maximum(np.abs(ref), 1e-300)
+
+
+def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance: float = 1e-8,
+          tolerances=DEFAULT_TOLERANCES, starts=STARTS, robot="paper-4pcw", speed: float = 1.0,
+          max_iterations: int = 5000, progress=None) -> dict:
+    """Run the study; returns a JSON-able dict (see the module docstring). steps=None: whole trajectory."""
+    from solvers import gpm, newton
+
+    robot, states = scenario(robot, speed, steps)
+    G, N = gpm.create(), newton.create()
+    out = {"robot": robot.name if hasattr(robot, "name") else str(robot), "steps": len(states),
+           "speed": speed, "tolerance": tolerance, "max_iterations": max_iterations,
+           "paper_table3": PAPER_TABLE3, "criteria": {}}
+    say = progress or (lambda msg: None)
+    for crit in criteria:
+        probs = problems(robot, states, crit, max_iterations=max_iterations)
+        c = out["criteria"][crit] = {"gpm": {}, "newton": {}}
+        ref = run_chain(N, probs, "warm_start", tolerance=REFERENCE_TOLERANCE)
+        say(f"{crit}: newton reference done")
+        c["reference"] = {"backend": "newton", "start": "warm_start", "tolerance": REFERENCE_TOLERANCE,
+                          "iterations": _stats(ref["iterations"])}
+        for start in starts:
+            for name, B in (("gpm", G), ("newton", N)):
+                r = run_chain(B, probs, start, tolerance=tolerance)
+                gap = _rel_gap(r["objective"], ref["objective"])
+                capped = sum(1 for s in r["status"] if "cap" in s or "stalled" in s or "limit" in s)
+                c[name][start] = {"iterations": _stats(r["iterations"]), "backend_time": _times(r["solve_ms"]),
+                                  "call_time": _times(r["call_ms"]), "max_rel_objective_gap": float(np.max(gap)),
+                                  "capped_steps": capped,
+                                  "max_wrench_residual": float(np.max([np.max(np.abs(p.C.T @ t - p.wrench))
+                                                                       for p, t in zip(probs, r["torques"])]))}
+                say(f"{crit}: {name} {start}: mean {c[name][start]['iterations']['mean']:.2f} iterations")
+        sweep = []
+        for tol in tolerances:
+            r = run_chain(G, probs, "warm_start", tolerance=tol)
+            gap = _rel_gap(r["objective"], ref["objective"])
+            row = {"tolerance": tol, **{f"iterations_{k}": v for k, v in _stats(r["iterations"]).items()},
+                   "max_rel_objective_gap": float(np.max(gap)), "mean_rel_objective_gap": float(np.mean(gap)),
+                   "matches_newton_1e-6": bool(np.max(gap) <= 1e-6)}
+            sweep.append(row)
+            say(f"{crit}: warm gpm tol {tol:g}: mean {row['iterations_mean']:.2f}, gap {row['max_rel_objective_gap']:.2e}")
+        c["warm_start_sweep"] = sweep
+        ok = [row for row in sweep if row["iterations_mean"] <= PAPER_TABLE3["warm_start"]]
+        tightest = min(ok, key=lambda row: row["tolerance"]) if ok else None
+        c["table3_warm_tolerance"] = tightest  # the tightest tolerance at which warm gpm needs <= 4.86
+        matched = [row for row in sweep if row["matches_newton_1e-6"]]
+        c["loosest_tolerance_matching_newton"] = max(matched, key=lambda row: row["tolerance"]) if matched else None
+        kappa = reduced_hessian_condition(probs, ref["torques"])
+        finite = kappa[np.isfinite(kappa)]
+        rate = ((finite - 1) / (finite + 1)) ** 2
+        c["reduced_hessian_condition"] = {
+            "median": float(np.median(finite)), "p90": float(np.percentile(finite, 90)),
+            "max": float(np.max(finite)), "min": float(np.min(finite)),
+            "not_positive_definite_steps": int(np.sum(~np.isfinite(kappa))),
+            # steepest descent with exact line search shrinks H - H* by at most rate per iteration; the
+            # iterations to shrink it by 1e-6 at the median conditioning:
+            "median_sd_rate": float(np.median(rate)),
+            "median_sd_iterations_per_1e-6": float(math.log(1e-6) / math.log(max(np.median(rate), 1e-300)))
+            if np.median(rate) > 0 else 0.0,
+            "in_smoothing_zone_fraction": float(np.mean(np.abs(ref["torques"]) < probs[0].criterion.delta)),
+        }
+    return out
+
+
+def _summary(res: dict) -> str:
+    lines = [f"GPM iteration study: {res['robot']}, {res['steps']} steps, speed {res['speed']}, "
+             f"tolerance {res['tolerance']:g} (||Z Z^T grad H||_inf)"]
+    for crit, c in res["criteria"].items():
+        lines.append(f"\n[{crit}]")
+        lines.append(f"{'start':<16}{'paper':>8}{'gpm mean':>10}{'gpm max':>9}{'newton mean':>13}{'newton max':>12}"
+                     f"{'gpm med/p99 ms':>18}{'newton med/p99 ms':>20}")
+        for start in c["gpm"]:
+            g, n = c["gpm"][start], c["newton"][start]
+            lines.append(f"{start:<16}{PAPER_TABLE3[start]:>8.2f}{g['iterations']['mean']:>10.2f}"
+                         f"{g['iterations']['max']:>9d}{n['iterations']['mean']:>13.2f}{n['iterations']['max']:>12d}"
+                         f"{g['backend_time']['median_ms']:>9.3f}/{g['backend_time']['p99_ms']:<8.3f}"
+                         f"{n['backend_time']['median_ms']:>11.3f}/{n['backend_time']['p99_ms']:<8.3f}")
+            if g["capped_steps"] or n["capped_steps"]:
+                lines.append(f"{'':16}capped steps: gpm {g['capped_steps']}, newton {n['capped_steps']}")
+        lines.append("warm-started gpm by tolerance: tol, mean/max iterations, max relative objective gap to newton")
+        for row in c["warm_start_sweep"]:
+            lines.append(f"  {row['tolerance']:<8g} {row['iterations_mean']:>8.2f} {row['iterations_max']:>6d} "
+                         f"{row['max_rel_objective_gap']:>10.2e}")
+        t = c["table3_warm_tolerance"]
+        lines.append("tightest tolerance with <= 4.86 mean iterations: "
+                     + (f"{t['tolerance']:g} (gap {t['max_rel_objective_gap']:.2e}, "
+                        f"{'matches' if t['matches_newton_1e-6'] else 'does NOT match'} newton to 1e-6)" if t else "none"))
+        m = c["loosest_tolerance_matching_newton"]
+        lines.append("loosest tolerance matching newton to 1e-6: "
+                     + (f"{m['tolerance']:g} ({m['iterations_mean']:.2f} mean iterations)" if m else "none"))
+        k = c["reduced_hessian_condition"]
+        lines.append(f"cond(Z^T H Z) at the optimum: median {k['median']:.1f}, p90 {k['p90']:.1f}, max {k['max']:.1f}, "
+                     f"min {k['min']:.2f}; steepest-descent rate at the median {k['median_sd_rate']:.4f} -> "
+                     f"{k['median_sd_iterations_per_1e-6']:.0f} iterations per 1e-6 in H - H*; "
+                     f"{100 * k['in_smoothing_zone_fraction']:.0f}% of optimal torques inside the smoothing zone")
+    return "\n".join(lines)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--criteria", default="paper,energy_zone", help="comma-separated criteria")
+    parser.add_argument("--steps", type=int, default=None, help="first N steps only (default: all 1257)")
+    parser.add_argument("--tolerance", type=float, default=1e-8, help="tolerance of the start comparison")
+    parser.add_argument("--tolerances", default=",".join(f"{t:g}" for t in DEFAULT_TOLERANCES),
+                        help="tolerances of the warm-start sweep")
+    parser.add_argument("--speed", type=float, default=1.0, help="trajectory speed factor k")
+    parser.add_argument("--max-iterations", type=int, default=5000)
+    parser.add_argument("--json", default=None, help="also write the full result to this file")
+
+
+def run(args) -> int:
+    import sys
+
+    res = study(criteria=tuple(c for c in args.criteria.split(",") if c), steps=args.steps,
+                tolerance=args.tolerance, tolerances=tuple(float(t) for t in args.tolerances.split(",") if t),
+                speed=args.speed, max_iterations=args.max_iterations,
+                progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    print(_summary(res))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(prog="python -m allocator.gpm_study", description=__doc__.split("\n")[0])
+    configure(p)
+    raise SystemExit(run(p.parse_args()))
