@@ -2,7 +2,7 @@
 
 Budget: the end-to-end run uses the first 10 s of the trajectory; the full-trajectory limit checks use the
 exact energy optimum through a convex backend (fast), at k = 1 and at a speed where the schemes break the
-limits.
+limits (k = 13: the schemes exceed the limits, the problem is still feasible at every step).
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ def _trapezoid(y, t):
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--out", str(out), "--duration", "10", "--no-progress"]) == 0
+    assert main(["reproduce", "--out", str(out), "--duration", "10", "--no-progress",
+                 "--tolerance", "1e-6"]) == 0
     with open(out / "results.json") as fh:
         res = json.load(fh)
     return out, res, dict(np.load(out / "series.npz"))
@@ -121,9 +122,9 @@ def test_full_trajectory_optimum_within_limits():
 
 
 def test_full_trajectory_fast_schemes_break_limits_optimum_does_not():
-    """At k = 14 the pseudo-inverse schemes exceed the traction limits (the situation of the paper's Fig. 10);
+    """At k = 13 the pseudo-inverse schemes exceed the traction limits (the situation of the paper's Fig. 10);
     the optimum keeps every torque within them at every step while meeting the wrench."""
-    run, s = _full_run(14.0)
+    run, s = _full_run(13.0)
     assert s["scheme1"]["steps_over_limit"] > 0 and s["scheme2"]["steps_over_limit"] > 0
     assert run.status["energy_optimum"].get("saturated", 0) == 0
     tau = run.torques["energy_optimum"]
