@@ -1,0 +1,33 @@
+"""Misbehaving backends for the error-path tests (in-process only; never registered in the real registry)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from allocator.problem import Solution
+
+
+class Fake:
+    def __init__(self, name: str):
+        self.name = name
+
+    def solve(self, problem):
+        kind = self.name.split(":", 1)[1]
+        tau = np.linalg.pinv(problem.C.T) @ problem.wrench
+        if kind == "fail":
+            return Solution(None, "failed", message="numerical trouble")
+        if kind == "crash":
+            raise RuntimeError("segfault avoided")
+        if kind == "nan":
+            return Solution(np.full(problem.m, np.nan), "optimal")
+        if kind == "outside":
+            return Solution(problem.upper * 10, "optimal")
+        if kind == "slow":
+            time.sleep(0.05)
+        return Solution(tau, "optimal", iterations=1)
+
+
+def create(name: str) -> Fake:
+    return Fake(name)
