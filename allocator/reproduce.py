@@ -167,7 +167,7 @@ def _try(fn, backends):
 def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, delta: float = 0.01,
                  zone_weight: float | None = None, tolerance: float | None = None,
                  max_iterations: int | None = None, gpm_backend: str = "gpm", zone_backend: str = "gpm",
-                 exact_backend: str = "osqp", schemes=SCHEMES, iterations: bool = True, progress: bool = True,
+                 exact_backend: str = "clarabel", schemes=SCHEMES, iterations: bool = True, progress: bool = True,
                  desc: str = "reproduce", states=None) -> ScenarioRun:
     """Run the schemes along the paper's trajectory at speed factor `speed` (optionally cut to `duration`)."""
     from tqdm import tqdm
@@ -184,7 +184,7 @@ def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, de
     opts = {"delta": delta, "zone_weight": zone_weight, "tolerance": tolerance, "max_iterations": max_iterations}
     smooth = {k: v for k, v in opts.items() if v is not None}
     exact = {"delta": 0.0}  # the convex backend keeps its own tolerances (the GPM's mean something else)
-    fallback_exact = [exact_backend] + [b for b in ("osqp", "clarabel") if b != exact_backend]
+    fallback_exact = [exact_backend] + [b for b in ("clarabel", "osqp") if b != exact_backend]
     fallback_zone = [zone_backend] + [b for b in ("gpm", "newton") if b != zone_backend]
     fallback_gpm = [gpm_backend] + [b for b in ("gpm", "newton") if b != gpm_backend]
 
@@ -518,7 +518,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tolerance", type=float, default=None, help="GPM stopping tolerance (default: the library's)")
     parser.add_argument("--max-iterations", type=int, default=None, help="GPM iteration cap (default: the library's)")
     parser.add_argument("--zone-backend", default="gpm", choices=("gpm", "newton"), help="backend for energy_zone")
-    parser.add_argument("--exact-backend", default="osqp", help="convex backend for the exact energy (osqp, clarabel)")
+    parser.add_argument("--exact-backend", default="clarabel",
+                        help="convex backend for the exact energy (default clarabel; osqp)")
     parser.add_argument("--no-iterations", action="store_true",
                         help="skip the Table 3 runs from all-ones and pseudo-inverse starts")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

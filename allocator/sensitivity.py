@@ -96,7 +96,7 @@ def point_metrics(run) -> dict:
     return out
 
 
-def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0.01, exact_backend="osqp",
+def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0.01, exact_backend="clarabel",
           progress=True) -> dict:
     """Run every sweep point; returns {param: [{"value": v, **metrics}, ...]}."""
     from tqdm import tqdm
@@ -183,7 +183,7 @@ def calibrate(key, target, base="paper-4pcw", overrides=None, duration=None, rto
     return {"parameter": key, "reached": True, "value": v, "scheme1_total_J": total, "scheme1_loss_J": loss}
 
 
-def predict(cal: dict, base="paper-4pcw", overrides=None, duration=None, delta=0.01, exact_backend="osqp",
+def predict(cal: dict, base="paper-4pcw", overrides=None, duration=None, delta=0.01, exact_backend="clarabel",
             progress=True) -> dict:
     """Run the whole scenario at a calibrated value and set the predicted rows beside the paper's."""
     key, v = cal["parameter"], cal["value"]
@@ -206,7 +206,7 @@ def predict(cal: dict, base="paper-4pcw", overrides=None, duration=None, delta=0
 
 
 # --- Table 3 against the stopping tolerance ---------------------------------------------------------------
-TABLE3_TOLERANCES = (1e-3, 1e-4, 1e-6, 1e-8)
+TABLE3_TOLERANCES = (1e-3, 1e-4, 1e-6)  # 1e-8 (the library default) is the main reproduction run
 
 
 def table3(base="paper-4pcw", overrides=None, tolerances=TABLE3_TOLERANCES, duration=None, delta=0.01,
@@ -315,7 +315,7 @@ def markdown(study: dict, calibrations: list, predictions: list, table3_rows=())
 
 
 def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps=None, delta=0.01,
-              exact_backend="osqp", progress=True, quick=False, calibrate_keys=None, predict_keys=None,
+              exact_backend="clarabel", progress=True, quick=False, calibrate_keys=None, predict_keys=None,
               tolerances=None) -> dict:
     """The sweeps, the calibrations and the predictions; writes sensitivity.{json,md,png} into out."""
     os.makedirs(out, exist_ok=True)
@@ -329,7 +329,7 @@ def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps
         target *= min(duration, PAPER["duration_s"]) / PAPER["duration_s"]
     keys = calibrate_keys or (["speed", "rolling_coulomb"] if quick else list(CALIBRATION))
     calibrations = [calibrate(k, target, base, overrides, duration) for k in keys]
-    pkeys = predict_keys or (["rolling_coulomb"] if quick else ["speed", "rolling_coulomb", "steering_coulomb"])
+    pkeys = predict_keys or (["rolling_coulomb"] if quick else ["speed", "rolling_coulomb", "rolling_viscous"])
     predictions = [predict(c, base, overrides, duration, delta, exact_backend, progress)
                    for c in calibrations if c["reached"] and c["parameter"] in pkeys]
     tolerances = tolerances if tolerances is not None else ((1e-4,) if quick else TABLE3_TOLERANCES)
