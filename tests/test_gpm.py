@@ -11,12 +11,15 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.linalg import null_space
 from scipy.optimize import linprog, minimize
 
 from allocator import AllocationInputError, UnknownBackendError, allocate, load_robot
 from allocator.interface import build_problem, make_options, solve_with
 from allocator.schemes import scheme2
+from conftest import random_description
 from solvers import gpm, newton
 
 BACKENDS = ("gpm", "newton")
@@ -340,3 +343,19 @@ def test_problem_not_modified(robot):
     gpm.create().solve(problem)
     for name, arr in copies.items():
         np.testing.assert_array_equal(getattr(problem, name), arr)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10**6), criterion=st.sampled_from(["energy", "energy_zone", "paper", "min_norm"]),
+       backend=st.sampled_from(BACKENDS))
+def test_random_robots_any_number_of_wheels(seed, criterion, backend):
+    """2 to 8 casters (null spaces of dimension 1 to 13): the returned point is feasible and optimal."""
+    rng = np.random.default_rng(seed)
+    robot = load_robot(random_description(rng, massless=True))
+    steering = rng.uniform(-np.pi, np.pi, robot.n)
+    C = robot.constraint_matrix(steering)
+    wrench = C.T @ rng.uniform(-2.0, 2.0, robot.m)  # reachable within the +-5 N m limits
+    qd = rng.normal(size=robot.m)
+    res = allocate(robot, steering, wrench, qd, criterion, backend, tolerance=1e-7, max_iterations=50000)
+    lo, up = robot.torque_limits(None)
+    check_point(robot, res, steering, wrench, 1e-7, lo, up, strict=criterion in BARRIER)
