@@ -337,7 +337,8 @@ def bench_inprocess(cfg: Config, traj: Trajectory, report: dict, log) -> dict:
         log(f"ratio: cvxpy rebuilt per step vs our fastest energy backend ({fastest})")
         ratios["naive_cvxpy_speedup"] = naive_cvxpy(cfg, traj, fastest, log)
     ratios["newton_vs_gpm"] = newton_vs_gpm(rows, kept)
-    gpm_study = _external_gpm_study(cfg, log)
+    gpm_study = _external_gpm_study(cfg, log) if "gpm" in specs and (cfg.backends is None or "gpm" in cfg.backends) \
+        else None
     if gpm_study is not None:
         section["gpm_study"] = gpm_study
     return section
@@ -401,7 +402,7 @@ class BareOsqpEnergy:
 
     def solve(self, Px, q, Ax, lower, upper):
         self.solver.update(Px=Px, q=q, Ax=Ax, l=lower, u=upper)
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)
         return res.x[: self.m]
 
 
@@ -597,7 +598,7 @@ def newton_vs_gpm(rows, kept) -> dict:
 
 
 def _external_gpm_study(cfg, log):
-    """allocator.gpm_study.study() (issue 3: iterations per starting point), when it is there."""
+    """allocator.gpm_study.study() (issue 3: GPM iterations per starting point, beside Table 3), bounded."""
     try:
         from . import gpm_study
     except ImportError:
@@ -606,14 +607,16 @@ def _external_gpm_study(cfg, log):
     if not callable(fn):
         return None
     import inspect
-    kwargs = {}
     params = inspect.signature(fn).parameters
-    for key in ("steps", "n_steps"):
-        if key in params and cfg.quick:
-            kwargs[key] = cfg.compare_steps
-    if cfg.quick and not kwargs:
-        return {"skipped": "quick run (gpm_study.study() takes no step count)"}
-    log("gpm study (allocator.gpm_study.study)")
+    steps = 30 if cfg.quick else 300
+    kwargs = {}
+    if "steps" in params:
+        kwargs["steps"] = min(steps, cfg.steps)
+    if "tolerances" in params:
+        kwargs["tolerances"] = (1e-4, 1e-6, 1e-8)
+    if "criteria" in params and cfg.quick:
+        kwargs["criteria"] = ("paper",)
+    log(f"gpm study: allocator.gpm_study.study({', '.join(f'{k}={v!r}' for k, v in kwargs.items())})")
     t0 = perf()
     try:
         result = fn(**kwargs)
@@ -622,6 +625,7 @@ def _external_gpm_study(cfg, log):
     out = _jsonable(result.to_dict() if hasattr(result, "to_dict") else result)
     if not isinstance(out, dict):
         out = {"result": out}
+    out["call"] = f"allocator.gpm_study.study(**{kwargs!r})"
     out["elapsed_s"] = perf() - t0
     return out
 
@@ -648,7 +652,7 @@ class Server:
         import httpx
         cmd = [sys.executable]
         if self.profile_path:
-            cmd += ["-m", "pyinstrument", "--no-color", "-o", self.profile_path, "--interval", "0.0002"]
+            cmd += ["-m", "pyinstrument", "-r", "json", "-o", self.profile_path, "--interval", "0.0002"]
         cmd += ["-m", "uvicorn", "api.app:app", "--host", "127.0.0.1", "--port", str(self.port),
                 "--log-level", "warning", "--no-access-log"]
         if self.workers > 1:
@@ -1041,43 +1045,70 @@ def run_profiles(cfg: Config, report: dict, traj: Trajectory | None, log) -> dic
 
 
 def profile_server(cfg: Config, traj: Trajectory, wanted, log) -> dict:
+    """The uvicorn process under pyinstrument while it serves /v1/allocate and /healthz.
+
+    pyinstrument samples the server's main thread (the event loop: HTTP parsing, middleware, routing,
+    dependency resolution, request validation, response serialisation, and the waits for the thread pool
+    where sync endpoints and sync dependencies run). Reported per request, by function, cumulative.
+    """
     import tempfile
 
     import httpx
     tmp = Path(tempfile.mkdtemp(prefix="bench-profile-"))
-    path = tmp / "server.txt"
-    n = min(cfg.requests, 300 if cfg.quick else 1500)
+    out = {"label": "http_server"}
+    n = min(cfg.requests, 300 if cfg.quick else 1000)
     bodies = [allocate_body(traj, k, cfg.http_backend) for k in range(min(len(traj.states), 500))]
-    try:
-        with Server(profile_path=str(path)) as server, httpx.Client(base_url=server.url, timeout=60) as client:
-            for i in range(n):
-                client.post("/v1/allocate", json=bodies[i % len(bodies)])
-            if "batch_vs_inprocess" in wanted:
-                try:
-                    layout = _probe_batch_schema(client, "/v1/allocate/batch", traj, cfg.http_backend)
-                    body = _batch_request(traj, range(1, cfg.batch_size + 1), cfg.http_backend, layout)
-                    for _ in range(cfg.batch_repeats):
-                        client.post("/v1/allocate/batch", json=body)
-                except Exception:  # noqa: BLE001
-                    pass
-    except Exception as exc:  # noqa: BLE001
-        return {"label": "http", "error": f"{type(exc).__name__}: {exc}"}
-    for _ in range(100):
-        if path.exists() and path.stat().st_size > 0:
-            break
-        time.sleep(0.1)
-    text = path.read_text() if path.exists() else ""
-    if cfg.profile_dir and text:
-        Path(cfg.profile_dir).mkdir(parents=True, exist_ok=True)
-        (Path(cfg.profile_dir) / "http_server.txt").write_text(text)
-    return {"label": "http_server", "requests": n, "tree": _trim_tree(_focus_server_tree(text), 60)}
+    for endpoint in ("/v1/allocate", "/healthz"):
+        path = tmp / f"server{endpoint.replace('/', '_')}.json"
+        try:
+            with Server(profile_path=str(path)) as server, httpx.Client(base_url=server.url, timeout=60) as client:
+                for i in range(n):
+                    if endpoint == "/healthz":
+                        client.get(endpoint)
+                    else:
+                        client.post(endpoint, json=bodies[i % len(bodies)])
+        except Exception as exc:  # noqa: BLE001
+            out[endpoint] = {"error": f"{type(exc).__name__}: {exc}"}
+            continue
+        for _ in range(100):
+            if path.exists() and path.stat().st_size > 0:
+                break
+            time.sleep(0.1)
+        try:
+            tree = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            out[endpoint] = {"error": f"no profile written: {exc}"}
+            continue
+        if cfg.profile_dir:
+            Path(cfg.profile_dir).mkdir(parents=True, exist_ok=True)
+            (Path(cfg.profile_dir) / path.name).write_text(path.read_text())
+        out[endpoint] = request_path_profile(tree["root_frame"], n)
+    return out
 
 
-def _focus_server_tree(text: str) -> str:
-    """Drop the idle event-loop wait from the server's profile so the request path is visible."""
-    rows = text.splitlines()
-    keep = [r for r in rows if "select" not in r.lower() or "selector_events" in r]
-    return "\n".join(keep)
+def request_path_profile(root: dict, requests: int, top: int = 18) -> dict:
+    """Per-request wall time (ms) of each function under uvicorn's run_asgi, counted once per path."""
+    cumulative: dict[str, float] = {}
+    total = 0.0
+
+    def walk(frame, stack, inside):
+        nonlocal total
+        fn = frame.get("function", "")
+        key = f"{fn} ({frame.get('file_path_short', '')}:{frame.get('line_no', '')})"
+        if not inside and fn.endswith("run_asgi"):
+            inside = True
+            total += frame["time"]
+        if inside and key not in stack:
+            cumulative[key] = cumulative.get(key, 0.0) + frame["time"]
+        for child in frame.get("children", ()):
+            walk(child, stack | {key}, inside)
+
+    walk(root, frozenset(), False)
+    ranked = sorted(cumulative.items(), key=lambda kv: -kv[1])
+    interesting = [(k, v) for k, v in ranked if not k.startswith("[") and v >= 0.01 * total][:top]
+    return {"requests": requests, "request_path_ms_per_request": 1e3 * total / max(requests, 1),
+            "functions": [{"function": k, "ms_per_request": 1e3 * v / max(requests, 1),
+                           "share": v / total if total else 0.0} for k, v in interesting]}
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -1177,6 +1208,21 @@ def _md_tables(report: dict, markdown: bool) -> list:
             out.append(h("In-process ratios (side by side)"))
             out += _table(["ratio", "value", "medians", "target"], rrows, markdown)
             out.append("")
+    study = (ip or {}).get("gpm_study")
+    if study and "criteria" in study:
+        out.append(h(f"GPM iterations per step by starting point ({study['steps']} steps, tolerance "
+                     f"{study['tolerance']:g}; allocator.gpm_study)"))
+        rows = []
+        for crit, c in study["criteria"].items():
+            for start, g in c.get("gpm", {}).items():
+                nw = c.get("newton", {}).get(start, {})
+                rows.append((crit, start, _fmt(study.get("paper_table3", {}).get(start), 2),
+                             _fmt(g["iterations"]["mean"], 2), g["iterations"]["max"],
+                             _fmt(nw.get("iterations", {}).get("mean"), 2), nw.get("iterations", {}).get("max", "-"),
+                             _sci(g.get("max_rel_objective_gap"))))
+        out += _table(["criterion", "start", "paper Table 3", "gpm mean", "gpm max", "newton mean", "newton max",
+                       "gpm max rel. gap"], rows, markdown)
+        out.append("")
     http = report.get("http")
     if http and "concurrency" in http:
         out.append(h(f"HTTP: uvicorn on 127.0.0.1, backend {http['backend']}, {http['requests']} requests each"))
@@ -1299,8 +1345,12 @@ def run(args) -> int:
             print("  self time:")
             for row in prof["self_time"][:8]:
                 print(f"  {row['share'] * 100:5.1f}%  {row['function']}")
-        if "tree" in prof and not prof.get("self_time"):
-            print(prof["tree"])
+        for endpoint, ep in prof.items():
+            if isinstance(ep, dict) and "functions" in ep:
+                print(f"  {endpoint}: {ep['request_path_ms_per_request']:.3f} ms per request in the event loop; "
+                      f"cumulative per request:")
+                for row in ep["functions"][:12]:
+                    print(f"  {row['ms_per_request']:7.3f} ms  {row['function']}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=1, allow_nan=False))
