@@ -78,6 +78,30 @@ class BodyLimit:
         await send({"type": "http.response.body", "body": payload})
 
 
+def _document_names(app: FastAPI) -> None:
+    """Put the names this server accepts into the OpenAPI schema: `backend` as an enum of the installed
+    backends, the preset form of `robot` as an enum of the presets (validation stays in the endpoints, so
+    that an unknown name is a 422 naming the field with the list of what exists)."""
+    base = app.openapi
+
+    def openapi():
+        if app.openapi_schema is None:
+            schema = base()
+            comps = schema.get("components", {}).get("schemas", {})
+            for model in ("AllocateRequest", "BatchRequest"):
+                props = comps.get(model, {}).get("properties", {})
+                for branch in props.get("backend", {}).get("anyOf", []):
+                    if branch.get("type") == "string":
+                        branch["enum"] = installed_backends()
+                for branch in props.get("robot", {}).get("oneOf", []):
+                    if branch.get("type") == "string":
+                        branch["enum"] = sorted(app.state.robots.robots)
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new application with these settings (default: read from the environment)."""
     settings = settings or Settings()
@@ -86,10 +110,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.robots = RobotCache()
     errors.install(app)
     app.include_router(health.router)
-    v1 = [Depends(require_token)]
+    # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set
+    v1 = [Depends(require_token)] if settings.token else []
     for r in (allocate.router, backends.router, robots.router):
         app.include_router(r, prefix="/v1", dependencies=v1)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    _document_names(app)
     if settings.default_backend not in installed_backends():
         log.warning("PCW_DEFAULT_BACKEND=%r is not installed (yet); installed: %s", settings.default_backend,
                     installed_backends())

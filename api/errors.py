@@ -126,6 +126,11 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
+        if exc.status_code == 400:  # FastAPI: a body that cannot be decoded (e.g. not UTF-8) is malformed input
+            msg = f"body: {exc.detail} (not a UTF-8 JSON document)"
+            return JSONResponse(error_body("invalid_input", msg, field="body",
+                                           errors=[{"field": "body", "message": str(exc.detail)}]),
+                                status_code=422)
         kind = {404: "not_found", 401: "unauthorized", 413: "payload_too_large"}.get(exc.status_code,
                                                                                   "http_error")
         return JSONResponse(error_body(kind, str(exc.detail)), status_code=exc.status_code,

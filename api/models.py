@@ -17,9 +17,19 @@ from allocator.presets import PRESETS
 MAX_WHEELS = 32  # most PCWs an inline robot may have (64 joints)
 MAX_JOINTS = 2 * MAX_WHEELS
 
-FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
-Positive = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
+# Numbers are finite and bounded far beyond any robot, so that no input overflows inside the model
+# (e.g. a 1e300 m wheel radius squared): out of range is a 422 like any other malformed input.
+BIG = 1e9
+
+
+def Number(ge: float | None = -BIG, le: float | None = BIG, gt: float | None = None):
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=ge, le=le, gt=gt)]
+
+
+FiniteFloat = Number()
+NonNegative = Number(ge=0)
+Positive = Number(ge=None, gt=0)
+Length = Number(ge=-1e3, le=1e3)  # m
 Vector = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_JOINTS)]
 Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Name = Annotated[str, Field(strict=True, max_length=200)]
@@ -55,10 +65,10 @@ class _Strict(BaseModel):
 class Wheel(_Strict):
     """One PCW: steering axis position, wheel radius, caster offset (the wheel trails its axis)."""
 
-    x: FiniteFloat = Field(description="steering axis x in the platform frame (m)")
-    y: FiniteFloat = Field(description="steering axis y in the platform frame (m)")
-    radius: Positive = Field(description="wheel radius r (m), > 0")
-    offset: Positive = Field(description="caster offset b (m), > 0")
+    x: Length = Field(description="steering axis x in the platform frame (m)")
+    y: Length = Field(description="steering axis y in the platform frame (m)")
+    radius: Number(ge=1e-4, le=1e3) = Field(description="wheel radius r (m), > 0 (at least 0.1 mm)")
+    offset: Number(ge=1e-4, le=1e3) = Field(description="caster offset b (m), > 0 (at least 0.1 mm)")
     mass: NonNegative | None = Field(None, description="PCW mass (kg); default 0")
     rolling_inertia: NonNegative | None = Field(None, description="I_r (kg m^2); default 0.4 m r^2")
     steering_inertia: NonNegative | None = Field(None, description="I_s (kg m^2); default m b^2")
@@ -68,7 +78,7 @@ class Platform(_Strict):
     mass: Positive = Field(description="platform mass without the PCWs (kg)")
     inertia: NonNegative | None = Field(None, description="yaw inertia about the mass centre (kg m^2); "
                                         "default: a uniform plate spanning the wheels")
-    com: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] | None = Field(
+    com: Annotated[list[Length], Field(min_length=2, max_length=2)] | None = Field(
         None, description="platform mass centre (x, y) in the platform frame (m); default (0, 0)")
 
 

@@ -91,10 +91,15 @@ def resolve_robot(cache: RobotCache, ref) -> tuple[Robot, bool]:
     if isinstance(ref, str):
         return cache.get(ref), True
     try:
-        return load_robot(ref.model_dump(exclude_none=True)), False
+        robot = load_robot(ref.model_dump(exclude_none=True))
     except RobotDescriptionError as e:
         f = "robot" if e.field == "robot" else f"robot.{e.field}"
         raise InputError(f, e.message) from None
+    derived = np.concatenate([robot.joint_mass, robot.normal_force, [robot.total_mass, robot.platform_inertia],
+                              *robot.torque_limits()])
+    if not np.all(np.isfinite(derived)):
+        raise InputError("robot", "parameters out of range: the derived masses, loads or limits are not finite")
+    return robot, False
 
 
 def _check_length(values, length, field, what, item=None):
