@@ -102,22 +102,28 @@ class TrajectoryStates:
 
 
 def trajectory_states(robot: Robot, trajectory: PaperTrajectory | None = None, step: float = PAPER_STEP,
-                      duration: float | None = None, rtol: float = 1e-10, atol: float = 1e-12) -> TrajectoryStates:
-    """Integrate the caster ODE phidot = f(phi, xdot) with solve_ivp and sample every `step` seconds.
+                      duration: float | None = None, rtol: float = 1e-10, atol: float = 1e-12,
+                      times=None) -> TrajectoryStates:
+    """Integrate the caster ODE phidot = f(phi, xdot) with solve_ivp and sample every `step` seconds
+    over [0, duration] (or at the given increasing `times`).
 
     The caster aligns with time constant b/|v|, so a fixed 0.1 s Euler step would be wrong: DOP853 at tight
-    tolerances with dense output is used instead.
+    tolerances is used instead, starting at t = 0 aligned with each caster's initial direction of travel.
     """
     trajectory = trajectory or PaperTrajectory()
-    duration = trajectory.duration if duration is None else float(duration)
-    times = np.arange(0.0, duration + 1e-9, step)
+    if times is None:
+        duration = trajectory.duration if duration is None else float(duration)
+        times = np.arange(0.0, duration + 1e-9, step)
+    times = np.asarray(times, dtype=float)
+    if times.ndim != 1 or times[0] < 0 or np.any(np.diff(times) <= 0):
+        raise ValueError("times: must be increasing and start at t >= 0")
 
     def rhs(t, phi):
         tw = platform_twist(trajectory.pose(t), trajectory.velocity(t))
         return robot.steering_rates(phi, tw)
 
     phi0 = initial_steering(robot, trajectory)
-    sol = solve_ivp(rhs, (0.0, times[-1]), phi0, method="DOP853", t_eval=times, rtol=rtol, atol=atol)
+    sol = solve_ivp(rhs, (0.0, max(times[-1], 1e-12)), phi0, method="DOP853", t_eval=times, rtol=rtol, atol=atol)
     if not sol.success:
         raise RuntimeError(f"caster ODE integration failed: {sol.message}")
     steering = sol.y.T
