@@ -54,11 +54,13 @@ def problems(robot, states, criterion: str, **options):
                           options=opts) for k in range(len(states))]
 
 
-def run_chain(backend, probs, start: str, tolerance: float | None = None, max_iterations: int | None = None):
+def run_chain(backend, probs, start: str, tolerance: float | None = None, max_iterations: int | None = None,
+              repeats: int = 1):
     """Solve every step with one backend and start rule; the warm start chains each step's result.
 
     Returns dict of arrays: iterations, solve_ms (backend only), call_ms (solve_with), objective, torques,
-    status.
+    status. With repeats > 1 each step is solved that many times and the least time is kept (the solves
+    are deterministic): robust against other processes on a shared machine.
     """
     from .interface import solve_with
 
@@ -76,10 +78,12 @@ def run_chain(backend, probs, start: str, tolerance: float | None = None, max_it
             changes["max_iterations"] = max_iterations
         p = dataclasses.replace(p, options=dataclasses.replace(p.options, **changes),
                                 warm_start=prev if start == "warm_start" else None)
-        t0 = time.perf_counter()
-        res = solve_with(backend, backend.name, p)
-        call_ms[k] = (time.perf_counter() - t0) * 1e3
-        solve_ms[k] = res.solve_time_ms
+        call_ms[k] = solve_ms[k] = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            res = solve_with(backend, backend.name, p)
+            call_ms[k] = min(call_ms[k], (time.perf_counter() - t0) * 1e3)
+            solve_ms[k] = min(solve_ms[k], res.solve_time_ms)
         its[k] = res.iterations if res.iterations is not None else -1
         obj[k] = res.objective
         taus[k] = res.torques
@@ -118,18 +122,20 @@ def _rel_gap(obj, ref):
 
 def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance: float = 1e-8,
           tolerances=DEFAULT_TOLERANCES, starts=STARTS, robot="paper-4pcw", speed: float = 1.0,
-          max_iterations: int = 5000, progress=None) -> dict:
-    """Run the study; returns a JSON-able dict (see the module docstring). steps=None: whole trajectory."""
+          max_iterations: int = 5000, delta: float | None = None, timing_repeats: int = 3,
+          progress=None) -> dict:
+    """Run the study; returns a JSON-able dict (see the module docstring). steps=None: whole trajectory;
+    delta: the smoothing width (None: the default 0.01 N m; the paper's own smoothing is 0.1)."""
     from solvers import gpm, newton
 
     robot, states = scenario(robot, speed, steps)
     G, N = gpm.create(), newton.create()
     out = {"robot": robot.name if hasattr(robot, "name") else str(robot), "steps": len(states),
-           "speed": speed, "tolerance": tolerance, "max_iterations": max_iterations,
+           "speed": speed, "tolerance": tolerance, "max_iterations": max_iterations, "delta": delta,
            "paper_table3": PAPER_TABLE3, "criteria": {}}
     say = progress or (lambda msg: None)
     for crit in criteria:
-        probs = problems(robot, states, crit, max_iterations=max_iterations)
+        probs = problems(robot, states, crit, max_iterations=max_iterations, delta=delta)
         c = out["criteria"][crit] = {"gpm": {}, "newton": {}}
         ref = run_chain(N, probs, "warm_start", tolerance=REFERENCE_TOLERANCE)
         say(f"{crit}: newton reference done")
@@ -146,6 +152,12 @@ def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance
                                   "max_wrench_residual": float(np.max([np.max(np.abs(p.C.T @ t - p.wrench))
                                                                        for p, t in zip(probs, r["torques"])]))}
                 say(f"{crit}: {name} {start}: mean {c[name][start]['iterations']['mean']:.2f} iterations")
+        c["timing"] = {"repeats": timing_repeats, "start": "warm_start", "tolerance": tolerance}
+        for name, B in (("gpm", G), ("newton", N)):
+            r = run_chain(B, probs, "warm_start", tolerance=tolerance, repeats=timing_repeats)
+            c["timing"][name] = {"backend": _times(r["solve_ms"]), "call": _times(r["call_ms"]),
+                                 "mean_iterations": float(np.mean(r["iterations"]))}
+        say(f"{crit}: timing done")
         sweep = []
         for tol in tolerances:
             r = run_chain(G, probs, "warm_start", tolerance=tol)
@@ -159,6 +171,13 @@ def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance
         ok = [row for row in sweep if row["iterations_mean"] <= PAPER_TABLE3["warm_start"]]
         tightest = min(ok, key=lambda row: row["tolerance"]) if ok else None
         c["table3_warm_tolerance"] = tightest  # the tightest tolerance at which warm gpm needs <= 4.86
+        if tightest is not None:
+            # Table 3 again at that tolerance: every start, so the ratios can be set beside the paper's
+            at = c["table3_at_warm_tolerance"] = {"tolerance": tightest["tolerance"]}
+            for start in starts:
+                r = run_chain(G, probs, start, tolerance=tightest["tolerance"])
+                at[start] = {**_stats(r["iterations"]),
+                             "max_rel_objective_gap": float(np.max(_rel_gap(r["objective"], ref["objective"])))}
         matched = [row for row in sweep if row["matches_newton_1e-6"]]
         c["loosest_tolerance_matching_newton"] = max(matched, key=lambda row: row["tolerance"]) if matched else None
         kappa = reduced_hessian_condition(probs, ref["torques"])
@@ -180,11 +199,12 @@ def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance
 
 def _summary(res: dict) -> str:
     lines = [f"GPM iteration study: {res['robot']}, {res['steps']} steps, speed {res['speed']}, "
+             f"smoothing delta {res['delta'] if res['delta'] is not None else 'default (0.01)'}, "
              f"tolerance {res['tolerance']:g} (||Z Z^T grad H||_inf)"]
     for crit, c in res["criteria"].items():
         lines.append(f"\n[{crit}]")
         lines.append(f"{'start':<16}{'paper':>8}{'gpm mean':>10}{'gpm max':>9}{'newton mean':>13}{'newton max':>12}"
-                     f"{'gpm med/p99 ms':>18}{'newton med/p99 ms':>20}")
+                     f"{'gpm med/p99 ms*':>18}{'newton med/p99 ms*':>20}")
         for start in c["gpm"]:
             g, n = c["gpm"][start], c["newton"][start]
             lines.append(f"{start:<16}{PAPER_TABLE3[start]:>8.2f}{g['iterations']['mean']:>10.2f}"
@@ -193,6 +213,12 @@ def _summary(res: dict) -> str:
                          f"{n['backend_time']['median_ms']:>11.3f}/{n['backend_time']['p99_ms']:<8.3f}")
             if g["capped_steps"] or n["capped_steps"]:
                 lines.append(f"{'':16}capped steps: gpm {g['capped_steps']}, newton {n['capped_steps']}")
+        t = c["timing"]
+        lines.append(f"per-call time, warm start, tolerance {t['tolerance']:g}, least of {t['repeats']} per step: "
+                     + "; ".join(f"{b} backend {t[b]['backend']['median_ms']:.3f} / {t[b]['backend']['p99_ms']:.3f} ms, "
+                                 f"whole solve_with {t[b]['call']['median_ms']:.3f} / {t[b]['call']['p99_ms']:.3f} ms "
+                                 f"(median / p99)" for b in ("gpm", "newton")))
+        lines.append("(* single-shot backend times of those runs; see the per-call time line for robust ones)")
         lines.append("warm-started gpm by tolerance: tol, mean/max iterations, max relative objective gap to newton")
         for row in c["warm_start_sweep"]:
             lines.append(f"  {row['tolerance']:<8g} {row['iterations_mean']:>8.2f} {row['iterations_max']:>6d} "
@@ -201,6 +227,11 @@ def _summary(res: dict) -> str:
         lines.append("tightest tolerance with <= 4.86 mean iterations: "
                      + (f"{t['tolerance']:g} (gap {t['max_rel_objective_gap']:.2e}, "
                         f"{'matches' if t['matches_newton_1e-6'] else 'does NOT match'} newton to 1e-6)" if t else "none"))
+        if "table3_at_warm_tolerance" in c:
+            at = c["table3_at_warm_tolerance"]
+            lines.append(f"gpm at tolerance {at['tolerance']:g}: " + ", ".join(
+                f"{s} {at[s]['mean']:.2f} mean / {at[s]['max']} max (paper {PAPER_TABLE3[s]})" for s in at
+                if s != "tolerance"))
         m = c["loosest_tolerance_matching_newton"]
         lines.append("loosest tolerance matching newton to 1e-6: "
                      + (f"{m['tolerance']:g} ({m['iterations_mean']:.2f} mean iterations)" if m else "none"))
@@ -220,6 +251,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="tolerances of the warm-start sweep")
     parser.add_argument("--speed", type=float, default=1.0, help="trajectory speed factor k")
     parser.add_argument("--max-iterations", type=int, default=5000)
+    parser.add_argument("--delta", type=float, default=None, help="smoothing width (default 0.01; paper 0.1)")
+    parser.add_argument("--timing-repeats", type=int, default=3, help="solves per step for the timing runs")
     parser.add_argument("--json", default=None, help="also write the full result to this file")
 
 
@@ -228,8 +261,8 @@ def run(args) -> int:
 
     res = study(criteria=tuple(c for c in args.criteria.split(",") if c), steps=args.steps,
                 tolerance=args.tolerance, tolerances=tuple(float(t) for t in args.tolerances.split(",") if t),
-                speed=args.speed, max_iterations=args.max_iterations,
-                progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+                speed=args.speed, max_iterations=args.max_iterations, delta=args.delta,
+                timing_repeats=args.timing_repeats, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
     print(_summary(res))
     if args.json:
         with open(args.json, "w") as fh:
