@@ -51,16 +51,29 @@ class OSQPBackend:
         self.settings = dict(SETTINGS, **(settings or {}))
         self._workspaces: dict = {}
 
-    def _workspace(self, key, layout, Px, q, Ax, l, u):
-        ws = self._workspaces.get(key)
+    def _workspace(self, key, layout, Px, q, Ax, l, u, fallback=False):
+        ws = self._workspaces.get((key, fallback))
         if ws is None:
-            ws = self._workspaces[key] = _Workspace(layout, Px, q, Ax, l, u, self.settings)
+            settings = dict(self.settings, scaling=0) if fallback else self.settings
+            ws = self._workspaces[(key, fallback)] = _Workspace(layout, Px, q, Ax, l, u, settings)
         return ws
+
+    def _run(self, key, layout, Px, q, Ax, l, u, x0):
+        """Solve on the structure's workspace; when ADMM stalls (max_iter: seen on nearly-LP problems, the
+        exact energy with tiny wrenches, where OSQP's Ruiz scaling hurts) retry once without scaling."""
+        ws = self._workspace(key, layout, Px, q, Ax, l, u)
+        res = ws.run(Px, q, Ax, l, u, x0)
+        if res.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED:
+            fb = self._workspace(key, layout, Px, q, Ax, l, u, fallback=True)
+            res2 = fb.run(Px, q, Ax, l, u, x0)
+            if res2.info.status_val in _SOLVED:
+                res2.info.status = res2.info.status + " (unscaled retry)"
+                return res2
+        return res
 
     def _qp(self, key):
         def qp_solve(layout, Px, q, Ax, l, u, x0):
-            ws = self._workspace(key, layout, Px, q, Ax, l, u)
-            res = ws.run(Px, q, Ax, l, u, x0)
+            res = self._run(key, layout, Px, q, Ax, l, u, x0)
             st = res.info.status_val
             if st in _SOLVED:
                 return res.x, res.info.status, res.info.iter
@@ -77,12 +90,11 @@ class OSQPBackend:
                 return solve_sqp(problem, self._qp(key), self.name)
             layout = layout_for(problem)
             Px, q, Ax, l, u, _ = layout.fill(problem)
-            ws = self._workspace(key, layout, Px, q, Ax, l, u)
             x0 = None
-            if problem.warm_start is not None and ws.fresh:
+            if problem.warm_start is not None and (key, False) not in self._workspaces:
                 x0 = np.zeros(layout.nx)
                 x0[:problem.m] = problem.warm_start
-            res = ws.run(Px, q, Ax, l, u, x0)
+            res = self._run(key, layout, Px, q, Ax, l, u, x0)
             st = res.info.status_val
             info = {"status": res.info.status, "polish": res.info.status_polish}
             if st in _SOLVED:

@@ -3,8 +3,9 @@
 The canonical form is handed over as qpsolvers' (P, q, G, h, A, b, lb, ub): C^T tau = F as A x = b, the |.|
 lifting rows as G x <= h, every one-variable range as lb <= x <= ub. Dense solvers get dense matrices. The
 barrier criteria are solved by sequential QP (allocator.sqp). Solvers that need a positive definite P
-(quadprog) get a 1e-12 ridge on the lifting variables only (t, whose curvature is zero); its effect on the
-torques is far below the agreement tolerance (documented in docs/solvers.md).
+(quadprog) get a 1e-7 ridge on the lifting variables whose curvature is zero (t); t sits on its lower bound
+|tau - w| at the optimum, so the ridge only adds 1e-7/2 (tau - w)^2 to the criterion: a torque change of
+order 1e-8 N m (measured), far below the agreement tolerance (documented in docs/solvers.md).
 """
 
 from __future__ import annotations
@@ -26,12 +27,19 @@ TOLERANCES = {
     "proxqp": dict(eps_abs=1e-10, eps_rel=0.0),
     "piqp": dict(eps_abs=1e-10, eps_rel=1e-10),
     "clarabel": dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10),
-    "highs": dict(),
+    "highs": dict(output_flag=False),
     "daqp": dict(),
     "quadprog": dict(),
 }
 NEEDS_DEFINITE = {"quadprog"}
-RIDGE = 1e-12
+RETRY = {"osqp": dict(scaling=0)}  # OSQP's Ruiz scaling stalls ADMM on nearly-LP problems (exact energy)
+
+
+def solution_scale(problem: AllocationProblem) -> float:
+    """sigma in (1e-6, 1]: the size of the minimum-norm torque when it is small, else 1."""
+    tau0 = np.linalg.lstsq(problem.C.T, problem.wrench, rcond=None)[0]
+    return float(min(1.0, max(np.max(np.abs(tau0)), 1e-6)))
+RIDGE = 1e-7
 
 
 class QpsolversBackend:
@@ -42,9 +50,21 @@ class QpsolversBackend:
         self.dense = self.solver in qpsolvers.dense_solvers and self.solver not in qpsolvers.sparse_solvers
         self.kwargs = TOLERANCES.get(self.solver, {})
 
-    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0):
+    def _qp(self, sigma):
+        def qp_solve(layout, Px, q, Ax, lo, up, x0):
+            x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, None if x0 is None else x0 / sigma, sigma)
+            return (None if x is None else sigma * x), msg, it
+        return qp_solve
+
+    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0):
+        """Solve in the scaled variable x / sigma: all rows are homogeneous in x, so the bounds divide by
+        sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
+        the data O(1) where some solvers' absolute infeasibility tests (proxqp's, which qpsolvers does not
+        let us set) would otherwise declare a feasible problem infeasible."""
         if self.solver in NEEDS_DEFINITE:
             Px = np.maximum(Px, RIDGE)
+        if sigma != 1.0:
+            Px, lo, up = sigma * Px, lo / sigma, up / sigma
         P, q, G, h, A, b, lb, ub = layout.qpsolvers_form(Px, q, Ax, lo, up)
         if self.dense:
             P, A = P.toarray(), A.toarray()
@@ -56,6 +76,10 @@ class QpsolversBackend:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **self.kwargs)
+        if (not sol.found or sol.x is None) and self.solver in RETRY:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **dict(self.kwargs, **RETRY[self.solver]))
         if not sol.found or sol.x is None:
             return None, "not found", None
         return np.asarray(sol.x, dtype=float), "found", None
@@ -65,12 +89,12 @@ class QpsolversBackend:
         if refused is not None:
             return refused
         try:
+            sigma = solution_scale(problem)
             if is_barrier(problem.criterion.name):
-                return solve_sqp(problem, self._qp_solve, self.name)
+                return solve_sqp(problem, self._qp(sigma), self.name)
             layout = layout_for(problem)
             Px, q, Ax, lo, up, _ = layout.fill(problem)
-            x0 = None
-            x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, x0)
+            x, msg, _ = self._qp(sigma)(layout, Px, q, Ax, lo, up, None)
             if x is None:
                 return classify_failure(problem, self.name, f"{self.solver}: {msg}")
             return accept(problem, x[:problem.m].copy(), self.name)

@@ -1,0 +1,408 @@
+"""The solver-agreement suite (`pcw-allocator agree`): every backend against every other on a fixed corpus.
+
+Corpus (fixed seeds, see `corpus()`): the paper robot along the paper trajectory (every 10th step as
+computed, and every 20th step with the wrench scaled up 50x and 150x, towards and beyond the limits), and
+random robots with n = 2..8 PCWs at random positions, radii, offsets and steering angles, traction or random
+asymmetric explicit limits, joint velocities of mixed signs (C times a random twist, plus independent noise),
+and wrenches along random directions at fractions of the largest feasible wrench in that direction (an LP):
+1e-4, 1e-2, 0.3, 0.7, 0.95 (near the limits), 0.999 and beyond (1.05, 2).
+
+Runner: for every strictly convex criterion (energy and energy_zone at the default delta and at delta = 0,
+min_norm, feasible_zone) and every installed backend that solves it, each case goes through the shared
+interface (build_problem + solve_with, the body of allocate(); backend instances are shared across robots of
+the same size, their caches being keyed by structure). Checks, for every pair of backends on every case:
+
+- both optimal: max |tau_a - tau_b| <= 1e-4 N m and |H_a - H_b| <= 1e-6 max(1, |H|);
+- both saturated: the unallocated wrenches agree to 1e-6 (1 + |F|) (the saturated tau is not unique);
+- a status mismatch (one optimal, the other saturated or failed) is a failure;
+and for every result: C^T tau = F to 1e-6 (1 + |F|) when optimal, l <= tau <= u always.
+
+The torques are unique wherever the criterion is strictly convex on the feasible set: energy is (kappa_b > 0,
+also at delta = 0), min_norm (weights > 0) and the barriers (1/g strictly convex) are; only saturated
+results are not, hence the unallocated wrench there.
+
+`paper` (non-convex) is run on the local backends (gpm, newton) that exist here, from the same start
+(options.start = "pseudo_inverse"); their deviation is reported, and counted against the tolerance only as
+information (local methods may legitimately reach different local minima).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+TORQUE_TOL = 1e-4
+OBJECTIVE_TOL = 1e-6
+WRENCH_TOL = 1e-6
+
+# (criterion, delta) configurations; delta None means "not applicable" (default options)
+CONFIGS = (("energy", 0.01), ("energy", 0.0), ("min_norm", None), ("feasible_zone", None),
+           ("energy_zone", 0.01), ("energy_zone", 0.0))
+PAPER_CONFIG = ("paper", 0.01)
+FRACTIONS = (1e-4, 1e-2, 0.3, 0.7, 0.95, 0.999, 1.05, 2.0)
+
+
+@dataclass
+class Case:
+    label: str
+    robot: object  # allocator.robot.Robot
+    steering: np.ndarray
+    wrench: np.ndarray
+    joint_velocity: np.ndarray
+
+
+# --- corpus ------------------------------------------------------------------------------------------
+def random_robot_description(rng: np.random.Generator, n: int) -> dict:
+    """A random robot: n PCWs around a circle with jitter, random radii/offsets/masses, varied limits."""
+    angles = np.sort(rng.uniform(0, 2 * np.pi, n)) + np.arange(n) * 1e-2
+    size = rng.uniform(0.2, 0.6)
+    wheels = []
+    for k in range(n):
+        rad = size * rng.uniform(0.5, 1.0)
+        wheels.append({"x": float(rad * np.cos(angles[k]) + rng.uniform(-0.05, 0.05)),
+                       "y": float(rad * np.sin(angles[k]) + rng.uniform(-0.05, 0.05)),
+                       "radius": float(rng.uniform(0.03, 0.12)), "offset": float(rng.uniform(0.015, 0.09)),
+                       "mass": float(rng.uniform(1, 6))})
+    desc = {"name": f"random-{n}", "wheels": wheels,
+            "platform": {"mass": float(rng.uniform(20, 80)), "inertia": float(rng.uniform(1, 5))}}
+    if n == 2 or rng.uniform() < 0.5:
+        # explicit, asymmetric limits containing zero (two wheels cannot carry a static load: no traction rule)
+        m = 2 * n
+        upper = rng.uniform(1.0, 8.0, m)
+        lower = -rng.uniform(1.0, 8.0, m)
+        desc["limits"] = {"lower": lower.tolist(), "upper": upper.tolist()}
+    return desc
+
+
+def max_wrench_scale(C, direction, lower, upper) -> float:
+    """The largest s with C^T tau = s d for some l <= tau <= u (an LP); 0 when none."""
+    from scipy.optimize import linprog
+    m = C.shape[0]
+    cost = np.zeros(m + 1)
+    cost[-1] = -1.0
+    A_eq = np.hstack([C.T, -direction[:, None]])
+    bounds = [(lo, up) for lo, up in zip(lower, upper)] + [(0, None)]
+    res = linprog(cost, A_eq=A_eq, b_eq=np.zeros(3), bounds=bounds, method="highs")
+    return float(res.x[-1]) if res.status == 0 else 0.0
+
+
+def corpus(seed: int = 20190101, n_random_robots: int = 42) -> list[Case]:
+    """The fixed agreement corpus (>= 500 cases)."""
+    from .robot import RobotDescriptionError, build_robot, load_robot
+    from .trajectory import trajectory_states
+
+    cases: list[Case] = []
+    paper = load_robot("paper-4pcw")
+    st = trajectory_states(paper)
+    for k in range(0, len(st), 10):
+        cases.append(Case(f"paper t={st.time[k]:.1f}", paper, st.steering[k], st.wrench[k], st.joint_velocity[k]))
+    for k in range(5, len(st), 20):
+        for scale in (50.0, 150.0):
+            cases.append(Case(f"paper t={st.time[k]:.1f} x{scale:g}", paper, st.steering[k], scale * st.wrench[k],
+                              st.joint_velocity[k]))
+    rng = np.random.default_rng(seed)
+    for i in range(n_random_robots):
+        n = 2 + i % 7
+        desc = random_robot_description(rng, n)
+        try:
+            robot = build_robot(desc)
+        except RobotDescriptionError:  # a wheel carrying no static load: no traction limit, give limits
+            m = 2 * n
+            desc["limits"] = {"lower": (-rng.uniform(1.0, 8.0, m)).tolist(), "upper": rng.uniform(1.0, 8.0, m).tolist()}
+            robot = build_robot(desc)
+        for frac in FRACTIONS:
+            phi = rng.uniform(-np.pi, np.pi, n)
+            C = robot.constraint_matrix(phi)
+            twist = rng.normal(0, [0.8, 0.8, 1.0])
+            qd = C @ twist + rng.normal(0, 0.5, 2 * n) * (rng.uniform() < 0.5)
+            # mixed signs guaranteed; a few exact zeros too
+            if rng.uniform() < 0.2:
+                qd[rng.integers(0, 2 * n)] = 0.0
+            lower, upper = robot.torque_limits(qd)
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            smax = max_wrench_scale(C, d, lower, upper)
+            cases.append(Case(f"random#{i} n={n} frac={frac:g}", robot, phi, frac * smax * d, qd))
+    return cases
+
+
+# --- backends ----------------------------------------------------------------------------------------
+def available_backends(criterion: str, delta) -> list[str]:
+    """Installed backends that solve the criterion at this smoothing (and whose module exists)."""
+    from .backends import backend_specs
+    names = []
+    for name, spec in backend_specs(include_missing=False).items():
+        if not spec.installed or criterion not in spec.criteria:
+            continue
+        if importlib.util.find_spec(spec.module) is None:
+            continue
+        if delta == 0 and not spec.exact and criterion in ("energy", "energy_zone", "paper"):
+            continue
+        names.append(name)
+    return sorted(names)
+
+
+@dataclass
+class Outcome:
+    status: str  # optimal | saturated | error
+    torques: np.ndarray | None = None
+    objective: float = math.nan
+    unallocated: np.ndarray | None = None
+    residual: float = math.nan
+    within_limits: bool = True
+    message: str = ""
+    ms: float = math.nan
+
+
+def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
+    from .interface import build_problem, make_options, solve_with
+    opts = {} if delta is None else {"delta": delta}
+    if start is not None:
+        opts["start"] = start
+    try:
+        problem = build_problem(case.robot, case.steering, case.wrench, case.joint_velocity, criterion,
+                                options=make_options(**opts))
+        t0 = time.perf_counter()
+        r = solve_with(solver, name, problem)
+        ms = (time.perf_counter() - t0) * 1e3
+    except Exception as exc:  # noqa: BLE001 - recorded as a failure of this backend on this case
+        return Outcome("error", message=f"{type(exc).__name__}: {exc}")
+    lo, up = problem.lower, problem.upper
+    inside = bool(np.all(r.torques >= lo - 1e-12) and np.all(r.torques <= up + 1e-12))
+    return Outcome(r.status, r.torques, r.objective, r.unallocated_wrench, r.wrench_residual, inside, r.message, ms)
+
+
+@dataclass
+class PairStats:
+    cases: int = 0
+    both_optimal: int = 0
+    both_saturated: int = 0
+    max_dtau: float = 0.0
+    max_dH: float = 0.0  # |H_a - H_b| / max(1, |H|)
+    max_dwrench: float = 0.0
+    worst: str = ""
+    deviations: int = 0  # both answered, beyond the tolerances
+    mismatches: int = 0  # one optimal, the other saturated
+    errors: int = 0  # one of the two raised (BackendFailure: the solver failed on this case)
+    failures: list = field(default_factory=list)
+
+
+@dataclass
+class Report:
+    pairs: dict  # (criterion label, a, b) -> PairStats
+    singles: dict  # (criterion label, backend) -> dict of counts, times and violations
+    n_cases: int
+    seconds: float
+    informational: set = field(default_factory=set)  # criterion labels whose pairs are not pass/fail
+
+    @property
+    def ok(self) -> bool:
+        for key, ps in self.pairs.items():
+            if key[0] in self.informational:
+                continue
+            if ps.failures:
+                return False
+        for key, s in self.singles.items():
+            if key[0] in self.informational:
+                continue
+            if s["violations"]:
+                return False
+        return True
+
+
+def config_label(criterion, delta):
+    if delta is None:
+        return criterion
+    return f"{criterion} d={delta:g}"
+
+
+def run(args_or_none=None, *, cases=None, configs=CONFIGS, backends=None, include_paper=True, log=None) -> Report:
+    """Run the suite. With an argparse namespace (the CLI) prints and writes the report; returns the Report
+    when called as a function (cases/configs/backends select a subset)."""
+    if isinstance(args_or_none, argparse.Namespace):
+        return _cli(args_or_none)
+    return run_suite(cases=cases, configs=configs, backends=backends, include_paper=include_paper, log=log)
+
+
+def run_suite(cases=None, configs=CONFIGS, backends=None, include_paper=True, log=None) -> Report:
+    from .backends import backend_spec
+    t_start = time.perf_counter()
+    cases = corpus() if cases is None else cases
+    instances: dict = {}
+    pairs: dict = {}
+    singles: dict = {}
+    informational = set()
+    todo = [(c, d, None) for c, d in configs]
+    if include_paper:
+        todo.append((*PAPER_CONFIG, "pseudo_inverse"))
+    for criterion, delta, start in todo:
+        label = config_label(criterion, delta)
+        if criterion == "paper":
+            informational.add(label)
+        names = available_backends(criterion, 0.01 if delta is None else delta)
+        if backends is not None:
+            names = [n for n in names if n in backends]
+        if criterion == "paper":
+            names = [n for n in names if n in ("gpm", "newton")]
+        if not names:
+            continue
+        results = {}
+        for name in names:
+            t0 = time.perf_counter()
+            out = []
+            for case in cases:
+                key = (name, case.robot.m)
+                if key not in instances:
+                    instances[key] = backend_spec(name).create()
+                out.append(run_case(instances[key], name, case, criterion, delta, start))
+            results[name] = out
+            s = _single_stats(out, cases)
+            s["seconds"] = time.perf_counter() - t0
+            singles[(label, name)] = s
+            if log:
+                log(f"{label:18s} {name:20s} {s['optimal']:4d} optimal {s['saturated']:4d} saturated "
+                    f"{s['errors']:3d} errors  median {s['median_ms']:.2f} ms  ({s['seconds']:.1f} s)")
+        for i, a in enumerate(names):
+            for b in names[i + 1:]:
+                pairs[(label, a, b)] = _compare(results[a], results[b], cases)
+    return Report(pairs, singles, len(cases), time.perf_counter() - t_start, informational)
+
+
+def _single_stats(out, cases):
+    ms = [o.ms for o in out if o.status != "error"]
+    violations = []
+    for o, c in zip(out, cases):
+        if o.status == "error":
+            continue
+        if not o.within_limits:
+            violations.append((c.label, "torques outside the limits"))
+        if o.status == "optimal" and o.residual > WRENCH_TOL * (1 + float(np.max(np.abs(c.wrench)))):
+            violations.append((c.label, f"C^T tau - F = {o.residual:.2e}"))
+    errors = [(c.label, o.message) for o, c in zip(out, cases) if o.status == "error"]
+    return {"optimal": sum(o.status == "optimal" for o in out), "saturated": sum(o.status == "saturated" for o in out),
+            "errors": len(errors), "error_examples": errors[:3], "violations": violations,
+            "median_ms": float(np.median(ms)) if ms else math.nan,
+            "p99_ms": float(np.percentile(ms, 99)) if ms else math.nan}
+
+
+def _compare(ra, rb, cases) -> PairStats:
+    ps = PairStats()
+    for oa, ob, c in zip(ra, rb, cases):
+        ps.cases += 1
+        if oa.status == "error" or ob.status == "error":
+            ps.errors += 1
+            ps.failures.append((c.label, f"error: {oa.message or ob.message}"))
+            continue
+        if oa.status != ob.status:
+            ps.mismatches += 1
+            ps.failures.append((c.label, f"status {oa.status} vs {ob.status}"))
+            continue
+        if oa.status == "optimal":
+            ps.both_optimal += 1
+            dtau = float(np.max(np.abs(oa.torques - ob.torques)))
+            dH = abs(oa.objective - ob.objective) / max(1.0, abs(oa.objective))
+            if dtau > ps.max_dtau:
+                ps.max_dtau, ps.worst = dtau, c.label
+            ps.max_dH = max(ps.max_dH, dH)
+            if dtau > TORQUE_TOL or dH > OBJECTIVE_TOL:
+                ps.deviations += 1
+                ps.failures.append((c.label, f"dtau {dtau:.2e} dH {dH:.2e}"))
+        else:
+            ps.both_saturated += 1
+            dw = float(np.max(np.abs(oa.unallocated - ob.unallocated)))
+            ps.max_dwrench = max(ps.max_dwrench, dw)
+            if dw > WRENCH_TOL * (1 + float(np.max(np.abs(c.wrench)))):
+                ps.deviations += 1
+                ps.failures.append((c.label, f"unallocated wrench differs by {dw:.2e}"))
+    return ps
+
+
+# --- report ------------------------------------------------------------------------------------------
+def format_report(rep: Report, full: bool = True) -> str:
+    lines = [f"Solver agreement: {rep.n_cases} cases, {rep.seconds:.0f} s; tolerances |dtau| <= {TORQUE_TOL:g} N m, "
+             f"|dH| <= {OBJECTIVE_TOL:g} max(1,|H|), unallocated wrench <= {WRENCH_TOL:g} (1+|F|).", ""]
+    lines.append("Per backend (status counts, limit and wrench violations, per-call time in the suite):")
+    lines.append("")
+    lines.append("| criterion | backend | optimal | saturated | errors | violations | median ms | p99 ms |")
+    lines.append("|---|---|---:|---:|---:|---:|---:|---:|")
+    for (label, name), s in rep.singles.items():
+        lines.append(f"| {label} | {name} | {s['optimal']} | {s['saturated']} | {s['errors']} | "
+                     f"{len(s['violations'])} | {s['median_ms']:.2f} | {s['p99_ms']:.2f} |")
+    lines.append("")
+    lines.append("Pairs (criterion x backend pair): cases, both optimal / both saturated, max torque deviation "
+                 "(N m), max objective deviation (relative to max(1,|H|)), max unallocated-wrench deviation, "
+                 "failures, worst case:")
+    lines.append("")
+    lines.append("| criterion | pair | cases | opt/sat | max dtau | max dH | max dwrench | beyond tol | status mismatch "
+                 "| errors | worst case |")
+    lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for (label, a, b), ps in rep.pairs.items():
+        if not full and not ps.failures and ps.max_dtau < 1e-6:
+            continue
+        note = " (local, info)" if label in rep.informational else ""
+        lines.append(f"| {label}{note} | {a} / {b} | {ps.cases} | {ps.both_optimal}/{ps.both_saturated} | "
+                     f"{ps.max_dtau:.1e} | {ps.max_dH:.1e} | {ps.max_dwrench:.1e} | {ps.deviations} | "
+                     f"{ps.mismatches} | {ps.errors} | {ps.worst} |")
+    fails = [(k, f) for k, ps in rep.pairs.items() for f in ps.failures[:3]]
+    viol = [(k, v) for k, s in rep.singles.items() for v in s["violations"][:3]]
+    errs = [(k, e) for k, s in rep.singles.items() for e in s["error_examples"]]
+    if fails or viol or errs:
+        lines.append("")
+        lines.append("Failures (first few per pair/backend):")
+        for (label, a, b), (case, msg) in fails:
+            lines.append(f"- {label} {a}/{b} on {case}: {msg}")
+        for (label, name), (case, msg) in viol:
+            lines.append(f"- {label} {name} on {case}: {msg}")
+        for (label, name), (case, msg) in errs:
+            lines.append(f"- {label} {name} on {case}: error {msg[:200]}")
+    lines.append("")
+    lines.append("Result: " + ("all convex pairs agree." if rep.ok else "DISAGREEMENTS (see above)."))
+    return "\n".join(lines)
+
+
+REPORT_BEGIN = "<!-- agreement-report:begin -->"
+REPORT_END = "<!-- agreement-report:end -->"
+
+
+def write_into_docs(text: str, path="docs/solvers.md"):
+    """Replace the report block of docs/solvers.md (between the markers) with text."""
+    import os
+    if not os.path.exists(path):
+        return False
+    doc = open(path).read()
+    if REPORT_BEGIN not in doc or REPORT_END not in doc:
+        return False
+    head, rest = doc.split(REPORT_BEGIN, 1)
+    _, tail = rest.split(REPORT_END, 1)
+    with open(path, "w") as f:
+        f.write(head + REPORT_BEGIN + "\n" + text + "\n" + REPORT_END + tail)
+    return True
+
+
+# --- CLI ---------------------------------------------------------------------------------------------
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--subset", type=int, default=1, help="use every Nth corpus case (default 1: all)")
+    parser.add_argument("--backends", default=None, help="comma-separated backend names (default: all installed)")
+    parser.add_argument("--no-paper", action="store_true", help="skip the local-backend comparison on 'paper'")
+    parser.add_argument("--docs", default="docs/solvers.md",
+                        help="write the report into this file's agreement block ('' to skip)")
+    parser.add_argument("--brief", action="store_true", help="only pairs with deviations >= 1e-6 or failures")
+
+
+def _cli(args) -> int:
+    cases = corpus()[:: max(args.subset, 1)]
+    backends = None if not args.backends else [b.strip() for b in args.backends.split(",")]
+    rep = run_suite(cases=cases, backends=backends, include_paper=not args.no_paper,
+                    log=lambda s: print(s, file=sys.stderr, flush=True))
+    text = format_report(rep, full=not args.brief)
+    print(text)
+    if args.docs:
+        if write_into_docs(text, args.docs):
+            print(f"(report written into {args.docs})", file=sys.stderr)
+    return 0 if rep.ok else 1

@@ -1,0 +1,172 @@
+"""Speed of the convex backends on the paper trajectory (issue 4), callable from allocator.bench.
+
+- backend_latency(): per-call median / p99 of allocate(..., backend=b) for each backend, stepping along the
+  paper trajectory (warm: every backend instance persists across the steps, as in a control loop);
+- osqp_overhead(): our allocate(backend="osqp") against a bare OSQP solve of the *same* prebuilt matrices
+  (allocator.qp's layout, filled for every step before timing; the bare side times update() + solve()
+  only), interleaved step by step, with the same settings. The ratio is the overhead allocate() and the
+  backend add (input checks, problem build, polish, KKT residual, power).
+
+    python -m allocator.bench_solvers [--steps N] [--backends a,b,...] [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+perf = time.perf_counter
+
+
+def _summary(seconds) -> dict:
+    a = np.asarray(seconds) * 1e3
+    return {"n": int(a.size), "median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "mean_ms": float(np.mean(a)), "max_ms": float(np.max(a))}
+
+
+def _paper(robot=None, states=None):
+    from .robot import load_robot
+    from .trajectory import trajectory_states
+    robot = load_robot(robot or "paper-4pcw")
+    states = states if states is not None else trajectory_states(robot)
+    return robot, states
+
+
+def backend_latency(robot=None, states=None, backends=None, criterion="energy", steps=300, **options) -> dict:
+    """{backend: summary} of allocate() per-call wall time along the paper trajectory (first call excluded)."""
+    from .agreement import available_backends
+    from .interface import allocate
+    robot, states = _paper(robot, states)
+    names = backends or available_backends(criterion, options.get("delta", 0.01))
+    idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
+    out = {}
+    for name in names:
+        times = []
+        prev = None
+        try:
+            for j, k in enumerate(idx):
+                t0 = perf()
+                r = allocate(robot, states.steering[k], states.wrench[k], states.joint_velocity[k],
+                             criterion=criterion, backend=name, warm_start=prev, **options)
+                t1 = perf()
+                prev = r.torques
+                if j > 0:
+                    times.append(t1 - t0)
+            out[name] = _summary(times)
+        except Exception as exc:  # noqa: BLE001
+            out[name] = {"error": f"{type(exc).__name__}: {exc}"}
+    return out
+
+
+def osqp_overhead(robot=None, states=None, steps=300) -> dict:
+    """Ratio of allocate(backend="osqp") to a bare OSQP update+solve on the same prebuilt matrices."""
+    import osqp
+
+    from .interface import allocate, build_problem
+    from .qp import layout_for
+    from solvers.osqp_ import SETTINGS
+
+    robot, states = _paper(robot, states)
+    idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
+    problems = [build_problem(robot, states.steering[k], states.wrench[k], states.joint_velocity[k], "energy")
+                for k in idx]
+    layout = layout_for(problems[0])
+    data = [layout.fill(p)[:5] for p in problems]  # prebuilt outside the timing
+    bare = osqp.OSQP()
+    Px, q, Ax, lo, up = data[0]
+    bare.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), lo, up, **SETTINGS)
+    ours_t, bare_t, dev = [], [], []
+    prev = None
+    for j, k in enumerate(idx):
+        t0 = perf()
+        r = allocate(robot, states.steering[k], states.wrench[k], states.joint_velocity[k], criterion="energy",
+                     backend="osqp", warm_start=prev)
+        t1 = perf()
+        Px, q, Ax, lo, up = data[j]
+        if j > 0:
+            bare.update(q=q, l=lo, u=up, Px=Px, Ax=Ax)
+        res = bare.solve(raise_error=False)
+        t2 = perf()
+        prev = r.torques
+        if j > 0:
+            ours_t.append(t1 - t0)
+            bare_t.append(t2 - t1)
+            dev.append(float(np.max(np.abs(res.x[:robot.m] - r.torques))))
+    ours, bare_s = _summary(ours_t), _summary(bare_t)
+    return {"method": "bare OSQP (update + solve) on allocator.qp's matrices prebuilt per step, same settings, "
+                      "interleaved with allocate(backend='osqp', criterion='energy', warm_start=previous)",
+            "steps": len(ours_t), "ours": ours, "bare": bare_s,
+            "ratio": ours["median_ms"] / bare_s["median_ms"], "ratio_p99": ours["p99_ms"] / bare_s["p99_ms"],
+            "max_torque_deviation": float(np.max(dev))}
+
+
+def overhead_breakdown(robot=None, states=None, steps=200) -> dict:
+    """Median time of the pieces of one allocate(backend="osqp") call (what the shared interface costs)."""
+    from .backends import backend_spec, check_supports
+    from .feasibility import kkt_residual, polish
+    from .interface import build_problem, make_options
+    robot, states = _paper(robot, states)
+    idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
+    solver = robot.workspace(("backend", "osqp"), backend_spec("osqp").create)
+    parts = {k: [] for k in ("make_options+backend_spec+check_supports", "build_problem", "backend.solve",
+                             "polish", "kkt_residual", "value+power")}
+    for k in idx:
+        t0 = perf()
+        opts = make_options()
+        spec = backend_spec("osqp")
+        check_supports(spec, "energy", opts.delta)
+        t1 = perf()
+        p = build_problem(robot, states.steering[k], states.wrench[k], states.joint_velocity[k], "energy", options=opts)
+        t2 = perf()
+        sol = solver.solve(p)
+        t3 = perf()
+        tau = polish(p.C, p.wrench, p.lower, p.upper, sol.torques)
+        t4 = perf()
+        kkt_residual(p.criterion, p.C, p.lower, p.upper, tau)
+        t5 = perf()
+        p.criterion.value(tau)
+        p.criterion.exact_power(tau)
+        t6 = perf()
+        for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)):
+            parts[key].append(dt)
+    return {k: float(np.median(v) * 1e3) for k, v in parts.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--backends", default=None)
+    ap.add_argument("--criterion", default="energy")
+    ap.add_argument("--profile", action="store_true", help="pyinstrument profile of 300 allocate(osqp) calls")
+    args = ap.parse_args(argv)
+    robot, states = _paper()
+    backends = None if not args.backends else args.backends.split(",")
+    lat = backend_latency(robot, states, backends, args.criterion, args.steps)
+    print(f"per-call allocate() time on the paper trajectory ({args.criterion}, {args.steps} steps):")
+    print("| backend | median ms | p99 ms |")
+    print("|---|---:|---:|")
+    for name, s in lat.items():
+        if "error" in s:
+            print(f"| {name} | error: {s['error']} | |")
+        else:
+            print(f"| {name} | {s['median_ms']:.3f} | {s['p99_ms']:.3f} |")
+    ov = osqp_overhead(robot, states, args.steps)
+    print(f"\nosqp overhead: ours median {ov['ours']['median_ms']:.3f} ms, bare {ov['bare']['median_ms']:.3f} ms, "
+          f"ratio {ov['ratio']:.2f}x (p99 ratio {ov['ratio_p99']:.2f}x), max |dtau| {ov['max_torque_deviation']:.1e}")
+    print("breakdown (median ms):", {k: round(v, 4) for k, v in overhead_breakdown(robot, states).items()})
+    if args.profile:
+        from pyinstrument import Profiler
+        from .interface import allocate
+        prof = Profiler(interval=0.0001)
+        prof.start()
+        for k in range(0, len(states), max(1, len(states) // 300)):
+            allocate(robot, states.steering[k], states.wrench[k], states.joint_velocity[k], backend="osqp")
+        prof.stop()
+        print(prof.output_text(unicode=False, color=False))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
