@@ -333,6 +333,9 @@ def bench_inprocess(cfg: Config, traj: Trajectory, report: dict, log) -> dict:
     if "osqp" in specs and (cfg.backends is None or "osqp" in cfg.backends):
         log("ratio: our osqp call vs a bare osqp solve on the same prebuilt matrices")
         ratios["osqp_overhead"] = osqp_overhead(cfg, traj, log)
+        breakdown = _external_breakdown(cfg, traj, log)
+        if breakdown is not None:
+            ratios["osqp_overhead"]["breakdown_median_ms"] = breakdown
     if fastest is not None and (cfg.criteria is None or "energy" in cfg.criteria):
         log(f"ratio: cvxpy rebuilt per step vs our fastest energy backend ({fastest})")
         ratios["naive_cvxpy_speedup"] = naive_cvxpy(cfg, traj, fastest, log)
@@ -500,6 +503,21 @@ def _external_osqp_overhead(cfg, traj, log):
         f": {result['method']}" if result.get("method") else "")
     log(f"  {result['method']}: {result['ratio']:.2f}x")
     return result
+
+
+def _external_breakdown(cfg, traj, log):
+    """allocator.bench_solvers.overhead_breakdown(): median ms of each piece of allocate(backend="osqp")."""
+    try:
+        from .bench_solvers import overhead_breakdown
+    except ImportError:
+        return None
+    try:
+        out = _jsonable(overhead_breakdown(traj.robot, traj.states, steps=cfg.compare_steps))
+    except Exception as exc:  # noqa: BLE001
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    log("  breakdown (median ms): " + ", ".join(f"{k} {_fmt(v)}" for k, v in out.items()
+                                                if isinstance(v, (int, float))))
+    return out
 
 
 def _normalize_overhead(result):
@@ -1087,25 +1105,35 @@ def profile_server(cfg: Config, traj: Trajectory, wanted, log) -> dict:
 
 
 def request_path_profile(root: dict, requests: int, top: int = 18) -> dict:
-    """Per-request wall time (ms) of each function under uvicorn's run_asgi, counted once per path."""
+    """Per-request wall time (ms) of each function under uvicorn's run_asgi, counted once per path.
+
+    Pass-through frames (middleware layers whose time is all in one child) are left out, so that what
+    remains are the places where the time splits: parsing, dependencies, the endpoint, serialisation.
+    """
     cumulative: dict[str, float] = {}
+    through: dict[str, float] = {}
     total = 0.0
 
     def walk(frame, stack, inside):
         nonlocal total
         fn = frame.get("function", "")
         key = f"{fn} ({frame.get('file_path_short', '')}:{frame.get('line_no', '')})"
+        children = frame.get("children", ())
         if not inside and fn.endswith("run_asgi"):
             inside = True
             total += frame["time"]
         if inside and key not in stack:
             cumulative[key] = cumulative.get(key, 0.0) + frame["time"]
-        for child in frame.get("children", ()):
+            biggest = max((c["time"] for c in children), default=0.0)
+            if biggest >= 0.97 * frame["time"]:
+                through[key] = through.get(key, 0.0) + frame["time"]
+        for child in children:
             walk(child, stack | {key}, inside)
 
     walk(root, frozenset(), False)
     ranked = sorted(cumulative.items(), key=lambda kv: -kv[1])
-    interesting = [(k, v) for k, v in ranked if not k.startswith("[") and v >= 0.01 * total][:top]
+    interesting = [(k, v) for k, v in ranked if not k.startswith("[") and v >= 0.01 * total
+                   and through.get(k, 0.0) < 0.9 * v][:top]
     return {"requests": requests, "request_path_ms_per_request": 1e3 * total / max(requests, 1),
             "functions": [{"function": k, "ms_per_request": 1e3 * v / max(requests, 1),
                            "share": v / total if total else 0.0} for k, v in interesting]}
