@@ -10,7 +10,7 @@ from scipy.integrate import trapezoid
 
 from allocator import load_robot
 from allocator.trajectory import PaperTrajectory, platform_acceleration, platform_twist, trajectory_states
-from conftest import random_description
+from robotgen import random_description
 
 
 def kinetic_energy(robot, steering, twist):

@@ -19,7 +19,7 @@ from scipy.optimize import linprog, minimize
 from allocator import AllocationInputError, UnknownBackendError, allocate, load_robot
 from allocator.interface import build_problem, make_options, solve_with
 from allocator.schemes import scheme2
-from conftest import random_description
+from robotgen import random_description
 from solvers import gpm, newton
 
 BACKENDS = ("gpm", "newton")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from allocator import load_robot
-from conftest import random_description
+from robotgen import random_description
 
 
 def _rot(theta):

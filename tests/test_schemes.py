@@ -11,7 +11,7 @@ from scipy.optimize import minimize
 
 from allocator import load_robot
 from allocator.schemes import contact_scaling, scheme1, scheme2, weighted_min_norm
-from conftest import random_description
+from robotgen import random_description
 
 # C^T tau = F reads tau1 + tau2 = F1, tau3 + tau4 = F2, tau5 + tau6 = F3: decoupled pairs.
 PAIRS = np.array([[1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]], dtype=float)
