@@ -381,8 +381,13 @@ def figure_path(run: ScenarioRun, path: str, arrows: int = 40) -> None:
     ax.plot(pose[:, 0], pose[:, 1], "k-", lw=1.2, label="path of the reference point")
     idx = np.linspace(0, len(pose) - 1, min(arrows, len(pose))).astype(int)
     span = max(np.ptp(pose[:, 0]), np.ptp(pose[:, 1]), 1e-6)
-    ax.quiver(pose[idx, 0], pose[idx, 1], np.cos(pose[idx, 2]), np.sin(pose[idx, 2]), color="tab:red",
-              angles="xy", scale_units="xy", scale=12.0 / span, width=0.004, label="heading")
+    half = run.time[-1] / 2 if run.time[-1] >= 0.99 * (20 * math.pi / run.speed) else np.inf
+    for part, color, label in ((run.time[idx] <= half, "tab:red", "heading, outbound"),
+                               (run.time[idx] > half, "tab:blue", "heading, return")):
+        if np.any(part):
+            j = idx[part]
+            ax.quiver(pose[j, 0], pose[j, 1], np.cos(pose[j, 2]), np.sin(pose[j, 2]), color=color, angles="xy",
+                      scale_units="xy", scale=12.0 / span, width=0.004, label=label)
     ax.plot(*pose[0, :2], "go", label="start / return")
     far = int(np.argmax(np.hypot(pose[:, 0] - pose[0, 0], pose[:, 1] - pose[0, 1])))
     ax.plot(*pose[far, :2], "bs", label="end point (turn-around)")
