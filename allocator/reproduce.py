@@ -131,6 +131,7 @@ class ScenarioRun:
     failures: dict = field(default_factory=dict)  # scheme -> [(step, message)]
     iterations: dict = field(default_factory=dict)  # start -> (T,) iterations of the paper criterion by gpm
     start_disagreement: dict = field(default_factory=dict)  # start -> max |tau - tau_warm| (N m)
+    capped: dict = field(default_factory=dict)  # start -> steps that hit the GPM iteration cap
     solve_time_s: dict = field(default_factory=dict)
 
     @property
@@ -244,6 +245,7 @@ def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, de
             start_taus[st][k] = res.torques
             prev[("start", st)] = res.torques
             run.iterations[st][k] = np.nan if res.iterations is None else res.iterations
+            run.capped[st] = run.capped.get(st, 0) + int("iteration cap" in (res.message or ""))
             if st == "warm_start" and "paper_gpm" in schemes:
                 record("paper_gpm", res)  # the paper's method is the warm-started run (Eq. 40)
         if "paper_gpm" in schemes and "warm_start" not in starts:
@@ -335,6 +337,8 @@ def results(run: ScenarioRun) -> dict:
         summaries[s]["status"] = run.status.get(s, {})
         summaries[s]["backend_failures"] = len(run.failures.get(s, []))
         summaries[s]["solve_time_s"] = run.solve_time_s.get(s, 0.0)
+    if "paper_gpm" in summaries and "gpm_warm_start" in run.solve_time_s:
+        summaries["paper_gpm"]["solve_time_s"] = run.solve_time_s["gpm_warm_start"]
     iters = {}
     for st, it in run.iterations.items():
         iters[st] = float(np.nanmean(it)) if np.any(np.isfinite(it)) else None
@@ -342,7 +346,8 @@ def results(run: ScenarioRun) -> dict:
                          "max": float(np.nanmax(it)) if np.any(np.isfinite(it)) else None,
                          "max_abs_torque_difference_to_warm_start": run.start_disagreement.get(st),
                          "solve_time_s": run.solve_time_s.get(f"gpm_{st}"),
-                         "backend_failures": len(run.failures.get(f"gpm_{st}", []))}
+                         "backend_failures": len(run.failures.get(f"gpm_{st}", [])),
+                         "steps_at_iteration_cap": run.capped.get(st, 0)}
                     for st, it in run.iterations.items()}
     lo, up = run.lower, run.upper
     return {
