@@ -715,6 +715,47 @@ class Server:
         return False
 
 
+def process_cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a process (all its threads), from /proc; None where unavailable."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def server_cpu_per_request(server, client, n, bodies) -> dict:
+    """Server CPU ms per request (robust to a loaded machine, unlike wall time), each endpoint alone."""
+    out = {}
+    for name in ("healthz", "allocate"):
+        c0, p0 = process_cpu_seconds(server.proc.pid), time.process_time()
+        for i in range(n):
+            if name == "healthz":
+                client.get("/healthz")
+            else:
+                client.post("/v1/allocate", json=bodies[i % len(bodies)])
+        c1, p1 = process_cpu_seconds(server.proc.pid), time.process_time()
+        out[name] = {"server_cpu_ms": None if c0 is None else 1e3 * (c1 - c0) / n,
+                     "client_cpu_ms": 1e3 * (p1 - p0) / n}
+    h, a = out["healthz"]["server_cpu_ms"], out["allocate"]["server_cpu_ms"]
+    out["ratio"] = a / h if h and a else None
+    out["requests"] = n
+    return out
+
+
+def healthz_handler_cost(n: int = 200) -> dict | None:
+    """In-process cost of what /healthz does besides answering (api.service.installed_backends())."""
+    try:
+        from api.service import installed_backends as discover
+    except ImportError:
+        return None
+    discover()
+    t0 = perf()
+    for _ in range(n):
+        discover()
+    return {"installed_backends_ms": 1e3 * (perf() - t0) / n}
+
+
 def allocate_body(traj: Trajectory, k: int, backend: str, criterion: str = "energy", warm_start=None) -> dict:
     s = traj.states
     body = {"robot": PAPER_ROBOT,
@@ -851,6 +892,12 @@ def bench_http(cfg: Config, traj: Trajectory, report: dict, log) -> dict:
             out["ratio_p99"] = a["p99_ms"] / h["p99_ms"]
             log(f"  c=1: allocate p50 {_fmt(a['median_ms'])} ms p99 {_fmt(a['p99_ms'])} ms; healthz p50 "
                 f"{_fmt(h['median_ms'])} ms: {out['ratio_p50']:.2f}x")
+            cpu = server_cpu_per_request(server, client, max(n // 2, 10), bodies)
+            out["server_cpu"] = cpu
+            out["healthz_handler"] = healthz_handler_cost()
+            if cpu["ratio"] is not None:
+                log(f"  server CPU per request: allocate {_fmt(cpu['allocate']['server_cpu_ms'])} ms, healthz "
+                    f"{_fmt(cpu['healthz']['server_cpu_ms'])} ms: {cpu['ratio']:.2f}x")
             # concurrency 16
             conc = 16
             ht16, hf16, hw16 = http_concurrent(base, "/healthz", n, conc)
@@ -863,11 +910,11 @@ def bench_http(cfg: Config, traj: Trajectory, report: dict, log) -> dict:
             log(f"  c=16: allocate p50 {_fmt(a16['median_ms'])} ms p99 {_fmt(a16['p99_ms'])} ms, "
                 f"{len(at16) / aw16:.0f} req/s; healthz {len(ht16) / hw16:.0f} req/s")
             # batch
-            out["batch"] = bench_batch(cfg, traj, client, backend, log)
+            out["batch"] = bench_batch(cfg, traj, client, backend, log, server)
     return out
 
 
-def bench_batch(cfg, traj, client, backend, log):
+def bench_batch(cfg, traj, client, backend, log, server=None):
     from .interface import allocate
     try:
         layout = _probe_batch_schema(client, "/v1/allocate/batch", traj, backend)
@@ -878,24 +925,35 @@ def bench_batch(cfg, traj, client, backend, log):
     steps = list(range(1, size + 1))
     body = _batch_request(traj, steps, backend, layout)
     robot, s = traj.robot, traj.states
-    batch_t, inproc_t = [], []
+    batch_t, inproc_t, batch_cpu, inproc_cpu = [], [], [], []
     r = client.post("/v1/allocate/batch", json=body)  # warm-up
     _check_allocation(r, "/v1/allocate/batch")
+    pid = server.proc.pid if server is not None else None
     for _ in range(cfg.batch_repeats):
+        c0 = process_cpu_seconds(pid) if pid else None
         t0 = perf()
         r = client.post("/v1/allocate/batch", json=body)
         batch_t.append((perf() - t0) / size)
+        c1 = process_cpu_seconds(pid) if pid else None
+        if c0 is not None and c1 is not None:
+            batch_cpu.append((c1 - c0) / size)
         _check_allocation(r, "/v1/allocate/batch")
         prev = None
+        p0 = time.process_time()
         for k in steps:  # the same allocations in process, chained the same way
             t0 = perf()
             res = allocate(robot, steering=s.steering[k], wrench=s.wrench[k], joint_velocity=s.joint_velocity[k],
                            criterion="energy", backend=backend, warm_start=prev)
             inproc_t.append(perf() - t0)
             prev = res.torques
+        inproc_cpu.append((time.process_time() - p0) / size)
     b, i = summarize(batch_t), summarize(inproc_t)
     out = {"layout": layout, "batch_size": size, "repeats": cfg.batch_repeats,
            "per_allocation": b, "inprocess": i, "ratio": b["median_ms"] / i["median_ms"]}
+    if batch_cpu:
+        sc, ic = float(np.median(batch_cpu)) * 1e3, float(np.median(inproc_cpu)) * 1e3
+        out["cpu_per_allocation_ms"] = {"server_batch": sc, "inprocess": ic, "ratio": sc / ic if ic else None}
+        log(f"  batch CPU per allocation: server {_fmt(sc)} ms vs in process {_fmt(ic)} ms")
     log(f"  batch of {size}: {_fmt(b['median_ms'])} ms per allocation vs {_fmt(i['median_ms'])} ms in process: "
         f"{out['ratio']:.2f}x")
     return out
@@ -1203,7 +1261,7 @@ def _table(header, rows, markdown):
 
 def _md_tables(report: dict, markdown: bool) -> list:
     out = []
-    h = (lambda t: f"### {t}") if markdown else (lambda t: f"\n== {t} ==")
+    h = (lambda t: f"### {t}\n") if markdown else (lambda t: f"\n== {t} ==")
     ip = report.get("inprocess")
     if ip:
         out.append(h(f"In process: paper trajectory ({ip['steps_requested']} steps requested), warm-started, "
@@ -1264,6 +1322,15 @@ def _md_tables(report: dict, markdown: bool) -> list:
         out.append("")
         b = http.get("batch", {})
         rrows = [("/v1/allocate p50 / /healthz p50 (c=1)", _fmt(http["ratio_p50"], 2) + "x", "<= 1.5x")]
+        cpu = http.get("server_cpu") or {}
+        if cpu.get("ratio"):
+            rrows.append(("server CPU per request: /v1/allocate / /healthz",
+                          f"{_fmt(cpu['ratio'], 2)}x ({_fmt(cpu['allocate']['server_cpu_ms'])} vs "
+                          f"{_fmt(cpu['healthz']['server_cpu_ms'])} ms)", "-"))
+        hh = http.get("healthz_handler") or {}
+        if hh.get("installed_backends_ms") is not None:
+            rrows.append(("/healthz's own work (installed_backends(), in process)",
+                          f"{_fmt(hh['installed_backends_ms'])} ms", "-"))
         if "16" in http["concurrency"]:
             rrows.append(("/v1/allocate p50 / /healthz p50 (c=16)",
                           _fmt(http["concurrency"]["16"]["ratio_p50"], 2) + "x", "-"))
@@ -1271,6 +1338,11 @@ def _md_tables(report: dict, markdown: bool) -> list:
             rrows.append((f"batch of {b['batch_size']} per allocation / in process",
                           f"{_fmt(b['ratio'], 2)}x ({_fmt(b['per_allocation']['median_ms'])} vs "
                           f"{_fmt(b['inprocess']['median_ms'])} ms)", "<= 2x"))
+            bc = b.get("cpu_per_allocation_ms") or {}
+            if bc.get("ratio"):
+                rrows.append(("CPU per allocation: server batch / in process",
+                              f"{_fmt(bc['ratio'], 2)}x ({_fmt(bc['server_batch'])} vs {_fmt(bc['inprocess'])} ms)",
+                              "-"))
         elif "error" in b:
             rrows.append(("batch", b["error"][:80], "<= 2x"))
         out += _table(["ratio", "value", "target"], rrows, markdown)
@@ -1307,21 +1379,51 @@ def _sci(v):
     return "-" if v is None else f"{v:.1e}"
 
 
-def markdown_report(report: dict) -> str:
-    m = report["meta"]["machine"]
-    lines = ["# Benchmarks", "",
-             f"Generated by `{report['meta']['command']}` on {m['time_start']} in {report['meta']['elapsed_s']:.0f} s.",
-             "", "## Machine", "",
+BEGIN, END = "<!-- bench:begin (generated by pcw-allocator bench --markdown; edit outside) -->", "<!-- bench:end -->"
+
+
+def markdown_block(report: dict) -> str:
+    """The generated part of docs/benchmarks.md: machine, tables, targets, profile summaries."""
+    meta = report["meta"]
+    m = meta["machine"]
+    lines = [BEGIN, "",
+             f"Generated by `{meta['command']}` at {m['time_start']} ({meta['elapsed_s']:.0f} s).", "",
+             "**Machine**", "",
              f"- CPU: {m['cpu_model']}, {m['nproc']} cores (`nproc`)",
              f"- Python {m['python']} ({m['implementation']}), {m['platform']}",
              "- " + ", ".join(f"{k} {v}" for k, v in m["versions"].items()),
-             f"- load average at start {m['loadavg_start']}, at end {report['meta'].get('loadavg_end')}",
-             "", "## Results", ""]
+             f"- load average (1, 5, 15 min) at start {m['loadavg_start']}, at end {meta.get('loadavg_end')}", ""]
     lines += _md_tables(report, markdown=True)
-    sc = report.get("scaling")
-    if sc and report["meta"].get("plot"):
-        lines += ["", f"![scaling]({os.path.relpath(report['meta']['plot'], 'docs')})", ""]
-    return "\n".join(lines) + "\n"
+    if report.get("scaling") and meta.get("plot"):
+        lines += [f"![cost per allocation against wheels]({os.path.relpath(meta['plot'], 'docs')})", ""]
+    profiles = report.get("profiles") or {}
+    if profiles:
+        lines += ["### Profiles (pyinstrument) of the missed targets", ""]
+    for name, prof in profiles.items():
+        if prof.get("cumulative"):
+            lines.append(f"**{name}** ({prof['label']}, {prof['total_s']:.2f} s sampled): cumulative share, project code")
+            lines.append("")
+            lines += [f"- {row['share'] * 100:.1f}% `{row['function']}`" for row in prof["cumulative"][:12]]
+            lines.append("")
+        for endpoint, ep in prof.items():
+            if isinstance(ep, dict) and "functions" in ep:
+                lines.append(f"**{name} {endpoint}**: {ep['request_path_ms_per_request']:.3f} ms per request in "
+                             f"the server's event loop ({ep['requests']} requests); where it splits:")
+                lines.append("")
+                lines += [f"- {row['ms_per_request']:.3f} ms `{row['function']}`" for row in ep["functions"][:14]]
+                lines.append("")
+    lines.append(END)
+    return "\n".join(lines)
+
+
+def markdown_report(report: dict, existing: str | None = None) -> str:
+    """docs/benchmarks.md: the generated block replaces the old one; text outside it is kept."""
+    block = markdown_block(report)
+    if existing and BEGIN in existing and END in existing:
+        head, rest = existing.split(BEGIN, 1)
+        _, tail = rest.split(END, 1)
+        return head + block + tail
+    return "# Benchmarks\n\n" + block + "\n"
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -1383,6 +1485,7 @@ def run(args) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=1, allow_nan=False))
     if getattr(args, "markdown", None):
-        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.markdown).write_text(markdown_report(report))
+        md = Path(args.markdown)
+        md.parent.mkdir(parents=True, exist_ok=True)
+        md.write_text(markdown_report(report, md.read_text() if md.exists() else None))
     return 0
