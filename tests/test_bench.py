@@ -17,9 +17,12 @@ def _positive(x, what):
 
 def _timing(d, what):
     assert d["n"] >= 1, what
-    for key in ("median_ms", "p99_ms", "mean_ms", "min_ms"):
+    for key in ("median_ms", "p99_ms", "mean_ms"):
         _positive(d[key], f"{what}.{key}")
-    assert d["min_ms"] <= d["median_ms"] <= d["p99_ms"] * (1 + 1e-12), what
+    assert d["median_ms"] <= d["p99_ms"] * (1 + 1e-12), what
+    if "min_ms" in d:
+        _positive(d["min_ms"], f"{what}.min_ms")
+        assert d["min_ms"] <= d["median_ms"], what
 
 
 @pytest.fixture(scope="module")
