@@ -97,8 +97,11 @@ def point_metrics(run) -> dict:
 
 
 def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0.01, exact_backend="clarabel",
-          progress=True) -> dict:
-    """Run every sweep point; returns {param: [{"value": v, **metrics}, ...]}."""
+          progress=True, checkpoint=None) -> dict:
+    """Run every sweep point; returns {param: [{"value": v, **metrics}, ...]}.
+
+    Points with the same configuration (each sweep passes through the preset's values) are run once.
+    checkpoint: a JSON path rewritten after every point (partial results of a long study)."""
     from tqdm import tqdm
 
     from .trajectory import PaperTrajectory, TrajectoryStates, trajectory_states
@@ -112,12 +115,17 @@ def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0
     states_cache = {}
     out = {p: [] for p in names}
     bar = tqdm(points, desc="sensitivity", unit="point", disable=not progress)
+    done = {}
     for p, v in bar:
         bar.set_postfix_str(f"{p}={v:g}")
         robot = _robot(base, overrides, p, v)
         speed = v if p == "speed" else base_speed
         d = delta if p != "delta" else v
         dur = None if duration is None else min(duration, PaperTrajectory(speed).duration)
+        config = (speed, d, dur, json.dumps(robot.to_description(), sort_keys=True))
+        if config in done:
+            out[p].append({"value": v, **done[config]})
+            continue
         # the kinematic states depend on geometry and speed only, not on inertias or friction
         key = (speed, dur)
         if key not in states_cache:
@@ -131,7 +139,11 @@ def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0
         run = run_scenario(robot, speed, dur, delta=d, exact_backend=exact_backend, schemes=STUDY_SCHEMES,
                            tolerance=SWEEP_TOLERANCE,
                            iterations=False, progress=False, states=st)
-        out[p].append({"value": v, **point_metrics(run)})
+        done[config] = point_metrics(run)
+        out[p].append({"value": v, **done[config]})
+        if checkpoint:
+            with open(checkpoint, "w") as fh:
+                json.dump(out, fh, indent=1)
     bar.close()
     return out
 
@@ -321,7 +333,8 @@ def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps
     os.makedirs(out, exist_ok=True)
     if quick and sweeps is None:
         sweeps = ["speed", "rolling_coulomb"]
-    study = sweep(base, overrides, sweeps, duration, delta, exact_backend, progress)
+    study = sweep(base, overrides, sweeps, duration, delta, exact_backend, progress,
+                  checkpoint=os.path.join(out, "sweeps_partial.json"))
     figure(study, os.path.join(out, "sensitivity.png"))
     # in a shortened run the target is scaled by the fraction of the trajectory run (a smoke test only)
     target = PAPER["table2"]["scheme1"]["energy_total_J"]
