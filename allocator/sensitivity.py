@@ -335,7 +335,6 @@ def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps
         sweeps = ["speed", "rolling_coulomb"]
     study = sweep(base, overrides, sweeps, duration, delta, exact_backend, progress,
                   checkpoint=os.path.join(out, "sweeps_partial.json"))
-    figure(study, os.path.join(out, "sensitivity.png"))
     # in a shortened run the target is scaled by the fraction of the trajectory run (a smoke test only)
     target = PAPER["table2"]["scheme1"]["energy_total_J"]
     if duration is not None:
@@ -347,13 +346,21 @@ def run_study(out: str, base="paper-4pcw", overrides=None, duration=None, sweeps
                    for c in calibrations if c["reached"] and c["parameter"] in pkeys]
     tolerances = tolerances if tolerances is not None else ((1e-4,) if quick else TABLE3_TOLERANCES)
     t3 = table3(base, overrides, tolerances, duration, delta, progress) if tolerances else []
-    res = {"sweeps": study, "table3": t3, "ranges": {p: {"values": SWEEPS[p][0], "unit": SWEEPS[p][1], "why": SWEEPS[p][2]}
-                                       for p in study},
+    return write_study(out, study, calibrations, predictions, t3, target, duration)
+
+
+def write_study(out, study, calibrations, predictions, t3, target, duration) -> dict:
+    """sensitivity.json, sensitivity.md and sensitivity.png into out."""
+    os.makedirs(out, exist_ok=True)
+    figure(study, os.path.join(out, "sensitivity.png"))
+    res = {"sweeps": study, "table3": t3, "ranges": {p: {"values": SWEEPS[p][0], "unit": SWEEPS[p][1],
+                                                         "why": SWEEPS[p][2]} for p in study},
            "calibration_target_J": target, "calibrations": calibrations, "predictions": predictions,
            "paper": PAPER, "duration": duration}
     with open(os.path.join(out, "sensitivity.json"), "w") as fh:
         json.dump(res, fh, indent=2)
+    text = markdown(study, calibrations, predictions, t3)
     with open(os.path.join(out, "sensitivity.md"), "w") as fh:
-        fh.write(markdown(study, calibrations, predictions, t3))
-    print(markdown(study, calibrations, predictions, t3))
+        fh.write(text)
+    print(text)
     return res
