@@ -7,6 +7,7 @@ only runs `gpm` never imports cvxpy). Each declares the criteria it solves and w
 
 from __future__ import annotations
 
+import functools
 import importlib
 import importlib.util
 from dataclasses import dataclass
@@ -106,13 +107,20 @@ def _qpsolvers_spec(solver: str) -> BackendSpec:
 
 def backend_specs(include_missing: bool = True) -> dict[str, BackendSpec]:
     """All backends by name; with include_missing, also the known ones whose packages are not installed."""
+    return dict(_backend_specs(bool(include_missing)))  # a fresh dict: callers may change theirs
+
+
+@functools.lru_cache(maxsize=None)
+def _backend_specs(include_missing: bool) -> tuple:
+    # built once per process (the installed packages do not change while it runs): every allocate()
+    # call looks its backend up here, and building the ~20 specs each time cost about 0.05-0.1 ms a call
     specs = {s.name: s for s in _STATIC_SPECS}
     installed = set(_qpsolvers_installed())
     names = sorted(set(QPSOLVERS_KNOWN) | installed) if include_missing else sorted(installed)
     for solver in names:
         spec = _qpsolvers_spec(solver)
         specs[spec.name] = spec
-    return specs
+    return tuple(specs.items())
 
 
 def qpsolvers_solver_installed(name: str) -> bool:

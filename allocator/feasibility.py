@@ -92,7 +92,7 @@ def kkt_residual(criterion, C, lower, upper, tau, active_tol=1e-9):
     if rows.sum() == 0:
         return 0.0
     target = 0.5 * (lo + hi)
-    lam, *_ = lstsq(C[rows], -target[rows])
+    lam = np.linalg.lstsq(C[rows], -target[rows], rcond=None)[0]  # numpy's: a third of scipy's call overhead
     g = -(C @ lam)
     dist = np.maximum(lo_e - g, 0.0) + np.maximum(g - hi_e, 0.0)
     return float(np.max(dist))
