@@ -427,7 +427,14 @@ def osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
     """Our allocate(backend="osqp") against a bare OSQP solve, interleaved step by step."""
     external = _external_osqp_overhead(cfg, traj, log)
     if external is not None:
+        # cross-check with this module's own lifting, the two calls alternating in order step by step
+        # (the second of two back-to-back calls runs on warm caches: a fixed order biases the ratio)
+        external["cross_check"] = _own_osqp_overhead(cfg, traj, log)
         return external
+    return _own_osqp_overhead(cfg, traj, log)
+
+
+def _own_osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
     from .interface import allocate
     from .energy import DEFAULT_SMOOTHING
     robot, s = traj.robot, traj.states
@@ -445,26 +452,32 @@ def osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
     ours_t, bare_t, dev = [], [], []
     prev = None
     for j, k in enumerate(steps):
-        t0 = perf()
-        res = allocate(robot, steering=s.steering[k], wrench=s.wrench[k], joint_velocity=s.joint_velocity[k],
-                       criterion="energy", backend="osqp", warm_start=prev)
-        t1 = perf()
-        tau_bare = bare.solve(*prebuilt[j])
-        t2 = perf()
+        for first in ((0, 1) if j % 2 else (1, 0)):  # alternate which of the two runs first
+            if first:
+                t0 = perf()
+                res = allocate(robot, steering=s.steering[k], wrench=s.wrench[k],
+                               joint_velocity=s.joint_velocity[k], criterion="energy", backend="osqp",
+                               warm_start=prev)
+                t_ours = perf() - t0
+            else:
+                t0 = perf()
+                tau_bare = bare.solve(*prebuilt[j])
+                t_bare = perf() - t0
         prev = res.torques
         if j > 0:  # the first of each is set-up
-            ours_t.append(t1 - t0)
-            bare_t.append(t2 - t1)
+            ours_t.append(t_ours)
+            bare_t.append(t_bare)
         dev.append(float(np.max(np.abs(tau_bare - res.torques))))
     ours, bare_s = summarize(ours_t), summarize(bare_t)
     out = {"method": "fallback: bare OSQP on this module's own QP lifting of the smoothed energy "
                      "(BareOsqpEnergy), matrices prebuilt outside the timing, update+solve timed; "
-                     "interleaved with allocate(backend='osqp') step by step",
+                     "interleaved with allocate(backend='osqp') step by step, alternating which runs first",
            "steps": len(steps) - 1, "ours": ours, "bare": bare_s, "bare_settings": settings,
            "max_torque_deviation": float(np.max(dev)),
            "ratio": ours["median_ms"] / bare_s["median_ms"],
            "ratio_p99": ours["p99_ms"] / bare_s["p99_ms"]}
-    log(f"  ours {_fmt(ours['median_ms'])} ms vs bare {_fmt(bare_s['median_ms'])} ms: {out['ratio']:.2f}x")
+    log(f"  own lifting, alternating order: ours {_fmt(ours['median_ms'])} ms vs bare "
+        f"{_fmt(bare_s['median_ms'])} ms: {out['ratio']:.2f}x")
     return out
 
 
@@ -562,26 +575,35 @@ def naive_cvxpy(cfg: Config, traj: Trajectory, backend: str, log) -> dict:
     n = cfg.naive_steps
     steps = list(range(min(n + 1, len(s))))
     naive_t, ours_t, dev = [], [], []
+    prob = None
     prev = None
     solver_name = None
     naive_cvxpy_step(robot, s.steering[0], s.wrench[0], s.joint_velocity[0])  # imports, first compile
-    for j, k in enumerate(steps):
-        t0 = perf()
-        tau_naive, prob = naive_cvxpy_step(robot, s.steering[k], s.wrench[k], s.joint_velocity[k])
-        t1 = perf()
-        res = allocate(robot, steering=s.steering[k], wrench=s.wrench[k], joint_velocity=s.joint_velocity[k],
-                       criterion="energy", backend=backend, warm_start=prev)
-        t2 = perf()
-        prev = res.torques
-        solver_name = prob.solver_stats.solver_name if prob.solver_stats else None
-        if j > 0:
-            naive_t.append(t1 - t0)
-            ours_t.append(t2 - t1)
-        if tau_naive is not None:
-            dev.append(float(np.max(np.abs(tau_naive - res.torques))))
+    # alternating blocks of steps, ours running warm inside its block as in a control loop (a cvxpy call
+    # between two of ours would evict ours from the caches and charge cvxpy's footprint to us)
+    block = 10
+    naive_tau = {}
+    for b0 in range(0, len(steps), block):
+        chunk = steps[b0:b0 + block]
+        for k in chunk:
+            t0 = perf()
+            tau_naive, prob = naive_cvxpy_step(robot, s.steering[k], s.wrench[k], s.joint_velocity[k])
+            naive_t.append(perf() - t0)
+            naive_tau[k] = tau_naive
+            solver_name = prob.solver_stats.solver_name if prob.solver_stats else None
+        for k in chunk:
+            t0 = perf()
+            res = allocate(robot, steering=s.steering[k], wrench=s.wrench[k], joint_velocity=s.joint_velocity[k],
+                           criterion="energy", backend=backend, warm_start=prev)
+            ours_t.append(perf() - t0)
+            prev = res.torques
+            if naive_tau[k] is not None:
+                dev.append(float(np.max(np.abs(naive_tau[k] - res.torques))))
+    naive_t, ours_t = naive_t[1:], ours_t[1:]  # the first of each: set-up
     naive, ours = summarize(naive_t), summarize(ours_t)
     out = {"method": "cvxpy Problem with the exact energy (cp.abs, cp.pos) built and solved at every step "
-                     "(default solver), interleaved with our fastest energy backend at default smoothing",
+                     "(default solver), in alternating blocks of 10 steps with our fastest energy backend at "
+                     "default smoothing (warm-started, in a loop as a controller runs it)",
            "backend": backend, "naive_solver": solver_name, "steps": len(naive_t), "naive": naive,
            "ours": ours, "max_torque_deviation": float(np.max(dev)) if dev else None,
            "ratio": naive["median_ms"] / ours["median_ms"]}
@@ -1281,6 +1303,10 @@ def _md_tables(report: dict, markdown: bool) -> list:
             rrows.append(("our osqp / bare osqp", _fmt(o["ratio"], 2) + "x",
                           f"{_fmt(o.get('ours', {}).get('median_ms'))} vs {_fmt(o.get('bare', {}).get('median_ms'))} ms",
                           "<= 1.5x"))
+            cc = o.get("cross_check")
+            if cc:
+                rrows.append(("  cross-check: own lifting, alternating order", _fmt(cc["ratio"], 2) + "x",
+                              f"{_fmt(cc['ours']['median_ms'])} vs {_fmt(cc['bare']['median_ms'])} ms", "-"))
         if "naive_cvxpy_speedup" in rat:
             o = rat["naive_cvxpy_speedup"]
             rrows.append((f"cvxpy rebuilt / {o['backend']}", _fmt(o["ratio"], 1) + "x",
