@@ -424,6 +424,9 @@ def accept(problem: AllocationProblem, tau, backend: str, message: str = "", ite
     resid = float(np.max(np.abs(problem.C.T @ tau - problem.wrench)))
     if resid > 1e-5 * wrench_scale(problem):
         return classify_failure(problem, backend, f"solution misses the wrench by {resid:.3g}")
+    slack = 1e-6 * (1.0 + np.abs(problem.upper - problem.lower))
+    if np.any(tau < problem.lower - slack) or np.any(tau > problem.upper + slack):
+        return classify_failure(problem, backend, "solution outside the limits")
     if is_barrier(problem.criterion.name) and not np.all((tau > problem.lower) & (tau < problem.upper)):
         return classify_failure(problem, backend, "solution on the boundary of the limits")
     return Solution(np.asarray(tau, dtype=float), "optimal", iterations, message, info or {})

@@ -50,6 +50,13 @@ def strict_start(problem: AllocationProblem):
     return tau, margin
 
 
+def newton_step(C, g, h):
+    """argmin_d g'd + 1/2 d' diag(h) d subject to C^T d = 0 (h > 0)."""
+    hi = 1.0 / h
+    lam = np.linalg.solve(C.T @ (hi[:, None] * C), C.T @ (hi * g))
+    return -hi * (g - C @ lam)
+
+
 def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
     """SQP driver. qp_solve(layout, Px, q, Ax, l, u, x0) -> (x or None, status message, iterations)."""
     crit = problem.criterion
@@ -64,6 +71,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
     value = crit.value(tau)
     x_prev = None
     total_inner = 0
+    fallbacks = 0
     lo, up = problem.lower, problem.upper
     for it in range(1, MAX_SQP_ITERATIONS + 1):
         h1 = w * zone.gradient(tau)
@@ -76,9 +84,15 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
         x, msg, inner = qp_solve(lay, Px, q, Ax, l, u, x0)
         total_inner += inner or 0
         if x is None:
-            return Solution(None, "failed", it, message=f"{backend}: SQP subproblem failed: {msg}")
-        x_prev = x
-        d = x[:problem.m] - tau
+            if not crit.smooth:
+                return Solution(None, "failed", it, message=f"{backend}: SQP subproblem failed: {msg}")
+            # the QP solver gave up (seen near the limits, where the barrier's curvature is huge): take the
+            # equality-constrained Newton step of the smooth criterion instead; the line search keeps it inside
+            d = newton_step(problem.C, crit.gradient(tau), crit.hessian_diagonal(tau))
+            fallbacks += 1
+        else:
+            x_prev = x
+            d = x[:problem.m] - tau
         # remove the subproblem's wrench error so every trial point meets C^T tau = F exactly
         d -= problem.C @ np.linalg.solve(problem.C.T @ problem.C, problem.C.T @ d)
         alpha = 1.0
@@ -97,6 +111,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
         kkt = kkt_residual(crit, problem.C, lo, up, tau)
         gscale = 1.0 + float(np.max(np.abs(crit.gradient(tau)))) if crit.smooth else 1.0
         if kkt <= tol * gscale or step <= 1e-13 * (1.0 + float(np.max(np.abs(tau)))):
-            return Solution(tau, "optimal", it, info={"qp_iterations": total_inner, "kkt": kkt})
+            return Solution(tau, "optimal", it, info={"qp_iterations": total_inner, "kkt": kkt,
+                                                      "newton_fallbacks": fallbacks})
     return Solution(tau, "max_iterations", MAX_SQP_ITERATIONS, message=f"{backend}: SQP iteration cap",
                     info={"qp_iterations": total_inner})

@@ -18,7 +18,7 @@ from allocator.problem import AllocationProblem, Solution
 from allocator.qp import accept, check_convex, classify_failure, is_barrier, layout_for
 from allocator.sqp import solve_sqp
 
-SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=20000,
+SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=200000,
                 polishing=True, polish_refine_iter=5, verbose=False, warm_starting=True)
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 _INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)

@@ -22,17 +22,20 @@ from allocator.sqp import solve_sqp
 
 # tight tolerances per solver (names as qpsolvers' keyword arguments)
 TOLERANCES = {
-    "osqp": dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=20000),
+    "osqp": dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=200000),
     "scs": dict(eps_abs=1e-9, eps_rel=1e-9, max_iters=100000),
     "proxqp": dict(eps_abs=1e-10, eps_rel=0.0),
     "piqp": dict(eps_abs=1e-10, eps_rel=1e-10),
     "clarabel": dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10),
-    "highs": dict(output_flag=False),
+    "highs": dict(output_flag=False, time_limit=2.0),  # safety net: HiGHS' QP solver can stall
     "daqp": dict(),
     "quadprog": dict(),
 }
 NEEDS_DEFINITE = {"quadprog"}
-RETRY = {"osqp": dict(scaling=0)}  # OSQP's Ruiz scaling stalls ADMM on nearly-LP problems (exact energy)
+# second attempts when the first finds nothing: OSQP's Ruiz scaling stalls ADMM on nearly-LP problems (the
+# exact energy); ProxQP declares feasible nearly-LP problems primal infeasible (its eps_primal_inf is not
+# settable through qpsolvers), while its closest-feasible mode returns the optimum (checked by accept()).
+RETRY = {"osqp": dict(scaling=0), "proxqp": dict(primal_infeasibility_solving=True)}
 
 
 def solution_scale(problem: AllocationProblem) -> float:
@@ -51,16 +54,23 @@ class QpsolversBackend:
         self.kwargs = TOLERANCES.get(self.solver, {})
 
     def _qp(self, sigma):
+        """QP solve as the natural problem first; if the solver finds nothing and the answer is small
+        (sigma < 1), once more in the scaled variable x / sigma."""
         def qp_solve(layout, Px, q, Ax, lo, up, x0):
-            x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, None if x0 is None else x0 / sigma, sigma)
-            return (None if x is None else sigma * x), msg, it
+            x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0)
+            if x is None and sigma < 1.0:
+                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, None if x0 is None else x0 / sigma, sigma)
+                if x is not None:
+                    x = sigma * x
+                    msg += " (scaled retry)"
+            return x, msg, it
         return qp_solve
 
     def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0):
-        """Solve in the scaled variable x / sigma: all rows are homogeneous in x, so the bounds divide by
+        """Solve (in the scaled variable x / sigma when sigma != 1: all rows are homogeneous in x, so the bounds divide by
         sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
         the data O(1) where some solvers' absolute infeasibility tests (proxqp's, which qpsolvers does not
-        let us set) would otherwise declare a feasible problem infeasible."""
+        let us set) would otherwise declare a feasible problem infeasible)."""
         if self.solver in NEEDS_DEFINITE:
             Px = np.maximum(Px, RIDGE)
         if sigma != 1.0:
@@ -80,6 +90,9 @@ class QpsolversBackend:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **dict(self.kwargs, **RETRY[self.solver]))
+        if not sol.found and sol.x is not None and "CLOSEST_PRIMAL_FEASIBLE" in str(sol.extras.get("info", "") and
+                                                                              sol.extras["info"].status):
+            return np.asarray(sol.x, dtype=float), "closest primal feasible", None
         if not sol.found or sol.x is None:
             return None, "not found", None
         return np.asarray(sol.x, dtype=float), "found", None
@@ -89,7 +102,9 @@ class QpsolversBackend:
         if refused is not None:
             return refused
         try:
-            sigma = solution_scale(problem)
+            # the scaled retry only for the QP criteria: for the barrier's SQP models (curvature ~1e-3) the
+            # scaling would leave a nearly zero Hessian, on which HiGHS' QP solver was seen to stall
+            sigma = 1.0 if is_barrier(problem.criterion.name) else solution_scale(problem)
             if is_barrier(problem.criterion.name):
                 return solve_sqp(problem, self._qp(sigma), self.name)
             layout = layout_for(problem)
