@@ -29,6 +29,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -564,7 +565,9 @@ def naive_cvxpy_step(robot, steering, wrench, joint_velocity):
     power = cp.sum(cp.multiply(robot.kappa_b, cp.square(tau)) + cp.multiply(robot.kappa_a, cp.abs(tau))
                    + cp.pos(cp.multiply(joint_velocity, tau)))
     problem = cp.Problem(cp.Minimize(power), [C.T @ tau == wrench, tau >= lo, tau <= up])
-    problem.solve()
+    with warnings.catch_warnings():  # cvxpy's default solver sometimes says "may be inaccurate"
+        warnings.simplefilter("ignore", UserWarning)
+        problem.solve()
     return tau.value, problem
 
 
@@ -947,7 +950,7 @@ def bench_batch(cfg, traj, client, backend, log, server=None):
     steps = list(range(1, size + 1))
     body = _batch_request(traj, steps, backend, layout)
     robot, s = traj.robot, traj.states
-    batch_t, inproc_t, batch_cpu, inproc_cpu = [], [], [], []
+    batch_t, inproc_t, batch_cpu, inproc_cpu, inproc_calls = [], [], [], [], []
     r = client.post("/v1/allocate/batch", json=body)  # warm-up
     _check_allocation(r, "/v1/allocate/batch")
     pid = server.proc.pid if server is not None else None
@@ -962,16 +965,23 @@ def bench_batch(cfg, traj, client, backend, log, server=None):
         _check_allocation(r, "/v1/allocate/batch")
         prev = None
         p0 = time.process_time()
+        w0 = perf()
         for k in steps:  # the same allocations in process, chained the same way
             t0 = perf()
             res = allocate(robot, steering=s.steering[k], wrench=s.wrench[k], joint_velocity=s.joint_velocity[k],
                            criterion="energy", backend=backend, warm_start=prev)
-            inproc_t.append(perf() - t0)
+            inproc_calls.append(perf() - t0)
             prev = res.torques
+        # like the batch: the whole loop's wall time over its size (descheduled time included in both; the
+        # median of single calls would leave it out and flatter the in-process side on a loaded machine)
+        inproc_t.append((perf() - w0) / size)
         inproc_cpu.append((time.process_time() - p0) / size)
     b, i = summarize(batch_t), summarize(inproc_t)
     out = {"layout": layout, "batch_size": size, "repeats": cfg.batch_repeats,
-           "per_allocation": b, "inprocess": i, "ratio": b["median_ms"] / i["median_ms"]}
+           "per_allocation": b, "inprocess": i, "inprocess_single_calls": summarize(inproc_calls),
+           "ratio": b["median_ms"] / i["median_ms"],
+           "method": "median over repeats of (one batch request's wall time / items) against (the same "
+                     "allocations chained in one in-process loop: its wall time / items)"}
     if batch_cpu:
         sc, ic = float(np.median(batch_cpu)) * 1e3, float(np.median(inproc_cpu)) * 1e3
         out["cpu_per_allocation_ms"] = {"server_batch": sc, "inprocess": ic, "ratio": sc / ic if ic else None}
