@@ -296,7 +296,7 @@ def run_trajectory(robot, states, backend, criterion, steps, budget, warm=True, 
             iters.append(res.iterations)
         statuses[res.status] = statuses.get(res.status, 0) + 1
         if keep:
-            objectives[k] = res.objective
+            objectives[k] = (res.objective, times[-1], res.iterations)
             torques[k] = res.torques
         prev = res.torques
         if perf() - start > budget:
@@ -625,15 +625,21 @@ def newton_vs_gpm(rows, kept) -> dict:
         g, nw = by[("gpm", criterion)], by[("newton", criterion)]
         go, gt = kept[("gpm", criterion)]
         no, nt = kept[("newton", criterion)]
-        common = sorted(set(go) & set(no))
-        rel = [abs(go[k] - no[k]) / max(1.0, abs(no[k])) for k in common
-               if math.isfinite(go[k]) and math.isfinite(no[k])]
+        common = sorted(set(go) & set(no))  # the steps both ran (gpm may stop early on its budget)
+        rel = [abs(go[k][0] - no[k][0]) / max(1.0, abs(no[k][0])) for k in common
+               if math.isfinite(go[k][0]) and math.isfinite(no[k][0])]
         tdev = [float(np.max(np.abs(gt[k] - nt[k]))) for k in common]
+        gms = float(np.median([go[k][1] for k in common]) * 1e3) if common else None
+        nms = float(np.median([no[k][1] for k in common]) * 1e3) if common else None
+        git = [go[k][2] for k in common if go[k][2] is not None]
+        nit = [no[k][2] for k in common if no[k][2] is not None]
+        gi = float(np.mean(git)) if git else None
+        ni = float(np.mean(nit)) if nit else None
         entry = {"steps_compared": len(common),
-                 "gpm_median_ms": g["median_ms"], "newton_median_ms": nw["median_ms"],
-                 "time_ratio_gpm_over_newton": _ratio(g["median_ms"], nw["median_ms"]),
-                 "gpm_iterations_mean": g["iterations_mean"], "newton_iterations_mean": nw["iterations_mean"],
-                 "iteration_ratio_gpm_over_newton": _ratio(g["iterations_mean"], nw["iterations_mean"]),
+                 "gpm_median_ms": gms, "newton_median_ms": nms,
+                 "time_ratio_gpm_over_newton": _ratio(gms, nms),
+                 "gpm_iterations_mean": gi, "newton_iterations_mean": ni,
+                 "iteration_ratio_gpm_over_newton": _ratio(gi, ni),
                  "max_relative_objective_difference": float(np.max(rel)) if rel else None,
                  "max_torque_difference": float(np.max(tdev)) if tdev else None}
         out[criterion] = entry
@@ -651,7 +657,7 @@ def _external_gpm_study(cfg, log):
         return None
     import inspect
     params = inspect.signature(fn).parameters
-    steps = 30 if cfg.quick else 300
+    steps = 30 if cfg.quick else 150
     kwargs = {}
     if "steps" in params:
         kwargs["steps"] = min(steps, cfg.steps)
