@@ -143,6 +143,14 @@ def plan(req: AllocateRequest | BatchRequest, cache: RobotCache, settings: Setti
     except UnsupportedCriterionError as e:
         f, msg = _split(str(e), "criterion")
         raise InputError(f, msg) from None
+    if options.start == "warm_start" and req.warm_start is None:
+        raise InputError("warm_start", "is required with options.start = 'warm_start'")
+    if options.solver is not None and spec.name == "cvxpy":
+        import cvxpy
+
+        if options.solver.upper() not in cvxpy.installed_solvers():
+            raise InputError("options.solver", f"cvxpy solver {options.solver!r} is not installed; installed: "
+                             f"{sorted(cvxpy.installed_solvers())}")
     limits = None
     if req.limits is not None:
         lo, up = req.limits.lower, req.limits.upper
@@ -187,6 +195,8 @@ def solve(p: Plan, problem, has_velocity: bool, cache: RobotCache, item=None):
             result = solve_with(solver, name, problem, has_velocity=has_velocity)
     except BackendFailure as e:
         raise BackendError(e.backend, e.message, item=item) from None
+    except AllocationInputError as e:  # a backend's own input check
+        raise InputError(_FIELD_MAP.get(e.field, e.field), str(e).split(": ", 1)[-1], item=item) from None
     except Exception as e:  # noqa: BLE001 - a crash inside the backend on a validated problem
         raise BackendError(name, f"{type(e).__name__}: {e}", item=item) from None
     tau = np.asarray(result.torques, dtype=float)

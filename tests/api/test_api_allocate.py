@@ -135,3 +135,15 @@ def test_batch_equals_chained_single_calls(client, robot, backend):
         assert res["status"] == one["status"]
         previous = res["torques"]
     assert results[-2]["status"] == "saturated"
+
+
+def test_warm_start_outside_the_limits_is_harmless(client, robot):
+    """A stale warm start far outside the limits still gives in-limit torques equal to allocate()'s."""
+    for backend in installed_backends():
+        crit = "energy" if "energy" in criteria_of(backend) else criteria_of(backend)[0]
+        body = {"robot": ROBOT, **CASES["twist"], "criterion": crit, "backend": backend,
+                "warm_start": [100.0, -100.0] * 4}
+        r = client.post("/v1/allocate", json=body)
+        assert r.status_code == 200, r.text
+        assert_within_limits(robot, body, r.json())
+        assert_matches(r.json(), reference(robot, body), atol=ATOL)

@@ -68,6 +68,8 @@ INVALID = [
     ("unknown option", "options", {"speed": 3}, "options.speed"),
     ("bad option", "options", {"max_iterations": 0}, "options.max_iterations"),
     ("bad start", "options", {"start": "anywhere"}, "options.start"),
+    ("warm start missing", "options", {"start": "warm_start"}, "warm_start"),
+    ("cvxpy solver", "backend", "cvxpy", None),  # with options.solver below
     ("negative delta", "options", {"delta": -1.0}, "options.delta"),
     ("inline offset 0", "robot", patch(INLINE, "wheels[1].offset", 0.0), "robot.wheels[1].offset"),
     ("inline radius < 0", "robot", patch(INLINE, "wheels[2].radius", -0.05), "robot.wheels[2].radius"),
@@ -95,6 +97,11 @@ def _assert_error(r: httpx.Response, status: int, field: str | None = None):
 @pytest.mark.parametrize("case,path,value,field", INVALID, ids=[c[0] for c in INVALID])
 def test_invalid_input_is_422_naming_the_field(client, case, path, value, field):
     body = patch(GOOD, path, value)
+    if case == "cvxpy solver":
+        if "cvxpy" not in installed_backends():
+            pytest.skip("cvxpy not installed")
+        body["options"] = {"solver": "NOPE"}
+        field = "options.solver"
     if case == "both velocities":
         assert "joint_velocity" in body["state"]
     if case == "huge integer":  # json.dumps writes the integer; the server must refuse it cleanly
