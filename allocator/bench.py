@@ -1061,6 +1061,9 @@ def growth(points) -> dict:
         shape = f"about quadratic, n^{s:.1f}"
     else:
         shape = f"steeply, n^{s:.1f}"
+    peak = max(points, key=lambda p: p[1])
+    if peak[1] > 3 * max(first[1], last[1]):
+        shape = f"irregular, peak {peak[1]:.3g} ms at n={peak[0]} (iteration counts vary with the geometry)"
     phrase = f"{shape}; x{factor:.1f} from n={first[0]} to n={last[0]}"
     return {"exponent": slope, "exponent_large_n": slope_big, "factor": factor, "phrase": phrase}
 
