@@ -20,6 +20,12 @@ from allocator.sqp import solve_sqp
 
 SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=200000,
                 polishing=True, polish_refine_iter=5, verbose=False, warm_starting=True)
+# when ADMM hits max_iter: (label, settings, accept only a successful polish). Unscaled: OSQP's Ruiz scaling
+# stalls ADMM on nearly-LP problems (the exact energy at tiny wrenches). Loose: on slivers of a feasible set
+# (wrenches at 0.999 of the limit) ADMM crawls, but stops early at 1e-4 and polishing then recovers the exact
+# active-set solution; accepted only when the polish succeeded.
+FALLBACKS = (("unscaled", dict(scaling=0), False),
+             ("loose+polish", dict(eps_abs=1e-4, eps_rel=1e-4), True))
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 _INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
 
@@ -51,23 +57,25 @@ class OSQPBackend:
         self.settings = dict(SETTINGS, **(settings or {}))
         self._workspaces: dict = {}
 
-    def _workspace(self, key, layout, Px, q, Ax, l, u, fallback=False):
-        ws = self._workspaces.get((key, fallback))
+    def _workspace(self, key, layout, Px, q, Ax, l, u, variant=0):
+        ws = self._workspaces.get((key, variant))
         if ws is None:
-            settings = dict(self.settings, scaling=0) if fallback else self.settings
-            ws = self._workspaces[(key, fallback)] = _Workspace(layout, Px, q, Ax, l, u, settings)
+            settings = dict(self.settings, **FALLBACKS[variant - 1][1]) if variant else self.settings
+            ws = self._workspaces[(key, variant)] = _Workspace(layout, Px, q, Ax, l, u, settings)
         return ws
 
     def _run(self, key, layout, Px, q, Ax, l, u, x0):
-        """Solve on the structure's workspace; when ADMM stalls (max_iter: seen on nearly-LP problems, the
-        exact energy with tiny wrenches, where OSQP's Ruiz scaling hurts) retry once without scaling."""
+        """Solve on the structure's workspace; when ADMM stalls (max_iter) retry on the FALLBACKS
+        workspaces (each set up once, on first need)."""
         ws = self._workspace(key, layout, Px, q, Ax, l, u)
         res = ws.run(Px, q, Ax, l, u, x0)
-        if res.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED:
-            fb = self._workspace(key, layout, Px, q, Ax, l, u, fallback=True)
+        if res.info.status_val != osqp.SolverStatus.OSQP_MAX_ITER_REACHED:
+            return res
+        for k, (label, _, need_polish) in enumerate(FALLBACKS, start=1):
+            fb = self._workspace(key, layout, Px, q, Ax, l, u, variant=k)
             res2 = fb.run(Px, q, Ax, l, u, x0)
-            if res2.info.status_val in _SOLVED:
-                res2.info.status = res2.info.status + " (unscaled retry)"
+            if res2.info.status_val in _SOLVED and (not need_polish or res2.info.status_polish == 1):
+                res2.info.status = f"{res2.info.status} ({label} retry)"
                 return res2
         return res
 
@@ -91,7 +99,7 @@ class OSQPBackend:
             layout = layout_for(problem)
             Px, q, Ax, l, u, _ = layout.fill(problem)
             x0 = None
-            if problem.warm_start is not None and (key, False) not in self._workspaces:
+            if problem.warm_start is not None and (key, 0) not in self._workspaces:
                 x0 = np.zeros(layout.nx)
                 x0[:problem.m] = problem.warm_start
             res = self._run(key, layout, Px, q, Ax, l, u, x0)

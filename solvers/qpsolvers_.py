@@ -32,6 +32,7 @@ TOLERANCES = {
     "quadprog": dict(),
 }
 NEEDS_DEFINITE = {"quadprog"}
+RIDGE = 1e-7
 # second attempts when the first finds nothing: OSQP's Ruiz scaling stalls ADMM on nearly-LP problems (the
 # exact energy); ProxQP declares feasible nearly-LP problems primal infeasible (its eps_primal_inf is not
 # settable through qpsolvers), while its closest-feasible mode returns the optimum (checked by accept()).
@@ -42,7 +43,6 @@ def solution_scale(problem: AllocationProblem) -> float:
     """sigma in (1e-6, 1]: the size of the minimum-norm torque when it is small, else 1."""
     tau0 = np.linalg.lstsq(problem.C.T, problem.wrench, rcond=None)[0]
     return float(min(1.0, max(np.max(np.abs(tau0)), 1e-6)))
-RIDGE = 1e-7
 
 
 class QpsolversBackend:
@@ -58,6 +58,8 @@ class QpsolversBackend:
         (sigma < 1), once more in the scaled variable x / sigma."""
         def qp_solve(layout, Px, q, Ax, lo, up, x0):
             x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0)
+            if x is None and self.solver in RETRY:
+                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0, retry=True)
             if x is None and sigma < 1.0:
                 x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, None if x0 is None else x0 / sigma, sigma)
                 if x is not None:
@@ -66,7 +68,7 @@ class QpsolversBackend:
             return x, msg, it
         return qp_solve
 
-    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0):
+    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0, retry=False):
         """Solve (in the scaled variable x / sigma when sigma != 1: all rows are homogeneous in x, so the bounds divide by
         sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
         the data O(1) where some solvers' absolute infeasibility tests (proxqp's, which qpsolvers does not
@@ -83,13 +85,10 @@ class QpsolversBackend:
             P, A = P.tocsc(), A.tocsc()
             G = None if G is None else G.tocsc()
         prob = qpsolvers.Problem(P, q, G, h, A, b, lb, ub)
+        kwargs = dict(self.kwargs, **RETRY[self.solver]) if retry else self.kwargs
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **self.kwargs)
-        if (not sol.found or sol.x is None) and self.solver in RETRY:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **dict(self.kwargs, **RETRY[self.solver]))
+            sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **kwargs)
         if not sol.found and sol.x is not None and "CLOSEST_PRIMAL_FEASIBLE" in str(sol.extras.get("info", "") and
                                                                               sol.extras["info"].status):
             return np.asarray(sol.x, dtype=float), "closest primal feasible", None
@@ -109,7 +108,14 @@ class QpsolversBackend:
                 return solve_sqp(problem, self._qp(sigma), self.name)
             layout = layout_for(problem)
             Px, q, Ax, lo, up, _ = layout.fill(problem)
-            x, msg, _ = self._qp(sigma)(layout, Px, q, Ax, lo, up, None)
+            x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None)
+            if x is None:
+                # infeasible wrenches end here (the retries below are for feasible problems only: they can
+                # take seconds on an infeasible one)
+                verdict = classify_failure(problem, self.name, f"{self.solver}: {msg}")
+                if verdict.status == "infeasible":
+                    return verdict
+                x, msg, _ = self._qp(sigma)(layout, Px, q, Ax, lo, up, None)
             if x is None:
                 return classify_failure(problem, self.name, f"{self.solver}: {msg}")
             return accept(problem, x[:problem.m].copy(), self.name)
