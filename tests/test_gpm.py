@@ -359,3 +359,29 @@ def test_random_robots_any_number_of_wheels(seed, criterion, backend):
     res = allocate(robot, steering, wrench, qd, criterion, backend, tolerance=1e-7, max_iterations=50000)
     lo, up = robot.torque_limits(None)
     check_point(robot, res, steering, wrench, 1e-7, lo, up, strict=criterion in BARRIER)
+
+
+@pytest.mark.parametrize("other", ("clarabel", "osqp"))
+@pytest.mark.parametrize("criterion", ("energy", "energy_zone", "min_norm"))
+def test_agrees_with_the_convex_backends(robot, other, criterion):
+    """gpm and newton reach the convex backends' objective to 1e-6 (relative), limits active or not."""
+    from allocator.backends import backend_spec
+
+    try:
+        backend_spec(other)
+    except ValueError:
+        pytest.skip(f"{other} not installed")
+    compared, on_limit = 0, 0
+    for seed in range(4):
+        steering, wrench, qd = random_case(seed, robot, scale=1.0)
+        limits = (-np.full(robot.m, 0.6), np.full(robot.m, 0.6)) if seed % 2 == 0 else None
+        ref = allocate(robot, steering, wrench, qd, criterion, other, limits=limits)
+        if ref.status != "optimal":
+            continue
+        compared += 1
+        on_limit += bool(limits is not None and np.any(np.abs(ref.torques) >= 0.6 - 1e-6))
+        for b in BACKENDS:
+            res = allocate(robot, steering, wrench, qd, criterion, b, limits=limits, max_iterations=20000)
+            assert res.status == "optimal"
+            assert abs(res.objective - ref.objective) <= 1e-6 * abs(ref.objective), (b, seed)
+    assert compared >= 3 and (criterion != "energy" or on_limit >= 1), (compared, on_limit)
