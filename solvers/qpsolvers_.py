@@ -36,7 +36,9 @@ RIDGE = 1e-7
 # second attempts when the first finds nothing: OSQP's Ruiz scaling stalls ADMM on nearly-LP problems (the
 # exact energy); ProxQP declares feasible nearly-LP problems primal infeasible (its eps_primal_inf is not
 # settable through qpsolvers), while its closest-feasible mode returns the optimum (checked by accept()).
-RETRY = {"osqp": dict(scaling=0), "proxqp": dict(primal_infeasibility_solving=True)}
+# (osqp at 1e-4 is accepted only with a successful polish: then the active-set solution is exact)
+RETRY = {"osqp": (dict(scaling=0), dict(eps_abs=1e-4, eps_rel=1e-4)),
+         "proxqp": (dict(primal_infeasibility_solving=True),)}
 
 
 def solution_scale(problem: AllocationProblem) -> float:
@@ -58,8 +60,10 @@ class QpsolversBackend:
         (sigma < 1), once more in the scaled variable x / sigma."""
         def qp_solve(layout, Px, q, Ax, lo, up, x0):
             x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0)
-            if x is None and self.solver in RETRY:
-                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0, retry=True)
+            for k in range(len(RETRY.get(self.solver, ()))):
+                if x is not None:
+                    break
+                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0, retry=k + 1)
             if x is None and sigma < 1.0:
                 x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, None if x0 is None else x0 / sigma, sigma)
                 if x is not None:
@@ -68,7 +72,7 @@ class QpsolversBackend:
             return x, msg, it
         return qp_solve
 
-    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0, retry=False):
+    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0, retry=0):
         """Solve (in the scaled variable x / sigma when sigma != 1: all rows are homogeneous in x, so the bounds divide by
         sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
         the data O(1) where some solvers' absolute infeasibility tests (proxqp's, which qpsolvers does not
@@ -85,7 +89,7 @@ class QpsolversBackend:
             P, A = P.tocsc(), A.tocsc()
             G = None if G is None else G.tocsc()
         prob = qpsolvers.Problem(P, q, G, h, A, b, lb, ub)
-        kwargs = dict(self.kwargs, **RETRY[self.solver]) if retry else self.kwargs
+        kwargs = dict(self.kwargs, **RETRY[self.solver][retry - 1]) if retry else self.kwargs
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **kwargs)
@@ -94,6 +98,10 @@ class QpsolversBackend:
             return np.asarray(sol.x, dtype=float), "closest primal feasible", None
         if not sol.found or sol.x is None:
             return None, "not found", None
+        if self.solver == "osqp" and kwargs.get("eps_abs", 0) >= 1e-4:
+            info = sol.extras.get("info")
+            if info is None or getattr(info, "status_polish", 0) != 1:
+                return None, "loose osqp solve without a successful polish", None
         return np.asarray(sol.x, dtype=float), "found", None
 
     def solve(self, problem: AllocationProblem) -> Solution:
