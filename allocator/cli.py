@@ -13,6 +13,7 @@ SUBCOMMANDS = {
     "reproduce": ("allocator.reproduce", "reproduce the paper's Tables 2-3 and Figures 9-11"),
     "agree": ("allocator.agreement", "run the solver-agreement suite and print the report"),
     "bench": ("allocator.bench", "benchmarks: allocation latency, service throughput, scaling"),
+    "gpm-study": ("allocator.gpm_study", "GPM iterations per starting point along the paper trajectory (Table 3)"),
 }
 
 
