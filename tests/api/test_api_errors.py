@@ -259,3 +259,40 @@ def test_outside_limits_backend_never_leaks(fake_app):
         lo, up = np.array(r.json()["limits"]["lower"]), np.array(r.json()["limits"]["upper"])
         tau = np.array(r.json()["torques"])
         assert np.all(tau >= lo) and np.all(tau <= up)
+
+
+def test_unexpected_error_is_structured_not_500(monkeypatch):
+    """The catch-all: a bug outside any backend still answers JSON, and not with a 500."""
+    from api import service
+    from api.app import create_app
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+
+    def boom(*a, **k):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(service, "allocate_one", boom)
+    with TestClient(create_app(), raise_server_exceptions=False) as c:
+        r = c.post("/v1/allocate", json=GOOD)
+    assert r.status_code == 503 and r.json()["error"] == "internal_error"
+
+
+def test_schema_examples_are_valid_requests(client, robot):
+    """Every request example in the OpenAPI schema is accepted and answered within the limits."""
+    schema = client.get("/openapi.json").json()
+    assert client.get("/docs").status_code == 200
+    comps = schema["components"]["schemas"]
+    bodies = [("/v1/allocate", ex["value"]) for ex in
+              schema["paths"]["/v1/allocate"]["post"]["requestBody"]["content"]["application/json"]["examples"].values()]
+    bodies += [("/v1/allocate", ex) for ex in comps["AllocateRequest"]["examples"]]
+    bodies += [("/v1/allocate/batch", ex) for ex in comps["BatchRequest"]["examples"]]
+    assert len(bodies) >= 4
+    for path, body in bodies:
+        r = client.post(path, json=body)
+        assert r.status_code == 200, (body, r.text)
+        if path == "/v1/allocate" and body["robot"] == ROBOT:
+            assert_within_limits(robot, body, r.json())
+    for name in ("AllocateResponse", "BackendsResponse", "RobotsResponse", "ErrorResponse", "InlineRobot", "State"):
+        assert comps[name].get("examples"), name
