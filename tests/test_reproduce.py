@@ -104,32 +104,37 @@ def test_values_are_sane(reproduced):
         assert res["iterations_detail"][st]["max_abs_torque_difference_to_warm_start"] < 1e-4
 
 
-def _full_run(speed):
+def _full_run(speed, schemes=("scheme1", "scheme2", "energy_optimum")):
     robot = make_robot()
-    run = run_scenario(robot, speed, schemes=("scheme1", "scheme2", "energy_optimum"), iterations=False,
-                       progress=False)
+    run = run_scenario(robot, speed, schemes=schemes, iterations=False, progress=False, tolerance=1e-6)
     return run, {s: scheme_summary(run, s) for s in run.torques}
 
 
 def test_full_trajectory_optimum_within_limits():
-    run, s = _full_run(1.0)
+    run, s = _full_run(1.0, ("scheme1", "scheme2", "paper_gpm", "energy_optimum"))
     assert len(run.time) == 1257
-    tau = run.torques["energy_optimum"]
-    assert np.all(tau <= run.upper + TOL) and np.all(tau >= run.lower - TOL)
-    assert s["energy_optimum"]["steps_over_limit"] == 0
-    assert s["energy_optimum"]["max_wrench_residual"] < 1e-6
+    for opt in ("paper_gpm", "energy_optimum"):
+        tau = run.torques[opt]
+        assert np.all(tau <= run.upper + TOL) and np.all(tau >= run.lower - TOL), opt
+        assert s[opt]["steps_over_limit"] == 0
+        assert s[opt]["max_wrench_residual"] < 1e-6, opt
     assert s["energy_optimum"]["energy_total_J"] < min(s["scheme1"]["energy_total_J"], s["scheme2"]["energy_total_J"])
 
 
 def test_full_trajectory_fast_schemes_break_limits_optimum_does_not():
     """At k = 13 the pseudo-inverse schemes exceed the traction limits (the situation of the paper's Fig. 10);
     the optimum keeps every torque within them at every step while meeting the wrench."""
-    run, s = _full_run(13.0)
+    run, s = _full_run(13.0, ("scheme1", "scheme2", "paper_gpm", "energy_optimum"))
     assert s["scheme1"]["steps_over_limit"] > 0 and s["scheme2"]["steps_over_limit"] > 0
-    assert run.status["energy_optimum"].get("saturated", 0) == 0
-    tau = run.torques["energy_optimum"]
-    assert np.all(tau <= run.upper + TOL) and np.all(tau >= run.lower - TOL)
-    assert s["energy_optimum"]["max_wrench_residual"] < 1e-6
+    for opt in ("paper_gpm", "energy_optimum"):
+        assert run.status[opt].get("saturated", 0) == 0, opt
+        tau = run.torques[opt]
+        assert np.all(tau <= run.upper + TOL) and np.all(tau >= run.lower - TOL), opt
+        assert s[opt]["steps_over_limit"] == 0
+        assert s[opt]["max_wrench_residual"] < 1e-6, opt
+    # the paper's Fig. 10 claim in kind: the GPM lowers the positive peak below both schemes'
+    assert s["paper_gpm"]["peak_positive_torque"] < min(s["scheme1"]["peak_positive_torque"],
+                                                        s["scheme2"]["peak_positive_torque"])
 
 
 def test_schemes_carry_joint_friction():
