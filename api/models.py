@@ -292,7 +292,7 @@ class ErrorResponse(BaseModel):
         "errors": [{"field": "state.steering", "message": "must have 4 values, got 3"}]}]})
 
     error: str = Field(description="invalid_input | unauthorized | not_found | payload_too_large | "
-                       "backend_failure | time_limit | internal_error | http_error")
+                       "backend_failure | backend_unavailable | time_limit | internal_error | http_error")
     message: str
     field: str | None = Field(None, description="the offending field (invalid_input)")
     backend: str | None = Field(None, description="the failing backend (backend_failure, time_limit)")

@@ -13,7 +13,6 @@ import importlib.util
 import math
 import re
 import threading
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -253,7 +252,19 @@ def allocate_one(req: AllocateRequest, cache: RobotCache, settings: Settings) ->
     p = plan(req, cache, settings)
     problem = problem_for(p, req.state, req.wrench, req.warm_start)
     has_velocity = req.state.joint_velocity is not None or req.state.twist is not None
-    return to_response(solve(p, problem, has_velocity, cache), problem)
+    result = solve(p, problem, has_velocity, cache)
+    _check_time(result.solve_time_ms, settings, p, 0, 1)
+    return to_response(result, problem)
+
+
+def _check_time(total_ms: float, settings: Settings, p: Plan, k: int, count: int) -> None:
+    """The solve-time cap: passed to the backends as options.time_limit (those that honour it stop), and
+    checked here on the time actually spent, so that no backend can exceed it unnoticed."""
+    cap = settings.solve_time_limit
+    if total_ms > cap * 1e3:
+        where = "" if count == 1 else f" after {k + 1} of {count} items"
+        raise TimeLimitError(f"solving took {total_ms / 1e3:.3g} s{where}, over the solve-time cap of {cap} s "
+                             f"(PCW_SOLVE_TIME_LIMIT)", backend=p.spec.name, item=None if count == 1 else k)
 
 
 def allocate_batch(req: BatchRequest, cache: RobotCache, settings: Settings) -> BatchResponse:
@@ -263,17 +274,14 @@ def allocate_batch(req: BatchRequest, cache: RobotCache, settings: Settings) -> 
     # every item is validated before anything is solved
     problems = [problem_for(p, it.state, it.wrench, req.warm_start if k == 0 else None, f"items[{k}].", k)
                 for k, it in enumerate(req.items)]
-    deadline = time.perf_counter() + settings.solve_time_limit
     results, previous, total = [], None, 0.0
     for k, (it, problem) in enumerate(zip(req.items, problems)):
-        if k and time.perf_counter() > deadline:
-            raise TimeLimitError(f"the batch used up its solve-time cap of {settings.solve_time_limit} s after "
-                                 f"{k} of {len(problems)} items", backend=p.spec.name, item=k)
         if previous is not None:  # chain the warm start from the previous result
             problem = dataclasses.replace(problem, warm_start=np.array(previous, dtype=float))
         has_velocity = it.state.joint_velocity is not None or it.state.twist is not None
         result = solve(p, problem, has_velocity, cache, item=k)
         total += result.solve_time_ms
+        _check_time(total, settings, p, k, len(problems))  # the items share the cap
         results.append(to_response(result, problem))
         previous = result.torques
     return BatchResponse(results=results, solve_time_ms=total)

@@ -246,9 +246,27 @@ def test_batch_solve_time_cap(fake_app):
     r = fake_app.post("/v1/allocate/batch", json={"robot": ROBOT, "backend": "fake:slow", "items": items})
     assert r.status_code == 503, r.text
     body = r.json()
-    assert body["error"] == "time_limit" and 0 < body["item"] < 10
+    assert body["error"] == "time_limit" and body["backend"] == "fake:slow" and 0 < body["item"] < 9
     r = fake_app.post("/v1/allocate/batch", json={"robot": ROBOT, "backend": "fake:slow", "items": items[:1]})
     assert r.status_code == 200
+    assert fake_app.post("/v1/allocate", json={**GOOD, "backend": "fake:slow"}).status_code == 200
+
+
+def test_single_solve_time_cap(monkeypatch):
+    from allocator.backends import ALL_CRITERIA, BackendSpec
+
+    from api import service
+    from api.app import create_app
+    from api.settings import Settings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+    monkeypatch.setattr(service, "backend_spec", lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA,
+                                                                         True, ("numpy",), "test double"))
+    with TestClient(create_app(Settings(solve_time_limit=0.01)), raise_server_exceptions=False) as c:
+        r = c.post("/v1/allocate", json={**GOOD, "backend": "fake:slow"})  # 50 ms > 10 ms
+    assert r.status_code == 503 and r.json()["error"] == "time_limit" and "item" not in r.json()
 
 
 def test_outside_limits_backend_never_leaks(fake_app):
