@@ -126,8 +126,8 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
-        if exc.status_code == 400:  # FastAPI: a body that cannot be decoded (e.g. not UTF-8) is malformed input
-            msg = f"body: {exc.detail} (not a UTF-8 JSON document)"
+        if exc.status_code == 400:  # FastAPI: a body it cannot decode (not UTF-8, nested too deep) is malformed input
+            msg = f"body: {exc.detail} (not a JSON document this service can read)"
             return JSONResponse(error_body("invalid_input", msg, field="body",
                                            errors=[{"field": "body", "message": str(exc.detail)}]),
                                 status_code=422)

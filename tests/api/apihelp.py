@@ -63,7 +63,7 @@ def assert_matches(result: dict, ref, *, atol: float) -> None:
     assert np.isclose(result["wrench_residual"], ref.wrench_residual, rtol=1e-6, atol=max(atol, 1e-9))
     if np.isfinite(ref.objective):
         assert result["objective"] is not None
-        assert np.isclose(result["objective"], ref.objective, rtol=1e-5, atol=atol)
+        assert np.isclose(result["objective"], ref.objective, rtol=1e-8, atol=atol)
     else:
         assert result["objective"] is None
     if ref.status == "saturated":
@@ -75,5 +75,5 @@ def assert_matches(result: dict, ref, *, atol: float) -> None:
         assert "power" not in result
     else:
         for k in ("output", "loss", "total"):
-            assert np.isclose(result["power"][k], getattr(ref.power, k), rtol=1e-5, atol=atol)
+            assert np.isclose(result["power"][k], getattr(ref.power, k), rtol=1e-8, atol=atol)
     assert result["iterations"] is None or isinstance(result["iterations"], int)

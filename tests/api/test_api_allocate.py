@@ -18,7 +18,7 @@ CASES = {
     # beyond the limits: 200, saturated
     "saturated": {"state": {"steering": [0.0, 0.0, 0.0, 0.0]}, "wrench": [1000.0, 0.0, 0.0]},
 }
-ATOL = 2e-5  # N m: the solvers' own tolerances, well below any torque that matters
+ATOL = 1e-7  # N m: equal up to rounding (the solvers are deterministic; allocate() polishes every answer)
 
 
 def test_backends_listing_matches_registry(client):

@@ -125,7 +125,7 @@ def test_non_finite_numbers_are_422(client, literal, field):
 
 
 @pytest.mark.parametrize("content", [b"", b"{", b"not json", b"[1, 2]", b"null", b'"paper-4pcw"',
-                                     b"\xff\xfe", b"u\xffsN@T]\xfe\xfeu", b'{"robot": "paper-4pcw"}'])
+                                     b"\xff\xfe", b"u\xffsN@T]\xfe\xfeu", b"[" * 100_000 + b"]" * 100_000, b'{"robot": "paper-4pcw"}'])
 def test_malformed_bodies_are_422(client, content):
     r = client.post("/v1/allocate", content=content, headers={"content-type": "application/json"})
     _assert_error(r, 422)
