@@ -7,6 +7,9 @@ import numpy as np
 from allocator import allocate, backend_specs
 
 ROBOT = "paper-4pcw"
+TOKEN = "s3cret-token"  # PCW_TOKEN of the auth server
+AUTH_MAX_BODY = 20_000  # its PCW_MAX_BODY_BYTES
+AUTH_MAX_BATCH = 5  # its PCW_MAX_BATCH
 
 
 def installed_backends() -> list[str]:

@@ -20,11 +20,9 @@ import httpx
 import pytest
 
 from allocator import load_robot
+from apihelp import AUTH_MAX_BATCH, AUTH_MAX_BODY, TOKEN
 
 REPO = Path(__file__).resolve().parents[2]
-TOKEN = "s3cret-token"
-AUTH_MAX_BODY = 20_000
-AUTH_MAX_BATCH = 5
 
 
 def _free_port() -> int:

@@ -6,8 +6,7 @@ from __future__ import annotations
 import pytest
 
 from allocator.cli import build_parser
-from apihelp import ROBOT
-from conftest import TOKEN
+from apihelp import ROBOT, TOKEN
 
 BODY = {"robot": ROBOT, "state": {"steering": [0.1, 0.2, 0.3, 0.4]}, "wrench": [20.0, -10.0, 3.0],
         "backend": "gpm"}

@@ -9,8 +9,7 @@ import httpx
 import numpy as np
 import pytest
 
-from apihelp import ROBOT, assert_within_limits, criteria_of, installed_backends
-from conftest import AUTH_MAX_BATCH, AUTH_MAX_BODY, TOKEN
+from apihelp import AUTH_MAX_BATCH, AUTH_MAX_BODY, ROBOT, TOKEN, assert_within_limits, criteria_of, installed_backends
 
 GOOD = {"robot": ROBOT, "state": {"steering": [0.1, 0.2, 0.3, 0.4], "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]},
         "wrench": [20.0, -10.0, 3.0], "criterion": "energy", "backend": "gpm"}
