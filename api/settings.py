@@ -14,7 +14,7 @@ through the `get_settings` dependency.
 from __future__ import annotations
 
 from fastapi import Request
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -30,6 +30,20 @@ class Settings(BaseSettings):
     max_batch: int = Field(1000, gt=0, description="most items in one batch request")
     solve_time_limit: float = Field(10.0, gt=0, description="solve-time cap per request (s), passed to the "
                                     "backends as options.time_limit; a batch shares it across its items")
+
+    @field_validator("default_criterion")
+    @classmethod
+    def _known_criterion(cls, v: str) -> str:
+        from allocator.criteria import CRITERIA
+
+        if v not in CRITERIA:
+            raise ValueError(f"unknown criterion {v!r}; criteria: {sorted(CRITERIA)}")
+        return v
+
+    @field_validator("token")
+    @classmethod
+    def _token(cls, v: str | None) -> str | None:
+        return v or None  # PCW_TOKEN= (empty) means no token
 
 
 def get_settings(request: Request) -> Settings:
