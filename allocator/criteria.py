@@ -43,14 +43,15 @@ class Criterion:
         object.__setattr__(self, "smooth", not has_energy or self.delta > 0)
         if self.weights is None:
             object.__setattr__(self, "weights", np.ones_like(self.lower))
+        object.__setattr__(self, "_sign_qd", np.sign(self.joint_velocity))
+        object.__setattr__(self, "_abs_qd", np.abs(self.joint_velocity))
 
     # --- pieces ----------------------------------------------------------------------------------
     def _energy(self, tau):
         """Value, first and second derivative of the per-joint (smoothed) power."""
         qd, d = self.joint_velocity, self.delta
-        sgn = np.sign(qd)
-        aq = np.abs(qd)
-        y = sgn * tau
+        aq = self._abs_qd
+        y = self._sign_qd * tau
         p = self.kappa_b * tau * tau + self.kappa_a * E.smooth_abs(tau, d) + aq * E.smooth_pos(y, d)
         p1 = 2 * self.kappa_b * tau + self.kappa_a * E.smooth_abs_d1(tau, d) + qd * E.smooth_pos_d1(y, d)
         p2 = 2 * self.kappa_b + self.kappa_a * E.smooth_abs_d2(tau, d) + aq * E.smooth_pos_d2(y, d)
@@ -101,12 +102,13 @@ class Criterion:
     def hessian_diagonal(self, tau) -> np.ndarray:
         return self.terms(tau)[2]
 
-    def subgradient_interval(self, tau, kink_tol=1e-9):
+    def subgradient_interval(self, tau, kink_tol=1e-9, gradient=None):
         """Lower and upper ends of the subdifferential of each h_j (equal where h_j is differentiable).
 
         Only the exact energy (delta = 0) has kinks: at tau_j = 0 (|.|) and tau_j qdot_j = 0 ([.]+).
+        `gradient` may pass the gradient at tau when the caller has it already.
         """
-        g = self.gradient(tau)
+        g = self.gradient(tau) if gradient is None else gradient
         if self.smooth or self.name not in ("energy", "energy_zone", "paper"):
             return g, g
         tau = np.asarray(tau, dtype=float)

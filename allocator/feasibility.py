@@ -72,14 +72,15 @@ def polish(C, wrench, lower, upper, tau, rounds=3):
     return tau
 
 
-def kkt_residual(criterion, C, lower, upper, tau, active_tol=1e-9):
+def kkt_residual(criterion, C, lower, upper, tau, active_tol=1e-9, gradient=None):
     """Optimality measure: max_j dist(-(C lam)_j, I_j) for the least-squares multiplier lam.
 
     I_j is the subdifferential interval of h_j at tau_j, extended to +inf at an active upper bound and to
     -inf at an active lower bound (the normal cone of the box). For an interior point of a smooth criterion
     this is the infinity norm of the projected gradient; zero means tau satisfies the KKT conditions.
+    `gradient` may pass the criterion's gradient at tau when the caller has it already.
     """
-    lo, hi = criterion.subgradient_interval(tau)
+    lo, hi = criterion.subgradient_interval(tau, gradient=gradient)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         return float("inf")
     scale = active_tol * (1.0 + np.abs(upper - lower))

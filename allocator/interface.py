@@ -155,8 +155,9 @@ def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool
     residual = float(np.max(np.abs(C.T @ tau - F)))
     if status == "optimal" and residual > 1e-6 * (1.0 + float(np.max(np.abs(F)))):
         raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g}")
-    objective = crit.value(tau)
-    optimality = kkt_residual(crit, C, lo, up, tau) if status == "optimal" else float("nan")
+    values, gradient, _ = crit.terms(tau)  # once, for the objective and the optimality measure
+    objective = float(np.sum(values))
+    optimality = kkt_residual(crit, C, lo, up, tau, gradient=gradient) if status == "optimal" else float("nan")
     power = crit.exact_power(tau) if has_velocity else None
     message = sol.message
     if sol.status == "max_iterations":
