@@ -91,6 +91,7 @@ def point_metrics(run) -> dict:
             "peak_negative_reduction_percent": 100.0 * (1 - abs(o["peak_negative_torque"]) / ref_neg),
             "steps_over_limit": o["steps_over_limit"],
         }
+    out["saturated_steps"] = {k: run.status.get(k, {}).get("saturated", 0) for k in ("paper_gpm", "energy_optimum")}
     out["scheme_steps_over_limit"] = max(s["scheme1"]["steps_over_limit"], s["scheme2"]["steps_over_limit"])
     out["scheme1_peak_abs_torque"] = max(s["scheme1"]["peak_positive_torque"], -s["scheme1"]["peak_negative_torque"])
     return out
@@ -251,6 +252,8 @@ def figure(study: dict, path: str) -> None:
     metrics = (("saving_vs_scheme2_percent", "total-energy saving\nvs Scheme 2 [%]"),
                ("peak_positive_reduction_percent", "positive peak\nreduction [%]"),
                ("peak_negative_reduction_percent", "negative peak\nreduction [%]"))
+    paper_ref = (PAPER["table2"]["total_saving_percent"], PAPER["peak_reduction_percent"]["positive"],
+                 PAPER["peak_reduction_percent"]["negative"])
     fig, axes = plt.subplots(len(metrics) + 1, len(names), figsize=(2.6 * len(names), 9), squeeze=False)
     for j, p in enumerate(names):
         xs = [pt["value"] for pt in study[p]]
@@ -260,6 +263,7 @@ def figure(study: dict, path: str) -> None:
                 ys = [pt[opt][m] if opt in pt else np.nan for pt in study[p]]
                 ax.plot(xs, ys, "o-", color=COLORS[opt], ms=3, lw=1, label=LABELS[opt])
             ax.axhline(0, color="k", lw=0.5)
+            ax.axhline(paper_ref[i], color="grey", ls="--", lw=0.8)
             if j == 0:
                 ax.set_ylabel(label, fontsize=8)
             ax.tick_params(labelsize=7)
@@ -274,8 +278,8 @@ def figure(study: dict, path: str) -> None:
         ax.grid(alpha=0.3)
         axes[0, j].set_title(p, fontsize=9)
     axes[0, 0].legend(fontsize=6)
-    fig.suptitle("Sensitivity of the saving and the peak-torque reduction (red dotted: the paper's Scheme 1 "
-                 "total, 1.38e4 J)", fontsize=10)
+    fig.suptitle("Sensitivity of the saving and the peak-torque reduction (grey dashed: the paper's 9.3 %, 11 %, "
+                 "6 %; red dotted: its Scheme 1 total, 1.38e4 J)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=70)
     plt.close(fig)
