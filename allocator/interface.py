@@ -147,6 +147,8 @@ def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool
         if unallocated is None:
             tau = polish(C, F, lo, up, tau)
     elif sol.status in ("optimal", "max_iterations"):
+        if sol.torques is None or not np.all(np.isfinite(sol.torques)) or np.shape(sol.torques) != lo.shape:
+            raise BackendFailure(name, "returned no finite torque vector of the right length")
         tau = polish(C, F, lo, up, sol.torques)
         status = "optimal"
     else:

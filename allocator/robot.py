@@ -44,12 +44,20 @@ class RobotDescriptionError(ValueError):
         self.message = message
 
 
+MAX_MAGNITUDE = 1e6  # no physical parameter of a PCW robot is this large in SI units
+
+
 def _number(value: Any, field: str, *, positive=False, nonnegative=False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise RobotDescriptionError(field, f"must be a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise RobotDescriptionError(field, "must be finite") from None
     if not math.isfinite(v):
         raise RobotDescriptionError(field, f"must be finite, got {v}")
+    if abs(v) > MAX_MAGNITUDE:
+        raise RobotDescriptionError(field, f"must be at most {MAX_MAGNITUDE:g} in magnitude, got {v:g}")
     if positive and v <= 0:
         raise RobotDescriptionError(field, f"must be > 0, got {v}")
     if nonnegative and v < 0:

@@ -160,3 +160,30 @@ def test_random_invalid_wheel_rejected_with_its_field(wheels, k, key, bad):
     with pytest.raises(RobotDescriptionError) as exc:
         load_robot({"wheels": wheels, "platform": {"mass": 10.0}})
     assert exc.value.field == f"wheels[{k}].{key}"
+
+
+def test_absurd_magnitudes_are_rejected_by_field():
+    d = copy.deepcopy(BASE)
+    d["wheels"][1]["radius"] = 1e300
+    with pytest.raises(RobotDescriptionError) as exc:
+        load_robot(d)
+    assert exc.value.field == "wheels[1].radius"
+    d = copy.deepcopy(BASE)
+    d["platform"]["mass"] = 10**400
+    with pytest.raises(RobotDescriptionError) as exc:
+        load_robot(d)
+    assert exc.value.field == "platform.mass"
+
+
+def test_backend_returning_nan_is_a_failure(paper_robot):
+    from allocator import BackendFailure, Solution, build_problem, solve_with
+
+    class Broken:
+        name = "broken"
+
+        def solve(self, problem):
+            return Solution(np.full(problem.m, np.nan), "optimal")
+
+    problem = build_problem(paper_robot, [0.0] * 4, [1.0, 0.0, 0.0])
+    with pytest.raises(BackendFailure, match="broken"):
+        solve_with(Broken(), "broken", problem)
