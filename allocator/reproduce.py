@@ -562,7 +562,8 @@ def run(args) -> int:
     if args.sensitivity or args.sensitivity_only:
         from . import sensitivity
 
-        sensitivity.run_study(os.path.join(args.out, "sensitivity"), base=args.robot, overrides=overrides,
+        sensitivity.run_study(os.path.join(args.out, "sensitivity"), base=args.robot,
+                              overrides={**overrides, "speed": args.speed},
                               duration=duration, sweeps=args.sweep, delta=args.delta,
                               exact_backend=args.exact_backend, progress=progress, quick=args.quick)
     return 0
