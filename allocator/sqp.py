@@ -50,6 +50,19 @@ def strict_start(problem: AllocationProblem):
     return tau, margin
 
 
+def _line_search(crit, tau, d, value, lo, up):
+    """Backtracking from alpha = 1, never leaving the open box; monotone decrease of the criterion."""
+    alpha = 1.0
+    for _ in range(60):
+        trial = tau + alpha * d
+        if np.all(trial > lo) and np.all(trial < up):
+            v = crit.value(trial)
+            if v <= value + 1e-12 * max(1.0, abs(value)):
+                return True, alpha, trial, v
+        alpha *= 0.5
+    return False, 0.0, tau, value
+
+
 def newton_step(C, g, h):
     """argmin_d g'd + 1/2 d' diag(h) d subject to C^T d = 0 (h > 0)."""
     hi = 1.0 / h
@@ -95,22 +108,27 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
             d = x[:problem.m] - tau
         # remove the subproblem's wrench error so every trial point meets C^T tau = F exactly
         d -= problem.C @ np.linalg.solve(problem.C.T @ problem.C, problem.C.T @ d)
-        alpha = 1.0
-        accepted = False
-        for _ in range(60):
-            trial = tau + alpha * d
-            if np.all(trial > lo) and np.all(trial < up):
-                v = crit.value(trial)
-                if v <= value + 1e-12 * max(1.0, abs(value)):
-                    accepted = True
-                    break
-            alpha *= 0.5
+        accepted, alpha, trial, v = _line_search(crit, tau, d, value, lo, up)
+        if crit.smooth and (not accepted or alpha < 1e-2):
+            # an inaccurate subproblem solution (QP solvers near the limits, where the barrier's curvature
+            # is huge): try the equality-constrained Newton step of the smooth criterion as well
+            dn = newton_step(problem.C, crit.gradient(tau), crit.hessian_diagonal(tau))
+            ok_n, alpha_n, trial_n, v_n = _line_search(crit, tau, dn, value, lo, up)
+            if ok_n and (not accepted or v_n < v):
+                accepted, alpha, trial, v, d = ok_n, alpha_n, trial_n, v_n, dn
+                fallbacks += 1
         step = float(np.max(np.abs(alpha * d))) if accepted else 0.0
+        decrease = value - v if accepted else 0.0
         if accepted:
             tau, value = trial, v
         kkt = kkt_residual(crit, problem.C, lo, up, tau)
         gscale = 1.0 + float(np.max(np.abs(crit.gradient(tau)))) if crit.smooth else 1.0
-        if kkt <= tol * gscale or step <= 1e-13 * (1.0 + float(np.max(np.abs(tau)))):
+        tsize = 1.0 + float(np.max(np.abs(tau)))
+        # converged, or stalled at floating-point resolution (near the limits the barrier's gradient is so
+        # large that the KKT residual cannot drop below ~eps |grad|): a step below 1e-9 that no longer
+        # decreases H by more than 1e-14 |H|
+        stalled = step <= 1e-9 * tsize and decrease <= 1e-14 * max(1.0, abs(value))
+        if kkt <= tol * gscale or step <= 1e-13 * tsize or stalled:
             return Solution(tau, "optimal", it, info={"qp_iterations": total_inner, "kkt": kkt,
                                                       "newton_fallbacks": fallbacks})
     return Solution(tau, "max_iterations", MAX_SQP_ITERATIONS, message=f"{backend}: SQP iteration cap",

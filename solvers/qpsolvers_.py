@@ -24,7 +24,7 @@ from allocator.sqp import solve_sqp
 TOLERANCES = {
     "osqp": dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=200000),
     "scs": dict(eps_abs=1e-9, eps_rel=1e-9, max_iters=100000),
-    "proxqp": dict(eps_abs=1e-10, eps_rel=0.0),
+    "proxqp": dict(eps_abs=1e-10, eps_rel=0.0, max_iter=2000),
     "piqp": dict(eps_abs=1e-10, eps_rel=1e-10),
     "clarabel": dict(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10),
     "highs": dict(output_flag=False, time_limit=2.0),  # safety net: HiGHS' QP solver can stall
