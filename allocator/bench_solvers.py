@@ -134,14 +134,64 @@ def overhead_breakdown(robot=None, states=None, steps=200) -> dict:
     return {k: float(np.median(v) * 1e3) for k, v in parts.items()}
 
 
+def speed_report(robot=None, states=None, steps=300, criteria=("energy", "feasible_zone")) -> str:
+    """Markdown: per-call median/p99 per backend and criterion, the osqp overhead ratio and its breakdown."""
+    import platform
+    robot, states = _paper(robot, states)
+    lines = [f"Paper trajectory ({steps} steps spread over the {len(states)}, warm: one robot, backend instances "
+             f"persist), allocate() wall time per call, first call excluded. Machine: {platform.machine()}, "
+             f"Python {platform.python_version()}, shared 2-core host (numbers are noisy).", ""]
+    lat = {c: backend_latency(robot, states, None, c, steps) for c in criteria}
+    names = sorted(set().union(*[set(v) for v in lat.values()]))
+    lines.append("| backend | " + " | ".join(f"{c} median ms | {c} p99 ms" for c in criteria) + " |")
+    lines.append("|---|" + "---:|---:|" * len(criteria))
+    for n in names:
+        cells = []
+        for c in criteria:
+            s = lat[c].get(n)
+            cells += (["-", "-"] if s is None else [s.get("error", "")[:40], ""] if "error" in s
+                      else [f"{s['median_ms']:.3f}", f"{s['p99_ms']:.3f}"])
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    ov = osqp_overhead(robot, states, steps)
+    lines += ["", f"osqp overhead ({ov['steps']} steps, {ov['method']}): ours median {ov['ours']['median_ms']:.3f} ms "
+              f"(p99 {ov['ours']['p99_ms']:.3f}), bare {ov['bare']['median_ms']:.3f} ms (p99 {ov['bare']['p99_ms']:.3f}): "
+              f"**ratio {ov['ratio']:.2f}x** (p99 {ov['ratio_p99']:.2f}x); max |tau_ours - tau_bare| = "
+              f"{ov['max_torque_deviation']:.1e} N m.", ""]
+    br = overhead_breakdown(robot, states)
+    lines.append("Where one allocate(backend='osqp') call spends its time (medians, ms): " +
+                 ", ".join(f"{k} {v:.3f}" for k, v in br.items()) + ".")
+    return "\n".join(lines)
+
+
+def write_speed_into_docs(text: str, path="docs/solvers.md") -> bool:
+    import os
+    begin, end = "<!-- speed-report:begin -->", "<!-- speed-report:end -->"
+    if not os.path.exists(path):
+        return False
+    doc = open(path).read()
+    if begin not in doc or end not in doc:
+        return False
+    head, rest = doc.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    with open(path, "w") as f:
+        f.write(head + begin + "\n" + text + "\n" + end + tail)
+    return True
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--docs", default=None, help="write the speed report into this file (docs/solvers.md)")
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--backends", default=None)
     ap.add_argument("--criterion", default="energy")
     ap.add_argument("--profile", action="store_true", help="pyinstrument profile of 300 allocate(osqp) calls")
     args = ap.parse_args(argv)
     robot, states = _paper()
+    if args.docs:
+        text = speed_report(robot, states, args.steps)
+        print(text)
+        write_speed_into_docs(text, args.docs)
+        return 0
     backends = None if not args.backends else args.backends.split(",")
     lat = backend_latency(robot, states, backends, args.criterion, args.steps)
     print(f"per-call allocate() time on the paper trajectory ({args.criterion}, {args.steps} steps):")

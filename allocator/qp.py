@@ -174,6 +174,9 @@ class Layout:
             if rr < 3:
                 continue
             self.A_template[k] = self._coef(rr, cc)
+        # row bounds that never change (the |.| lifting rows: [0, inf]; the lower end of t's range: 0)
+        self._lo_template = np.zeros(self.n_lin)
+        self._up_template = np.full(self.n_lin, INF)
         self.P_indptr = np.arange(self.nx + 1, dtype=np.int64)
         self.P_indices = np.arange(self.nx, dtype=np.int64)
 
@@ -228,18 +231,16 @@ class Layout:
             q[:m] += h1 - h2 * tk
         Ax = self.A_template.copy()
         Ax[self.pos_CT] = p.C
-        lo = np.empty(self.n_lin)
-        up = np.empty(self.n_lin)
+        lo = self._lo_template.copy()
+        up = self._up_template.copy()
         lo[:3] = up[:3] = p.wrench
         lo[3:3 + m], up[3:3 + m] = p.lower, p.upper
         if self.energy:
-            r = 3 + m
-            lo[r:r + 2 * m], up[r:r + 2 * m] = 0.0, INF
-            r += 2 * m
+            r = 3 + 3 * m
             if self.smooth:
                 lo[r:r + m], up[r:r + m] = -crit.delta, crit.delta
                 r += m
-            lo[r:r + m], up[r:r + m] = 0.0, self.T(p.lower, p.upper, crit.delta)
+            up[r:r + m] = self.T(p.lower, p.upper, crit.delta)
         return Px, q, Ax, lo, up, const
 
     def P_matrix(self, Px):
@@ -419,14 +420,16 @@ def classify_failure(problem: AllocationProblem, backend: str, message: str) -> 
 def accept(problem: AllocationProblem, tau, backend: str, message: str = "", iterations=None, info=None):
     """Solution for a solver's claimed optimum, falling back to classify_failure when tau misses the
     wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier)."""
-    if tau is None or not np.all(np.isfinite(tau)):
+    if tau is None or not np.isfinite(tau).all():
         return classify_failure(problem, backend, message or "no solution")
-    resid = float(np.max(np.abs(problem.C.T @ tau - problem.wrench)))
-    if resid > 1e-5 * wrench_scale(problem):
+    F = problem.wrench
+    resid = np.abs(problem.C.T @ tau - F).max()
+    if resid > 1e-5 * (1.0 + np.abs(F).max()):
         return classify_failure(problem, backend, f"solution misses the wrench by {resid:.3g}")
-    slack = 1e-6 * (1.0 + np.abs(problem.upper - problem.lower))
-    if np.any(tau < problem.lower - slack) or np.any(tau > problem.upper + slack):
+    lo, up = problem.lower, problem.upper
+    if is_barrier(problem.criterion.name):
+        if not ((tau > lo).all() and (tau < up).all()):
+            return classify_failure(problem, backend, "solution on the boundary of the limits")
+    elif ((tau - lo).min() < -1e-6 * (1.0 + (up - lo).max())) or ((up - tau).min() < -1e-6 * (1.0 + (up - lo).max())):
         return classify_failure(problem, backend, "solution outside the limits")
-    if is_barrier(problem.criterion.name) and not np.all((tau > problem.lower) & (tau < problem.upper)):
-        return classify_failure(problem, backend, "solution on the boundary of the limits")
     return Solution(np.asarray(tau, dtype=float), "optimal", iterations, message, info or {})

@@ -109,9 +109,11 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
         # remove the subproblem's wrench error so every trial point meets C^T tau = F exactly
         d -= problem.C @ np.linalg.solve(problem.C.T @ problem.C, problem.C.T @ d)
         accepted, alpha, trial, v = _line_search(crit, tau, d, value, lo, up)
-        if crit.smooth and (not accepted or alpha < 1e-2):
+        tiny = float(np.max(np.abs(alpha * d))) <= 1e-9 * (1.0 + float(np.max(np.abs(tau))))
+        if crit.smooth and (not accepted or alpha < 1e-2 or tiny or it > 8):
             # an inaccurate subproblem solution (QP solvers near the limits, where the barrier's curvature
-            # is huge): try the equality-constrained Newton step of the smooth criterion as well
+            # is huge, return a point that barely moves, does not descend, or descends too slowly: more than
+            # 8 iterations): try the equality-constrained Newton step of the smooth criterion as well
             dn = newton_step(problem.C, crit.gradient(tau), crit.hessian_diagonal(tau))
             ok_n, alpha_n, trial_n, v_n = _line_search(crit, tau, dn, value, lo, up)
             if ok_n and (not accepted or v_n < v):
