@@ -48,11 +48,11 @@ class ClarabelBackend:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
+        key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0)
         try:
             layout = layout_for(problem, conic=True)
             Px, q, Ax, lo, up, _ = layout.fill(problem)
             Acx, b = layout.conic_data(problem, Px, q, Ax, lo, up)
-            key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0)
             solver = self._solvers.get(key)
             if solver is None:
                 cp = layout._conic_pattern
@@ -73,7 +73,7 @@ class ClarabelBackend:
                 return Solution(None, "infeasible", sol.iterations, message=str(status))
             return classify_failure(problem, self.name, str(status))
         except Exception as exc:  # noqa: BLE001
-            self._solvers.pop(key, None) if "key" in locals() else None
+            self._solvers.pop(key, None)  # rebuild on the next call
             return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
 
 
