@@ -1,0 +1,61 @@
+"""Backend behaviour (issue 4): set-up once and updated in place, saturation, failure reporting."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from allocator import allocate, build_problem, load_robot
+from allocator.backends import backend_spec
+from allocator.feasibility import closest_wrench
+from allocator.trajectory import trajectory_states
+
+CONVEX = ["osqp", "clarabel", "cvxpy", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp",
+          "qpsolvers:piqp", "qpsolvers:highs", "qpsolvers:osqp", "qpsolvers:clarabel", "qpsolvers:scs"]
+
+
+@pytest.fixture(scope="module")
+def steps():
+    robot = load_robot("paper-4pcw")
+    return robot, trajectory_states(robot, duration=30.0)
+
+
+@pytest.mark.parametrize("name", ["osqp", "clarabel", "cvxpy"])
+def test_set_up_once_per_structure_and_updated_in_place(steps, name):
+    """Along a trajectory the robot's backend keeps one solver per structure, and its in-place updated
+    answers equal those of a backend built from scratch for every step."""
+    robot, st = steps
+    robot = load_robot("paper-4pcw")  # a fresh robot: a fresh backend instance
+    for k in range(0, 300, 10):
+        a = allocate(robot, st.steering[k], 30 * st.wrench[k], st.joint_velocity[k], criterion="energy", backend=name)
+        fresh = backend_spec(name).create()
+        p = build_problem(robot, st.steering[k], 30 * st.wrench[k], st.joint_velocity[k], "energy")
+        b = fresh.solve(p)
+        assert np.max(np.abs(a.torques - b.torques)) <= 1e-6
+    backend = robot.workspace(("backend", name), lambda: None)
+    cache = {"osqp": "_workspaces", "clarabel": "_solvers", "cvxpy": "_models"}[name]
+    assert len(getattr(backend, cache)) == 1
+
+
+@pytest.mark.parametrize("name", CONVEX)
+@pytest.mark.parametrize("criterion", ["energy", "min_norm", "feasible_zone", "energy_zone"])
+def test_infeasible_wrench_is_saturated_within_limits(name, criterion):
+    robot = load_robot("paper-4pcw")
+    phi, F, qd = [0.3, -0.2, 1.0, 2.0], [900.0, -400.0, 60.0], [1, -2, 0.5, 0, -1, 1, 2, -0.5]
+    r = allocate(robot, phi, F, qd, criterion=criterion, backend=name)
+    lo, up = robot.torque_limits(qd)
+    assert r.status == "saturated"
+    assert np.all(r.torques >= lo) and np.all(r.torques <= up)
+    _, unalloc = closest_wrench(robot.constraint_matrix(phi), np.array(F), lo, up)
+    assert np.allclose(r.unallocated_wrench, unalloc, atol=1e-6)
+
+
+def test_cvxpy_underlying_solver_is_selectable_and_reports_trouble():
+    from allocator import BackendFailure
+    args = ("paper-4pcw", [0.1, 0.2, 0.3, 0.4], [20, -10, 3], [1, 0, 1, 0, 1, 0, 1, 0])
+    ref = allocate(*args, criterion="energy", backend="clarabel")
+    for solver in ("OSQP", "SCS", "CLARABEL"):
+        r = allocate(*args, criterion="energy", backend="cvxpy", solver=solver)
+        assert np.max(np.abs(r.torques - ref.torques)) <= 1e-5
+    with pytest.raises(BackendFailure, match="cvxpy"):  # OSQP cannot take the barrier's cones
+        allocate(*args, criterion="feasible_zone", backend="cvxpy", solver="OSQP")
