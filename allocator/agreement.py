@@ -349,20 +349,39 @@ def format_report(rep: Report, full: bool = True) -> str:
         lines.append(f"| {label}{note} | {a} / {b} | {ps.cases} | {ps.both_optimal}/{ps.both_saturated} | "
                      f"{ps.max_dtau:.1e} | {ps.max_dH:.1e} | {ps.max_dwrench:.1e} | {ps.deviations} | "
                      f"{ps.mismatches} | {ps.errors} | {ps.worst} |")
-    fails = [(k, f) for k, ps in rep.pairs.items() for f in ps.failures[:3]]
+    fails = [(k, f) for k, ps in rep.pairs.items() for f in ps.failures[:1]]
     viol = [(k, v) for k, s in rep.singles.items() for v in s["violations"][:3]]
     errs = [(k, e) for k, s in rep.singles.items() for e in s["error_examples"]]
     if fails or viol or errs:
         lines.append("")
-        lines.append("Failures (first few per pair/backend):")
-        for (label, a, b), (case, msg) in fails:
+        lines.append("Failures (the first per pair, at most 60 pairs; then the first few per backend):")
+        for (label, a, b), (case, msg) in fails[:60]:
             lines.append(f"- {label} {a}/{b} on {case}: {msg}")
+        if len(fails) > 60:
+            lines.append(f"- ... and {len(fails) - 60} more pairs with failures (see the table)")
         for (label, name), (case, msg) in viol:
             lines.append(f"- {label} {name} on {case}: {msg}")
         for (label, name), (case, msg) in errs:
             lines.append(f"- {label} {name} on {case}: error {msg[:200]}")
     lines.append("")
-    lines.append("Result: " + ("all convex pairs agree." if rep.ok else "DISAGREEMENTS (see above)."))
+    local = {"gpm", "newton"}
+
+    def verdict(select):
+        sel = {k: ps for k, ps in rep.pairs.items() if select(k)}
+        dev = sum(ps.deviations for ps in sel.values())
+        mis = sum(ps.mismatches for ps in sel.values())
+        err = sum(ps.errors for ps in sel.values())
+        worst = max((ps.max_dtau for ps in sel.values()), default=0.0)
+        return f"{len(sel)} pairs, max |dtau| {worst:.1e} N m, {dev} beyond tolerance, {mis} status mismatches, " \
+               f"{err} pair-cases with a failed solve"
+
+    lines.append("Summary: convex backends among themselves: " + verdict(
+        lambda k: k[0] not in rep.informational and not ({k[1], k[2]} & local)) + ".")
+    lines.append("Local backends (gpm, newton) against the rest on the convex criteria: " + verdict(
+        lambda k: k[0] not in rep.informational and bool({k[1], k[2]} & local)) + ".")
+    lines.append("paper (local backends, same start; informational): " + verdict(
+        lambda k: k[0] in rep.informational) + ".")
+    lines.append("Result: " + ("all pairs agree." if rep.ok else "DISAGREEMENTS (see above)."))
     return "\n".join(lines)
 
 
