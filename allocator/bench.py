@@ -69,7 +69,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", choices=("auto", "always", "never"), default="auto",
                         help="profile (pyinstrument) where a target is missed (auto), always, or never")
     parser.add_argument("--profile-dir", metavar="DIR", help="write the full pyinstrument reports to DIR")
-    parser.add_argument("--seed", type=int, default=7, help="seed for random draws (default 7)")
+    parser.add_argument("--render", metavar="JSON",
+                        help="measure nothing: print and write (--markdown, --plot) the results of an earlier --json")
 
 
 class Config:
@@ -94,7 +95,6 @@ class Config:
         self.plot = getattr(args, "plot", None)
         self.profile = getattr(args, "profile", "auto") or "auto"
         self.profile_dir = getattr(args, "profile_dir", None)
-        self.seed = getattr(args, "seed", 7)
         if self.steps < 2:
             raise ValueError("--steps must be >= 2")
         # derived sizes
@@ -1069,29 +1069,30 @@ def growth(points) -> dict:
 
 
 def scaling_plot(section: dict, path: str) -> str:
+    """Median time per allocate() call against n, one line per backend (qpsolvers ones dashed)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7.5, 4.8), dpi=120)
-    backends = sorted({r["backend"] for r in section["results"]})
-    for b in backends:
+    fig, ax = plt.subplots(figsize=(9.0, 5.0), dpi=120)
+    backends = sorted({r["backend"] for r in section["results"]}, key=lambda b: (b.startswith("qpsolvers:"), b))
+    colors = plt.get_cmap("tab20").colors
+    for i, b in enumerate(backends):
         rows = sorted((r for r in section["results"] if r["backend"] == b and r["median_ms"]),
                       key=lambda r: r["wheels"])
         if not rows:
             continue
-        x = [r["wheels"] for r in rows]
-        y = [r["median_ms"] for r in rows]
-        line, = ax.plot(x, y, marker="o", lw=1.4, label=b)
-        ax.fill_between(x, y, [r["p99_ms"] for r in rows], color=line.get_color(), alpha=0.08)
+        ax.plot([r["wheels"] for r in rows], [r["median_ms"] for r in rows], marker="o", ms=4, lw=1.6,
+                ls="--" if b.startswith("qpsolvers:") else "-", color=colors[(2 * i) % 20 if i < 10 else (2 * i + 1) % 20],
+                label=b)
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xticks(section["wheels"])
     ax.set_xticklabels([str(w) for w in section["wheels"]])
     ax.set_xlabel("number of wheels n (2n joints)")
-    ax.set_ylabel("time per allocate() call [ms] (median; band to p99)")
-    ax.set_title("Allocation cost against robot size (energy criterion, warm-started)")
+    ax.set_ylabel("median time per allocate() call [ms]")
+    ax.set_title("Allocation cost against robot size (energy criterion, warm-started, paper trajectory)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="upper left")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -1507,8 +1508,13 @@ def bench(cfg: Config, log=None, command: str = "pcw-allocator bench") -> dict:
 
 def run(args) -> int:
     cfg = Config(args)
-    argv = sys.argv[1:] if "bench" in sys.argv[1:2] else ["bench"]
-    report = bench(cfg, command="pcw-allocator " + " ".join(argv))
+    if getattr(args, "render", None):
+        report = json.loads(Path(args.render).read_text())
+        if cfg.plot and report.get("scaling"):
+            report["meta"]["plot"] = scaling_plot(report["scaling"], cfg.plot)
+    else:
+        argv = sys.argv[1:] if "bench" in sys.argv[1:2] else ["bench"]
+        report = bench(cfg, command="pcw-allocator " + " ".join(argv))
     print(tables(report))
     for name, prof in report.get("profiles", {}).items():
         print(f"\n== profile: {name} ==")
