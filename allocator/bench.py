@@ -1057,6 +1057,8 @@ def growth(points) -> dict:
         shape = f"sublinear, about n^{s:.1f}"
     elif s < 1.3:
         shape = f"about linear, n^{s:.1f}"
+    elif s < 1.75:
+        shape = f"superlinear, n^{s:.1f}"
     elif s < 2.3:
         shape = f"about quadratic, n^{s:.1f}"
     else:
