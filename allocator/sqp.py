@@ -85,6 +85,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
     x_prev = None
     total_inner = 0
     fallbacks = 0
+    decreases = []
     lo, up = problem.lower, problem.upper
     for it in range(1, MAX_SQP_ITERATIONS + 1):
         h1 = w * zone.gradient(tau)
@@ -121,6 +122,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
                 fallbacks += 1
         step = float(np.max(np.abs(alpha * d))) if accepted else 0.0
         decrease = value - v if accepted else 0.0
+        decreases.append(decrease)
         if accepted:
             tau, value = trial, v
         kkt = kkt_residual(crit, problem.C, lo, up, tau)
@@ -133,5 +135,11 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
         if kkt <= tol * gscale or step <= 1e-13 * tsize or stalled:
             return Solution(tau, "optimal", it, info={"qp_iterations": total_inner, "kkt": kkt,
                                                       "newton_fallbacks": fallbacks})
+    recent = sum(decreases[-5:])
+    if recent > 1e-10 * max(1.0, abs(value)):
+        # still descending at the cap: an honest failure rather than a torque that only looks optimal (the
+        # KKT residual is no judge here: near the limits and at the kinks of the exact energy it stays large)
+        return Solution(None, "failed", MAX_SQP_ITERATIONS, message=f"{backend}: SQP did not converge in "
+                        f"{MAX_SQP_ITERATIONS} iterations (H still decreasing by {recent:.2e} over 5 steps)")
     return Solution(tau, "max_iterations", MAX_SQP_ITERATIONS, message=f"{backend}: SQP iteration cap",
-                    info={"qp_iterations": total_inner})
+                    info={"qp_iterations": total_inner, "kkt": kkt})

@@ -54,7 +54,7 @@ def test_every_convex_configuration_ran(convex_report):
 # limits, the SQP subproblems (barrier curvature ~1e8 next to the |.| lifting) defeat these qpsolvers
 # solvers; the backend then reports "failed" honestly (BackendFailure), never a wrong answer.
 KNOWN_HARD = {("energy_zone d=0", b) for b in ("qpsolvers:proxqp", "qpsolvers:highs", "qpsolvers:daqp",
-                                                "qpsolvers:quadprog")}
+                                                "qpsolvers:quadprog", "qpsolvers:osqp")}
 
 
 def _known(label, backend, case):
