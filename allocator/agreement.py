@@ -158,6 +158,7 @@ class Outcome:
     within_limits: bool = True
     message: str = ""
     ms: float = math.nan
+    converged: bool = True  # False: the backend stopped at its iteration cap and says so
 
 
 def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
@@ -175,7 +176,8 @@ def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
         return Outcome("error", message=f"{type(exc).__name__}: {exc}")
     lo, up = problem.lower, problem.upper
     inside = bool(np.all(r.torques >= lo - 1e-12) and np.all(r.torques <= up + 1e-12))
-    return Outcome(r.status, r.torques, r.objective, r.unallocated_wrench, r.wrench_residual, inside, r.message, ms)
+    return Outcome(r.status, r.torques, r.objective, r.unallocated_wrench, r.wrench_residual, inside, r.message, ms,
+                   r.converged)
 
 
 @dataclass
@@ -188,6 +190,7 @@ class PairStats:
     max_dwrench: float = 0.0
     worst: str = ""
     deviations: int = 0  # both answered, beyond the tolerances
+    unconverged: int = 0  # one side stopped at its iteration cap (reported as such), not compared
     mismatches: int = 0  # one optimal, the other saturated
     errors: int = 0  # one of the two raised (BackendFailure: the solver failed on this case)
     failures: list = field(default_factory=list)
@@ -303,6 +306,10 @@ def _compare(ra, rb, cases) -> PairStats:
             ps.mismatches += 1
             ps.failures.append((c.label, f"status {oa.status} vs {ob.status}"))
             continue
+        if oa.status == "optimal" and not (oa.converged and ob.converged):
+            ps.unconverged += 1
+            ps.failures.append((c.label, f"unconverged: {oa.message if not oa.converged else ob.message}"))
+            continue
         if oa.status == "optimal":
             ps.both_optimal += 1
             dtau = float(np.max(np.abs(oa.torques - ob.torques)))
@@ -337,18 +344,19 @@ def format_report(rep: Report, full: bool = True) -> str:
     lines.append("")
     lines.append("Pairs (criterion x backend pair): cases, both optimal / both saturated, max torque deviation "
                  "(N m), max objective deviation (relative to max(1,|H|)), max unallocated-wrench deviation, "
-                 "failures, worst case:")
+                 "failures, unconverged (one side stopped at its iteration cap and said so; not compared), "
+                 "worst case:")
     lines.append("")
     lines.append("| criterion | pair | cases | opt/sat | max dtau | max dH | max dwrench | beyond tol | status mismatch "
-                 "| errors | worst case |")
-    lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+                 "| errors | unconverged | worst case |")
+    lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for (label, a, b), ps in rep.pairs.items():
         if not full and not ps.failures and ps.max_dtau < 1e-6:
             continue
         note = " (local, info)" if label in rep.informational else ""
         lines.append(f"| {label}{note} | {a} / {b} | {ps.cases} | {ps.both_optimal}/{ps.both_saturated} | "
                      f"{ps.max_dtau:.1e} | {ps.max_dH:.1e} | {ps.max_dwrench:.1e} | {ps.deviations} | "
-                     f"{ps.mismatches} | {ps.errors} | {ps.worst} |")
+                     f"{ps.mismatches} | {ps.errors} | {ps.unconverged} | {ps.worst} |")
     fails = [(k, f) for k, ps in rep.pairs.items() for f in ps.failures[:1]]
     viol = [(k, v) for k, s in rep.singles.items() for v in s["violations"][:3]]
     errs = [(k, e) for k, s in rep.singles.items() for e in s["error_examples"]]
@@ -371,9 +379,10 @@ def format_report(rep: Report, full: bool = True) -> str:
         dev = sum(ps.deviations for ps in sel.values())
         mis = sum(ps.mismatches for ps in sel.values())
         err = sum(ps.errors for ps in sel.values())
+        unc = sum(ps.unconverged for ps in sel.values())
         worst = max((ps.max_dtau for ps in sel.values()), default=0.0)
         return f"{len(sel)} pairs, max |dtau| {worst:.1e} N m, {dev} beyond tolerance, {mis} status mismatches, " \
-               f"{err} pair-cases with a failed solve"
+               f"{err} pair-cases with a failed solve, {unc} pair-cases unconverged (iteration cap)"
 
     lines.append("Summary: convex backends among themselves: " + verdict(
         lambda k: k[0] not in rep.informational and not ({k[1], k[2]} & local)) + ".")

@@ -165,7 +165,7 @@ def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
     return AllocationResult(tau, status, objective, crit.name, name, sol.iterations, residual, elapsed,
-                            optimality, unallocated, power, message)
+                            optimality, unallocated, power, message, converged=sol.status != "max_iterations")
 
 
 class _NoLock:

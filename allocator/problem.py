@@ -15,7 +15,7 @@ from .criteria import Criterion
 from .energy import Power
 
 DEFAULT_TOLERANCE = 1e-8  # optimality (projected-gradient / KKT) tolerance, N m-scaled gradient units
-DEFAULT_MAX_ITERATIONS = 1000
+DEFAULT_MAX_ITERATIONS = 20000  # a safety net: gpm needs up to ~8e3 steepest-descent steps on ill-conditioned robots
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +80,7 @@ class AllocationResult:
     unallocated_wrench: np.ndarray | None = None
     power: Power | None = None  # exact (delta = 0) power when joint velocities are known
     message: str = ""
+    converged: bool = True  # False when the backend stopped at its iteration or time cap (see message)
 
     def to_dict(self) -> dict:
         d = {
@@ -99,4 +100,5 @@ class AllocationResult:
             d["power"] = self.power._asdict()
         if self.message:
             d["message"] = self.message
+        d["converged"] = self.converged
         return d

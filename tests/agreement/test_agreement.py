@@ -87,12 +87,7 @@ def test_results_meet_wrench_and_limits(convex_report, cases):
         assert s["errors"] <= sum("frac=0.999" in c.label for c in cases)
 
 
-GPM_XFAIL = pytest.mark.xfail(reason="gpm (solvers/gpm.py, another issue) stops short of the optimum on some "
-                               "random robots (|dtau| up to ~1 N m vs every other backend in the full report); "
-                               "reported to the lead", strict=False)
-
-
-@pytest.mark.parametrize("local", [pytest.param("gpm", marks=GPM_XFAIL), "newton"])
+@pytest.mark.parametrize("local", ["gpm", "newton"])
 @pytest.mark.parametrize("config", [("energy", 0.01), ("min_norm", None), ("feasible_zone", None),
                                     ("energy_zone", 0.01)])
 def test_local_backends_agree_with_clarabel(cases, local, config):
@@ -101,10 +96,14 @@ def test_local_backends_agree_with_clarabel(cases, local, config):
     rep = A.run_suite(cases=cases[::2], configs=(config,), backends=["clarabel", local], include_paper=False)
     (ps,) = rep.pairs.values()
     assert ps.errors == 0 and ps.mismatches == 0
+    # wherever the local backend says it converged, it reached clarabel's optimum
     assert ps.max_dtau <= A.TORQUE_TOL, (ps.worst, ps.failures[:3])
+    assert ps.deviations == 0, ps.failures[:3]
+    # newton always converges; gpm (steepest descent) may stop at its 20000-iteration cap on badly
+    # conditioned random robots, and then says so (converged = False), on a small minority of cases
+    assert ps.unconverged <= (0 if local == "newton" else 0.1 * ps.cases), ps.failures[:5]
 
 
-@GPM_XFAIL
 def test_local_backends_on_paper_agree_from_the_same_start(cases):
     names = [n for n in A.available_backends("paper", 0.01) if n in LOCAL]
     if len(names) < 2:
@@ -112,5 +111,7 @@ def test_local_backends_on_paper_agree_from_the_same_start(cases):
     rep = A.run_suite(cases=cases, configs=(), backends=names, include_paper=True)
     (ps,) = rep.pairs.values()
     assert ps.errors == 0
-    # from the same start both should reach the same stationary point of the same non-convex function
+    # from the same start both reach the same stationary point of the same non-convex function, wherever
+    # both say they converged; gpm's non-convergence (iteration cap) is reported, on a small minority
     assert ps.deviations == 0 and ps.mismatches == 0, A.format_report(rep)
+    assert ps.unconverged <= 0.1 * ps.cases, A.format_report(rep)
