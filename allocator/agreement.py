@@ -190,7 +190,7 @@ class PairStats:
     max_dwrench: float = 0.0
     worst: str = ""
     deviations: int = 0  # both answered, beyond the tolerances
-    unconverged: int = 0  # one side stopped at its iteration cap (reported as such), not compared
+    unconverged: int = 0  # beyond the tolerances, but one side stopped at its iteration cap and said so
     mismatches: int = 0  # one optimal, the other saturated
     errors: int = 0  # one of the two raised (BackendFailure: the solver failed on this case)
     failures: list = field(default_factory=list)
@@ -306,14 +306,17 @@ def _compare(ra, rb, cases) -> PairStats:
             ps.mismatches += 1
             ps.failures.append((c.label, f"status {oa.status} vs {ob.status}"))
             continue
-        if oa.status == "optimal" and not (oa.converged and ob.converged):
-            ps.unconverged += 1
-            ps.failures.append((c.label, f"unconverged: {oa.message if not oa.converged else ob.message}"))
-            continue
         if oa.status == "optimal":
             ps.both_optimal += 1
             dtau = float(np.max(np.abs(oa.torques - ob.torques)))
             dH = abs(oa.objective - ob.objective) / max(1.0, abs(oa.objective))
+            if (dtau > TORQUE_TOL or dH > OBJECTIVE_TOL) and not (oa.converged and ob.converged):
+                # one side stopped at its iteration cap and says so: counted apart from a wrong answer
+                # (and left out of the max deviations, which are those of the answers claimed optimal)
+                ps.unconverged += 1
+                ps.failures.append((c.label, f"unconverged (dtau {dtau:.2e}): "
+                                             f"{oa.message if not oa.converged else ob.message}"))
+                continue
             if dtau > ps.max_dtau:
                 ps.max_dtau, ps.worst = dtau, c.label
             ps.max_dH = max(ps.max_dH, dH)
@@ -344,7 +347,7 @@ def format_report(rep: Report, full: bool = True) -> str:
     lines.append("")
     lines.append("Pairs (criterion x backend pair): cases, both optimal / both saturated, max torque deviation "
                  "(N m), max objective deviation (relative to max(1,|H|)), max unallocated-wrench deviation, "
-                 "failures, unconverged (one side stopped at its iteration cap and said so; not compared), "
+                 "failures, unconverged (beyond tolerance where one side stopped at its iteration cap and said so), "
                  "worst case:")
     lines.append("")
     lines.append("| criterion | pair | cases | opt/sat | max dtau | max dH | max dwrench | beyond tol | status mismatch "

@@ -102,10 +102,11 @@ class Criterion:
     def hessian_diagonal(self, tau) -> np.ndarray:
         return self.terms(tau)[2]
 
-    def subgradient_interval(self, tau, kink_tol=1e-9, gradient=None):
+    def subgradient_interval(self, tau, kink_tol=1e-7, gradient=None):
         """Lower and upper ends of the subdifferential of each h_j (equal where h_j is differentiable).
 
-        Only the exact energy (delta = 0) has kinks: at tau_j = 0 (|.|) and tau_j qdot_j = 0 ([.]+).
+        Only the exact energy (delta = 0) has kinks: at tau_j = 0 (|.|) and tau_j qdot_j = 0 ([.]+). A torque
+        within kink_tol (N m, about the accuracy of an interior-point or ADMM answer) counts as at the kink.
         `gradient` may pass the gradient at tau when the caller has it already.
         """
         g = self.gradient(tau) if gradient is None else gradient
