@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import fields
+from functools import partial
 
 import numpy as np
 
@@ -159,13 +160,14 @@ def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool
         raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g}")
     values, gradient, _ = crit.terms(tau)  # once, for the objective and the optimality measure
     objective = float(np.sum(values))
-    optimality = kkt_residual(crit, C, lo, up, tau, gradient=gradient) if status == "optimal" else float("nan")
+    optimality = partial(kkt_residual, crit, C, lo, up, tau, gradient=gradient) if status == "optimal" else None
     power = crit.exact_power(tau) if has_velocity else None
     message = sol.message
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
     return AllocationResult(tau, status, objective, crit.name, name, sol.iterations, residual, elapsed,
-                            optimality, unallocated, power, message, converged=sol.status != "max_iterations")
+                            unallocated, power, message, converged=sol.status != "max_iterations",
+                            optimality_measure=optimality)
 
 
 class _NoLock:

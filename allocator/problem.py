@@ -8,6 +8,8 @@ for every backend.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Callable
 
 import numpy as np
 
@@ -76,11 +78,17 @@ class AllocationResult:
     iterations: int | None
     wrench_residual: float  # ||C^T tau - F||_inf
     solve_time_ms: float
-    optimality: float  # KKT residual (projected gradient in the null space, sign-corrected at bounds)
     unallocated_wrench: np.ndarray | None = None
     power: Power | None = None  # exact (delta = 0) power when joint velocities are known
     message: str = ""
     converged: bool = True  # False when the backend stopped at its iteration or time cap (see message)
+    optimality_measure: Callable[[], float] | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def optimality(self) -> float:
+        """KKT residual (projected gradient in the null space, sign-corrected at active limits); NaN when
+        saturated. Computed on first access: a control loop that does not read it does not pay for it."""
+        return float("nan") if self.optimality_measure is None else float(self.optimality_measure())
 
     def to_dict(self) -> dict:
         d = {
