@@ -403,17 +403,8 @@ REPORT_END = "<!-- agreement-report:end -->"
 
 def write_into_docs(text: str, path="docs/solvers.md"):
     """Replace the report block of docs/solvers.md (between the markers) with text."""
-    import os
-    if not os.path.exists(path):
-        return False
-    doc = open(path).read()
-    if REPORT_BEGIN not in doc or REPORT_END not in doc:
-        return False
-    head, rest = doc.split(REPORT_BEGIN, 1)
-    _, tail = rest.split(REPORT_END, 1)
-    with open(path, "w") as f:
-        f.write(head + REPORT_BEGIN + "\n" + text + "\n" + REPORT_END + tail)
-    return True
+    from .docblocks import write_block
+    return write_block(path, REPORT_BEGIN, REPORT_END, text)
 
 
 # --- CLI ---------------------------------------------------------------------------------------------

@@ -1466,12 +1466,10 @@ def markdown_block(report: dict) -> str:
 
 def markdown_report(report: dict, existing: str | None = None) -> str:
     """docs/benchmarks.md: the generated block replaces the old one; text outside it is kept."""
+    from .docblocks import splice
     block = markdown_block(report)
-    if existing and BEGIN in existing and END in existing:
-        head, rest = existing.split(BEGIN, 1)
-        _, tail = rest.split(END, 1)
-        return head + block + tail
-    return "# Benchmarks\n\n" + block + "\n"
+    spliced = splice(existing, BEGIN, END, block) if existing else None
+    return spliced if spliced is not None else "# Benchmarks\n\n" + block + "\n"
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -164,18 +164,8 @@ def speed_report(robot=None, states=None, steps=300, criteria=("energy", "feasib
 
 
 def write_speed_into_docs(text: str, path="docs/solvers.md") -> bool:
-    import os
-    begin, end = "<!-- speed-report:begin -->", "<!-- speed-report:end -->"
-    if not os.path.exists(path):
-        return False
-    doc = open(path).read()
-    if begin not in doc or end not in doc:
-        return False
-    head, rest = doc.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    with open(path, "w") as f:
-        f.write(head + begin + "\n" + text + "\n" + end + tail)
-    return True
+    from .docblocks import write_block
+    return write_block(path, "<!-- speed-report:begin -->", "<!-- speed-report:end -->", text)
 
 
 def main(argv=None) -> int:
