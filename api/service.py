@@ -12,7 +12,6 @@ import dataclasses
 import importlib.util
 import math
 import re
-import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,27 +37,17 @@ def _split(message: str, default_field: str) -> tuple[str, str]:
 
 
 class RobotCache:
-    """Presets built once and shared by every request (a Robot holds per-robot solver caches), with one
-    lock per (robot, backend) so that a cached solver is never used by two threads at once."""
+    """Presets built once and shared by every request (a Robot holds per-robot solver caches; each cached
+    backend carries its own lock, which allocator.solve_with takes, so no solver serves two threads at once)."""
 
     def __init__(self):
         self.robots: dict[str, Robot] = {name: load_robot(name) for name in PRESETS}
-        self._locks: dict[tuple, threading.Lock] = {}
-        self._guard = threading.Lock()
 
     def get(self, name: str) -> Robot:
         robot = self.robots.get(name)
         if robot is None:
             raise InputError("robot", f"unknown preset {name!r}; presets: {sorted(self.robots)}")
         return robot
-
-    def lock(self, robot: Robot, backend: str) -> threading.Lock:
-        key = (id(robot), backend)
-        with self._guard:
-            lk = self._locks.get(key)
-            if lk is None:
-                lk = self._locks[key] = threading.Lock()
-            return lk
 
 
 def backend_installed(spec: BackendSpec) -> bool:
@@ -83,12 +72,11 @@ class Plan:
     criterion: str
     options: object
     limits: tuple | None
-    shared: bool  # a cached preset (lock its solver) or an inline robot built for this request
 
 
-def resolve_robot(cache: RobotCache, ref) -> tuple[Robot, bool]:
+def resolve_robot(cache: RobotCache, ref) -> Robot:
     if isinstance(ref, str):
-        return cache.get(ref), True
+        return cache.get(ref)
     try:
         robot = load_robot(ref.model_dump(exclude_none=True))
     except RobotDescriptionError as e:
@@ -98,7 +86,7 @@ def resolve_robot(cache: RobotCache, ref) -> tuple[Robot, bool]:
                               *robot.torque_limits()])
     if not np.all(np.isfinite(derived)):
         raise InputError("robot", "parameters out of range: the derived masses, loads or limits are not finite")
-    return robot, False
+    return robot
 
 
 def _check_length(values, length, field, what, item=None):
@@ -117,7 +105,7 @@ def check_state(robot: Robot, state: State, prefix: str = "", item=None) -> None
 
 def plan(req: AllocateRequest | BatchRequest, cache: RobotCache, settings: Settings) -> Plan:
     """Validate what a request shares across its steps; raise InputError naming the field."""
-    robot, shared = resolve_robot(cache, req.robot)
+    robot = resolve_robot(cache, req.robot)
     m = robot.m
     criterion = req.criterion or settings.default_criterion
     backend = req.backend or settings.default_backend
@@ -159,7 +147,7 @@ def plan(req: AllocateRequest | BatchRequest, cache: RobotCache, settings: Setti
         if bad:
             raise InputError(f"limits.lower[{bad[0]}]", "must be below limits.upper")
         limits = (lo, up)
-    return Plan(robot, spec, criterion, options, limits, shared)
+    return Plan(robot, spec, criterion, options, limits)
 
 
 def problem_for(p: Plan, state: State, wrench, warm_start, prefix: str = "", item=None):
@@ -181,17 +169,15 @@ def problem_for(p: Plan, state: State, wrench, warm_start, prefix: str = "", ite
         raise InputError(prefix + f if f.startswith("state.") else f, msg, item=item) from None
 
 
-def solve(p: Plan, problem, has_velocity: bool, cache: RobotCache, item=None):
+def solve(p: Plan, problem, has_velocity: bool, item=None):
     """Solve one problem on the plan's backend; any failure inside the backend is that backend's."""
     name = p.spec.name
     try:
         solver = p.robot.workspace(("backend", name), p.spec.create)
     except Exception as e:  # noqa: BLE001 - an import or set-up failure of the backend
         raise BackendUnavailable(name, f"cannot be loaded: {type(e).__name__}: {e}", item=item) from None
-    lock = cache.lock(p.robot, name) if p.shared else _NullLock()
     try:
-        with lock:
-            result = solve_with(solver, name, problem, has_velocity=has_velocity)
+        result = solve_with(solver, name, problem, has_velocity=has_velocity)
     except BackendFailure as e:
         raise BackendError(e.backend, e.message, item=item) from None
     except AllocationInputError as e:  # a backend's own input check
@@ -204,14 +190,6 @@ def solve(p: Plan, problem, has_velocity: bool, cache: RobotCache, item=None):
     if np.any(tau < problem.lower) or np.any(tau > problem.upper):  # solve_with clips: never expected
         raise BackendError(name, "returned torques outside the limits", item=item)
     return result
-
-
-class _NullLock:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def _finite(x):
@@ -252,7 +230,7 @@ def allocate_one(req: AllocateRequest, cache: RobotCache, settings: Settings) ->
     p = plan(req, cache, settings)
     problem = problem_for(p, req.state, req.wrench, req.warm_start)
     has_velocity = req.state.joint_velocity is not None or req.state.twist is not None
-    result = solve(p, problem, has_velocity, cache)
+    result = solve(p, problem, has_velocity)
     _check_time(result.solve_time_ms, settings, p, 0, 1)
     return to_response(result, problem)
 
@@ -279,7 +257,7 @@ def allocate_batch(req: BatchRequest, cache: RobotCache, settings: Settings) -> 
         if previous is not None:  # chain the warm start from the previous result
             problem = dataclasses.replace(problem, warm_start=np.array(previous, dtype=float))
         has_velocity = it.state.joint_velocity is not None or it.state.twist is not None
-        result = solve(p, problem, has_velocity, cache, item=k)
+        result = solve(p, problem, has_velocity, item=k)
         total += result.solve_time_ms
         _check_time(total, settings, p, k, len(problems))  # the items share the cap
         results.append(to_response(result, problem))
