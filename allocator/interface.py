@@ -16,32 +16,11 @@ from .energy import DEFAULT_SMOOTHING
 from .feasibility import closest_wrench, kkt_residual, polish
 from .problem import AllocationProblem, AllocationResult, Options
 from .robot import Robot, load_robot
+from .validation import AllocationInputError, finite_vector as _vector
 
 OPTION_NAMES = tuple(f.name for f in fields(Options) if f.name != "extra")
 START_NAMES = ("auto", "all_ones", "pseudo_inverse", "warm_start")
 FEASIBILITY_TOL = 1e-9  # wrench residual under which a problem counts as met (relative to 1 + |F|)
-
-
-class AllocationInputError(ValueError):
-    """Bad input to allocate(); `field` names the offending argument."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-
-
-def _vector(values, length, field):
-    if values is None:
-        raise AllocationInputError(field, "is required")
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        raise AllocationInputError(field, f"must be a list of {length} numbers") from None
-    if arr.shape != (length,):
-        raise AllocationInputError(field, f"must have {length} values, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise AllocationInputError(field, "values must be finite (no NaN or inf)")
-    return arr
 
 
 def make_options(**options) -> Options:

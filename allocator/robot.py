@@ -16,6 +16,7 @@ import numpy as np
 from . import dynamics, kinematics
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .presets import PRESETS, preset
+from .validation import finite_vector as _vector_of
 
 GRAVITY = 9.81
 MIN_WHEEL_SEPARATION = 1e-3  # m: steering axes closer than this are "on top of each other"
@@ -242,18 +243,6 @@ class Robot:
         """The full description, every default filled in (what GET /v1/robots/{name} shows)."""
         import copy
         return copy.deepcopy(self.description)
-
-
-def _vector_of(values, length: int, field_name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{field_name}: must be a list of {length} numbers") from None
-    if arr.shape != (length,):
-        raise ValueError(f"{field_name}: must have {length} values, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{field_name}: values must be finite, got {arr.tolist()}")
-    return arr
 
 
 def _vec3(values, field_name) -> np.ndarray:
