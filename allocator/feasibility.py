@@ -14,16 +14,6 @@ from scipy.linalg import lstsq
 from scipy.optimize import linprog, lsq_linear
 
 
-def particular_solution(C, wrench):
-    """(C^T)^+ F, the minimum-norm torque meeting the wrench (Eq. 31)."""
-    return np.linalg.pinv(C.T) @ wrench
-
-
-def null_space_projector(C):
-    """I - (C^T)^+ C^T, the projector onto the null space of C^T (Eq. 31)."""
-    return np.eye(C.shape[0]) - np.linalg.pinv(C.T) @ C.T
-
-
 def strictly_feasible_point(C, wrench, lower, upper):
     """The tau with C^T tau = F maximising the margin s = min_j min(tau_j - l_j, u_j - tau_j).
 
