@@ -7,6 +7,10 @@ true criterion that never leaves the open box (a barrier-safe step: H = +inf out
 Newton method: for a smooth energy (or none) it is Newton's method in the null space of C^T and converges
 quadratically; for delta = 0 the nonsmooth energy stays exact inside each QP.
 
+Each subproblem is solved in the step dx = x - x_k (so the barrier's curvature times tau_k, ~1e8 near the
+limits, never enters q), and if the solver finds nothing, once more with the torques scaled to unit
+curvature (scaled_subproblem). docs/solvers.md has the measurements behind both.
+
 Stops at the same KKT tolerance the interface reports (feasibility.kkt_residual <= options.tolerance, scaled
 by the gradient's size) or when the step stalls.
 """
@@ -70,8 +74,43 @@ def newton_step(C, g, h):
     return -hi * (g - C @ lam)
 
 
-def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
-    """SQP driver. qp_solve(layout, Px, q, Ax, l, u, x0) -> (x or None, status message, iterations)."""
+def scaled_subproblem(lay: Layout, Px, q, Ax, l, u, x0):
+    """The subproblem in y with tau = s y, s_j = 1 / sqrt(max(P_jj, 1)), so the barrier's curvature (up to
+    ~1e9 next to the limits) becomes O(1). tau's box rows are divided by s_j (they stay one-variable bounds
+    with coefficient 1); C^T's columns and the |.| lifting rows carry s. Returns the data and x's scale."""
+    m = lay.m
+    sx = np.ones(lay.nx)
+    sx[:m] = 1.0 / np.sqrt(np.maximum(Px[:m], 1.0))
+    r = np.ones(len(l))
+    box = lay.kinds == "box"
+    r[box] = 1.0 / sx[lay.box_var[box]]
+    return (Px * sx * sx, q * sx, Ax * sx[lay.A_cols] * r[lay.A_rows], l * r, u * r, x0 / sx), sx
+
+
+def _solve_subproblem(qp_solve, lay, Px, q, Ax, l, u, x0, order):
+    """qp_solve on the subproblem as it is and, if the solver finds nothing, in the scaled variable
+    (scaled_subproblem), in the given order (a list of booleans, scaled or not). Neither form suits every
+    solver near the limits: the active-set solvers (daqp, quadprog, highs) fail on the unscaled one where
+    ADMM (osqp, scs) fails on the scaled one. The form that worked goes first in later iterations."""
+    msgs, total = [], 0
+    for k, scaled in enumerate(order):
+        if scaled:
+            data, sx = scaled_subproblem(lay, Px, q, Ax, l, u, x0)
+        else:
+            data, sx = (Px, q, Ax, l, u, x0), None
+        y, msg, inner = qp_solve(lay, *data)
+        total += inner or 0
+        if y is not None:
+            if k:
+                order.reverse()
+            return (y if sx is None else sx * y), msg + (" (scaled)" if scaled else ""), total
+        msgs.append(("scaled: " if scaled else "") + msg)
+    return None, "; ".join(msgs), total
+
+
+def solve_sqp(problem: AllocationProblem, qp_solve, backend: str, scaled_first: bool = False) -> Solution:
+    """SQP driver. qp_solve(layout, Px, q, Ax, l, u, x0) -> (x or None, status message, iterations).
+    scaled_first: try the scaled subproblem before the natural one (for solvers that prefer it)."""
     crit = problem.criterion
     lay: Layout = layout_for(problem, conic=False)
     tau, margin = strict_start(problem)
@@ -87,15 +126,27 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
     fallbacks = 0
     decreases = []
     lo, up = problem.lower, problem.upper
+    m = problem.m
+    # the energy part of the QP does not change between iterations: fill it once
+    P0, q0, Ax, l0, u0, _ = lay.fill(problem)
+    A = lay.A_matrix(Ax)
+    order = [True, False] if scaled_first else [False, True]
     for it in range(1, MAX_SQP_ITERATIONS + 1):
         h1 = w * zone.gradient(tau)
         h2 = w * zone.hessian_diagonal(tau)
-        Px, q, Ax, l, u, const = lay.fill(problem, model=(h1, h2, tau))
-        x0 = x_prev
-        if x0 is None:
-            x0 = np.zeros(lay.nx)
-            x0[:problem.m] = tau
-        x, msg, inner = qp_solve(lay, Px, q, Ax, l, u, x0)
+        # the subproblem in the step dx = x - x_k, x_k = (tau_k, 0): written around tau_k the barrier model
+        # h1 (tau - tau_k) + h2/2 (tau - tau_k)^2 would put h2 tau_k (~1e8 near the limits) into q, and the
+        # QP solvers' relative tolerances would then lose the gradient (~1e3) that decides the step
+        xk = np.zeros(lay.nx)
+        xk[:m] = tau
+        Px = P0.copy()
+        Px[:m] += h2
+        q = q0 + P0 * xk
+        q[:m] += h1
+        shift = A @ xk
+        x0 = (x_prev if x_prev is not None else xk) - xk
+        dx, msg, inner = _solve_subproblem(qp_solve, lay, Px, q, Ax, l0 - shift, u0 - shift, x0, order)
+        x = None if dx is None else xk + dx
         total_inner += inner or 0
         if x is None:
             if not crit.smooth:
@@ -106,7 +157,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str) -> Solution:
             fallbacks += 1
         else:
             x_prev = x
-            d = x[:problem.m] - tau
+            d = dx[:m].copy()
         # remove the subproblem's wrench error so every trial point meets C^T tau = F exactly
         d -= problem.C @ np.linalg.solve(problem.C.T @ problem.C, problem.C.T @ d)
         accepted, alpha, trial, v = _line_search(crit, tau, d, value, lo, up)

@@ -32,6 +32,13 @@ TOLERANCES = {
     "quadprog": dict(),
 }
 NEEDS_DEFINITE = {"quadprog"}
+# qpsolvers 4.13 hands DAQP its equality rows with lower bound -1e30 and sense "active, immutable"; DAQP then
+# reports some feasible problems infeasible (seen on a 2-wheel robot at 0.999 of the limits; the same data
+# with lower = upper = b solve). Passing C^T tau = F as two inequalities avoids it.
+EQUALITIES_AS_PAIRS = {"daqp"}
+# solvers whose SQP subproblems go to the jointly scaled form first (allocator.sqp.scaled_subproblem): HiGHS
+# runs into its time limit on the natural form near the torque limits (18 s for one call, measured)
+SCALED_FIRST = {"highs"}
 RIDGE = 1e-7
 # second attempts when the first finds nothing: OSQP's Ruiz scaling stalls ADMM on nearly-LP problems (the
 # exact energy); ProxQP declares feasible nearly-LP problems primal infeasible (its eps_primal_inf is not
@@ -88,6 +95,10 @@ class QpsolversBackend:
         else:
             P, A = P.tocsc(), A.tocsc()
             G = None if G is None else G.tocsc()
+        if self.solver in EQUALITIES_AS_PAIRS:
+            G = np.vstack([A, -A]) if G is None else np.vstack([G, A, -A])
+            h = np.concatenate([b, -b]) if h is None else np.concatenate([h, b, -b])
+            A = b = None
         prob = qpsolvers.Problem(P, q, G, h, A, b, lb, ub)
         kwargs = dict(self.kwargs, **RETRY[self.solver][retry - 1]) if retry else self.kwargs
         with warnings.catch_warnings():
@@ -113,7 +124,7 @@ class QpsolversBackend:
             # scaling would leave a nearly zero Hessian, on which HiGHS' QP solver was seen to stall
             sigma = 1.0 if is_barrier(problem.criterion.name) else solution_scale(problem)
             if is_barrier(problem.criterion.name):
-                return solve_sqp(problem, self._qp(sigma), self.name)
+                return solve_sqp(problem, self._qp(sigma), self.name, scaled_first=self.solver in SCALED_FIRST)
             layout = layout_for(problem)
             Px, q, Ax, lo, up, _ = layout.fill(problem)
             x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None)

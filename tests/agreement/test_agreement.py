@@ -50,17 +50,6 @@ def test_every_convex_configuration_ran(convex_report):
         assert s["saturated"] > 0, key  # the corpus reaches beyond the limits
 
 
-# Known, documented solver failures (docs/solvers.md): on the exact (delta = 0) energy_zone at 0.999 of the
-# limits, the SQP subproblems (barrier curvature ~1e8 next to the |.| lifting) defeat these qpsolvers
-# solvers; the backend then reports "failed" honestly (BackendFailure), never a wrong answer.
-KNOWN_HARD = {("energy_zone d=0", b) for b in ("qpsolvers:proxqp", "qpsolvers:highs", "qpsolvers:daqp",
-                                                "qpsolvers:quadprog", "qpsolvers:osqp")}
-
-
-def _known(label, backend, case):
-    return (label, backend) in KNOWN_HARD and "frac=0.999" in case
-
-
 @pytest.mark.parametrize("config", [A.config_label(c, d) for c, d in A.CONFIGS])
 def test_convex_pairs_agree(convex_report, config):
     bad = {}
@@ -71,20 +60,18 @@ def test_convex_pairs_agree(convex_report, config):
         assert ps.max_dH <= A.OBJECTIVE_TOL, (a, b)
         assert ps.max_dwrench <= A.WRENCH_TOL * 1e3, (a, b)
         assert ps.deviations == 0 and ps.mismatches == 0, (a, b, ps.failures[:3])
-        unexplained = [f for f in ps.failures if not (_known(label, a, f[0]) or _known(label, b, f[0]))]
-        if unexplained:
-            bad[(a, b)] = unexplained[:3]
+        if ps.failures:
+            bad[(a, b)] = ps.failures[:3]
+    # no failed solve either: every convex backend answers every case (issue 4's near-limit SQP failures
+    # of the exact energy_zone are fixed, allocator/sqp.py)
     assert not bad, f"{config}: {bad}"
 
 
 def test_results_meet_wrench_and_limits(convex_report, cases):
     bad = {k: s["violations"][:3] for k, s in convex_report.singles.items() if s["violations"]}
     assert not bad
-    # errors only where documented (all of them near-limit cases of the exact energy_zone)
-    for (label, name), s in convex_report.singles.items():
-        if s["errors"] and (label, name) not in KNOWN_HARD:
-            raise AssertionError(f"{label} {name}: {s['error_examples']}")
-        assert s["errors"] <= sum("frac=0.999" in c.label for c in cases)
+    errors = {k: s["error_examples"] for k, s in convex_report.singles.items() if s["errors"]}
+    assert not errors
 
 
 @pytest.mark.parametrize("local", ["gpm", "newton"])
