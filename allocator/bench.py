@@ -1325,6 +1325,10 @@ def _md_tables(report: dict, markdown: bool) -> list:
             rrows.append(("our osqp / bare osqp", _fmt(o["ratio"], 2) + "x",
                           f"{_fmt(o.get('ours', {}).get('median_ms'))} vs {_fmt(o.get('bare', {}).get('median_ms'))} ms",
                           "<= 1.5x"))
+            if "ratio_allocate" in o:
+                rrows.append(("  allocate() end to end (+ model, validation) / bare osqp",
+                              _fmt(o["ratio_allocate"], 2) + "x",
+                              f"{_fmt(o['allocate']['median_ms'])} vs {_fmt(o['bare']['median_ms'])} ms", "-"))
             cc = o.get("cross_check")
             if cc:
                 rrows.append(("  cross-check: own lifting, alternating order", _fmt(cc["ratio"], 2) + "x",

@@ -2,10 +2,12 @@
 
 - backend_latency(): per-call median / p99 of allocate(..., backend=b) for each backend, stepping along the
   paper trajectory (warm: every backend instance persists across the steps, as in a control loop);
-- osqp_overhead(): our allocate(backend="osqp") against a bare OSQP solve of the *same* prebuilt matrices
-  (allocator.qp's layout, filled for every step before timing; the bare side times update() + solve()
-  only), interleaved step by step, with the same settings. The ratio is the overhead allocate() and the
-  backend add (input checks, problem build, polish, KKT residual, power).
+- osqp_overhead(): our osqp backend's call through the allocation interface (solve_with on a problem built
+  before the timing) against a bare OSQP solve of the *same* prebuilt matrices (allocator.qp's layout,
+  filled for every step before timing; the bare side times update() + solve() only), and allocate() end to
+  end, interleaved step by step in rotating order, with the same settings. "ratio" is the overhead the
+  backend and the interface add (fill, checks, polish, objective, power); "ratio_allocate" adds the model
+  (C, Eq. 33 limits) and input validation.
 
     python -m allocator.bench_solvers [--steps N] [--backends a,b,...] [--profile]
 """
@@ -61,10 +63,17 @@ def backend_latency(robot=None, states=None, backends=None, criterion="energy", 
 
 
 def osqp_overhead(robot=None, states=None, steps=300) -> dict:
-    """Ratio of allocate(backend="osqp") to a bare OSQP update+solve on the same prebuilt matrices."""
+    """Our osqp backend against a bare OSQP update+solve on the same prebuilt matrices, step by step.
+
+    Three calls per step, in an order that rotates from step to step (the later of back-to-back calls runs
+    on warmer caches; a fixed order biases the ratio): the bare solve; our backend's call through the
+    allocation interface on a problem built before the timing (solve_with: fill, update, solve, accept,
+    polish, objective, power: "ratio"); and the whole allocate() from the robot state (also the model's C,
+    Eq. 33 limits and input validation, which a bare OSQP user computes too: "ratio_allocate")."""
     import osqp
 
-    from .interface import allocate, build_problem
+    from .backends import backend_spec
+    from .interface import allocate, build_problem, solve_with
     from .qp import layout_for
     from solvers.osqp_ import SETTINGS
 
@@ -77,33 +86,46 @@ def osqp_overhead(robot=None, states=None, steps=300) -> dict:
     bare = osqp.OSQP()
     Px, q, Ax, lo, up = data[0]
     bare.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), lo, up, **SETTINGS)
-    ours_t, bare_t, dev = [], [], []
+    backend = backend_spec("osqp").create()  # a second instance: its own workspace and warm start
+    times = {"allocate": [], "backend": [], "bare": []}
+    dev = []
     prev = None
     for j, k in enumerate(idx):
-        t0 = perf()
-        r = allocate(robot, states.steering[k], states.wrench[k], states.joint_velocity[k], criterion="energy",
-                     backend="osqp", warm_start=prev)
-        t1 = perf()
-        Px, q, Ax, lo, up = data[j]
-        if j > 0:
-            bare.update(q=q, l=lo, u=up, Px=Px, Ax=Ax)
-        res = bare.solve(raise_error=False)
-        t2 = perf()
+        t = {}
+        order = ("allocate", "backend", "bare")
+        for name in order[j % 3:] + order[:j % 3]:
+            t0 = perf()
+            if name == "allocate":
+                r = allocate(robot, states.steering[k], states.wrench[k], states.joint_velocity[k],
+                             criterion="energy", backend="osqp", warm_start=prev)
+            elif name == "backend":
+                rb = solve_with(backend, "osqp", problems[j])
+            else:
+                Px, q, Ax, lo, up = data[j]
+                if j > 0:
+                    bare.update(q=q, l=lo, u=up, Px=Px, Ax=Ax)
+                res = bare.solve(raise_error=False)
+            t[name] = perf() - t0
         prev = r.torques
-        if j > 0:
-            ours_t.append(t1 - t0)
-            bare_t.append(t2 - t1)
-            dev.append(float(np.max(np.abs(res.x[:robot.m] - r.torques))))
-    ours, bare_s = _summary(ours_t), _summary(bare_t)
-    return {"method": "bare OSQP (update + solve) on allocator.qp's matrices prebuilt per step, same settings, "
-                      "interleaved with allocate(backend='osqp', criterion='energy', warm_start=previous)",
-            "steps": len(ours_t), "ours": ours, "bare": bare_s,
-            "ratio": ours["median_ms"] / bare_s["median_ms"], "ratio_p99": ours["p99_ms"] / bare_s["p99_ms"],
+        if j > 0:  # the first of each sets up
+            for name in order:
+                times[name].append(t[name])
+            dev.append(float(max(np.max(np.abs(res.x[:robot.m] - r.torques)),
+                                 np.max(np.abs(res.x[:robot.m] - rb.torques)))))
+    s_all, s_backend, s_bare = (_summary(times[n]) for n in ("allocate", "backend", "bare"))
+    return {"method": "bare OSQP (update + solve) on allocator.qp's matrices prebuilt per step, same settings; "
+                      "ours = solve_with(osqp backend, problem built before the timing); also allocate() end to "
+                      "end; the three interleaved step by step in rotating order",
+            "steps": len(times["bare"]), "ours": s_backend, "bare": s_bare, "allocate": s_all,
+            "ratio": s_backend["median_ms"] / s_bare["median_ms"],
+            "ratio_p99": s_backend["p99_ms"] / s_bare["p99_ms"],
+            "ratio_allocate": s_all["median_ms"] / s_bare["median_ms"],
             "max_torque_deviation": float(np.max(dev))}
 
 
 def overhead_breakdown(robot=None, states=None, steps=200) -> dict:
-    """Median time of the pieces of one allocate(backend="osqp") call (what the shared interface costs)."""
+    """Median time of the pieces of one allocate(backend="osqp") call (what the shared interface costs).
+    The optimality measure (kkt_residual) is timed too, though a result computes it only when read."""
     from .backends import backend_spec, check_supports
     from .feasibility import kkt_residual, polish
     from .interface import build_problem, make_options
@@ -111,7 +133,7 @@ def overhead_breakdown(robot=None, states=None, steps=200) -> dict:
     idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
     solver = robot.workspace(("backend", "osqp"), backend_spec("osqp").create)
     parts = {k: [] for k in ("make_options+backend_spec+check_supports", "build_problem", "backend.solve",
-                             "polish", "kkt_residual", "value+power")}
+                             "polish", "objective", "exact_power", "kkt_residual (lazy, on read)")}
     for k in idx:
         t0 = perf()
         opts = make_options()
@@ -122,14 +144,15 @@ def overhead_breakdown(robot=None, states=None, steps=200) -> dict:
         t2 = perf()
         sol = solver.solve(p)
         t3 = perf()
-        tau = polish(p.C, p.wrench, p.lower, p.upper, sol.torques)
+        tau, _ = polish(p.C, p.wrench, p.lower, p.upper, sol.torques)
         t4 = perf()
-        kkt_residual(p.criterion, p.C, p.lower, p.upper, tau)
+        float(p.criterion.values(tau).sum())
         t5 = perf()
-        p.criterion.value(tau)
         p.criterion.exact_power(tau)
         t6 = perf()
-        for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5)):
+        kkt_residual(p.criterion, p.C, p.lower, p.upper, tau)
+        t7 = perf()
+        for key, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)):
             parts[key].append(dt)
     return {k: float(np.median(v) * 1e3) for k, v in parts.items()}
 
@@ -153,10 +176,11 @@ def speed_report(robot=None, states=None, steps=300, criteria=("energy", "feasib
                       else [f"{s['median_ms']:.3f}", f"{s['p99_ms']:.3f}"])
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     ov = osqp_overhead(robot, states, steps)
-    lines += ["", f"osqp overhead ({ov['steps']} steps, {ov['method']}): ours median {ov['ours']['median_ms']:.3f} ms "
-              f"(p99 {ov['ours']['p99_ms']:.3f}), bare {ov['bare']['median_ms']:.3f} ms (p99 {ov['bare']['p99_ms']:.3f}): "
-              f"**ratio {ov['ratio']:.2f}x** (p99 {ov['ratio_p99']:.2f}x); max |tau_ours - tau_bare| = "
-              f"{ov['max_torque_deviation']:.1e} N m.", ""]
+    lines += ["", f"osqp overhead ({ov['steps']} steps, {ov['method']}): our backend's call median "
+              f"{ov['ours']['median_ms']:.3f} ms (p99 {ov['ours']['p99_ms']:.3f}), bare {ov['bare']['median_ms']:.3f} ms "
+              f"(p99 {ov['bare']['p99_ms']:.3f}): **ratio {ov['ratio']:.2f}x** (p99 {ov['ratio_p99']:.2f}x); "
+              f"allocate() end to end {ov['allocate']['median_ms']:.3f} ms: {ov['ratio_allocate']:.2f}x; "
+              f"max |tau_ours - tau_bare| = {ov['max_torque_deviation']:.1e} N m.", ""]
     br = overhead_breakdown(robot, states)
     lines.append("Where one allocate(backend='osqp') call spends its time (medians, ms): " +
                  ", ".join(f"{k} {v:.3f}" for k, v in br.items()) + ".")
@@ -193,8 +217,9 @@ def main(argv=None) -> int:
         else:
             print(f"| {name} | {s['median_ms']:.3f} | {s['p99_ms']:.3f} |")
     ov = osqp_overhead(robot, states, args.steps)
-    print(f"\nosqp overhead: ours median {ov['ours']['median_ms']:.3f} ms, bare {ov['bare']['median_ms']:.3f} ms, "
-          f"ratio {ov['ratio']:.2f}x (p99 ratio {ov['ratio_p99']:.2f}x), max |dtau| {ov['max_torque_deviation']:.1e}")
+    print(f"\nosqp overhead: our backend's call median {ov['ours']['median_ms']:.3f} ms, bare "
+          f"{ov['bare']['median_ms']:.3f} ms, ratio {ov['ratio']:.2f}x (p99 ratio {ov['ratio_p99']:.2f}x); allocate() "
+          f"{ov['allocate']['median_ms']:.3f} ms, {ov['ratio_allocate']:.2f}x; max |dtau| {ov['max_torque_deviation']:.1e}")
     print("breakdown (median ms):", {k: round(v, 4) for k, v in overhead_breakdown(robot, states).items()})
     if args.profile:
         from pyinstrument import Profiler

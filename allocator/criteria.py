@@ -92,9 +92,19 @@ class Criterion:
         with np.errstate(invalid="ignore"):
             return p * f, p1 * f + p * f1, p2 * f + 2 * p1 * f1 + p * f2
 
+    def values(self, tau) -> np.ndarray:
+        """Per-joint values h_j(tau_j) without the derivatives (the objective of a result)."""
+        if self.name == "energy":  # E.joint_power, with |qd| and sign(qd) computed once per problem
+            d = self.delta
+            return (self.kappa_b * tau * tau + self.kappa_a * E.smooth_abs(tau, d)
+                    + self._abs_qd * E.smooth_pos(self._sign_qd * tau, d))
+        if self.name == "min_norm":
+            return self.weights * tau * tau
+        return self.terms(tau)[0]
+
     def value(self, tau) -> float:
         """H(tau); +inf outside the open box for barrier criteria."""
-        return float(np.sum(self.terms(tau)[0]))
+        return float(self.values(np.asarray(tau, dtype=float)).sum())
 
     def gradient(self, tau) -> np.ndarray:
         return self.terms(tau)[1]

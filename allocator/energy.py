@@ -16,9 +16,10 @@ DEFAULT_SMOOTHING = 0.01  # N m, SPEC section 4
 def smooth_abs(x, delta):
     """|x| smoothed on [-delta, delta]: x^2/(2 delta) + delta/2 inside, |x| outside (SPEC section 4)."""
     x = np.asarray(x, dtype=float)
+    ax = np.abs(x)
     if delta <= 0:
-        return np.abs(x)
-    return np.where(np.abs(x) <= delta, x * x / (2 * delta) + delta / 2, np.abs(x))
+        return ax
+    return np.where(ax <= delta, x * x / (2 * delta) + delta / 2, ax)
 
 
 def smooth_abs_d1(x, delta):
@@ -64,7 +65,10 @@ def smooth_pos_d2(y, delta):
 def output_power(torques, joint_velocity, delta=0.0):
     """Per-joint output power [tau_j qdot_j]+ (Eq. 15), as |qdot| s_delta(sign(qdot) tau) when smoothed."""
     qd = np.asarray(joint_velocity, dtype=float)
-    return np.abs(qd) * smooth_pos(np.sign(qd) * np.asarray(torques, dtype=float), delta)
+    tau = np.asarray(torques, dtype=float)
+    if delta <= 0:
+        return np.maximum(qd * tau, 0.0)  # = |qd| [sign(qd) tau]+, exactly
+    return np.abs(qd) * smooth_pos(np.sign(qd) * tau, delta)
 
 
 def loss_power(torques, kappa_a, kappa_b, delta=0.0):
@@ -88,8 +92,8 @@ class Power(NamedTuple):
 
 def power_split(torques, joint_velocity, kappa_a, kappa_b, delta=0.0) -> Power:
     """Output, loss and total power summed over joints (Eqs. 14, 15, 21)."""
-    out = float(np.sum(output_power(torques, joint_velocity, delta)))
-    loss = float(np.sum(loss_power(torques, kappa_a, kappa_b, delta)))
+    out = float(output_power(torques, joint_velocity, delta).sum())
+    loss = float(loss_power(torques, kappa_a, kappa_b, delta).sum())
     return Power(out, loss, out + loss)
 
 

@@ -46,20 +46,23 @@ def closest_wrench(C, wrench, lower, upper):
 
 
 def polish(C, wrench, lower, upper, tau, rounds=3):
-    """Clip tau into [l, u] and remove the wrench error with minimum-norm corrections on the free joints."""
-    tau = np.clip(np.asarray(tau, dtype=float), lower, upper)
+    """Clip tau into [l, u] and remove the wrench error with minimum-norm corrections on the free joints.
+
+    Returns (tau, r) with r = F - C^T tau at the returned tau."""
+    tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), lower), upper)  # np.clip, at half its cost
+    tol = 1e-12 * (1.0 + np.abs(wrench).max())
+    r = wrench - C.T @ tau
     for _ in range(rounds):
-        r = wrench - C.T @ tau
-        if np.max(np.abs(r)) <= 1e-12 * (1.0 + np.max(np.abs(wrench))):
+        if np.abs(r).max() <= tol:
             break
         free = (tau > lower) & (tau < upper)
         if free.sum() < 3:
             break
-        Cf = C[free]
-        step, *_ = lstsq(Cf.T, r)
+        step, *_ = lstsq(C[free].T, r)
         tau[free] += step
-        tau = np.clip(tau, lower, upper)
-    return tau
+        tau = np.minimum(np.maximum(tau, lower), upper)
+        r = wrench - C.T @ tau
+    return tau, r
 
 
 def kkt_residual(criterion, C, lower, upper, tau, active_tol=1e-9, gradient=None):

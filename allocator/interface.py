@@ -14,17 +14,21 @@ from .backends import BackendFailure, backend_spec, check_supports
 from .criteria import CRITERIA, DEFAULT_ZONE_WEIGHT, Criterion
 from .energy import DEFAULT_SMOOTHING
 from .feasibility import closest_wrench, kkt_residual, polish
+from .kinematics import constraint_matrix
 from .problem import AllocationProblem, AllocationResult, Options
 from .robot import Robot, load_robot
 from .validation import AllocationInputError, finite_vector as _vector
 
-OPTION_NAMES = tuple(f.name for f in fields(Options) if f.name != "extra")
+OPTION_NAMES = tuple(f.name for f in fields(Options))
+DEFAULT_OPTIONS = Options()  # immutable (frozen, every field a number, string or tuple): shared by calls without options
 START_NAMES = ("auto", "all_ones", "pseudo_inverse", "warm_start")
 FEASIBILITY_TOL = 1e-9  # wrench residual under which a problem counts as met (relative to 1 + |F|)
 
 
 def make_options(**options) -> Options:
     """Options from keyword arguments; unknown names and bad values raise errors naming them."""
+    if not options:
+        return DEFAULT_OPTIONS
     unknown = set(options) - set(OPTION_NAMES)
     if unknown:
         raise AllocationInputError(f"options.{sorted(unknown)[0]}", f"unknown option; options: {list(OPTION_NAMES)}")
@@ -51,12 +55,12 @@ def make_options(**options) -> Options:
 def build_problem(robot: Robot, steering, wrench, joint_velocity=None, criterion="energy", *, twist=None,
                   limits=None, warm_start=None, options: Options | None = None) -> AllocationProblem:
     """The allocation problem for one control step (built once per call, handed to any backend)."""
-    options = options or Options()
+    options = options or DEFAULT_OPTIONS
     if criterion not in CRITERIA:
         raise AllocationInputError("criterion", f"unknown {criterion!r}; criteria: {sorted(CRITERIA)}")
     phi = _vector(steering, robot.n, "steering")
     F = _vector(wrench, 3, "wrench")
-    C = robot.constraint_matrix(phi)
+    C = constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, phi)  # phi checked above
     if joint_velocity is not None and twist is not None:
         raise AllocationInputError("joint_velocity", "give joint_velocity or twist, not both")
     if joint_velocity is not None:
@@ -125,21 +129,24 @@ def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool
             unallocated = np.zeros(3) if crit.barrier else None
         status = "saturated" if unallocated is not None else "optimal"
         if unallocated is None:
-            tau = polish(C, F, lo, up, tau)
+            tau, r = polish(C, F, lo, up, tau)
+        else:
+            r = F - C.T @ tau
     elif sol.status in ("optimal", "max_iterations"):
-        if sol.torques is None or not np.all(np.isfinite(sol.torques)) or np.shape(sol.torques) != lo.shape:
+        if sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
             raise BackendFailure(name, "returned no finite torque vector of the right length")
-        tau = polish(C, F, lo, up, sol.torques)
+        tau, r = polish(C, F, lo, up, sol.torques)  # within the limits, r = F - C^T tau
         status = "optimal"
     else:
         raise BackendFailure(name, sol.message or sol.status)
-    tau = np.clip(tau, lo, up)  # never return torques outside the limits
-    residual = float(np.max(np.abs(C.T @ tau - F)))
-    if status == "optimal" and residual > 1e-6 * (1.0 + float(np.max(np.abs(F)))):
+    # both branches return torques within the limits (polish and closest_wrench clip): never outside them
+    residual = float(np.abs(r).max())
+    if status == "optimal" and residual > 1e-6 * (1.0 + float(np.abs(F).max())):
         raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g}")
-    values, gradient, _ = crit.terms(tau)  # once, for the objective and the optimality measure
-    objective = float(np.sum(values))
-    optimality = partial(kkt_residual, crit, C, lo, up, tau, gradient=gradient) if status == "optimal" else None
+    objective = float(crit.values(tau).sum())
+    # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
+    # does not read it does not pay for the gradient and the multiplier fit
+    optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
     power = crit.exact_power(tau) if has_velocity else None
     message = sol.message
     if sol.status == "max_iterations":

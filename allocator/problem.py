@@ -32,7 +32,6 @@ class Options:
     zone_weight: float | None = None  # energy_zone's w
     start: str = "auto"  # gpm: all_ones | pseudo_inverse | warm_start | auto
     solver: str | None = None  # cvxpy: underlying solver
-    extra: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)

@@ -64,7 +64,7 @@ def energy_coefficients(crit: Criterion):
     aq = np.abs(qd)
     c = crit.kappa_a + 0.5 * aq
     lin = 0.5 * qd
-    const = (crit.kappa_a * d / 2 + aq * d / 4) if d > 0 else np.zeros_like(qd)
+    const = (crit.kappa_a * (d / 2) + aq * (d / 4)) if d > 0 else np.zeros_like(qd)
     return crit.kappa_b, c, lin, const
 
 
@@ -199,7 +199,7 @@ class Layout:
 
     # --- data -----------------------------------------------------------------------------------
     def T(self, lower, upper, delta):
-        return float(max(np.max(np.abs(lower)), np.max(np.abs(upper)))) + 2 * delta + 1.0
+        return float(max(-lower.min(), upper.max())) + 2 * delta + 1.0  # = max |l_j|, |u_j| (l <= u)
 
     def fill(self, p: AllocationProblem, model=None):
         """Px (diagonal), q, A data, l, u and the objective constant for problem p.
@@ -222,7 +222,7 @@ class Layout:
             q[self.i_t:self.i_t + m] = c
             if self.smooth:
                 Px[self.i_w:self.i_w + m] = c / crit.delta
-            const += float(np.sum(cst))
+            const += float(cst.sum())
         if self.barrier and self.conic:
             q[self.i_z:self.i_z + m] = zone_weight(crit)
         if model is not None:
@@ -420,16 +420,18 @@ def classify_failure(problem: AllocationProblem, backend: str, message: str) -> 
 def accept(problem: AllocationProblem, tau, backend: str, message: str = "", iterations=None, info=None):
     """Solution for a solver's claimed optimum, falling back to classify_failure when tau misses the
     wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier)."""
-    if tau is None or not np.isfinite(tau).all():
+    if tau is None:
         return classify_failure(problem, backend, message or "no solution")
     F = problem.wrench
     resid = np.abs(problem.C.T @ tau - F).max()
-    if resid > 1e-5 * (1.0 + np.abs(F).max()):
+    if not resid <= 1e-5 * (1.0 + np.abs(F).max()):  # also catches NaN and inf in tau
         return classify_failure(problem, backend, f"solution misses the wrench by {resid:.3g}")
     lo, up = problem.lower, problem.upper
-    if is_barrier(problem.criterion.name):
+    if problem.criterion.barrier:
         if not ((tau > lo).all() and (tau < up).all()):
             return classify_failure(problem, backend, "solution on the boundary of the limits")
-    elif ((tau - lo).min() < -1e-6 * (1.0 + (up - lo).max())) or ((up - tau).min() < -1e-6 * (1.0 + (up - lo).max())):
-        return classify_failure(problem, backend, "solution outside the limits")
+    else:
+        slack = 1e-6 * (1.0 + (up - lo).max())
+        if (tau < lo - slack).any() or (tau > up + slack).any():
+            return classify_failure(problem, backend, "solution outside the limits")
     return Solution(np.asarray(tau, dtype=float), "optimal", iterations, message, info or {})

@@ -117,6 +117,8 @@ class Robot:
     joint_mass: np.ndarray = field(init=False)
     lever: np.ndarray = field(init=False)  # per joint: r_i for rolling, b_i for steering
     normal_force: np.ndarray = field(init=False)  # per wheel (N)
+    has_friction: bool = field(init=False)  # joint friction of Eq. 8 configured
+    _joint_normal_force: np.ndarray = field(init=False, repr=False)  # normal_force per joint (Eq. 33)
     _workspaces: dict = field(init=False, repr=False)
     _lock: threading.Lock = field(init=False, repr=False)
 
@@ -128,6 +130,8 @@ class Robot:
         lever[0::2], lever[1::2] = self.radius, self.offset
         set_(self, "lever", lever)
         set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
+        set_(self, "_joint_normal_force", np.repeat(self.normal_force, 2))
+        set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
         set_(self, "_workspaces", {})
         set_(self, "_lock", threading.Lock())
 
@@ -208,17 +212,13 @@ class Robot:
         return dynamics.joint_friction(self._per_joint(joint_velocity, "joint_velocity"),
                                        self.friction_coulomb, self.friction_viscous)
 
-    @property
-    def has_friction(self) -> bool:
-        return bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous))
-
     # --- limits (Eq. 33) ----------------------------------------------------------------------------
     def torque_limits(self, joint_velocity=None) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction)."""
         if self.explicit_lower is not None:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
         qd = np.zeros(self.m) if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
-        return traction_limits(self.motor_limit, np.repeat(self.normal_force, 2), self.traction_coulomb,
+        return traction_limits(self.motor_limit, self._joint_normal_force, self.traction_coulomb,
                                self.traction_viscous, self.lever, qd)
 
     # --- helpers -----------------------------------------------------------------------------------

@@ -23,6 +23,6 @@ def finite_vector(values, length: int, field: str) -> np.ndarray:
         raise AllocationInputError(field, f"must be a list of {length} numbers") from None
     if arr.shape != (length,):
         raise AllocationInputError(field, f"must have {length} values, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise AllocationInputError(field, "values must be finite (no NaN or inf)")
     return arr

@@ -144,3 +144,24 @@ def test_barrier_criteria_are_infinite_outside_the_open_box():
 def test_unknown_criterion_names_itself():
     with pytest.raises(ValueError, match="criterion.*'fastest'"):
         crit("fastest", np.zeros(M))
+
+
+@settings(max_examples=40, deadline=None)
+@given(tau=torques, qd=velocities, delta=st.sampled_from([0.0, 0.01, 0.1]), w=weights)
+def test_values_fast_path_equals_terms(tau, qd, delta, w):
+    """Criterion.values (the objective of every result, without derivatives) is terms()[0], per joint."""
+    for name in CRITERIA:
+        c = crit(name, qd, delta, w)
+        np.testing.assert_allclose(c.values(tau), c.terms(tau)[0], rtol=1e-13, atol=1e-13)
+
+
+@settings(max_examples=40, deadline=None)
+@given(tau=torques, qd=velocities)
+def test_exact_power_is_eq_14(tau, qd):
+    """Output [tau qdot]+ and loss kappa_a |tau| + kappa_b tau^2 summed over joints (Eqs. 14, 15, 21)."""
+    p = crit("energy", qd).exact_power(tau)
+    out = sum(max(t * v, 0.0) for t, v in zip(tau, qd))
+    loss = sum(a * abs(t) + b * t * t for t, a, b in zip(tau, KA, KB))
+    assert p.output == pytest.approx(out, rel=1e-12, abs=1e-12)
+    assert p.loss == pytest.approx(loss, rel=1e-12)
+    assert p.total == pytest.approx(out + loss, rel=1e-12)
