@@ -209,7 +209,9 @@ class Report:
         for key, ps in self.pairs.items():
             if key[0] in self.informational:
                 continue
-            if ps.failures:
+            # a backend that stopped at its iteration cap and said so (converged = False) is reported apart:
+            # it claims no optimum, so it is not a disagreement
+            if ps.deviations or ps.mismatches or ps.errors:
                 return False
         for key, s in self.singles.items():
             if key[0] in self.informational:
@@ -393,7 +395,15 @@ def format_report(rep: Report, full: bool = True) -> str:
         lambda k: k[0] not in rep.informational and bool({k[1], k[2]} & local)) + ".")
     lines.append("paper (local backends, same start; informational): " + verdict(
         lambda k: k[0] in rep.informational) + ".")
-    lines.append("Result: " + ("all pairs agree." if rep.ok else "DISAGREEMENTS (see above)."))
+    unconverged = sum(ps.unconverged for k, ps in rep.pairs.items() if k[0] not in rep.informational)
+    if not rep.ok:
+        verdict_line = "DISAGREEMENTS (see above)."
+    elif unconverged:
+        verdict_line = (f"every pair agrees wherever both converged; {unconverged} pair-cases where a backend "
+                        "stopped at its iteration cap and said so (converged = False) are listed above.")
+    else:
+        verdict_line = "all pairs agree."
+    lines.append("Result: " + verdict_line)
     return "\n".join(lines)
 
 

@@ -102,3 +102,18 @@ def test_local_backends_on_paper_agree_from_the_same_start(cases):
     # both say they converged; gpm's non-convergence (iteration cap) is reported, on a small minority
     assert ps.deviations == 0 and ps.mismatches == 0, A.format_report(rep)
     assert ps.unconverged <= 0.1 * ps.cases, A.format_report(rep)
+
+
+def test_report_verdict_separates_iteration_caps_from_disagreements():
+    """A backend that stopped at its cap and said so claims no optimum: listed, not a disagreement; a
+    deviation, a status mismatch or a failed solve is."""
+    def report(**counts):
+        ps = A.PairStats(cases=1, **counts)
+        ps.failures.append(("case", "x"))
+        return A.Report(pairs={("energy d=0.01", "a", "b"): ps}, singles={}, n_cases=1, seconds=0.0)
+    assert report(unconverged=1).ok
+    assert "stopped at its iteration cap" in A.format_report(report(unconverged=1))
+    for bad in ("deviations", "mismatches", "errors"):
+        rep = report(**{bad: 1})
+        assert not rep.ok
+        assert "DISAGREEMENTS" in A.format_report(rep)
