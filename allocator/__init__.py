@@ -1,6 +1,6 @@
 """pcw-allocator: energy-optimal torque allocation for robots with powered caster wheels."""
 
-from .backends import BackendFailure, UnknownBackendError, UnsupportedCriterionError, backend_specs
+from .backends import BackendFailure, TimeLimitReached, UnknownBackendError, UnsupportedCriterionError, backend_specs
 from .criteria import CRITERIA, Criterion
 from .interface import AllocationInputError, allocate, build_problem, make_options, solve_with
 from .problem import AllocationProblem, AllocationResult, Options, Solution
@@ -11,6 +11,6 @@ __all__ = [
     "allocate", "load_robot", "build_problem", "make_options", "solve_with",
     "Robot", "RobotDescriptionError", "AllocationInputError", "AllocationProblem", "AllocationResult",
     "Options", "Solution", "Criterion", "CRITERIA", "PRESETS", "backend_specs",
-    "BackendFailure", "UnknownBackendError", "UnsupportedCriterionError",
+    "BackendFailure", "TimeLimitReached", "UnknownBackendError", "UnsupportedCriterionError",
 ]
 __version__ = "0.1.0"

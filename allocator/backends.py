@@ -72,6 +72,11 @@ class BackendFailure(RuntimeError):
         self.message = message
 
 
+class TimeLimitReached(BackendFailure):
+    """The backend stopped at options.time_limit before it had an answer (a local method returns its iterate
+    instead, with converged = False)."""
+
+
 # qpsolvers solvers we know of and whether they take the QP as sparse or dense; solvers installed at run
 # time but not in this list are offered too.
 QPSOLVERS_KNOWN = ("clarabel", "daqp", "highs", "osqp", "piqp", "proxqp", "quadprog", "scs", "cvxopt",

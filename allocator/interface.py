@@ -10,7 +10,7 @@ from functools import partial
 
 import numpy as np
 
-from .backends import BackendFailure, backend_spec, check_supports
+from .backends import BackendFailure, TimeLimitReached, backend_spec, check_supports
 from .criteria import CRITERIA, DEFAULT_ZONE_WEIGHT, Criterion
 from .energy import DEFAULT_SMOOTHING
 from .feasibility import closest_wrench, kkt_residual, polish
@@ -137,6 +137,8 @@ def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool
             raise BackendFailure(name, "returned no finite torque vector of the right length")
         tau, r = polish(C, F, lo, up, sol.torques)  # within the limits, r = F - C^T tau
         status = "optimal"
+    elif sol.status == "time_limit":
+        raise TimeLimitReached(name, sol.message or "time limit reached")
     else:
         raise BackendFailure(name, sol.message or sol.status)
     # both branches return torques within the limits (polish and closest_wrench clip): never outside them

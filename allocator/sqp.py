@@ -23,7 +23,7 @@ import numpy as np
 
 from .feasibility import kkt_residual, strictly_feasible_point
 from .problem import AllocationProblem, Solution
-from .qp import Layout, layout_for, zone_weight
+from .qp import Layout, deadline_of, layout_for, remaining, zone_weight
 
 MAX_SQP_ITERATIONS = 60
 
@@ -87,7 +87,7 @@ def scaled_subproblem(lay: Layout, Px, q, Ax, l, u, x0):
     return (Px * sx * sx, q * sx, Ax * sx[lay.A_cols] * r[lay.A_rows], l * r, u * r, x0 / sx), sx
 
 
-def _solve_subproblem(qp_solve, lay, Px, q, Ax, l, u, x0, order):
+def _solve_subproblem(qp_solve, lay, Px, q, Ax, l, u, x0, order, deadline=None):
     """qp_solve on the subproblem as it is and, if the solver finds nothing, in the scaled variable
     (scaled_subproblem), in the given order (a list of booleans, scaled or not). Neither form suits every
     solver near the limits: the active-set solvers (daqp, quadprog, highs) fail on the unscaled one where
@@ -98,7 +98,11 @@ def _solve_subproblem(qp_solve, lay, Px, q, Ax, l, u, x0, order):
             data, sx = scaled_subproblem(lay, Px, q, Ax, l, u, x0)
         else:
             data, sx = (Px, q, Ax, l, u, x0), None
-        y, msg, inner = qp_solve(lay, *data)
+        left = remaining(deadline)
+        if left == 0.0:
+            msgs.append("time limit reached")
+            break
+        y, msg, inner = qp_solve(lay, *data, time_limit=left)
         total += inner or 0
         if y is not None:
             if k:
@@ -109,9 +113,12 @@ def _solve_subproblem(qp_solve, lay, Px, q, Ax, l, u, x0, order):
 
 
 def solve_sqp(problem: AllocationProblem, qp_solve, backend: str, scaled_first: bool = False) -> Solution:
-    """SQP driver. qp_solve(layout, Px, q, Ax, l, u, x0) -> (x or None, status message, iterations).
-    scaled_first: try the scaled subproblem before the natural one (for solvers that prefer it)."""
+    """SQP driver. qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=seconds or None) -> (x or None, status
+    message, iterations). scaled_first: try the scaled subproblem before the natural one (for solvers that
+    prefer it). At options.time_limit the loop stops with its current iterate (strictly inside the limits,
+    on C^T tau = F) as "max_iterations", "time limit reached": the result says converged = False."""
     crit = problem.criterion
+    deadline = deadline_of(problem)
     lay: Layout = layout_for(problem, conic=False)
     tau, margin = strict_start(problem)
     if tau is None:
@@ -145,9 +152,12 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str, scaled_first: 
         q[:m] += h1
         shift = A @ xk
         x0 = (x_prev if x_prev is not None else xk) - xk
-        dx, msg, inner = _solve_subproblem(qp_solve, lay, Px, q, Ax, l0 - shift, u0 - shift, x0, order)
+        dx, msg, inner = _solve_subproblem(qp_solve, lay, Px, q, Ax, l0 - shift, u0 - shift, x0, order, deadline)
         x = None if dx is None else xk + dx
         total_inner += inner or 0
+        if x is None and remaining(deadline) == 0.0:
+            return Solution(tau, "max_iterations", it - 1, message=f"{backend}: time limit reached after {it - 1} "
+                            "SQP iterations", info={"qp_iterations": total_inner})
         if x is None:
             if not crit.smooth:
                 return Solution(None, "failed", it, message=f"{backend}: SQP subproblem failed: {msg}")

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from allocator import (AllocationInputError, BackendFailure, Robot, RobotDescriptionError, UnknownBackendError,
-                       UnsupportedCriterionError, backend_specs, build_problem, load_robot, make_options,
-                       solve_with)
+from allocator import (AllocationInputError, BackendFailure, Robot, RobotDescriptionError, TimeLimitReached,
+                       UnknownBackendError, UnsupportedCriterionError, backend_specs, build_problem, load_robot,
+                       make_options, solve_with)
 from allocator.backends import BackendSpec, backend_spec, check_supports, qpsolvers_solver_installed
 from allocator.presets import PRESETS
 
@@ -178,6 +178,8 @@ def solve(p: Plan, problem, has_velocity: bool, item=None):
         raise BackendUnavailable(name, f"cannot be loaded: {type(e).__name__}: {e}", item=item) from None
     try:
         result = solve_with(solver, name, problem, has_velocity=has_velocity)
+    except TimeLimitReached as e:
+        raise TimeLimitError(f"backend {e.backend!r}: {e.message}", backend=e.backend, item=item) from None
     except BackendFailure as e:
         raise BackendError(e.backend, e.message, item=item) from None
     except AllocationInputError as e:  # a backend's own input check

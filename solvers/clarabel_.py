@@ -43,6 +43,7 @@ class ClarabelBackend:
         self.name = name
         self.lock = threading.Lock()
         self._solvers: dict = {}
+        self._time_limits: dict = {}  # the time_limit each cached solver's settings carry
 
     def solve(self, problem: AllocationProblem) -> Solution:
         refused = check_convex(problem, self.name)
@@ -61,10 +62,17 @@ class ClarabelBackend:
                 solver = clarabel.DefaultSolver(layout.P_matrix(Px), q, layout.conic_A_matrix(Acx), b, cones,
                                                 _settings(problem.options.time_limit))
                 self._solvers[key] = solver
+                self._time_limits[key] = problem.options.time_limit
             else:
                 solver.update(P=Px, q=q, A=Acx, b=b)
+                if self._time_limits.get(key) != problem.options.time_limit:
+                    solver.update(settings=_settings(problem.options.time_limit))
+                    self._time_limits[key] = problem.options.time_limit
             sol = solver.solve()
             status = sol.status
+            if status == clarabel.SolverStatus.MaxTime:
+                return Solution(None, "time_limit", sol.iterations, message=f"clarabel: {status} after "
+                                f"{sol.iterations} iterations")
             if status in _SOLVED:
                 x = np.asarray(sol.x)
                 return accept(problem, x[:problem.m].copy(), self.name, iterations=sol.iterations,
@@ -74,6 +82,7 @@ class ClarabelBackend:
             return classify_failure(problem, self.name, str(status))
         except Exception as exc:  # noqa: BLE001
             self._solvers.pop(key, None)  # rebuild on the next call
+            self._time_limits.pop(key, None)
             return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
 
 

@@ -17,7 +17,8 @@ import cvxpy as cp
 import numpy as np
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier, zone_weight
+from allocator.qp import (accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier,
+                          deadline_of, remaining, time_limit_settings, zone_weight)
 
 DEFAULT_SOLVER = "CLARABEL"
 SOLVER_OPTIONS = {
@@ -97,6 +98,7 @@ class CvxpyBackend:
         solver = (problem.options.solver or DEFAULT_SOLVER).upper()
         delta = crit.delta if has_energy(crit.name) else 0.0
         key = (problem.structure_key, crit.name, delta)
+        deadline = deadline_of(problem)
         try:
             model = self._models.get(key)
             if model is None:
@@ -104,17 +106,26 @@ class CvxpyBackend:
             model.set(problem)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                model.problem.solve(solver=solver, warm_start=True, **SOLVER_OPTIONS.get(solver, {}))
+                model.problem.solve(solver=solver, warm_start=True, **SOLVER_OPTIONS.get(solver, {}),
+                                    **time_limit_settings(solver, problem.options.time_limit, explicit_default=True))
             status = model.problem.status
             stats = model.problem.solver_stats
             iters = getattr(stats, "num_iters", None)
+            if status == cp.USER_LIMIT and remaining(deadline) == 0.0:
+                return Solution(None, "time_limit", iters, message=f"{solver}: {status} (time limit)")
             if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                return accept(problem, np.asarray(model.tau.value, dtype=float).copy(), self.name, iterations=iters,
-                              info={"status": status, "solver": solver})
+                sol = accept(problem, np.asarray(model.tau.value, dtype=float).copy(), self.name, iterations=iters,
+                             info={"status": status, "solver": solver})
+                if sol.status == "failed" and remaining(deadline) == 0.0:  # SCS' inaccurate answer at its limit
+                    return Solution(None, "time_limit", iters, message=f"{solver}: {status} at the time limit "
+                                    f"({sol.message})")
+                return sol
             if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
                 return Solution(None, "infeasible", iters, message=f"{solver}: {status}")
             return classify_failure(problem, self.name, f"{solver}: {status}")
         except cp.error.SolverError as exc:
+            if remaining(deadline) == 0.0:  # cvxpy raises when a solver stopped at its time limit without x
+                return Solution(None, "time_limit", message=f"{solver}: time limit reached ({exc})")
             return classify_failure(problem, self.name, f"{solver}: {exc}")
         except Exception as exc:  # noqa: BLE001
             return Solution(None, "failed", message=f"{self.name} ({solver}): {type(exc).__name__}: {exc}")

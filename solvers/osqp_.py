@@ -10,12 +10,13 @@ same workspace.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import osqp
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from allocator.qp import accept, check_convex, classify_failure, deadline_of, is_barrier, layout_for, remaining
 from allocator.sqp import solve_sqp
 
 SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=200000,
@@ -26,7 +27,9 @@ SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9
 # active-set solution; accepted only when the polish succeeded.
 FALLBACKS = (("unscaled", dict(scaling=0), False),
              ("loose+polish", dict(eps_abs=1e-4, eps_rel=1e-4), True))
+NO_TIME_LIMIT = 1e10  # OSQP's default time_limit (s)
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_TIME_LIMIT = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
 _INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
 
 
@@ -38,12 +41,16 @@ class _Workspace:
         self.solver = osqp.OSQP()
         self.solver.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), l, u, **settings)
         self.fresh = True
+        self.time_limit = None
 
-    def run(self, Px, q, Ax, l, u, x0=None):
+    def run(self, Px, q, Ax, l, u, x0=None, time_limit=None):
         s = self.solver
         if not self.fresh:
             s.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
         self.fresh = False
+        if time_limit != self.time_limit:  # options.time_limit (s); OSQP's default, 1e10, is none
+            s.update_settings(time_limit=NO_TIME_LIMIT if time_limit is None else max(time_limit, 1e-9))
+            self.time_limit = time_limit
         if x0 is not None:
             s.warm_start(x=x0)
         res = s.solve(raise_error=False)
@@ -64,24 +71,27 @@ class OSQPBackend:
             ws = self._workspaces[(key, variant)] = _Workspace(layout, Px, q, Ax, l, u, settings)
         return ws
 
-    def _run(self, key, layout, Px, q, Ax, l, u, x0):
+    def _run(self, key, layout, Px, q, Ax, l, u, x0, deadline=None):
         """Solve on the structure's workspace; when ADMM stalls (max_iter) retry on the FALLBACKS
-        workspaces (each set up once, on first need)."""
+        workspaces (each set up once, on first need), all within the deadline (perf_counter time)."""
         ws = self._workspace(key, layout, Px, q, Ax, l, u)
-        res = ws.run(Px, q, Ax, l, u, x0)
+        res = ws.run(Px, q, Ax, l, u, x0, remaining(deadline))
         if res.info.status_val != osqp.SolverStatus.OSQP_MAX_ITER_REACHED:
             return res
         for k, (label, _, need_polish) in enumerate(FALLBACKS, start=1):
+            if remaining(deadline) == 0.0:
+                break
             fb = self._workspace(key, layout, Px, q, Ax, l, u, variant=k)
-            res2 = fb.run(Px, q, Ax, l, u, x0)
+            res2 = fb.run(Px, q, Ax, l, u, x0, remaining(deadline))
             if res2.info.status_val in _SOLVED and (not need_polish or res2.info.status_polish == 1):
                 res2.info.status = f"{res2.info.status} ({label} retry)"
                 return res2
         return res
 
     def _qp(self, key):
-        def qp_solve(layout, Px, q, Ax, l, u, x0):
-            res = self._run(key, layout, Px, q, Ax, l, u, x0)
+        def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
+            deadline = None if time_limit is None else time.perf_counter() + time_limit
+            res = self._run(key, layout, Px, q, Ax, l, u, x0, deadline)
             st = res.info.status_val
             if st in _SOLVED:
                 return res.x, res.info.status, res.info.iter
@@ -93,6 +103,7 @@ class OSQPBackend:
         if refused is not None:
             return refused
         try:
+            deadline = deadline_of(problem)
             key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0, "qp")
             if is_barrier(problem.criterion.name):
                 return solve_sqp(problem, self._qp(key), self.name)
@@ -102,9 +113,13 @@ class OSQPBackend:
             if problem.warm_start is not None and (key, 0) not in self._workspaces:
                 x0 = np.zeros(layout.nx)
                 x0[:problem.m] = problem.warm_start
-            res = self._run(key, layout, Px, q, Ax, l, u, x0)
+            res = self._run(key, layout, Px, q, Ax, l, u, x0, deadline)
             st = res.info.status_val
             info = {"status": res.info.status, "polish": res.info.status_polish}
+            if st == _TIME_LIMIT or (st == osqp.SolverStatus.OSQP_MAX_ITER_REACHED
+                                     and remaining(deadline) == 0.0):
+                return Solution(None, "time_limit", res.info.iter,
+                                message=f"osqp: {res.info.status} after {res.info.iter} ADMM iterations")
             if st in _SOLVED:
                 return accept(problem, res.x[:problem.m].copy(), self.name, iterations=res.info.iter, info=info)
             if st in _INFEASIBLE:

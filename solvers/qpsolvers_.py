@@ -11,13 +11,15 @@ order 1e-8 N m (measured), far below the agreement tolerance (documented in docs
 from __future__ import annotations
 
 import threading
+import time
 import warnings
 
 import numpy as np
 import qpsolvers
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from allocator.qp import (accept, check_convex, classify_failure, deadline_of, is_barrier, layout_for, remaining,
+                          time_limit_settings)
 from allocator.sqp import solve_sqp
 
 # tight tolerances per solver (names as qpsolvers' keyword arguments)
@@ -65,21 +67,23 @@ class QpsolversBackend:
     def _qp(self, sigma):
         """QP solve as the natural problem first; if the solver finds nothing and the answer is small
         (sigma < 1), once more in the scaled variable x / sigma."""
-        def qp_solve(layout, Px, q, Ax, lo, up, x0):
-            x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0)
+        def qp_solve(layout, Px, q, Ax, lo, up, x0, time_limit=None):
+            deadline = None if time_limit is None else time.perf_counter() + time_limit
+            x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0, deadline=deadline)
             for k in range(len(RETRY.get(self.solver, ()))):
-                if x is not None:
+                if x is not None or remaining(deadline) == 0.0:
                     break
-                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0, retry=k + 1)
-            if x is None and sigma < 1.0:
-                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, None if x0 is None else x0 / sigma, sigma)
+                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0, retry=k + 1, deadline=deadline)
+            if x is None and sigma < 1.0 and remaining(deadline) != 0.0:
+                x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, None if x0 is None else x0 / sigma, sigma,
+                                            deadline=deadline)
                 if x is not None:
                     x = sigma * x
                     msg += " (scaled retry)"
             return x, msg, it
         return qp_solve
 
-    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0, retry=0):
+    def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0, retry=0, deadline=None):
         """Solve (in the scaled variable x / sigma when sigma != 1: all rows are homogeneous in x, so the bounds divide by
         sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
         the data O(1) where some solvers' absolute infeasibility tests (proxqp's, which qpsolvers does not
@@ -101,6 +105,9 @@ class QpsolversBackend:
             A = b = None
         prob = qpsolvers.Problem(P, q, G, h, A, b, lb, ub)
         kwargs = dict(self.kwargs, **RETRY[self.solver][retry - 1]) if retry else self.kwargs
+        limit = time_limit_settings(self.solver, remaining(deadline))
+        if limit:  # options.time_limit, or the solver's own safety net (HiGHS) if that is shorter
+            kwargs = dict(kwargs, **{k: min(v, kwargs.get(k, v)) for k, v in limit.items()})
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **kwargs)
@@ -125,16 +132,21 @@ class QpsolversBackend:
             sigma = 1.0 if is_barrier(problem.criterion.name) else solution_scale(problem)
             if is_barrier(problem.criterion.name):
                 return solve_sqp(problem, self._qp(sigma), self.name, scaled_first=self.solver in SCALED_FIRST)
+            deadline = deadline_of(problem)
             layout = layout_for(problem)
             Px, q, Ax, lo, up, _ = layout.fill(problem)
-            x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None)
+            x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None, deadline=deadline)
+            if x is None and remaining(deadline) == 0.0:
+                return Solution(None, "time_limit", message=f"{self.solver}: time limit reached ({msg})")
             if x is None:
                 # infeasible wrenches end here (the retries below are for feasible problems only: they can
                 # take seconds on an infeasible one)
                 verdict = classify_failure(problem, self.name, f"{self.solver}: {msg}")
                 if verdict.status == "infeasible":
                     return verdict
-                x, msg, _ = self._qp(sigma)(layout, Px, q, Ax, lo, up, None)
+                x, msg, _ = self._qp(sigma)(layout, Px, q, Ax, lo, up, None, time_limit=remaining(deadline))
+            if x is None and remaining(deadline) == 0.0:
+                return Solution(None, "time_limit", message=f"{self.solver}: time limit reached ({msg})")
             if x is None:
                 return classify_failure(problem, self.name, f"{self.solver}: {msg}")
             return accept(problem, x[:problem.m].copy(), self.name)

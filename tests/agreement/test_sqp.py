@@ -54,7 +54,7 @@ def _first_subproblem(case):
                             options=make_options(delta=0))
     seen = []
 
-    def capture(layout, Px, q, Ax, l, u, x0):
+    def capture(layout, Px, q, Ax, l, u, x0, time_limit=None):
         seen.append((layout, Px, q, Ax, l, u, x0))
         return None, "captured", 0
 

@@ -313,3 +313,15 @@ def test_schema_examples_are_valid_requests(client, robot):
             assert_within_limits(robot, body, r.json())
     for name in ("AllocateResponse", "BackendsResponse", "RobotsResponse", "ErrorResponse", "InlineRobot", "State"):
         assert comps[name].get("examples"), name
+
+
+@pytest.mark.parametrize("backend", ["osqp", "clarabel"])
+def test_request_time_limit_reached_is_503_naming_the_backend(client, backend):
+    """options.time_limit reaches the solver (OSQP's and Clarabel's own settings): a limit too short for any
+    solve is a 503 time_limit naming the backend, and the next request, without it, is answered."""
+    r = client.post("/v1/allocate", json={**GOOD, "backend": backend, "options": {"time_limit": 1e-9}})
+    assert r.status_code == 503, r.text
+    body = r.json()
+    assert body["error"] == "time_limit" and body["backend"] == backend
+    r = client.post("/v1/allocate", json={**GOOD, "backend": backend})
+    assert r.status_code == 200 and r.json()["status"] == "optimal"
