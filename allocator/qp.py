@@ -31,7 +31,7 @@ z_j >= 1/g_j  <=>  s_j^2 <= g_j, v_j s_j >= 1, z_j >= v_j^2, three second-order 
     ||(2 s_j, u_j + l_j - 2 tau_j)|| <= u_j - l_j,   ||(2, v_j - s_j)|| <= v_j + s_j,   ||(2 v_j, z_j - 1)|| <= z_j + 1.
 
 QP-only solvers solve the barrier criteria by sequential QP (allocator.sqp) on the criterion's second-order
-model, which enters this layout as extra diagonal P and linear q on the tau block (`model=`).
+model, added to this layout's diagonal P and linear q on the tau block, in the step from the current iterate.
 """
 
 from __future__ import annotations
@@ -202,13 +202,9 @@ class Layout:
     def T(self, lower, upper, delta):
         return float(max(-lower.min(), upper.max())) + 2 * delta + 1.0  # = max |l_j|, |u_j| (l <= u)
 
-    def fill(self, p: AllocationProblem, model=None):
-        """Px (diagonal), q, A data, l, u and the objective constant for problem p.
-
-        model: optional (h1, h2) per-joint gradient and curvature added to the tau block (the SQP's
-        second-order model of the barrier term, already weighted), expanded around tau_k: the model is
-        h1 (tau - tau_k) + h2/2 (tau - tau_k)^2 and enters as P += h2, q += h1 - h2 tau_k (model[2] = tau_k).
-        """
+    def fill(self, p: AllocationProblem):
+        """Px (diagonal), q, A data, l, u and the objective constant for problem p (for barrier criteria on
+        a non-conic layout: the energy part only; allocator.sqp adds its barrier model per iteration)."""
         m = self.m
         crit = p.criterion
         Px = np.zeros(self.nx)
@@ -226,10 +222,6 @@ class Layout:
             const += float(cst.sum())
         if self.barrier and self.conic:
             q[self.i_z:self.i_z + m] = zone_weight(crit)
-        if model is not None:
-            h1, h2, tk = model
-            Px[:m] += h2
-            q[:m] += h1 - h2 * tk
         Ax = self.A_template.copy()
         Ax[self.pos_CT] = p.C
         lo = self._lo_template.copy()
@@ -408,10 +400,14 @@ def time_limit_settings(solver: str, seconds, explicit_default: bool = False) ->
     return {key: max(float(seconds), 1e-9)}
 
 
+def deadline_after(seconds):
+    """perf_counter() time `seconds` from now, or None (no limit) for None."""
+    return None if seconds is None else time.perf_counter() + seconds
+
+
 def deadline_of(problem: AllocationProblem):
     """perf_counter() time by which the call must end (options.time_limit), or None."""
-    t = problem.options.time_limit
-    return None if t is None else time.perf_counter() + t
+    return deadline_after(problem.options.time_limit)
 
 
 def remaining(deadline):

@@ -10,13 +10,13 @@ same workspace.
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import osqp
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import accept, check_convex, classify_failure, deadline_of, is_barrier, layout_for, remaining
+from allocator.qp import (NO_TIME_LIMIT, accept, check_convex, classify_failure, deadline_after, deadline_of,
+                          is_barrier, layout_for, remaining)
 from allocator.sqp import solve_sqp
 
 SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=200000,
@@ -27,10 +27,17 @@ SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9
 # active-set solution; accepted only when the polish succeeded.
 FALLBACKS = (("unscaled", dict(scaling=0), False),
              ("loose+polish", dict(eps_abs=1e-4, eps_rel=1e-4), True))
-NO_TIME_LIMIT = 1e10  # OSQP's default time_limit (s)
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 _TIME_LIMIT = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
 _INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
+
+
+def _limit_changed(old, new) -> bool:
+    """Whether OSQP's time_limit needs an update: on and off, or a change of more than 1 % (a deadline's
+    remaining time differs on every call; the settings update is not free)."""
+    if old is None or new is None:
+        return old is not new
+    return abs(new - old) > 0.01 * old
 
 
 class _Workspace:
@@ -48,8 +55,8 @@ class _Workspace:
         if not self.fresh:
             s.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
         self.fresh = False
-        if time_limit != self.time_limit:  # options.time_limit (s); OSQP's default, 1e10, is none
-            s.update_settings(time_limit=NO_TIME_LIMIT if time_limit is None else max(time_limit, 1e-9))
+        if _limit_changed(self.time_limit, time_limit):  # options.time_limit (s), or the time a deadline leaves
+            s.update_settings(time_limit=NO_TIME_LIMIT["osqp"] if time_limit is None else max(time_limit, 1e-9))
             self.time_limit = time_limit
         if x0 is not None:
             s.warm_start(x=x0)
@@ -90,7 +97,7 @@ class OSQPBackend:
 
     def _qp(self, key):
         def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
-            deadline = None if time_limit is None else time.perf_counter() + time_limit
+            deadline = deadline_after(time_limit)
             res = self._run(key, layout, Px, q, Ax, l, u, x0, deadline)
             st = res.info.status_val
             if st in _SOLVED:

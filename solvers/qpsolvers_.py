@@ -11,15 +11,14 @@ order 1e-8 N m (measured), far below the agreement tolerance (documented in docs
 from __future__ import annotations
 
 import threading
-import time
 import warnings
 
 import numpy as np
 import qpsolvers
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import (accept, check_convex, classify_failure, deadline_of, is_barrier, layout_for, remaining,
-                          time_limit_settings)
+from allocator.qp import (accept, check_convex, classify_failure, deadline_after, deadline_of, is_barrier, layout_for,
+                          remaining, time_limit_settings)
 from allocator.sqp import solve_sqp
 
 # tight tolerances per solver (names as qpsolvers' keyword arguments)
@@ -38,7 +37,7 @@ NEEDS_DEFINITE = {"quadprog"}
 # reports some feasible problems infeasible (seen on a 2-wheel robot at 0.999 of the limits; the same data
 # with lower = upper = b solve). Passing C^T tau = F as two inequalities avoids it.
 EQUALITIES_AS_PAIRS = {"daqp"}
-# solvers whose SQP subproblems go to the jointly scaled form first (allocator.sqp.scaled_subproblem): HiGHS
+# solvers whose SQP subproblems go to the scaled form first (allocator.sqp.scaled_subproblem): HiGHS
 # runs into its time limit on the natural form near the torque limits (18 s for one call, measured)
 SCALED_FIRST = {"highs"}
 RIDGE = 1e-7
@@ -68,7 +67,7 @@ class QpsolversBackend:
         """QP solve as the natural problem first; if the solver finds nothing and the answer is small
         (sigma < 1), once more in the scaled variable x / sigma."""
         def qp_solve(layout, Px, q, Ax, lo, up, x0, time_limit=None):
-            deadline = None if time_limit is None else time.perf_counter() + time_limit
+            deadline = deadline_after(time_limit)
             x, msg, it = self._qp_solve(layout, Px, q, Ax, lo, up, x0, deadline=deadline)
             for k in range(len(RETRY.get(self.solver, ()))):
                 if x is not None or remaining(deadline) == 0.0:
@@ -136,9 +135,7 @@ class QpsolversBackend:
             layout = layout_for(problem)
             Px, q, Ax, lo, up, _ = layout.fill(problem)
             x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None, deadline=deadline)
-            if x is None and remaining(deadline) == 0.0:
-                return Solution(None, "time_limit", message=f"{self.solver}: time limit reached ({msg})")
-            if x is None:
+            if x is None and remaining(deadline) != 0.0:
                 # infeasible wrenches end here (the retries below are for feasible problems only: they can
                 # take seconds on an infeasible one)
                 verdict = classify_failure(problem, self.name, f"{self.solver}: {msg}")
