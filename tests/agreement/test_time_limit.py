@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from allocator import TimeLimitReached, allocate
+from allocator import TimeLimitReached, allocate, load_robot
 from allocator.backends import backend_spec
 
 # backends whose solver has a time-limit setting (allocator.qp.TIME_LIMIT_SETTING)
@@ -37,12 +37,15 @@ def test_a_tiny_time_limit_stops_the_solver(paper_robot, paper_states, backend, 
     args = _args(paper_robot, paper_states)
     if solver is not None:
         args["solver"] = solver
+    # a robot of its own: its backend workspaces are new, so no warm start sits at this step's solution already
+    # (OSQP warm-started at the solution stops at iteration 0, before its first time check, and is right to)
+    robot = load_robot("paper-4pcw")
     with pytest.raises(TimeLimitReached) as err:
-        allocate(paper_robot, **args, criterion="energy", backend=backend, delta=0.0, time_limit=1e-9)
+        allocate(robot, **args, criterion="energy", backend=backend, delta=0.0, time_limit=1e-9)
     assert err.value.backend == backend
     # the same call without a limit, and with one it never reaches, answer
-    free = allocate(paper_robot, **args, criterion="energy", backend=backend, delta=0.0)
-    roomy = allocate(paper_robot, **args, criterion="energy", backend=backend, delta=0.0, time_limit=30.0)
+    free = allocate(robot, **args, criterion="energy", backend=backend, delta=0.0)
+    roomy = allocate(robot, **args, criterion="energy", backend=backend, delta=0.0, time_limit=30.0)
     assert free.status == roomy.status == "optimal"
     assert np.max(np.abs(free.torques - roomy.torques)) <= 1e-7
 

@@ -318,8 +318,10 @@ def test_schema_examples_are_valid_requests(client, robot):
 @pytest.mark.parametrize("backend", ["osqp", "clarabel"])
 def test_request_time_limit_reached_is_503_naming_the_backend(client, backend):
     """options.time_limit reaches the solver (OSQP's and Clarabel's own settings): a limit too short for any
-    solve is a 503 time_limit naming the backend, and the next request, without it, is answered."""
-    r = client.post("/v1/allocate", json={**GOOD, "backend": backend, "options": {"time_limit": 1e-9}})
+    solve is a 503 time_limit naming the backend, and the next request, without it, is answered. The wrench
+    is one no other test sends: OSQP warm-started at a problem's solution stops at iteration 0, in time."""
+    r = client.post("/v1/allocate", json={**GOOD, "wrench": [17.3, -4.1, 1.7], "backend": backend,
+                                          "options": {"time_limit": 1e-9}})
     assert r.status_code == 503, r.text
     body = r.json()
     assert body["error"] == "time_limit" and body["backend"] == backend
