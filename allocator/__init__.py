@@ -1,16 +1,23 @@
-"""pcw-allocator: energy-optimal torque allocation for robots with powered caster wheels."""
+"""pcw-allocator: energy-optimal torque allocation for robots with powered caster wheels.
 
-from .backends import BackendFailure, TimeLimitReached, UnknownBackendError, UnsupportedCriterionError, backend_specs
-from .criteria import CRITERIA, Criterion
-from .interface import AllocationInputError, allocate, build_problem, make_options, solve_with
-from .problem import AllocationProblem, AllocationResult, Options, Solution
-from .robot import Robot, RobotDescriptionError, load_robot
+The model (kinematics, dynamics, energy, robot, criteria) and the allocation interface: `Allocator` (build
+once, step every control tick), `allocate()` (one shot), the problem and result types, one error tree.
+"""
+
+from .backends import backend_specs, installed_backends
+from .criteria import CRITERIA, Criterion, CriterionInfo
+from .errors import (AllocationInputError, AllocatorError, BackendFailure, RobotDescriptionError, TimeLimitReached,
+                     UnknownBackendError, UnsupportedCriterionError)
+from .interface import Allocator, allocate, build_problem, make_options, solve_with
 from .presets import PRESETS
+from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solution
+from .robot import Robot, load_robot
 
 __all__ = [
-    "allocate", "load_robot", "build_problem", "make_options", "solve_with",
-    "Robot", "RobotDescriptionError", "AllocationInputError", "AllocationProblem", "AllocationResult",
-    "Options", "Solution", "Criterion", "CRITERIA", "PRESETS", "backend_specs",
-    "BackendFailure", "TimeLimitReached", "UnknownBackendError", "UnsupportedCriterionError",
+    "Allocator", "allocate", "load_robot", "build_problem", "make_options", "solve_with",
+    "Robot", "AllocationProblem", "AllocationResult", "Options", "Solution", "Criterion", "CriterionInfo",
+    "CRITERIA", "STARTS", "PRESETS", "backend_specs", "installed_backends",
+    "AllocatorError", "AllocationInputError", "BackendFailure", "TimeLimitReached",
+    "RobotDescriptionError", "UnknownBackendError", "UnsupportedCriterionError",
 ]
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -13,21 +13,32 @@ import importlib.util
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+from .criteria import CRITERIA, criterion_info
+from .errors import AllocationInputError, BackendFailure, TimeLimitReached  # noqa: F401 - re-exported
 from .problem import AllocationProblem, Solution
 
-ALL_CRITERIA = frozenset({"energy", "feasible_zone", "energy_zone", "paper", "min_norm"})
-CONVEX_CRITERIA = ALL_CRITERIA - {"paper"}
+ALL_CRITERIA = frozenset(CRITERIA)
+CONVEX_CRITERIA = frozenset(n for n, c in CRITERIA.items() if c.convex)
 
 
 @runtime_checkable
 class Backend(Protocol):
-    """One solver behind allocate(). Instances are created once per robot and may cache solver set-ups."""
+    """One solver behind an Allocator. Each Allocator creates its own instance, which may keep solver
+    set-ups between steps (it serves one thread at a time)."""
 
     name: str
 
     def solve(self, problem: AllocationProblem) -> Solution:
-        """Solve the problem; report infeasibility as Solution(status="infeasible"), never raise on it."""
+        """Solve the problem; report infeasibility as Solution(status="infeasible"), never raise on it. Only
+        the solver's own errors become Solution(status="failed"); anything else is a bug and propagates."""
         ...
+
+    def reset(self) -> None:
+        """Forget everything carried over from earlier solves: the next solve answers as a new instance."""
+        ...
+
+    # optional: check(criterion: CriterionInfo, options: Options) -> None, the backend's own option checks
+    # (raising AllocationInputError naming the field), run once when an Allocator is built
 
 
 @dataclass(frozen=True)
@@ -49,32 +60,6 @@ class BackendSpec:
     def create(self) -> Backend:
         module = importlib.import_module(self.module)
         return getattr(module, self.factory)(self.name)
-
-
-class UnknownBackendError(ValueError):
-    """Unknown or unusable backend name; the message lists what exists."""
-
-    field = "backend"
-
-
-class UnsupportedCriterionError(ValueError):
-    """A backend asked for a criterion (or delta = 0) it cannot solve."""
-
-    field = "criterion"
-
-
-class BackendFailure(RuntimeError):
-    """A backend failed on a problem (numerical failure, time limit); names the backend."""
-
-    def __init__(self, backend: str, message: str):
-        super().__init__(f"backend {backend!r} failed: {message}")
-        self.backend = backend
-        self.message = message
-
-
-class TimeLimitReached(BackendFailure):
-    """The backend stopped at options.time_limit before it had an answer (a local method returns its iterate
-    instead, with converged = False)."""
 
 
 # qpsolvers solvers we know of and whether they take the QP as sparse or dense; solvers installed at run
@@ -134,31 +119,48 @@ def qpsolvers_solver_installed(name: str) -> bool:
 
 def backend_spec(name: str) -> BackendSpec:
     """The spec of an installed backend, or UnknownBackendError listing the installed ones."""
-    if not isinstance(name, str):
-        raise UnknownBackendError(f"backend: must be a string, got {name!r}")
+    if not isinstance(name, str) or not name:
+        raise AllocationInputError("backend", f"must be a backend name, got {name!r}; available backends: "
+                                   f"{installed_backends()}")
     specs = backend_specs(include_missing=True)
     spec = specs.get(name)
     if spec is None:
-        installed = sorted(n for n, s in backend_specs(include_missing=False).items() if s.installed)
-        raise UnknownBackendError(f"backend: unknown {name!r}; available backends: {installed}")
-    ok = spec.installed and (not name.startswith("qpsolvers:") or qpsolvers_solver_installed(name.split(":", 1)[1]))
-    if not ok:
-        installed = sorted(n for n, s in backend_specs(include_missing=False).items() if s.installed)
-        raise UnknownBackendError(f"backend: {name!r} is not installed here; available backends: {installed}")
+        raise AllocationInputError("backend", f"unknown {name!r}; available backends: {installed_backends()}")
+    if not backend_installed(spec):
+        raise AllocationInputError("backend", f"{name!r} is not installed here; available backends: "
+                                   f"{installed_backends()}")
     return spec
 
 
+def backend_installed(spec: BackendSpec) -> bool:
+    """Usable here: its packages and its module are present (and, for qpsolvers, that solver)."""
+    if not spec.installed or importlib.util.find_spec(spec.module) is None:
+        return False
+    if spec.name.startswith("qpsolvers:"):
+        return qpsolvers_solver_installed(spec.name.split(":", 1)[1])
+    return True
+
+
+@functools.lru_cache(maxsize=None)
+def _installed_backends() -> tuple:
+    return tuple(sorted(n for n, s in backend_specs(include_missing=True).items() if backend_installed(s)))
+
+
+def installed_backends() -> list[str]:
+    """The names of the backends usable here (GET /v1/backends marks the others not installed)."""
+    return list(_installed_backends())
+
+
 def check_supports(spec: BackendSpec, criterion: str, delta: float) -> None:
-    """Raise UnsupportedCriterionError when the backend cannot solve this criterion at this smoothing."""
+    """Raise AllocationInputError when the backend cannot solve this criterion at this smoothing."""
+    info = criterion_info(criterion)
+    installed = [s for n, s in backend_specs(include_missing=False).items() if n in _installed_backends()]
     if criterion not in spec.criteria:
-        able = sorted(n for n, s in backend_specs(include_missing=False).items() if criterion in s.criteria and s.installed)
-        extra = " (it is non-convex: a local method only)" if criterion == "paper" else ""
-        raise UnsupportedCriterionError(
-            f"criterion: backend {spec.name!r} cannot solve {criterion!r}{extra}; it solves "
-            f"{sorted(spec.criteria)}; backends that solve {criterion!r}: {able}")
-    if delta == 0 and not spec.exact and criterion in ("energy", "energy_zone", "paper"):
-        able = sorted(n for n, s in backend_specs(include_missing=False).items() if s.exact and s.installed
-                      and criterion in s.criteria)
-        raise UnsupportedCriterionError(
-            f"options.delta: backend {spec.name!r} needs a smooth criterion (delta > 0); the exact criterion "
-            f"(delta = 0) is solved by {able}")
+        able = sorted(s.name for s in installed if criterion in s.criteria)
+        extra = "" if info.convex else " (it is non-convex: a local method only)"
+        raise AllocationInputError("criterion", f"backend {spec.name!r} cannot solve {criterion!r}{extra}; it "
+                                   f"solves {sorted(spec.criteria)}; backends that solve {criterion!r}: {able}")
+    if delta == 0 and not spec.exact and info.exact_capable:
+        able = sorted(s.name for s in installed if s.exact and criterion in s.criteria)
+        raise AllocationInputError("options.delta", f"backend {spec.name!r} needs a smooth criterion (delta > 0); "
+                                   f"the exact criterion (delta = 0) is solved by {able}")

@@ -12,8 +12,47 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import energy as E
+from .errors import AllocationInputError
 
 DEFAULT_ZONE_WEIGHT = 1.0  # w of energy_zone, W (N m)^2: see docs/model.md
+
+
+@dataclass(frozen=True)
+class CriterionInfo:
+    """What is known of a criterion before any data (SPEC section 4's table), as data: H is the sum of the
+    parts it has (quadratic, energy, zone), or the product energy x zone when `product` (the paper's Eq. 38)."""
+
+    name: str
+    convex: bool
+    barrier: bool  # +inf on the boundary of the limits: iterates stay strictly inside
+    energy: bool  # has the (smoothed) motor power of Eq. 22
+    quadratic: bool = False  # sum w_j tau_j^2 (min_norm)
+    product: bool = False  # energy x zone instead of energy + zone (Eq. 38 as the paper writes it)
+    zone_weighted: bool = False  # the zone term carries options.zone_weight (energy_zone); else weight 1
+    paper_eq: str = ""
+
+    @property
+    def exact_capable(self) -> bool:
+        """Has kinks at delta = 0 (the exact energy), which only some backends solve."""
+        return self.energy
+
+
+CRITERIA: dict[str, CriterionInfo] = {c.name: c for c in (
+    CriterionInfo("energy", convex=True, barrier=False, energy=True, paper_eq="22"),
+    CriterionInfo("feasible_zone", convex=True, barrier=True, energy=False, paper_eq="37"),
+    CriterionInfo("energy_zone", convex=True, barrier=True, energy=True, zone_weighted=True,
+                  paper_eq="38 (intent, convex sum)"),
+    CriterionInfo("paper", convex=False, barrier=True, energy=True, product=True, paper_eq="38 (energy on tau)"),
+    CriterionInfo("min_norm", convex=True, barrier=False, energy=False, quadratic=True, paper_eq="28-29"),
+)}
+
+
+def criterion_info(name: object) -> CriterionInfo:
+    """The criterion's properties, or AllocationInputError("criterion") listing the criteria."""
+    info = CRITERIA.get(name) if isinstance(name, str) else None
+    if info is None:
+        raise AllocationInputError("criterion", f"unknown {name!r}; criteria: {sorted(CRITERIA)}")
+    return info
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,18 +68,19 @@ class Criterion:
     delta: float = E.DEFAULT_SMOOTHING
     weights: np.ndarray | None = None  # min_norm weights w_j
     zone_weight: float = DEFAULT_ZONE_WEIGHT
+    info: CriterionInfo = field(init=False)
     convex: bool = field(init=False)
     smooth: bool = field(init=False)
     barrier: bool = field(init=False)
+    barrier_weight: float = field(init=False)  # the zone term's weight: zone_weight or 1
 
     def __post_init__(self):
-        if self.name not in CRITERIA:
-            raise ValueError(f"criterion: unknown {self.name!r}; criteria: {sorted(CRITERIA)}")
-        info = CRITERIA[self.name]
-        has_energy = info["energy"]
-        object.__setattr__(self, "convex", info["convex"])
-        object.__setattr__(self, "barrier", info["barrier"])
-        object.__setattr__(self, "smooth", not has_energy or self.delta > 0)
+        info = criterion_info(self.name)
+        object.__setattr__(self, "info", info)
+        object.__setattr__(self, "convex", info.convex)
+        object.__setattr__(self, "barrier", info.barrier)
+        object.__setattr__(self, "smooth", not info.energy or self.delta > 0)
+        object.__setattr__(self, "barrier_weight", float(self.zone_weight) if info.zone_weighted else 1.0)
         if self.weights is None:
             object.__setattr__(self, "weights", np.ones_like(self.lower))
         object.__setattr__(self, "_sign_qd", np.sign(self.joint_velocity))
@@ -71,36 +111,37 @@ class Criterion:
         return f, f1, f2
 
     def terms(self, tau):
-        """Per-joint value, gradient and Hessian diagonal h_j, h_j', h_j''."""
+        """Per-joint value, gradient and Hessian diagonal h_j, h_j', h_j'' (the parts of CriterionInfo)."""
         tau = np.asarray(tau, dtype=float)
-        name = self.name
-        if name == "min_norm":
-            w = self.weights
-            return w * tau * tau, 2 * w * tau, 2 * w * np.ones_like(tau)
-        if name == "energy":
-            return self._energy(tau)
-        if name == "feasible_zone":
-            return self._zone(tau)
-        if name == "energy_zone":
+        info = self.info
+        if info.product:  # paper: P / g, the product rule of Eq. 38 with the energy on the whole tau
             p, p1, p2 = self._energy(tau)
             f, f1, f2 = self._zone(tau)
-            w = self.zone_weight
-            return p + w * f, p1 + w * f1, p2 + w * f2
-        # paper: P / g, the product rule of Eq. 38 with the energy on the whole tau
-        p, p1, p2 = self._energy(tau)
-        f, f1, f2 = self._zone(tau)
-        with np.errstate(invalid="ignore"):
-            return p * f, p1 * f + p * f1, p2 * f + 2 * p1 * f1 + p * f2
+            with np.errstate(invalid="ignore"):
+                return p * f, p1 * f + p * f1, p2 * f + 2 * p1 * f1 + p * f2
+        h = h1 = h2 = 0.0
+        if info.quadratic:
+            w = self.weights
+            h, h1, h2 = w * tau * tau, 2 * w * tau, 2 * w * np.ones_like(tau)
+        if info.energy:
+            p, p1, p2 = self._energy(tau)
+            h, h1, h2 = h + p, h1 + p1, h2 + p2
+        if info.barrier:
+            f, f1, f2 = self._zone(tau)
+            w = self.barrier_weight
+            h, h1, h2 = h + w * f, h1 + w * f1, h2 + w * f2
+        return h, h1, h2
 
     def values(self, tau) -> np.ndarray:
         """Per-joint values h_j(tau_j) without the derivatives (the objective of a result)."""
-        if self.name == "energy":  # E.joint_power, with |qd| and sign(qd) computed once per problem
+        info = self.info
+        if info.barrier:
+            return self.terms(tau)[0]
+        if info.energy:  # E.joint_power, with |qd| and sign(qd) computed once per problem
             d = self.delta
             return (self.kappa_b * tau * tau + self.kappa_a * E.smooth_abs(tau, d)
                     + self._abs_qd * E.smooth_pos(self._sign_qd * tau, d))
-        if self.name == "min_norm":
-            return self.weights * tau * tau
-        return self.terms(tau)[0]
+        return self.weights * tau * tau
 
     def value(self, tau) -> float:
         """H(tau); +inf outside the open box for barrier criteria."""
@@ -120,11 +161,11 @@ class Criterion:
         `gradient` may pass the gradient at tau when the caller has it already.
         """
         g = self.gradient(tau) if gradient is None else gradient
-        if self.smooth or self.name not in ("energy", "energy_zone", "paper"):
+        if self.smooth or not self.info.energy:
             return g, g
         tau = np.asarray(tau, dtype=float)
         at0 = np.abs(tau) <= kink_tol
-        if self.name == "paper":
+        if self.info.product:
             # P/g near tau = 0: the kink of P scaled by 1/g
             scale = self._zone(tau)[0]
         else:
@@ -134,8 +175,8 @@ class Criterion:
         qd = self.joint_velocity
         lo = np.where(at0, scale * (-self.kappa_a + np.minimum(qd, 0.0)), g)
         hi = np.where(at0, scale * (self.kappa_a + np.maximum(qd, 0.0)), g)
-        if self.name == "energy_zone":
-            zone_g = self.zone_weight * self._zone(tau)[1]
+        if self.info.barrier and not self.info.product:
+            zone_g = self.barrier_weight * self._zone(tau)[1]
             lo = np.where(at0, lo + zone_g, lo)
             hi = np.where(at0, hi + zone_g, hi)
         return lo, hi
@@ -143,13 +184,3 @@ class Criterion:
     def exact_power(self, tau):
         """Exact (delta = 0) power split of Eq. 14 at tau (W)."""
         return E.power_split(tau, self.joint_velocity, self.kappa_a, self.kappa_b, 0.0)
-
-
-# name -> properties (SPEC section 4's table)
-CRITERIA = {
-    "energy": {"convex": True, "barrier": False, "energy": True, "paper_eq": "22"},
-    "feasible_zone": {"convex": True, "barrier": True, "energy": False, "paper_eq": "37"},
-    "energy_zone": {"convex": True, "barrier": True, "energy": True, "paper_eq": "38 (intent, convex sum)"},
-    "paper": {"convex": False, "barrier": True, "energy": True, "paper_eq": "38 (energy on tau)"},
-    "min_norm": {"convex": True, "barrier": False, "energy": False, "paper_eq": "28-29"},
-}

@@ -1,130 +1,176 @@
-"""allocate(): the one allocation interface (SPEC section 7). Builds the problem once, hands it to a
-backend, and applies the checks every backend shares (limits, wrench residual, optimality, saturation)."""
+"""`Allocator` and `allocate()`: the one allocation interface (SPEC sections 7 and 8).
+
+Shaped after PX4's ControlAllocation: an `Allocator` is built once for a robot, a criterion, a backend and
+options (everything that does not change from one control tick to the next is validated and prepared
+there), and `step()` is called every tick with the state and the wanted wrench. It warm-starts from the
+previous step, owns its backend's workspace, and serves one thread at a time. `allocate()` is the one-shot
+convenience: exactly a fresh `Allocator(...).step(...)`.
+
+After any backend, `finish()` applies the checks every backend shares, once: polish into the box and back
+onto C^T tau = F, saturation (the closest wrench and what is left unallocated), the wrench residual, the
+objective, the exact power and the (lazy) optimality measure. Torques never leave the limits.
+"""
 
 from __future__ import annotations
 
-import math
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import fields
 from functools import partial
 
 import numpy as np
 
-from .backends import BackendFailure, TimeLimitReached, backend_spec, check_supports
-from .criteria import CRITERIA, DEFAULT_ZONE_WEIGHT, Criterion
-from .energy import DEFAULT_SMOOTHING
+from .backends import Backend, BackendSpec, backend_spec, check_supports
+from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
+from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import closest_wrench, kkt_residual, polish
 from .kinematics import constraint_matrix
-from .problem import AllocationProblem, AllocationResult, Options
+from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, load_robot
-from .validation import AllocationInputError, finite_vector as _vector
+from .validation import MAX_MAGNITUDE, MAX_SMOOTHING, MIN_SMOOTHING, bounded_vector, finite_vector, number
 
 OPTION_NAMES = tuple(f.name for f in fields(Options))
 DEFAULT_OPTIONS = Options()  # immutable (frozen, every field a number, string or tuple): shared by calls without options
-START_NAMES = ("auto", "all_ones", "pseudo_inverse", "warm_start")
-FEASIBILITY_TOL = 1e-9  # wrench residual under which a problem counts as met (relative to 1 + |F|)
+START_NAMES = tuple(STARTS)
+FEASIBILITY_TOL = 1e-6  # relative wrench miss (to 1 + |F|) under which a closest-wrench answer meets the wrench
+ANSWER_TOL = 1e-6  # relative wrench miss above which a backend's "optimal" answer is refused
+MAX_ITERATION_CAP = 10_000_000
+VectorLike = Sequence[float] | np.ndarray
 
 
-def make_options(**options) -> Options:
+# --- options ---------------------------------------------------------------------------------------------
+def _positive(v: object, key: str) -> float:
+    return number(v, f"options.{key}", low=0.0, high=MAX_MAGNITUDE, low_open=True)
+
+
+def _delta(v: object, key: str) -> float:
+    d = number(v, "options.delta", low=0.0, high=MAX_SMOOTHING)
+    if 0 < d < MIN_SMOOTHING:
+        raise AllocationInputError("options.delta", f"must be 0 (exact) or at least {MIN_SMOOTHING:g} N m, got {d:g}")
+    return d
+
+
+def _max_iterations(v: object, key: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_ITERATION_CAP:
+        raise AllocationInputError("options.max_iterations", f"must be an integer from 1 to {MAX_ITERATION_CAP}, "
+                                   f"got {v!r}")
+    return int(v)
+
+
+def _start(v: object, key: str) -> str:
+    if v not in STARTS:
+        raise AllocationInputError("options.start", f"unknown start {v!r}; starts: {list(STARTS)}")
+    return str(v)
+
+
+def _weights(v: object, key: str) -> tuple:
+    if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, (Sequence, np.ndarray)):
+        raise AllocationInputError("options.weights", f"must be a list of numbers (one per joint), got {v!r}")
+    w = bounded_vector(v, len(v), "options.weights")
+    if np.any(w <= 0):
+        raise AllocationInputError("options.weights", "weights must be > 0")
+    return tuple(float(x) for x in w)
+
+
+def _solver(v: object, key: str) -> str:
+    if not isinstance(v, str) or not v.strip():
+        raise AllocationInputError("options.solver", f"must be a solver name, got {v!r}")
+    return v
+
+
+# each option's check, defined once (the service's schema states the same bounds)
+OPTION_CHECKS = {"delta": _delta, "tolerance": _positive, "max_iterations": _max_iterations,
+                 "time_limit": _positive, "weights": _weights, "zone_weight": _positive, "start": _start,
+                 "solver": _solver}
+
+
+def make_options(**options: object) -> Options:
     """Options from keyword arguments; unknown names and bad values raise errors naming them."""
     if not options:
         return DEFAULT_OPTIONS
     unknown = set(options) - set(OPTION_NAMES)
     if unknown:
         raise AllocationInputError(f"options.{sorted(unknown)[0]}", f"unknown option; options: {list(OPTION_NAMES)}")
-    o = {k: v for k, v in options.items() if v is not None}
-    for key in ("delta", "tolerance", "time_limit", "zone_weight"):
-        if key in o:
-            v = o[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise AllocationInputError(f"options.{key}", f"must be a finite number, got {v!r}")
-            if v < 0 or (v == 0 and key != "delta"):
-                raise AllocationInputError(f"options.{key}", f"must be {'>= 0' if key == 'delta' else '> 0'}, got {v}")
-            o[key] = float(v)
-    if "max_iterations" in o:
-        v = o["max_iterations"]
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise AllocationInputError("options.max_iterations", f"must be a positive integer, got {v!r}")
-    if "start" in o and o["start"] not in START_NAMES:
-        raise AllocationInputError("options.start", f"unknown start {o['start']!r}; starts: {list(START_NAMES)}")
-    if "weights" in o:
-        o["weights"] = tuple(float(w) for w in o["weights"])
-    return Options(**o)
+    return Options(**{k: OPTION_CHECKS[k](v, k) for k, v in options.items() if v is not None})
 
 
-def build_problem(robot: Robot, steering, wrench, joint_velocity=None, criterion="energy", *, twist=None,
-                  limits=None, warm_start=None, options: Options | None = None) -> AllocationProblem:
-    """The allocation problem for one control step (built once per call, handed to any backend)."""
+# --- the per-step problem ----------------------------------------------------------------------------------
+def step_limits(robot: Robot, limits: object, qd: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The box of one step: the override (lower, upper) if given, else the robot's (Eq. 33)."""
+    if limits is None:
+        return robot.torque_limits(qd)
+    if isinstance(limits, Mapping):
+        limits = (limits.get("lower"), limits.get("upper"))
+    if not isinstance(limits, (Sequence, np.ndarray)) or len(limits) != 2:
+        raise AllocationInputError("limits", "must be a pair (lower, upper) of torque lists")
+    lower = bounded_vector(limits[0], robot.m, "limits.lower")
+    upper = bounded_vector(limits[1], robot.m, "limits.upper")
+    bad = np.flatnonzero(lower >= upper)
+    if bad.size:
+        raise AllocationInputError(f"limits.lower[{int(bad[0])}]", "must be below limits.upper")
+    return lower, upper
+
+
+def build_problem(robot: Robot, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None,
+                  criterion: str = "energy", *, twist: VectorLike | None = None, limits: object = None,
+                  warm_start: VectorLike | None = None, options: Options | None = None) -> AllocationProblem:
+    """The allocation problem of one control step (what `Allocator.step` hands its backend)."""
     options = options or DEFAULT_OPTIONS
-    if criterion not in CRITERIA:
-        raise AllocationInputError("criterion", f"unknown {criterion!r}; criteria: {sorted(CRITERIA)}")
-    phi = _vector(steering, robot.n, "steering")
-    F = _vector(wrench, 3, "wrench")
-    C = constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, phi)  # phi checked above
+    info = criterion_info(criterion)
+    weights = _joint_weights(options, robot.m)
+    return _problem(robot, info, options, weights, steering, wrench, joint_velocity, twist, limits, warm_start)
+
+
+def _joint_weights(options: Options, m: int) -> np.ndarray | None:
+    if options.weights is None:
+        return None
+    if len(options.weights) != m:
+        raise AllocationInputError("options.weights", f"must have {m} values (one per joint), got "
+                                   f"{len(options.weights)}")
+    w = np.array(options.weights)
+    w.flags.writeable = False
+    return w
+
+
+def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.ndarray | None, steering, wrench,
+             joint_velocity, twist, limits, warm_start) -> AllocationProblem:
+    phi = bounded_vector(steering, robot.n, "steering")
+    F = bounded_vector(wrench, 3, "wrench")
+    C = constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, phi)
     if joint_velocity is not None and twist is not None:
-        raise AllocationInputError("joint_velocity", "give joint_velocity or twist, not both")
+        raise AllocationInputError("twist", "give joint_velocity or twist, not both")
     if joint_velocity is not None:
-        qd = _vector(joint_velocity, robot.m, "joint_velocity")
+        qd = bounded_vector(joint_velocity, robot.m, "joint_velocity")
     elif twist is not None:
-        qd = C @ _vector(twist, 3, "twist")
+        qd = C @ bounded_vector(twist, 3, "twist")
     else:
         qd = None
     qdz = np.zeros(robot.m) if qd is None else qd
-    if limits is not None:
-        lower = _vector(limits[0], robot.m, "limits.lower")
-        upper = _vector(limits[1], robot.m, "limits.upper")
-        if np.any(lower >= upper):
-            raise AllocationInputError("limits", "every lower limit must be below its upper limit")
-    else:
-        lower, upper = robot.torque_limits(qd)
+    lower, upper = step_limits(robot, limits, qd)
     if qd is not None and robot.has_friction:
         # Eq. 8: the motors also supply joint friction; C^T (tau - tau_f) = F  <=>  C^T tau = F + C^T tau_f
         F = F + C.T @ robot.joint_friction(qd)
-    if options.weights is not None:
-        weights = _vector(options.weights, robot.m, "options.weights")
-        if np.any(weights <= 0):
-            raise AllocationInputError("options.weights", "weights must be > 0")
-    else:
-        weights = None
-    crit = Criterion(criterion, lower, upper, qdz, robot.kappa_a, robot.kappa_b,
-                     delta=options.delta, weights=weights,
+    crit = Criterion(info.name, lower, upper, qdz, robot.kappa_a, robot.kappa_b, delta=options.delta,
+                     weights=weights,
                      zone_weight=options.zone_weight if options.zone_weight is not None else DEFAULT_ZONE_WEIGHT)
-    ws = None if warm_start is None else _vector(warm_start, robot.m, "warm_start")
+    ws = None if warm_start is None else finite_vector(warm_start, robot.m, "warm_start")
+    if options.start == "warm_start" and ws is None:
+        raise AllocationInputError("warm_start", "is required with options.start = 'warm_start'")
     return AllocationProblem(C, F, lower, upper, qdz, crit, options, ws, scaling=robot.lever,
-                             structure_key=(robot.m, criterion, options.delta > 0, qd is not None))
+                             structure_key=(robot.m, info.name, options.delta > 0, qd is not None),
+                             velocity_known=qd is not None)
 
 
-def allocate(robot, steering=None, wrench=None, joint_velocity=None, criterion="energy", backend="osqp", *,
-             twist=None, limits=None, warm_start=None, **options) -> AllocationResult:
-    """Joint torques meeting the wrench within the limits at least criterion cost (SPEC sections 4 and 7).
-
-    robot: a Robot, a preset name or an inline description. steering: n angles (rad). wrench: (f_x, f_y,
-    m_z). joint_velocity (2n) or twist (3): optional, feeds [tau qdot]+ and the reported power. limits:
-    optional (lower, upper) override. warm_start: a previous torque vector. options: delta, tolerance,
-    max_iterations, time_limit, weights, zone_weight, start, solver.
-    """
-    robot = load_robot(robot)
-    opts = make_options(**options)
-    spec = backend_spec(backend)
-    check_supports(spec, criterion, opts.delta)
-    problem = build_problem(robot, steering, wrench, joint_velocity, criterion, twist=twist, limits=limits,
-                            warm_start=warm_start, options=opts)
-    solver = robot.workspace(("backend", spec.name), spec.create)
-    return solve_with(solver, spec.name, problem, has_velocity=joint_velocity is not None or twist is not None)
-
-
-def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool = True) -> AllocationResult:
-    """Run one backend on a built problem and apply the shared checks."""
-    t0 = time.perf_counter()
-    with getattr(solver, "lock", _NO_LOCK):
-        sol = solver.solve(problem)
-    elapsed = (time.perf_counter() - t0) * 1e3
+# --- the shared post-processing ---------------------------------------------------------------------------
+def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: float) -> AllocationResult:
+    """A backend's Solution as an AllocationResult, with the checks every backend shares (done once here)."""
     C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
     crit = problem.criterion
     unallocated = None
+    scale = 1.0 + float(np.abs(F).max())
     if sol.status == "infeasible":
         tau, unallocated = closest_wrench(C, F, lo, up)
-        if np.max(np.abs(unallocated)) <= 1e-6 * (1.0 + np.max(np.abs(F))):
+        if float(np.abs(unallocated).max()) <= FEASIBILITY_TOL * scale:
             # the wrench is met, but only on the boundary of the box (no strictly feasible point)
             unallocated = np.zeros(3) if crit.barrier else None
         status = "saturated" if unallocated is not None else "optimal"
@@ -143,27 +189,161 @@ def solve_with(solver, name: str, problem: AllocationProblem, has_velocity: bool
         raise BackendFailure(name, sol.message or sol.status)
     # both branches return torques within the limits (polish and closest_wrench clip): never outside them
     residual = float(np.abs(r).max())
-    if status == "optimal" and residual > 1e-6 * (1.0 + float(np.abs(F).max())):
+    if status == "optimal" and residual > ANSWER_TOL * scale:
         raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g}")
     objective = float(crit.values(tau).sum())
     # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
     # does not read it does not pay for the gradient and the multiplier fit
     optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
-    power = crit.exact_power(tau) if has_velocity else None
+    power = crit.exact_power(tau) if problem.velocity_known else None
     message = sol.message
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
-    return AllocationResult(tau, status, objective, crit.name, name, sol.iterations, residual, elapsed,
+    return AllocationResult(tau, status, objective, crit.name, name, sol.iterations, residual, elapsed_ms,
                             unallocated, power, message, converged=sol.status != "max_iterations",
-                            optimality_measure=optimality)
+                            optimality_measure=optimality, lower=lo, upper=up)
 
 
-class _NoLock:
-    def __enter__(self):
-        return self
+def solve_with(solver: Backend, name: str, problem: AllocationProblem,
+               has_velocity: bool | None = None) -> AllocationResult:
+    """Run one backend on a built problem and apply the shared checks (the studies' entry point)."""
+    if has_velocity is not None and has_velocity != problem.velocity_known:
+        import dataclasses
+        problem = dataclasses.replace(problem, velocity_known=bool(has_velocity))
+    t0 = time.perf_counter()
+    sol = solver.solve(problem)
+    return finish(sol, name, problem, (time.perf_counter() - t0) * 1e3)
 
-    def __exit__(self, *exc):
-        return False
+
+# --- Allocator ---------------------------------------------------------------------------------------------
+class Allocator:
+    """Build once, step every control tick (SPEC section 8).
+
+    `Allocator(robot, criterion="energy", backend="osqp", **options)` resolves the robot (a Robot, a preset
+    name or an inline description), validates the criterion, the backend and the options (errors name the
+    field), and creates the backend, whose solver workspace it owns. `step()` does only per-step work and
+    warm-starts from the previous step's torques unless `warm_start=` is given; `reset()` forgets them.
+    One Allocator serves one thread at a time: make one per thread or connection.
+    """
+
+    def __init__(self, robot: Robot | str | Mapping, criterion: str = "energy", backend: str = "osqp",
+                 **options: object):
+        self.robot: Robot = load_robot(robot)
+        self.info: CriterionInfo = criterion_info(criterion)
+        self.options: Options = make_options(**options)
+        self.spec: BackendSpec = backend_spec(backend)
+        check_supports(self.spec, self.info.name, self.options.delta)
+        self._weights = _joint_weights(self.options, self.robot.m)
+        self._backend: Backend = self.spec.create()
+        check = getattr(self._backend, "check", None)  # a backend's own option checks (e.g. cvxpy's solver)
+        if check is not None:
+            check(self.info, self.options)
+        self._previous: np.ndarray | None = None
+
+    @property
+    def criterion(self) -> str:
+        return self.info.name
+
+    @property
+    def backend(self) -> str:
+        return self.spec.name
+
+    def problem(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
+                twist: VectorLike | None = None, limits: object = None,
+                warm_start: VectorLike | None = None) -> AllocationProblem:
+        """The problem `step` would solve (validated; the previous torques as warm start unless given)."""
+        if warm_start is None:
+            warm_start = self._previous
+        return _problem(self.robot, self.info, self.options, self._weights, steering, wrench, joint_velocity,
+                        twist, limits, warm_start)
+
+    def solve(self, problem: AllocationProblem) -> AllocationResult:
+        """Solve a built problem on this Allocator's backend, with the shared checks; remembers the torques."""
+        t0 = time.perf_counter()
+        sol = self._backend.solve(problem)
+        result = finish(sol, self.spec.name, problem, (time.perf_counter() - t0) * 1e3)
+        self._previous = result.torques
+        return result
+
+    def step(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
+             twist: VectorLike | None = None, limits: object = None,
+             warm_start: VectorLike | None = None) -> AllocationResult:
+        """One control tick: torques meeting `wrench` within the limits at least criterion cost.
+
+        steering: n angles (rad); wrench: (f_x, f_y, m_z); joint_velocity (2n) or twist (3): optional, feed
+        [tau qdot]+ and the reported power; limits: an optional (lower, upper) override for this step;
+        warm_start: torques to start from instead of the previous step's.
+        """
+        return self.solve(self.problem(steering, wrench, joint_velocity, twist=twist, limits=limits,
+                                       warm_start=warm_start))
+
+    def step_many(self, steering: Sequence[VectorLike], wrench: Sequence[VectorLike],
+                  joint_velocity: Sequence[VectorLike | None] | None = None, *,
+                  twist: Sequence[VectorLike | None] | None = None, limits: object = None,
+                  warm_start: VectorLike | None = None,
+                  after_each: Callable[[int, AllocationResult], None] | None = None) -> list[AllocationResult]:
+        """`step` over a sequence of states, chained (each warm-started from the one before; the first from
+        `warm_start` or the previous step). Every state is validated before anything is solved; an input
+        error names the item (`items[k].steering`), a BackendFailure carries `item = k`. `after_each(k,
+        result)` runs after each step (it may raise to stop the sequence, e.g. on a time budget)."""
+        count = len(steering)
+        if len(wrench) != count:
+            raise AllocationInputError("wrench", f"must have one wrench per state ({count}), got {len(wrench)}")
+        for key, seq in (("joint_velocity", joint_velocity), ("twist", twist)):
+            if seq is not None and len(seq) != count:
+                raise AllocationInputError(key, f"must have one entry per state ({count}), got {len(seq)}")
+        problems = []
+        for k in range(count):
+            try:
+                problems.append(_problem(self.robot, self.info, self.options, self._weights, steering[k], wrench[k],
+                                         None if joint_velocity is None else joint_velocity[k],
+                                         None if twist is None else twist[k], limits, None))
+            except AllocationInputError as e:
+                raise AllocationInputError(f"items[{k}].{e.field}", e.message) from None
+        previous = self._previous if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")
+        results = []
+        for k, problem in enumerate(problems):
+            if previous is not None:
+                problem = _with_warm_start(problem, previous)
+            try:
+                results.append(self.solve(problem))
+            except BackendFailure as e:
+                e.item = k
+                raise
+            previous = results[-1].torques
+            if after_each is not None:
+                after_each(k, results[-1])
+        return results
+
+    def reset(self) -> None:
+        """Forget the warm start and whatever the backend carried over: the next step answers as a fresh
+        Allocator's would."""
+        self._previous = None
+        reset = getattr(self._backend, "reset", None)
+        if reset is not None:
+            reset()
+
+    def __repr__(self) -> str:
+        return f"Allocator(robot={self.robot.name!r}, criterion={self.criterion!r}, backend={self.backend!r})"
 
 
-_NO_LOCK = _NoLock()
+def _with_warm_start(problem: AllocationProblem, tau: np.ndarray) -> AllocationProblem:
+    import dataclasses
+    return dataclasses.replace(problem, warm_start=np.asarray(tau, dtype=float))
+
+
+def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, wrench: VectorLike | None = None,
+             joint_velocity: VectorLike | None = None, criterion: str = "energy", backend: str = "osqp", *,
+             twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
+             **options: object) -> AllocationResult:
+    """Joint torques meeting the wrench within the limits at least criterion cost (SPEC sections 4 and 7).
+
+    The one-shot convenience: exactly `Allocator(robot, criterion, backend, **options).step(...)`, so it
+    builds the backend's workspace on every call; a control loop keeps an `Allocator` instead.
+    robot: a Robot, a preset name or an inline description. steering: n angles (rad). wrench: (f_x, f_y,
+    m_z). joint_velocity (2n) or twist (3): optional, feeds [tau qdot]+ and the reported power. limits:
+    optional (lower, upper) override. warm_start: a previous torque vector. options: delta, tolerance,
+    max_iterations, time_limit, weights, zone_weight, start, solver.
+    """
+    return Allocator(robot, criterion, backend, **options).step(
+        steering, wrench, joint_velocity, twist=twist, limits=limits, warm_start=warm_start)

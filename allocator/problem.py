@@ -19,6 +19,14 @@ from .energy import Power
 DEFAULT_TOLERANCE = 1e-8  # optimality (projected-gradient / KKT) tolerance, N m-scaled gradient units
 DEFAULT_MAX_ITERATIONS = 20000  # a safety net: gpm needs up to ~8e3 steepest-descent steps on ill-conditioned robots
 
+# the starting points of the null-space methods (options.start), defined once (Table 3 of the paper)
+STARTS: dict[str, str] = {
+    "auto": "warm_start when a warm start (or the previous step) is given, else pseudo_inverse",
+    "all_ones": "the vector of ones projected onto C^T tau = F (Table 3's arbitrary start)",
+    "pseudo_inverse": "Scheme 2 (Eq. 29) projected: the contact-force minimum-norm solution",
+    "warm_start": "the previous torque projected onto the new C^T tau = F (Eq. 40)",
+}
+
 
 @dataclass(frozen=True, eq=False)
 class Options:
@@ -48,13 +56,14 @@ class AllocationProblem:
     warm_start: np.ndarray | None = None
     scaling: np.ndarray | None = None  # diagonal of B (Eq. 27): r_i for rolling, b_i for steering joints
     structure_key: tuple = ()  # identifies problems with the same sparsity/sizes (for solver caches)
+    velocity_known: bool = False  # joint velocities (or a twist) were given: the result reports the power
 
     @property
     def m(self) -> int:
         return self.C.shape[0]
 
 
-@dataclass
+@dataclass(eq=False)
 class Solution:
     """What a backend returns: torques and its own account of the solve."""
 
@@ -82,6 +91,8 @@ class AllocationResult:
     message: str = ""
     converged: bool = True  # False when the backend stopped at its iteration or time cap (see message)
     optimality_measure: Callable[[], float] | None = field(default=None, repr=False, compare=False)
+    lower: np.ndarray | None = field(default=None, repr=False)  # the limits the step was solved in
+    upper: np.ndarray | None = field(default=None, repr=False)
 
     @cached_property
     def optimality(self) -> float:

@@ -6,9 +6,9 @@ through small vectorised functions of allocator.kinematics, allocator.dynamics a
 
 from __future__ import annotations
 
+import functools
 import math
-import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
 import numpy as np
@@ -16,7 +16,8 @@ import numpy as np
 from . import dynamics, kinematics
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .presets import PRESETS, preset
-from .validation import finite_vector as _vector_of
+from .errors import RobotDescriptionError
+from .validation import MAX_MAGNITUDE, MIN_LENGTH, finite_vector as _vector_of, number
 
 GRAVITY = 9.81
 MIN_WHEEL_SEPARATION = 1e-3  # m: steering axes closer than this are "on top of each other"
@@ -36,33 +37,19 @@ FRICTION_DEFAULTS = {"rolling_coulomb": 0.0, "rolling_viscous": 0.0, "steering_c
                      "steering_viscous": 0.0}
 
 
-class RobotDescriptionError(ValueError):
-    """An invalid robot description; `field` names the offending entry (e.g. "wheels[2].offset")."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
-
-
-MAX_MAGNITUDE = 1e6  # no physical parameter of a PCW robot is this large in SI units
 
 
 def _number(value: Any, field: str, *, positive=False, nonnegative=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise RobotDescriptionError(field, f"must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except OverflowError:
-        raise RobotDescriptionError(field, "must be finite") from None
-    if not math.isfinite(v):
-        raise RobotDescriptionError(field, f"must be finite, got {v}")
-    if abs(v) > MAX_MAGNITUDE:
-        raise RobotDescriptionError(field, f"must be at most {MAX_MAGNITUDE:g} in magnitude, got {v:g}")
-    if positive and v <= 0:
-        raise RobotDescriptionError(field, f"must be > 0, got {v}")
-    if nonnegative and v < 0:
-        raise RobotDescriptionError(field, f"must be >= 0, got {v}")
+    """A description number: finite, at most MAX_MAGNITUDE in magnitude, > 0 or >= 0 where asked."""
+    low = 0.0 if positive or nonnegative else -MAX_MAGNITUDE
+    return number(value, field, low=low, high=MAX_MAGNITUDE, low_open=positive)
+
+
+def _length(value: Any, field: str) -> float:
+    """A wheel radius or caster offset: at least MIN_LENGTH (1/r and 1/b enter C)."""
+    v = _number(value, field, positive=True)
+    if v < MIN_LENGTH:
+        raise RobotDescriptionError(field, f"must be at least {MIN_LENGTH:g} m, got {v:g}")
     return v
 
 
@@ -91,7 +78,9 @@ def _vector(value, length: int, field: str) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Robot:
-    """A validated robot with n >= 2 PCWs. Per-wheel arrays have shape (n,), per-joint arrays (2n,)."""
+    """A validated robot with n >= 2 PCWs: an immutable description plus the model's evaluation (kinematics,
+    dynamics, limits). It holds no solver state and no lock, so any number of Allocators and threads share it.
+    Per-wheel arrays have shape (n,), per-joint arrays (2n,); all are read-only."""
 
     name: str
     x: np.ndarray
@@ -119,8 +108,6 @@ class Robot:
     normal_force: np.ndarray = field(init=False)  # per wheel (N)
     has_friction: bool = field(init=False)  # joint friction of Eq. 8 configured
     _joint_normal_force: np.ndarray = field(init=False, repr=False)  # normal_force per joint (Eq. 33)
-    _workspaces: dict = field(init=False, repr=False)
-    _lock: threading.Lock = field(init=False, repr=False)
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -132,8 +119,10 @@ class Robot:
         set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
         set_(self, "_joint_normal_force", np.repeat(self.normal_force, 2))
         set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
-        set_(self, "_workspaces", {})
-        set_(self, "_lock", threading.Lock())
+        for f in fields(self):  # immutable: a Robot is shared by every Allocator and thread that uses it
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
 
     # --- sizes and totals -------------------------------------------------------------------------
     @property
@@ -231,14 +220,6 @@ class Robot:
     def _per_joint(self, values, field_name) -> np.ndarray:
         return _vector_of(values, self.m, field_name)
 
-    def workspace(self, key, factory):
-        """A per-robot cache entry (e.g. a backend's prebuilt solver), created once by factory()."""
-        with self._lock:
-            ws = self._workspaces.get(key)
-            if ws is None:
-                ws = self._workspaces[key] = factory()
-            return ws
-
     def to_description(self) -> dict:
         """The full description, every default filled in (what GET /v1/robots/{name} shows)."""
         import copy
@@ -272,17 +253,23 @@ def traction_limits(motor_limit, normal_force, coulomb, viscous, lever, joint_ve
     return -upper, upper
 
 
-def load_robot(name_or_dict) -> Robot:
+def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
     """A Robot from a preset name (SPEC section 5) or an inline description (SPEC section 6)."""
     if isinstance(name_or_dict, Robot):
         return name_or_dict
     if isinstance(name_or_dict, str):
         if name_or_dict not in PRESETS:
             raise RobotDescriptionError("robot", f"unknown preset {name_or_dict!r}; presets: {sorted(PRESETS)}")
-        return build_robot(preset(name_or_dict))
+        return preset_robot(name_or_dict)
     if isinstance(name_or_dict, Mapping):
         return build_robot(dict(name_or_dict))
     raise RobotDescriptionError("robot", "must be a preset name or a robot description object")
+
+
+@functools.lru_cache(maxsize=None)
+def preset_robot(name: str) -> Robot:
+    """The preset's Robot, built once per process (a Robot is immutable, so every caller may share it)."""
+    return build_robot(preset(name))
 
 
 def build_robot(desc: Mapping) -> Robot:
@@ -308,8 +295,8 @@ def build_robot(desc: Mapping) -> Robot:
         for key in ("x", "y", "radius", "offset"):
             if key not in w:
                 raise RobotDescriptionError(f"{f}.{key}", "is required")
-        r = _number(w["radius"], f"{f}.radius", positive=True)
-        b = _number(w["offset"], f"{f}.offset", positive=True)
+        r = _length(w["radius"], f"{f}.radius")
+        b = _length(w["offset"], f"{f}.offset")
         mass = _number(w.get("mass", 0.0), f"{f}.mass", nonnegative=True)
         ir = w.get("rolling_inertia")
         ir = 0.4 * mass * r * r if ir is None else _number(ir, f"{f}.rolling_inertia", nonnegative=True)
@@ -400,4 +387,9 @@ def build_robot(desc: Mapping) -> Robot:
         if lower is None:
             raise RobotDescriptionError(f"wheels[{k}]", "carries no load at rest (mass centre outside the "
                                         "wheels' support), so its traction limit is zero; give explicit limits")
+    derived = np.concatenate([robot.joint_mass, robot.normal_force, [robot.total_mass, robot.platform_inertia],
+                              *robot.torque_limits()])
+    if not np.all(np.isfinite(derived)):
+        raise RobotDescriptionError("robot", "parameters out of range: the derived masses, loads or limits are "
+                                    "not finite")
     return robot

@@ -1,28 +1,60 @@
-"""Argument checks shared by the model and the allocation interface: errors name the offending field."""
+"""The one validator of numbers for the model, the interface and (through the same bounds, stated in its
+schema) the service: errors are AllocationInputError naming the field."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .errors import AllocationInputError
 
-class AllocationInputError(ValueError):
-    """Bad input to allocate() or a per-step model call; `field` names the offending argument."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
+MAX_MAGNITUDE = 1e6  # no physical parameter, state, wrench or limit of a PCW robot is this large in SI units
+MIN_LENGTH = 1e-4  # m: the shortest wheel radius or caster offset (1/r and 1/b enter C)
+MIN_SMOOTHING = 1e-6  # N m: a smoothing width below this is numerically a kink (1/delta in the QP lifting)
+MAX_SMOOTHING = 1e3  # N m: far beyond any torque limit (the criterion is then a quadratic everywhere)
 
 
 def finite_vector(values, length: int, field: str) -> np.ndarray:
     """values as a float array of shape (length,), all finite, or AllocationInputError naming field."""
     if values is None:
         raise AllocationInputError(field, "is required")
+    if isinstance(values, (str, bytes, dict)):
+        raise AllocationInputError(field, f"must be a list of {length} numbers")
     try:
         arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise AllocationInputError(field, f"must be a list of {length} numbers") from None
     if arr.shape != (length,):
         raise AllocationInputError(field, f"must have {length} values, got shape {arr.shape}")
     if not np.isfinite(arr).all():
         raise AllocationInputError(field, "values must be finite (no NaN or inf)")
     return arr
+
+
+def bounded_vector(values, length: int, field: str) -> np.ndarray:
+    """finite_vector, and every value at most MAX_MAGNITUDE in magnitude."""
+    arr = finite_vector(values, length, field)
+    big = np.flatnonzero(np.abs(arr) > MAX_MAGNITUDE)
+    if big.size:
+        raise AllocationInputError(f"{field}[{int(big[0])}]", f"must be at most {MAX_MAGNITUDE:g} in magnitude, "
+                                   f"got {arr[big[0]]:g}")
+    return arr
+
+
+def number(value, field: str, *, low: float | None = None, high: float | None = None,
+           low_open: bool = False) -> float:
+    """A finite real number within [low, high] (low excluded with low_open), or AllocationInputError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise AllocationInputError(field, f"must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except OverflowError:
+        raise AllocationInputError(field, "must be finite") from None
+    if not math.isfinite(v):
+        raise AllocationInputError(field, f"must be finite, got {v}")
+    if low is not None and (v < low or (low_open and v == low)):
+        raise AllocationInputError(field, f"must be {'>' if low_open else '>='} {low:g}, got {v:g}")
+    if high is not None and v > high:
+        raise AllocationInputError(field, f"must be at most {high:g}, got {v:g}")
+    return v

@@ -13,7 +13,7 @@ from . import errors
 from .errors import error_body
 from .routers import allocate, backends, health, robots
 from .routers.common import require_token
-from .service import RobotCache, installed_backends
+from .service import AllocatorPool, RobotCache, installed_backends
 from .settings import Settings
 
 log = logging.getLogger("api")
@@ -108,6 +108,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION)
     app.state.settings = settings
     app.state.robots = RobotCache()
+    app.state.pool = AllocatorPool(settings.allocator_cache)
     errors.install(app)
     app.include_router(health.router)
     # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set

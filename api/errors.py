@@ -138,7 +138,6 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
-        # A bug of the service: logged with its traceback; the client gets a structured 503, never a bare 500.
+        # A bug of ours: logged with its traceback; the client gets a JSON 500 that leaks nothing of it.
         log.exception("unexpected error on %s %s", request.method, request.url.path)
-        return JSONResponse(error_body("internal_error", f"internal error ({type(exc).__name__}); "
-                                       "please report it"), status_code=503)
+        return JSONResponse(error_body("internal_error", "internal error; please report it"), status_code=500)

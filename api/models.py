@@ -13,13 +13,15 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from allocator.criteria import CRITERIA
 from allocator.presets import PRESETS
+from allocator.problem import STARTS
+from allocator.validation import MAX_MAGNITUDE
 
 MAX_WHEELS = 32  # most PCWs an inline robot may have (64 joints)
 MAX_JOINTS = 2 * MAX_WHEELS
 
 # Numbers are finite and bounded far beyond any robot, so that no input overflows inside the model
 # (e.g. a 1e300 m wheel radius squared): out of range is a 422 like any other malformed input.
-BIG = 1e9
+BIG = MAX_MAGNITUDE  # the library's one bound (allocator.validation)
 
 
 def Number(ge: float | None = -BIG, le: float | None = BIG, gt: float | None = None):
@@ -169,7 +171,7 @@ class AllocationOptions(_Strict):
     time_limit: Positive | None = Field(None, description="solve time limit (s); capped by the server")
     weights: Vector | None = Field(None, description="min_norm weights w_j > 0 (m values)")
     zone_weight: Positive | None = Field(None, description="energy_zone's w (default 1)")
-    start: Literal["auto", "all_ones", "pseudo_inverse", "warm_start"] | None = Field(
+    start: Literal[tuple(STARTS)] | None = Field(  # type: ignore[valid-type]
         None, description="gpm starting point")
     solver: Name | None = Field(None, description="cvxpy: the underlying solver")
 

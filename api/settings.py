@@ -9,6 +9,7 @@ through the `get_settings` dependency.
 | PCW_MAX_BODY_BYTES | 1000000 | larger request bodies get 413 |
 | PCW_MAX_BATCH | 1000 | most items in one POST /v1/allocate/batch |
 | PCW_SOLVE_TIME_LIMIT | 10.0 | seconds of solving one request may use (a batch: all its items together) |
+| PCW_ALLOCATOR_CACHE | 64 | most built Allocators (robot, criterion, backend, options) kept between requests |
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ class Settings(BaseSettings):
     max_batch: int = Field(1000, gt=0, description="most items in one batch request")
     solve_time_limit: float = Field(10.0, gt=0, description="solve-time cap per request (s), passed to the "
                                     "backends as options.time_limit; a batch shares it across its items")
+    allocator_cache: int = Field(64, gt=0, le=100_000, description="most built Allocators kept between "
+                                 "requests (per worker process)")
 
     @field_validator("default_criterion")
     @classmethod

@@ -1,20 +1,18 @@
 """The `clarabel` backend: Clarabel (interior-point conic solver) through its own API.
 
-The QP criteria use allocator.qp's canonical layout converted to Clarabel's A x + s = b, s in K form (zero
+The QP criteria use solvers.qp's canonical layout converted to Clarabel's A x + s = b, s in K form (zero
 cone for C^T tau = F, nonnegative cone for the bounds and the |.| lifting); the barrier criteria are solved
-directly as second-order cones (z_j >= 1/((u_j - tau_j)(tau_j - l_j)), see allocator.qp), not by SQP.
+directly as second-order cones (z_j >= 1/((u_j - tau_j)(tau_j - l_j)), see solvers.qp), not by SQP.
 One solver per structure, updated in place (presolve off, structural zeros kept) on later calls.
 """
 
 from __future__ import annotations
 
-import threading
-
 import clarabel
 import numpy as np
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import accept, check_convex, classify_failure, layout_for
+from solvers.qp import accept, check_convex, classify_failure, layout_for
 
 TOL = 1e-10
 
@@ -41,22 +39,30 @@ _INFEASIBLE = {clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.Alm
 class ClarabelBackend:
     def __init__(self, name: str = "clarabel"):
         self.name = name
-        self.lock = threading.Lock()
         self._solvers: dict = {}
         self._time_limits: dict = {}  # the time_limit each cached solver's settings carry
+
+    def reset(self) -> None:
+        """Drop the cached solvers: the next solve builds Clarabel afresh (as a new backend would)."""
+        self._solvers.clear()
+        self._time_limits.clear()
+
+    def _discard(self, key) -> None:
+        self._solvers.pop(key, None)
+        self._time_limits.pop(key, None)
 
     def solve(self, problem: AllocationProblem) -> Solution:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
         key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0)
-        try:
-            layout = layout_for(problem, conic=True)
-            Px, q, Ax, lo, up, _ = layout.fill(problem)
-            Acx, b = layout.conic_data(problem, Px, q, Ax, lo, up)
+        layout = layout_for(problem, conic=True)
+        Px, q, Ax, lo, up, _ = layout.fill(problem)
+        Acx, b = layout.conic_data(problem, Px, q, Ax, lo, up)
+        try:  # Clarabel's own calls: it raises plain Exception on bad data or a failed factorisation
             solver = self._solvers.get(key)
             if solver is None:
-                cp = layout._conic_pattern
+                cp = layout.conic_pattern
                 cones = [clarabel.ZeroConeT(cp["n_zero"]), clarabel.NonnegativeConeT(cp["n_nonneg"])]
                 cones += [clarabel.SecondOrderConeT(3)] * cp["n_soc"]
                 solver = clarabel.DefaultSolver(layout.P_matrix(Px), q, layout.conic_A_matrix(Acx), b, cones,
@@ -69,21 +75,22 @@ class ClarabelBackend:
                     solver.update(settings=_settings(problem.options.time_limit))
                     self._time_limits[key] = problem.options.time_limit
             sol = solver.solve()
-            status = sol.status
-            if status == clarabel.SolverStatus.MaxTime:
-                return Solution(None, "time_limit", sol.iterations, message=f"clarabel: {status} after "
-                                f"{sol.iterations} iterations")
-            if status in _SOLVED:
-                x = np.asarray(sol.x)
-                return accept(problem, x[:problem.m].copy(), self.name, iterations=sol.iterations,
-                              info={"status": str(status)})
-            if status in _INFEASIBLE:
-                return Solution(None, "infeasible", sol.iterations, message=str(status))
-            return classify_failure(problem, self.name, str(status))
-        except Exception as exc:  # noqa: BLE001
-            self._solvers.pop(key, None)  # rebuild on the next call
-            self._time_limits.pop(key, None)
+        except Exception as exc:  # noqa: BLE001 - only Clarabel's calls are in the try
+            self._discard(key)  # rebuild on the next call
             return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
+        status = sol.status
+        x = np.asarray(sol.x)
+        if status not in _SOLVED or not np.isfinite(x).all():
+            self._discard(key)  # a failed solve leaves no trace: the next call starts from a new solver
+        if status == clarabel.SolverStatus.MaxTime:
+            return Solution(None, "time_limit", sol.iterations, message=f"clarabel: {status} after "
+                            f"{sol.iterations} iterations")
+        if status in _SOLVED:
+            return accept(problem, x[:problem.m].copy(), self.name, iterations=sol.iterations,
+                          info={"status": str(status)})
+        if status in _INFEASIBLE:
+            return Solution(None, "infeasible", sol.iterations, message=str(status))
+        return classify_failure(problem, self.name, str(status))
 
 
 def create(name: str = "clarabel"):

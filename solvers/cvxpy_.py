@@ -1,7 +1,7 @@
 """The `cvxpy` backend: DPP-compliant parameterised problems, cached per structure, solver selectable.
 
-The criteria are written with cvxpy's own atoms from the same per-joint coefficients as allocator.qp
-(allocator.qp.energy_coefficients): the smoothed |.| envelope is cvxpy's `huber` (A_delta = huber(., delta) /
+The criteria are written with cvxpy's own atoms from the same per-joint coefficients as solvers.qp
+(solvers.qp.energy_coefficients): the smoothed |.| envelope is cvxpy's `huber` (A_delta = huber(., delta) /
 (2 delta)), delta = 0 is `abs`, the barrier is `inv_prod` of (u - tau, tau - l) per joint. Every datum that
 changes from call to call (C^T, F, limits, coefficients) is a cp.Parameter, so re-solves skip compilation
 (cvxpy's DPP cache); one Problem per (structure, delta, solver). The underlying solver is
@@ -10,15 +10,17 @@ problem.options.solver (default CLARABEL; barrier criteria need a conic solver: 
 
 from __future__ import annotations
 
-import threading
 import warnings
 
 import cvxpy as cp
 import numpy as np
 
-from allocator.problem import AllocationProblem, Solution
-from allocator.qp import (accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier,
-                          deadline_of, remaining, time_limit_settings, zone_weight)
+from allocator.criteria import CRITERIA, CriterionInfo
+from allocator.errors import AllocationInputError
+from allocator.problem import AllocationProblem, Options, Solution
+from solvers.deadlines import deadline_of, remaining, time_limit_settings
+from solvers.qp import (accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier,
+                        zone_weight)
 
 DEFAULT_SOLVER = "CLARABEL"
 SOLVER_OPTIONS = {
@@ -40,7 +42,7 @@ class _Model:
         self.upper = cp.Parameter(m)
         terms = []
         self.params = {}
-        if name == "min_norm":
+        if CRITERIA[name].quadratic:
             w = self.params["weights"] = cp.Parameter(m, nonneg=True)
             terms.append(cp.sum(cp.multiply(w, cp.square(tau))))
         if has_energy(name):
@@ -84,11 +86,41 @@ class _Model:
             self.params["zw"].value = zone_weight(crit)
 
 
+def _takes(solver: str, criterion: CriterionInfo) -> bool:
+    """Whether cvxpy's solver can take the criterion's program (second-order cones for the barrier, a
+    quadratic objective or cones for the rest)."""
+    from cvxpy.constraints import SOC
+    from cvxpy.reductions.solvers.defines import QP_SOLVERS, SOLVER_MAP_CONIC
+
+    conic = SOLVER_MAP_CONIC.get(solver)
+    has_soc = conic is not None and SOC in conic.SUPPORTED_CONSTRAINTS
+    return has_soc if criterion.barrier else (has_soc or solver in QP_SOLVERS)
+
+
 class CvxpyBackend:
     def __init__(self, name: str = "cvxpy"):
         self.name = name
-        self.lock = threading.Lock()
         self._models: dict = {}
+        self._warm = False  # whether the next solve may warm-start from the previous one's solution
+
+    def check(self, criterion: CriterionInfo, options: Options) -> None:
+        """Refuse, before any solve, an underlying solver that is not installed or cannot take the
+        criterion: the QP criteria need a QP solver or a conic one with second-order cones; the barrier
+        criteria (cones) a conic solver with second-order cones."""
+        solver = (options.solver or DEFAULT_SOLVER).upper()
+        installed = cp.installed_solvers()
+        if solver not in installed:
+            raise AllocationInputError("options.solver", f"cvxpy solver {options.solver!r} is not installed; "
+                                       f"installed: {sorted(installed)}")
+        able = sorted(s for s in installed if _takes(s, criterion))
+        if solver not in able:
+            raise AllocationInputError("options.solver", f"cvxpy solver {solver!r} cannot solve "
+                                       f"{criterion.name!r}; solvers that can: {able}")
+
+    def reset(self) -> None:
+        """The next solve starts cold. The compiled (DPP) models are kept: they depend on the structure
+        only, never on the data, so a kept model answers as a new one would."""
+        self._warm = False
 
     def solve(self, problem: AllocationProblem) -> Solution:
         refused = check_convex(problem, self.name)
@@ -99,36 +131,36 @@ class CvxpyBackend:
         delta = crit.delta if has_energy(crit.name) else 0.0
         key = (problem.structure_key, crit.name, delta)
         deadline = deadline_of(problem)
+        model = self._models.get(key)
+        if model is None:
+            model = self._models[key] = _Model(problem.m, crit.name, delta)
+        model.set(problem)
         try:
-            model = self._models.get(key)
-            if model is None:
-                model = self._models[key] = _Model(problem.m, crit.name, delta)
-            model.set(problem)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                model.problem.solve(solver=solver, warm_start=True, **SOLVER_OPTIONS.get(solver, {}),
+                model.problem.solve(solver=solver, warm_start=self._warm, **SOLVER_OPTIONS.get(solver, {}),
                                     **time_limit_settings(solver, problem.options.time_limit, explicit_default=True))
-            status = model.problem.status
-            stats = model.problem.solver_stats
-            iters = getattr(stats, "num_iters", None)
-            if status == cp.USER_LIMIT and remaining(deadline) == 0.0:
-                return Solution(None, "time_limit", iters, message=f"{solver}: {status} (time limit)")
-            if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-                sol = accept(problem, np.asarray(model.tau.value, dtype=float).copy(), self.name, iterations=iters,
-                             info={"status": status, "solver": solver})
-                if sol.status == "failed" and remaining(deadline) == 0.0:  # SCS' inaccurate answer at its limit
-                    return Solution(None, "time_limit", iters, message=f"{solver}: {status} at the time limit "
-                                    f"({sol.message})")
-                return sol
-            if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-                return Solution(None, "infeasible", iters, message=f"{solver}: {status}")
-            return classify_failure(problem, self.name, f"{solver}: {status}")
         except cp.error.SolverError as exc:
+            self._warm = False
             if remaining(deadline) == 0.0:  # cvxpy raises when a solver stopped at its time limit without x
                 return Solution(None, "time_limit", message=f"{solver}: time limit reached ({exc})")
             return classify_failure(problem, self.name, f"{solver}: {exc}")
-        except Exception as exc:  # noqa: BLE001
-            return Solution(None, "failed", message=f"{self.name} ({solver}): {type(exc).__name__}: {exc}")
+        status = model.problem.status
+        stats = model.problem.solver_stats
+        iters = getattr(stats, "num_iters", None)
+        self._warm = status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+        if status == cp.USER_LIMIT and remaining(deadline) == 0.0:
+            return Solution(None, "time_limit", iters, message=f"{solver}: {status} (time limit)")
+        if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            sol = accept(problem, np.asarray(model.tau.value, dtype=float).copy(), self.name, iterations=iters,
+                         info={"status": status, "solver": solver})
+            if sol.status == "failed" and remaining(deadline) == 0.0:  # SCS' inaccurate answer at its limit
+                return Solution(None, "time_limit", iters, message=f"{solver}: {status} at the time limit "
+                                f"({sol.message})")
+            return sol
+        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            return Solution(None, "infeasible", iters, message=f"{solver}: {status}")
+        return classify_failure(problem, self.name, f"{solver}: {status}")
 
 
 def create(name: str = "cvxpy"):

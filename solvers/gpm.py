@@ -6,17 +6,15 @@ along it ("exact" line search: 1-D safeguarded Newton, capped so the iterate sta
 for barrier criteria), and repeat until the projected gradient vanishes to options.tolerance
 (||Z Z^T grad H||_inf <= tolerance). Starting points (options.start): all_ones, pseudo_inverse (Scheme 2
 projected), warm_start (the previous torque projected, Eq. 40), auto. The non-barrier criteria (energy,
-min_norm) use the active-set variant of allocator.nullspace (joints fixed on a limit, released by their
+min_norm) use the active-set variant of solvers.nullspace (joints fixed on a limit, released by their
 multiplier's sign). `paper` is nonconvex: gpm finds a local minimum. See docs/gpm.md.
 """
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
-from allocator.nullspace import descend
+from solvers.nullspace import descend
 from allocator.problem import AllocationProblem, Solution
 
 
@@ -29,11 +27,13 @@ def steepest_descent_direction(Z, g, h, r):
 
 
 class GPMBackend:
-    """Projected steepest descent in the null space of C^T (stateless; the lock is for the interface)."""
+    """Projected steepest descent in the null space of C^T (stateless: nothing to reset)."""
 
     def __init__(self, name: str = "gpm"):
         self.name = name
-        self.lock = threading.Lock()
+
+    def reset(self) -> None:
+        """Nothing is carried between solves."""
 
     def solve(self, problem: AllocationProblem) -> Solution:
         return descend(problem, steepest_descent_direction, self.name)

@@ -1,6 +1,6 @@
 """Newton's method in the null space of C^T (the `newton` backend; beyond the paper).
 
-Same loop, starting points, stopping rule and barrier-safe line search as `gpm` (allocator.nullspace); only
+Same loop, starting points, stopping rule and barrier-safe line search as `gpm` (solvers.nullspace); only
 the direction differs: d = -Z (Z^T diag(H'') Z)^-1 Z^T grad H, with the diagonal Hessian of the separable
 criterion (criterion.hessian_diagonal) and Z the basis of the current face (the null space of C^T, or of
 C_free^T when joints sit on a limit). The reduced Hessian is (m - 3) x (m - 3) (5 x 5 for four casters).
@@ -11,11 +11,9 @@ search tries the full Newton step k = 1 first.
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
-from allocator.nullspace import descend
+from solvers.nullspace import descend
 from allocator.problem import AllocationProblem, Solution
 
 
@@ -34,11 +32,13 @@ def newton_direction(Z, g, h, r):
 
 
 class NewtonBackend:
-    """Newton's method in the null space of C^T (stateless; the lock is for the interface)."""
+    """Newton's method in the null space of C^T (stateless: nothing to reset)."""
 
     def __init__(self, name: str = "newton"):
         self.name = name
-        self.lock = threading.Lock()
+
+    def reset(self) -> None:
+        """Nothing is carried between solves."""
 
     def solve(self, problem: AllocationProblem) -> Solution:
         return descend(problem, newton_direction, self.name)

@@ -1,23 +1,21 @@
 """The `osqp` backend: OSQP through its own API (osqp >= 1.0).
 
-One OSQP workspace per problem structure (allocator.qp.Layout: m, criterion, delta > 0), set up on first use
+One OSQP workspace per problem structure (solvers.qp.Layout: m, criterion, delta > 0), set up on first use
 and afterwards updated in place (update(q=, l=, u=, Px=, Ax=)) and warm-started from the previous solution, so
 a control loop never rebuilds it. Tight tolerances plus polishing, so that results agree with the interior
-point and active-set solvers to well under 1e-4 N m. Barrier criteria: sequential QP (allocator.sqp) on the
+point and active-set solvers to well under 1e-4 N m. Barrier criteria: sequential QP (solvers.sqp) on the
 same workspace.
 """
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import osqp
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import (NO_TIME_LIMIT, accept, check_convex, classify_failure, deadline_after, deadline_of,
-                          is_barrier, layout_for, remaining)
-from allocator.sqp import solve_sqp
+from solvers.deadlines import NO_TIME_LIMIT, deadline_after, deadline_of, remaining
+from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from solvers.sqp import solve_sqp
 
 SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=200000,
                 polishing=True, polish_refine_iter=5, verbose=False, warm_starting=True)
@@ -67,9 +65,18 @@ class _Workspace:
 class OSQPBackend:
     def __init__(self, name: str = "osqp", settings: dict | None = None):
         self.name = name
-        self.lock = threading.Lock()
         self.settings = dict(SETTINGS, **(settings or {}))
         self._workspaces: dict = {}
+
+    def reset(self) -> None:
+        """Drop the workspaces: the next solve sets OSQP up afresh (its scaling, rho and iterates are those
+        of a new backend, not the ones the previous problems left)."""
+        self._workspaces.clear()
+
+    def _discard(self, key) -> None:
+        """Forget every workspace of a structure after a failed or non-finite solve (no trace left)."""
+        for k in [k for k in self._workspaces if k[0] == key]:
+            del self._workspaces[k]
 
     def _workspace(self, key, layout, Px, q, Ax, l, u, variant=0):
         ws = self._workspaces.get((key, variant))
@@ -109,11 +116,14 @@ class OSQPBackend:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
+        deadline = deadline_of(problem)
+        key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0, "qp")
         try:
-            deadline = deadline_of(problem)
-            key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0, "qp")
             if is_barrier(problem.criterion.name):
-                return solve_sqp(problem, self._qp(key), self.name)
+                sol = solve_sqp(problem, self._qp(key), self.name)
+                if sol.status != "optimal":
+                    self._discard(key)
+                return sol
             layout = layout_for(problem)
             Px, q, Ax, l, u, _ = layout.fill(problem)
             x0 = None
@@ -121,19 +131,21 @@ class OSQPBackend:
                 x0 = np.zeros(layout.nx)
                 x0[:problem.m] = problem.warm_start
             res = self._run(key, layout, Px, q, Ax, l, u, x0, deadline)
-            st = res.info.status_val
-            info = {"status": res.info.status, "polish": res.info.status_polish}
-            if st == _TIME_LIMIT or (st == osqp.SolverStatus.OSQP_MAX_ITER_REACHED
-                                     and remaining(deadline) == 0.0):
-                return Solution(None, "time_limit", res.info.iter,
-                                message=f"osqp: {res.info.status} after {res.info.iter} ADMM iterations")
-            if st in _SOLVED:
-                return accept(problem, res.x[:problem.m].copy(), self.name, iterations=res.info.iter, info=info)
-            if st in _INFEASIBLE:
-                return Solution(None, "infeasible", res.info.iter, message=res.info.status)
-            return classify_failure(problem, self.name, res.info.status)
-        except Exception as exc:  # noqa: BLE001 - solver trouble is a status, never a crash
+        except osqp.OSQPException as exc:  # OSQP's own failure (set-up or solve): a status, never a crash
+            self._discard(key)
             return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
+        st = res.info.status_val
+        info = {"status": res.info.status, "polish": res.info.status_polish}
+        if st not in _SOLVED or not np.isfinite(res.x).all():
+            self._discard(key)  # a failed solve leaves no trace: the next call starts from a new workspace
+        if st == _TIME_LIMIT or (st == osqp.SolverStatus.OSQP_MAX_ITER_REACHED and remaining(deadline) == 0.0):
+            return Solution(None, "time_limit", res.info.iter,
+                            message=f"osqp: {res.info.status} after {res.info.iter} ADMM iterations")
+        if st in _SOLVED:
+            return accept(problem, res.x[:problem.m].copy(), self.name, iterations=res.info.iter, info=info)
+        if st in _INFEASIBLE:
+            return Solution(None, "infeasible", res.info.iter, message=res.info.status)
+        return classify_failure(problem, self.name, res.info.status)
 
 
 def create(name: str = "osqp"):

@@ -1,8 +1,8 @@
-"""The `qpsolvers:<solver>` backends: any solver installed under qpsolvers, on allocator.qp's layout.
+"""The `qpsolvers:<solver>` backends: any solver installed under qpsolvers, on solvers.qp's layout.
 
 The canonical form is handed over as qpsolvers' (P, q, G, h, A, b, lb, ub): C^T tau = F as A x = b, the |.|
 lifting rows as G x <= h, every one-variable range as lb <= x <= ub. Dense solvers get dense matrices. The
-barrier criteria are solved by sequential QP (allocator.sqp). Solvers that need a positive definite P
+barrier criteria are solved by sequential QP (solvers.sqp). Solvers that need a positive definite P
 (quadprog) get a 1e-7 ridge on the lifting variables whose curvature is zero (t); t sits on its lower bound
 |tau - w| at the optimum, so the ridge only adds 1e-7/2 (tau - w)^2 to the criterion: a torque change of
 order 1e-8 N m (measured), far below the agreement tolerance (documented in docs/solvers.md).
@@ -10,16 +10,15 @@ order 1e-8 N m (measured), far below the agreement tolerance (documented in docs
 
 from __future__ import annotations
 
-import threading
 import warnings
 
 import numpy as np
 import qpsolvers
 
 from allocator.problem import AllocationProblem, Solution
-from allocator.qp import (accept, check_convex, classify_failure, deadline_after, deadline_of, is_barrier, layout_for,
-                          remaining, time_limit_settings)
-from allocator.sqp import solve_sqp
+from solvers.deadlines import deadline_after, deadline_of, remaining, time_limit_settings
+from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from solvers.sqp import solve_sqp
 
 # tight tolerances per solver (names as qpsolvers' keyword arguments)
 TOLERANCES = {
@@ -37,10 +36,13 @@ NEEDS_DEFINITE = {"quadprog"}
 # reports some feasible problems infeasible (seen on a 2-wheel robot at 0.999 of the limits; the same data
 # with lower = upper = b solve). Passing C^T tau = F as two inequalities avoids it.
 EQUALITIES_AS_PAIRS = {"daqp"}
-# solvers whose SQP subproblems go to the scaled form first (allocator.sqp.scaled_subproblem): HiGHS
+# solvers whose SQP subproblems go to the scaled form first (solvers.sqp.scaled_subproblem): HiGHS
 # runs into its time limit on the natural form near the torque limits (18 s for one call, measured)
 SCALED_FIRST = {"highs"}
 RIDGE = 1e-7
+# exceptions a solver raises for its own failures (besides qpsolvers.QPError): quadprog signals an
+# inconsistent or non-convex problem with ValueError
+SOLVER_ERRORS: dict[str, tuple] = {"quadprog": (ValueError,)}
 # second attempts when the first finds nothing: OSQP's Ruiz scaling stalls ADMM on nearly-LP problems (the
 # exact energy); ProxQP declares feasible nearly-LP problems primal infeasible (its eps_primal_inf is not
 # settable through qpsolvers), while its closest-feasible mode returns the optimum (checked by accept()).
@@ -59,7 +61,6 @@ class QpsolversBackend:
     def __init__(self, name: str):
         self.name = name
         self.solver = name.split(":", 1)[1]
-        self.lock = threading.Lock()
         self.dense = self.solver in qpsolvers.dense_solvers and self.solver not in qpsolvers.sparse_solvers
         self.kwargs = TOLERANCES.get(self.solver, {})
 
@@ -107,9 +108,12 @@ class QpsolversBackend:
         limit = time_limit_settings(self.solver, remaining(deadline))
         if limit:  # options.time_limit, or the solver's own safety net (HiGHS) if that is shorter
             kwargs = dict(kwargs, **{k: min(v, kwargs.get(k, v)) for k, v in limit.items()})
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **kwargs)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **kwargs)
+        except SOLVER_ERRORS.get(self.solver, ()) + (qpsolvers.QPError,) as exc:  # the solver's own failures
+            return None, f"{type(exc).__name__}: {exc}", None
         if not sol.found and sol.x is not None and "CLOSEST_PRIMAL_FEASIBLE" in str(sol.extras.get("info", "") and
                                                                               sol.extras["info"].status):
             return np.asarray(sol.x, dtype=float), "closest primal feasible", None
@@ -121,34 +125,34 @@ class QpsolversBackend:
                 return None, "loose osqp solve without a successful polish", None
         return np.asarray(sol.x, dtype=float), "found", None
 
+    def reset(self) -> None:
+        """Nothing is carried between solves (qpsolvers sets every solver up afresh on each call)."""
+
     def solve(self, problem: AllocationProblem) -> Solution:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
-        try:
-            # the scaled retry only for the QP criteria: for the barrier's SQP models (curvature ~1e-3) the
-            # scaling would leave a nearly zero Hessian, on which HiGHS' QP solver was seen to stall
-            sigma = 1.0 if is_barrier(problem.criterion.name) else solution_scale(problem)
-            if is_barrier(problem.criterion.name):
-                return solve_sqp(problem, self._qp(sigma), self.name, scaled_first=self.solver in SCALED_FIRST)
-            deadline = deadline_of(problem)
-            layout = layout_for(problem)
-            Px, q, Ax, lo, up, _ = layout.fill(problem)
-            x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None, deadline=deadline)
-            if x is None and remaining(deadline) != 0.0:
-                # infeasible wrenches end here (the retries below are for feasible problems only: they can
-                # take seconds on an infeasible one)
-                verdict = classify_failure(problem, self.name, f"{self.solver}: {msg}")
-                if verdict.status == "infeasible":
-                    return verdict
-                x, msg, _ = self._qp(sigma)(layout, Px, q, Ax, lo, up, None, time_limit=remaining(deadline))
-            if x is None and remaining(deadline) == 0.0:
-                return Solution(None, "time_limit", message=f"{self.solver}: time limit reached ({msg})")
-            if x is None:
-                return classify_failure(problem, self.name, f"{self.solver}: {msg}")
-            return accept(problem, x[:problem.m].copy(), self.name)
-        except Exception as exc:  # noqa: BLE001
-            return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
+        # the scaled retry only for the QP criteria: for the barrier's SQP models (curvature ~1e-3) the
+        # scaling would leave a nearly zero Hessian, on which HiGHS' QP solver was seen to stall
+        sigma = 1.0 if is_barrier(problem.criterion.name) else solution_scale(problem)
+        if is_barrier(problem.criterion.name):
+            return solve_sqp(problem, self._qp(sigma), self.name, scaled_first=self.solver in SCALED_FIRST)
+        deadline = deadline_of(problem)
+        layout = layout_for(problem)
+        Px, q, Ax, lo, up, _ = layout.fill(problem)
+        x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None, deadline=deadline)
+        if x is None and remaining(deadline) != 0.0:
+            # infeasible wrenches end here (the retries below are for feasible problems only: they can
+            # take seconds on an infeasible one)
+            verdict = classify_failure(problem, self.name, f"{self.solver}: {msg}")
+            if verdict.status == "infeasible":
+                return verdict
+            x, msg, _ = self._qp(sigma)(layout, Px, q, Ax, lo, up, None, time_limit=remaining(deadline))
+        if x is None and remaining(deadline) == 0.0:
+            return Solution(None, "time_limit", message=f"{self.solver}: time limit reached ({msg})")
+        if x is None:
+            return classify_failure(problem, self.name, f"{self.solver}: {msg}")
+        return accept(problem, x[:problem.m].copy(), self.name)
 
 
 def create(name: str):

@@ -5,9 +5,9 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends
 
 from allocator import backend_specs
+from allocator.backends import backend_installed
 
 from ..models import BackendInfo, BackendsResponse
-from ..service import backend_installed
 from ..settings import Settings, get_settings
 from .common import errors
 

@@ -9,7 +9,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from ..errors import Unauthorized
 from ..models import ErrorResponse
-from ..service import RobotCache
+from ..service import AllocatorPool, RobotCache
 from ..settings import Settings, get_settings
 
 bearer = HTTPBearer(auto_error=False, description="required when the server sets PCW_TOKEN")
@@ -28,6 +28,11 @@ def require_token(settings: Settings = Depends(get_settings),
 def get_robots(request: Request) -> RobotCache:
     """The preset robots, built once per application."""
     return request.app.state.robots
+
+
+def get_pool(request: Request) -> AllocatorPool:
+    """The Allocators built so far, lent to one request at a time."""
+    return request.app.state.pool
 
 
 def errors(*codes: int) -> dict:

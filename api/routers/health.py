@@ -7,7 +7,7 @@ from fastapi import APIRouter
 import allocator
 
 from ..models import Health
-from ..service import installed_backends
+from allocator import installed_backends
 
 router = APIRouter(tags=["health"])
 

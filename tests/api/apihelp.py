@@ -14,7 +14,7 @@ AUTH_MAX_BATCH = 5  # its PCW_MAX_BATCH
 
 def installed_backends() -> list[str]:
     """The installed backends, from the registry, at test time (what the tests iterate over)."""
-    from api.service import backend_installed
+    from allocator.backends import backend_installed
 
     return sorted(n for n, s in backend_specs(include_missing=True).items() if backend_installed(s))
 

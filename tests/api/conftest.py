@@ -1,7 +1,7 @@
 """Fixtures of the HTTP tests: real uvicorn processes on free loopback ports, started once per session.
 
 - `server`: `python -m uvicorn api.app:app` with default settings (no token).
-- `auth_server`: `python -m allocator.cli serve` (the `pcw-allocator serve` path) with PCW_TOKEN set and
+- `auth_server`: `python -m studies.cli serve` (the `pcw-allocator serve` path) with PCW_TOKEN set and
   small body and batch limits.
 """
 
@@ -90,7 +90,7 @@ def server():
 @pytest.fixture(scope="session")
 def auth_server():
     env = {"PCW_TOKEN": TOKEN, "PCW_MAX_BODY_BYTES": str(AUTH_MAX_BODY), "PCW_MAX_BATCH": str(AUTH_MAX_BATCH)}
-    s = _start([sys.executable, "-m", "allocator.cli", "serve", "--log-level", "warning"], env, "auth")
+    s = _start([sys.executable, "-m", "studies.cli", "serve", "--log-level", "warning"], env, "auth")
     yield s
     _stop(s.proc)
 

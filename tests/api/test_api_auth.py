@@ -1,11 +1,11 @@
 """Bearer token (PCW_TOKEN): every /v1 call without it is 401; /healthz and the docs stay open.
-The auth server is started through the `pcw-allocator serve` command line (allocator.cli)."""
+The auth server is started through the `pcw-allocator serve` command line (studies.cli)."""
 
 from __future__ import annotations
 
 import pytest
 
-from allocator.cli import build_parser
+from studies.cli import build_parser
 from apihelp import ROBOT, TOKEN
 
 BODY = {"robot": ROBOT, "state": {"steering": [0.1, 0.2, 0.3, 0.4]}, "wrench": [20.0, -10.0, 3.0],

@@ -206,9 +206,8 @@ def test_batch_too_large_is_422(auth_server):
 
 @pytest.fixture
 def fake_app(monkeypatch):
+    from allocator import interface
     from allocator.backends import ALL_CRITERIA, BackendSpec, backend_spec
-
-    from api import service
     from api.app import create_app
     from api.settings import Settings
 
@@ -217,7 +216,7 @@ def fake_app(monkeypatch):
             return BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",), "test double")
         return backend_spec(name)
 
-    monkeypatch.setattr(service, "backend_spec", spec)
+    monkeypatch.setattr(interface, "backend_spec", spec)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from fastapi.testclient import TestClient
@@ -226,8 +225,7 @@ def fake_app(monkeypatch):
         yield c
 
 
-@pytest.mark.parametrize("kind,status,error", [("fail", 502, "backend_failure"), ("crash", 502, "backend_failure"),
-                                               ("nan", 502, "backend_failure"),
+@pytest.mark.parametrize("kind,status,error", [("fail", 502, "backend_failure"), ("nan", 502, "backend_failure"),
                                                ("outside", 502, "backend_failure")])
 def test_backend_failure_is_structured(fake_app, kind, status, error):
     name = f"fake:{kind}"
@@ -238,6 +236,17 @@ def test_backend_failure_is_structured(fake_app, kind, status, error):
     items = [{"state": GOOD["state"], "wrench": GOOD["wrench"]}] * 2
     r = fake_app.post("/v1/allocate/batch", json={"robot": ROBOT, "backend": name, "items": items})
     assert r.status_code == status and r.json()["backend"] == name and r.json()["item"] == 0
+
+
+@pytest.mark.internal_error
+def test_a_bug_inside_a_backend_is_not_relabelled_a_solver_failure(fake_app, caplog):
+    """A backend that raises something other than its solver's errors has a bug: the service answers a JSON
+    500 that leaks nothing of it (not a 502 blaming the solver), logs it, and answers the next request."""
+    r = fake_app.post("/v1/allocate", json={**GOOD, "backend": "fake:crash"})
+    assert r.status_code == 500 and r.json()["error"] == "internal_error"
+    assert "segfault" not in r.text and "RuntimeError" not in r.text
+    assert any("unexpected error" in rec.getMessage() for rec in caplog.records)
+    assert fake_app.post("/v1/allocate", json=GOOD).status_code == 200
 
 
 def test_batch_solve_time_cap(fake_app):
@@ -252,16 +261,15 @@ def test_batch_solve_time_cap(fake_app):
 
 
 def test_single_solve_time_cap(monkeypatch):
+    from allocator import interface
     from allocator.backends import ALL_CRITERIA, BackendSpec
-
-    from api import service
     from api.app import create_app
     from api.settings import Settings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from fastapi.testclient import TestClient
-    monkeypatch.setattr(service, "backend_spec", lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA,
+    monkeypatch.setattr(interface, "backend_spec", lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA,
                                                                          True, ("numpy",), "test double"))
     with TestClient(create_app(Settings(solve_time_limit=0.01)), raise_server_exceptions=False) as c:
         r = c.post("/v1/allocate", json={**GOOD, "backend": "fake:slow"})  # 50 ms > 10 ms
@@ -278,8 +286,9 @@ def test_outside_limits_backend_never_leaks(fake_app):
         assert np.all(tau >= lo) and np.all(tau <= up)
 
 
-def test_unexpected_error_is_structured_not_500(monkeypatch):
-    """The catch-all: a bug outside any backend still answers JSON, and not with a 500."""
+@pytest.mark.internal_error
+def test_unexpected_error_is_a_json_500_that_leaks_nothing(monkeypatch):
+    """The catch-all: a bug outside any backend still answers JSON: a 500 without the exception's text."""
     from api import service
     from api.app import create_app
 
@@ -293,7 +302,7 @@ def test_unexpected_error_is_structured_not_500(monkeypatch):
     monkeypatch.setattr(service, "allocate_one", boom)
     with TestClient(create_app(), raise_server_exceptions=False) as c:
         r = c.post("/v1/allocate", json=GOOD)
-    assert r.status_code == 503 and r.json()["error"] == "internal_error"
+    assert r.status_code == 500 and r.json()["error"] == "internal_error" and "a bug" not in r.text
 
 
 def test_schema_examples_are_valid_requests(client, robot):

@@ -74,7 +74,7 @@ def robot_description(base: str = "paper-4pcw", *, rolling_inertia=None, steerin
                       platform_inertia=None, rolling_coulomb=None, rolling_viscous=None, steering_coulomb=None,
                       steering_viscous=None) -> dict:
     """The preset's description with the given unknowns replaced (None keeps the preset's value)."""
-    from .presets import preset
+    from allocator.presets import preset
 
     desc = preset(base)
     for w in desc["wheels"]:
@@ -95,7 +95,7 @@ def robot_description(base: str = "paper-4pcw", *, rolling_inertia=None, steerin
 
 
 def make_robot(base: str = "paper-4pcw", **overrides):
-    from .robot import load_robot
+    from allocator.robot import load_robot
 
     return load_robot(robot_description(base, **overrides))
 
@@ -144,7 +144,7 @@ class ScenarioRun:
 
     def power(self, scheme):
         """Exact (delta = 0) output, loss and total power per step, shape (T, 3)."""
-        from .energy import loss_power, output_power
+        from allocator.energy import loss_power, output_power
 
         tau, qd = self.torques[scheme], self.joint_velocity
         out = output_power(tau, qd, 0.0).sum(axis=1)
@@ -154,7 +154,7 @@ class ScenarioRun:
 
 def _try(fn, backends):
     """fn(backend) for the first backend that does not fail; (result, backend, errors)."""
-    from .backends import BackendFailure
+    from allocator.backends import BackendFailure
 
     errors = []
     for b in backends:
@@ -173,9 +173,9 @@ def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, de
     """Run the schemes along the paper's trajectory at speed factor `speed` (optionally cut to `duration`)."""
     from tqdm import tqdm
 
-    from .interface import allocate
-    from .schemes import scheme1, scheme2
-    from .trajectory import PaperTrajectory, trajectory_states
+    from allocator.interface import allocate
+    from allocator.schemes import scheme1, scheme2
+    from allocator.trajectory import PaperTrajectory, trajectory_states
 
     if speed <= 0:
         raise ValueError("speed must be > 0")
@@ -273,7 +273,7 @@ def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, de
 
 # --- summaries ---------------------------------------------------------------------------------------
 def scheme_summary(run: ScenarioRun, scheme: str) -> dict:
-    from .energy import trajectory_energy
+    from allocator.energy import trajectory_energy
 
     tau = run.torques[scheme]
     e = trajectory_energy(run.time, tau, run.joint_velocity, run.robot.kappa_a, run.robot.kappa_b, delta=0.0)
@@ -329,7 +329,7 @@ def comparison(summaries: dict) -> dict:
 
 
 def results(run: ScenarioRun) -> dict:
-    from .trajectory import PAPER_STEP
+    from allocator.trajectory import PAPER_STEP
 
     summaries = {s: scheme_summary(run, s) for s in run.torques}
     for s in summaries:
@@ -513,57 +513,3 @@ def format_table(res: dict) -> str:
         lines.append(f"GPM iterations per step (ours): {ours}; paper: all_ones 79.24, pseudo_inverse 19.57, "
                      f"warm_start 4.86")
     return "\n".join(lines)
-
-
-# --- command line ------------------------------------------------------------------------------------
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="out", help="output directory (default: out/)")
-    parser.add_argument("--robot", default="paper-4pcw", help="preset name (default: paper-4pcw)")
-    parser.add_argument("--speed", type=float, default=1.0, help="trajectory speed factor k (default 1, the paper's)")
-    parser.add_argument("--quick", action="store_true", help="shortened run (first 20 s of the trajectory)")
-    parser.add_argument("--duration", type=float, default=None, help="cut the trajectory to this many seconds")
-    parser.add_argument("--delta", type=float, default=0.01,
-                        help="smoothing width for the GPM criteria (N m, default 0.01); energies are exact")
-    parser.add_argument("--zone-weight", type=float, default=None, help="w of energy_zone (default: the library's)")
-    parser.add_argument("--tolerance", type=float, default=None, help="GPM stopping tolerance (default: the library's)")
-    parser.add_argument("--max-iterations", type=int, default=None, help="GPM iteration cap (default: the library's)")
-    parser.add_argument("--zone-backend", default="gpm", choices=("gpm", "newton"), help="backend for energy_zone")
-    parser.add_argument("--exact-backend", default="clarabel",
-                        help="convex backend for the exact energy (default clarabel; osqp)")
-    parser.add_argument("--no-iterations", action="store_true",
-                        help="skip the Table 3 runs from all-ones and pseudo-inverse starts")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    for key, help_ in ROBOT_OPTIONS.items():
-        parser.add_argument("--" + key.replace("_", "-"), type=float, default=None, help=help_)
-    g = parser.add_argument_group("sensitivity study (allocator.sensitivity)")
-    g.add_argument("--sensitivity", action="store_true",
-                   help="also run the sensitivity study and the one-row calibration into OUT/sensitivity/")
-    g.add_argument("--sensitivity-only", action="store_true", help="run only the sensitivity study")
-    g.add_argument("--sweep", action="append", default=None,
-                   help="parameter(s) to sweep (repeatable; default all): " + "speed, delta, rolling_inertia, "
-                        "steering_inertia, platform_inertia, rolling_coulomb, rolling_viscous, steering_coulomb")
-
-
-def run(args) -> int:
-    overrides = {k: getattr(args, k, None) for k in ROBOT_OPTIONS}
-    duration = args.duration if args.duration is not None else (20.0 if args.quick else None)
-    progress = not args.no_progress
-    if args.speed <= 0:
-        raise ValueError("--speed must be > 0")
-    robot = make_robot(args.robot, **overrides)
-    if not args.sensitivity_only:
-        run_ = run_scenario(robot, args.speed, duration, delta=args.delta, zone_weight=args.zone_weight,
-                            tolerance=args.tolerance, max_iterations=args.max_iterations,
-                            zone_backend=args.zone_backend, exact_backend=args.exact_backend,
-                            iterations=not args.no_iterations, progress=progress)
-        res = write_outputs(run_, args.out)
-        print(format_table(res))
-        print(f"wrote {', '.join(FIGURES)}, results.json, series.npz into {args.out}")
-    if args.sensitivity or args.sensitivity_only:
-        from . import sensitivity
-
-        sensitivity.run_study(os.path.join(args.out, "sensitivity"), base=args.robot,
-                              overrides={**overrides, "speed": args.speed},
-                              duration=duration, sweeps=args.sweep, delta=args.delta,
-                              exact_backend=args.exact_backend, progress=progress, quick=args.quick)
-    return 0

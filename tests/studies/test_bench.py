@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from allocator.cli import main
+from studies.cli import main
 
 
 def _positive(x, what):
@@ -96,9 +96,9 @@ def test_targets_and_profiles(report):
 
 def test_bad_section():
     with pytest.raises(ValueError, match="--section"):
-        from allocator.bench import Config
+        from studies.bench import Config
         import argparse
-        from allocator.bench import configure
+        from studies.bench import configure
         p = argparse.ArgumentParser()
         configure(p)
         Config(p.parse_args(["--section", "nope"]))

@@ -13,7 +13,7 @@ import pytest
 from allocator import TimeLimitReached, allocate, load_robot
 from allocator.backends import backend_spec
 
-# backends whose solver has a time-limit setting (allocator.qp.TIME_LIMIT_SETTING)
+# backends whose solver has a time-limit setting (solvers.qp.TIME_LIMIT_SETTING)
 TIMED = [("osqp", None), ("clarabel", None), ("cvxpy", "CLARABEL"), ("cvxpy", "OSQP"), ("cvxpy", "SCS"),
          ("qpsolvers:osqp", None), ("qpsolvers:clarabel", None), ("qpsolvers:highs", None), ("qpsolvers:scs", None)]
 STEP = 600

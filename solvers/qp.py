@@ -30,21 +30,22 @@ z_j >= 1/g_j  <=>  s_j^2 <= g_j, v_j s_j >= 1, z_j >= v_j^2, three second-order 
 
     ||(2 s_j, u_j + l_j - 2 tau_j)|| <= u_j - l_j,   ||(2, v_j - s_j)|| <= v_j + s_j,   ||(2 v_j, z_j - 1)|| <= z_j + 1.
 
-QP-only solvers solve the barrier criteria by sequential QP (allocator.sqp) on the criterion's second-order
+QP-only solvers solve the barrier criteria by sequential QP (solvers.sqp) on the criterion's second-order
 model, added to this layout's diagonal P and linear q on the tau block, in the step from the current iterate.
 """
 
 from __future__ import annotations
 
-import time
+import functools
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 
-from .criteria import Criterion
-from .feasibility import closest_wrench, strictly_feasible_point
-from .problem import AllocationProblem, Solution
+from allocator.criteria import CRITERIA, Criterion
+from allocator.feasibility import closest_wrench, strictly_feasible_point
+from allocator.problem import AllocationProblem, Solution
 
 INF = np.inf
 
@@ -70,15 +71,18 @@ def energy_coefficients(crit: Criterion):
 
 
 def zone_weight(crit: Criterion) -> float:
-    return 1.0 if crit.name == "feasible_zone" else float(crit.zone_weight)
+    """The weight of the barrier term (energy_zone's w; 1 for feasible_zone)."""
+    return crit.barrier_weight
 
 
 def has_energy(name: str) -> bool:
-    return name in ("energy", "energy_zone")
+    return CRITERIA[name].energy
 
 
 def is_barrier(name: str) -> bool:
-    return name in ("feasible_zone", "energy_zone")
+    """A convex barrier criterion (the non-convex `paper` is refused by check_convex before this matters)."""
+    info = CRITERIA[name]
+    return info.barrier and info.convex
 
 
 # --- the layout: one fixed pattern per structure -----------------------------------------------------
@@ -93,6 +97,7 @@ class Layout:
 
     def __post_init__(self):
         m = self.m
+        self.quadratic = CRITERIA[self.name].quadratic
         self.energy = has_energy(self.name)
         self.barrier = is_barrier(self.name)
         k = m
@@ -204,13 +209,13 @@ class Layout:
 
     def fill(self, p: AllocationProblem):
         """Px (diagonal), q, A data, l, u and the objective constant for problem p (for barrier criteria on
-        a non-conic layout: the energy part only; allocator.sqp adds its barrier model per iteration)."""
+        a non-conic layout: the energy part only; solvers.sqp adds its barrier model per iteration)."""
         m = self.m
         crit = p.criterion
         Px = np.zeros(self.nx)
         q = np.zeros(self.nx)
         const = 0.0
-        if self.name == "min_norm":
+        if self.quadratic:
             Px[:m] = 2.0 * crit.weights
         if self.energy:
             kb, c, lin, cst = energy_coefficients(crit)
@@ -253,9 +258,7 @@ class Layout:
         rows as -a^T x <= -l); second-order cones (3 per joint for the barrier). Pattern depends only on
         the structure.
         """
-        if not hasattr(self, "_conic_pattern"):
-            self._build_conic_pattern()
-        cp = self._conic_pattern
+        cp = self.conic_pattern
         Acx = np.empty(cp["nnz"])
         Acx[cp["src_idx"] >= 0] = Ax[cp["src_idx"][cp["src_idx"] >= 0]] * cp["src_sign"][cp["src_idx"] >= 0]
         const_mask = cp["src_idx"] < 0
@@ -282,7 +285,8 @@ class Layout:
             b[r0:] = blocks.ravel()
         return Acx, b
 
-    def _build_conic_pattern(self):
+    @cached_property
+    def conic_pattern(self) -> dict:
         """Row-by-row description of the conic constraint matrix, built once per structure."""
         A = self.A_matrix(np.arange(self.nnz, dtype=float) + 1.0).tocsr()  # data = 1 + position in Ax
         entries = []  # (row, col, src_idx, sign, const)
@@ -337,7 +341,7 @@ class Layout:
         cols = np.array([e[1] for e in ent], dtype=np.int64)
         indptr = np.zeros(self.nx + 1, dtype=np.int64)
         np.add.at(indptr, cols + 1, 1)
-        self._conic_pattern = {
+        return {
             "nnz": len(ent), "rows": rows, "indptr": np.cumsum(indptr), "nrows": nrows,
             "src_idx": np.array([e[2] for e in ent], dtype=np.int64),
             "src_sign": np.array([e[3] for e in ent]), "const_val": np.array([e[4] for e in ent]),
@@ -348,7 +352,7 @@ class Layout:
         }
 
     def conic_A_matrix(self, Acx):
-        cp = self._conic_pattern
+        cp = self.conic_pattern
         return sp.csc_matrix((Acx, cp["rows"], cp["indptr"]), shape=(cp["nrows"], self.nx))
 
     # --- qpsolvers form: min 1/2 x'Px + q'x, G x <= h, A x = b, lb <= x <= ub -----------------------
@@ -367,60 +371,25 @@ class Layout:
         return self.P_matrix(Px), q, G, h, A[np.flatnonzero(eq)], lo[eq], lb, ub
 
 
-_LAYOUTS: dict = {}
-
-
 def layout_for(problem: AllocationProblem, conic: bool = False) -> Layout:
-    """The (cached) layout of the problem's structure."""
+    """The layout of the problem's structure (one per structure and process: a layout is a pure function of
+    it, read-only once built)."""
     crit = problem.criterion
     smooth = has_energy(crit.name) and crit.delta > 0
-    key = (problem.m, crit.name, smooth, bool(conic and is_barrier(crit.name)))
-    lay = _LAYOUTS.get(key)
-    if lay is None:
-        lay = _LAYOUTS[key] = Layout(problem.m, crit.name, smooth, key[3])
-    return lay
+    return _layout(problem.m, crit.name, smooth, bool(conic and is_barrier(crit.name)))
 
 
-# the time-limit setting of each solver, under the name its own API (and qpsolvers / cvxpy) takes, in seconds;
-# solvers not listed have none (daqp, piqp, proxqp, quadprog): there the SQP still stops between subproblems
-TIME_LIMIT_SETTING = {"osqp": "time_limit", "clarabel": "time_limit", "highs": "time_limit", "scs": "time_limit_secs"}
-NO_TIME_LIMIT = {"osqp": 1e10, "clarabel": float("inf"), "highs": float("inf"), "scs": 0.0}  # each one's default
-
-
-def time_limit_settings(solver: str, seconds, explicit_default: bool = False) -> dict:
-    """{setting: seconds} for the solver (any case), or {} when the solver has none. Without a limit: {}, or
-    the solver's own default when explicit_default (for interfaces that keep a solver's settings from one
-    call to the next, as cvxpy's warm start does)."""
-    name = solver.lower()
-    key = TIME_LIMIT_SETTING.get(name)
-    if key is None:
-        return {}
-    if seconds is None:
-        return {key: NO_TIME_LIMIT[name]} if explicit_default else {}
-    return {key: max(float(seconds), 1e-9)}
-
-
-def deadline_after(seconds):
-    """perf_counter() time `seconds` from now, or None (no limit) for None."""
-    return None if seconds is None else time.perf_counter() + seconds
-
-
-def deadline_of(problem: AllocationProblem):
-    """perf_counter() time by which the call must end (options.time_limit), or None."""
-    return deadline_after(problem.options.time_limit)
-
-
-def remaining(deadline):
-    """Seconds left before the deadline (None: no limit), at least 0."""
-    return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
+@functools.lru_cache(maxsize=256)
+def _layout(m: int, name: str, smooth: bool, conic: bool) -> Layout:
+    return Layout(m, name, smooth, conic)
 
 
 def check_convex(problem: AllocationProblem, backend: str):
     """Solution(status="failed") for a criterion a convex backend cannot take, else None."""
-    name = problem.criterion.name
-    if name == "paper":
-        return Solution(None, "failed", message=f"backend {backend!r} cannot solve 'paper': it is non-convex "
-                        "(a local method only); use gpm or newton")
+    crit = problem.criterion
+    if not crit.convex:
+        return Solution(None, "failed", message=f"backend {backend!r} cannot solve {crit.name!r}: it is "
+                        "non-convex (a local method only); use gpm or newton")
     return None
 
 
@@ -431,16 +400,13 @@ def wrench_scale(problem: AllocationProblem) -> float:
 def classify_failure(problem: AllocationProblem, backend: str, message: str) -> Solution:
     """After a solver did not return an optimum: "infeasible" when no tau in the limits meets the wrench
     (or, for barrier criteria, none strictly inside them), else "failed" with the solver's message."""
-    try:
-        _, unalloc = closest_wrench(problem.C, problem.wrench, problem.lower, problem.upper)
-        if np.max(np.abs(unalloc)) > 1e-7 * wrench_scale(problem):
+    _, unalloc = closest_wrench(problem.C, problem.wrench, problem.lower, problem.upper)
+    if np.max(np.abs(unalloc)) > 1e-7 * wrench_scale(problem):
+        return Solution(None, "infeasible", message=message)
+    if is_barrier(problem.criterion.name):
+        _, margin = strictly_feasible_point(problem.C, problem.wrench, problem.lower, problem.upper)
+        if margin <= 1e-9:
             return Solution(None, "infeasible", message=message)
-        if is_barrier(problem.criterion.name):
-            _, margin = strictly_feasible_point(problem.C, problem.wrench, problem.lower, problem.upper)
-            if margin <= 1e-9:
-                return Solution(None, "infeasible", message=message)
-    except Exception as exc:  # noqa: BLE001 - never let a check crash the call
-        return Solution(None, "failed", message=f"{backend}: {message}; feasibility check failed: {exc}")
     return Solution(None, "failed", message=f"{backend}: {message}")
 
 

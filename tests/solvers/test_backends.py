@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from allocator import allocate, build_problem, load_robot
+from allocator import Allocator, allocate, build_problem, load_robot
 from allocator.backends import backend_spec
 from allocator.feasibility import closest_wrench
 from allocator.trajectory import trajectory_states
@@ -22,19 +22,18 @@ def steps():
 
 @pytest.mark.parametrize("name", ["osqp", "clarabel", "cvxpy"])
 def test_set_up_once_per_structure_and_updated_in_place(steps, name):
-    """Along a trajectory the robot's backend keeps one solver per structure, and its in-place updated
+    """Along a trajectory an Allocator's backend keeps one solver per structure, and its in-place updated
     answers equal those of a backend built from scratch for every step."""
     robot, st = steps
-    robot = load_robot("paper-4pcw")  # a fresh robot: a fresh backend instance
+    alloc = Allocator(robot, "energy", name)
     for k in range(0, 300, 10):
-        a = allocate(robot, st.steering[k], 30 * st.wrench[k], st.joint_velocity[k], criterion="energy", backend=name)
+        a = alloc.step(st.steering[k], 30 * st.wrench[k], st.joint_velocity[k])
         fresh = backend_spec(name).create()
         p = build_problem(robot, st.steering[k], 30 * st.wrench[k], st.joint_velocity[k], "energy")
         b = fresh.solve(p)
         assert np.max(np.abs(a.torques - b.torques)) <= 1e-6
-    backend = robot.workspace(("backend", name), lambda: None)
     cache = {"osqp": "_workspaces", "clarabel": "_solvers", "cvxpy": "_models"}[name]
-    assert len(getattr(backend, cache)) == 1
+    assert len(getattr(alloc._backend, cache)) == 1
 
 
 @pytest.mark.parametrize("name", CONVEX)

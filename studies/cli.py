@@ -9,11 +9,11 @@ import sys
 
 SUBCOMMANDS = {
     "serve": ("api.server", "run the HTTP service (uvicorn)"),
-    "scenario": ("allocator.scenario", "print the paper scenario's per-step summary"),
-    "reproduce": ("allocator.reproduce", "reproduce the paper's Tables 2-3 and Figures 9-11"),
-    "agree": ("allocator.agreement", "run the solver-agreement suite and print the report"),
-    "bench": ("allocator.bench", "benchmarks: allocation latency, service throughput, scaling"),
-    "gpm-study": ("allocator.gpm_study", "GPM iterations per starting point along the paper trajectory (Table 3)"),
+    "scenario": ("studies.scenario", "print the paper scenario's per-step summary"),
+    "reproduce": ("studies.reproduce_cli", "reproduce the paper's Tables 2-3 and Figures 9-11"),
+    "agree": ("studies.agreement", "run the solver-agreement suite and print the report"),
+    "bench": ("studies.bench", "benchmarks: allocation latency, service throughput, scaling"),
+    "gpm-study": ("studies.gpm_study", "GPM iterations per starting point along the paper trajectory (Table 3)"),
 }
 
 

@@ -13,7 +13,7 @@ Along the whole trajectory of Eq. 41 (1257 steps of 0.1 s on `paper-4pcw`), for 
   steepest descent's rate ((kappa - 1)/(kappa + 1))^2 per exact line search.
 
 Use study(...) -> dict from code (the benchmark calls it), or `pcw-allocator gpm-study` / `python -m
-allocator.gpm_study` through configure(parser) / run(args).
+studies.gpm_study` through configure(parser) / run(args).
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ REFERENCE_TOLERANCE = 1e-12  # newton's tolerance for the reference optimum
 
 def scenario(robot="paper-4pcw", speed: float = 1.0, steps: int | None = None):
     """(robot, states) of the paper scenario, optionally only the first `steps` steps."""
-    from .robot import load_robot
-    from .trajectory import PaperTrajectory, trajectory_states
+    from allocator.robot import load_robot
+    from allocator.trajectory import PaperTrajectory, trajectory_states
 
     robot = load_robot(robot)
     states = trajectory_states(robot, PaperTrajectory(speed=speed))
@@ -47,7 +47,7 @@ def scenario(robot="paper-4pcw", speed: float = 1.0, steps: int | None = None):
 
 def problems(robot, states, criterion: str, **options):
     """The allocation problem of every step (built once; starts and warm starts are set per run)."""
-    from .interface import build_problem, make_options
+    from allocator.interface import build_problem, make_options
 
     opts = make_options(**options)
     return [build_problem(robot, states.steering[k], states.wrench[k], states.joint_velocity[k], criterion,
@@ -62,7 +62,7 @@ def run_chain(backend, probs, start: str, tolerance: float | None = None, max_it
     status. With repeats > 1 each step is solved that many times and the least time is kept (the solves
     are deterministic): robust against other processes on a shared machine.
     """
-    from .interface import solve_with
+    from allocator.interface import solve_with
 
     n = len(probs)
     its = np.zeros(n, dtype=int)
@@ -105,7 +105,7 @@ def _times(ms):
 
 def reduced_hessian_condition(probs, torques):
     """kappa(Z^T diag(H''(tau_k)) Z) per step (Z: null space of C_k^T; inf where not positive definite)."""
-    from .nullspace import NullSpace
+    from solvers.nullspace import NullSpace
 
     kappa = np.zeros(len(probs))
     for k, (p, tau) in enumerate(zip(probs, torques)):
@@ -271,6 +271,6 @@ def run(args) -> int:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(prog="python -m allocator.gpm_study", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m studies.gpm_study", description=__doc__.split("\n")[0])
     configure(p)
     raise SystemExit(run(p.parse_args()))

@@ -111,11 +111,11 @@ def test_time_limit_stops_with_a_message(robot):
     assert res.iterations < 10**6
 
 
-def test_same_backend_instance_is_reused(robot):
-    """allocate() keeps one backend per robot; gpm and newton are separate entries with their own lock."""
-    allocate(robot, [0, 0, 0, 0], [1, 0, 0], backend="newton")
-    allocate(robot, [0, 0, 0, 0], [1, 0, 0], backend="gpm")
-    n = robot.workspace(("backend", "newton"), lambda: None)
-    g = robot.workspace(("backend", "gpm"), lambda: None)
-    assert isinstance(n, newton.NewtonBackend) and isinstance(g, gpm.GPMBackend)
-    assert n.lock is not g.lock and hasattr(n.lock, "acquire")
+def test_each_allocator_owns_its_backend(robot):
+    """Every Allocator creates its own backend instance (no lock, no sharing through the robot)."""
+    from allocator import Allocator
+    a, b = Allocator(robot, backend="newton"), Allocator(robot, backend="newton")
+    g = Allocator(robot, backend="gpm")
+    assert isinstance(a._backend, newton.NewtonBackend) and isinstance(g._backend, gpm.GPMBackend)
+    assert a._backend is not b._backend
+    assert not hasattr(a._backend, "lock") and not hasattr(robot, "workspace")

@@ -1,15 +1,15 @@
-"""Speed of the convex backends on the paper trajectory (issue 4), callable from allocator.bench.
+"""Speed of the convex backends on the paper trajectory (issue 4), callable from studies.bench.
 
 - backend_latency(): per-call median / p99 of allocate(..., backend=b) for each backend, stepping along the
   paper trajectory (warm: every backend instance persists across the steps, as in a control loop);
 - osqp_overhead(): our osqp backend's call through the allocation interface (solve_with on a problem built
-  before the timing) against a bare OSQP solve of the *same* prebuilt matrices (allocator.qp's layout,
+  before the timing) against a bare OSQP solve of the *same* prebuilt matrices (solvers.qp's layout,
   filled for every step before timing; the bare side times update() + solve() only), and allocate() end to
   end, interleaved step by step in rotating order, with the same settings. "ratio" is the overhead the
   backend and the interface add (fill, checks, polish, objective, power); "ratio_allocate" adds the model
   (C, Eq. 33 limits) and input validation.
 
-    python -m allocator.bench_solvers [--steps N] [--backends a,b,...] [--profile]
+    python -m studies.bench_solvers [--steps N] [--backends a,b,...] [--profile]
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ def _summary(seconds) -> dict:
 
 
 def _paper(robot=None, states=None):
-    from .robot import load_robot
-    from .trajectory import trajectory_states
+    from allocator.robot import load_robot
+    from allocator.trajectory import trajectory_states
     robot = load_robot(robot or "paper-4pcw")
     states = states if states is not None else trajectory_states(robot)
     return robot, states
@@ -39,7 +39,7 @@ def _paper(robot=None, states=None):
 def backend_latency(robot=None, states=None, backends=None, criterion="energy", steps=300, **options) -> dict:
     """{backend: summary} of allocate() per-call wall time along the paper trajectory (first call excluded)."""
     from .agreement import available_backends
-    from .interface import allocate
+    from allocator.interface import allocate
     robot, states = _paper(robot, states)
     names = backends or available_backends(criterion, options.get("delta", 0.01))
     idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
@@ -72,9 +72,9 @@ def osqp_overhead(robot=None, states=None, steps=300) -> dict:
     Eq. 33 limits and input validation, which a bare OSQP user computes too: "ratio_allocate")."""
     import osqp
 
-    from .backends import backend_spec
-    from .interface import allocate, build_problem, solve_with
-    from .qp import layout_for
+    from allocator.backends import backend_spec
+    from allocator.interface import allocate, build_problem, solve_with
+    from solvers.qp import layout_for
     from solvers.osqp_ import SETTINGS
 
     robot, states = _paper(robot, states)
@@ -113,7 +113,7 @@ def osqp_overhead(robot=None, states=None, steps=300) -> dict:
             dev.append(float(max(np.max(np.abs(res.x[:robot.m] - r.torques)),
                                  np.max(np.abs(res.x[:robot.m] - rb.torques)))))
     s_all, s_backend, s_bare = (_summary(times[n]) for n in ("allocate", "backend", "bare"))
-    return {"method": "bare OSQP (update + solve) on allocator.qp's matrices prebuilt per step, same settings; "
+    return {"method": "bare OSQP (update + solve) on solvers.qp's matrices prebuilt per step, same settings; "
                       "ours = solve_with(osqp backend, problem built before the timing); also allocate() end to "
                       "end; the three interleaved step by step in rotating order",
             "steps": len(times["bare"]), "ours": s_backend, "bare": s_bare, "allocate": s_all,
@@ -126,9 +126,9 @@ def osqp_overhead(robot=None, states=None, steps=300) -> dict:
 def overhead_breakdown(robot=None, states=None, steps=200) -> dict:
     """Median time of the pieces of one allocate(backend="osqp") call (what the shared interface costs).
     The optimality measure (kkt_residual) is timed too, though a result computes it only when read."""
-    from .backends import backend_spec, check_supports
-    from .feasibility import kkt_residual, polish
-    from .interface import build_problem, make_options
+    from allocator.backends import backend_spec, check_supports
+    from allocator.feasibility import kkt_residual, polish
+    from allocator.interface import build_problem, make_options
     robot, states = _paper(robot, states)
     idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
     solver = robot.workspace(("backend", "osqp"), backend_spec("osqp").create)
@@ -223,7 +223,7 @@ def main(argv=None) -> int:
     print("breakdown (median ms):", {k: round(v, 4) for k, v in overhead_breakdown(robot, states).items()})
     if args.profile:
         from pyinstrument import Profiler
-        from .interface import allocate
+        from allocator.interface import allocate
         prof = Profiler(interval=0.0001)
         prof.start()
         for k in range(0, len(states), max(1, len(states) // 300)):

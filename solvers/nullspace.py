@@ -29,15 +29,15 @@ import time
 
 import numpy as np
 
-from .feasibility import strictly_feasible_point
-from .problem import AllocationProblem, Solution
-from .schemes import scheme2
+from allocator.feasibility import strictly_feasible_point
+from allocator.errors import AllocationInputError
+from allocator.problem import STARTS, AllocationProblem, Solution
+from allocator.schemes import scheme2
 
 FRACTION_TO_BOUNDARY = 0.99  # barrier criteria: step at most this fraction of the way to the first limit
 LINE_SEARCH_ETA = 1e-3  # "exact" line search: stop when |phi'(k)| <= ETA |phi'(0)|
 LINE_SEARCH_MAX_EVALS = 30
 BOUND_TOL = 1e-12  # a joint within BOUND_TOL (1 + u - l) of a limit is on it
-STARTS = ("auto", "all_ones", "pseudo_inverse", "warm_start")
 
 
 class NullSpace:
@@ -81,11 +81,11 @@ def resolve_start(problem: AllocationProblem) -> str:
     """The starting-point rule in effect: options.start, with "auto" = warm start if given, else Scheme 2."""
     start = problem.options.start
     if start not in STARTS:
-        raise ValueError(f"options.start: unknown start {start!r}; starts: {list(STARTS)}")
+        raise AllocationInputError("options.start", f"unknown start {start!r}; starts: {list(STARTS)}")
     if start == "auto":
         return "warm_start" if problem.warm_start is not None else "pseudo_inverse"
     if start == "warm_start" and problem.warm_start is None:
-        raise ValueError("warm_start: options.start='warm_start' needs a warm_start torque vector")
+        raise AllocationInputError("warm_start", "options.start='warm_start' needs a warm_start torque vector")
     return start
 
 

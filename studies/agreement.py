@@ -94,8 +94,8 @@ def max_wrench_scale(C, direction, lower, upper) -> float:
 
 def corpus(seed: int = 20190101, n_random_robots: int = 42) -> list[Case]:
     """The fixed agreement corpus (>= 500 cases)."""
-    from .robot import RobotDescriptionError, build_robot, load_robot
-    from .trajectory import trajectory_states
+    from allocator.robot import RobotDescriptionError, build_robot, load_robot
+    from allocator.trajectory import trajectory_states
 
     cases: list[Case] = []
     paper = load_robot("paper-4pcw")
@@ -135,7 +135,7 @@ def corpus(seed: int = 20190101, n_random_robots: int = 42) -> list[Case]:
 # --- backends ----------------------------------------------------------------------------------------
 def available_backends(criterion: str, delta) -> list[str]:
     """Installed backends that solve the criterion at this smoothing (and whose module exists)."""
-    from .backends import backend_specs
+    from allocator.backends import backend_specs
     names = []
     for name, spec in backend_specs(include_missing=False).items():
         if not spec.installed or criterion not in spec.criteria:
@@ -162,7 +162,7 @@ class Outcome:
 
 
 def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
-    from .interface import build_problem, make_options, solve_with
+    from allocator.interface import build_problem, make_options, solve_with
     opts = {} if delta is None else {"delta": delta}
     if start is not None:
         opts["start"] = start
@@ -236,7 +236,7 @@ def run(args_or_none=None, *, cases=None, configs=CONFIGS, backends=None, includ
 
 
 def run_suite(cases=None, configs=CONFIGS, backends=None, include_paper=True, log=None) -> Report:
-    from .backends import backend_spec
+    from allocator.backends import backend_spec
     t_start = time.perf_counter()
     cases = corpus() if cases is None else cases
     instances: dict = {}

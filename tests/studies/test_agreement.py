@@ -1,6 +1,6 @@
 """The solver-agreement suite on a deterministic subset of the corpus (issue 4).
 
-Subset: every SUBSET_STEP-th case of allocator.agreement.corpus() (the paper trajectory, its scaled-up
+Subset: every SUBSET_STEP-th case of studies.agreement.corpus() (the paper trajectory, its scaled-up
 wrenches, and random robots n = 2..8 at wrench fractions 1e-4 ... 2 of the limit), sized so that this file
 runs in about a minute on the 2-core CI machine; `pcw-allocator agree` runs the whole corpus. Assertions are
 the suite's own: every pair of convex backends agrees to 1e-4 N m and 1e-6 max(1,|H|), every result meets
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from allocator import agreement as A
+from studies import agreement as A
 
 SUBSET_STEP = 3
 LOCAL = ("gpm", "newton")

@@ -8,7 +8,7 @@ from scipy.optimize import minimize_scalar
 
 from allocator import allocate, build_problem, load_robot, make_options
 from allocator.energy import smooth_abs, smooth_pos
-from allocator.qp import envelope_abs, layout_for
+from solvers.qp import envelope_abs, layout_for
 
 CONVEX_BACKENDS = ["osqp", "clarabel", "cvxpy", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp",
                    "qpsolvers:piqp", "qpsolvers:highs"]
@@ -87,7 +87,7 @@ def test_lifted_objective_equals_criterion_value(criterion, delta, conic):
         if conic:
             Acx, b = lay.conic_data(p, Px, q, Ax, lo, up)
             s = b - lay.conic_A_matrix(Acx) @ x
-            cp = lay._conic_pattern
+            cp = lay.conic_pattern
             nz = cp["n_zero"]
             assert np.all(s[nz:nz + cp["n_nonneg"]] >= -1e-12)
             for k in range(cp["n_soc"]):

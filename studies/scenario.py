@@ -15,10 +15,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .energy import trajectory_energy
-    from .robot import load_robot
-    from .schemes import scheme1
-    from .trajectory import PaperTrajectory, trajectory_states
+    from allocator.energy import trajectory_energy
+    from allocator.robot import load_robot
+    from allocator.schemes import scheme1
+    from allocator.trajectory import PaperTrajectory, trajectory_states
 
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")

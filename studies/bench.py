@@ -210,7 +210,7 @@ def installed_backends() -> dict:
     """name -> BackendSpec for every backend whose packages and module are present."""
     import importlib.util
 
-    from .backends import backend_spec, backend_specs
+    from allocator.backends import backend_spec, backend_specs
     out = {}
     for name, spec in backend_specs(include_missing=False).items():
         try:
@@ -225,7 +225,7 @@ def installed_backends() -> dict:
 
 def combos(cfg: Config, specs: dict):
     """(backend, criterion) pairs to run, in a stable order."""
-    from .criteria import CRITERIA
+    from allocator.criteria import CRITERIA
     order = ["energy", "min_norm", "feasible_zone", "energy_zone", "paper"]
     crits = cfg.criteria or order
     bad = [c for c in crits if c not in CRITERIA]
@@ -245,8 +245,8 @@ class Trajectory:
     """The paper robot and its trajectory states, computed once per run."""
 
     def __init__(self, robot_name=PAPER_ROBOT):
-        from .robot import load_robot
-        from .trajectory import trajectory_states
+        from allocator.robot import load_robot
+        from allocator.trajectory import trajectory_states
         self.robot = load_robot(robot_name)
         self.states = trajectory_states(self.robot)
 
@@ -260,7 +260,7 @@ def run_trajectory(robot, states, backend, criterion, steps, budget, warm=True, 
 
     The first call (backend set-up, imports, compilation) is timed separately and not counted.
     """
-    from .interface import allocate
+    from allocator.interface import allocate
     s = states
     times, solve_ms, iters, objectives, torques = [], [], [], {}, {}
     statuses: dict[str, int] = {}
@@ -356,7 +356,7 @@ class BareOsqpEnergy:
     s_abs(tau) = min_{|z| <= t} t + (tau - z)^2 / (2 delta) + delta / 2 (the Moreau envelope of |.|) and
     s_pos(sign(qd) tau) = (s_abs(tau) + sign(qd) tau) / 2, so the per-joint power is
     kappa_b tau^2 + c s_abs(tau) + qd tau / 2, a QP with the limits l <= tau <= u, C^T tau = F and
-    t - z >= 0, t + z >= 0. This is the fallback bare-osqp reference when allocator.bench_solvers does not
+    t - z >= 0, t + z >= 0. This is the fallback bare-osqp reference when studies.bench_solvers does not
     provide one built from the backend's own matrices.
     """
 
@@ -436,8 +436,8 @@ def osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
 
 
 def _own_osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
-    from .interface import allocate
-    from .energy import DEFAULT_SMOOTHING
+    from allocator.interface import allocate
+    from allocator.energy import DEFAULT_SMOOTHING
     robot, s = traj.robot, traj.states
     steps = list(range(min(cfg.compare_steps, len(s))))
     settings = _our_osqp_settings()
@@ -483,9 +483,9 @@ def _own_osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
 
 
 def _external_osqp_overhead(cfg, traj, log):
-    """allocator.bench_solvers' osqp-overhead measurement (issue 4), when it is there."""
+    """studies.bench_solvers' osqp-overhead measurement (issue 4), when it is there."""
     try:
-        from . import bench_solvers
+        from studies import bench_solvers
     except ImportError:
         return None
     fn = None
@@ -513,14 +513,14 @@ def _external_osqp_overhead(cfg, traj, log):
     result = _normalize_overhead(result)
     if result is None:
         return None
-    result["method"] = f"allocator.bench_solvers.{fn.__name__} (issue 4)" + (
+    result["method"] = f"studies.bench_solvers.{fn.__name__} (issue 4)" + (
         f": {result['method']}" if result.get("method") else "")
     log(f"  {result['method']}: {result['ratio']:.2f}x")
     return result
 
 
 def _external_breakdown(cfg, traj, log):
-    """allocator.bench_solvers.overhead_breakdown(): median ms of each piece of allocate(backend="osqp")."""
+    """studies.bench_solvers.overhead_breakdown(): median ms of each piece of allocate(backend="osqp")."""
     try:
         from .bench_solvers import overhead_breakdown
     except ImportError:
@@ -573,7 +573,7 @@ def naive_cvxpy_step(robot, steering, wrench, joint_velocity):
 
 def naive_cvxpy(cfg: Config, traj: Trajectory, backend: str, log) -> dict:
     """cvxpy rebuilt per step against our `backend` on the same steps, interleaved."""
-    from .interface import allocate
+    from allocator.interface import allocate
     robot, s = traj.robot, traj.states
     n = cfg.naive_steps
     steps = list(range(min(n + 1, len(s))))
@@ -647,9 +647,9 @@ def newton_vs_gpm(rows, kept) -> dict:
 
 
 def _external_gpm_study(cfg, log):
-    """allocator.gpm_study.study() (issue 3: GPM iterations per starting point, beside Table 3), bounded."""
+    """studies.gpm_study.study() (issue 3: GPM iterations per starting point, beside Table 3), bounded."""
     try:
-        from . import gpm_study
+        from studies import gpm_study
     except ImportError:
         return None
     fn = getattr(gpm_study, "study", None)
@@ -665,7 +665,7 @@ def _external_gpm_study(cfg, log):
         kwargs["tolerances"] = (1e-4, 1e-6, 1e-8)
     if "criteria" in params and cfg.quick:
         kwargs["criteria"] = ("paper",)
-    log(f"gpm study: allocator.gpm_study.study({', '.join(f'{k}={v!r}' for k, v in kwargs.items())})")
+    log(f"gpm study: studies.gpm_study.study({', '.join(f'{k}={v!r}' for k, v in kwargs.items())})")
     t0 = perf()
     try:
         result = fn(**kwargs)
@@ -674,7 +674,7 @@ def _external_gpm_study(cfg, log):
     out = _jsonable(result.to_dict() if hasattr(result, "to_dict") else result)
     if not isinstance(out, dict):
         out = {"result": out}
-    out["call"] = f"allocator.gpm_study.study(**{kwargs!r})"
+    out["call"] = f"studies.gpm_study.study(**{kwargs!r})"
     out["elapsed_s"] = perf() - t0
     return out
 
@@ -946,7 +946,7 @@ def bench_http(cfg: Config, traj: Trajectory, report: dict, log) -> dict:
 
 
 def bench_batch(cfg, traj, client, backend, log, server=None):
-    from .interface import allocate
+    from allocator.interface import allocate
     try:
         layout = _probe_batch_schema(client, "/v1/allocate/batch", traj, backend)
     except Exception as exc:  # noqa: BLE001
@@ -1002,7 +1002,7 @@ def bench_batch(cfg, traj, client, backend, log, server=None):
 # ------------------------------------------------------------------------------------------------------
 def polygon_robot(n: int, radius: float = 0.35):
     """A regular n-gon of the paper's PCWs (5 kg, r = 0.05 m, b = 0.046 m) on a 52 kg platform."""
-    from .robot import build_robot
+    from allocator.robot import build_robot
     angles = 2 * np.pi * np.arange(n) / n + np.pi / 4
     wheels = [{"x": float(radius * np.cos(a)), "y": float(radius * np.sin(a)), "radius": 0.05, "offset": 0.046,
                "mass": 5.0, "rolling_inertia": 0.002, "steering_inertia": 0.01} for a in angles]
@@ -1012,7 +1012,7 @@ def polygon_robot(n: int, radius: float = 0.35):
 
 
 def bench_scaling(cfg: Config, report: dict, log) -> dict:
-    from .trajectory import trajectory_states
+    from allocator.trajectory import trajectory_states
     specs = installed_backends()
     names = [b for b in (cfg.backends or list(specs)) if b in specs and "energy" in specs[b].criteria]
     out = {"criterion": "energy", "wheels": cfg.wheels, "steps": cfg.scaling_steps,
@@ -1135,7 +1135,7 @@ def run_profiles(cfg: Config, report: dict, traj: Trajectory | None, log) -> dic
     wanted = {t["name"] for t in report.get("targets", []) if cfg.profile == "always" or not t["met"]}
     if not wanted:
         return {}
-    from .interface import allocate
+    from allocator.interface import allocate
     profiles = {}
     steps = range(1, min(len(traj.states), 60 if cfg.quick else 400)) if traj else range(0)
 
@@ -1349,7 +1349,7 @@ def _md_tables(report: dict, markdown: bool) -> list:
     study = (ip or {}).get("gpm_study")
     if study and "criteria" in study:
         out.append(h(f"GPM iterations per step by starting point ({study['steps']} steps, tolerance "
-                     f"{study['tolerance']:g}; allocator.gpm_study)"))
+                     f"{study['tolerance']:g}; studies.gpm_study)"))
         rows = []
         for crit, c in study["criteria"].items():
             for start, g in c.get("gpm", {}).items():

@@ -65,7 +65,7 @@ SWEEP_TOLERANCE = 1e-6
 
 
 def _robot(base, overrides, key=None, value=None):
-    from .robot import load_robot
+    from allocator.robot import load_robot
 
     o = {k: v for k, v in (overrides or {}).items() if v is not None and k in ROBOT_KEYS}
     if key in ROBOT_KEYS:
@@ -105,7 +105,7 @@ def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0
     checkpoint: a JSON path rewritten after every point (partial results of a long study)."""
     from tqdm import tqdm
 
-    from .trajectory import PaperTrajectory, TrajectoryStates, trajectory_states
+    from allocator.trajectory import PaperTrajectory, TrajectoryStates, trajectory_states
 
     names = list(sweeps or SWEEPS)
     unknown = set(names) - set(SWEEPS)
@@ -152,9 +152,9 @@ def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0
 # --- calibration --------------------------------------------------------------------------------------
 def scheme1_energy(base, overrides, key, value, duration=None, _cache={}):
     """Scheme 1's exact energy (total, loss) along the trajectory with one unknown set to value."""
-    from .energy import trajectory_energy
-    from .schemes import scheme1
-    from .trajectory import PaperTrajectory, trajectory_states
+    from allocator.energy import trajectory_energy
+    from allocator.schemes import scheme1
+    from allocator.trajectory import PaperTrajectory, trajectory_states
 
     robot = _robot(base, overrides, key, value)
     speed = value if key == "speed" else float((overrides or {}).get("speed") or 1.0)
@@ -226,7 +226,7 @@ def table3(base="paper-4pcw", overrides=None, tolerances=TABLE3_TOLERANCES, dura
            progress=True) -> list:
     """Mean GPM iterations per step of the paper criterion from the three starts, per stopping tolerance
     (||Z Z^T grad H||_inf <= tolerance; the paper gives no tolerance, so Table 3 is only defined up to it)."""
-    from .trajectory import PaperTrajectory, trajectory_states
+    from allocator.trajectory import PaperTrajectory, trajectory_states
 
     robot = _robot(base, overrides)
     speed = float((overrides or {}).get("speed") or 1.0)

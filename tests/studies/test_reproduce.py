@@ -1,4 +1,4 @@
-"""Issue 6: the reproduction of the paper's Section 5 (allocator.reproduce, allocator.sensitivity).
+"""Issue 6: the reproduction of the paper's Section 5 (studies.reproduce, studies.sensitivity).
 
 Budget: the end-to-end run uses the first 10 s of the trajectory; the full-trajectory limit checks use the
 exact energy optimum through a convex backend (fast), at k = 1 and at a speed where the schemes break the
@@ -13,8 +13,8 @@ import os
 import numpy as np
 import pytest
 
-from allocator.cli import main
-from allocator.reproduce import FIGURES, SCHEMES, STARTS, make_robot, run_scenario, scheme_summary
+from studies.cli import main
+from studies.reproduce import FIGURES, SCHEMES, STARTS, make_robot, run_scenario, scheme_summary
 
 KEYS = ("energy_loss_J", "energy_output_J", "energy_total_J", "peak_positive_torque", "peak_negative_torque",
         "steps_over_limit")
@@ -149,7 +149,7 @@ def test_schemes_carry_joint_friction():
 
 
 def test_sensitivity_smoke(tmp_path):
-    from allocator import sensitivity as S
+    from studies import sensitivity as S
 
     study = S.sweep(sweeps=["rolling_coulomb"], duration=3.0, progress=False)
     pts = study["rolling_coulomb"]

@@ -1,6 +1,6 @@
 """Sequential QP for the barrier criteria on QP-only solvers (feasible_zone, energy_zone).
 
-Each iteration keeps the energy part exact (its lifted QP of allocator.qp) and replaces the barrier
+Each iteration keeps the energy part exact (its lifted QP of solvers.qp) and replaces the barrier
 w sum_j 1/g_j by its second-order model at tau_k (the criterion's gradient and hessian_diagonal), solves that
 QP with C^T tau = F and the box, and moves along d = tau_qp - tau_k with a backtracking line search on the
 true criterion that never leaves the open box (a barrier-safe step: H = +inf outside it). This is a proximal
@@ -21,9 +21,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from .feasibility import kkt_residual, strictly_feasible_point
-from .problem import AllocationProblem, Solution
-from .qp import Layout, deadline_of, layout_for, remaining, zone_weight
+from allocator.feasibility import kkt_residual, strictly_feasible_point
+from allocator.problem import AllocationProblem, Solution
+from .deadlines import deadline_of, remaining
+from .qp import Layout, layout_for, zone_weight
 
 MAX_SQP_ITERATIONS = 60
 

@@ -128,7 +128,7 @@ def test_paper_criterion_is_not_convex():
     h = 1e-4
     second = np.array([(c.terms(t + h)[0] - 2 * c.terms(t)[0] + c.terms(t - h)[0]) / h**2 for t in tau])
     assert np.min(second) < -0.1
-    assert CRITERIA["paper"]["convex"] is False
+    assert CRITERIA["paper"].convex is False
 
 
 def test_barrier_criteria_are_infinite_outside_the_open_box():
