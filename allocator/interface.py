@@ -24,7 +24,6 @@ from .backends import Backend, BackendSpec, backend_spec, check_supports
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import closest_wrench, kkt_residual, polish
-from .kinematics import constraint_matrix
 from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, load_robot
 from .validation import MAX_MAGNITUDE, MAX_SMOOTHING, MIN_SMOOTHING, bounded_vector, finite_vector, number
@@ -136,7 +135,7 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
              joint_velocity, twist, limits, warm_start) -> AllocationProblem:
     phi = bounded_vector(steering, robot.n, "steering")
     F = bounded_vector(wrench, 3, "wrench")
-    C = constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, phi)
+    C = robot.constraint_matrix_of(phi)
     if joint_velocity is not None and twist is not None:
         raise AllocationInputError("twist", "give joint_velocity or twist, not both")
     if joint_velocity is not None:
@@ -146,7 +145,10 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
     else:
         qd = None
     qdz = np.zeros(robot.m) if qd is None else qd
-    lower, upper = step_limits(robot, limits, qd)
+    if limits is None and (qd is None or not robot.limits_depend_on_velocity):
+        lower, upper = robot.static_limits
+    else:
+        lower, upper = step_limits(robot, limits, qd)
     if qd is not None and robot.has_friction:
         # Eq. 8: the motors also supply joint friction; C^T (tau - tau_f) = F  <=>  C^T tau = F + C^T tau_f
         F = F + C.T @ robot.joint_friction(qd)

@@ -42,6 +42,27 @@ def constraint_matrix(x, y, radius, offset, steering):
     return wheel_constraint_blocks(x, y, radius, offset, steering).reshape(-1, 3)
 
 
+def constraint_matrix_linear_map(x, y, radius, offset):
+    """Eq. 4 written as linear in (cos phi, sin phi): vec(C) = K @ [cos phi; sin phi] + k0, shape (6n, 2n) and
+    (6n,), for a robot built once and a C evaluated every control step with one product.
+
+    Row 0 of C_i: (c, s, x s - y c) / r; row 1: (-s, c, x c + y s) / b - (0, 0, 1)."""
+    x, y, r, b = (np.asarray(v, dtype=float) for v in (x, y, radius, offset))
+    n = x.shape[0]
+    K = np.zeros((n, 2, 3, 2 * n))
+    k0 = np.zeros((n, 2, 3))
+    i = np.arange(n)
+    c, s = i, n + i  # columns of cos phi_i and sin phi_i
+    K[i, 0, 0, c] = 1 / r
+    K[i, 0, 1, s] = 1 / r
+    K[i, 0, 2, s], K[i, 0, 2, c] = x / r, -y / r
+    K[i, 1, 0, s] = -1 / b
+    K[i, 1, 1, c] = 1 / b
+    K[i, 1, 2, c], K[i, 1, 2, s] = x / b, y / b
+    k0[:, 1, 2] = -1.0
+    return K.reshape(6 * n, 2 * n), k0.reshape(6 * n)
+
+
 def constraint_matrix_derivative(x, y, radius, offset, steering):
     """Partial derivative dC_i/dphi_i of each wheel block, shape (n, 2, 3)."""
     c, s = np.cos(steering), np.sin(steering)

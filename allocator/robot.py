@@ -108,6 +108,9 @@ class Robot:
     normal_force: np.ndarray = field(init=False)  # per wheel (N)
     has_friction: bool = field(init=False)  # joint friction of Eq. 8 configured
     _joint_normal_force: np.ndarray = field(init=False, repr=False)  # normal_force per joint (Eq. 33)
+    limits_depend_on_velocity: bool = field(init=False)  # Eq. 33's viscous traction term is non-zero
+    static_limits: tuple = field(init=False, repr=False)  # the limits at zero joint velocity (Eq. 33)
+    _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -119,10 +122,15 @@ class Robot:
         set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
         set_(self, "_joint_normal_force", np.repeat(self.normal_force, 2))
         set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
+        set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_viscous != 0)
+        set_(self, "_C_map", kinematics.constraint_matrix_linear_map(self.x, self.y, self.radius, self.offset))
+        lower, upper = self.torque_limits(None)
+        set_(self, "static_limits", (lower, upper))
         for f in fields(self):  # immutable: a Robot is shared by every Allocator and thread that uses it
             value = getattr(self, f.name)
-            if isinstance(value, np.ndarray):
-                value.flags.writeable = False
+            for arr in (value if isinstance(value, tuple) else (value,)):
+                if isinstance(arr, np.ndarray):
+                    arr.flags.writeable = False
 
     # --- sizes and totals -------------------------------------------------------------------------
     @property
@@ -150,8 +158,13 @@ class Robot:
     # --- kinematics ------------------------------------------------------------------------------
     def constraint_matrix(self, steering) -> np.ndarray:
         """C (Eqs. 4-5), shape (2n, 3), SPEC section 1's convention."""
-        return kinematics.constraint_matrix(self.x, self.y, self.radius, self.offset,
-                                            self._steering(steering))
+        return self.constraint_matrix_of(self._steering(steering))
+
+    def constraint_matrix_of(self, phi: np.ndarray) -> np.ndarray:
+        """C for steering angles already checked (the per-step path): one product with the robot's linear
+        map of Eq. 4 (kinematics.constraint_matrix_linear_map), equal to kinematics.constraint_matrix."""
+        K, k0 = self._C_map
+        return (K @ np.concatenate((np.cos(phi), np.sin(phi))) + k0).reshape(-1, 3)
 
     def constraint_matrix_dot(self, steering, steering_rate) -> np.ndarray:
         """Cdot given steering rates, shape (2n, 3)."""
@@ -206,6 +219,9 @@ class Robot:
         """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction)."""
         if self.explicit_lower is not None:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
+        if joint_velocity is not None and not self.limits_depend_on_velocity:
+            self._per_joint(joint_velocity, "joint_velocity")  # still checked
+            joint_velocity = None
         qd = np.zeros(self.m) if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
         return traction_limits(self.motor_limit, self._joint_normal_force, self.traction_coulomb,
                                self.traction_viscous, self.lever, qd)

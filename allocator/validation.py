@@ -33,7 +33,15 @@ def finite_vector(values, length: int, field: str) -> np.ndarray:
 
 
 def bounded_vector(values, length: int, field: str) -> np.ndarray:
-    """finite_vector, and every value at most MAX_MAGNITUDE in magnitude."""
+    """finite_vector, and every value at most MAX_MAGNITUDE in magnitude (one reduction when all is well:
+    this runs on every control step)."""
+    if isinstance(values, (list, tuple, np.ndarray)):
+        try:
+            arr = np.asarray(values, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            arr = None
+        if arr is not None and arr.shape == (length,) and np.abs(arr).max() <= MAX_MAGNITUDE:  # NaN fails too
+            return arr
     arr = finite_vector(values, length, field)
     big = np.flatnonzero(np.abs(arr) > MAX_MAGNITUDE)
     if big.size:

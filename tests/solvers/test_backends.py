@@ -50,11 +50,12 @@ def test_infeasible_wrench_is_saturated_within_limits(name, criterion):
 
 
 def test_cvxpy_underlying_solver_is_selectable_and_reports_trouble():
-    from allocator import BackendFailure
+    from allocator import AllocationInputError
     args = ("paper-4pcw", [0.1, 0.2, 0.3, 0.4], [20, -10, 3], [1, 0, 1, 0, 1, 0, 1, 0])
     ref = allocate(*args, criterion="energy", backend="clarabel")
     for solver in ("OSQP", "SCS", "CLARABEL"):
         r = allocate(*args, criterion="energy", backend="cvxpy", solver=solver)
         assert np.max(np.abs(r.torques - ref.torques)) <= 1e-5
-    with pytest.raises(BackendFailure, match="cvxpy"):  # OSQP cannot take the barrier's cones
-        allocate(*args, criterion="feasible_zone", backend="cvxpy", solver="OSQP")
+    with pytest.raises(AllocationInputError, match="OSQP") as e:  # OSQP cannot take the barrier's cones:
+        allocate(*args, criterion="feasible_zone", backend="cvxpy", solver="OSQP")  # refused before solving
+    assert e.value.field == "options.solver"

@@ -1,0 +1,201 @@
+"""`Allocator` (SPEC section 8): built once, stepped every tick, the same answers as `allocate()`.
+
+Independent facts used: a fresh Allocator per step (no carried state), `allocate()`, the serial answers of
+the same steps (for threads), the paper trajectory's own wrench (each result meets it), and the fact that
+a warm start cannot lengthen gpm's descent on a smooth trajectory."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from allocator import (AllocationInputError, AllocationResult, Allocator, AllocatorError, BackendFailure,
+                       RobotDescriptionError, TimeLimitReached, UnknownBackendError, allocate, load_robot)
+from allocator.kinematics import constraint_matrix
+from allocator.trajectory import trajectory_states
+
+BACKENDS = ["osqp", "clarabel", "cvxpy", "newton", "gpm", "qpsolvers:daqp"]
+COMPARED = [f.name for f in fields(AllocationResult) if f.name not in ("solve_time_ms", "optimality_measure")]
+
+
+@pytest.fixture(scope="module")
+def traj():
+    robot = load_robot("paper-4pcw")
+    return robot, trajectory_states(robot, duration=12.0)
+
+
+def same(a: AllocationResult, b: AllocationResult) -> None:
+    """Bit for bit, every field but the wall-clock time."""
+    for name in COMPARED:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            assert np.array_equal(x, y), name
+        else:
+            assert x == y or (x != x and y != y), (name, x, y)  # NaN == NaN here
+    assert a.optimality == b.optimality or np.isnan(a.optimality) and np.isnan(b.optimality)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fresh_step_equals_allocate_bit_for_bit(traj, backend):
+    robot, st = traj
+    k = 40
+    args = (st.steering[k], 20 * st.wrench[k], st.joint_velocity[k])
+    same(Allocator(robot, "energy", backend).step(*args), allocate(robot, *args, criterion="energy", backend=backend))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_reset_answers_as_a_fresh_allocator(traj, backend):
+    """After reset() nothing of the earlier steps is left: the next answer is a new Allocator's, bit for bit."""
+    robot, st = traj
+    alloc = Allocator(robot, "energy", backend)
+    for k in range(0, 60, 3):
+        alloc.step(st.steering[k], 20 * st.wrench[k], st.joint_velocity[k])
+    alloc.reset()
+    args = (st.steering[70], 20 * st.wrench[70], st.joint_velocity[70])
+    same(alloc.step(*args), Allocator(robot, "energy", backend).step(*args))
+
+
+@pytest.mark.parametrize("backend", ["osqp", "newton", "clarabel"])
+def test_stepping_meets_every_wrench_and_matches_fresh_answers(traj, backend):
+    """Along the trajectory the warm-started Allocator meets each step's wrench and reaches the optimum a
+    fresh one reaches (warm starts change iterations, not the answer beyond the solvers' tolerance)."""
+    robot, st = traj
+    alloc = Allocator(robot, "energy", backend)
+    for k in range(0, len(st.steering), 4):
+        F = 20 * st.wrench[k]
+        r = alloc.step(st.steering[k], F, st.joint_velocity[k])
+        C = constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, st.steering[k])
+        assert np.max(np.abs(C.T @ r.torques - F)) <= 1e-8 * (1 + np.max(np.abs(F)))
+        fresh = allocate(robot, st.steering[k], F, st.joint_velocity[k], backend=backend)
+        assert abs(r.objective - fresh.objective) <= 1e-6 * (1 + abs(fresh.objective))
+
+
+def test_warm_start_carried_between_steps(traj):
+    """gpm started from the previous step (Eq. 40) needs fewer iterations than from Scheme 2 each time."""
+    robot, st = traj
+    alloc = Allocator(robot, "energy", "gpm", delta=0.1)
+    warm, cold = [], []
+    for k in range(1, 40):
+        args = (st.steering[k], st.wrench[k], st.joint_velocity[k])
+        warm.append(alloc.step(*args).iterations)
+        cold.append(allocate(robot, *args, backend="gpm", delta=0.1).iterations)
+    assert np.mean(warm) < np.mean(cold)
+
+
+def test_step_many_equals_chained_steps(traj):
+    robot, st = traj
+    ks = range(10, 30)
+    a = Allocator(robot, "energy", "newton")
+    many = a.step_many([st.steering[k] for k in ks], [st.wrench[k] for k in ks], [st.joint_velocity[k] for k in ks])
+    b = Allocator(robot, "energy", "newton")
+    for k, r in zip(ks, many):
+        same(r, b.step(st.steering[k], st.wrench[k], st.joint_velocity[k]))
+
+
+def test_step_many_validates_every_item_before_solving(traj):
+    robot, st = traj
+    a = Allocator(robot, "energy", "osqp")
+    with pytest.raises(AllocationInputError) as e:
+        a.step_many([st.steering[0], [0.0, 0.0]], [st.wrench[0], st.wrench[1]])
+    assert e.value.field == "items[1].steering"
+    assert a._previous is None  # nothing was solved
+
+
+@pytest.mark.parametrize("backend", ["osqp", "newton", "clarabel"])
+def test_one_allocator_per_thread_gives_the_serial_answers(traj, backend):
+    robot, st = traj
+    ks = list(range(0, 80, 2))
+    serial = [a.torques for a in Allocator(robot, "energy", backend).step_many(
+        [st.steering[k] for k in ks], [st.wrench[k] for k in ks], [st.joint_velocity[k] for k in ks])]
+    out: dict[int, list] = {}
+
+    def run(t):
+        alloc = Allocator(robot, "energy", backend)
+        out[t] = [alloc.step(st.steering[k], st.wrench[k], st.joint_velocity[k]).torques for k in ks]
+
+    threads = [threading.Thread(target=run, args=(t,)) for t in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for t in range(4):
+        assert all(np.array_equal(x, y) for x, y in zip(out[t], serial))
+
+
+def test_allocate_from_many_threads(traj):
+    robot, st = traj
+    ref = [allocate(robot, st.steering[k], st.wrench[k], st.joint_velocity[k]).torques for k in range(8)]
+    errors = []
+
+    def run():
+        for k in range(8):
+            if not np.array_equal(allocate(robot, st.steering[k], st.wrench[k], st.joint_velocity[k]).torques, ref[k]):
+                errors.append(k)
+
+    threads = [threading.Thread(target=run) for _ in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert errors == []
+
+
+def test_robot_is_immutable_and_holds_no_solver_state():
+    robot = load_robot("paper-4pcw")
+    assert load_robot("paper-4pcw") is robot  # presets built once, shared
+    with pytest.raises(ValueError):
+        robot.x[0] = 1.0
+    with pytest.raises(ValueError):
+        robot.static_limits[1][0] = 100.0
+    assert not hasattr(robot, "workspace") and not hasattr(robot, "_lock")
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    ({"backend": "nope"}, "backend"), ({"backend": ""}, "backend"), ({"criterion": "fastest"}, "criterion"),
+    ({"criterion": "paper", "backend": "osqp"}, "criterion"), ({"backend": "gpm", "delta": 0.0}, "options.delta"),
+    ({"delta": 1e-12}, "options.delta"), ({"delta": -1.0}, "options.delta"), ({"tolerance": 0}, "options.tolerance"),
+    ({"weights": 5.0}, "options.weights"), ({"weights": [1.0] * 7}, "options.weights"),
+    ({"max_iterations": 0}, "options.max_iterations"), ({"start": "middle"}, "options.start"),
+    ({"bogus": 1}, "options.bogus"), ({"backend": "cvxpy", "solver": "NOPE"}, "options.solver"),
+    ({"backend": "cvxpy", "solver": "SCIPY"}, "options.solver"),
+    ({"backend": "cvxpy", "solver": "DAQP", "criterion": "energy_zone"}, "options.solver"),
+])
+def test_construction_validates_once_naming_the_field(kwargs, field):
+    with pytest.raises(AllocationInputError) as e:
+        Allocator("paper-4pcw", **kwargs)
+    assert e.value.field == field and str(e.value).startswith(field + ": ")
+
+
+@pytest.mark.parametrize("args,field", [
+    (([0.0] * 3, [1, 0, 0]), "steering"), (([0.0] * 4, [1, 0]), "wrench"),
+    (([0.0] * 4, [1, 0, float("nan")]), "wrench"), (([0.0] * 4, [1e9, 0, 0]), "wrench[0]"),
+    (([0.0] * 4, [1, 0, 0], [1.0] * 7), "joint_velocity"),
+])
+def test_step_validates_the_state_naming_the_field(args, field):
+    with pytest.raises(AllocationInputError) as e:
+        Allocator("paper-4pcw").step(*args)
+    assert e.value.field == field
+
+
+def test_one_error_tree():
+    assert issubclass(AllocationInputError, AllocatorError) and issubclass(AllocationInputError, ValueError)
+    assert issubclass(BackendFailure, AllocatorError) and issubclass(TimeLimitReached, BackendFailure)
+    assert RobotDescriptionError is AllocationInputError and UnknownBackendError is AllocationInputError
+    with pytest.raises(AllocationInputError) as e:
+        load_robot({"wheels": [{"x": 0, "y": 0, "radius": 1e-300, "offset": 0.05}] * 2, "platform": {"mass": 1}})
+    assert e.value.field == "wheels[0].radius"
+
+
+def test_a_bug_in_a_backend_is_not_relabelled_as_a_solver_failure(monkeypatch):
+    """A backend's own code raising (not its solver) propagates as what it is, not as BackendFailure."""
+    alloc = Allocator("paper-4pcw", backend="osqp")
+
+    def broken(problem):
+        raise ZeroDivisionError("our bug")
+
+    monkeypatch.setattr(alloc._backend, "solve", broken)
+    with pytest.raises(ZeroDivisionError):
+        alloc.step([0.0] * 4, [1.0, 0, 0])
