@@ -131,7 +131,7 @@ def overhead_breakdown(robot=None, states=None, steps=200) -> dict:
     from allocator.interface import build_problem, make_options
     robot, states = _paper(robot, states)
     idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
-    solver = robot.workspace(("backend", "osqp"), backend_spec("osqp").create)
+    solver = backend_spec("osqp").create()
     parts = {k: [] for k in ("make_options+backend_spec+check_supports", "build_problem", "backend.solve",
                              "polish", "objective", "exact_power", "kkt_residual (lazy, on read)")}
     for k in idx:
