@@ -38,30 +38,116 @@ def strictly_feasible_point(C, wrench, lower, upper):
     return tau, float(res.x[-1])
 
 
-def closest_wrench(C, wrench, lower, upper):
-    """The in-limit tau minimising ||C^T tau - F|| (SPEC section 4's saturated result) and F - C^T tau."""
-    res = lsq_linear(C.T, wrench, bounds=(lower, upper), method="bvls", tol=1e-12)
-    tau = np.clip(res.x, lower, upper)
+WRENCH_RTOL = 1e-6  # relative wrench tolerance: a wrench is met when missed by at most this times its size ...
+WRENCH_FLOOR = 1e-9  # ... plus this times the robot's wrench capacity here (for wrenches of nearly zero size)
+
+
+def wrench_capacity(C, lower, upper) -> float:
+    """The largest wrench component the joints could produce one at a time: max_k sum_j |C_jk| max(|l_j|, |u_j|)
+    (a scale for absolute tolerances that does not depend on the wrench asked for)."""
+    bound = np.maximum(np.abs(lower), np.abs(upper))
+    return float((np.abs(C) * bound[:, None]).sum(axis=0).max()) if C.size else 0.0
+
+
+def wrench_tolerance(C, wrench, lower, upper) -> float:
+    """The one wrench tolerance (docs/solvers.md): relative to |F|, with a floor relative to the capacity."""
+    return WRENCH_RTOL * float(np.abs(wrench).max()) + WRENCH_FLOOR * (1.0 + wrench_capacity(C, lower, upper))
+
+
+def lost_directions(C, tol: float = 1e-9) -> np.ndarray:
+    """Orthonormal wrench directions (rows, shape (k, 3)) that no torque produces: the null space of C
+    (rank-deficient statics: coincident casters, failed motors). Empty (0, 3) when C^T has full rank 3."""
+    if C.shape[0] == 0:
+        return np.eye(3)
+    _, s, Vt = np.linalg.svd(C, full_matrices=True)
+    r = int(np.sum(s > tol * max(s[0], 1e-300))) if s.size else 0
+    return Vt[r:]
+
+
+def closest_wrench(C, wrench, lower, upper, weights=None):
+    """SPEC section 4's saturated result: the in-limit tau minimising ||W (C^T tau - F)|| (W = diag(weights),
+    default I), and the unallocated wrench F - C^T tau (unique even where tau is not).
+
+    A bounded least-squares problem (a convex QP) solved by BVLS, then certified by its KKT conditions
+    (gradient sign at the active bounds, zero on the free joints, to a relative tolerance); if BVLS's answer
+    is not certified (it can stop early) or is not finite, a second solve by the trust-region reflective
+    method from it, and the better certified one is kept. Raises FloatingPointError if neither is finite."""
+    CT = C.T if weights is None else np.asarray(weights, dtype=float)[:, None] * C.T
+    F = wrench if weights is None else np.asarray(weights, dtype=float) * wrench
+    best = None
+    for method in ("bvls", "trf"):
+        try:
+            res = lsq_linear(CT, F, bounds=(lower, upper), method=method, tol=1e-13,
+                             **({"lsq_solver": "exact", "max_iter": 5000} if method == "trf" else {}))
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        if not np.all(np.isfinite(res.x)):
+            continue
+        tau = np.minimum(np.maximum(res.x, lower), upper)
+        r = CT @ tau - F
+        cost, cert = float(r @ r), _bvls_certified(CT, r, tau, lower, upper)
+        if best is None or (cert and not best[2]) or (cert == best[2] and cost < best[1]):
+            best = (tau, cost, cert)
+        if cert:
+            break
+    if best is None:
+        raise FloatingPointError("the closest-wrench least squares found no finite torque")
+    tau = best[0]
     return tau, wrench - C.T @ tau
+
+
+def _bvls_certified(CT, r, tau, lower, upper) -> bool:
+    """KKT of min ||CT tau - F||^2 / 2 on the box: g = CT^T r is >= 0 at lower bounds, <= 0 at upper ones,
+    0 on the free joints (to 1e-9 relative to the gradient's scale)."""
+    g = CT.T @ r
+    scale = 1e-9 * (1.0 + float(np.abs(CT).max()) * (1.0 + float(np.abs(r).max())))
+    width = 1e-12 * (1.0 + upper - lower)
+    at_lo, at_up = tau <= lower + width, tau >= upper - width
+    free = ~(at_lo | at_up)
+    return bool(np.all(np.abs(g[free]) <= scale) and np.all(g[at_lo & ~at_up] >= -scale)
+                and np.all(g[at_up & ~at_lo] <= scale))
+
+
+def reachable_scale(C, wrench, lower, upper):
+    """The largest alpha in [0, 1] such that some in-limit tau meets alpha F (PX4's direction-preserving
+    saturation), by an LP (HiGHS): maximise alpha s.t. C^T tau = alpha F, l <= tau <= u. Returns (alpha, tau);
+    alpha = 1 when F itself is reachable."""
+    m = C.shape[0]
+    cost = np.zeros(m + 1)
+    cost[-1] = -1.0
+    A_eq = np.hstack([C.T, -np.asarray(wrench, dtype=float)[:, None]])
+    bounds = [(lo, up) for lo, up in zip(lower, upper)] + [(0.0, 1.0)]
+    res = linprog(cost, A_eq=A_eq, b_eq=np.zeros(3), bounds=bounds, method="highs")
+    if res.status != 0 or res.x is None:  # only when l <= 0 <= u fails: then alpha = 0 is not feasible either
+        tau, _ = closest_wrench(C, np.zeros(3), lower, upper)
+        return 0.0, tau
+    return float(np.clip(res.x[-1], 0.0, 1.0)), np.minimum(np.maximum(res.x[:m], lower), upper)
 
 
 def polish(C, wrench, lower, upper, tau, rounds=3):
     """Clip tau into [l, u] and remove the wrench error with minimum-norm corrections on the free joints.
+    A correction that does not reduce the residual is not kept, so polishing never makes it worse.
 
     Returns (tau, r) with r = F - C^T tau at the returned tau."""
     tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), lower), upper)  # np.clip, at half its cost
     tol = 1e-12 * (1.0 + np.abs(wrench).max())
     r = wrench - C.T @ tau
+    rmax = np.abs(r).max()
     for _ in range(rounds):
-        if np.abs(r).max() <= tol:
+        if rmax <= tol:
             break
         free = (tau > lower) & (tau < upper)
         if free.sum() < 3:
             break
         step, *_ = lstsq(C[free].T, r)
-        tau[free] += step
-        tau = np.minimum(np.maximum(tau, lower), upper)
-        r = wrench - C.T @ tau
+        trial = tau.copy()
+        trial[free] += step
+        trial = np.minimum(np.maximum(trial, lower), upper)
+        r_trial = wrench - C.T @ trial
+        rmax_trial = np.abs(r_trial).max()
+        if not rmax_trial < rmax:
+            break
+        tau, r, rmax = trial, r_trial, rmax_trial
     return tau, r
 
 

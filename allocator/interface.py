@@ -23,16 +23,16 @@ import numpy as np
 from .backends import Backend, BackendSpec, backend_spec, check_supports
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
-from .feasibility import closest_wrench, kkt_residual, polish
-from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solution
+from .feasibility import (closest_wrench, kkt_residual, lost_directions, polish, reachable_scale,
+                          strictly_feasible_point, wrench_tolerance)
+from .problem import SATURATION_MODES, STARTS, AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, load_robot
 from .validation import MAX_MAGNITUDE, MAX_SMOOTHING, MIN_SMOOTHING, bounded_vector, finite_vector, number
 
 OPTION_NAMES = tuple(f.name for f in fields(Options))
 DEFAULT_OPTIONS = Options()  # immutable (frozen, every field a number, string or tuple): shared by calls without options
 START_NAMES = tuple(STARTS)
-FEASIBILITY_TOL = 1e-6  # relative wrench miss (to 1 + |F|) under which a closest-wrench answer meets the wrench
-ANSWER_TOL = 1e-6  # relative wrench miss above which a backend's "optimal" answer is refused
+FIXED_WIDTH = 1e-9  # a joint whose limits lie within FIXED_WIDTH (1 + |l| + |u|) of each other is fixed there
 MAX_ITERATION_CAP = 10_000_000
 VectorLike = Sequence[float] | np.ndarray
 
@@ -71,6 +71,21 @@ def _weights(v: object, key: str) -> tuple:
     return tuple(float(x) for x in w)
 
 
+def _saturation(v: object, key: str) -> str:
+    if v not in SATURATION_MODES:
+        raise AllocationInputError("options.saturation", f"unknown mode {v!r}; modes: {list(SATURATION_MODES)}")
+    return str(v)
+
+
+def _wrench_weights(v: object, key: str) -> tuple:
+    if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, (Sequence, np.ndarray)):
+        raise AllocationInputError("options.wrench_weights", f"must be 3 numbers (w_x, w_y, w_z), got {v!r}")
+    w = bounded_vector(v, 3, "options.wrench_weights")
+    if np.any(w <= 0):
+        raise AllocationInputError("options.wrench_weights", "weights must be > 0")
+    return tuple(float(x) for x in w)
+
+
 def _solver(v: object, key: str) -> str:
     if not isinstance(v, str) or not v.strip():
         raise AllocationInputError("options.solver", f"must be a solver name, got {v!r}")
@@ -80,7 +95,7 @@ def _solver(v: object, key: str) -> str:
 # each option's check, defined once (the service's schema states the same bounds)
 OPTION_CHECKS = {"delta": _delta, "tolerance": _positive, "max_iterations": _max_iterations,
                  "time_limit": _positive, "weights": _weights, "zone_weight": _positive, "start": _start,
-                 "solver": _solver}
+                 "solver": _solver, "saturation": _saturation, "wrench_weights": _wrench_weights}
 
 
 def make_options(**options: object) -> Options:
@@ -104,20 +119,37 @@ def step_limits(robot: Robot, limits: object, qd: np.ndarray | None) -> tuple[np
         raise AllocationInputError("limits", "must be a pair (lower, upper) of torque lists")
     lower = bounded_vector(limits[0], robot.m, "limits.lower")
     upper = bounded_vector(limits[1], robot.m, "limits.upper")
-    bad = np.flatnonzero(lower >= upper)
+    bad = np.flatnonzero(lower > upper)
     if bad.size:
-        raise AllocationInputError(f"limits.lower[{int(bad[0])}]", "must be below limits.upper")
+        raise AllocationInputError(f"limits.lower[{int(bad[0])}]", "must not be above limits.upper (equal: a "
+                                   "motor stuck at that torque)")
     return lower, upper
+
+
+def check_failed_joints(failed: object, m: int) -> tuple[int, ...]:
+    """failed_joints as sorted distinct joint indices in [0, m), or AllocationInputError("failed_joints")."""
+    if failed is None:
+        return ()
+    if isinstance(failed, (str, bytes, Mapping)) or not isinstance(failed, (Sequence, np.ndarray)):
+        raise AllocationInputError("failed_joints", f"must be a list of joint indices, got {failed!r}")
+    out = set()
+    for k, j in enumerate(failed):
+        if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or not 0 <= j < m:
+            raise AllocationInputError(f"failed_joints[{k}]", f"must be a joint index from 0 to {m - 1}, got {j!r}")
+        out.add(int(j))
+    return tuple(sorted(out))
 
 
 def build_problem(robot: Robot, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None,
                   criterion: str = "energy", *, twist: VectorLike | None = None, limits: object = None,
-                  warm_start: VectorLike | None = None, options: Options | None = None) -> AllocationProblem:
+                  warm_start: VectorLike | None = None, options: Options | None = None,
+                  failed_joints: Sequence[int] | None = None) -> AllocationProblem:
     """The allocation problem of one control step (what `Allocator.step` hands its backend)."""
     options = options or DEFAULT_OPTIONS
     info = criterion_info(criterion)
     weights = _joint_weights(options, robot.m)
-    return _problem(robot, info, options, weights, steering, wrench, joint_velocity, twist, limits, warm_start)
+    return _problem(robot, info, options, weights, steering, wrench, joint_velocity, twist, limits, warm_start,
+                    check_failed_joints(failed_joints, robot.m))
 
 
 def _joint_weights(options: Options, m: int) -> np.ndarray | None:
@@ -132,7 +164,7 @@ def _joint_weights(options: Options, m: int) -> np.ndarray | None:
 
 
 def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.ndarray | None, steering, wrench,
-             joint_velocity, twist, limits, warm_start) -> AllocationProblem:
+             joint_velocity, twist, limits, warm_start, failed: tuple[int, ...] = ()) -> AllocationProblem:
     phi = bounded_vector(steering, robot.n, "steering")
     F = bounded_vector(wrench, 3, "wrench")
     C = robot.constraint_matrix_of(phi)
@@ -149,6 +181,9 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
         lower, upper = robot.static_limits
     else:
         lower, upper = step_limits(robot, limits, qd)
+    if failed:  # SPEC section 8: a failed motor gives exactly zero torque
+        lower, upper = lower.copy(), upper.copy()
+        lower[list(failed)] = upper[list(failed)] = 0.0
     if qd is not None and robot.has_friction:
         # Eq. 8: the motors also supply joint friction; C^T (tau - tau_f) = F  <=>  C^T tau = F + C^T tau_f
         F = F + C.T @ robot.joint_friction(qd)
@@ -163,58 +198,168 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
                              velocity_known=qd is not None)
 
 
-# --- the shared post-processing ---------------------------------------------------------------------------
-def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: float) -> AllocationResult:
-    """A backend's Solution as an AllocationResult, with the checks every backend shares (done once here)."""
+# --- fixed joints, saturation and the shared post-processing --------------------------------------------
+def fixed_mask(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Joints whose torque is fixed (failed motors, limits with lower == upper)."""
+    return (upper - lower) <= FIXED_WIDTH * (1.0 + np.abs(lower) + np.abs(upper))
+
+
+def reduce_fixed(problem: AllocationProblem, fixed: np.ndarray) -> tuple[AllocationProblem, np.ndarray]:
+    """The problem on the free joints, the fixed ones moved to the wrench: C_f^T tau_f = F - C_x^T tau_x.
+    Returns (reduced problem, tau_x on the fixed joints (midpoint of their limits))."""
+    free = ~fixed
+    tau_x = 0.5 * (problem.lower[fixed] + problem.upper[fixed])
+    crit = problem.criterion
+    sub_crit = Criterion(crit.name, problem.lower[free], problem.upper[free], problem.joint_velocity[free],
+                         crit.kappa_a[free], crit.kappa_b[free], delta=crit.delta,
+                         weights=None if crit.weights is None else crit.weights[free], zone_weight=crit.zone_weight)
+    C = problem.C
+    ws = None if problem.warm_start is None else problem.warm_start[free]
+    m_free = int(free.sum())
+    return AllocationProblem(C[free], problem.wrench - C[fixed].T @ tau_x, problem.lower[free], problem.upper[free],
+                             problem.joint_velocity[free], sub_crit, problem.options, ws,
+                             scaling=None if problem.scaling is None else problem.scaling[free],
+                             structure_key=(m_free,) + tuple(problem.structure_key[1:]),
+                             velocity_known=problem.velocity_known), tau_x
+
+
+def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: float,
+           saturated: tuple | None = None, full: tuple | None = None) -> AllocationResult:
+    """A backend's Solution as an AllocationResult, with the checks every backend shares (done once here).
+
+    saturated: (tau, lost directions) when the wrench is beyond reach (Allocator.solve's saturation step).
+    full: (problem, fixed mask, tau on the fixed joints) when `problem` is the free joints' part of it."""
     C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
     crit = problem.criterion
+    tol = wrench_tolerance(C, F, lo, up)
     unallocated = None
-    scale = 1.0 + float(np.abs(F).max())
-    if sol.status == "infeasible":
-        tau, unallocated = closest_wrench(C, F, lo, up)
-        if float(np.abs(unallocated).max()) <= FEASIBILITY_TOL * scale:
-            # the wrench is met, but only on the boundary of the box (no strictly feasible point)
-            unallocated = np.zeros(3) if crit.barrier else None
-        status = "saturated" if unallocated is not None else "optimal"
-        if unallocated is None:
-            tau, r = polish(C, F, lo, up, tau)
-        else:
-            r = F - C.T @ tau
+    lost = None
+    if saturated is not None:
+        tau, lost = saturated
+        r = F - C.T @ tau
+        unallocated = r
+        status = "saturated"
     elif sol.status in ("optimal", "max_iterations"):
         if sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
             raise BackendFailure(name, "returned no finite torque vector of the right length")
         tau, r = polish(C, F, lo, up, sol.torques)  # within the limits, r = F - C^T tau
+        if crit.barrier and not np.isfinite(crit.values(tau).sum()):
+            # polishing put a joint on a limit, where the barrier is infinite: keep the solver's interior answer
+            tau = np.minimum(np.maximum(np.asarray(sol.torques, dtype=float), lo), up)
+            r = F - C.T @ tau
         status = "optimal"
     elif sol.status == "time_limit":
         raise TimeLimitReached(name, sol.message or "time limit reached")
     else:
         raise BackendFailure(name, sol.message or sol.status)
-    # both branches return torques within the limits (polish and closest_wrench clip): never outside them
-    residual = float(np.abs(r).max())
-    if status == "optimal" and residual > ANSWER_TOL * scale:
-        raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g}")
+    # every branch returns torques within the limits (polish and the saturation step clip): never outside
+    residual = float(np.abs(r).max()) if r.size else 0.0
+    if status == "optimal" and residual > tol:
+        raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance {tol:.3g})")
     objective = float(crit.values(tau).sum())
+    if status == "optimal" and not np.isfinite(objective):
+        raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
     # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
     # does not read it does not pay for the gradient and the multiplier fit
     optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
+    fixed_joints: tuple = ()
+    if full is not None:  # put the fixed joints back
+        problem, fixed, tau_x = full
+        whole = np.empty(problem.m)
+        whole[~fixed], whole[fixed] = tau, tau_x
+        tau = whole
+        r = problem.wrench - problem.C.T @ tau
+        residual = float(np.abs(r).max())
+        if unallocated is not None:
+            unallocated = r
+        fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
+        lo, up, crit = problem.lower, problem.upper, problem.criterion
     power = crit.exact_power(tau) if problem.velocity_known else None
     message = sol.message
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
     return AllocationResult(tau, status, objective, crit.name, name, sol.iterations, residual, elapsed_ms,
                             unallocated, power, message, converged=sol.status != "max_iterations",
-                            optimality_measure=optimality, lower=lo, upper=up)
+                            optimality_measure=optimality, lower=lo, upper=up, fixed_joints=fixed_joints,
+                            lost_directions=lost)
+
+
+def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution) -> tuple[Solution, tuple | None]:
+    """After a backend found no torques meeting the wrench: what the result is (SPEC sections 4 and 8).
+
+    The reachable target is computed independently of the backend and certified: the closest wrench (a
+    bounded least squares, options.wrench_weights) or, with options.saturation = "preserve_direction", alpha F
+    for the largest reachable alpha (an LP). If the target is the wrench itself, the backend was wrong (or, for
+    a barrier criterion, the wrench is met only on the boundary of the limits): it is asked once more, started
+    from the certified point, and fails honestly if it still finds nothing. Otherwise the backend allocates the
+    reached wrench at least criterion cost (its answer is kept where it meets the target), so the saturated
+    torques are also the energy-optimal way of producing what can be produced.
+
+    Returns (solution, None) when the wrench is met after all, else (solution, (tau, lost directions))."""
+    C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
+    tol = wrench_tolerance(C, F, lo, up)
+    opts = problem.options
+    if opts.saturation == "preserve_direction":
+        alpha, tau_t = reachable_scale(C, F, lo, up)
+        target = alpha * F
+    else:
+        tau_t, missed = closest_wrench(C, F, lo, up, opts.wrench_weights)
+        target = F - missed
+    lost = lost_directions(C)
+    if float(np.abs(F - target).max()) <= tol:
+        crit = problem.criterion
+        if crit.barrier:
+            _, margin = strictly_feasible_point(C, F, lo, up)
+            if margin <= FIXED_WIDTH * (1.0 + float(np.min(up - lo))):  # met only on the boundary: no interior
+                return sol, (tau_t, lost if len(lost) else None)
+        retry = backend.solve(_replace(problem, warm_start=tau_t))
+        if retry.status in ("optimal", "max_iterations"):
+            return retry, None
+        raise BackendFailure(name, f"found no torques meeting the wrench ({sol.message or sol.status}), but the "
+                             f"wrench is reachable (certified least squares / LP)")
+    second = backend.solve(_replace(problem, wrench=target, warm_start=tau_t))
+    if second.status in ("optimal", "max_iterations") and second.torques is not None \
+            and np.shape(second.torques) == lo.shape and np.isfinite(second.torques).all():
+        tau2 = np.minimum(np.maximum(np.asarray(second.torques, dtype=float), lo), up)
+        if float(np.abs(C.T @ tau2 - target).max()) <= tol:
+            tau_t = tau2
+    return sol, (tau_t, lost if len(lost) else None)
+
+
+def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationResult:
+    """One allocation on a backend: fixed joints taken out, the backend's solve, the saturation step, and the
+    shared post-processing (finish). What `Allocator.solve`, `allocate` and the studies' `solve_with` run."""
+    t0 = time.perf_counter()
+    fixed = fixed_mask(problem.lower, problem.upper)
+    full = None
+    sub = problem
+    if fixed.any():
+        sub, tau_x = reduce_fixed(problem, fixed)
+        full = (problem, fixed, tau_x)
+    sol = backend.solve(sub) if sub.m else Solution(np.zeros(0), "infeasible", 0)
+    saturated = None
+    if sol.status == "infeasible":
+        if sub.m:
+            sol, saturated = saturate(backend, name, sub, sol)
+        elif float(np.abs(sub.wrench).max()) > wrench_tolerance(problem.C, problem.wrench, problem.lower,
+                                                                 problem.upper):
+            saturated = (np.zeros(0), np.eye(3))
+        else:
+            sol = Solution(np.zeros(0), "optimal", 0)
+    return finish(sol, name, sub, (time.perf_counter() - t0) * 1e3, saturated, full)
+
+
+def _replace(problem: AllocationProblem, **changes: object) -> AllocationProblem:
+    import dataclasses
+    return dataclasses.replace(problem, **changes)
 
 
 def solve_with(solver: Backend, name: str, problem: AllocationProblem,
                has_velocity: bool | None = None) -> AllocationResult:
-    """Run one backend on a built problem and apply the shared checks (the studies' entry point)."""
+    """Run one backend on a built problem with the shared steps (the studies' entry point)."""
     if has_velocity is not None and has_velocity != problem.velocity_known:
-        import dataclasses
-        problem = dataclasses.replace(problem, velocity_known=bool(has_velocity))
-    t0 = time.perf_counter()
-    sol = solver.solve(problem)
-    return finish(sol, name, problem, (time.perf_counter() - t0) * 1e3)
+        problem = _replace(problem, velocity_known=bool(has_velocity))
+    return run(solver, name, problem)
 
 
 # --- Allocator ---------------------------------------------------------------------------------------------
@@ -228,9 +373,10 @@ class Allocator:
     One Allocator serves one thread at a time: make one per thread or connection.
     """
 
-    def __init__(self, robot: Robot | str | Mapping, criterion: str = "energy", backend: str = "osqp",
-                 **options: object):
+    def __init__(self, robot: Robot | str | Mapping, criterion: str = "energy", backend: str = "osqp", *,
+                 failed_joints: Sequence[int] | None = None, **options: object):
         self.robot: Robot = load_robot(robot)
+        self.failed_joints: tuple[int, ...] = check_failed_joints(failed_joints, self.robot.m)
         self.info: CriterionInfo = criterion_info(criterion)
         self.options: Options = make_options(**options)
         self.spec: BackendSpec = backend_spec(backend)
@@ -251,33 +397,33 @@ class Allocator:
         return self.spec.name
 
     def problem(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
-                twist: VectorLike | None = None, limits: object = None,
-                warm_start: VectorLike | None = None) -> AllocationProblem:
+                twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
+                failed_joints: Sequence[int] | None = None) -> AllocationProblem:
         """The problem `step` would solve (validated; the previous torques as warm start unless given)."""
         if warm_start is None:
             warm_start = self._previous
+        failed = self.failed_joints if failed_joints is None else check_failed_joints(failed_joints, self.robot.m)
         return _problem(self.robot, self.info, self.options, self._weights, steering, wrench, joint_velocity,
-                        twist, limits, warm_start)
+                        twist, limits, warm_start, failed)
 
     def solve(self, problem: AllocationProblem) -> AllocationResult:
-        """Solve a built problem on this Allocator's backend, with the shared checks; remembers the torques."""
-        t0 = time.perf_counter()
-        sol = self._backend.solve(problem)
-        result = finish(sol, self.spec.name, problem, (time.perf_counter() - t0) * 1e3)
+        """Solve a built problem on this Allocator's backend, with the shared steps; remembers the torques."""
+        result = run(self._backend, self.spec.name, problem)
         self._previous = result.torques
         return result
 
     def step(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
-             twist: VectorLike | None = None, limits: object = None,
-             warm_start: VectorLike | None = None) -> AllocationResult:
+             twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
+             failed_joints: Sequence[int] | None = None) -> AllocationResult:
         """One control tick: torques meeting `wrench` within the limits at least criterion cost.
 
         steering: n angles (rad); wrench: (f_x, f_y, m_z); joint_velocity (2n) or twist (3): optional, feed
         [tau qdot]+ and the reported power; limits: an optional (lower, upper) override for this step;
-        warm_start: torques to start from instead of the previous step's.
+        warm_start: torques to start from instead of the previous step's; failed_joints: motors that give no
+        torque in this step (default: the Allocator's).
         """
         return self.solve(self.problem(steering, wrench, joint_velocity, twist=twist, limits=limits,
-                                       warm_start=warm_start))
+                                       warm_start=warm_start, failed_joints=failed_joints))
 
     def step_many(self, steering: Sequence[VectorLike], wrench: Sequence[VectorLike],
                   joint_velocity: Sequence[VectorLike | None] | None = None, *,
@@ -299,7 +445,7 @@ class Allocator:
             try:
                 problems.append(_problem(self.robot, self.info, self.options, self._weights, steering[k], wrench[k],
                                          None if joint_velocity is None else joint_velocity[k],
-                                         None if twist is None else twist[k], limits, None))
+                                         None if twist is None else twist[k], limits, None, self.failed_joints))
             except AllocationInputError as e:
                 raise AllocationInputError(f"items[{k}].{e.field}", e.message) from None
         previous = self._previous if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")
@@ -330,14 +476,13 @@ class Allocator:
 
 
 def _with_warm_start(problem: AllocationProblem, tau: np.ndarray) -> AllocationProblem:
-    import dataclasses
-    return dataclasses.replace(problem, warm_start=np.asarray(tau, dtype=float))
+    return _replace(problem, warm_start=np.asarray(tau, dtype=float))
 
 
 def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, wrench: VectorLike | None = None,
              joint_velocity: VectorLike | None = None, criterion: str = "energy", backend: str = "osqp", *,
              twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
-             **options: object) -> AllocationResult:
+             failed_joints: Sequence[int] | None = None, **options: object) -> AllocationResult:
     """Joint torques meeting the wrench within the limits at least criterion cost (SPEC sections 4 and 7).
 
     The one-shot convenience: exactly `Allocator(robot, criterion, backend, **options).step(...)`, so it
@@ -347,5 +492,5 @@ def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, w
     optional (lower, upper) override. warm_start: a previous torque vector. options: delta, tolerance,
     max_iterations, time_limit, weights, zone_weight, start, solver.
     """
-    return Allocator(robot, criterion, backend, **options).step(
+    return Allocator(robot, criterion, backend, failed_joints=failed_joints, **options).step(
         steering, wrench, joint_velocity, twist=twist, limits=limits, warm_start=warm_start)

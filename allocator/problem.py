@@ -19,6 +19,13 @@ from .energy import Power
 DEFAULT_TOLERANCE = 1e-8  # optimality (projected-gradient / KKT) tolerance, N m-scaled gradient units
 DEFAULT_MAX_ITERATIONS = 20000  # a safety net: gpm needs up to ~8e3 steepest-descent steps on ill-conditioned robots
 
+# what an allocation returns when no in-limit torques meet the wrench (SPEC section 8), defined once
+SATURATION_MODES: dict[str, str] = {
+    "least_squares": "the in-limit torques closest to the wrench (weighted by options.wrench_weights)",
+    "preserve_direction": "the largest alpha in [0, 1] such that alpha F can be met (PX4's scaling); "
+                          "unallocated = (1 - alpha) F",
+}
+
 # the starting points of the null-space methods (options.start), defined once (Table 3 of the paper)
 STARTS: dict[str, str] = {
     "auto": "warm_start when a warm start (or the previous step) is given, else pseudo_inverse",
@@ -40,6 +47,8 @@ class Options:
     zone_weight: float | None = None  # energy_zone's w
     start: str = "auto"  # gpm: all_ones | pseudo_inverse | warm_start | auto
     solver: str | None = None  # cvxpy: underlying solver
+    saturation: str = "least_squares"  # what a wrench beyond reach becomes (SATURATION_MODES)
+    wrench_weights: tuple | None = None  # (w_x, w_y, w_z) of the least-squares misfit
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,6 +102,8 @@ class AllocationResult:
     optimality_measure: Callable[[], float] | None = field(default=None, repr=False, compare=False)
     lower: np.ndarray | None = field(default=None, repr=False)  # the limits the step was solved in
     upper: np.ndarray | None = field(default=None, repr=False)
+    fixed_joints: tuple = ()  # joints whose torque was fixed (failed motors, lower == upper), 0-based
+    lost_directions: np.ndarray | None = None  # (k, 3) wrench directions no remaining torque produces
 
     @cached_property
     def optimality(self) -> float:
@@ -116,6 +127,10 @@ class AllocationResult:
             d["unallocated_wrench"] = self.unallocated_wrench.tolist()
         if self.power is not None:
             d["power"] = self.power._asdict()
+        if self.lost_directions is not None and len(self.lost_directions):
+            d["lost_directions"] = self.lost_directions.tolist()
+        if self.fixed_joints:
+            d["fixed_joints"] = list(self.fixed_joints)
         if self.message:
             d["message"] = self.message
         d["converged"] = self.converged

@@ -1,4 +1,8 @@
-"""The paper's baseline torque distributions (Eqs. 27-29, SPEC section 4). They ignore the limits."""
+"""The paper's baseline torque distributions (Eqs. 27-29, SPEC section 4). They ignore the limits.
+
+Each is the minimum (weighted) norm solution of C^T tau = F, computed by least squares so that it is also
+defined where C^T is rank-deficient (coincident casters, failed motors): there it is the pseudo-inverse
+solution, which meets the reachable part of F; with full rank it equals the paper's closed forms."""
 
 from __future__ import annotations
 
@@ -12,17 +16,16 @@ def contact_scaling(robot):
 
 def weighted_min_norm(C, wrench, weights):
     """argmin sum_j w_j tau_j^2 subject to C^T tau = F: tau = W^-1 C (C^T W^-1 C)^-1 F."""
-    winv = 1.0 / np.asarray(weights, dtype=float)
-    CW = winv[:, None] * C
-    return CW @ np.linalg.solve(C.T @ CW, wrench)
+    s = 1.0 / np.sqrt(np.asarray(weights, dtype=float))  # tau = S y, min |y|^2 s.t. (C^T S) y = F
+    return s * np.linalg.lstsq((s[:, None] * C).T, wrench, rcond=None)[0]
 
 
 def scheme1(C, wrench):
     """Scheme 1 (Eq. 28): tau = C (C^T C)^-1 F, the minimum sum of tau_j^2."""
-    return C @ np.linalg.solve(C.T @ C, wrench)
+    return np.linalg.lstsq(C.T, wrench, rcond=None)[0]  # = C (C^T C)^-1 F at full rank
 
 
 def scheme2(C, wrench, B):
     """Scheme 2 (Eq. 29): tau = B A (A^T A)^-1 F with A = B C, the minimum sum of (tau_j / B_jj)^2."""
     A = B[:, None] * C
-    return B * (A @ np.linalg.solve(A.T @ A, wrench))
+    return B * np.linalg.lstsq(A.T, wrench, rcond=None)[0]  # = B A (A^T A)^-1 F at full rank
