@@ -6,8 +6,15 @@ once, step every control tick), `allocate()` (one shot), the problem and result 
 
 from .backends import backend_specs, installed_backends
 from .criteria import CRITERIA, Criterion, CriterionInfo
-from .errors import (AllocationInputError, AllocatorError, BackendFailure, RobotDescriptionError, TimeLimitReached,
-                     UnknownBackendError, UnsupportedCriterionError)
+from .errors import (
+    AllocationInputError,
+    AllocatorError,
+    BackendFailure,
+    RobotDescriptionError,
+    TimeLimitReached,
+    UnknownBackendError,
+    UnsupportedCriterionError,
+)
 from .interface import Allocator, allocate, build_problem, make_options, solve_with
 from .presets import PRESETS
 from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solution

@@ -100,7 +100,7 @@ def backend_specs(include_missing: bool = True) -> dict[str, BackendSpec]:
     return dict(_backend_specs(bool(include_missing)))  # a fresh dict: callers may change theirs
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _backend_specs(include_missing: bool) -> tuple:
     # built once per process (the installed packages do not change while it runs): every allocate()
     # call looks its backend up here, and building the ~20 specs each time cost about 0.05-0.1 ms a call
@@ -141,7 +141,7 @@ def backend_installed(spec: BackendSpec) -> bool:
     return True
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _installed_backends() -> tuple:
     return tuple(sorted(n for n, s in backend_specs(include_missing=True).items() if backend_installed(s)))
 

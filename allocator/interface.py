@@ -29,7 +29,8 @@ from .robot import Robot, load_robot
 from .validation import MAX_MAGNITUDE, MAX_SMOOTHING, MIN_SMOOTHING, bounded_vector, finite_vector, number
 
 OPTION_NAMES = tuple(f.name for f in fields(Options))
-DEFAULT_OPTIONS = Options()  # immutable (frozen, every field a number, string or tuple): shared by calls without options
+# immutable (frozen, every field a number, string or tuple): shared by calls without options
+DEFAULT_OPTIONS = Options()
 START_NAMES = tuple(STARTS)
 FEASIBILITY_TOL = 1e-6  # relative wrench miss (to 1 + |F|) under which a closest-wrench answer meets the wrench
 ANSWER_TOL = 1e-6  # relative wrench miss above which a backend's "optimal" answer is refused

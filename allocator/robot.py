@@ -8,16 +8,18 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from . import dynamics, kinematics
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
-from .presets import PRESETS, preset
 from .errors import RobotDescriptionError
-from .validation import MAX_MAGNITUDE, MIN_LENGTH, finite_vector as _vector_of, number
+from .presets import PRESETS, preset
+from .validation import MAX_MAGNITUDE, MIN_LENGTH, number
+from .validation import finite_vector as _vector_of
 
 GRAVITY = 9.81
 MIN_WHEEL_SEPARATION = 1e-3  # m: steering axes closer than this are "on top of each other"
@@ -282,7 +284,7 @@ def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
     raise RobotDescriptionError("robot", "must be a preset name or a robot description object")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def preset_robot(name: str) -> Robot:
     """The preset's Robot, built once per process (a Robot is immutable, so every caller may share it)."""
     return build_robot(preset(name))

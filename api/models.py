@@ -7,7 +7,7 @@ endpoints once the robot is known, and their errors name the field too (e.g. `st
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
@@ -140,7 +140,7 @@ def _robot_kind(value: Any) -> str:
 PresetName = Annotated[str, Field(strict=True, max_length=200, examples=sorted(PRESETS),
                                   description="a preset name (GET /v1/robots)")]
 RobotRef = Annotated[
-    Union[Annotated[PresetName, Tag("preset")], Annotated[InlineRobot, Tag("inline")]],
+    Annotated[PresetName, Tag("preset")] | Annotated[InlineRobot, Tag("inline")],
     Discriminator(_robot_kind),
 ]
 

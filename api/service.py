@@ -16,8 +16,17 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from allocator import (PRESETS, AllocationInputError, AllocationResult, Allocator, BackendFailure, Robot,
-                       TimeLimitReached, installed_backends, load_robot)
+from allocator import (
+    PRESETS,
+    AllocationInputError,
+    AllocationResult,
+    Allocator,
+    BackendFailure,
+    Robot,
+    TimeLimitReached,
+    installed_backends,
+    load_robot,
+)
 
 from .errors import BackendError, InputError, ServiceError, TimeLimitError
 from .models import AllocateRequest, AllocateResponse, BatchRequest, BatchResponse, State

@@ -19,8 +19,7 @@ from allocator.criteria import CRITERIA, CriterionInfo
 from allocator.errors import AllocationInputError
 from allocator.problem import AllocationProblem, Options, Solution
 from solvers.deadlines import deadline_of, remaining, time_limit_settings
-from solvers.qp import (accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier,
-                        zone_weight)
+from solvers.qp import accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier, zone_weight
 
 DEFAULT_SOLVER = "CLARABEL"
 SOLVER_OPTIONS = {

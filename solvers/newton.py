@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from solvers.nullspace import descend
 from allocator.problem import AllocationProblem, Solution
+from solvers.nullspace import descend
 
 
 def newton_direction(Z, g, h, r):

@@ -29,8 +29,8 @@ import time
 
 import numpy as np
 
-from allocator.feasibility import strictly_feasible_point
 from allocator.errors import AllocationInputError
+from allocator.feasibility import strictly_feasible_point
 from allocator.problem import STARTS, AllocationProblem, Solution
 from allocator.schemes import scheme2
 

@@ -140,7 +140,7 @@ class Layout:
         if self.energy:
             iw, it = self.i_w, self.i_t
             # t_j + tau_j - w_j >= 0 and t_j - tau_j + w_j >= 0
-            for sgn in (1, -1):
+            for _sign in (1, -1):  # the two rows have the same pattern
                 for j in range(m):
                     add(r + j, j)
                     if self.smooth:

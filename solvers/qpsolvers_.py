@@ -84,8 +84,8 @@ class QpsolversBackend:
         return qp_solve
 
     def _qp_solve(self, layout, Px, q, Ax, lo, up, x0, sigma=1.0, retry=0, deadline=None):
-        """Solve (in the scaled variable x / sigma when sigma != 1: all rows are homogeneous in x, so the bounds divide by
-        sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
+        """Solve (in the scaled variable x / sigma when sigma != 1: all rows are homogeneous in x, so the bounds
+        divide by sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
         the data O(1) where some solvers' absolute infeasibility tests (proxqp's, which qpsolvers does not
         let us set) would otherwise declare a feasible problem infeasible)."""
         if self.solver in NEEDS_DEFINITE:

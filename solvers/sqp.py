@@ -23,6 +23,7 @@ import numpy as np
 
 from allocator.feasibility import kkt_residual, strictly_feasible_point
 from allocator.problem import AllocationProblem, Solution
+
 from .deadlines import deadline_of, remaining
 from .qp import Layout, layout_for, zone_weight
 

@@ -352,8 +352,8 @@ def format_report(rep: Report, full: bool = True) -> str:
                  "failures, unconverged (beyond tolerance where one side stopped at its iteration cap and said so), "
                  "worst case:")
     lines.append("")
-    lines.append("| criterion | pair | cases | opt/sat | max dtau | max dH | max dwrench | beyond tol | status mismatch "
-                 "| errors | unconverged | worst case |")
+    lines.append("| criterion | pair | cases | opt/sat | max dtau | max dH | max dwrench | beyond tol "
+                 "| status mismatch | errors | unconverged | worst case |")
     lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for (label, a, b), ps in rep.pairs.items():
         if not full and not ps.failures and ps.max_dtau < 1e-6:

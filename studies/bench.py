@@ -436,8 +436,8 @@ def osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
 
 
 def _own_osqp_overhead(cfg: Config, traj: Trajectory, log) -> dict:
-    from allocator.interface import allocate
     from allocator.energy import DEFAULT_SMOOTHING
+    from allocator.interface import allocate
     robot, s = traj.robot, traj.states
     steps = list(range(min(cfg.compare_steps, len(s))))
     settings = _our_osqp_settings()
@@ -617,12 +617,10 @@ def naive_cvxpy(cfg: Config, traj: Trajectory, backend: str, log) -> dict:
 # --- newton against gpm -----------------------------------------------------------------------------------
 def newton_vs_gpm(rows, kept) -> dict:
     """Per criterion: time and iteration ratios, and how far the two optima are apart."""
-    by = {(r["backend"], r["criterion"]): r for r in rows}
     out = {}
     for (backend, criterion) in sorted(kept):
         if backend != "gpm" or ("newton", criterion) not in kept:
             continue
-        g, nw = by[("gpm", criterion)], by[("newton", criterion)]
         go, gt = kept[("gpm", criterion)]
         no, nt = kept[("newton", criterion)]
         common = sorted(set(go) & set(no))  # the steps both ran (gpm may stop early on its budget)
@@ -1084,8 +1082,8 @@ def scaling_plot(section: dict, path: str) -> str:
         if not rows:
             continue
         ax.plot([r["wheels"] for r in rows], [r["median_ms"] for r in rows], marker="o", ms=4, lw=1.6,
-                ls="--" if b.startswith("qpsolvers:") else "-", color=colors[(2 * i) % 20 if i < 10 else (2 * i + 1) % 20],
-                label=b)
+                ls="--" if b.startswith("qpsolvers:") else "-",
+                color=colors[(2 * i) % 20 if i < 10 else (2 * i + 1) % 20], label=b)
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xticks(section["wheels"])
@@ -1323,7 +1321,8 @@ def _md_tables(report: dict, markdown: bool) -> list:
         if "osqp_overhead" in rat:
             o = rat["osqp_overhead"]
             rrows.append(("our osqp / bare osqp", _fmt(o["ratio"], 2) + "x",
-                          f"{_fmt(o.get('ours', {}).get('median_ms'))} vs {_fmt(o.get('bare', {}).get('median_ms'))} ms",
+                          f"{_fmt(o.get('ours', {}).get('median_ms'))} vs "
+                          f"{_fmt(o.get('bare', {}).get('median_ms'))} ms",
                           "<= 1.5x"))
             if "ratio_allocate" in o:
                 rrows.append(("  allocate() end to end (+ model, validation) / bare osqp",
@@ -1453,7 +1452,8 @@ def markdown_block(report: dict) -> str:
         lines += ["### Profiles (pyinstrument) of the missed targets", ""]
     for name, prof in profiles.items():
         if prof.get("cumulative"):
-            lines.append(f"**{name}** ({prof['label']}, {prof['total_s']:.2f} s sampled): cumulative share, project code")
+            lines.append(f"**{name}** ({prof['label']}, {prof['total_s']:.2f} s sampled): "
+                         "cumulative share, project code")
             lines.append("")
             lines += [f"- {row['share'] * 100:.1f}% `{row['function']}`" for row in prof["cumulative"][:12]]
             lines.append("")

@@ -38,8 +38,9 @@ def _paper(robot=None, states=None):
 
 def backend_latency(robot=None, states=None, backends=None, criterion="energy", steps=300, **options) -> dict:
     """{backend: summary} of allocate() per-call wall time along the paper trajectory (first call excluded)."""
-    from .agreement import available_backends
     from allocator.interface import allocate
+
+    from .agreement import available_backends
     robot, states = _paper(robot, states)
     names = backends or available_backends(criterion, options.get("delta", 0.01))
     idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
@@ -74,8 +75,8 @@ def osqp_overhead(robot=None, states=None, steps=300) -> dict:
 
     from allocator.backends import backend_spec
     from allocator.interface import allocate, build_problem, solve_with
-    from solvers.qp import layout_for
     from solvers.osqp_ import SETTINGS
+    from solvers.qp import layout_for
 
     robot, states = _paper(robot, states)
     idx = np.linspace(0, len(states) - 1, min(steps, len(states))).astype(int)
@@ -177,7 +178,8 @@ def speed_report(robot=None, states=None, steps=300, criteria=("energy", "feasib
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     ov = osqp_overhead(robot, states, steps)
     lines += ["", f"osqp overhead ({ov['steps']} steps, {ov['method']}): our backend's call median "
-              f"{ov['ours']['median_ms']:.3f} ms (p99 {ov['ours']['p99_ms']:.3f}), bare {ov['bare']['median_ms']:.3f} ms "
+              f"{ov['ours']['median_ms']:.3f} ms (p99 {ov['ours']['p99_ms']:.3f}), "
+              f"bare {ov['bare']['median_ms']:.3f} ms "
               f"(p99 {ov['bare']['p99_ms']:.3f}): **ratio {ov['ratio']:.2f}x** (p99 {ov['ratio_p99']:.2f}x); "
               f"allocate() end to end {ov['allocate']['median_ms']:.3f} ms: {ov['ratio_allocate']:.2f}x; "
               f"max |tau_ours - tau_bare| = {ov['max_torque_deviation']:.1e} N m.", ""]
@@ -219,10 +221,12 @@ def main(argv=None) -> int:
     ov = osqp_overhead(robot, states, args.steps)
     print(f"\nosqp overhead: our backend's call median {ov['ours']['median_ms']:.3f} ms, bare "
           f"{ov['bare']['median_ms']:.3f} ms, ratio {ov['ratio']:.2f}x (p99 ratio {ov['ratio_p99']:.2f}x); allocate() "
-          f"{ov['allocate']['median_ms']:.3f} ms, {ov['ratio_allocate']:.2f}x; max |dtau| {ov['max_torque_deviation']:.1e}")
+          f"{ov['allocate']['median_ms']:.3f} ms, {ov['ratio_allocate']:.2f}x; "
+          f"max |dtau| {ov['max_torque_deviation']:.1e}")
     print("breakdown (median ms):", {k: round(v, 4) for k, v in overhead_breakdown(robot, states).items()})
     if args.profile:
         from pyinstrument import Profiler
+
         from allocator.interface import allocate
         prof = Profiler(interval=0.0001)
         prof.start()

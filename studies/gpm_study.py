@@ -166,7 +166,8 @@ def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance
                    "max_rel_objective_gap": float(np.max(gap)), "mean_rel_objective_gap": float(np.mean(gap)),
                    "matches_newton_1e-6": bool(np.max(gap) <= 1e-6)}
             sweep.append(row)
-            say(f"{crit}: warm gpm tol {tol:g}: mean {row['iterations_mean']:.2f}, gap {row['max_rel_objective_gap']:.2e}")
+            say(f"{crit}: warm gpm tol {tol:g}: mean {row['iterations_mean']:.2f}, "
+                f"gap {row['max_rel_objective_gap']:.2e}")
         c["warm_start_sweep"] = sweep
         ok = [row for row in sweep if row["iterations_mean"] <= PAPER_TABLE3["warm_start"]]
         tightest = min(ok, key=lambda row: row["tolerance"]) if ok else None
@@ -215,7 +216,8 @@ def _summary(res: dict) -> str:
                 lines.append(f"{'':16}capped steps: gpm {g['capped_steps']}, newton {n['capped_steps']}")
         t = c["timing"]
         lines.append(f"per-call time, warm start, tolerance {t['tolerance']:g}, least of {t['repeats']} per step: "
-                     + "; ".join(f"{b} backend {t[b]['backend']['median_ms']:.3f} / {t[b]['backend']['p99_ms']:.3f} ms, "
+                     + "; ".join(f"{b} backend {t[b]['backend']['median_ms']:.3f} / "
+                                 f"{t[b]['backend']['p99_ms']:.3f} ms, "
                                  f"whole solve_with {t[b]['call']['median_ms']:.3f} / {t[b]['call']['p99_ms']:.3f} ms "
                                  f"(median / p99)" for b in ("gpm", "newton")))
         lines.append("(* single-shot backend times of those runs; see the per-call time line for robust ones)")
@@ -226,7 +228,8 @@ def _summary(res: dict) -> str:
         t = c["table3_warm_tolerance"]
         lines.append("tightest tolerance with <= 4.86 mean iterations: "
                      + (f"{t['tolerance']:g} (gap {t['max_rel_objective_gap']:.2e}, "
-                        f"{'matches' if t['matches_newton_1e-6'] else 'does NOT match'} newton to 1e-6)" if t else "none"))
+                        f"{'matches' if t['matches_newton_1e-6'] else 'does NOT match'} newton to 1e-6)"
+                        if t else "none"))
         if "table3_at_warm_tolerance" in c:
             at = c["table3_at_warm_tolerance"]
             lines.append(f"gpm at tolerance {at['tolerance']:g}: " + ", ".join(

@@ -20,7 +20,6 @@ of Table 3 come from three extra GPM runs of the ``paper`` criterion from the th
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -218,16 +217,16 @@ def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, de
                 kw = dict(extra or {})
                 if start is not None:
                     kw["start"] = start
-                return allocate(robot, phi, F, qd, criterion, b, warm_start=warm, **kw)
+                return allocate(robot, phi, F, qd, criterion, b, warm_start=warm, **kw)  # noqa: B023 (called in this step)
 
             res, used, errors = _try(one, backends)
             run.solve_time_s[name] = run.solve_time_s.get(name, 0.0) + time.perf_counter() - t0
             if errors:
-                run.failures.setdefault(name, []).append((k, errors[0]))
+                run.failures.setdefault(name, []).append((k, errors[0]))  # noqa: B023 (called in this step)
             return res
 
         def record(name, res):
-            run.torques[name][k] = res.torques
+            run.torques[name][k] = res.torques  # noqa: B023 (called in this step)
             run.status[name][res.status] = run.status[name].get(res.status, 0) + 1
             prev[name] = res.torques
 
@@ -496,7 +495,7 @@ def format_table(res: dict) -> str:
     p = res["paper"]
     lines = [f"{'scheme':<34}{'loss [J]':>12}{'output [J]':>12}{'total [J]':>12}{'peak+ [Nm]':>12}"
              f"{'peak- [Nm]':>12}{'over lim':>9}"]
-    for s, v in res["schemes"].items():
+    for v in res["schemes"].values():
         lines.append(f"{v['label']:<34}{v['energy_loss_J']:12.4g}{v['energy_output_J']:12.4g}"
                      f"{v['energy_total_J']:12.4g}{v['peak_positive_torque']:12.4g}"
                      f"{v['peak_negative_torque']:12.4g}{v['steps_over_limit']:9d}")
@@ -507,7 +506,7 @@ def format_table(res: dict) -> str:
     for key, c in res["comparison"].items():
         lines.append(f"{key:<36} total {c['energy_total_percent']:+7.2f} %  loss {c['energy_loss_percent']:+7.2f} %"
                      f"  peak+ {c['peak_positive_percent']:+7.2f} %  peak- {c['peak_negative_percent']:+7.2f} %")
-    lines.append(f"paper: total -9.3 %, peak+ -11 %, peak- -6 %")
+    lines.append("paper: total -9.3 %, peak+ -11 %, peak- -6 %")
     if res["iterations"]:
         ours = ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} n/a" for k, v in res["iterations"].items())
         lines.append(f"GPM iterations per step (ours): {ours}; paper: all_ones 79.24, pseudo_inverse 19.57, "

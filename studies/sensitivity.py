@@ -150,7 +150,7 @@ def sweep(base="paper-4pcw", overrides=None, sweeps=None, duration=None, delta=0
 
 
 # --- calibration --------------------------------------------------------------------------------------
-def scheme1_energy(base, overrides, key, value, duration=None, _cache={}):
+def scheme1_energy(base, overrides, key, value, duration=None, _cache={}):  # noqa: B006 (a deliberate memo)
     """Scheme 1's exact energy (total, loss) along the trajectory with one unknown set to value."""
     from allocator.energy import trajectory_energy
     from allocator.schemes import scheme1
@@ -178,7 +178,10 @@ def calibrate(key, target, base="paper-4pcw", overrides=None, duration=None, rto
     """The value of `key` alone at which Scheme 1's total energy equals target (J), by bisection on the
     bracket of CALIBRATION (Scheme 1's energy grows monotonically with each of these parameters)."""
     lo, hi = CALIBRATION[key]
-    f = lambda v: scheme1_energy(base, overrides, key, v, duration)[0]
+
+    def f(v):
+        return scheme1_energy(base, overrides, key, v, duration)[0]
+
     e_lo, e_hi = f(lo), f(hi)
     if not (e_lo <= target <= e_hi):
         return {"parameter": key, "reached": False, "bracket": [lo, hi], "energy_at_bracket_J": [e_lo, e_hi]}

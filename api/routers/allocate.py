@@ -5,8 +5,14 @@ from __future__ import annotations
 from fastapi import APIRouter, Body, Depends
 
 from .. import service
-from ..models import EXAMPLE_INLINE_ROBOT, EXAMPLE_REQUEST, AllocateRequest, AllocateResponse, BatchRequest, \
-    BatchResponse
+from ..models import (
+    EXAMPLE_INLINE_ROBOT,
+    EXAMPLE_REQUEST,
+    AllocateRequest,
+    AllocateResponse,
+    BatchRequest,
+    BatchResponse,
+)
 from ..service import AllocatorPool, RobotCache
 from ..settings import Settings, get_settings
 from .common import errors, get_pool, get_robots

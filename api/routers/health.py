@@ -5,9 +5,9 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 import allocator
+from allocator import installed_backends
 
 from ..models import Health
-from allocator import installed_backends
 
 router = APIRouter(tags=["health"])
 

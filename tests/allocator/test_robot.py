@@ -31,7 +31,8 @@ def test_paper_preset_limits_match_the_paper(paper_robot):
 def test_traction_limits_follow_eq33():
     lower, upper = traction_limits(np.array([6.0, 8.0]), np.array([100.0, 100.0]), np.array([0.5, 0.5]), 0.1,
                                    np.array([0.05, 0.04]), np.array([20.0, 0.0]))
-    # rolling: contact speed 0.05 * 20 = 1 m/s, 100 N * (0.5 + 0.1 * 1) * 0.05 = 3.0 N m < 6; steering: 100 * 0.5 * 0.04 = 2 < 8
+    # rolling: contact speed 0.05 * 20 = 1 m/s, 100 N * (0.5 + 0.1 * 1) * 0.05 = 3.0 N m < 6;
+    # steering: 100 * 0.5 * 0.04 = 2 < 8
     np.testing.assert_allclose(upper, [3.0, 2.0])
     np.testing.assert_allclose(lower, [-3.0, -2.0])
     _, upper = traction_limits(np.array([1.0]), np.array([1000.0]), np.array([1.0]), 0.0, np.array([0.05]),

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import httpx
 import pytest
+from apihelp import AUTH_MAX_BATCH, AUTH_MAX_BODY, TOKEN
 
 from allocator import load_robot
-from apihelp import AUTH_MAX_BATCH, AUTH_MAX_BODY, TOKEN
 
 REPO = Path(__file__).resolve().parents[2]
 

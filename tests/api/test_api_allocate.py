@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from apihelp import ROBOT, assert_matches, assert_within_limits, criteria_of, exact, installed_backends, reference
 
 STEER = [0.1, 0.2, 0.3, 0.4]
@@ -124,7 +123,7 @@ def test_batch_equals_chained_single_calls(client, robot, backend):
     results = r.json()["results"]
     assert len(results) == len(items)
     previous = first_warm
-    for k, (item, res) in enumerate(zip(items, results)):
+    for item, res in zip(items, results):
         single = {"robot": ROBOT, **item, "criterion": crit, "backend": backend}
         if previous is not None:
             single["warm_start"] = previous

@@ -4,9 +4,9 @@ The auth server is started through the `pcw-allocator serve` command line (studi
 from __future__ import annotations
 
 import pytest
+from apihelp import ROBOT, TOKEN
 
 from studies.cli import build_parser
-from apihelp import ROBOT, TOKEN
 
 BODY = {"robot": ROBOT, "state": {"steering": [0.1, 0.2, 0.3, 0.4]}, "wrench": [20.0, -10.0, 3.0],
         "backend": "gpm"}

@@ -8,7 +8,6 @@ import warnings
 import httpx
 import numpy as np
 import pytest
-
 from apihelp import AUTH_MAX_BATCH, AUTH_MAX_BODY, ROBOT, TOKEN, assert_within_limits, criteria_of, installed_backends
 
 GOOD = {"robot": ROBOT, "state": {"steering": [0.1, 0.2, 0.3, 0.4], "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]},
@@ -124,7 +123,8 @@ def test_non_finite_numbers_are_422(client, literal, field):
 
 
 @pytest.mark.parametrize("content", [b"", b"{", b"not json", b"[1, 2]", b"null", b'"paper-4pcw"',
-                                     b"\xff\xfe", b"u\xffsN@T]\xfe\xfeu", b"[" * 100_000 + b"]" * 100_000, b'{"robot": "paper-4pcw"}'])
+                                     b"\xff\xfe", b"u\xffsN@T]\xfe\xfeu", b"[" * 100_000 + b"]" * 100_000,
+                                     b'{"robot": "paper-4pcw"}'])
 def test_malformed_bodies_are_422(client, content):
     r = client.post("/v1/allocate", content=content, headers={"content-type": "application/json"})
     _assert_error(r, 422)
@@ -269,8 +269,9 @@ def test_single_solve_time_cap(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from fastapi.testclient import TestClient
-    monkeypatch.setattr(interface, "backend_spec", lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA,
-                                                                         True, ("numpy",), "test double"))
+    monkeypatch.setattr(interface, "backend_spec",
+                        lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",),
+                                                 "test double"))
     with TestClient(create_app(Settings(solve_time_limit=0.01)), raise_server_exceptions=False) as c:
         r = c.post("/v1/allocate", json={**GOOD, "backend": "fake:slow"})  # 50 ms > 10 ms
     assert r.status_code == 503 and r.json()["error"] == "time_limit" and "item" not in r.json()

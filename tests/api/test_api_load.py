@@ -9,7 +9,6 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-
 from apihelp import ROBOT, criteria_of, expected_limits, installed_backends
 
 REQUESTS = 2000

@@ -5,10 +5,10 @@ from __future__ import annotations
 import warnings
 
 import pytest
+from apihelp import ROBOT
 from pydantic import ValidationError
 
 from api.settings import Settings
-from apihelp import ROBOT
 
 
 def test_from_environment(monkeypatch):

@@ -99,6 +99,7 @@ def test_lifted_objective_equals_criterion_value(criterion, delta, conic):
 def test_qp_optimum_objective_equals_criterion(criterion, delta):
     """At OSQP's optimum of the lifted QP the objective equals criterion.value(tau) to 1e-9."""
     import osqp
+
     from solvers.osqp_ import SETTINGS
     for seed in range(5):
         p = _problem(criterion, delta, seed)

@@ -142,7 +142,8 @@ def test_optimum_on_a_limit_matches_cvxpy(robot, backend, criterion, seed):
     # the least max |tau_j| meeting the wrench (LP in [tau, s]); limits between it and the minimum-norm
     # solution's peak: feasible, but some joint must saturate ...
     m = robot.m
-    lp = linprog(np.r_[np.zeros(m), 1.0], A_ub=np.block([[np.eye(m), -np.ones((m, 1))], [-np.eye(m), -np.ones((m, 1))]]),
+    lp = linprog(np.r_[np.zeros(m), 1.0],
+                 A_ub=np.block([[np.eye(m), -np.ones((m, 1))], [-np.eye(m), -np.ones((m, 1))]]),
                  b_ub=np.zeros(2 * m), A_eq=np.hstack([C.T, np.zeros((3, 1))]), b_eq=wrench,
                  bounds=[(None, None)] * (m + 1), method="highs")
     bound = lp.x[-1] + 0.2 * (peak - lp.x[-1])

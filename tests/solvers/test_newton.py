@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_gpm import bfgs_reference, check_point, random_case
 
 from allocator import allocate, load_robot
 from allocator.interface import build_problem, make_options, solve_with
 from allocator.schemes import weighted_min_norm
 from solvers import gpm, newton
 from solvers.newton import newton_direction
-from test_gpm import bfgs_reference, check_point, random_case
 
 
 @pytest.fixture(scope="module")

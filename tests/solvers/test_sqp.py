@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studies import agreement as A
 from allocator.backends import backend_spec
 from allocator.interface import build_problem, make_options
 from solvers.sqp import scaled_subproblem, solve_sqp
+from studies import agreement as A
 
 HARD = {
     "random#27 n=8 frac=0.999": ("qpsolvers:clarabel", "qpsolvers:osqp", "osqp", "qpsolvers:proxqp"),

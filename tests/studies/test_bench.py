@@ -77,7 +77,7 @@ def test_scaling(report):
     assert rows == {(b, n) for b in ("newton", "osqp") for n in (2, 4)}
     for r in sc["results"]:
         _timing(r, f"scaling {r['backend']} n={r['wheels']}")
-    for b, g in sc["growth"].items():
+    for g in sc["growth"].values():
         assert isinstance(g["phrase"], str) and g["phrase"]
         assert math.isfinite(g["exponent"])
 
@@ -96,9 +96,9 @@ def test_targets_and_profiles(report):
 
 def test_bad_section():
     with pytest.raises(ValueError, match="--section"):
-        from studies.bench import Config
         import argparse
-        from studies.bench import configure
+
+        from studies.bench import Config, configure
         p = argparse.ArgumentParser()
         configure(p)
         Config(p.parse_args(["--section", "nope"]))
