@@ -74,7 +74,7 @@ class Criterion:
     barrier: bool = field(init=False)
     barrier_weight: float = field(init=False)  # the zone term's weight: zone_weight or 1
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         info = criterion_info(self.name)
         object.__setattr__(self, "info", info)
         object.__setattr__(self, "convex", info.convex)
@@ -110,7 +110,7 @@ class Criterion:
             f2 = np.where(inside, (2 * g1 * g1 + 2 * g) * gi**3, np.nan)
         return f, f1, f2
 
-    def terms(self, tau):
+    def terms(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-joint value, gradient and Hessian diagonal h_j, h_j', h_j'' (the parts of CriterionInfo)."""
         tau = np.asarray(tau, dtype=float)
         info = self.info
@@ -153,7 +153,8 @@ class Criterion:
     def hessian_diagonal(self, tau) -> np.ndarray:
         return self.terms(tau)[2]
 
-    def subgradient_interval(self, tau, kink_tol=1e-7, gradient=None):
+    def subgradient_interval(self, tau: np.ndarray, kink_tol: float = 1e-7,
+                             gradient: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper ends of the subdifferential of each h_j (equal where h_j is differentiable).
 
         Only the exact energy (delta = 0) has kinks: at tau_j = 0 (|.|) and tau_j qdot_j = 0 ([.]+). A torque
@@ -181,6 +182,6 @@ class Criterion:
             hi = np.where(at0, hi + zone_g, hi)
         return lo, hi
 
-    def exact_power(self, tau):
+    def exact_power(self, tau: np.ndarray) -> E.Power | None:
         """Exact (delta = 0) power split of Eq. 14 at tau (W)."""
         return E.power_split(tau, self.joint_velocity, self.kappa_a, self.kappa_b, 0.0)

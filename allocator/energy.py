@@ -13,7 +13,7 @@ STEERING_KAPPA_A, STEERING_KAPPA_B = 2.98, 1.40
 DEFAULT_SMOOTHING = 0.01  # N m, SPEC section 4
 
 
-def smooth_abs(x, delta):
+def smooth_abs(x: np.ndarray, delta: float) -> np.ndarray:
     """|x| smoothed on [-delta, delta]: x^2/(2 delta) + delta/2 inside, |x| outside (SPEC section 4)."""
     x = np.asarray(x, dtype=float)
     ax = np.abs(x)
@@ -22,7 +22,7 @@ def smooth_abs(x, delta):
     return np.where(ax <= delta, x * x / (2 * delta) + delta / 2, ax)
 
 
-def smooth_abs_d1(x, delta):
+def smooth_abs_d1(x: np.ndarray, delta: float) -> np.ndarray:
     """First derivative of smooth_abs (the sign function for delta = 0, 0 at x = 0)."""
     x = np.asarray(x, dtype=float)
     if delta <= 0:
@@ -30,7 +30,7 @@ def smooth_abs_d1(x, delta):
     return np.clip(x / delta, -1.0, 1.0)
 
 
-def smooth_abs_d2(x, delta):
+def smooth_abs_d2(x: np.ndarray, delta: float) -> np.ndarray:
     """Second derivative of smooth_abs (0 almost everywhere for delta = 0)."""
     x = np.asarray(x, dtype=float)
     if delta <= 0:
@@ -38,7 +38,7 @@ def smooth_abs_d2(x, delta):
     return np.where(np.abs(x) < delta, 1.0 / delta, 0.0)
 
 
-def smooth_pos(y, delta):
+def smooth_pos(y: np.ndarray, delta: float) -> np.ndarray:
     """[y]+ smoothed on [-delta, delta]: (y + delta)^2 / (4 delta) inside, 0 below, y above (SPEC section 4)."""
     y = np.asarray(y, dtype=float)
     if delta <= 0:
@@ -46,7 +46,7 @@ def smooth_pos(y, delta):
     return np.where(y < -delta, 0.0, np.where(y > delta, y, (y + delta) ** 2 / (4 * delta)))
 
 
-def smooth_pos_d1(y, delta):
+def smooth_pos_d1(y: np.ndarray, delta: float) -> np.ndarray:
     """First derivative of smooth_pos (the step function for delta = 0)."""
     y = np.asarray(y, dtype=float)
     if delta <= 0:
@@ -54,7 +54,7 @@ def smooth_pos_d1(y, delta):
     return np.clip((y + delta) / (2 * delta), 0.0, 1.0)
 
 
-def smooth_pos_d2(y, delta):
+def smooth_pos_d2(y: np.ndarray, delta: float) -> np.ndarray:
     """Second derivative of smooth_pos."""
     y = np.asarray(y, dtype=float)
     if delta <= 0:
@@ -62,7 +62,7 @@ def smooth_pos_d2(y, delta):
     return np.where(np.abs(y) < delta, 1.0 / (2 * delta), 0.0)
 
 
-def output_power(torques, joint_velocity, delta=0.0):
+def output_power(torques: np.ndarray, joint_velocity: np.ndarray, delta: float = 0.0) -> np.ndarray:
     """Per-joint output power [tau_j qdot_j]+ (Eq. 15), as |qdot| s_delta(sign(qdot) tau) when smoothed."""
     qd = np.asarray(joint_velocity, dtype=float)
     tau = np.asarray(torques, dtype=float)
@@ -71,13 +71,14 @@ def output_power(torques, joint_velocity, delta=0.0):
     return np.abs(qd) * smooth_pos(np.sign(qd) * tau, delta)
 
 
-def loss_power(torques, kappa_a, kappa_b, delta=0.0):
+def loss_power(torques: np.ndarray, kappa_a: np.ndarray, kappa_b: np.ndarray, delta: float = 0.0) -> np.ndarray:
     """Per-joint electrical loss kappa_a |tau| + kappa_b tau^2 (Eq. 21)."""
     t = np.asarray(torques, dtype=float)
     return kappa_a * smooth_abs(t, delta) + kappa_b * t * t
 
 
-def joint_power(torques, joint_velocity, kappa_a, kappa_b, delta=0.0):
+def joint_power(torques: np.ndarray, joint_velocity: np.ndarray, kappa_a: np.ndarray, kappa_b: np.ndarray,
+                delta: float = 0.0) -> np.ndarray:
     """Per-joint electrical power P_j of Eq. 22 (exact for delta = 0)."""
     return output_power(torques, joint_velocity, delta) + loss_power(torques, kappa_a, kappa_b, delta)
 

@@ -20,25 +20,25 @@ class AllocationInputError(AllocatorError, ValueError):
     """Bad input; `field` names the offending argument or description entry (e.g. "wheels[2].offset",
     "options.delta", "backend", "steering"), `message` says what is wrong with it."""
 
-    def __init__(self, field: str, message: str):
+    def __init__(self, field: str, message: str) -> None:
         super().__init__(f"{field}: {message}")
         self.field = field
         self.message = message
 
-    def __reduce__(self):  # picklable across processes (Dask workers, multiprocessing)
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # picklable across processes (Dask workers, multiprocessing)
         return (type(self), (self.field, self.message))
 
 
 class BackendFailure(AllocatorError, RuntimeError):
     """A backend failed on a valid problem (numerical failure, iteration or time cap); names the backend."""
 
-    def __init__(self, backend: str, message: str):
+    def __init__(self, backend: str, message: str) -> None:
         super().__init__(f"backend {backend!r} failed: {message}")
         self.backend = backend
         self.message = message
         self.item: int | None = None  # the step of Allocator.step_many that failed
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:
         return (type(self), (self.backend, self.message))
 
 

@@ -9,12 +9,18 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from scipy.linalg import lstsq
 from scipy.optimize import linprog, lsq_linear
 
+if TYPE_CHECKING:
+    from .criteria import Criterion
 
-def strictly_feasible_point(C, wrench, lower, upper):
+
+def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
+                            upper: np.ndarray) -> tuple[np.ndarray | None, float]:
     """The tau with C^T tau = F maximising the margin s = min_j min(tau_j - l_j, u_j - tau_j).
 
     Returns (tau, margin); margin <= 0 means no strictly feasible tau exists; tau is None when even the
@@ -38,14 +44,16 @@ def strictly_feasible_point(C, wrench, lower, upper):
     return tau, float(res.x[-1])
 
 
-def closest_wrench(C, wrench, lower, upper):
+def closest_wrench(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
+                   upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The in-limit tau minimising ||C^T tau - F|| (SPEC section 4's saturated result) and F - C^T tau."""
     res = lsq_linear(C.T, wrench, bounds=(lower, upper), method="bvls", tol=1e-12)
     tau = np.clip(res.x, lower, upper)
     return tau, wrench - C.T @ tau
 
 
-def polish(C, wrench, lower, upper, tau, rounds=3):
+def polish(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+           rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Clip tau into [l, u] and remove the wrench error with minimum-norm corrections on the free joints.
 
     Returns (tau, r) with r = F - C^T tau at the returned tau."""
@@ -65,7 +73,8 @@ def polish(C, wrench, lower, upper, tau, rounds=3):
     return tau, r
 
 
-def kkt_residual(criterion, C, lower, upper, tau, active_tol=1e-9, gradient=None):
+def kkt_residual(criterion: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+                 active_tol: float = 1e-9, gradient: np.ndarray | None = None) -> float:
     """Optimality measure: max_j dist(-(C lam)_j, I_j) for the least-squares multiplier lam.
 
     I_j is the subdifferential interval of h_j at tau_j, extended to +inf at an active upper bound and to

@@ -230,7 +230,7 @@ class Allocator:
     """
 
     def __init__(self, robot: Robot | str | Mapping, criterion: str = "energy", backend: str = "osqp",
-                 **options: object):
+                 **options: object) -> None:
         self.robot: Robot = load_robot(robot)
         self.info: CriterionInfo = criterion_info(criterion)
         self.options: Options = make_options(**options)

@@ -18,13 +18,14 @@ from __future__ import annotations
 import numpy as np
 
 
-def steering_axis_velocity(x, y, twist):
+def steering_axis_velocity(x: np.ndarray, y: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """Velocity v_p = v + omega z x p of every steering axis, shape (n, 2), in the platform frame."""
     vx, vy, w = np.asarray(twist, dtype=float)
     return np.stack([vx - w * np.asarray(y), vy + w * np.asarray(x)], axis=-1)
 
 
-def wheel_constraint_blocks(x, y, radius, offset, steering):
+def wheel_constraint_blocks(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,
+                            steering: np.ndarray) -> np.ndarray:
     """The 2x3 wheel constraint matrices C_i of Eq. 4, stacked as an array of shape (n, 2, 3)."""
     c, s = np.cos(steering), np.sin(steering)
     blocks = np.empty((c.shape[0], 2, 3))
@@ -37,12 +38,14 @@ def wheel_constraint_blocks(x, y, radius, offset, steering):
     return blocks
 
 
-def constraint_matrix(x, y, radius, offset, steering):
+def constraint_matrix(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,
+                      steering: np.ndarray) -> np.ndarray:
     """Constraint matrix C (Eq. 5), shape (2n, 3): joint velocities qdot = C xdot."""
     return wheel_constraint_blocks(x, y, radius, offset, steering).reshape(-1, 3)
 
 
-def constraint_matrix_linear_map(x, y, radius, offset):
+def constraint_matrix_linear_map(x: np.ndarray, y: np.ndarray, radius: np.ndarray,
+                                 offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 4 written as linear in (cos phi, sin phi): vec(C) = K @ [cos phi; sin phi] + k0, shape (6n, 2n) and
     (6n,), for a robot built once and a C evaluated every control step with one product.
 
@@ -63,7 +66,8 @@ def constraint_matrix_linear_map(x, y, radius, offset):
     return K.reshape(6 * n, 2 * n), k0.reshape(6 * n)
 
 
-def constraint_matrix_derivative(x, y, radius, offset, steering):
+def constraint_matrix_derivative(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,
+                                 steering: np.ndarray) -> np.ndarray:
     """Partial derivative dC_i/dphi_i of each wheel block, shape (n, 2, 3)."""
     c, s = np.cos(steering), np.sin(steering)
     d = np.empty((c.shape[0], 2, 3))
@@ -76,20 +80,22 @@ def constraint_matrix_derivative(x, y, radius, offset, steering):
     return d
 
 
-def constraint_matrix_dot(x, y, radius, offset, steering, steering_rate):
+def constraint_matrix_dot(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray, steering: np.ndarray,
+                          steering_rate: np.ndarray) -> np.ndarray:
     """Time derivative Cdot of the constraint matrix given the steering rates, shape (2n, 3)."""
     d = constraint_matrix_derivative(x, y, radius, offset, steering)
     return (d * np.asarray(steering_rate, dtype=float)[:, None, None]).reshape(-1, 3)
 
 
-def steering_rates(x, y, offset, steering, twist):
+def steering_rates(x: np.ndarray, y: np.ndarray, offset: np.ndarray, steering: np.ndarray,
+                   twist: np.ndarray) -> np.ndarray:
     """Caster rates phidot_i = (n_i . v_p,i) / b_i - omega: the steering rows of Eq. 4 (the caster ODE)."""
     vp = steering_axis_velocity(x, y, twist)
     n_x, n_y = -np.sin(steering), np.cos(steering)
     return (n_x * vp[:, 0] + n_y * vp[:, 1]) / offset - float(twist[2])
 
 
-def odometry(C, joint_velocity):
+def odometry(C: np.ndarray, joint_velocity: np.ndarray) -> np.ndarray:
     """Least-squares twist from measured joint velocities: argmin ||C xdot - qdot||."""
     twist, *_ = np.linalg.lstsq(C, np.asarray(joint_velocity, dtype=float), rcond=None)
     return twist

@@ -114,7 +114,7 @@ class Robot:
     static_limits: tuple = field(init=False, repr=False)  # the limits at zero joint velocity (Eq. 33)
     _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "joint_mass", dynamics.joint_mass_diagonal(self.radius, self.wheel_mass,
                                                              self.rolling_inertia, self.steering_inertia))
@@ -259,7 +259,8 @@ def static_normal_forces(x, y, total_mass, com) -> np.ndarray:
     return np.maximum(N, 0.0)
 
 
-def traction_limits(motor_limit, normal_force, coulomb, viscous, lever, joint_velocity):
+def traction_limits(motor_limit: np.ndarray, normal_force: np.ndarray, coulomb: np.ndarray, viscous: np.ndarray,
+                    lever: np.ndarray, joint_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 33: tau_max = min(motor, traction), tau_min = max(-motor, -traction), per joint.
 
     traction = N (mu_c + mu_v |v_c|) * lever, with the contact speed v_c = lever * |qdot| and the lever r_i

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from .robot import Robot
@@ -32,28 +33,28 @@ class PaperTrajectory:
         t = np.asarray(t, dtype=float)
         return (self.speed * t[..., None]) / self.period, self.speed / self.period
 
-    def pose(self, t):
+    def pose(self, t: ArrayLike) -> np.ndarray:
         """World pose (x, y, theta), shape t.shape + (3,)."""
         a, _ = self._arg(t)
         return self.amplitude * (1.0 - np.cos(a))
 
-    def velocity(self, t):
+    def velocity(self, t: ArrayLike) -> np.ndarray:
         """World-frame velocity (xdot, ydot, thetadot), analytic."""
         a, w = self._arg(t)
         return self.amplitude * w * np.sin(a)
 
-    def acceleration(self, t):
+    def acceleration(self, t: ArrayLike) -> np.ndarray:
         """World-frame acceleration, analytic."""
         a, w = self._arg(t)
         return self.amplitude * w * w * np.cos(a)
 
-    def jerk(self, t):
+    def jerk(self, t: ArrayLike) -> np.ndarray:
         """World-frame jerk, analytic (for the platform-frame acceleration's derivative in tests)."""
         a, w = self._arg(t)
         return -self.amplitude * w**3 * np.sin(a)
 
 
-def platform_twist(pose, world_velocity):
+def platform_twist(pose: np.ndarray, world_velocity: np.ndarray) -> np.ndarray:
     """Twist in the platform frame: v = R(theta)^T (xdot, ydot), omega = thetadot."""
     pose, wv = np.asarray(pose, float), np.asarray(world_velocity, float)
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
@@ -62,7 +63,8 @@ def platform_twist(pose, world_velocity):
     return np.stack([vx, vy, wv[..., 2]], axis=-1)
 
 
-def platform_acceleration(pose, world_velocity, world_acceleration):
+def platform_acceleration(pose: np.ndarray, world_velocity: np.ndarray,
+                          world_acceleration: np.ndarray) -> np.ndarray:
     """Time derivative of the platform-frame twist: vdot = R^T a - omega z x v, omegadot = thetaddot."""
     twist = platform_twist(pose, world_velocity)
     rotated = platform_twist(pose, world_acceleration)  # R^T a, and thetaddot
@@ -71,7 +73,7 @@ def platform_acceleration(pose, world_velocity, world_acceleration):
                      rotated[..., 2]], axis=-1)
 
 
-def initial_steering(robot: Robot, trajectory: PaperTrajectory, t0: float = 0.0, probe: float = 1e-3):
+def initial_steering(robot: Robot, trajectory: PaperTrajectory, t0: float = 0.0, probe: float = 1e-3) -> np.ndarray:
     """Steering angles aligned with each caster's initial direction of travel.
 
     At rest (t = 0 on Eq. 41) the velocity is zero; the direction of travel is the limit of v_p(t)/|v_p(t)|
@@ -97,7 +99,7 @@ class TrajectoryStates:
     joint_velocity: np.ndarray  # (T, 2n)
     wrench: np.ndarray  # (T, 3) required wrench F = Lambda xddot + mu
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.time)
 
 

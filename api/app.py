@@ -6,6 +6,7 @@ import json
 import logging
 
 from fastapi import Depends, FastAPI
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 import allocator
 
@@ -29,11 +30,11 @@ The service keeps no per-client state: the warm start travels with the request.
 class BodyLimit:
     """ASGI middleware: 413 for request bodies over `max_bytes` (by Content-Length or as they stream)."""
 
-    def __init__(self, app, max_bytes: int):
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
         self.app = app
         self.max_bytes = max_bytes
 
-    async def __call__(self, scope, receive, send):
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         for key, value in scope.get("headers", ()):
@@ -99,7 +100,7 @@ def _document_names(app: FastAPI) -> None:
             app.openapi_schema = schema
         return app.openapi_schema
 
-    app.openapi = openapi
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

@@ -23,7 +23,7 @@ class ServiceError(Exception):
     kind = "error"
 
     def __init__(self, message: str, *, field: str | None = None, backend: str | None = None,
-                 item: int | None = None, errors: list[dict] | None = None, headers: dict | None = None):
+                 item: int | None = None, errors: list[dict] | None = None, headers: dict | None = None) -> None:
         super().__init__(message)
         self.message = message
         self.field = field
@@ -43,7 +43,7 @@ class InputError(ServiceError):
     status_code = 422
     kind = "invalid_input"
 
-    def __init__(self, field: str, message: str, *, item: int | None = None):
+    def __init__(self, field: str, message: str, *, item: int | None = None) -> None:
         super().__init__(f"{field}: {message}", field=field, item=item,
                          errors=[{"field": field, "message": message}])
 
@@ -52,7 +52,7 @@ class Unauthorized(ServiceError):
     status_code = 401
     kind = "unauthorized"
 
-    def __init__(self, message="missing or wrong bearer token"):
+    def __init__(self, message: str = "missing or wrong bearer token") -> None:
         super().__init__(message, headers={"WWW-Authenticate": "Bearer"})
 
 
@@ -62,7 +62,7 @@ class BackendError(ServiceError):
     status_code = 502
     kind = "backend_failure"
 
-    def __init__(self, backend: str, message: str, *, item: int | None = None):
+    def __init__(self, backend: str, message: str, *, item: int | None = None) -> None:
         super().__init__(f"backend {backend!r} failed: {message}", backend=backend, item=item)
 
 

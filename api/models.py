@@ -7,7 +7,7 @@ endpoints once the robot is known, and their errors name the field too (e.g. `st
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
@@ -24,29 +24,34 @@ MAX_JOINTS = 2 * MAX_WHEELS
 BIG = MAX_MAGNITUDE  # the library's one bound (allocator.validation)
 
 
-def Number(ge: float | None = -BIG, le: float | None = BIG, gt: float | None = None):
-    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=ge, le=le, gt=gt)]
+def _bounds(ge: float | None = -BIG, le: float | None = BIG, gt: float | None = None) -> Any:
+    """A strict finite float's constraints, for Annotated[float, ...]."""
+    return Field(strict=True, allow_inf_nan=False, ge=ge, le=le, gt=gt)
 
 
-FiniteFloat = Number()
-NonNegative = Number(ge=0)
-Positive = Number(ge=None, gt=0)
-Length = Number(ge=-1e3, le=1e3)  # m
+FiniteFloat = Annotated[float, _bounds()]
+NonNegative = Annotated[float, _bounds(ge=0)]
+Positive = Annotated[float, _bounds(ge=None, gt=0)]
+Length = Annotated[float, _bounds(ge=-1e3, le=1e3)]  # m
+WheelSize = Annotated[float, _bounds(ge=1e-4, le=1e3)]  # m, > 0 (at least 0.1 mm)
 Vector = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_JOINTS)]
 Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Name = Annotated[str, Field(strict=True, max_length=200)]
 
-CriterionName = Literal[tuple(sorted(CRITERIA))]  # type: ignore[valid-type]
+if TYPE_CHECKING:
+    CriterionName = str
+else:
+    CriterionName = Literal[tuple(sorted(CRITERIA))]  # the names, for the schema's enum
 
-EXAMPLE_STATE = {"steering": [0.1, 0.2, 0.3, 0.4], "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]}
-EXAMPLE_REQUEST = {
+EXAMPLE_STATE: dict[str, Any] = {"steering": [0.1, 0.2, 0.3, 0.4], "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]}
+EXAMPLE_REQUEST: dict[str, Any] = {
     "robot": "paper-4pcw",
     "state": EXAMPLE_STATE,
     "wrench": [20.0, -10.0, 3.0],
     "criterion": "energy",
     "backend": "osqp",
 }
-EXAMPLE_INLINE_ROBOT = {
+EXAMPLE_INLINE_ROBOT: dict[str, Any] = {
     "wheels": [
         {"x": 0.3, "y": 0.2, "radius": 0.05, "offset": 0.04, "mass": 4.0},
         {"x": -0.3, "y": 0.2, "radius": 0.05, "offset": 0.04, "mass": 4.0},
@@ -69,8 +74,8 @@ class Wheel(_Strict):
 
     x: Length = Field(description="steering axis x in the platform frame (m)")
     y: Length = Field(description="steering axis y in the platform frame (m)")
-    radius: Number(ge=1e-4, le=1e3) = Field(description="wheel radius r (m), > 0 (at least 0.1 mm)")
-    offset: Number(ge=1e-4, le=1e3) = Field(description="caster offset b (m), > 0 (at least 0.1 mm)")
+    radius: WheelSize = Field(description="wheel radius r (m), > 0 (at least 0.1 mm)")
+    offset: WheelSize = Field(description="caster offset b (m), > 0 (at least 0.1 mm)")
     mass: NonNegative | None = Field(None, description="PCW mass (kg); default 0")
     rolling_inertia: NonNegative | None = Field(None, description="I_r (kg m^2); default 0.4 m r^2")
     steering_inertia: NonNegative | None = Field(None, description="I_s (kg m^2); default m b^2")

@@ -37,7 +37,7 @@ _INFEASIBLE = {clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.Alm
 
 
 class ClarabelBackend:
-    def __init__(self, name: str = "clarabel"):
+    def __init__(self, name: str = "clarabel") -> None:
         self.name = name
         self._solvers: dict = {}
         self._time_limits: dict = {}  # the time_limit each cached solver's settings carry
@@ -93,5 +93,5 @@ class ClarabelBackend:
         return classify_failure(problem, self.name, str(status))
 
 
-def create(name: str = "clarabel"):
+def create(name: str = "clarabel") -> ClarabelBackend:
     return ClarabelBackend(name)

@@ -33,7 +33,7 @@ SOLVER_OPTIONS = {
 class _Model:
     """One parameterised cvxpy Problem for a structure."""
 
-    def __init__(self, m: int, name: str, delta: float):
+    def __init__(self, m: int, name: str, delta: float) -> None:
         self.tau = tau = cp.Variable(m)
         self.CT = cp.Parameter((3, m))
         self.F = cp.Parameter(3)
@@ -97,7 +97,7 @@ def _takes(solver: str, criterion: CriterionInfo) -> bool:
 
 
 class CvxpyBackend:
-    def __init__(self, name: str = "cvxpy"):
+    def __init__(self, name: str = "cvxpy") -> None:
         self.name = name
         self._models: dict = {}
         self._warm = False  # whether the next solve may warm-start from the previous one's solution
@@ -162,5 +162,5 @@ class CvxpyBackend:
         return classify_failure(problem, self.name, f"{solver}: {status}")
 
 
-def create(name: str = "cvxpy"):
+def create(name: str = "cvxpy") -> CvxpyBackend:
     return CvxpyBackend(name)

@@ -18,7 +18,7 @@ from allocator.problem import AllocationProblem, Solution
 from solvers.nullspace import descend
 
 
-def steepest_descent_direction(Z, g, h, r):
+def steepest_descent_direction(Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float]:
     """Eq. 39: minus the unit projected gradient; first trial step from the 1-D quadratic model."""
     d = -r / np.linalg.norm(r)
     curvature = float(h @ (d * d))
@@ -29,7 +29,7 @@ def steepest_descent_direction(Z, g, h, r):
 class GPMBackend:
     """Projected steepest descent in the null space of C^T (stateless: nothing to reset)."""
 
-    def __init__(self, name: str = "gpm"):
+    def __init__(self, name: str = "gpm") -> None:
         self.name = name
 
     def reset(self) -> None:

@@ -17,7 +17,7 @@ from allocator.problem import AllocationProblem, Solution
 from solvers.nullspace import descend
 
 
-def newton_direction(Z, g, h, r):
+def newton_direction(Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float]:
     """Newton step on the face spanned by Z; k0 = 1 (the full step)."""
     gr = Z.T @ g
     H = Z.T @ (h[:, None] * Z)
@@ -34,7 +34,7 @@ def newton_direction(Z, g, h, r):
 class NewtonBackend:
     """Newton's method in the null space of C^T (stateless: nothing to reset)."""
 
-    def __init__(self, name: str = "newton"):
+    def __init__(self, name: str = "newton") -> None:
         self.name = name
 
     def reset(self) -> None:

@@ -29,6 +29,7 @@ import time
 
 import numpy as np
 
+from allocator.criteria import Criterion
 from allocator.errors import AllocationInputError
 from allocator.feasibility import strictly_feasible_point
 from allocator.problem import STARTS, AllocationProblem, Solution
@@ -45,7 +46,7 @@ class NullSpace:
 
     __slots__ = ("C", "wrench", "basis", "particular", "rank", "consistent")
 
-    def __init__(self, C: np.ndarray, wrench: np.ndarray):
+    def __init__(self, C: np.ndarray, wrench: np.ndarray) -> None:
         U, s, Vt = np.linalg.svd(C)  # full U: its last m - rank columns span null(C^T)
         tol = s[0] * max(C.shape) * np.finfo(float).eps if s.size else 0.0
         r = int(np.sum(s > tol))
@@ -104,7 +105,7 @@ def start_point(problem: AllocationProblem, ns: NullSpace, start: str) -> np.nda
     return ns.project(np.asarray(problem.warm_start, dtype=float))
 
 
-def max_step(tau, d, lower, upper):
+def max_step(tau: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[float, int | None]:
     """Largest k >= 0 with lower <= tau + k d <= upper, and the index of the joint that blocks it."""
     num = np.where(d > 0, upper - tau, lower - tau)
     k = np.divide(num, d, out=np.full(d.shape, np.inf), where=d != 0)
@@ -118,7 +119,8 @@ def inside(tau, lower, upper, strict: bool) -> bool:
     return bool(np.all(tau >= lower) and np.all(tau <= upper))
 
 
-def feasible_start(problem: AllocationProblem, ns: NullSpace, tau: np.ndarray, strict: bool):
+def feasible_start(problem: AllocationProblem, ns: NullSpace, tau: np.ndarray,
+                   strict: bool) -> tuple[np.ndarray | None, str]:
     """A start inside the limits (strictly, for barrier criteria) on the affine set, or None if none exists.
 
     When tau is outside, the cheap anchor is the minimum-norm solution tau_p; if that is outside too, the
@@ -142,7 +144,8 @@ def feasible_start(problem: AllocationProblem, ns: NullSpace, tau: np.ndarray, s
 
 
 # --- line search -------------------------------------------------------------------------------------------
-def line_search(criterion, tau, d, kmax, barrier, k0, phi0, slope0):
+def line_search(criterion: Criterion, tau: np.ndarray, d: np.ndarray, kmax: float, barrier: bool, k0: float,
+                phi0: float, slope0: float) -> tuple[float, tuple, bool]:
     """Minimise phi(k) = H(tau + k d) over 0 < k <= kcap (kcap = FRACTION_TO_BOUNDARY kmax for barrier
     criteria, kmax otherwise): safeguarded 1-D Newton on phi' inside a bracket, started at k0.
 

@@ -14,7 +14,7 @@ import osqp
 
 from allocator.problem import AllocationProblem, Solution
 from solvers.deadlines import NO_TIME_LIMIT, deadline_after, deadline_of, remaining
-from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
 
 SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=200000,
@@ -41,7 +41,8 @@ def _limit_changed(old, new) -> bool:
 class _Workspace:
     """An OSQP solver set up for one layout; update() with new data, solve() warm-started."""
 
-    def __init__(self, layout, Px, q, Ax, l, u, settings):
+    def __init__(self, layout: Layout, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, l: np.ndarray, u: np.ndarray,
+                 settings: dict) -> None:
         self.layout = layout
         self.solver = osqp.OSQP()
         self.solver.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), l, u, **settings)
@@ -63,7 +64,7 @@ class _Workspace:
 
 
 class OSQPBackend:
-    def __init__(self, name: str = "osqp", settings: dict | None = None):
+    def __init__(self, name: str = "osqp", settings: dict | None = None) -> None:
         self.name = name
         self.settings = dict(SETTINGS, **(settings or {}))
         self._workspaces: dict = {}
@@ -148,5 +149,5 @@ class OSQPBackend:
         return classify_failure(problem, self.name, res.info.status)
 
 
-def create(name: str = "osqp"):
+def create(name: str = "osqp") -> OSQPBackend:
     return OSQPBackend(name)

@@ -42,6 +42,7 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from allocator.criteria import CRITERIA, Criterion
 from allocator.feasibility import closest_wrench, strictly_feasible_point
@@ -51,7 +52,7 @@ INF = np.inf
 
 
 # --- the smoothing identities (used by the layout and checked by tests) ------------------------------
-def envelope_abs(x, delta):
+def envelope_abs(x: ArrayLike, delta: float) -> np.ndarray:
     """A_delta(x) = min_w |x - w| + w^2/(2 delta): x^2/(2 delta) inside [-delta, delta], |x| - delta/2 outside."""
     x = np.asarray(x, dtype=float)
     if delta <= 0:
@@ -60,7 +61,7 @@ def envelope_abs(x, delta):
     return np.where(ax <= delta, x * x / (2 * delta), ax - delta / 2)
 
 
-def energy_coefficients(crit: Criterion):
+def energy_coefficients(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Per-joint (kb, c, lin, const) with P_j(tau) = kb tau^2 + c A_delta(tau) + lin tau + const_j."""
     qd, d = crit.joint_velocity, crit.delta
     aq = np.abs(qd)
@@ -95,7 +96,7 @@ class Layout:
     smooth: bool  # delta > 0 (energy criteria only)
     conic: bool  # barrier as second-order cones (Clarabel) rather than a QP model (SQP)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         m = self.m
         self.quadratic = CRITERIA[self.name].quadratic
         self.energy = has_energy(self.name)
@@ -204,10 +205,10 @@ class Layout:
         return 1.0  # w or t box
 
     # --- data -----------------------------------------------------------------------------------
-    def T(self, lower, upper, delta):
+    def T(self, lower: np.ndarray, upper: np.ndarray, delta: float) -> float:
         return float(max(-lower.min(), upper.max())) + 2 * delta + 1.0  # = max |l_j|, |u_j| (l <= u)
 
-    def fill(self, p: AllocationProblem):
+    def fill(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
         """Px (diagonal), q, A data, l, u and the objective constant for problem p (for barrier criteria on
         a non-conic layout: the energy part only; solvers.sqp adds its barrier model per iteration)."""
         m = self.m
@@ -241,17 +242,18 @@ class Layout:
             up[r:r + m] = self.T(p.lower, p.upper, crit.delta)
         return Px, q, Ax, lo, up, const
 
-    def P_matrix(self, Px):
+    def P_matrix(self, Px: np.ndarray) -> sp.csc_matrix:
         return sp.csc_matrix((Px, self.P_indices, self.P_indptr), shape=(self.nx, self.nx))
 
-    def A_matrix(self, Ax):
+    def A_matrix(self, Ax: np.ndarray) -> sp.csc_matrix:
         return sp.csc_matrix((Ax, self.A_rows, self.A_indptr), shape=(self.n_lin, self.nx))
 
-    def objective(self, x, Px, q, const):
+    def objective(self, x: np.ndarray, Px: np.ndarray, q: np.ndarray, const: float) -> float:
         return float(0.5 * np.sum(Px * x * x) + q @ x + const)
 
     # --- conic form (Clarabel): A_c x + s = b, s in K ---------------------------------------------
-    def conic_data(self, p: AllocationProblem, Px, q, Ax, lo, up):
+    def conic_data(self, p: AllocationProblem, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, lo: np.ndarray,
+                   up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(A_c as CSC data in a fixed pattern, b, cones spec) from the canonical form, plus barrier cones.
 
         Rows, in order: zero cone (C^T tau = F); nonnegative cone (box rows as two one-sided rows, general
@@ -351,12 +353,12 @@ class Layout:
             "n_soc": (nrows - soc_start) // 3,
         }
 
-    def conic_A_matrix(self, Acx):
+    def conic_A_matrix(self, Acx: np.ndarray) -> sp.csc_matrix:
         cp = self.conic_pattern
         return sp.csc_matrix((Acx, cp["rows"], cp["indptr"]), shape=(cp["nrows"], self.nx))
 
     # --- qpsolvers form: min 1/2 x'Px + q'x, G x <= h, A x = b, lb <= x <= ub -----------------------
-    def qpsolvers_form(self, Px, q, Ax, lo, up):
+    def qpsolvers_form(self, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, lo: np.ndarray, up: np.ndarray) -> tuple:
         A = self.A_matrix(Ax).tocsr()
         eq = self.kinds == "eq"
         box = self.kinds == "box"
@@ -384,7 +386,7 @@ def _layout(m: int, name: str, smooth: bool, conic: bool) -> Layout:
     return Layout(m, name, smooth, conic)
 
 
-def check_convex(problem: AllocationProblem, backend: str):
+def check_convex(problem: AllocationProblem, backend: str) -> Solution | None:
     """Solution(status="failed") for a criterion a convex backend cannot take, else None."""
     crit = problem.criterion
     if not crit.convex:
@@ -410,7 +412,8 @@ def classify_failure(problem: AllocationProblem, backend: str, message: str) -> 
     return Solution(None, "failed", message=f"{backend}: {message}")
 
 
-def accept(problem: AllocationProblem, tau, backend: str, message: str = "", iterations=None, info=None):
+def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, message: str = "",
+           iterations: int | None = None, info: dict | None = None) -> Solution:
     """Solution for a solver's claimed optimum, falling back to classify_failure when tau misses the
     wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier)."""
     if tau is None:

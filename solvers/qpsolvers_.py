@@ -58,7 +58,7 @@ def solution_scale(problem: AllocationProblem) -> float:
 
 
 class QpsolversBackend:
-    def __init__(self, name: str):
+    def __init__(self, name: str) -> None:
         self.name = name
         self.solver = name.split(":", 1)[1]
         self.dense = self.solver in qpsolvers.dense_solvers and self.solver not in qpsolvers.sparse_solvers
@@ -155,5 +155,5 @@ class QpsolversBackend:
         return accept(problem, x[:problem.m].copy(), self.name)
 
 
-def create(name: str):
+def create(name: str) -> QpsolversBackend:
     return QpsolversBackend(name)

@@ -30,7 +30,7 @@ from .qp import Layout, layout_for, zone_weight
 MAX_SQP_ITERATIONS = 60
 
 
-def strict_start(problem: AllocationProblem):
+def strict_start(problem: AllocationProblem) -> tuple[np.ndarray | None, float]:
     """A tau with C^T tau = F strictly inside the limits, or (None, margin) when none exists.
 
     Tries the warm start (moved onto C^T tau = F) and the minimum-norm solution first (no LP), then the
@@ -69,14 +69,15 @@ def _line_search(crit, tau, d, value, lo, up):
     return False, 0.0, tau, value
 
 
-def newton_step(C, g, h):
+def newton_step(C: np.ndarray, g: np.ndarray, h: np.ndarray) -> np.ndarray:
     """argmin_d g'd + 1/2 d' diag(h) d subject to C^T d = 0 (h > 0)."""
     hi = 1.0 / h
     lam = np.linalg.solve(C.T @ (hi[:, None] * C), C.T @ (hi * g))
     return -hi * (g - C @ lam)
 
 
-def scaled_subproblem(lay: Layout, Px, q, Ax, l, u, x0):
+def scaled_subproblem(lay: Layout, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, l: np.ndarray, u: np.ndarray,
+                      x0: np.ndarray | None) -> tuple:
     """The subproblem in y with tau = s y, s_j = 1 / sqrt(max(P_jj, 1)), so the barrier's curvature (up to
     ~1e9 next to the limits) becomes O(1). tau's box rows are divided by s_j (they stay one-variable bounds
     with coefficient 1); C^T's columns and the |.| lifting rows carry s. Returns the data and x's scale."""
