@@ -12,8 +12,18 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from allocator import (AllocationInputError, AllocationResult, Allocator, AllocatorError, BackendFailure,
-                       RobotDescriptionError, TimeLimitReached, UnknownBackendError, allocate, load_robot)
+from allocator import (
+    AllocationInputError,
+    AllocationResult,
+    Allocator,
+    AllocatorError,
+    BackendFailure,
+    RobotDescriptionError,
+    TimeLimitReached,
+    UnknownBackendError,
+    allocate,
+    load_robot,
+)
 from allocator.kinematics import constraint_matrix
 from allocator.trajectory import trajectory_states
 

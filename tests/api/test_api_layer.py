@@ -10,6 +10,7 @@ import pytest
 from allocator import Allocator
 from api.service import AllocatorPool
 
+
 def test_pool_lends_one_allocator_per_request_and_reuses_it():
     pool = AllocatorPool(capacity=4)
     built = []
