@@ -8,16 +8,18 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from . import dynamics, kinematics
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
-from .presets import PRESETS, preset
 from .errors import RobotDescriptionError
-from .validation import MAX_MAGNITUDE, MIN_LENGTH, finite_vector as _vector_of, number
+from .presets import PRESETS, preset
+from .validation import MAX_MAGNITUDE, MIN_LENGTH, number
+from .validation import finite_vector as _vector_of
 
 GRAVITY = 9.81
 MIN_WHEEL_SEPARATION = 1e-3  # m: steering axes closer than this are "on top of each other"
@@ -112,7 +114,7 @@ class Robot:
     static_limits: tuple = field(init=False, repr=False)  # the limits at zero joint velocity (Eq. 33)
     _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "joint_mass", dynamics.joint_mass_diagonal(self.radius, self.wheel_mass,
                                                              self.rolling_inertia, self.steering_inertia))
@@ -257,7 +259,8 @@ def static_normal_forces(x, y, total_mass, com) -> np.ndarray:
     return np.maximum(N, 0.0)
 
 
-def traction_limits(motor_limit, normal_force, coulomb, viscous, lever, joint_velocity):
+def traction_limits(motor_limit: np.ndarray, normal_force: np.ndarray, coulomb: np.ndarray, viscous: np.ndarray,
+                    lever: np.ndarray, joint_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 33: tau_max = min(motor, traction), tau_min = max(-motor, -traction), per joint.
 
     traction = N (mu_c + mu_v |v_c|) * lever, with the contact speed v_c = lever * |qdot| and the lever r_i
@@ -282,7 +285,7 @@ def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
     raise RobotDescriptionError("robot", "must be a preset name or a robot description object")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def preset_robot(name: str) -> Robot:
     """The preset's Robot, built once per process (a Robot is immutable, so every caller may share it)."""
     return build_robot(preset(name))

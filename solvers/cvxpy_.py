@@ -19,8 +19,7 @@ from allocator.criteria import CRITERIA, CriterionInfo
 from allocator.errors import AllocationInputError
 from allocator.problem import AllocationProblem, Options, Solution
 from solvers.deadlines import deadline_of, remaining, time_limit_settings
-from solvers.qp import (accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier,
-                        zone_weight)
+from solvers.qp import accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier, zone_weight
 
 DEFAULT_SOLVER = "CLARABEL"
 SOLVER_OPTIONS = {
@@ -34,7 +33,7 @@ SOLVER_OPTIONS = {
 class _Model:
     """One parameterised cvxpy Problem for a structure."""
 
-    def __init__(self, m: int, name: str, delta: float):
+    def __init__(self, m: int, name: str, delta: float) -> None:
         self.tau = tau = cp.Variable(m)
         self.CT = cp.Parameter((3, m))
         self.F = cp.Parameter(3)
@@ -98,7 +97,7 @@ def _takes(solver: str, criterion: CriterionInfo) -> bool:
 
 
 class CvxpyBackend:
-    def __init__(self, name: str = "cvxpy"):
+    def __init__(self, name: str = "cvxpy") -> None:
         self.name = name
         self._models: dict = {}
         self._warm = False  # whether the next solve may warm-start from the previous one's solution
@@ -163,5 +162,5 @@ class CvxpyBackend:
         return classify_failure(problem, self.name, f"{solver}: {status}")
 
 
-def create(name: str = "cvxpy"):
+def create(name: str = "cvxpy") -> CvxpyBackend:
     return CvxpyBackend(name)
