@@ -13,8 +13,11 @@ import numpy as np
 from scipy.linalg import lstsq
 from scipy.optimize import linprog, lsq_linear
 
+from .criteria import Criterion
 
-def strictly_feasible_point(C, wrench, lower, upper):
+
+def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
+                            upper: np.ndarray) -> tuple[np.ndarray | None, float]:
     """The tau with C^T tau = F maximising the margin s = min_j min(tau_j - l_j, u_j - tau_j).
 
     Returns (tau, margin); margin <= 0 means no strictly feasible tau exists; tau is None when even the
@@ -42,19 +45,19 @@ WRENCH_RTOL = 1e-6  # relative wrench tolerance: a wrench is met when missed by 
 WRENCH_FLOOR = 1e-9  # ... plus this times the robot's wrench capacity here (for wrenches of nearly zero size)
 
 
-def wrench_capacity(C, lower, upper) -> float:
+def wrench_capacity(C: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """The largest wrench component the joints could produce one at a time: max_k sum_j |C_jk| max(|l_j|, |u_j|)
     (a scale for absolute tolerances that does not depend on the wrench asked for)."""
     bound = np.maximum(np.abs(lower), np.abs(upper))
     return float((np.abs(C) * bound[:, None]).sum(axis=0).max()) if C.size else 0.0
 
 
-def wrench_tolerance(C, wrench, lower, upper) -> float:
+def wrench_tolerance(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """The one wrench tolerance (docs/solvers.md): relative to |F|, with a floor relative to the capacity."""
     return WRENCH_RTOL * float(np.abs(wrench).max()) + WRENCH_FLOOR * (1.0 + wrench_capacity(C, lower, upper))
 
 
-def lost_directions(C, tol: float = 1e-9) -> np.ndarray:
+def lost_directions(C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Orthonormal wrench directions (rows, shape (k, 3)) that no torque produces: the null space of C
     (rank-deficient statics: coincident casters, failed motors). Empty (0, 3) when C^T has full rank 3."""
     if C.shape[0] == 0:
@@ -64,7 +67,8 @@ def lost_directions(C, tol: float = 1e-9) -> np.ndarray:
     return Vt[r:]
 
 
-def closest_wrench(C, wrench, lower, upper, weights=None):
+def closest_wrench(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                   weights: tuple | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """SPEC section 4's saturated result: the in-limit tau minimising ||W (C^T tau - F)|| (W = diag(weights),
     default I), and the unallocated wrench F - C^T tau (unique even where tau is not).
 
@@ -108,7 +112,8 @@ def _bvls_certified(CT, r, tau, lower, upper) -> bool:
                 and np.all(g[at_up & ~at_lo] <= scale))
 
 
-def reachable_scale(C, wrench, lower, upper):
+def reachable_scale(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray) -> tuple[float, np.ndarray]:
     """The largest alpha in [0, 1] such that some in-limit tau meets alpha F (PX4's direction-preserving
     saturation), by an LP (HiGHS): maximise alpha s.t. C^T tau = alpha F, l <= tau <= u. Returns (alpha, tau);
     alpha = 1 when F itself is reachable."""
@@ -124,7 +129,8 @@ def reachable_scale(C, wrench, lower, upper):
     return float(np.clip(res.x[-1], 0.0, 1.0)), np.minimum(np.maximum(res.x[:m], lower), upper)
 
 
-def polish(C, wrench, lower, upper, tau, rounds=3):
+def polish(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+           rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Clip tau into [l, u] and remove the wrench error with minimum-norm corrections on the free joints.
     A correction that does not reduce the residual is not kept, so polishing never makes it worse.
 
@@ -151,7 +157,8 @@ def polish(C, wrench, lower, upper, tau, rounds=3):
     return tau, r
 
 
-def kkt_residual(criterion, C, lower, upper, tau, active_tol=1e-9, gradient=None):
+def kkt_residual(criterion: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+                 active_tol: float = 1e-9, gradient: np.ndarray | None = None) -> float:
     """Optimality measure: max_j dist(-(C lam)_j, I_j) for the least-squares multiplier lam.
 
     I_j is the subdifferential interval of h_j at tau_j, extended to +inf at an active upper bound and to

@@ -23,14 +23,21 @@ import numpy as np
 from .backends import Backend, BackendSpec, backend_spec, check_supports
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
-from .feasibility import (closest_wrench, kkt_residual, lost_directions, polish, reachable_scale,
-                          strictly_feasible_point, wrench_tolerance)
+from .feasibility import (
+    closest_wrench,
+    kkt_residual,
+    lost_directions,
+    polish,
+    reachable_scale,
+    strictly_feasible_point,
+    wrench_tolerance,
+)
 from .problem import SATURATION_MODES, STARTS, AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, load_robot
 from .validation import MAX_MAGNITUDE, MAX_SMOOTHING, MIN_SMOOTHING, bounded_vector, finite_vector, number
 
 OPTION_NAMES = tuple(f.name for f in fields(Options))
-DEFAULT_OPTIONS = Options()  # immutable (frozen, every field a number, string or tuple): shared by calls without options
+DEFAULT_OPTIONS = Options()  # immutable (frozen; numbers, strings, tuples): shared by calls without options
 START_NAMES = tuple(STARTS)
 FIXED_WIDTH = 1e-9  # a joint whose limits lie within FIXED_WIDTH (1 + |l| + |u|) of each other is fixed there
 MAX_ITERATION_CAP = 10_000_000
@@ -374,7 +381,7 @@ class Allocator:
     """
 
     def __init__(self, robot: Robot | str | Mapping, criterion: str = "energy", backend: str = "osqp", *,
-                 failed_joints: Sequence[int] | None = None, **options: object):
+                 failed_joints: Sequence[int] | None = None, **options: object) -> None:
         self.robot: Robot = load_robot(robot)
         self.failed_joints: tuple[int, ...] = check_failed_joints(failed_joints, self.robot.m)
         self.info: CriterionInfo = criterion_info(criterion)

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from allocator.criteria import CRITERIA
 from allocator.presets import PRESETS
-from allocator.problem import STARTS
+from allocator.problem import SATURATION_MODES, STARTS
 from allocator.validation import MAX_MAGNITUDE
 
 MAX_WHEELS = 32  # most PCWs an inline robot may have (64 joints)
@@ -115,7 +115,7 @@ class Friction(_Strict):
 
 
 class Limits(_Strict):
-    """Torque limits per joint (joint order rho_1, phi_1, ..., rho_n, phi_n), lower < upper."""
+    """Torque limits per joint (joint order rho_1, phi_1, ..., rho_n, phi_n), lower <= upper (equal: a stuck motor)."""
 
     lower: Vector = Field(description="m lower limits (N m)")
     upper: Vector = Field(description="m upper limits (N m)")
@@ -179,6 +179,11 @@ class AllocationOptions(_Strict):
     start: Literal[tuple(STARTS)] | None = Field(  # type: ignore[valid-type]
         None, description="gpm starting point")
     solver: Name | None = Field(None, description="cvxpy: the underlying solver")
+    saturation: Literal[tuple(SATURATION_MODES)] | None = Field(  # type: ignore[valid-type]
+        None, description="a wrench beyond reach: least_squares (default, the closest wrench) or "
+        "preserve_direction (the largest alpha F that can be met, unallocated = (1 - alpha) F)")
+    wrench_weights: Annotated[list[Positive], Field(min_length=3, max_length=3)] | None = Field(
+        None, description="(w_x, w_y, w_z) weighting the least-squares misfit of a saturated wrench")
 
 
 class _Common(_Strict):
@@ -188,7 +193,10 @@ class _Common(_Strict):
     backend: Name | None = Field(None, description="backend (GET /v1/backends); default: the server's "
                                  "(PCW_DEFAULT_BACKEND, osqp)")
     options: AllocationOptions | None = None
-    limits: Limits | None = Field(None, description="torque limits overriding the robot's")
+    limits: Limits | None = Field(None, description="torque limits overriding the robot's (lower == upper: a "
+                                  "motor stuck at that torque)")
+    failed_joints: Annotated[list[Annotated[int, Field(strict=True, ge=0)]], Field(max_length=MAX_JOINTS)] | None = \
+        Field(None, description="0-based joints (SPEC section 1's order) whose motors give no torque: exactly 0")
 
 
 class AllocateRequest(_Common):
@@ -274,6 +282,10 @@ class AllocateResponse(BaseModel):
     power: Power | None = Field(None, description="present when joint velocities are known (exact, W)")
     optimality: float | None = Field(None, description="KKT residual; null when saturated")
     limits: LimitsOut | None = Field(None, description="the torque limits the torques respect")
+    fixed_joints: list[int] | None = Field(None, description="joints whose torque was fixed (failed motors, "
+                                           "limits with lower == upper)")
+    lost_directions: list[list[float]] | None = Field(None, description="unit wrench directions no remaining "
+                                                      "joint can produce (rank-deficient statics), when saturated")
     message: str | None = Field(None, description="notes from the backend or the service")
 
 

@@ -154,9 +154,10 @@ def borrowed(req: AllocateRequest | BatchRequest, cache: RobotCache, pool: Alloc
     criterion = req.criterion or settings.default_criterion
     backend = req.backend or settings.default_backend
     opts = _options(req, settings)
-    key = (robot_key, criterion, backend, json.dumps(opts, sort_keys=True))
+    failed = req.failed_joints
+    key = (robot_key, criterion, backend, json.dumps(opts, sort_keys=True), tuple(failed or ()))
     try:
-        with pool.lend(key, lambda: Allocator(robot, criterion, backend, **opts)) as alloc:
+        with pool.lend(key, lambda: Allocator(robot, criterion, backend, failed_joints=failed, **opts)) as alloc:
             yield alloc
     except (AllocationInputError, BackendFailure) as e:
         raise service_error(e, backend=backend) from None
@@ -193,6 +194,10 @@ def to_response(result: AllocationResult, lower: list[float], upper: list[float]
                      f"{result.criterion} barrier is infinite")
     if result.status == "saturated" and result.unallocated_wrench is not None:
         d["unallocated_wrench"] = [float(v) for v in result.unallocated_wrench]
+    if result.fixed_joints:
+        d["fixed_joints"] = list(result.fixed_joints)
+    if result.lost_directions is not None and len(result.lost_directions):
+        d["lost_directions"] = [[float(v) for v in row] for row in result.lost_directions]
     if result.power is not None:
         pw = result.power._asdict()
         d["power"] = {k: float(pw[k]) for k in ("output", "loss", "total")}

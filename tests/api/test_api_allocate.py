@@ -146,3 +146,31 @@ def test_warm_start_outside_the_limits_is_harmless(client, robot):
         assert r.status_code == 200, r.text
         assert_within_limits(robot, body, r.json())
         assert_matches(r.json(), reference(robot, body), atol=ATOL)
+
+
+@pytest.mark.parametrize("backend", ["osqp", "clarabel", "newton"])
+def test_failed_motors_and_saturation_modes_over_http(client, robot, backend):
+    """SPEC section 8 through the service: failed_joints (exact zeros), a stuck motor (lower == upper), lost
+    directions when too few joints remain, preserve_direction (unallocated along F), as in process."""
+    from allocator import allocate
+
+    body = {"robot": ROBOT, **CASES["joint_velocity"], "backend": backend, "failed_joints": [0, 3]}
+    r = client.post("/v1/allocate", json=body)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    ref = allocate(robot, STEER, [20.0, -10.0, 3.0], [1, 0, 1, 0, 1, 0, 1, 0], backend=backend, failed_joints=[0, 3])
+    assert out["torques"][0] == 0.0 and out["torques"][3] == 0.0 and out["fixed_joints"] == [0, 3]
+    assert np.allclose(out["torques"], ref.torques, atol=ATOL)
+    lo, up = (list(v) for v in robot.torque_limits())
+    lo[2] = up[2] = 1.5
+    r = client.post("/v1/allocate", json={**body, "failed_joints": None, "limits": {"lower": lo, "upper": up}})
+    assert r.status_code == 200 and r.json()["torques"][2] == 1.5
+    r = client.post("/v1/allocate", json={**body, "failed_joints": [0, 1, 2, 3, 4, 5]}).json()
+    assert r["status"] == "saturated" and len(r["lost_directions"]) == 1
+    F = np.array([2000.0, -10.0, 3.0])
+    r = client.post("/v1/allocate", json={"robot": ROBOT, "state": {"steering": STEER}, "wrench": F.tolist(),
+                                          "backend": backend, "options": {"saturation": "preserve_direction"}})
+    u = np.array(r.json()["unallocated_wrench"])
+    assert np.linalg.norm(np.cross(u, F)) <= 1e-6 * np.linalg.norm(F) * np.linalg.norm(u)
+    bad = client.post("/v1/allocate", json={**body, "failed_joints": [8]})
+    assert bad.status_code == 422 and bad.json()["field"] == "failed_joints[0]"
