@@ -13,6 +13,7 @@ SUBCOMMANDS = {
     "reproduce": ("studies.reproduce_cli", "reproduce the paper's Tables 2-3 and Figures 9-11"),
     "agree": ("studies.agreement", "run the solver-agreement suite and print the report"),
     "bench": ("studies.bench", "benchmarks: allocation latency, service throughput, scaling"),
+    "sweep": ("studies.sweep", "design sweeps on Dask: robots x trajectories x allocators -> Parquet rows"),
     "gpm-study": ("studies.gpm_study", "GPM iterations per starting point along the paper trajectory (Table 3)"),
 }
 
