@@ -258,3 +258,35 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path, client):
     a, b = raw.set_index("task_id").sort_index(), ref.set_index("task_id").sort_index()
     np.testing.assert_allclose(a["energy_total_J"].to_numpy(float), b["energy_total_J"].to_numpy(float),
                                rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_sensitivity_sweep_file_gives_the_studys_numbers(tmp_path, monkeypatch):
+    """docs/sweeps/sensitivity.toml, cut to 5 s and two speeds, against studies.sensitivity.sweep() (the old
+    in-process study: allocate() per step through run_scenario) on the same points."""
+    from studies import sensitivity
+    from studies.sweep_report import sensitivity_study
+
+    here = os.path.dirname(__file__)
+    spec = load_spec(os.path.join(here, "..", "..", "docs", "sweeps", "sensitivity.toml"))
+    spec.base["duration"] = 5.0
+    spec.parts = [p for p in spec.parts if p["name"] in ("speed", "steering_coulomb")]
+    spec.parts[0]["grid"] = {"speed": [1.0, 12.0]}
+    spec.parts[1]["grid"] = {"robot.friction.steering_coulomb": [0.2]}
+    o = run_sweep(spec, str(tmp_path / "out"), serial=True, progress=False, quiet=True, plots=False)
+    assert o.results["error"].isna().all()
+    new = sensitivity_study(expand(spec), o.results)
+    monkeypatch.setitem(sensitivity.SWEEPS, "speed", ([1.0, 12.0],) + sensitivity.SWEEPS["speed"][1:])
+    monkeypatch.setitem(sensitivity.SWEEPS, "steering_coulomb", ([0.2],) + sensitivity.SWEEPS["steering_coulomb"][1:])
+    old = sensitivity.sweep(sweeps=["speed", "steering_coulomb"], duration=5.0, progress=False)
+    for p in old:
+        assert [pt["value"] for pt in new[p]] == [pt["value"] for pt in old[p]]
+        for a, b in zip(new[p], old[p]):
+            for k in ("scheme1_total_J", "scheme2_total_J", "scheme_steps_over_limit"):
+                assert a[k] == pytest.approx(b[k], rel=1e-9), (p, a["value"], k)
+            for opt in ("paper_gpm", "energy_optimum"):
+                assert a[opt]["total_J"] == pytest.approx(b[opt]["total_J"], rel=1e-6), (p, a["value"], opt)
+                for k in ("saving_vs_scheme2_percent", "peak_positive_reduction_percent",
+                          "peak_negative_reduction_percent"):
+                    assert a[opt][k] == pytest.approx(b[opt][k], abs=0.05), (p, a["value"], opt, k)
+                assert a[opt]["steps_over_limit"] == b[opt]["steps_over_limit"]
