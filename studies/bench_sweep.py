@@ -56,7 +56,7 @@ def _cluster_run(spec, workers: int, tmp: str):
 
     from studies.sweep import run_sweep
 
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0")
     client = Client(cluster)
     try:
         client.run(_warm_worker)

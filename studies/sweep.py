@@ -137,7 +137,7 @@ def run_sweep(spec, out: str, *, scheduler: str | None = None, client=None, work
                 else:
                     n = workers or os.cpu_count() or 1
                     own_cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                               dashboard_address=":0" if dashboard else None)
+                                               dashboard_address=":0")
                     client = own_client = Client(own_cluster)
             link = client.dashboard_link
             if dashboard:
