@@ -113,8 +113,9 @@ def states_for(robot, params: dict, resources: dict):
     """The trajectory's states for this robot. The caster ODE depends on the geometry (x, y, offset) only and
     is solved once per process per geometry and trajectory; the rest (twist, joint velocities, wrench) is
     evaluated for this robot."""
-    from allocator.trajectory import (TrajectoryStates, initial_steering, platform_acceleration, platform_twist)
     from scipy.integrate import solve_ivp
+
+    from allocator.trajectory import TrajectoryStates, initial_steering, platform_acceleration, platform_twist
 
     traj, tkey = trajectory_for(params, resources)
     duration = traj.duration if params["duration"] is None else min(float(params["duration"]), traj.duration)
@@ -183,7 +184,7 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
                 except BackendFailure as exc:
                     last = exc
             if res is None:
-                raise last
+                raise last from None
             fallback_steps += 1
             alloc._previous = res.torques  # the primary backend goes on from the step's answer
         tau[k], lower[k], upper[k] = res.torques, res.lower, res.upper

@@ -4,7 +4,6 @@ integrated here by hand; the cluster runs on a real 2-worker LocalCluster (proce
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import signal
@@ -243,7 +242,7 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path, client):
         os.kill(pid, signal.SIGKILL)
         killed.append(pid)
 
-    o = run_sweep(spec, out, client=client, batch_size=2, progress=False, quiet=True, on_part=kill_one)
+    run_sweep(spec, out, client=client, batch_size=2, progress=False, quiet=True, on_part=kill_one)
     assert killed, "no worker was busy after the first part"
     raw = Store(out).read(raw=True)
     assert len(raw) == len(expand(load_spec(spec))) == 12
