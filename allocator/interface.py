@@ -13,10 +13,12 @@ objective, the exact power and the (lazy) optimality measure. Torques never leav
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import fields
 from functools import partial
+from typing import TypeVar
 
 import numpy as np
 
@@ -34,14 +36,23 @@ from .feasibility import (
 )
 from .problem import SATURATION_MODES, STARTS, AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, load_robot
-from .validation import MAX_MAGNITUDE, MAX_SMOOTHING, MIN_SMOOTHING, bounded_vector, finite_vector, number
+from .validation import (
+    MAX_ITERATION_CAP,
+    MAX_MAGNITUDE,
+    MAX_SMOOTHING,
+    MIN_SMOOTHING,
+    bounded_vector,
+    finite_vector,
+    number,
+)
 
 OPTION_NAMES = tuple(f.name for f in fields(Options))
 DEFAULT_OPTIONS = Options()  # immutable (frozen; numbers, strings, tuples): shared by calls without options
 START_NAMES = tuple(STARTS)
 FIXED_WIDTH = 1e-9  # a joint whose limits lie within FIXED_WIDTH (1 + |l| + |u|) of each other is fixed there
-MAX_ITERATION_CAP = 10_000_000
+
 VectorLike = Sequence[float] | np.ndarray
+_T = TypeVar("_T")
 
 
 # --- options ---------------------------------------------------------------------------------------------
@@ -356,9 +367,8 @@ def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationRe
     return finish(sol, name, sub, (time.perf_counter() - t0) * 1e3, saturated, full)
 
 
-def _replace(problem: AllocationProblem, **changes: object) -> AllocationProblem:
-    import dataclasses
-    return dataclasses.replace(problem, **changes)
+def _replace(obj: _T, **changes: object) -> _T:
+    return dataclasses.replace(obj, **changes)  # type: ignore[type-var]
 
 
 def solve_with(solver: Backend, name: str, problem: AllocationProblem,
@@ -405,12 +415,17 @@ class Allocator:
 
     def problem(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
                 twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
-                failed_joints: Sequence[int] | None = None) -> AllocationProblem:
+                failed_joints: Sequence[int] | None = None, time_limit: float | None = None) -> AllocationProblem:
         """The problem `step` would solve (validated; the previous torques as warm start unless given)."""
         if warm_start is None:
             warm_start = self._previous
         failed = self.failed_joints if failed_joints is None else check_failed_joints(failed_joints, self.robot.m)
-        return _problem(self.robot, self.info, self.options, self._weights, steering, wrench, joint_velocity,
+        options = self.options
+        if time_limit is not None:
+            limit = _positive(time_limit, "time_limit")
+            if options.time_limit is None or limit < options.time_limit:
+                options = _replace(options, time_limit=limit)
+        return _problem(self.robot, self.info, options, self._weights, steering, wrench, joint_velocity,
                         twist, limits, warm_start, failed)
 
     def solve(self, problem: AllocationProblem) -> AllocationResult:
@@ -421,26 +436,29 @@ class Allocator:
 
     def step(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
              twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
-             failed_joints: Sequence[int] | None = None) -> AllocationResult:
+             failed_joints: Sequence[int] | None = None, time_limit: float | None = None) -> AllocationResult:
         """One control tick: torques meeting `wrench` within the limits at least criterion cost.
 
         steering: n angles (rad); wrench: (f_x, f_y, m_z); joint_velocity (2n) or twist (3): optional, feed
         [tau qdot]+ and the reported power; limits: an optional (lower, upper) override for this step;
         warm_start: torques to start from instead of the previous step's; failed_joints: motors that give no
-        torque in this step (default: the Allocator's).
+        torque in this step (default: the Allocator's); time_limit: this step's budget (s), when shorter than
+        options.time_limit (a control loop's remaining tick, a service's remaining deadline).
         """
         return self.solve(self.problem(steering, wrench, joint_velocity, twist=twist, limits=limits,
-                                       warm_start=warm_start, failed_joints=failed_joints))
+                                       warm_start=warm_start, failed_joints=failed_joints, time_limit=time_limit))
 
     def step_many(self, steering: Sequence[VectorLike], wrench: Sequence[VectorLike],
                   joint_velocity: Sequence[VectorLike | None] | None = None, *,
                   twist: Sequence[VectorLike | None] | None = None, limits: object = None,
                   warm_start: VectorLike | None = None,
-                  after_each: Callable[[int, AllocationResult], None] | None = None) -> list[AllocationResult]:
+                  after_each: Callable[[int, AllocationResult], None] | None = None,
+                  time_limit: float | None = None) -> list[AllocationResult]:
         """`step` over a sequence of states, chained (each warm-started from the one before; the first from
         `warm_start` or the previous step). Every state is validated before anything is solved; an input
         error names the item (`items[k].steering`), a BackendFailure carries `item = k`. `after_each(k,
-        result)` runs after each step (it may raise to stop the sequence, e.g. on a time budget)."""
+        result)` runs after each step (it may raise to stop the sequence, e.g. on a time budget); time_limit:
+        the whole sequence's budget (s), each step getting what is left of it."""
         count = len(steering)
         if len(wrench) != count:
             raise AllocationInputError("wrench", f"must have one wrench per state ({count}), got {len(wrench)}")
@@ -456,10 +474,15 @@ class Allocator:
             except AllocationInputError as e:
                 raise AllocationInputError(f"items[{k}].{e.field}", e.message) from None
         previous = self._previous if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")
+        deadline = None if time_limit is None else time.perf_counter() + _positive(time_limit, "time_limit")
         results = []
         for k, problem in enumerate(problems):
             if previous is not None:
                 problem = _with_warm_start(problem, previous)
+            if deadline is not None:
+                left = max(deadline - time.perf_counter(), 1e-9)
+                if problem.options.time_limit is None or left < problem.options.time_limit:
+                    problem = _replace(problem, options=_replace(problem.options, time_limit=left))
             try:
                 results.append(self.solve(problem))
             except BackendFailure as e:

@@ -10,6 +10,7 @@ import numpy as np
 from .errors import AllocationInputError
 
 MAX_MAGNITUDE = 1e6  # no physical parameter, state, wrench or limit of a PCW robot is this large in SI units
+MAX_ITERATION_CAP = 1_000_000  # options.max_iterations at most (a safety net: gpm needs up to ~8e3)
 MIN_LENGTH = 1e-4  # m: the shortest wheel radius or caster offset (1/r and 1/b enter C)
 MIN_SMOOTHING = 1e-6  # N m: a smoothing width below this is numerically a kink (1/delta in the QP lifting)
 MAX_SMOOTHING = 1e3  # N m: far beyond any torque limit (the criterion is then a quadratic everywhere)

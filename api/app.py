@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
+import time
 
+import anyio
 from fastapi import Depends, FastAPI
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import allocator
 
 from . import errors
+from .admission import Admission
 from .errors import error_body
 from .routers import allocate, backends, health, robots
 from .routers.common import require_token
@@ -27,40 +31,58 @@ The service keeps no per-client state: the warm start travels with the request.
 """
 
 
-class BodyLimit:
-    """ASGI middleware: 413 for request bodies over `max_bytes` (by Content-Length or as they stream)."""
+class Gate:
+    """Outermost ASGI middleware: what is refused is refused before any work is done for it.
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    In order: the arrival time is stamped (a request's deadline starts here); with PCW_TOKEN set, a /v1
+    request without the right bearer token gets 401 before its body is read; a body over PCW_MAX_BODY_BYTES
+    gets 413 (by Content-Length, or as it streams); a body that takes longer than PCW_BODY_TIMEOUT gets 408
+    (no half-open upload holds a connection); a batch with more than PCW_MAX_BATCH items gets 422 before
+    the body is validated (one json.loads, no models)."""
+
+    def __init__(self, app: ASGIApp, settings: Settings) -> None:
         self.app = app
-        self.max_bytes = max_bytes
+        self.settings = settings
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
-        for key, value in scope.get("headers", ()):
-            if key == b"content-length":
-                try:
-                    too_big = int(value) > self.max_bytes
-                except ValueError:
-                    too_big = False
-                if too_big:
-                    return await self._reject(send)
-        # read the body up to the limit, then replay it to the application
+        scope.setdefault("state", {})["arrived"] = time.monotonic()
+        settings = self.settings
+        headers = dict(scope.get("headers", ()))
+        path = scope.get("path", "")
+        if settings.token and path.startswith("/v1/") and not _bearer_ok(headers.get(b"authorization"), settings.token):
+            return await _respond(send, 401, error_body("unauthorized", "missing or wrong bearer token"),
+                                  [(b"www-authenticate", b"Bearer")])
+        length = headers.get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > settings.max_body_bytes:
+            return await self._too_big(send)
         chunks, size, more = [], 0, True
-        while more:
-            message = await receive()
-            if message["type"] == "http.disconnect":
-                return
-            chunk = message.get("body", b"")
-            size += len(chunk)
-            if size > self.max_bytes:
-                return await self._reject(send)
-            chunks.append(chunk)
-            more = message.get("more_body", False)
+        with anyio.move_on_after(settings.body_timeout) as scope_timer:
+            while more:
+                message = await receive()
+                if message["type"] == "http.disconnect":
+                    return
+                chunk = message.get("body", b"")
+                size += len(chunk)
+                if size > settings.max_body_bytes:
+                    return await self._too_big(send)
+                chunks.append(chunk)
+                more = message.get("more_body", False)
+        if scope_timer.cancelled_caught:
+            return await _respond(send, 408, error_body("request_timeout", f"the request body did not arrive "
+                                                        f"within {settings.body_timeout} s (PCW_BODY_TIMEOUT)"))
         body = b"".join(chunks)
+        if path.rstrip("/") == "/v1/allocate/batch":
+            count = _batch_items(body)
+            if count is not None and count > settings.max_batch:
+                return await _respond(send, 422, error_body(
+                    "invalid_input", f"items: at most {settings.max_batch} items per batch, got {count}",
+                    field="items", errors=[{"field": "items", "message": f"at most {settings.max_batch} items "
+                                            f"per batch, got {count}"}]))
         sent = False
 
-        async def replay():
+        async def replay() -> Message:
             nonlocal sent
             if not sent:
                 sent = True
@@ -69,14 +91,34 @@ class BodyLimit:
 
         return await self.app(scope, replay, send)
 
-    async def _reject(self, send):
-        payload = json.dumps(error_body("payload_too_large",
-                                        f"request body larger than {self.max_bytes} bytes")).encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"),
-                                (b"content-length", str(len(payload)).encode()),
-                                (b"connection", b"close")]})
-        await send({"type": "http.response.body", "body": payload})
+    async def _too_big(self, send: Send) -> None:
+        await _respond(send, 413, error_body("payload_too_large",
+                                             f"request body larger than {self.settings.max_body_bytes} bytes"))
+
+
+def _bearer_ok(header: bytes | None, token: str) -> bool:
+    if not header or not header[:7].lower() == b"bearer ":
+        return False
+    return secrets.compare_digest(header[7:].strip(), token.encode("ascii"))
+
+
+def _batch_items(body: bytes) -> int | None:
+    """How many items a batch body holds (None when it is not a JSON object with an items list: the
+    model's validation then says what is wrong)."""
+    try:
+        data = json.loads(body)
+    except (ValueError, RecursionError):
+        return None
+    items = data.get("items") if isinstance(data, dict) else None
+    return len(items) if isinstance(items, list) else None
+
+
+async def _respond(send: Send, status: int, body: dict, headers: list | None = None) -> None:
+    payload = json.dumps(body).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode()),
+                            (b"connection", b"close"), *(headers or [])]})
+    await send({"type": "http.response.body", "body": payload})
 
 
 def _document_names(app: FastAPI) -> None:
@@ -110,13 +152,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.robots = RobotCache()
     app.state.pool = AllocatorPool(settings.allocator_cache)
+    app.state.admission = Admission(settings)
     errors.install(app)
     app.include_router(health.router)
     # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set
     v1 = [Depends(require_token)] if settings.token else []
     for r in (allocate.router, backends.router, robots.router):
         app.include_router(r, prefix="/v1", dependencies=v1)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(Gate, settings=settings)
     _document_names(app)
     if settings.default_backend not in installed_backends():
         log.warning("PCW_DEFAULT_BACKEND=%r is not installed (yet); installed: %s", settings.default_backend,

@@ -80,6 +80,24 @@ class TimeLimitError(ServiceError):
     kind = "time_limit"
 
 
+class Overloaded(ServiceError):
+    """Load shed: the backend's solve threads are busy and its queue is full, or the request's deadline
+    passed while it waited (503 with Retry-After)."""
+
+    status_code = 503
+    kind = "overloaded"
+
+    def __init__(self, message: str, *, backend: str | None = None, retry_after: int = 1) -> None:
+        super().__init__(message, backend=backend, headers={"Retry-After": str(int(retry_after))})
+
+
+class RequestTimeout(ServiceError):
+    """The request body did not arrive in time (408)."""
+
+    status_code = 408
+    kind = "request_timeout"
+
+
 def error_body(kind: str, message: str, **extra) -> dict:
     return ErrorResponse(error=kind, message=message, **extra).model_dump(exclude_none=True)
 

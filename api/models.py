@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 from allocator.criteria import CRITERIA
 from allocator.presets import PRESETS
 from allocator.problem import SATURATION_MODES, STARTS
-from allocator.validation import MAX_MAGNITUDE
+from allocator.validation import MAX_ITERATION_CAP, MAX_MAGNITUDE
 
 MAX_WHEELS = 32  # most PCWs an inline robot may have (64 joints)
 MAX_JOINTS = 2 * MAX_WHEELS
@@ -171,7 +171,7 @@ class AllocationOptions(_Strict):
 
     delta: NonNegative | None = Field(None, description="smoothing width (N m); 0 = exact (default 0.01)")
     tolerance: Positive | None = Field(None, description="optimality tolerance (default 1e-8)")
-    max_iterations: Annotated[int, Field(strict=True, ge=1, le=1_000_000)] | None = Field(
+    max_iterations: Annotated[int, Field(strict=True, ge=1, le=MAX_ITERATION_CAP)] | None = Field(
         None, description="iteration cap (default 1000)")
     time_limit: Positive | None = Field(None, description="solve time limit (s); capped by the server")
     weights: Vector | None = Field(None, description="min_norm weights w_j > 0 (m values)")

@@ -140,10 +140,14 @@ def resolve_robot(cache: RobotCache, ref: object) -> tuple[Robot, str]:
 
 
 def _options(req: AllocateRequest | BatchRequest, settings: Settings) -> dict:
-    opts = {} if req.options is None else req.options.model_dump(exclude_none=True)
-    cap = settings.solve_time_limit
-    opts["time_limit"] = min(opts.get("time_limit", cap), cap)
-    return opts
+    """The request's options (the server's cap is not one of them: it is each step's time budget, which
+    starts when the request arrives, api/admission.py)."""
+    return {} if req.options is None else req.options.model_dump(exclude_none=True)
+
+
+def backend_of(req: AllocateRequest | BatchRequest, settings: Settings) -> str:
+    """The request's backend; absent (null) means the server's default, an empty name is an error."""
+    return settings.default_backend if req.backend is None else req.backend
 
 
 @contextmanager
@@ -151,8 +155,8 @@ def borrowed(req: AllocateRequest | BatchRequest, cache: RobotCache, pool: Alloc
              settings: Settings) -> Iterator[Allocator]:
     """The request's Allocator, borrowed from the pool (built, and so validated, on first use)."""
     robot, robot_key = resolve_robot(cache, req.robot)
-    criterion = req.criterion or settings.default_criterion
-    backend = req.backend or settings.default_backend
+    criterion = settings.default_criterion if req.criterion is None else req.criterion
+    backend = backend_of(req, settings)
     opts = _options(req, settings)
     failed = req.failed_joints
     key = (robot_key, criterion, backend, json.dumps(opts, sort_keys=True), tuple(failed or ()))
@@ -220,20 +224,25 @@ def _state_args(state: State) -> dict:
     return {"joint_velocity": state.joint_velocity, "twist": state.twist}
 
 
-def allocate_one(req: AllocateRequest, cache: RobotCache, pool: AllocatorPool,
-                 settings: Settings) -> AllocateResponse:
+def allocate_one(req: AllocateRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
+                 time_left: float | None = None) -> AllocateResponse:
+    """One step; time_left: what is left of the request's deadline (default: the whole cap)."""
+    budget = settings.solve_time_limit if time_left is None else time_left
     with borrowed(req, cache, pool, settings) as alloc:
         try:
             result = alloc.step(req.state.steering, req.wrench, twist=req.state.twist,
                                 joint_velocity=req.state.joint_velocity, limits=_limits(req),
-                                warm_start=req.warm_start)
+                                warm_start=req.warm_start, time_limit=budget)
         except (AllocationInputError, BackendFailure) as e:
             raise service_error(e, backend=alloc.backend) from None
     _check_time(result.solve_time_ms, settings, alloc.backend, 0, 1)
     return to_response(result, result.lower.tolist(), result.upper.tolist())
 
 
-def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings) -> BatchResponse:
+def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
+                   time_left: float | None = None) -> BatchResponse:
+    """Many steps in order, chained; time_left: what is left of the request's deadline."""
+    budget_s = settings.solve_time_limit if time_left is None else time_left
     if len(req.items) > settings.max_batch:
         raise InputError("items", f"at most {settings.max_batch} items per batch, got {len(req.items)}")
     count = len(req.items)
@@ -241,14 +250,14 @@ def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, se
 
     def budget(k: int, result: AllocationResult) -> None:  # the items share the cap
         total[0] += result.solve_time_ms
-        _check_time(total[0], settings, req.backend or settings.default_backend, k, count)
+        _check_time(total[0], settings, backend_of(req, settings), k, count)
 
     with borrowed(req, cache, pool, settings) as alloc:
         try:
             results = alloc.step_many([it.state.steering for it in req.items], [it.wrench for it in req.items],
                                       [it.state.joint_velocity for it in req.items],
                                       twist=[it.state.twist for it in req.items], limits=_limits(req),
-                                      warm_start=req.warm_start, after_each=budget)
+                                      warm_start=req.warm_start, after_each=budget, time_limit=budget_s)
         except (AllocationInputError, BackendFailure) as e:
             raise service_error(e, item=getattr(e, "item", None)) from None
     out = [to_response(r, r.lower.tolist(), r.upper.tolist()) for r in results]

@@ -10,6 +10,10 @@ through the `get_settings` dependency.
 | PCW_MAX_BATCH | 1000 | most items in one POST /v1/allocate/batch |
 | PCW_SOLVE_TIME_LIMIT | 10.0 | seconds of solving one request may use (a batch: all its items together) |
 | PCW_ALLOCATOR_CACHE | 64 | most built Allocators (robot, criterion, backend, options) kept between requests |
+| PCW_SOLVE_THREADS | 2 | solve threads per backend |
+| PCW_MAX_QUEUED | 16 | requests that may wait for one backend's threads; more get 503 + Retry-After at once |
+| PCW_BODY_TIMEOUT | 10 | seconds a request body may take to arrive (else 408) |
+| PCW_DEADLINE_GRACE | 0.25 | seconds past the cap before a still-running solve is abandoned (503) |
 """
 
 from __future__ import annotations
@@ -33,6 +37,12 @@ class Settings(BaseSettings):
                                     "backends as options.time_limit; a batch shares it across its items")
     allocator_cache: int = Field(64, gt=0, le=100_000, description="most built Allocators kept between "
                                  "requests (per worker process)")
+    solve_threads: int = Field(2, gt=0, le=64, description="solve threads per backend (api/admission.py)")
+    max_queued: int = Field(16, ge=0, le=10_000, description="requests that may wait for a backend's solve "
+                            "threads; more are shed with 503 and Retry-After")
+    body_timeout: float = Field(10.0, gt=0, description="seconds a request body may take to arrive (else 408)")
+    deadline_grace: float = Field(0.25, ge=0, description="seconds past the solve-time cap before a running "
+                                  "solve is abandoned (a backend that honours its time limit stops before)")
 
     @field_validator("default_criterion")
     @classmethod
@@ -46,6 +56,10 @@ class Settings(BaseSettings):
     @field_validator("token")
     @classmethod
     def _token(cls, v: str | None) -> str | None:
+        if v and not (v.isascii() and v.isprintable()):
+            # HTTP headers are Latin-1 on the wire, the token would be UTF-8: such a token could never match
+            raise ValueError("PCW_TOKEN must be printable ASCII (a token with other characters could never "
+                             "match an Authorization header)")
         return v or None  # PCW_TOKEN= (empty) means no token
 
 

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Body, Depends
+from fastapi import APIRouter, Body, Depends, Request
 
 from .. import service
+from ..admission import Admission
 from ..models import (
     EXAMPLE_INLINE_ROBOT,
     EXAMPLE_REQUEST,
@@ -15,7 +16,7 @@ from ..models import (
 )
 from ..service import AllocatorPool, RobotCache
 from ..settings import Settings, get_settings
-from .common import errors, get_pool, get_robots
+from .common import arrival, errors, get_admission, get_pool, get_robots
 
 router = APIRouter(tags=["allocate"])
 
@@ -28,26 +29,30 @@ _EXAMPLES = {
         "robot": "paper-4pcw", "state": {"steering": [0, 0, 0, 0]}, "wrench": [1000.0, 0.0, 0.0]}},
 }
 
-# Sync endpoints: FastAPI runs them in its thread pool, so CPU-bound solves never block the event loop.
+# The solves run in the backend's bounded thread pool (api/admission.py), never on the event loop; the
+# request's deadline started when it arrived (stamped by the outermost middleware).
 
 
 @router.post("/allocate", response_model=AllocateResponse, response_model_exclude_unset=True,
-             responses=errors(401, 413, 422, 502, 503), summary="Allocate joint torques for one step")
-def allocate(req: AllocateRequest = Body(openapi_examples=_EXAMPLES),
-             robots: RobotCache = Depends(get_robots), pool: AllocatorPool = Depends(get_pool),
-             settings: Settings = Depends(get_settings)) -> AllocateResponse:
+             responses=errors(401, 408, 413, 422, 502, 503), summary="Allocate joint torques for one step")
+async def allocate(request: Request, req: AllocateRequest = Body(openapi_examples=_EXAMPLES),
+                   robots: RobotCache = Depends(get_robots), pool: AllocatorPool = Depends(get_pool),
+                   admission: Admission = Depends(get_admission),
+                   settings: Settings = Depends(get_settings)) -> AllocateResponse:
     """Torques meeting the wrench within the limits at the least criterion cost. An infeasible wrench is
     not an error: the answer is the in-limit torques closest to it, `status: saturated`, with the
     `unallocated_wrench`."""
-    return service.allocate_one(req, robots, pool, settings)
+    return await admission.run(service.backend_of(req, settings), arrival(request),
+                               lambda left: service.allocate_one(req, robots, pool, settings, left))
 
 
 @router.post("/allocate/batch", response_model=BatchResponse, response_model_exclude_unset=True,
-             responses=errors(401, 413, 422, 502, 503), summary="Allocate many steps of one robot, in order")
-def allocate_batch(req: BatchRequest, robots: RobotCache = Depends(get_robots),
-                   pool: AllocatorPool = Depends(get_pool),
-                   settings: Settings = Depends(get_settings)) -> BatchResponse:
+             responses=errors(401, 408, 413, 422, 502, 503), summary="Allocate many steps of one robot, in order")
+async def allocate_batch(request: Request, req: BatchRequest, robots: RobotCache = Depends(get_robots),
+                         pool: AllocatorPool = Depends(get_pool), admission: Admission = Depends(get_admission),
+                         settings: Settings = Depends(get_settings)) -> BatchResponse:
     """Items are solved in order; each item's warm start is the previous item's torques. The result is what
     the same items posted one by one to /v1/allocate, each with the previous torques as `warm_start`, give.
     Every item is validated before any is solved."""
-    return service.allocate_batch(req, robots, pool, settings)
+    return await admission.run(service.backend_of(req, settings), arrival(request),
+                               lambda left: service.allocate_batch(req, robots, pool, settings, left))

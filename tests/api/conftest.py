@@ -95,6 +95,24 @@ def auth_server():
     _stop(s.proc)
 
 
+@pytest.fixture
+def start_server():
+    """start_server(env, workers=1) -> Server: a dedicated uvicorn server, stopped after the test."""
+    started: list[Server] = []
+
+    def start(env: dict | None = None, workers: int = 1) -> Server:
+        cmd = [sys.executable, "-m", "uvicorn", "api.app:app", "--log-level", "warning"]
+        if workers > 1:
+            cmd += ["--workers", str(workers)]
+        s = _start(cmd, env or {}, "dedicated")
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        _stop(s.proc)
+
+
 @pytest.fixture(scope="session")
 def client(server):
     with server.client() as c:

@@ -24,6 +24,10 @@ class Fake:
             return Solution(np.full(problem.m, np.nan), "optimal")
         if kind == "outside":
             return Solution(problem.upper * 10, "optimal")
+        if kind == "shape":
+            return Solution(np.zeros(problem.m + 1), "optimal")
+        if kind == "hang":  # ignores every time limit
+            time.sleep(3.0)
         if kind == "slow":
             time.sleep(0.05)
         return Solution(tau, "optimal", iterations=1)
