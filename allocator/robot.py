@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -105,6 +106,7 @@ class Robot:
     explicit_lower: np.ndarray | None
     explicit_upper: np.ndarray | None
     description: dict
+    joint_names: tuple[str, ...] | None = None  # 2n names in joint order (e.g. a URDF's joints), or None
     joint_mass: np.ndarray = field(init=False)
     lever: np.ndarray = field(init=False)  # per joint: r_i for rolling, b_i for steering
     normal_force: np.ndarray = field(init=False)  # per wheel (N)
@@ -238,10 +240,38 @@ class Robot:
     def _per_joint(self, values, field_name) -> np.ndarray:
         return _vector_of(values, self.m, field_name)
 
+    def joint_labels(self) -> tuple[str, ...]:
+        """The 2n joint names in joint order: the description's `joint_names` (a URDF's joint names), else
+        rolling_1, steering_1, ..., rolling_n, steering_n."""
+        return self.joint_names if self.joint_names is not None else default_joint_names(self.n)
+
+    def by_joint_name(self, values) -> dict[str, float]:
+        """Per-joint values (torques, joint_saturation, ...) keyed by joint name, in joint order."""
+        v = self._per_joint(values, "values")
+        return {name: float(x) for name, x in zip(self.joint_labels(), v)}
+
     def to_description(self) -> dict:
         """The full description, every default filled in (what GET /v1/robots/{name} shows)."""
         import copy
         return copy.deepcopy(self.description)
+
+
+def default_joint_names(n: int) -> tuple[str, ...]:
+    """rolling_1, steering_1, ..., rolling_n, steering_n (SPEC section 1's joint order, 1-based wheels)."""
+    return tuple(f"{kind}_{i + 1}" for i in range(n) for kind in ("rolling", "steering"))
+
+
+def _joint_names(value, m: int) -> tuple[str, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != m:
+        raise RobotDescriptionError("joint_names", f"must be a list of {m} joint names (joint order rho_1, "
+                                    f"phi_1, ..., rho_n, phi_n)")
+    for k, name in enumerate(value):
+        if not isinstance(name, str) or not name.strip():
+            raise RobotDescriptionError(f"joint_names[{k}]", f"must be a non-empty string, got {name!r}")
+    dup = sorted({x for x in value if list(value).count(x) > 1})
+    if dup:
+        raise RobotDescriptionError("joint_names", f"names must be unique; repeated: {dup}")
+    return tuple(value)
 
 
 def _vec3(values, field_name) -> np.ndarray:
@@ -273,9 +303,15 @@ def traction_limits(motor_limit: np.ndarray, normal_force: np.ndarray, coulomb: 
 
 
 def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
-    """A Robot from a preset name (SPEC section 5) or an inline description (SPEC section 6)."""
+    """A Robot from a preset name (SPEC section 5), an inline description (SPEC section 6), or the path of a
+    URDF file (`*.urdf`, read by allocator.urdf with its side file; docs/urdf.md)."""
     if isinstance(name_or_dict, Robot):
         return name_or_dict
+    if isinstance(name_or_dict, os.PathLike) or (isinstance(name_or_dict, str)
+                                                 and name_or_dict.lower().endswith(".urdf")):
+        from .urdf import load_urdf  # yourdfpy, an optional dependency, is imported only here
+
+        return load_urdf(name_or_dict)
     if isinstance(name_or_dict, str):
         if name_or_dict not in PRESETS:
             raise RobotDescriptionError("robot", f"unknown preset {name_or_dict!r}; presets: {sorted(PRESETS)}")
@@ -293,7 +329,8 @@ def preset_robot(name: str) -> Robot:
 
 def build_robot(desc: Mapping) -> Robot:
     """Validate a robot description and lay it out in joint order. Errors name the field."""
-    known = {"name", "description", "wheels", "platform", "motor", "traction", "energy", "friction", "limits"}
+    known = {"name", "description", "wheels", "platform", "motor", "traction", "energy", "friction", "limits",
+             "joint_names"}
     unknown = set(desc) - known
     if unknown:
         raise RobotDescriptionError(sorted(unknown)[0], f"unknown field; expected one of {sorted(known)}")
@@ -376,6 +413,7 @@ def build_robot(desc: Mapping) -> Robot:
             k = int(np.flatnonzero((lower > 0) | (upper < 0))[0])
             raise RobotDescriptionError(f"limits.lower[{k}]", "limits must contain zero torque")
 
+    joint_names = None if desc.get("joint_names") is None else _joint_names(desc["joint_names"], m)
     full = {
         "name": str(desc.get("name", "inline")),
         "description": str(desc.get("description", "")),
@@ -387,6 +425,8 @@ def build_robot(desc: Mapping) -> Robot:
         "friction": fk,
         "limits": None if lower is None else {"lower": lower.tolist(), "upper": upper.tolist()},
     }
+    if joint_names is not None:
+        full["joint_names"] = list(joint_names)
     robot = Robot(
         name=full["name"], x=x, y=y,
         radius=np.array([w["radius"] for w in rows]), offset=np.array([w["offset"] for w in rows]),
@@ -399,7 +439,7 @@ def build_robot(desc: Mapping) -> Robot:
         kappa_b=interleave(ek["rolling_kappa_b"], ek["steering_kappa_b"]),
         friction_coulomb=interleave(fk["rolling_coulomb"], fk["steering_coulomb"]),
         friction_viscous=interleave(fk["rolling_viscous"], fk["steering_viscous"]),
-        explicit_lower=lower, explicit_upper=upper, description=full,
+        explicit_lower=lower, explicit_upper=upper, description=full, joint_names=joint_names,
     )
     if np.any(robot.normal_force <= 0):
         k = int(np.flatnonzero(robot.normal_force <= 0)[0])

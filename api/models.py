@@ -136,6 +136,9 @@ class InlineRobot(_Strict):
     energy: Energy | None = None
     friction: Friction | None = None
     limits: Limits | None = None
+    joint_names: Annotated[list[Annotated[str, Field(strict=True, min_length=1, max_length=200)]],
+                           Field(max_length=2 * MAX_WHEELS)] | None = Field(
+        None, description="2n joint names in joint order (e.g. from a URDF, `pcw-allocator robot import`)")
 
 
 def _robot_kind(value: Any) -> str:
@@ -370,6 +373,7 @@ class RobotDetail(BaseModel):
     energy: dict[str, float]
     friction: dict[str, float]
     limits: LimitsOut | None = Field(None, description="explicit limits, or null for the Eq. 33 rule")
+    joint_names: list[str] | None = Field(None, description="joint names in joint order, when the robot has them")
     rest_limits: LimitsOut = Field(description="the torque limits at rest (zero joint velocity)")
     total_mass: float
 
