@@ -12,7 +12,9 @@ import allocator
 
 from . import errors
 from .errors import error_body
+from .metrics import Metrics, MetricsMiddleware
 from .routers import allocate, backends, health, robots
+from .routers import metrics as metrics_router
 from .routers.common import require_token
 from .service import AllocatorPool, RobotCache, installed_backends
 from .settings import Settings
@@ -110,13 +112,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.robots = RobotCache()
     app.state.pool = AllocatorPool(settings.allocator_cache)
+    app.state.metrics = None
+    if settings.metrics:
+        app.state.metrics = Metrics(app.state.pool)
     errors.install(app)
     app.include_router(health.router)
     # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set
     v1 = [Depends(require_token)] if settings.token else []
+    templates = [r.path for r in app.routes if isinstance(getattr(r, "path", None), str)]  # /docs, ...
+    templates += [r.path for r in health.router.routes]
     for r in (allocate.router, backends.router, robots.router):
         app.include_router(r, prefix="/v1", dependencies=v1)
+        templates += ["/v1" + route.path for route in r.routes]
+    if settings.metrics:
+        app.include_router(metrics_router.router, dependencies=v1)
+        templates += [r.path for r in metrics_router.router.routes]
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    if settings.metrics:  # added last, so outermost: it sees the body limit's 413s too
+        app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, routes=templates)
     _document_names(app)
     if settings.default_backend not in installed_backends():
         log.warning("PCW_DEFAULT_BACKEND=%r is not installed (yet); installed: %s", settings.default_backend,

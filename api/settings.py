@@ -10,6 +10,7 @@ through the `get_settings` dependency.
 | PCW_MAX_BATCH | 1000 | most items in one POST /v1/allocate/batch |
 | PCW_SOLVE_TIME_LIMIT | 10.0 | seconds of solving one request may use (a batch: all its items together) |
 | PCW_ALLOCATOR_CACHE | 64 | most built Allocators (robot, criterion, backend, options) kept between requests |
+| PCW_METRICS | 1 | serve Prometheus metrics at GET /metrics (behind the token when one is set); 0 turns them off |
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class Settings(BaseSettings):
                                     "backends as options.time_limit; a batch shares it across its items")
     allocator_cache: int = Field(64, gt=0, le=100_000, description="most built Allocators kept between "
                                  "requests (per worker process)")
+    metrics: bool = Field(True, description="measure the service and serve GET /metrics (Prometheus)")
 
     @field_validator("default_criterion")
     @classmethod

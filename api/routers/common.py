@@ -35,6 +35,11 @@ def get_pool(request: Request) -> AllocatorPool:
     return request.app.state.pool
 
 
+def get_metrics(request: Request):
+    """The application's Metrics (api/metrics.py), or None when PCW_METRICS is off."""
+    return request.app.state.metrics
+
+
 def errors(*codes: int) -> dict:
     text = {401: "missing or wrong bearer token (when the server sets PCW_TOKEN)",
             404: "not found", 413: "request body too large (PCW_MAX_BODY_BYTES)",
