@@ -70,14 +70,23 @@ def test_metrics_count_what_was_sent(client):
     assert {"pcw_load_shed", "pcw_time_limit_hits", "pcw_solve_failures", "pcw_allocators_cached"} <= families
 
 
-def test_allocator_cache_gauge_follows_the_pool(client):
-    before = value(scrape(client), "pcw_allocators_cached")
-    # options no other test uses: a new key, so one more Allocator is built and kept
-    body = {**ALLOCATE, "options": {"tolerance": 1.2345e-7}}
-    assert client.post("/v1/allocate", json=body).status_code == 200
-    assert value(scrape(client), "pcw_allocators_cached") == before + 1
-    assert client.post("/v1/allocate", json=body).status_code == 200  # the same key: reused, not another
-    assert value(scrape(client), "pcw_allocators_cached") == before + 1
+@pytest.fixture(scope="module")
+def small_pool_server():
+    """A server that keeps at most 2 built Allocators."""
+    s = _start([sys.executable, "-m", "uvicorn", "api.app:app", "--log-level", "warning"],
+               {"PCW_ALLOCATOR_CACHE": "2"}, "small-pool")
+    yield s
+    _stop(s.proc)
+
+
+def test_allocator_cache_gauge_follows_the_pool(small_pool_server):
+    with small_pool_server.client() as c:
+        assert value(scrape(c), "pcw_allocators_cached") == 0  # nothing built yet
+        seen = []
+        for tol, want in ((1e-7, 1), (1e-7, 1), (2e-7, 2), (3e-7, 2)):  # a new options key builds one more
+            assert c.post("/v1/allocate", json={**ALLOCATE, "options": {"tolerance": tol}}).status_code == 200
+            seen.append(value(scrape(c), "pcw_allocators_cached"))
+        assert seen == [1, 1, 2, 2]  # the same key reuses its Allocator; PCW_ALLOCATOR_CACHE=2 caps the pool
 
 
 def test_metrics_behind_the_token(auth_server):
