@@ -32,10 +32,14 @@ import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import AllocationInputError
+
+if TYPE_CHECKING:
+    from .robot import Robot
 
 AXIS_TOL = 1e-6  # |sin| of the angle by which an axis may miss vertical, horizontal or parallel
 SIDE_SUFFIXES = (".toml", ".json")
@@ -46,7 +50,7 @@ REQUIRED_SIDE = {"motor": "the motor torque limits (rolling_torque, steering_tor
 _Z = np.array([0.0, 0.0, 1.0])
 
 
-def load_urdf(path: str | os.PathLike, options: Mapping | None = None):
+def load_urdf(path: str | os.PathLike, options: Mapping | None = None) -> Robot:
     """The Robot of a URDF file plus its side file (or `options`)."""
     from .robot import build_robot
 
@@ -147,7 +151,7 @@ def _origin(T) -> np.ndarray:
 class _Tree:
     """Links and joints of the URDF, children by link, transforms at zero joint angles."""
 
-    def __init__(self, model, path: Path):
+    def __init__(self, model, path: Path) -> None:
         robot = model.robot
         self.links = {link.name: link for link in robot.links}
         self.joints = list(robot.joints)
@@ -174,7 +178,7 @@ class _Tree:
                 stack.append((j.child, T @ _origin(j.origin)))
         return out
 
-    def joints_below(self, joint) -> list[tuple[object, np.ndarray]]:
+    def joints_below(self, joint) -> list[tuple[Any, np.ndarray]]:
         """(joint, transform of its frame relative to `joint`'s frame) for the joints below it."""
         out = []
         for name, T in self.subtree(joint):
@@ -237,7 +241,7 @@ def _geometry(model, path: Path) -> dict:
     # the platform: the root and every link reached from it through fixed joints; its continuous joints
     # are the steering joints
     platform: list[tuple[str, np.ndarray]] = []
-    steering: list[tuple[object, np.ndarray]] = []
+    steering: list[tuple[Any, np.ndarray]] = []
     stack = [(tree.root, np.eye(4))]
     while stack:
         name, T = stack.pop()
@@ -330,7 +334,7 @@ def _geometry(model, path: Path) -> dict:
     if mass <= 0:
         raise AllocationInputError(f"links.{tree.root}.inertial", "the platform (root link and the links fixed "
                                    "to it) has no mass")
-    com = sum(m * c for m, c, _ in parts) / mass
+    com: np.ndarray = np.sum([m * c for m, c, _ in parts], axis=0) / mass
     desc = {
         "name": str(model.robot.name or path.stem),
         "wheels": wheels,

@@ -119,14 +119,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set
     v1 = [Depends(require_token)] if settings.token else []
-    templates = [r.path for r in app.routes if isinstance(getattr(r, "path", None), str)]  # /docs, ...
-    templates += [r.path for r in health.router.routes]
+    templates = [getattr(r, "path", "") for r in app.routes if isinstance(getattr(r, "path", None), str)]  # /docs
+    templates += [getattr(r, "path", "") for r in health.router.routes]
     for r in (allocate.router, backends.router, robots.router):
         app.include_router(r, prefix="/v1", dependencies=v1)
-        templates += ["/v1" + route.path for route in r.routes]
+        templates += ["/v1" + getattr(route, "path", "") for route in r.routes]
     if settings.metrics:
         app.include_router(metrics_router.router, dependencies=v1)
-        templates += [r.path for r in metrics_router.router.routes]
+        templates += [getattr(r, "path", "") for r in metrics_router.router.routes]
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
     if settings.metrics:  # added last, so outermost: it sees the body limit's 413s too
         app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, routes=templates)

@@ -24,9 +24,9 @@ import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 
-from starlette.routing import compile_path
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 from prometheus_client.exposition import choose_encoder
+from starlette.routing import compile_path
 
 from .errors import BackendError, TimeLimitError
 
@@ -107,7 +107,7 @@ class MetricsMiddleware:
     """ASGI middleware: request count and latency per route template, method and status. Outermost, so it
     sees every answer (413s of the body limit and error handlers' bodies included)."""
 
-    def __init__(self, app, metrics: Metrics, routes: Iterable[str] = ()):
+    def __init__(self, app, metrics: Metrics, routes: Iterable[str] = ()) -> None:
         self.app = app
         self.metrics = metrics
         routes = list(routes)
@@ -124,9 +124,10 @@ class MetricsMiddleware:
                 return template
         return UNMATCHED
 
-    async def __call__(self, scope, receive, send):
+    async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
-            return await self.app(scope, receive, send)
+            await self.app(scope, receive, send)
+            return
         start = time.perf_counter()
         status = [500]
 

@@ -115,7 +115,7 @@ def read_inputs(path: str | Path, topic: str = INPUT_TOPIC) -> list[tuple[int, d
     with path.open("rb") as f:
         try:
             reader = make_reader(f)
-            for schema, channel, message in reader.iter_messages(topics=[topic]):
+            for _schema, channel, message in reader.iter_messages(topics=[topic]):
                 if channel.message_encoding != "json":
                     raise ValueError(f"{path}: topic {topic} has message encoding {channel.message_encoding!r}; "
                                      f"expected 'json' (docs/mcap.md)")

@@ -61,7 +61,9 @@ def write_mcap(path, robot, states, args) -> None:
                                                           joint_velocity=states.joint_velocity[k],
                                                           twist=states.twist[k])))
     meta = {"robot": robot.name, "scenario": "paper (SPEC section 5)", "speed": args.speed}
-    with RunWriter(path, {**meta, **({"backend": args.backend, "criterion": args.criterion} if args.backend else {})}) as w:
+    if args.backend:
+        meta.update(backend=args.backend, criterion=args.criterion)
+    with RunWriter(path, meta) as w:
         for (log_time, _), pose in zip(inputs, states.pose):
             w.write("/pcw/pose", log_time, {"time": log_time / 1e9, "x": float(pose[0]), "y": float(pose[1]),
                                             "theta": float(pose[2])})

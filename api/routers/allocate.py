@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Body, Depends
 
 from .. import service
+from ..metrics import observing
 from ..models import (
     EXAMPLE_INLINE_ROBOT,
     EXAMPLE_REQUEST,
@@ -15,7 +16,6 @@ from ..models import (
 )
 from ..service import AllocatorPool, RobotCache
 from ..settings import Settings, get_settings
-from ..metrics import observing
 from .common import errors, get_metrics, get_pool, get_robots
 
 router = APIRouter(tags=["allocate"])

@@ -8,6 +8,7 @@ from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from ..errors import Unauthorized
+from ..metrics import Metrics
 from ..models import ErrorResponse
 from ..service import AllocatorPool, RobotCache
 from ..settings import Settings, get_settings
@@ -35,7 +36,7 @@ def get_pool(request: Request) -> AllocatorPool:
     return request.app.state.pool
 
 
-def get_metrics(request: Request):
+def get_metrics(request: Request) -> Metrics | None:
     """The application's Metrics (api/metrics.py), or None when PCW_METRICS is off."""
     return request.app.state.metrics
 

@@ -4,7 +4,6 @@ the bearer token when PCW_TOKEN is set; absent when PCW_METRICS=0."""
 from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response
-
 from prometheus_client.exposition import CONTENT_TYPE_PLAIN_0_0_4
 
 router = APIRouter(tags=["metrics"])

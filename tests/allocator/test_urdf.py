@@ -63,7 +63,8 @@ def expected_description(wheels, platform, platform_extra=()) -> dict:
                      "rolling_inertia": dw[1],
                      "steering_inertia": dc[2] + mc * (com[0] ** 2 + com[1] ** 2) + dw[2] + mw * w["offset"] ** 2})
     pm, pcom, pd = platform["mass"], platform.get("com", (0, 0, 0)), platform.get("diag", (0, 0, 0))
-    masses = [(pm, np.array(pcom[:2], float), pd[2])] + [(m, np.array(c[:2], float), izz) for m, c, izz in platform_extra]
+    masses = [(pm, np.array(pcom[:2], float), pd[2])]
+    masses += [(m, np.array(c[:2], float), izz) for m, c, izz in platform_extra]
     total = sum(m for m, _, _ in masses)
     com = sum(m * c for m, c, _ in masses) / total
     inertia = sum(izz + m * float((c - com) @ (c - com)) for m, c, izz in masses)

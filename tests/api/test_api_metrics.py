@@ -5,12 +5,12 @@ from __future__ import annotations
 import sys
 
 import pytest
+from apihelp import TOKEN
 from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 
 from api.app import create_app
 from api.settings import Settings
-from apihelp import TOKEN
 from conftest import _start, _stop
 
 ALLOCATE = {"robot": "paper-4pcw", "state": {"steering": [0.1, 0.2, 0.3, 0.4]}, "wrench": [20.0, -10.0, 3.0],
@@ -83,7 +83,7 @@ def test_allocator_cache_gauge_follows_the_pool(small_pool_server):
     with small_pool_server.client() as c:
         assert value(scrape(c), "pcw_allocators_cached") == 0  # nothing built yet
         seen = []
-        for tol, want in ((1e-7, 1), (1e-7, 1), (2e-7, 2), (3e-7, 2)):  # a new options key builds one more
+        for tol in (1e-7, 1e-7, 2e-7, 3e-7):  # a new options key builds one more
             assert c.post("/v1/allocate", json={**ALLOCATE, "options": {"tolerance": tol}}).status_code == 200
             seen.append(value(scrape(c), "pcw_allocators_cached"))
         assert seen == [1, 1, 2, 2]  # the same key reuses its Allocator; PCW_ALLOCATOR_CACHE=2 caps the pool

@@ -105,7 +105,7 @@ def test_saturation_flags_mark_the_joints_at_a_limit(replayed):
 
 
 def test_power_is_the_energy_model(replayed):
-    for k, (phi, F, qd, tw) in enumerate(STEPS):
+    for k, (phi, _, qd, tw) in enumerate(STEPS):
         tau = np.array(replayed["/pcw/torques"][k][1]["torques"])
         q = np.asarray(qd, float) if qd is not None else ROBOT.constraint_matrix(phi) @ np.asarray(tw)
         p = replayed["/pcw/power"][k][1]
