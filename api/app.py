@@ -16,7 +16,9 @@ import allocator
 from . import errors
 from .admission import Admission
 from .errors import error_body
+from .metrics import Metrics, MetricsMiddleware
 from .routers import allocate, backends, health, robots
+from .routers import metrics as metrics_router
 from .routers.common import require_token
 from .service import AllocatorPool, RobotCache, installed_backends
 from .settings import Settings
@@ -153,13 +155,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.robots = RobotCache()
     app.state.pool = AllocatorPool(settings.allocator_cache)
     app.state.admission = Admission(settings)
+    app.state.metrics = None
+    if settings.metrics:
+        app.state.metrics = Metrics(app.state.pool)
     errors.install(app)
     app.include_router(health.router)
     # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set
     v1 = [Depends(require_token)] if settings.token else []
+    templates = [getattr(r, "path", "") for r in app.routes if isinstance(getattr(r, "path", None), str)]  # /docs
+    templates += [getattr(r, "path", "") for r in health.router.routes]
     for r in (allocate.router, backends.router, robots.router):
         app.include_router(r, prefix="/v1", dependencies=v1)
+        templates += ["/v1" + getattr(route, "path", "") for route in r.routes]
+    if settings.metrics:
+        app.include_router(metrics_router.router, dependencies=v1)
+        templates += [getattr(r, "path", "") for r in metrics_router.router.routes]
     app.add_middleware(Gate, settings=settings)
+    if settings.metrics:  # added last, so outermost: it sees the gate's 401s, 408s and 413s too
+        app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, routes=templates)
     _document_names(app)
     if settings.default_backend not in installed_backends():
         log.warning("PCW_DEFAULT_BACKEND=%r is not installed (yet); installed: %s", settings.default_backend,

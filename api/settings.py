@@ -14,6 +14,7 @@ through the `get_settings` dependency.
 | PCW_MAX_QUEUED | 16 | requests that may wait for one backend's threads; more get 503 + Retry-After at once |
 | PCW_BODY_TIMEOUT | 10 | seconds a request body may take to arrive (else 408) |
 | PCW_DEADLINE_GRACE | 0.25 | seconds past the cap before a still-running solve is abandoned (503) |
+| PCW_METRICS | 1 | serve Prometheus metrics at GET /metrics (behind the token when one is set); 0 turns them off |
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class Settings(BaseSettings):
     body_timeout: float = Field(10.0, gt=0, description="seconds a request body may take to arrive (else 408)")
     deadline_grace: float = Field(0.25, ge=0, description="seconds past the solve-time cap before a running "
                                   "solve is abandoned (a backend that honours its time limit stops before)")
+    metrics: bool = Field(True, description="measure the service and serve GET /metrics (Prometheus)")
 
     @field_validator("default_criterion")
     @classmethod

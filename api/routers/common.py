@@ -10,6 +10,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from ..admission import Admission
 from ..errors import Unauthorized
+from ..metrics import Metrics
 from ..models import ErrorResponse
 from ..service import AllocatorPool, RobotCache
 from ..settings import Settings, get_settings
@@ -52,6 +53,11 @@ def arrival(request: Request) -> float:
 def get_pool(request: Request) -> AllocatorPool:
     """The Allocators built so far, lent to one request at a time."""
     return request.app.state.pool
+
+
+def get_metrics(request: Request) -> Metrics | None:
+    """The application's Metrics (api/metrics.py), or None when PCW_METRICS is off."""
+    return request.app.state.metrics
 
 
 def errors(*codes: int) -> dict:
