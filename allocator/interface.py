@@ -49,7 +49,10 @@ from .validation import (
 OPTION_NAMES = tuple(f.name for f in fields(Options))
 DEFAULT_OPTIONS = Options()  # immutable (frozen; numbers, strings, tuples): shared by calls without options
 START_NAMES = tuple(STARTS)
-FIXED_WIDTH = 1e-9  # a joint whose limits lie within FIXED_WIDTH (1 + |l| + |u|) of each other is fixed there
+# a joint whose limits lie within FIXED_WIDTH + 1e-9 (|l| + |u|) of each other is fixed at their midpoint (a
+# failed or stuck motor; a nearly failed one, where 5e-8 N m of freedom is far below any torque resolution and
+# only makes the problem ill-conditioned: barrier curvatures of 1e15 and more)
+FIXED_WIDTH = 1e-7
 
 VectorLike = Sequence[float] | np.ndarray
 _T = TypeVar("_T")
@@ -219,7 +222,7 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
 # --- fixed joints, saturation and the shared post-processing --------------------------------------------
 def fixed_mask(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """Joints whose torque is fixed (failed motors, limits with lower == upper)."""
-    return (upper - lower) <= FIXED_WIDTH * (1.0 + np.abs(lower) + np.abs(upper))
+    return (upper - lower) <= FIXED_WIDTH + 1e-9 * (np.abs(lower) + np.abs(upper))
 
 
 def reduce_fixed(problem: AllocationProblem, fixed: np.ndarray) -> tuple[AllocationProblem, np.ndarray]:
@@ -328,7 +331,7 @@ def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solut
         crit = problem.criterion
         if crit.barrier:
             _, margin = strictly_feasible_point(C, F, lo, up)
-            if margin <= FIXED_WIDTH * (1.0 + float(np.min(up - lo))):  # met only on the boundary: no interior
+            if margin <= 1e-9 * (1.0 + float(np.min(up - lo))):  # met only on the boundary: no interior
                 return sol, (tau_t, lost if len(lost) else None)
         retry = backend.solve(_replace(problem, warm_start=tau_t))
         if retry.status in ("optimal", "max_iterations"):

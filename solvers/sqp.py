@@ -38,16 +38,14 @@ def strict_start(problem: AllocationProblem) -> tuple[np.ndarray | None, float]:
     """
     C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
     width = up - lo
-    CtC = C.T @ C
     cands = []
     if problem.warm_start is not None:
         cands.append(np.asarray(problem.warm_start, dtype=float))
     cands.append(0.5 * (lo + up))
     for t in cands:
-        try:
-            t0 = t + C @ np.linalg.solve(CtC, F - C.T @ t)
-        except np.linalg.LinAlgError:
-            break
+        t0 = t + np.linalg.lstsq(C.T, F - C.T @ t, rcond=None)[0]  # the nearest point of C^T tau = F (any rank)
+        if np.abs(C.T @ t0 - F).max() > 1e-9 * (1.0 + float(np.abs(F).max())):
+            break  # F is outside the range of C^T (rank-deficient statics): no start meets it; the LP says so
         if np.all(t0 - lo > 1e-3 * width) and np.all(up - t0 > 1e-3 * width):
             return t0, float(np.min(np.minimum(t0 - lo, up - t0)))
     tau, margin = strictly_feasible_point(C, F, lo, up)
@@ -70,9 +68,13 @@ def _line_search(crit, tau, d, value, lo, up):
 
 
 def newton_step(C: np.ndarray, g: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """argmin_d g'd + 1/2 d' diag(h) d subject to C^T d = 0 (h > 0)."""
-    hi = 1.0 / h
-    lam = np.linalg.solve(C.T @ (hi[:, None] * C), C.T @ (hi * g))
+    """argmin_d g'd + 1/2 d' diag(h) d subject to C^T d = 0 (h > 0); zero where the model is not finite
+    (a joint so close to a limit that its barrier curvature overflows)."""
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        hi = 1.0 / h
+    if not (np.all(np.isfinite(hi)) and np.all(np.isfinite(g))):
+        return np.zeros_like(g)
+    lam = np.linalg.lstsq(C.T @ (hi[:, None] * C), C.T @ (hi * g), rcond=None)[0]  # any rank of C
     return -hi * (g - C @ lam)
 
 
@@ -172,7 +174,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str, scaled_first: 
             x_prev = x
             d = dx[:m].copy()
         # remove the subproblem's wrench error so every trial point meets C^T tau = F exactly
-        d -= problem.C @ np.linalg.solve(problem.C.T @ problem.C, problem.C.T @ d)
+        d -= problem.C @ np.linalg.lstsq(problem.C, d, rcond=None)[0]  # project onto C^T d = 0 (any rank)
         accepted, alpha, trial, v = _line_search(crit, tau, d, value, lo, up)
         tiny = float(np.max(np.abs(alpha * d))) <= 1e-9 * (1.0 + float(np.max(np.abs(tau))))
         if crit.smooth and (not accepted or alpha < 1e-2 or tiny or it > 8):
