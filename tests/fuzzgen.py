@@ -7,7 +7,8 @@ near-singular steering (all casters steered alike); wrenches from 1e-6 to 1e4 ti
 
 Run as a script for the documented slow run (docs/results/fuzz.md):
 
-    PYTHONPATH=. python tests/fuzzgen.py --cases 20000 --backends osqp,clarabel,newton,qpsolvers:daqp,qpsolvers:piqp --out docs/results
+    PYTHONPATH=. python tests/fuzzgen.py --cases 20000 \
+        --backends osqp,clarabel,newton,qpsolvers:daqp,qpsolvers:piqp --out docs/results
 """
 
 from __future__ import annotations

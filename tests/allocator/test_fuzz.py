@@ -6,6 +6,7 @@ documented 100,000-allocation run is in docs/solvers.md (robustness)."""
 from __future__ import annotations
 
 import pytest
+
 from fuzzgen import FAMILIES, Report, make_case, run_case
 
 QUICK = ["osqp", "clarabel", "newton", "qpsolvers:daqp"]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from fuzzgen import make_case
 
 from allocator import AllocationInputError, Allocator, BackendFailure, allocate, load_robot
+from fuzzgen import make_case
 
 PHI = [0.1, 0.2, 0.3, 0.4]
 QD = [1, 0, 1, 0, 1, 0, 1, 0]
