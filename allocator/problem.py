@@ -17,6 +17,7 @@ from .criteria import Criterion
 from .energy import Power
 
 DEFAULT_TOLERANCE = 1e-8  # optimality (projected-gradient / KKT) tolerance, N m-scaled gradient units
+SATURATION_TOL = 1e-9  # joint_saturation: a torque within SATURATION_TOL * (1 + |limit|) of a limit is at it
 DEFAULT_MAX_ITERATIONS = 20000  # a safety net: gpm needs up to ~8e3 steepest-descent steps on ill-conditioned robots
 
 # what an allocation returns when no in-limit torques meet the wrench (SPEC section 8), defined once
@@ -83,6 +84,23 @@ class Solution:
     info: dict = field(default_factory=dict)
 
 
+def joint_saturation(torques, lower, upper) -> np.ndarray:
+    """Per joint: -1 where the torque is at its lower limit, +1 at its upper limit, 0 inside (SPEC section 8;
+    tolerance SATURATION_TOL * (1 + |limit|)). A joint with lower == upper (a motor fixed at a torque) is at
+    both and reports -1 when its torque is the limit. Integers (int8), one per joint."""
+    tau = np.asarray(torques, dtype=float)
+    lo = np.asarray(lower, dtype=float)
+    up = np.asarray(upper, dtype=float)
+    if tau.shape != lo.shape or tau.shape != up.shape:
+        raise ValueError(f"torques {tau.shape}, lower {lo.shape} and upper {up.shape} must have one shape")
+    at_lower = tau <= lo + SATURATION_TOL * (1.0 + np.abs(lo))
+    at_upper = tau >= up - SATURATION_TOL * (1.0 + np.abs(up))
+    flags = np.zeros(tau.shape, dtype=np.int8)
+    flags[at_upper] = 1
+    flags[at_lower] = -1
+    return flags
+
+
 @dataclass(frozen=True)
 class AllocationResult:
     """The result of allocate(): SPEC section 7's fields plus diagnostics."""
@@ -111,6 +129,14 @@ class AllocationResult:
         saturated. Computed on first access: a control loop that does not read it does not pay for it."""
         return float("nan") if self.optimality_measure is None else float(self.optimality_measure())
 
+    @cached_property
+    def joint_saturation(self) -> np.ndarray:
+        """m integers: -1 at the lower limit, +1 at the upper limit, 0 inside (SPEC section 8), for an
+        upstream controller's anti-windup. All 0 when the result carries no limits."""
+        if self.lower is None or self.upper is None:
+            return np.zeros(np.shape(self.torques), dtype=np.int8)
+        return joint_saturation(self.torques, self.lower, self.upper)
+
     def to_dict(self) -> dict:
         d = {
             "torques": self.torques.tolist(),
@@ -122,6 +148,7 @@ class AllocationResult:
             "wrench_residual": self.wrench_residual,
             "solve_time_ms": self.solve_time_ms,
             "optimality": self.optimality,
+            "joint_saturation": self.joint_saturation.tolist(),
         }
         if self.unallocated_wrench is not None:
             d["unallocated_wrench"] = self.unallocated_wrench.tolist()

@@ -267,6 +267,7 @@ class AllocateResponse(BaseModel):
         "iterations": 25,
         "solve_time_ms": 0.4,
         "wrench_residual": 1.7e-15,
+        "joint_saturation": [0, 0, 0, 0, 0, 0, 0, 0],
         "power": {"output": 2.1, "loss": 17.1, "total": 19.2},
     }]})
 
@@ -289,6 +290,9 @@ class AllocateResponse(BaseModel):
                                            "limits with lower == upper)")
     lost_directions: list[list[float]] | None = Field(None, description="unit wrench directions no remaining "
                                                       "joint can produce (rank-deficient statics), when saturated")
+    joint_saturation: list[Literal[-1, 0, 1]] | None = Field(
+        None, description="m flags, joint order: -1 at the lower limit, +1 at the upper limit, 0 inside "
+        "(tolerance 1e-9 (1 + |limit|)); for an upstream controller's anti-windup")
     message: str | None = Field(None, description="notes from the backend or the service")
 
 

@@ -191,6 +191,7 @@ def to_response(result: AllocationResult, lower: list[float], upper: list[float]
         "wrench_residual": float(result.wrench_residual),
         "optimality": _finite(result.optimality),
         "limits": {"lower": lower, "upper": upper},
+        "joint_saturation": result.joint_saturation.tolist(),
     }
     notes = [result.message] if result.message else []
     if d["objective"] is None:
