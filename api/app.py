@@ -17,7 +17,7 @@ from . import errors
 from .admission import Admission
 from .errors import error_body
 from .metrics import Metrics, MetricsMiddleware
-from .routers import allocate, backends, health, robots
+from .routers import allocate, backends, health, robots, stream
 from .routers import metrics as metrics_router
 from .routers.common import require_token
 from .service import AllocatorPool, RobotCache, installed_backends
@@ -29,7 +29,9 @@ DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster
 
 POST a wrench and the robot's state, get the joint torques. Choose the criterion and the backend per
 request; `GET /v1/backends` lists them. Every error is JSON naming the field or the backend at fault.
-The service keeps no per-client state: the warm start travels with the request.
+The HTTP endpoints keep no per-client state: the warm start travels with the request. The WebSocket
+`/v1/stream` (SPEC section 8, see docs/api.md) is the stateful exception: each connection owns one
+Allocator and carries its warm start from step to step.
 """
 
 
@@ -170,6 +172,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if settings.metrics:
         app.include_router(metrics_router.router, dependencies=v1)
         templates += [getattr(r, "path", "") for r in metrics_router.router.routes]
+    app.include_router(stream.router)  # WebSocket /v1/stream: checks the token on its handshake itself
     app.add_middleware(Gate, settings=settings)
     if settings.metrics:  # added last, so outermost: it sees the gate's 401s, 408s and 413s too
         app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, routes=templates)

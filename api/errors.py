@@ -120,6 +120,23 @@ def field_path(loc) -> str:
     return out or "body"
 
 
+def validation_body(errs) -> dict:
+    """The invalid_input body of pydantic's validation errors (FastAPI's request validation and the
+    stream's messages): every error with the dotted field path, the first one as the message."""
+    errors = []
+    for e in errs:
+        f = field_path(e.get("loc", ()))
+        msg = str(e.get("msg", "invalid"))
+        if e.get("type") == "json_invalid":
+            f, msg = "body", "is not valid JSON: " + str(e.get("ctx", {}).get("error", msg))
+        errors.append({"field": f, "message": msg})
+    if not errors:
+        errors = [{"field": "body", "message": "invalid request"}]
+    first = errors[0]
+    return error_body("invalid_input", f"{first['field']}: {first['message']}", field=first["field"],
+                      errors=errors)
+
+
 def install(app: FastAPI) -> None:
     """Register the handlers on the application."""
 
@@ -129,18 +146,7 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
-        errors = []
-        for e in exc.errors():
-            f = field_path(e.get("loc", ()))
-            msg = str(e.get("msg", "invalid"))
-            if e.get("type") == "json_invalid":
-                f, msg = "body", "is not valid JSON: " + str(e.get("ctx", {}).get("error", msg))
-            errors.append({"field": f, "message": msg})
-        if not errors:
-            errors = [{"field": "body", "message": "invalid request"}]
-        first = errors[0]
-        return JSONResponse(error_body("invalid_input", f"{first['field']}: {first['message']}",
-                                       field=first["field"], errors=errors), status_code=422)
+        return JSONResponse(validation_body(exc.errors()), status_code=422)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):

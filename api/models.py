@@ -239,6 +239,47 @@ class BatchRequest(_Common):
     warm_start: Vector | None = Field(None, description="warm start of the first item (m values)")
 
 
+# --- the stream (WebSocket /v1/stream, SPEC section 8) ----------------------------------------------
+
+
+class StreamConfig(_Common):
+    """The configuration of a /v1/stream connection: the fields of /v1/allocate other than the state, the
+    wrench and the warm start. The first message of a stream, and `{"config": ...}` later to replace it."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"robot": "paper-4pcw", "criterion": "energy", "backend": "osqp"}]})
+
+
+StepId = Union[Annotated[int, Field(strict=True)], Annotated[str, Field(strict=True, max_length=200)]]
+
+
+class StreamStep(_Strict):
+    """One step of a stream: answered, in order, by `{"id": ..., <the /v1/allocate response>}` or
+    `{"id": ..., "error": <error body>}`. Warm-started from the connection's previous step unless
+    `warm_start` is given."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"id": 1, "state": EXAMPLE_STATE, "wrench": [20.0, -10.0, 3.0]}]})
+
+    id: StepId = Field(description="the client's tag of the step (integer or string), echoed in the answer")
+    state: State
+    wrench: Vector3 = Field(description="(f_x, f_y, m_z) at the reference point, platform frame (N, N, N m)")
+    warm_start: Vector | None = Field(None, description="torques to start from instead of the previous step's")
+
+
+class StreamReady(BaseModel):
+    """The answer to a stream's configuration."""
+
+    ready: Literal[True] = True
+    robot: str = Field(description="the preset name, or the inline robot's name (or 'inline')")
+    criterion: str
+    backend: str
+    wheels: int
+    joints: int
+    max_frame_bytes: int = Field(description="larger frames close the stream (1009)")
+    max_in_flight: int = Field(description="most steps received and not yet answered")
+
+
 # --- allocation responses ---------------------------------------------------------------------------
 
 

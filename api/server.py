@@ -19,5 +19,11 @@ def run(args) -> int:
 
     if args.workers < 1:
         raise ValueError("--workers must be >= 1")
-    uvicorn.run("api.app:app", host=args.host, port=args.port, workers=args.workers, log_level=args.log_level)
+    from .settings import Settings
+
+    # the WebSocket layer refuses frames far over the stream's cap before buffering them; frames just over
+    # it reach the application, which closes with 1009 and a reason
+    ws_max_size = 2 * Settings().stream_max_frame_bytes + 1024
+    uvicorn.run("api.app:app", host=args.host, port=args.port, workers=args.workers, log_level=args.log_level,
+                ws_max_size=ws_max_size)
     return 0

@@ -29,10 +29,11 @@ from allocator import (
 )
 
 from .errors import BackendError, InputError, ServiceError, TimeLimitError
-from .models import AllocateRequest, AllocateResponse, BatchRequest, BatchResponse, State
+from .models import AllocateRequest, AllocateResponse, BatchRequest, BatchResponse, State, StreamConfig
 from .settings import Settings
 
-__all__ = ["AllocatorPool", "RobotCache", "allocate_one", "allocate_batch", "installed_backends", "to_response"]
+__all__ = ["AllocatorPool", "RobotCache", "allocate_one", "allocate_batch", "build_allocator", "installed_backends",
+           "step_one", "to_response"]
 
 # the library's names of per-step arguments -> the request's
 STATE_FIELDS = {"steering": "state.steering", "joint_velocity": "state.joint_velocity", "twist": "state.twist"}
@@ -150,16 +151,34 @@ def backend_of(req: AllocateRequest | BatchRequest, settings: Settings) -> str:
     return settings.default_backend if req.backend is None else req.backend
 
 
-@contextmanager
-def borrowed(req: AllocateRequest | BatchRequest, cache: RobotCache, pool: AllocatorPool,
-             settings: Settings) -> Iterator[Allocator]:
-    """The request's Allocator, borrowed from the pool (built, and so validated, on first use)."""
+def allocator_args(req: AllocateRequest | BatchRequest | StreamConfig, cache: RobotCache,
+                   settings: Settings) -> tuple[Robot, tuple, str, str, dict, list[int] | None]:
+    """What an Allocator is built from (robot, criterion, backend, options, the server's defaults and
+    caps applied; failed joints) and its key in the pool."""
     robot, robot_key = resolve_robot(cache, req.robot)
     criterion = settings.default_criterion if req.criterion is None else req.criterion
     backend = backend_of(req, settings)
     opts = _options(req, settings)
     failed = req.failed_joints
     key = (robot_key, criterion, backend, json.dumps(opts, sort_keys=True), tuple(failed or ()))
+    return robot, key, criterion, backend, opts, failed
+
+
+def build_allocator(req: StreamConfig, cache: RobotCache, settings: Settings) -> Allocator:
+    """A new Allocator of its own (a stream connection's: not from the pool, warm start carried between
+    its steps)."""
+    robot, _, criterion, backend, opts, failed = allocator_args(req, cache, settings)
+    try:
+        return Allocator(robot, criterion, backend, failed_joints=failed, **opts)
+    except (AllocationInputError, BackendFailure) as e:
+        raise service_error(e, backend=backend) from None
+
+
+@contextmanager
+def borrowed(req: AllocateRequest | BatchRequest, cache: RobotCache, pool: AllocatorPool,
+             settings: Settings) -> Iterator[Allocator]:
+    """The request's Allocator, borrowed from the pool (built, and so validated, on first use)."""
+    robot, key, criterion, backend, opts, failed = allocator_args(req, cache, settings)
     try:
         with pool.lend(key, lambda: Allocator(robot, criterion, backend, failed_joints=failed, **opts)) as alloc:
             yield alloc
@@ -167,7 +186,7 @@ def borrowed(req: AllocateRequest | BatchRequest, cache: RobotCache, pool: Alloc
         raise service_error(e, backend=backend) from None
 
 
-def _limits(req: AllocateRequest | BatchRequest) -> tuple | None:
+def _limits(req: AllocateRequest | BatchRequest | StreamConfig) -> tuple | None:
     return None if req.limits is None else (req.limits.lower, req.limits.upper)
 
 
@@ -225,19 +244,35 @@ def _state_args(state: State) -> dict:
     return {"joint_velocity": state.joint_velocity, "twist": state.twist}
 
 
+def _step(alloc: Allocator, state: State, wrench: list[float], limits: tuple | None,
+          warm_start: list[float] | None, time_limit: float) -> AllocationResult:
+    try:
+        return alloc.step(state.steering, wrench, twist=state.twist, joint_velocity=state.joint_velocity,
+                          limits=limits, warm_start=warm_start, time_limit=time_limit)
+    except (AllocationInputError, BackendFailure) as e:
+        raise service_error(e, backend=alloc.backend) from None
+
+
+def _respond(result: AllocationResult, settings: Settings, backend: str) -> AllocateResponse:
+    _check_time(result.solve_time_ms, settings, backend, 0, 1)
+    return to_response(result, result.lower.tolist(), result.upper.tolist())
+
+
+def step_one(alloc: Allocator, state: State, wrench: list[float], limits: tuple | None,
+             warm_start: list[float] | None, settings: Settings) -> AllocateResponse:
+    """One step of an Allocator as the /v1/allocate response (a stream's step, with the whole solve-time
+    cap as its budget; /v1/allocate's is the same with a pooled Allocator)."""
+    return _respond(_step(alloc, state, wrench, limits, warm_start, settings.solve_time_limit), settings,
+                    alloc.backend)
+
+
 def allocate_one(req: AllocateRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
                  time_left: float | None = None) -> AllocateResponse:
     """One step; time_left: what is left of the request's deadline (default: the whole cap)."""
     budget = settings.solve_time_limit if time_left is None else time_left
     with borrowed(req, cache, pool, settings) as alloc:
-        try:
-            result = alloc.step(req.state.steering, req.wrench, twist=req.state.twist,
-                                joint_velocity=req.state.joint_velocity, limits=_limits(req),
-                                warm_start=req.warm_start, time_limit=budget)
-        except (AllocationInputError, BackendFailure) as e:
-            raise service_error(e, backend=alloc.backend) from None
-    _check_time(result.solve_time_ms, settings, alloc.backend, 0, 1)
-    return to_response(result, result.lower.tolist(), result.upper.tolist())
+        result = _step(alloc, req.state, req.wrench, _limits(req), req.warm_start, budget)
+    return _respond(result, settings, alloc.backend)
 
 
 def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,

@@ -15,6 +15,8 @@ through the `get_settings` dependency.
 | PCW_BODY_TIMEOUT | 10 | seconds a request body may take to arrive (else 408) |
 | PCW_DEADLINE_GRACE | 0.25 | seconds past the cap before a still-running solve is abandoned (503) |
 | PCW_METRICS | 1 | serve Prometheus metrics at GET /metrics (behind the token when one is set); 0 turns them off |
+| PCW_STREAM_MAX_FRAME_BYTES | 65536 | larger /v1/stream frames close the stream (1009) |
+| PCW_STREAM_MAX_IN_FLIGHT | 32 | most steps of one /v1/stream connection received and not yet answered; more get an error frame |
 """
 
 from __future__ import annotations
@@ -45,6 +47,11 @@ class Settings(BaseSettings):
     deadline_grace: float = Field(0.25, ge=0, description="seconds past the solve-time cap before a running "
                                   "solve is abandoned (a backend that honours its time limit stops before)")
     metrics: bool = Field(True, description="measure the service and serve GET /metrics (Prometheus)")
+    stream_max_frame_bytes: int = Field(65536, gt=0, le=16 * 1024 * 1024, description="largest /v1/stream "
+                                        "frame (bytes); a larger one closes the stream with code 1009")
+    stream_max_in_flight: int = Field(32, gt=0, le=100_000, description="most steps of one /v1/stream "
+                                      "connection received and not yet answered; a step beyond gets a "
+                                      "too_many_in_flight error frame")
 
     @field_validator("default_criterion")
     @classmethod
