@@ -111,8 +111,9 @@ class StreamClient:
     def open(self) -> "StreamClient":
         headers = {"Authorization": f"Bearer {self.token}"} if self.token is not None else None
         try:
+            # entered as a context manager (websockets >= 17.1 wants it; earlier ones return themselves)
             self._ws = connect(self.url, additional_headers=headers, open_timeout=self.timeout,
-                               max_size=None, compression=None)
+                               max_size=None, compression=None).__enter__()
         except InvalidStatus as e:
             status = e.response.status_code
             try:

@@ -10,6 +10,8 @@ ROBOT = "paper-4pcw"
 TOKEN = "s3cret-token"  # PCW_TOKEN of the auth server
 AUTH_MAX_BODY = 20_000  # its PCW_MAX_BODY_BYTES
 AUTH_MAX_BATCH = 5  # its PCW_MAX_BATCH
+STREAM_MAX_FRAME = 4096  # PCW_STREAM_MAX_FRAME_BYTES of the stream server
+STREAM_MAX_IN_FLIGHT = 4  # its PCW_STREAM_MAX_IN_FLIGHT
 
 
 def installed_backends() -> list[str]:

@@ -3,6 +3,7 @@
 - `server`: `python -m uvicorn api.app:app` with default settings (no token).
 - `auth_server`: `python -m studies.cli serve` (the `pcw-allocator serve` path) with PCW_TOKEN set and
   small body and batch limits.
+- `stream_server`: `python -m uvicorn api.app:app` with small /v1/stream caps (frame size, steps in flight).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from apihelp import AUTH_MAX_BATCH, AUTH_MAX_BODY, TOKEN
+from apihelp import AUTH_MAX_BATCH, AUTH_MAX_BODY, STREAM_MAX_FRAME, STREAM_MAX_IN_FLIGHT, TOKEN
 
 from allocator import load_robot
 
@@ -111,6 +112,15 @@ def start_server():
     yield start
     for s in started:
         _stop(s.proc)
+
+
+@pytest.fixture(scope="session")
+def stream_server():
+    env = {"PCW_STREAM_MAX_FRAME_BYTES": str(STREAM_MAX_FRAME), "PCW_STREAM_MAX_IN_FLIGHT": str(STREAM_MAX_IN_FLIGHT)}
+    s = _start([sys.executable, "-m", "uvicorn", "api.app:app", "--log-level", "warning"], env, "stream")
+    yield s
+    _stop(s.proc)
+    assert "Traceback" not in s.log_text(), s.log_text()[-5000:]
 
 
 @pytest.fixture(scope="session")
