@@ -348,3 +348,17 @@ def test_sixteen_streams_with_a_slow_backend_among_them_and_healthz_stays_respon
     # bounds are loose because the machine running the tests is shared
     assert float(np.median(health)) < SLOW_TIME / 3, sorted(health)
     assert max(health) < slow_steps * SLOW_TIME, sorted(health)[-5:]
+
+
+def test_the_example_script_drives_the_paper_trajectory(server):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    out = subprocess.run([sys.executable, str(repo / "docs/examples/stream_paper_trajectory.py"), "--url", server.url,
+                          "--duration", "2"], cwd=repo, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "steps: 21 (osqp, energy)" in out.stdout and "round trip: p50" in out.stdout
