@@ -24,7 +24,7 @@ from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
 from websockets.exceptions import ConnectionClosed, InvalidStatus
-from websockets.sync.client import connect
+from websockets.sync.client import ClientConnection, connect
 
 __all__ = ["StreamClient", "StreamClosed", "StreamError", "stream_url"]
 
@@ -34,7 +34,7 @@ STREAM_PATH = "/v1/stream"
 class StreamError(Exception):
     """The server answered a frame with an error (an error frame, or a configuration it refused)."""
 
-    def __init__(self, body: Mapping, id: Any = None):
+    def __init__(self, body: Mapping, id: Any = None) -> None:
         self.body = dict(body)
         self.kind = self.body.get("error")
         self.field = self.body.get("field")
@@ -46,7 +46,7 @@ class StreamClosed(StreamError):
     """The stream is closed (by the server, with `code` and `reason`; or the handshake was refused, with
     the HTTP `status`)."""
 
-    def __init__(self, code: int | None, reason: str, body: Mapping | None = None, status: int | None = None):
+    def __init__(self, code: int | None, reason: str, body: Mapping | None = None, status: int | None = None) -> None:
         self.code, self.reason, self.status = code, reason, status
         body = dict(body or {"error": "closed", "message": reason or f"stream closed ({code})"})
         super().__init__(body)
@@ -97,18 +97,18 @@ class StreamClient:
 
     def __init__(self, url: str, robot: str | Mapping = "paper-4pcw", criterion: str | None = None,
                  backend: str | None = None, options: Mapping | None = None, limits: Mapping | None = None,
-                 token: str | None = None, timeout: float = 60.0, **extra: Any):
+                 token: str | None = None, timeout: float = 60.0, **extra: Any) -> None:
         self.url = stream_url(url)
         self.config = _config(robot, criterion, backend, options, limits, **extra)
         self.token = token
         self.timeout = timeout
         self.ready: dict | None = None
-        self._ws = None
+        self._ws: ClientConnection | None = None
         self._next_id = 0
         self._pending: list[Any] = []  # ids submitted and not yet received, in order
 
     # --- connection ---------------------------------------------------------------------------------
-    def open(self) -> "StreamClient":
+    def open(self) -> StreamClient:
         headers = {"Authorization": f"Bearer {self.token}"} if self.token is not None else None
         try:
             # entered as a context manager (websockets >= 17.1 wants it; earlier ones return themselves)
@@ -130,7 +130,7 @@ class StreamClient:
             self._ws.close()
             self._ws = None
 
-    def __enter__(self) -> "StreamClient":
+    def __enter__(self) -> StreamClient:
         return self.open()
 
     def __exit__(self, *exc) -> None:
@@ -169,7 +169,8 @@ class StreamClient:
         error = answer.get("error", answer)
         code, reason = None, ""
         try:
-            self._ws.recv(timeout=self.timeout)
+            if self._ws is not None:
+                self._ws.recv(timeout=self.timeout)
         except ConnectionClosed as e:
             code, reason = (e.rcvd.code, e.rcvd.reason) if e.rcvd else (None, "")
         except TimeoutError:

@@ -250,7 +250,7 @@ class StreamConfig(_Common):
         {"robot": "paper-4pcw", "criterion": "energy", "backend": "osqp"}]})
 
 
-StepId = Union[Annotated[int, Field(strict=True)], Annotated[str, Field(strict=True, max_length=200)]]
+StepId = Annotated[int, Field(strict=True)] | Annotated[str, Field(strict=True, max_length=200)]
 
 
 class StreamStep(_Strict):

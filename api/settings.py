@@ -16,7 +16,7 @@ through the `get_settings` dependency.
 | PCW_DEADLINE_GRACE | 0.25 | seconds past the cap before a still-running solve is abandoned (503) |
 | PCW_METRICS | 1 | serve Prometheus metrics at GET /metrics (behind the token when one is set); 0 turns them off |
 | PCW_STREAM_MAX_FRAME_BYTES | 65536 | larger /v1/stream frames close the stream (1009) |
-| PCW_STREAM_MAX_IN_FLIGHT | 32 | most steps of one /v1/stream connection received and not yet answered; more get an error frame |
+| PCW_STREAM_MAX_IN_FLIGHT | 32 | most steps of a /v1/stream connection received, unanswered (more: error frames) |
 """
 
 from __future__ import annotations

@@ -58,7 +58,7 @@ class _Server:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def __enter__(self) -> "_Server":
+    def __enter__(self) -> _Server:
         import httpx
 
         root = Path(__file__).resolve().parent.parent
@@ -112,7 +112,6 @@ def _latencies(url: str, steps, rounds: int) -> dict[str, list[float]]:
 
     from allocator import Allocator
     from api.client import StreamClient
-
     from api.service import to_response
 
     out: dict[str, list[float]] = {"step": [], "step_response": [], "stream": [], "http": []}

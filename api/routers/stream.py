@@ -32,6 +32,7 @@ import json
 import logging
 import secrets
 from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
 import anyio
@@ -39,6 +40,8 @@ from fastapi import APIRouter, WebSocket
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.websockets import WebSocketDisconnect, WebSocketState
+
+from allocator import Allocator
 
 from .. import service
 from ..errors import InputError, ServiceError, error_body, validation_body
@@ -84,7 +87,7 @@ def _limiter(app) -> anyio.CapacityLimiter:
 class _Close(Exception):
     """Close the stream with this code and reason (after sending `frame`, if any)."""
 
-    def __init__(self, code: int, reason: str, frame: dict | None = None):
+    def __init__(self, code: int, reason: str, frame: dict | None = None) -> None:
         super().__init__(reason)
         self.code, self.reason, self.frame = code, reason, frame
 
@@ -102,7 +105,7 @@ class Session:
     """One connection: a reader (frames in, checked, queued in order) and a worker (each queued frame
     handled and answered in turn, solves in a worker thread)."""
 
-    def __init__(self, ws: WebSocket, settings: Settings):
+    def __init__(self, ws: WebSocket, settings: Settings) -> None:
         self.ws = ws
         self.settings = settings
         self.robots = ws.app.state.robots
@@ -111,7 +114,7 @@ class Session:
         self.wake = asyncio.Event()
         self.in_flight = 0  # steps received and not yet answered
         self.configured = False  # a configuration has been received (not necessarily applied yet)
-        self.alloc = None
+        self.alloc: Allocator | None = None
         self.config: StreamConfig | None = None
         self.limits: tuple | None = None
         self.lock = asyncio.Lock()  # one send (or close) at a time
@@ -153,7 +156,7 @@ class Session:
                 pass  # the client went first
 
     # --- frames in ------------------------------------------------------------------------------------
-    def _decode(self, message: dict) -> dict:
+    def _decode(self, message: Mapping[str, Any]) -> dict:
         text = message.get("text")
         if text is None:
             data = message.get("bytes") or b""
@@ -226,8 +229,6 @@ class Session:
         try:
             if not isinstance(obj, dict):
                 raise InputError("config", f"must be an object, got {type(obj).__name__}")
-            if "failed_joints" in obj and "failed_joints" not in StreamConfig.model_fields:
-                raise InputError("failed_joints", "failed motors are not supported by this server yet")
             try:
                 config = StreamConfig.model_validate(obj)
             except ValidationError as e:
@@ -255,6 +256,7 @@ class Session:
     def _solve(self, step: StreamStep) -> str:
         """In a worker thread: the step through the connection's Allocator, as the answer's text."""
         if self.alloc is None:  # rebuilt after an unexpected error (never carried over a broken state)
+            assert self.config is not None  # steps are queued behind the configuration
             self.alloc = service.build_allocator(self.config, self.robots, self.settings)
         try:
             response = service.step_one(self.alloc, step.state, step.wrench, self.limits, step.warm_start,

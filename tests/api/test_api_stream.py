@@ -16,13 +16,13 @@ import time
 import httpx
 import numpy as np
 import pytest
+from apihelp import ROBOT, STREAM_MAX_FRAME, STREAM_MAX_IN_FLIGHT, TOKEN
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from allocator import Allocator
 from allocator.trajectory import trajectory_states
 from api.client import StreamClient, StreamClosed, StreamError, stream_url
-from apihelp import ROBOT, STREAM_MAX_FRAME, STREAM_MAX_IN_FLIGHT, TOKEN
 
 STATE = {"steering": [0.1, 0.2, 0.3, 0.4], "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]}
 WRENCH = [20.0, -10.0, 3.0]
@@ -156,6 +156,13 @@ def test_error_frames_name_the_field_and_the_stream_goes_on(server):
     assert "error" not in answers[6] and len(answers[6]["torques"]) == 8
 
 
+def test_failed_joints_in_the_configuration(server):
+    with StreamClient(server.url, robot=ROBOT, backend="osqp", failed_joints=[0, 3]) as s:
+        r = s.step(STATE, WRENCH)
+    assert r["torques"][0] == 0.0 and r["torques"][3] == 0.0
+    assert r["fixed_joints"] == [0, 3] and r["status"] == "optimal"
+
+
 def test_saturated_step_in_the_stream(server):
     with StreamClient(server.url, robot=ROBOT, backend="osqp") as s:
         r = s.step({"steering": [0.0] * 4}, [1000.0, 0.0, 0.0])
@@ -192,7 +199,7 @@ def test_binary_frame_of_json_is_read_and_of_bad_utf8_closes(server):
     ({"robot": ROBOT, "options": {"delta": -1}}, "options.delta"),
     ({"backend": "osqp"}, "robot"),
     ({"robot": ROBOT, "state": STATE}, "state"),
-    ({"robot": ROBOT, "failed_joints": [0]}, "failed_joints"),
+    ({"robot": ROBOT, "failed_joints": [8]}, "failed_joints[0]"),
 ])
 def test_configuration_error_closes_with_1008_after_an_error_frame(server, config, field):
     with connect(ws_url(server)) as ws:
@@ -320,7 +327,8 @@ def test_sixteen_streams_with_a_slow_backend_among_them_and_healthz_stays_respon
             errors.append(e)
 
     t0[0] = time.perf_counter()
-    threads = [threading.Thread(target=slow)] + [threading.Thread(target=fast, args=(i,)) for i in range(fast_count - 1)]
+    threads = [threading.Thread(target=slow)]
+    threads += [threading.Thread(target=fast, args=(i,)) for i in range(fast_count - 1)]
     # the 16th stream: this thread, also polling /healthz
     for t in threads:
         t.start()
