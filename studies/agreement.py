@@ -55,6 +55,7 @@ class Case:
     steering: np.ndarray
     wrench: np.ndarray
     joint_velocity: np.ndarray
+    failed_joints: tuple = ()  # motors that give no torque (SPEC section 8)
 
 
 # --- corpus ------------------------------------------------------------------------------------------
@@ -129,6 +130,37 @@ def corpus(seed: int = 20190101, n_random_robots: int = 42) -> list[Case]:
             d /= np.linalg.norm(d)
             smax = max_wrench_scale(C, d, lower, upper)
             cases.append(Case(f"random#{i} n={n} frac={frac:g}", robot, phi, frac * smax * d, qd))
+    cases += failed_motor_cases(np.random.default_rng(seed + 1))
+    return cases
+
+
+def failed_motor_cases(rng: np.random.Generator) -> list[Case]:
+    """Robots of 3, 4 (the paper's) and 6 casters with each single motor failed and with pairs of motors
+    failed (six pairs per robot), at 0.5 of the largest wrench the remaining motors reach in a random
+    direction, and at 1.5 of it (saturated; with rank-deficient statics where the pair takes a whole caster)."""
+    from allocator.robot import build_robot, load_robot
+
+    robots = [build_robot({**random_robot_description(rng, 3), "limits": {"lower": [-4.0] * 6, "upper": [4.0] * 6}}),
+              load_robot("paper-4pcw"),
+              build_robot({**random_robot_description(rng, 6), "limits": {"lower": [-4.0] * 12, "upper": [4.0] * 12}})]
+    cases = []
+    for robot in robots:
+        m = robot.m
+        failures = [(j,) for j in range(m)]
+        pairs = [(int(a), int(b)) for a, b in (sorted(rng.choice(m, 2, replace=False)) for _ in range(5))]
+        failures += sorted(set(pairs)) + [(0, 1)]  # (0, 1): a whole caster
+        for failed in failures:
+            phi = rng.uniform(-np.pi, np.pi, robot.n)
+            C = robot.constraint_matrix(phi)
+            qd = C @ rng.normal(0, [0.8, 0.8, 1.0])
+            lower, upper = (np.array(v) for v in robot.torque_limits(qd))
+            lower[list(failed)] = upper[list(failed)] = 0.0
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            smax = max_wrench_scale(C, d, lower, upper)
+            for frac in (0.5, 1.5):
+                cases.append(Case(f"failed{list(failed)} n={robot.n} frac={frac:g}", robot, phi, frac * smax * d, qd,
+                                  failed))
     return cases
 
 
@@ -168,7 +200,7 @@ def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
         opts["start"] = start
     try:
         problem = build_problem(case.robot, case.steering, case.wrench, case.joint_velocity, criterion,
-                                options=make_options(**opts))
+                                options=make_options(**opts), failed_joints=case.failed_joints)
         t0 = time.perf_counter()
         r = solve_with(solver, name, problem)
         ms = (time.perf_counter() - t0) * 1e3
