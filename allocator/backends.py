@@ -52,6 +52,7 @@ class BackendSpec:
     exact: bool  # solves the exact (delta = 0) energy criteria
     requires: tuple  # importable modules the backend needs
     description: str
+    circle: str = ""  # friction circles (traction.model = "circle"): "cone" exact, "polygon" inscribed, "" no
 
     @property
     def installed(self) -> bool:
@@ -75,11 +76,13 @@ _STATIC_SPECS = (
                 "Newton's method in the null space of C^T on the smooth criteria, same barrier-safe line "
                 "search as gpm."),
     BackendSpec("osqp", "solvers.osqp_", "create", CONVEX_CRITERIA, True, ("osqp",),
-                "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place."),
+                "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place.",
+                circle="polygon"),
     BackendSpec("clarabel", "solvers.clarabel_", "create", CONVEX_CRITERIA, True, ("clarabel",),
-                "Clarabel (interior-point conic solver) through its own API."),
+                "Clarabel (interior-point conic solver) through its own API.", circle="cone"),
     BackendSpec("cvxpy", "solvers.cvxpy_", "create", CONVEX_CRITERIA, True, ("cvxpy",),
-                "cvxpy parameterised (DPP) problems cached per structure; underlying solver selectable."),
+                "cvxpy parameterised (DPP) problems cached per structure; underlying solver selectable.",
+                circle="cone"),
 )
 
 
@@ -92,7 +95,8 @@ def _qpsolvers_installed() -> tuple:
 
 def _qpsolvers_spec(solver: str) -> BackendSpec:
     return BackendSpec(f"qpsolvers:{solver}", "solvers.qpsolvers_", "create", CONVEX_CRITERIA, True,
-                       ("qpsolvers",), f"qpsolvers with the {solver} solver (QP; barrier criteria by SQP).")
+                       ("qpsolvers",), f"qpsolvers with the {solver} solver (QP; barrier criteria by SQP).",
+                       circle="polygon")
 
 
 def backend_specs(include_missing: bool = True) -> dict[str, BackendSpec]:

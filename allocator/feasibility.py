@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import lstsq
-from scipy.optimize import linprog, lsq_linear
+from scipy.optimize import linprog, lsq_linear, minimize
 
 from .criteria import Criterion
+from .traction import Contact, gauge, into_contact, polygon_normals
 
 
 def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
@@ -68,14 +69,22 @@ def lost_directions(C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 
 
 def closest_wrench(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                   weights: tuple | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   weights: tuple | np.ndarray | None = None,
+                   contact: Contact | None = None) -> tuple[np.ndarray, np.ndarray]:
     """SPEC section 4's saturated result: the in-limit tau minimising ||W (C^T tau - F)|| (W = diag(weights),
     default I), and the unallocated wrench F - C^T tau (unique even where tau is not).
 
     A bounded least-squares problem (a convex QP) solved by BVLS, then certified by its KKT conditions
     (gradient sign at the active bounds, zero on the free joints, to a relative tolerance); if BVLS's answer
     is not certified (it can stop early) or is not finite, a second solve by the trust-region reflective
-    method from it, and the better certified one is kept. Raises FloatingPointError if neither is finite."""
+    method from it, and the better certified one is kept. Raises FloatingPointError if neither is finite.
+
+    With friction circles (contact; or their polygons) the least squares is a small SOCP (a QP with linear
+    rows for polygons), solved by SLSQP from the box answer moved radially into the circles; the returned
+    torques are certified feasible (clipped to the box, moved into every circle), and the SLSQP answer is kept
+    only where it beats that feasible start (tests compare it with Clarabel's SOCP)."""
+    if contact is not None:
+        return _closest_wrench_contact(C, wrench, lower, upper, weights, contact)
     CT = C.T if weights is None else np.asarray(weights, dtype=float)[:, None] * C.T
     F = wrench if weights is None else np.asarray(weights, dtype=float) * wrench
     best = None
@@ -100,6 +109,59 @@ def closest_wrench(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: 
     return tau, wrench - C.T @ tau
 
 
+def _contact_constraint(contact: Contact, nx: int) -> dict:
+    """SLSQP's inequality g(x) >= 0 (x = [tau, ...]): 1 - ||f_k / bound_k||^2 per circle, or the polygon's
+    facets cos(pi/k) bound - n_j . f (divided by bound) per wheel and facet."""
+    J, inv, R = contact.joints, contact.inv_lever, contact.bound
+    K = len(R)
+    if contact.polygon:
+        normals, apothem = polygon_normals(contact.polygon)
+        rows = np.zeros((K * len(normals), nx))
+        for k in range(K):
+            for c in range(2):
+                rows[k * len(normals):(k + 1) * len(normals), J[k, c]] = normals[:, c] * inv[k, c] / R[k]
+        return {"type": "ineq", "fun": lambda x: apothem - rows @ x, "jac": lambda x: -rows}
+
+    def fun(x):
+        f = x[J] * inv / R[:, None]
+        return 1.0 - (f * f).sum(axis=1)
+
+    def jac(x):
+        out = np.zeros((K, nx))
+        g = -2.0 * x[J] * (inv / R[:, None]) ** 2
+        for c in range(2):
+            out[np.arange(K), J[:, c]] = g[:, c]
+        return out
+    return {"type": "ineq", "fun": fun, "jac": jac}
+
+
+def _feasible(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray, contact: Contact) -> np.ndarray:
+    """tau clipped to the box and moved radially into every circle (or polygon): feasible by construction
+    (the box holds 0, and a radial shrink toward 0 stays in the box)."""
+    return into_contact(np.minimum(np.maximum(tau, lower), upper), contact)
+
+
+def _closest_wrench_contact(C, wrench, lower, upper, weights, contact):
+    w = np.ones(3) if weights is None else np.asarray(weights, dtype=float)
+    CT, F = w[:, None] * C.T, w * wrench
+    box_tau, _ = closest_wrench(C, wrench, lower, upper, weights)
+    start = _feasible(box_tau, lower, upper, contact)
+
+    def cost(tau):
+        r = CT @ tau - F
+        return 0.5 * float(r @ r)
+    best = start
+    if gauge(box_tau, contact).max() > 1.0:  # else the box's answer is already inside every circle
+        res = minimize(cost, start, jac=lambda tau: CT.T @ (CT @ tau - F), method="SLSQP",
+                       bounds=list(zip(lower, upper)), constraints=[_contact_constraint(contact, len(start))],
+                       options={"ftol": 1e-15, "maxiter": 500})
+        if np.all(np.isfinite(res.x)):
+            cand = _feasible(res.x, lower, upper, contact)
+            if cost(cand) < cost(best):
+                best = cand
+    return best, wrench - C.T @ best
+
+
 def _bvls_certified(CT, r, tau, lower, upper) -> bool:
     """KKT of min ||CT tau - F||^2 / 2 on the box: g = CT^T r is >= 0 at lower bounds, <= 0 at upper ones,
     0 on the free joints (to 1e-9 relative to the gradient's scale)."""
@@ -113,10 +175,14 @@ def _bvls_certified(CT, r, tau, lower, upper) -> bool:
 
 
 def reachable_scale(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
-                    upper: np.ndarray) -> tuple[float, np.ndarray]:
+                    upper: np.ndarray, contact: Contact | None = None) -> tuple[float, np.ndarray]:
     """The largest alpha in [0, 1] such that some in-limit tau meets alpha F (PX4's direction-preserving
     saturation), by an LP (HiGHS): maximise alpha s.t. C^T tau = alpha F, l <= tau <= u. Returns (alpha, tau);
-    alpha = 1 when F itself is reachable."""
+    alpha = 1 when F itself is reachable. With friction circles (contact): the same with the circles (or
+    polygons), by SLSQP from the box's LP answer shrunk into the circles (certified feasible: alpha is
+    taken as the scale the returned tau actually meets)."""
+    if contact is not None:
+        return _reachable_scale_contact(C, wrench, lower, upper, contact)
     m = C.shape[0]
     cost = np.zeros(m + 1)
     cost[-1] = -1.0
@@ -127,6 +193,33 @@ def reachable_scale(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
         tau, _ = closest_wrench(C, np.zeros(3), lower, upper)
         return 0.0, tau
     return float(np.clip(res.x[-1], 0.0, 1.0)), np.minimum(np.maximum(res.x[:m], lower), upper)
+
+
+def _reachable_scale_contact(C, wrench, lower, upper, contact):
+    m = C.shape[0]
+    F = np.asarray(wrench, dtype=float)
+    alpha_box, tau_box = reachable_scale(C, F, lower, upper)
+    g = gauge(tau_box, contact).max()
+    if g <= 1.0:
+        return alpha_box, tau_box
+    # shrinking the box's answer uniformly by 1/g keeps C^T tau parallel to F: a feasible start
+    x0 = np.append(tau_box / g, alpha_box / g)
+    circles = _contact_constraint(contact, m + 1)
+    res = minimize(lambda x: -x[-1], x0, jac=lambda x: np.append(np.zeros(m), -1.0), method="SLSQP",
+                   bounds=list(zip(lower, upper)) + [(0.0, 1.0)],
+                   constraints=[circles, {"type": "eq", "fun": lambda x: C.T @ x[:m] - x[-1] * F,
+                                          "jac": lambda x: np.hstack([C.T, -F[:, None]])}],
+                   options={"ftol": 1e-15, "maxiter": 500})
+    best_alpha, best = alpha_box / g, tau_box / g
+    if np.all(np.isfinite(res.x)) and res.x[-1] > best_alpha:
+        cand = _feasible(res.x[:m], lower, upper, contact)
+        # the scale cand meets, and how far off the direction it is
+        FF = float(F @ F)
+        a = float(F @ (C.T @ cand)) / FF if FF > 0 else 0.0
+        off = float(np.abs(C.T @ cand - a * F).max())
+        if a > best_alpha and off <= 1e-9 * (1.0 + float(np.abs(F).max())):
+            best_alpha, best = min(a, 1.0), cand
+    return best_alpha, best
 
 
 def polish(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,

@@ -22,7 +22,7 @@ from typing import TypeVar
 
 import numpy as np
 
-from .backends import Backend, BackendSpec, backend_spec, check_supports
+from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_supports, installed_backends
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import (
@@ -35,7 +35,8 @@ from .feasibility import (
     wrench_tolerance,
 )
 from .problem import SATURATION_MODES, STARTS, AllocationProblem, AllocationResult, Options, Solution
-from .robot import Robot, load_robot
+from .robot import Robot, circle_box, load_robot
+from .traction import Contact, TippingError, into_circles, polygon_normals
 from .validation import (
     MAX_ITERATION_CAP,
     MAX_MAGNITUDE,
@@ -107,6 +108,16 @@ def _wrench_weights(v: object, key: str) -> tuple:
     return tuple(float(x) for x in w)
 
 
+MAX_POLYGON_SIDES = 1024
+
+
+def _polygon_sides(v: object, key: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 3 <= v <= MAX_POLYGON_SIDES:
+        raise AllocationInputError("options.polygon_sides", f"must be an integer from 3 to {MAX_POLYGON_SIDES}, "
+                                   f"got {v!r}")
+    return int(v)
+
+
 def _solver(v: object, key: str) -> str:
     if not isinstance(v, str) or not v.strip():
         raise AllocationInputError("options.solver", f"must be a solver name, got {v!r}")
@@ -116,7 +127,8 @@ def _solver(v: object, key: str) -> str:
 # each option's check, defined once (the service's schema states the same bounds)
 OPTION_CHECKS = {"delta": _delta, "tolerance": _positive, "max_iterations": _max_iterations,
                  "time_limit": _positive, "weights": _weights, "zone_weight": _positive, "start": _start,
-                 "solver": _solver, "saturation": _saturation, "wrench_weights": _wrench_weights}
+                 "solver": _solver, "saturation": _saturation, "wrench_weights": _wrench_weights,
+                 "polygon_sides": _polygon_sides}
 
 
 def make_options(**options: object) -> Options:
@@ -164,13 +176,14 @@ def check_failed_joints(failed: object, m: int) -> tuple[int, ...]:
 def build_problem(robot: Robot, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None,
                   criterion: str = "energy", *, twist: VectorLike | None = None, limits: object = None,
                   warm_start: VectorLike | None = None, options: Options | None = None,
-                  failed_joints: Sequence[int] | None = None) -> AllocationProblem:
+                  failed_joints: Sequence[int] | None = None,
+                  acceleration: VectorLike | None = None) -> AllocationProblem:
     """The allocation problem of one control step (what `Allocator.step` hands its backend)."""
     options = options or DEFAULT_OPTIONS
     info = criterion_info(criterion)
     weights = _joint_weights(options, robot.m)
     return _problem(robot, info, options, weights, steering, wrench, joint_velocity, twist, limits, warm_start,
-                    check_failed_joints(failed_joints, robot.m))
+                    check_failed_joints(failed_joints, robot.m), acceleration)
 
 
 def _joint_weights(options: Options, m: int) -> np.ndarray | None:
@@ -185,7 +198,8 @@ def _joint_weights(options: Options, m: int) -> np.ndarray | None:
 
 
 def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.ndarray | None, steering, wrench,
-             joint_velocity, twist, limits, warm_start, failed: tuple[int, ...] = ()) -> AllocationProblem:
+             joint_velocity, twist, limits, warm_start, failed: tuple[int, ...] = (),
+             acceleration=None) -> AllocationProblem:
     phi = bounded_vector(steering, robot.n, "steering")
     F = bounded_vector(wrench, 3, "wrench")
     C = robot.constraint_matrix_of(phi)
@@ -198,10 +212,17 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
     else:
         qd = None
     qdz = np.zeros(robot.m) if qd is None else qd
-    if limits is None and (qd is None or not robot.limits_depend_on_velocity):
+    contact = None
+    if robot.traction_model == "circle":
+        lower, upper, contact = circle_limits(robot, limits, qd, F, acceleration)
+    elif limits is None and (qd is None or not robot.limits_depend_on_velocity):
         lower, upper = robot.static_limits
+        if acceleration is not None:  # only circle traction uses it; still checked
+            bounded_vector(acceleration, 3, "acceleration")
     else:
         lower, upper = step_limits(robot, limits, qd)
+        if acceleration is not None:
+            bounded_vector(acceleration, 3, "acceleration")
     if failed:  # SPEC section 8: a failed motor gives exactly zero torque
         lower, upper = lower.copy(), upper.copy()
         lower[list(failed)] = upper[list(failed)] = 0.0
@@ -214,9 +235,34 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
     ws = None if warm_start is None else finite_vector(warm_start, robot.m, "warm_start")
     if options.start == "warm_start" and ws is None:
         raise AllocationInputError("warm_start", "is required with options.start = 'warm_start'")
+    key: tuple = (robot.m, info.name, options.delta > 0, qd is not None)
+    if contact is not None:
+        key += (contact.signature,)
     return AllocationProblem(C, F, lower, upper, qdz, crit, options, ws, scaling=robot.lever,
-                             structure_key=(robot.m, info.name, options.delta > 0, qd is not None),
-                             velocity_known=qd is not None)
+                             structure_key=key, velocity_known=qd is not None, contact=contact)
+
+
+def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: np.ndarray,
+                  acceleration: object) -> tuple[np.ndarray, np.ndarray, Contact]:
+    """Circle traction (docs/model.md, Eqs. T1-T7): the normal forces with load transfer, the limits (the
+    override or the robot's base limits, within the circles' box |tau_j| <= mu N_i lever_j) and the circles
+    of the wheels that carry load (a lifted wheel's joints get lower = upper = 0: fixed, carrying nothing)."""
+    base = robot.base_limits() if limits is None else step_limits(robot, limits, qd)
+    acc = None if acceleration is None else bounded_vector(acceleration, 3, "acceleration")
+    try:
+        N, lifted = robot.normal_forces(acc, wrench)
+    except TippingError as e:
+        field = "acceleration" if acc is not None else "wrench"
+        what = "this acceleration" if acc is not None else "the wrench's acceleration (force / total mass)"
+        raise AllocationInputError(field, f"{what} tips the robot over at com_height = {robot.com_height:g} m "
+                                   f"({e}): no traction can be allocated") from None
+    bound = robot.mu * N
+    lower, upper = circle_box(base[0], base[1], np.repeat(bound, 2), robot.lever)
+    wheels = np.flatnonzero(N > 0)
+    inv = np.column_stack([1.0 / robot.radius, 1.0 / robot.offset])
+    contact = Contact(np.column_stack([2 * wheels, 2 * wheels + 1]), inv[wheels], bound[wheels], N, inv,
+                      robot.mu, lifted)
+    return lower, upper, contact
 
 
 # --- fixed joints, saturation and the shared post-processing --------------------------------------------
@@ -231,32 +277,73 @@ def reduce_fixed(problem: AllocationProblem, fixed: np.ndarray) -> tuple[Allocat
     free = ~fixed
     tau_x = 0.5 * (problem.lower[fixed] + problem.upper[fixed])
     crit = problem.criterion
-    sub_crit = Criterion(crit.name, problem.lower[free], problem.upper[free], problem.joint_velocity[free],
+    lower, upper = problem.lower, problem.upper
+    contact = problem.contact
+    key_tail = tuple(problem.structure_key[1:])
+    if contact is not None:
+        lower, upper, contact = _reduce_contact(contact, fixed, lower, upper)
+        key_tail = key_tail[:-1] + (None if contact is None else contact.signature,)
+    sub_crit = Criterion(crit.name, lower[free], upper[free], problem.joint_velocity[free],
                          crit.kappa_a[free], crit.kappa_b[free], delta=crit.delta,
                          weights=None if crit.weights is None else crit.weights[free], zone_weight=crit.zone_weight)
     C = problem.C
     ws = None if problem.warm_start is None else problem.warm_start[free]
     m_free = int(free.sum())
-    return AllocationProblem(C[free], problem.wrench - C[fixed].T @ tau_x, problem.lower[free], problem.upper[free],
+    return AllocationProblem(C[free], problem.wrench - C[fixed].T @ tau_x, lower[free], upper[free],
                              problem.joint_velocity[free], sub_crit, problem.options, ws,
                              scaling=None if problem.scaling is None else problem.scaling[free],
-                             structure_key=(m_free,) + tuple(problem.structure_key[1:]),
-                             velocity_known=problem.velocity_known), tau_x
+                             structure_key=(m_free,) + key_tail,
+                             velocity_known=problem.velocity_known, contact=contact), tau_x
+
+
+def _reduce_contact(contact: Contact, fixed: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray) -> tuple[np.ndarray, np.ndarray, Contact | None]:
+    """The circles on the free joints: a wheel with both joints fixed leaves them (nothing left to choose);
+    with one fixed at tau_x, its circle becomes a bound on the other, |tau_free| / lever <= sqrt((mu N)^2 -
+    (tau_x / lever_x)^2) (tightened into the box); joint indices renumbered to the free joints."""
+    lower, upper = lower.copy(), upper.copy()
+    index = np.cumsum(~fixed) - 1
+    keep = []
+    for k, (ja, jb) in enumerate(contact.joints):
+        fa, fb = fixed[ja], fixed[jb]
+        if fa and fb:
+            continue
+        if fa or fb:
+            jx, jf, cx, cf = (ja, jb, 0, 1) if fa else (jb, ja, 1, 0)
+            used = 0.5 * (lower[jx] + upper[jx]) * contact.inv_lever[k, cx]
+            room = np.sqrt(max(contact.bound[k] ** 2 - used * used, 0.0)) / contact.inv_lever[k, cf]
+            lo_f, up_f = max(lower[jf], -room), min(upper[jf], room)
+            if lo_f > up_f:  # the override's range misses the room left: the point of it nearest to 0
+                lo_f = up_f = min(max(0.0, lower[jf]), upper[jf])
+            lower[jf], upper[jf] = lo_f, up_f
+            continue
+        keep.append(k)
+    if not keep:
+        return lower, upper, None
+    ks = np.array(keep)
+    import dataclasses
+    return lower, upper, dataclasses.replace(contact, joints=index[contact.joints[ks]],
+                                             inv_lever=contact.inv_lever[ks], bound=contact.bound[ks])
 
 
 def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: float,
-           saturated: tuple | None = None, full: tuple | None = None) -> AllocationResult:
+           saturated: tuple | None = None, full: tuple | None = None, traction: str = "box") -> AllocationResult:
     """A backend's Solution as an AllocationResult, with the checks every backend shares (done once here).
 
     saturated: (tau, lost directions) when the wrench is beyond reach (Allocator.solve's saturation step).
-    full: (problem, fixed mask, tau on the fixed joints) when `problem` is the free joints' part of it."""
+    full: (problem, fixed mask, tau on the fixed joints) when `problem` is the free joints' part of it.
+    traction: "box", "circle" (cones) or "polygon" (the backend's account of the friction circles).
+    Under friction circles every wheel's contact force ends inside its circle (traction.into_circles)."""
     C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
+    contact = problem.contact
     crit = problem.criterion
     tol = wrench_tolerance(C, F, lo, up)
     unallocated = None
     lost = None
     if saturated is not None:
         tau, lost = saturated
+        if contact is not None:
+            tau = into_circles(tau, contact)
         r = F - C.T @ tau
         unallocated = r
         status = "saturated"
@@ -267,6 +354,9 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         if crit.barrier and not np.isfinite(crit.values(tau).sum()):
             # polishing put a joint on a limit, where the barrier is infinite: keep the solver's interior answer
             tau = np.minimum(np.maximum(np.asarray(sol.torques, dtype=float), lo), up)
+            r = F - C.T @ tau
+        if contact is not None:
+            tau = into_circles(tau, contact)
             r = F - C.T @ tau
         status = "optimal"
     elif sol.status == "time_limit":
@@ -284,6 +374,8 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     # does not read it does not pay for the gradient and the multiplier fit
     optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
     fixed_joints: tuple = ()
+    if contact is not None and optimality is not None:
+        optimality = partial(_circle_kkt, crit, C, lo, up, tau, contact)
     if full is not None:  # put the fixed joints back
         problem, fixed, tau_x = full
         whole = np.empty(problem.m)
@@ -296,13 +388,42 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
         lo, up, crit = problem.lower, problem.upper, problem.criterion
     power = crit.exact_power(tau) if problem.velocity_known else None
+    traction_fields: dict = {}
+    whole_contact = problem.contact
+    if whole_contact is not None:
+        traction_fields = dict(traction_model=traction, normal_forces=whole_contact.normal_forces,
+                               lifted_wheels=whole_contact.lifted,
+                               contact_utilisation=whole_contact.wheel_utilisation(tau),
+                               polygon_sides=problem.options.polygon_sides if traction == "polygon" else None)
     message = sol.message
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
     return AllocationResult(tau, status, objective, crit.name, name, sol.iterations, residual, elapsed_ms,
                             unallocated, power, message, converged=sol.status != "max_iterations",
                             optimality_measure=optimality, lower=lo, upper=up, fixed_joints=fixed_joints,
-                            lost_directions=lost)
+                            lost_directions=lost, **traction_fields)
+
+
+def _circle_kkt(crit: Criterion, C: np.ndarray, lo: np.ndarray, up: np.ndarray, tau: np.ndarray,
+                contact: Contact) -> float:
+    """kkt_residual with the normals of the circles (or polygon facets) that are active at tau (within 1e-7
+    of the bound) added to C's columns: the gradient may also lean on an active circle (the multipliers' signs are not
+    checked for the circles' columns)."""
+    f = contact.forces(tau)
+    if contact.polygon:  # the active facets' normals n_j (per wheel: the facets within 1e-7 of the bound)
+        normals, apothem = polygon_normals(contact.polygon)
+        act = (f @ normals.T) >= (1.0 - 1e-7) * apothem * contact.bound[:, None]
+        cols = [(k, normals[j]) for k, j in zip(*np.nonzero(act))]
+    else:
+        act = np.sqrt((f * f).sum(axis=1)) >= (1.0 - 1e-7) * contact.bound
+        cols = [(k, f[k]) for k in np.flatnonzero(act)]
+    if not cols:
+        return kkt_residual(crit, C, lo, up, tau)
+    G = np.zeros((C.shape[0], len(cols)))
+    for c, (k, direction) in enumerate(cols):
+        for side in range(2):
+            G[contact.joints[k, side], c] = direction[side] * contact.inv_lever[k, side]
+    return kkt_residual(crit, np.hstack([C, G]), lo, up, tau)
 
 
 def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution) -> tuple[Solution, tuple | None]:
@@ -320,11 +441,12 @@ def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solut
     C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
     tol = wrench_tolerance(C, F, lo, up)
     opts = problem.options
+    contact = problem.contact  # the circles (or the polygons) the backend solved with, if any
     if opts.saturation == "preserve_direction":
-        alpha, tau_t = reachable_scale(C, F, lo, up)
+        alpha, tau_t = reachable_scale(C, F, lo, up, contact=contact)
         target = alpha * F
     else:
-        tau_t, missed = closest_wrench(C, F, lo, up, opts.wrench_weights)
+        tau_t, missed = closest_wrench(C, F, lo, up, opts.wrench_weights, contact=contact)
         target = F - missed
     lost = lost_directions(C)
     if float(np.abs(F - target).max()) <= tol:
@@ -342,6 +464,8 @@ def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solut
     if second.status in ("optimal", "max_iterations") and second.torques is not None \
             and np.shape(second.torques) == lo.shape and np.isfinite(second.torques).all():
         tau2 = np.minimum(np.maximum(np.asarray(second.torques, dtype=float), lo), up)
+        if contact is not None:
+            tau2 = into_circles(tau2, contact)
         if float(np.abs(C.T @ tau2 - target).max()) <= tol:
             tau_t = tau2
     return sol, (tau_t, lost if len(lost) else None)
@@ -351,6 +475,9 @@ def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationRe
     """One allocation on a backend: fixed joints taken out, the backend's solve, the saturation step, and the
     shared post-processing (finish). What `Allocator.solve`, `allocate` and the studies' `solve_with` run."""
     t0 = time.perf_counter()
+    traction = "box"
+    if problem.contact is not None:
+        problem, traction = _with_traction(backend, name, problem)
     fixed = fixed_mask(problem.lower, problem.upper)
     full = None
     sub = problem
@@ -367,7 +494,29 @@ def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationRe
             saturated = (np.zeros(0), np.eye(3))
         else:
             sol = Solution(np.zeros(0), "optimal", 0)
-    return finish(sol, name, sub, (time.perf_counter() - t0) * 1e3, saturated, full)
+    return finish(sol, name, sub, (time.perf_counter() - t0) * 1e3, saturated, full, traction)
+
+
+def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> tuple[AllocationProblem, str]:
+    """The problem as this backend solves the friction circles: "cone" backends exactly ("circle"),
+    "polygon" backends with the inscribed options.polygon_sides-gon ("polygon"); others cannot."""
+    kind = getattr(backend, "circle", "")
+    contact = problem.contact
+    if kind == "polygon" and contact is not None:
+        import dataclasses
+        contact = dataclasses.replace(contact, polygon=problem.options.polygon_sides)
+        key = tuple(problem.structure_key[:-1]) + (contact.signature,)
+        return _replace(problem, contact=contact, structure_key=key), "polygon"
+    if kind == "cone":
+        return problem, "circle"
+    raise AllocationInputError("backend", f"backend {name!r} cannot solve traction.model = 'circle' (friction "
+                               f"circles); backends that can: {circle_backends()}")
+
+
+def circle_backends() -> list[str]:
+    """The installed backends that solve friction circles (exactly or by polygons)."""
+    specs = backend_specs(include_missing=False)
+    return sorted(n for n in installed_backends() if n in specs and specs[n].circle)
 
 
 def _replace(obj: _T, **changes: object) -> _T:
@@ -401,6 +550,10 @@ class Allocator:
         self.options: Options = make_options(**options)
         self.spec: BackendSpec = backend_spec(backend)
         check_supports(self.spec, self.info.name, self.options.delta)
+        if self.robot.traction_model == "circle" and not self.spec.circle:
+            raise AllocationInputError("backend", f"backend {self.spec.name!r} cannot solve traction.model = "
+                                       f"'circle' (friction circles: docs/solvers.md); backends that can: "
+                                       f"{circle_backends()}")
         self._weights = _joint_weights(self.options, self.robot.m)
         self._backend: Backend = self.spec.create()
         check = getattr(self._backend, "check", None)  # a backend's own option checks (e.g. cvxpy's solver)
@@ -418,7 +571,8 @@ class Allocator:
 
     def problem(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
                 twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
-                failed_joints: Sequence[int] | None = None, time_limit: float | None = None) -> AllocationProblem:
+                failed_joints: Sequence[int] | None = None, time_limit: float | None = None,
+                acceleration: VectorLike | None = None) -> AllocationProblem:
         """The problem `step` would solve (validated; the previous torques as warm start unless given)."""
         if warm_start is None:
             warm_start = self._previous
@@ -429,7 +583,7 @@ class Allocator:
             if options.time_limit is None or limit < options.time_limit:
                 options = _replace(options, time_limit=limit)
         return _problem(self.robot, self.info, options, self._weights, steering, wrench, joint_velocity,
-                        twist, limits, warm_start, failed)
+                        twist, limits, warm_start, failed, acceleration)
 
     def solve(self, problem: AllocationProblem) -> AllocationResult:
         """Solve a built problem on this Allocator's backend, with the shared steps; remembers the torques."""
@@ -439,22 +593,27 @@ class Allocator:
 
     def step(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,
              twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
-             failed_joints: Sequence[int] | None = None, time_limit: float | None = None) -> AllocationResult:
+             failed_joints: Sequence[int] | None = None, time_limit: float | None = None,
+             acceleration: VectorLike | None = None) -> AllocationResult:
         """One control tick: torques meeting `wrench` within the limits at least criterion cost.
 
         steering: n angles (rad); wrench: (f_x, f_y, m_z); joint_velocity (2n) or twist (3): optional, feed
         [tau qdot]+ and the reported power; limits: an optional (lower, upper) override for this step;
         warm_start: torques to start from instead of the previous step's; failed_joints: motors that give no
         torque in this step (default: the Allocator's); time_limit: this step's budget (s), when shorter than
-        options.time_limit (a control loop's remaining tick, a service's remaining deadline).
+        options.time_limit (a control loop's remaining tick, a service's remaining deadline); acceleration:
+        the platform's (a_x, a_y, omega_dot) in the body frame, for circle traction's load transfer (default:
+        the wrench's force over the total mass).
         """
         return self.solve(self.problem(steering, wrench, joint_velocity, twist=twist, limits=limits,
-                                       warm_start=warm_start, failed_joints=failed_joints, time_limit=time_limit))
+                                       warm_start=warm_start, failed_joints=failed_joints, time_limit=time_limit,
+                                       acceleration=acceleration))
 
     def step_many(self, steering: Sequence[VectorLike], wrench: Sequence[VectorLike],
                   joint_velocity: Sequence[VectorLike | None] | None = None, *,
                   twist: Sequence[VectorLike | None] | None = None, limits: object = None,
                   warm_start: VectorLike | None = None,
+                  acceleration: Sequence[VectorLike | None] | None = None,
                   after_each: Callable[[int, AllocationResult], None] | None = None,
                   time_limit: float | None = None) -> list[AllocationResult]:
         """`step` over a sequence of states, chained (each warm-started from the one before; the first from
@@ -465,7 +624,7 @@ class Allocator:
         count = len(steering)
         if len(wrench) != count:
             raise AllocationInputError("wrench", f"must have one wrench per state ({count}), got {len(wrench)}")
-        for key, seq in (("joint_velocity", joint_velocity), ("twist", twist)):
+        for key, seq in (("joint_velocity", joint_velocity), ("twist", twist), ("acceleration", acceleration)):
             if seq is not None and len(seq) != count:
                 raise AllocationInputError(key, f"must have one entry per state ({count}), got {len(seq)}")
         problems = []
@@ -473,7 +632,8 @@ class Allocator:
             try:
                 problems.append(_problem(self.robot, self.info, self.options, self._weights, steering[k], wrench[k],
                                          None if joint_velocity is None else joint_velocity[k],
-                                         None if twist is None else twist[k], limits, None, self.failed_joints))
+                                         None if twist is None else twist[k], limits, None, self.failed_joints,
+                                         None if acceleration is None else acceleration[k]))
             except AllocationInputError as e:
                 raise AllocationInputError(f"items[{k}].{e.field}", e.message) from None
         previous = self._previous if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")
@@ -515,7 +675,8 @@ def _with_warm_start(problem: AllocationProblem, tau: np.ndarray) -> AllocationP
 def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, wrench: VectorLike | None = None,
              joint_velocity: VectorLike | None = None, criterion: str = "energy", backend: str = "osqp", *,
              twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
-             failed_joints: Sequence[int] | None = None, **options: object) -> AllocationResult:
+             failed_joints: Sequence[int] | None = None, acceleration: VectorLike | None = None,
+             **options: object) -> AllocationResult:
     """Joint torques meeting the wrench within the limits at least criterion cost (SPEC sections 4 and 7).
 
     The one-shot convenience: exactly `Allocator(robot, criterion, backend, **options).step(...)`, so it
@@ -526,4 +687,5 @@ def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, w
     max_iterations, time_limit, weights, zone_weight, start, solver.
     """
     return Allocator(robot, criterion, backend, failed_joints=failed_joints, **options).step(
-        steering, wrench, joint_velocity, twist=twist, limits=limits, warm_start=warm_start)
+        steering, wrench, joint_velocity, twist=twist, limits=limits, warm_start=warm_start,
+        acceleration=acceleration)

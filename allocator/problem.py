@@ -15,9 +15,11 @@ import numpy as np
 
 from .criteria import Criterion
 from .energy import Power
+from .traction import Contact
 
 DEFAULT_TOLERANCE = 1e-8  # optimality (projected-gradient / KKT) tolerance, N m-scaled gradient units
 SATURATION_TOL = 1e-9  # joint_saturation: a torque within SATURATION_TOL * (1 + |limit|) of a limit is at it
+DEFAULT_POLYGON_SIDES = 16  # the QP backends' inscribed polygon for friction circles (docs/solvers.md)
 DEFAULT_MAX_ITERATIONS = 20000  # a safety net: gpm needs up to ~8e3 steepest-descent steps on ill-conditioned robots
 
 # what an allocation returns when no in-limit torques meet the wrench (SPEC section 8), defined once
@@ -50,6 +52,7 @@ class Options:
     solver: str | None = None  # cvxpy: underlying solver
     saturation: str = "least_squares"  # what a wrench beyond reach becomes (SATURATION_MODES)
     wrench_weights: tuple | None = None  # (w_x, w_y, w_z) of the least-squares misfit
+    polygon_sides: int = DEFAULT_POLYGON_SIDES  # QP backends: sides of the polygon inscribed in each circle
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,6 +70,7 @@ class AllocationProblem:
     scaling: np.ndarray | None = None  # diagonal of B (Eq. 27): r_i for rolling, b_i for steering joints
     structure_key: tuple = ()  # identifies problems with the same sparsity/sizes (for solver caches)
     velocity_known: bool = False  # joint velocities (or a twist) were given: the result reports the power
+    contact: Contact | None = None  # friction circles (traction.model = "circle"); None: the box alone
 
     @property
     def m(self) -> int:
@@ -122,6 +126,16 @@ class AllocationResult:
     upper: np.ndarray | None = field(default=None, repr=False)
     fixed_joints: tuple = ()  # joints whose torque was fixed (failed motors, lower == upper), 0-based
     lost_directions: np.ndarray | None = None  # (k, 3) wrench directions no remaining torque produces
+    traction_model: str = "box"  # "box" (Eq. 33) | "circle" (second-order cones) | "polygon" (inscribed k-gons)
+    polygon_sides: int | None = None  # "polygon": k; the polygon holds cos(pi / k) of each circle's radius
+    normal_forces: np.ndarray | None = None  # circle traction: N per wheel with load transfer (N)
+    lifted_wheels: tuple = ()  # circle traction: wheels that lift off (0-based)
+    contact_utilisation: np.ndarray | None = None  # circle traction: ||f_i|| / (mu N_i) per wheel
+
+    @property
+    def traction_exact(self) -> bool:
+        """Whether the traction constraint was solved exactly (box or cones) rather than by a polygon."""
+        return self.traction_model != "polygon"
 
     @cached_property
     def optimality(self) -> float:
@@ -158,6 +172,15 @@ class AllocationResult:
             d["lost_directions"] = self.lost_directions.tolist()
         if self.fixed_joints:
             d["fixed_joints"] = list(self.fixed_joints)
+        if self.normal_forces is not None:
+            d["traction_model"] = self.traction_model
+            d["traction_exact"] = self.traction_exact
+            if self.polygon_sides is not None:
+                d["polygon_sides"] = self.polygon_sides
+            d["normal_forces"] = self.normal_forces.tolist()
+            d["lifted_wheels"] = list(self.lifted_wheels)
+            if self.contact_utilisation is not None:
+                d["contact_utilisation"] = self.contact_utilisation.tolist()
         if self.message:
             d["message"] = self.message
         d["converged"] = self.converged

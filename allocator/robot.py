@@ -15,21 +15,24 @@ from typing import Any
 
 import numpy as np
 
-from . import dynamics, kinematics
+from . import dynamics, kinematics, traction
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .errors import RobotDescriptionError
 from .presets import PRESETS, preset
 from .validation import MAX_MAGNITUDE, MIN_LENGTH, number
 from .validation import finite_vector as _vector_of
 
+traction_module = traction
+
 GRAVITY = 9.81
 MIN_WHEEL_SEPARATION = 1e-3  # m: steering axes closer than this are "on top of each other"
 
 # Defaults for what an inline description may leave out (documented in docs/model.md).
 WHEEL_DEFAULTS = {"mass": 0.0, "rolling_inertia": None, "steering_inertia": None}
-PLATFORM_DEFAULTS = {"inertia": None, "com": (0.0, 0.0)}
+PLATFORM_DEFAULTS = {"inertia": None, "com": (0.0, 0.0), "com_height": 0.0}
 MOTOR_DEFAULTS = {"rolling_torque": 6.0, "steering_torque": 8.0}
-TRACTION_DEFAULTS = {"rolling_coulomb": 0.6, "steering_coulomb": 0.5663, "viscous": 0.0}
+TRACTION_DEFAULTS = {"rolling_coulomb": 0.6, "steering_coulomb": 0.5663, "viscous": 0.0, "model": "box",
+                     "mu": None}
 ENERGY_DEFAULTS = {
     "rolling_kappa_a": ROLLING_KAPPA_A,
     "rolling_kappa_b": ROLLING_KAPPA_B,
@@ -107,6 +110,9 @@ class Robot:
     explicit_upper: np.ndarray | None
     description: dict
     joint_names: tuple[str, ...] | None = None  # 2n names in joint order (e.g. a URDF's joints), or None
+    traction_model: str = "box"  # "box" (Eq. 33) | "circle" (friction circles with load transfer, issue 15)
+    mu: float = 0.0  # the circle's friction coefficient
+    com_height: float = 0.0  # height of the mass centre above the ground (m): load transfer
     joint_mass: np.ndarray = field(init=False)
     lever: np.ndarray = field(init=False)  # per joint: r_i for rolling, b_i for steering
     normal_force: np.ndarray = field(init=False)  # per wheel (N)
@@ -115,6 +121,8 @@ class Robot:
     limits_depend_on_velocity: bool = field(init=False)  # Eq. 33's viscous traction term is non-zero
     static_limits: tuple = field(init=False, repr=False)  # the limits at zero joint velocity (Eq. 33)
     _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
+    # circle traction only (None for box): A = [1; x; y], its least-norm split A^+, rank(A) == 3
+    _balance: tuple | None = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -126,8 +134,14 @@ class Robot:
         set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
         set_(self, "_joint_normal_force", np.repeat(self.normal_force, 2))
         set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
-        set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_viscous != 0)
+        set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_viscous != 0
+             and self.traction_model == "box")
         set_(self, "_C_map", kinematics.constraint_matrix_linear_map(self.x, self.y, self.radius, self.offset))
+        balance = None
+        if self.traction_model == "circle":
+            A = traction.balance_matrix(self.x, self.y)
+            balance = (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3))
+        set_(self, "_balance", balance)
         lower, upper = self.torque_limits(None)
         set_(self, "static_limits", (lower, upper))
         for f in fields(self):  # immutable: a Robot is shared by every Allocator and thread that uses it
@@ -221,6 +235,11 @@ class Robot:
     # --- limits (Eq. 33) ----------------------------------------------------------------------------
     def torque_limits(self, joint_velocity=None) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction)."""
+        if self.traction_model == "circle":  # at rest: the base limits within the static circles' box
+            if joint_velocity is not None:
+                self._per_joint(joint_velocity, "joint_velocity")
+            lower, upper = self.base_limits()
+            return circle_box(lower, upper, self.mu * self._joint_normal_force, self.lever)
         if self.explicit_lower is not None:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
         if joint_velocity is not None and not self.limits_depend_on_velocity:
@@ -229,6 +248,31 @@ class Robot:
         qd = np.zeros(self.m) if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
         return traction_limits(self.motor_limit, self._joint_normal_force, self.traction_coulomb,
                                self.traction_viscous, self.lever, qd)
+
+    def base_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Under circle traction, the limits before traction: explicit limits if given, else the motors'."""
+        if self.explicit_lower is not None:
+            return self.explicit_lower.copy(), self.explicit_upper.copy()
+        return -self.motor_limit, self.motor_limit.copy()
+
+    # --- traction (circle model, issue 15) ----------------------------------------------------------
+    def normal_forces(self, acceleration=None, wrench=None) -> tuple[np.ndarray, tuple]:
+        """(N per wheel, lifted wheels) with load transfer (docs/model.md, Eqs. T1-T5): the platform's
+        body-frame acceleration (a_x, a_y, omega_dot), or without it the wrench's force over the total mass,
+        or neither: at rest. Raises traction.TippingError when no N >= 0 balances (the robot tips)."""
+        if self._balance is None:
+            A = traction.balance_matrix(self.x, self.y)
+            balance = (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3))
+        else:
+            balance = self._balance
+        if acceleration is not None:
+            a = traction.com_acceleration(_vec3(acceleration, "acceleration"), self.total_com)
+        elif wrench is not None:
+            a = np.asarray(wrench, dtype=float)[:2] / self.total_mass
+        else:
+            a = np.zeros(2)
+        b = traction.load_balance_rhs(self.total_mass, self.total_com, self.com_height, a)
+        return traction.normal_forces(balance[0], balance[1], b, balance[2])
 
     # --- helpers -----------------------------------------------------------------------------------
     def _steering(self, steering) -> np.ndarray:
@@ -302,6 +346,15 @@ def traction_limits(motor_limit: np.ndarray, normal_force: np.ndarray, coulomb: 
     return -upper, upper
 
 
+def circle_box(lower: np.ndarray, upper: np.ndarray, joint_bound: np.ndarray,
+               lever: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The box the friction circles imply, |tau_j| <= mu N_i lever_j (Eq. 33 with mu), within [lower, upper]:
+    the circle lies inside it, so adding it changes no feasible set and gives the box-only steps (polish,
+    saturation's start, barrier criteria) the right limits."""
+    t = joint_bound * lever
+    return np.maximum(lower, -t), np.minimum(upper, t)
+
+
 def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
     """A Robot from a preset name (SPEC section 5), an inline description (SPEC section 6), or the path of a
     URDF file (`*.urdf`, read by allocator.urdf with its side file; docs/urdf.md)."""
@@ -373,6 +426,7 @@ def build_robot(desc: Mapping) -> Robot:
     if platform["mass"] is None:
         raise RobotDescriptionError("platform.mass", "is required")
     pm = _number(platform["mass"], "platform.mass", positive=True)
+    com_height = _number(platform["com_height"], "platform.com_height", nonnegative=True)
     com = _vector(platform["com"], 2, "platform.com")
     if platform["inertia"] is None:
         # a uniform plate spanning the wheels' bounding box
@@ -387,6 +441,15 @@ def build_robot(desc: Mapping) -> Robot:
     tr = _number(traction["rolling_coulomb"], "traction.rolling_coulomb", positive=True)
     ts = _number(traction["steering_coulomb"], "traction.steering_coulomb", positive=True)
     tv = _number(traction["viscous"], "traction.viscous", nonnegative=True)
+    model = traction["model"]
+    if model not in traction_module.TRACTION_MODELS:
+        raise RobotDescriptionError("traction.model", f"unknown model {model!r}; models: "
+                                    f"{list(traction_module.TRACTION_MODELS)}")
+    mu = traction["mu"]
+    if mu is not None:
+        mu = _number(mu, "traction.mu", positive=True)
+    elif model == "circle":
+        raise RobotDescriptionError("traction.mu", "is required with traction.model = 'circle'")
     energy = _section(desc, "energy", ENERGY_DEFAULTS, "energy")
     ek = {k: _number(v, f"energy.{k}", nonnegative=True) for k, v in energy.items()}
     friction = _section(desc, "friction", FRICTION_DEFAULTS, "friction")
@@ -418,9 +481,9 @@ def build_robot(desc: Mapping) -> Robot:
         "name": str(desc.get("name", "inline")),
         "description": str(desc.get("description", "")),
         "wheels": rows,
-        "platform": {"mass": pm, "inertia": pi, "com": com.tolist()},
+        "platform": {"mass": pm, "inertia": pi, "com": com.tolist(), "com_height": com_height},
         "motor": {"rolling_torque": mr, "steering_torque": ms},
-        "traction": {"rolling_coulomb": tr, "steering_coulomb": ts, "viscous": tv},
+        "traction": {"rolling_coulomb": tr, "steering_coulomb": ts, "viscous": tv, "model": model, "mu": mu},
         "energy": ek,
         "friction": fk,
         "limits": None if lower is None else {"lower": lower.tolist(), "upper": upper.tolist()},
@@ -440,6 +503,7 @@ def build_robot(desc: Mapping) -> Robot:
         friction_coulomb=interleave(fk["rolling_coulomb"], fk["steering_coulomb"]),
         friction_viscous=interleave(fk["rolling_viscous"], fk["steering_viscous"]),
         explicit_lower=lower, explicit_upper=upper, description=full, joint_names=joint_names,
+        traction_model=model, mu=0.0 if mu is None else mu, com_height=com_height,
     )
     if np.any(robot.normal_force <= 0):
         k = int(np.flatnonzero(robot.normal_force <= 0)[0])

@@ -37,6 +37,8 @@ _INFEASIBLE = {clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.Alm
 
 
 class ClarabelBackend:
+    circle = "cone"  # friction circles: second-order cones, exact
+
     def __init__(self, name: str = "clarabel") -> None:
         self.name = name
         self._solvers: dict = {}

@@ -33,7 +33,7 @@ SOLVER_OPTIONS = {
 class _Model:
     """One parameterised cvxpy Problem for a structure."""
 
-    def __init__(self, m: int, name: str, delta: float) -> None:
+    def __init__(self, m: int, name: str, delta: float, contact: tuple = ()) -> None:
         self.tau = tau = cp.Variable(m)
         self.CT = cp.Parameter((3, m))
         self.F = cp.Parameter(3)
@@ -64,6 +64,16 @@ class _Model:
         else:
             barrier_cons = []
         cons = [self.CT @ tau == self.F, tau >= self.lower, tau <= self.upper] + barrier_cons
+        self.contact = contact
+        if contact:  # friction circles: ||(tau_a / r, tau_b / b)|| <= mu N per wheel, one SOC each (DPP)
+            K = len(contact)
+            ja = [a for a, _ in contact]
+            jb = [b for _, b in contact]
+            self.inv_a = cp.Parameter(K, nonneg=True)
+            self.inv_b = cp.Parameter(K, nonneg=True)
+            self.bound = cp.Parameter(K, nonneg=True)
+            forces = cp.vstack([cp.multiply(self.inv_a, tau[ja]), cp.multiply(self.inv_b, tau[jb])])
+            cons.append(cp.SOC(self.bound, forces, axis=0))
         self.problem = cp.Problem(cp.Minimize(cp.sum(cp.hstack(terms)) if len(terms) > 1 else terms[0]), cons)
         if not self.problem.is_dpp():
             raise AssertionError("cvxpy model is not DPP")
@@ -83,6 +93,10 @@ class _Model:
             self.params["lin"].value = lin
         if "zw" in self.params:
             self.params["zw"].value = zone_weight(crit)
+        if self.contact:
+            self.inv_a.value = p.contact.inv_lever[:, 0]
+            self.inv_b.value = p.contact.inv_lever[:, 1]
+            self.bound.value = p.contact.bound
 
 
 def _takes(solver: str, criterion: CriterionInfo) -> bool:
@@ -97,6 +111,8 @@ def _takes(solver: str, criterion: CriterionInfo) -> bool:
 
 
 class CvxpyBackend:
+    circle = "cone"  # friction circles: second-order cones, exact
+
     def __init__(self, name: str = "cvxpy") -> None:
         self.name = name
         self._models: dict = {}
@@ -132,7 +148,8 @@ class CvxpyBackend:
         deadline = deadline_of(problem)
         model = self._models.get(key)
         if model is None:
-            model = self._models[key] = _Model(problem.m, crit.name, delta)
+            contact = () if problem.contact is None else problem.contact.signature[0]
+            model = self._models[key] = _Model(problem.m, crit.name, delta, contact)
         model.set(problem)
         try:
             with warnings.catch_warnings():

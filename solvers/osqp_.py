@@ -64,6 +64,8 @@ class _Workspace:
 
 
 class OSQPBackend:
+    circle = "polygon"  # friction circles: the inscribed polygon (options.polygon_sides)
+
     def __init__(self, name: str = "osqp", settings: dict | None = None) -> None:
         self.name = name
         self.settings = dict(SETTINGS, **(settings or {}))

@@ -32,6 +32,13 @@ z_j >= 1/g_j  <=>  s_j^2 <= g_j, v_j s_j >= 1, z_j >= v_j^2, three second-order 
 
 QP-only solvers solve the barrier criteria by sequential QP (solvers.sqp) on the criterion's second-order
 model, added to this layout's diagonal P and linear q on the tau block, in the step from the current iterate.
+
+Friction circles (traction.model = "circle", AllocationProblem.contact): ||(tau_a / r, tau_b / b)|| <= mu N
+per wheel. Conic (Clarabel): one second-order cone of dimension 3 per wheel, (mu N, tau_a / r, tau_b / b) =
+b - A x. QP: the inscribed regular k-gon (k = options.polygon_sides), k rows per wheel
+-(n_j,a tau_a / r + n_j,b tau_b / b) >= -cos(pi / k) mu N, appended after every other row (kind "lower").
+The coefficients 1/r, 1/b are data (filled per step), so a layout depends on the joints the circles touch
+and k only.
 """
 
 from __future__ import annotations
@@ -47,6 +54,7 @@ from numpy.typing import ArrayLike
 from allocator.criteria import CRITERIA, Criterion
 from allocator.feasibility import closest_wrench, strictly_feasible_point
 from allocator.problem import AllocationProblem, Solution
+from allocator.traction import gauge, polygon_normals
 
 INF = np.inf
 
@@ -95,6 +103,8 @@ class Layout:
     name: str
     smooth: bool  # delta > 0 (energy criteria only)
     conic: bool  # barrier as second-order cones (Clarabel) rather than a QP model (SQP)
+    contact: tuple = ()  # friction circles: ((rolling joint, steering joint), ...) per contact wheel
+    polygon: int = 0  # 0: the circles as second-order cones (conic form only); k >= 3: inscribed k-gons
 
     def __post_init__(self) -> None:
         m = self.m
@@ -161,6 +171,17 @@ class Layout:
             kinds += ["box"] * m
             box_var += [it + j for j in range(m)]
             r += m
+        self.n_base = r
+        self.K = len(self.contact)
+        if self.K and self.polygon:
+            # -(n_j,a tau_a / r + n_j,b tau_b / b) >= -cos(pi/k) mu N: k rows per wheel, two entries each
+            for (ja, jb) in self.contact:
+                for _ in range(self.polygon):
+                    add(r, ja)
+                    add(r, jb)
+                    r += 1
+                    kinds.append("lower")
+                    box_var.append(-1)
         self.n_lin = r
         self.kinds = np.array(kinds)
         self.box_var = np.array(box_var)
@@ -178,9 +199,14 @@ class Layout:
         self.pos_CT = np.array([[self._pos[(i, j)] for i in range(3)] for j in range(m)])  # (m, 3)
         self.A_template = np.zeros(self.nnz)
         for (rr, cc), k in self._pos.items():
-            if rr < 3:
+            if rr < 3 or rr >= self.n_base:
                 continue
             self.A_template[k] = self._coef(rr, cc)
+        if self.K and self.polygon:
+            p = self.polygon
+            self.poly_normals, self.poly_apothem = polygon_normals(p)
+            self.pos_poly = np.array([[[self._pos[(self.n_base + k * p + j, self.contact[k][c])] for c in range(2)]
+                                       for j in range(p)] for k in range(self.K)])  # (K, p, 2)
         # row bounds that never change (the |.| lifting rows: [0, inf]; the lower end of t's range: 0)
         self._lo_template = np.zeros(self.n_lin)
         self._up_template = np.full(self.n_lin, INF)
@@ -234,6 +260,10 @@ class Layout:
         up = self._up_template.copy()
         lo[:3] = up[:3] = p.wrench
         lo[3:3 + m], up[3:3 + m] = p.lower, p.upper
+        if self.K and self.polygon:
+            ct = p.contact
+            Ax[self.pos_poly] = -self.poly_normals[None, :, :] * ct.inv_lever[:, None, :]
+            lo[self.n_base:] = np.repeat(-self.poly_apothem * ct.bound, self.polygon)
         if self.energy:
             r = 3 + 3 * m
             if self.smooth:
@@ -284,7 +314,13 @@ class Layout:
             blocks[:, 6] = 1.0
             blocks[:, 7] = 0.0
             blocks[:, 8] = -1.0
-            b[r0:] = blocks.ravel()
+            b[r0:r0 + 9 * m] = blocks.ravel()
+        if self.K and not self.polygon:
+            r1 = cp["contact_start"]
+            b[r1:r1 + 3 * self.K:3] = p.contact.bound
+            b[r1 + 1:r1 + 3 * self.K:3] = 0.0
+            b[r1 + 2:r1 + 3 * self.K:3] = 0.0
+            Acx[cp["pos_contact"]] = -p.contact.inv_lever
         return Acx, b
 
     @cached_property
@@ -337,13 +373,26 @@ class Layout:
                 r += 9
                 b_up += [-1] * 9
                 b_lo += [-1] * 9
+        contact_start = r
+        contact_cells = []
+        if self.K and not self.polygon:
+            # (mu N, tau_a / r, tau_b / b) = b - A x: rows r (no entry), r + 1 and r + 2 (-1/r, -1/b: data)
+            for (ja, jb) in self.contact:
+                entries += [(r + 1, ja, -1, 1.0, 0.0), (r + 2, jb, -1, 1.0, 0.0)]
+                contact_cells.append(((r + 1, ja), (r + 2, jb)))
+                r += 3
+                b_up += [-1] * 3
+                b_lo += [-1] * 3
         nrows = r
         ent = sorted(entries, key=lambda e: (e[1], e[0]))
         rows = np.array([e[0] for e in ent], dtype=np.int64)
         cols = np.array([e[1] for e in ent], dtype=np.int64)
         indptr = np.zeros(self.nx + 1, dtype=np.int64)
         np.add.at(indptr, cols + 1, 1)
+        where = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(rows, cols))}
+        pos_contact = np.array([[where[cell] for cell in pair] for pair in contact_cells], dtype=np.int64)
         return {
+            "contact_start": contact_start, "pos_contact": pos_contact.reshape(-1, 2),
             "nnz": len(ent), "rows": rows, "indptr": np.cumsum(indptr), "nrows": nrows,
             "src_idx": np.array([e[2] for e in ent], dtype=np.int64),
             "src_sign": np.array([e[3] for e in ent]), "const_val": np.array([e[4] for e in ent]),
@@ -378,12 +427,17 @@ def layout_for(problem: AllocationProblem, conic: bool = False) -> Layout:
     it, read-only once built)."""
     crit = problem.criterion
     smooth = has_energy(crit.name) and crit.delta > 0
-    return _layout(problem.m, crit.name, smooth, bool(conic and is_barrier(crit.name)))
+    contact, polygon = (), 0
+    if problem.contact is not None:
+        contact, polygon = problem.contact.signature
+        if not conic and not polygon:
+            raise ValueError("friction circles on a QP layout need a polygon (AllocationProblem.contact.polygon)")
+    return _layout(problem.m, crit.name, smooth, bool(conic and is_barrier(crit.name)), contact, polygon)
 
 
 @functools.lru_cache(maxsize=256)
-def _layout(m: int, name: str, smooth: bool, conic: bool) -> Layout:
-    return Layout(m, name, smooth, conic)
+def _layout(m: int, name: str, smooth: bool, conic: bool, contact: tuple = (), polygon: int = 0) -> Layout:
+    return Layout(m, name, smooth, conic, contact, polygon)
 
 
 def check_convex(problem: AllocationProblem, backend: str) -> Solution | None:
@@ -402,7 +456,7 @@ def wrench_scale(problem: AllocationProblem) -> float:
 def classify_failure(problem: AllocationProblem, backend: str, message: str) -> Solution:
     """After a solver did not return an optimum: "infeasible" when no tau in the limits meets the wrench
     (or, for barrier criteria, none strictly inside them), else "failed" with the solver's message."""
-    _, unalloc = closest_wrench(problem.C, problem.wrench, problem.lower, problem.upper)
+    _, unalloc = closest_wrench(problem.C, problem.wrench, problem.lower, problem.upper, contact=problem.contact)
     if np.max(np.abs(unalloc)) > 1e-7 * wrench_scale(problem):
         return Solution(None, "infeasible", message=message)
     if is_barrier(problem.criterion.name):
@@ -430,4 +484,6 @@ def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, mess
         slack = 1e-6 * (1.0 + (up - lo).max())
         if (tau < lo - slack).any() or (tau > up + slack).any():
             return classify_failure(problem, backend, "solution outside the limits")
+    if problem.contact is not None and gauge(tau, problem.contact).max() > 1.0 + 1e-6:
+        return classify_failure(problem, backend, "solution outside the friction circles")
     return Solution(np.asarray(tau, dtype=float), "optimal", iterations, message, info or {})

@@ -58,6 +58,8 @@ def solution_scale(problem: AllocationProblem) -> float:
 
 
 class QpsolversBackend:
+    circle = "polygon"  # friction circles: the inscribed polygon (options.polygon_sides)
+
     def __init__(self, name: str) -> None:
         self.name = name
         self.solver = name.split(":", 1)[1]
