@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from scipy.linalg import lstsq
 from scipy.optimize import linprog, lsq_linear, minimize
@@ -152,13 +154,24 @@ def _closest_wrench_contact(C, wrench, lower, upper, weights, contact):
         return 0.5 * float(r @ r)
     best = start
     if gauge(box_tau, contact).max() > 1.0:  # else the box's answer is already inside every circle
-        res = minimize(cost, start, jac=lambda tau: CT.T @ (CT @ tau - F), method="SLSQP",
-                       bounds=list(zip(lower, upper)), constraints=[_contact_constraint(contact, len(start))],
-                       options={"ftol": 1e-15, "maxiter": 500})
-        if np.all(np.isfinite(res.x)):
-            cand = _feasible(res.x, lower, upper, contact)
+        # SLSQP in scaled variables y = tau / s (s: the box's half-width) on the cost / |F|^2, restarted once
+        # from its own answer (SLSQP's stopping test is on the cost's change: the restart tightens it)
+        s = np.maximum(np.maximum(-lower, upper), 1e-12)
+        CTs = CT * s
+        norm = 1.0 / max(float(F @ F), 1e-300)
+        scaled = dataclasses.replace(contact, inv_lever=contact.inv_lever * s[contact.joints])
+        y = start / s
+        for _ in range(2):
+            res = minimize(lambda y_: 0.5 * norm * float((CTs @ y_ - F) @ (CTs @ y_ - F)), y,
+                           jac=lambda y_: norm * (CTs.T @ (CTs @ y_ - F)), method="SLSQP",
+                           bounds=list(zip(lower / s, upper / s)), constraints=[_contact_constraint(scaled, len(y))],
+                           options={"ftol": 1e-16, "maxiter": 1000})
+            if not np.all(np.isfinite(res.x)):
+                break
+            cand = _feasible(res.x * s, lower, upper, contact)
             if cost(cand) < cost(best):
                 best = cand
+            y = best / s
     return best, wrench - C.T @ best
 
 

@@ -258,8 +258,9 @@ class Robot:
     # --- traction (circle model, issue 15) ----------------------------------------------------------
     def normal_forces(self, acceleration=None, wrench=None) -> tuple[np.ndarray, tuple]:
         """(N per wheel, lifted wheels) with load transfer (docs/model.md, Eqs. T1-T5): the platform's
-        body-frame acceleration (a_x, a_y, omega_dot), or without it the wrench's force over the total mass,
-        or neither: at rest. Raises traction.TippingError when no N >= 0 balances (the robot tips)."""
+        body-frame acceleration (a_x, a_y, omega_dot), or without it the wrench's force over the total mass
+        (capped at mu g, see _wrench_normal_forces), or neither: at rest. Raises traction.TippingError when
+        no N >= 0 balances a given acceleration (the robot tips)."""
         if self._balance is None:
             A = traction.balance_matrix(self.x, self.y)
             balance = (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3))
@@ -268,11 +269,37 @@ class Robot:
         if acceleration is not None:
             a = traction.com_acceleration(_vec3(acceleration, "acceleration"), self.total_com)
         elif wrench is not None:
-            a = np.asarray(wrench, dtype=float)[:2] / self.total_mass
+            return self._wrench_normal_forces(balance, np.asarray(wrench, dtype=float)[:2] / self.total_mass)
         else:
             a = np.zeros(2)
         b = traction.load_balance_rhs(self.total_mass, self.total_com, self.com_height, a)
         return traction.normal_forces(balance[0], balance[1], b, balance[2])
+
+    def _wrench_normal_forces(self, balance: tuple, a: np.ndarray) -> tuple[np.ndarray, tuple]:
+        """N for the acceleration a wrench asks for, F / M, capped at what the floor can give: the total
+        traction is at most mu M g, so |a| <= mu g (a wrench beyond it saturates; it does not accelerate the
+        robot harder). If that still tips the robot (com_height > support half-width / mu), the largest
+        acceleration along F that does not (bisection): the robot on the verge of tipping."""
+        size = float(np.hypot(a[0], a[1]))
+        cap = self.mu * traction.GRAVITY
+        if size > cap:
+            a = a * (cap / size)
+
+        def at(scale):
+            b = traction.load_balance_rhs(self.total_mass, self.total_com, self.com_height, scale * a)
+            return traction.normal_forces(balance[0], balance[1], b, balance[2])
+        try:
+            return at(1.0)
+        except traction.TippingError:
+            lo, hi = 0.0, 1.0
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                try:
+                    at(mid)
+                    lo = mid
+                except traction.TippingError:
+                    hi = mid
+            return at(lo)
 
     # --- helpers -----------------------------------------------------------------------------------
     def _steering(self, steering) -> np.ndarray:

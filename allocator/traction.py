@@ -100,7 +100,7 @@ class TippingError(ValueError):
 
 
 def normal_forces(A: np.ndarray, split: np.ndarray, b: np.ndarray, full_rank: bool = True,
-                  max_iterations: int = 50) -> tuple[np.ndarray, tuple]:
+                  max_iterations: int = 200) -> tuple[np.ndarray, tuple]:
     """(N, lifted wheels): the least-norm N >= 0 with A N = b (Eq. T5).
 
     Fast path: N = A^+ b (Eq. T4) when it has no negative entry. Otherwise the wheels that would pull lift off:
@@ -116,7 +116,9 @@ def normal_forces(A: np.ndarray, split: np.ndarray, b: np.ndarray, full_rank: bo
         N = np.maximum(N, 0.0)
         return N, tuple(int(i) for i in np.flatnonzero(N == 0.0))
     tol = SPLIT_TOL * (1.0 + abs(b[0]))
-    lam = np.linalg.solve(A @ A.T, b)
+    AAt = A @ A.T
+    lam = np.linalg.solve(AAt, b)
+    ridge = 1e-12 * float(np.trace(AAt))
 
     def dual(lam_):
         v = np.maximum(A.T @ lam_, 0.0)
@@ -128,21 +130,20 @@ def normal_forces(A: np.ndarray, split: np.ndarray, b: np.ndarray, full_rank: bo
             break
         S = (A.T @ lam) > 0
         AS = A[:, S]
-        J = AS @ AS.T
-        if S.sum() < 3 or np.linalg.cond(J) > 1e12:
-            raise TippingError("the wheels left on the ground cannot balance the moments")
-        d = -np.linalg.solve(J, grad)
+        # the generalised Hessian A_S A_S^T, with a tiny ridge where fewer than 3 wheels are on (a
+        # transient of the iteration or, if it persists, tipping)
+        d = -np.linalg.solve(AS @ AS.T + ridge * np.eye(3), grad)
         t = 1.0
-        for _ in range(40):
+        for _ in range(60):
             phi_t, grad_t = dual(lam + t * d)
             if phi_t <= phi + 1e-4 * t * float(grad @ d):
                 break
             t *= 0.5
         else:
-            raise TippingError("no descent on the load split's dual")
+            raise TippingError("no N >= 0 balances the moments")
         lam, phi, grad = lam + t * d, phi_t, grad_t
     else:
-        raise TippingError("the load split did not converge (no N >= 0 balances the moments)")
+        raise TippingError("no N >= 0 balances the moments (the dual of the load split is unbounded)")
     N = np.maximum(A.T @ lam, 0.0)
     if np.abs(A @ N - b).max() > 1e3 * tol:
         raise TippingError("no N >= 0 balances the moments")
