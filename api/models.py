@@ -87,6 +87,9 @@ class Platform(_Strict):
                                         "default: a uniform plate spanning the wheels")
     com: Annotated[list[Length], Field(min_length=2, max_length=2)] | None = Field(
         None, description="platform mass centre (x, y) in the platform frame (m); default (0, 0)")
+    com_height: Annotated[float, _bounds(ge=0, le=1e3)] | None = Field(
+        None, description="height of the mass centre above the ground (m), for circle traction's load transfer; "
+        "default 0")
 
 
 class Motor(_Strict):
@@ -98,6 +101,11 @@ class Traction(_Strict):
     rolling_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, rolling; default 0.6")
     steering_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, steering; default 0.5663")
     viscous: NonNegative | None = Field(None, description="Eq. 33 viscous coefficient (s/m); default 0")
+    model: Literal["box", "circle"] | None = Field(
+        None, description="box: Eq. 33, each joint alone (default); circle: each wheel's contact force in its "
+        "friction circle ||(tau_roll / r, tau_steer / b)|| <= mu N, N with load transfer")
+    mu: Positive | None = Field(None, description="friction coefficient of the circle (required with model = "
+                                "circle)")
 
 
 class Energy(_Strict):
@@ -167,6 +175,9 @@ class State(_Strict):
                                           "[tau qdot]+ term and the reported power")
     twist: Vector3 | None = Field(None, description="(v_x, v_y, omega) at the reference point; qdot = C xdot. "
                                   "Give joint_velocity or twist, not both")
+    acceleration: Vector3 | None = Field(None, description="(a_x, a_y, omega_dot), body frame, for circle "
+                                         "traction's load transfer; default: the wrench's force over the total "
+                                         "mass (capped at mu g)")
 
 
 class AllocationOptions(_Strict):
@@ -187,6 +198,9 @@ class AllocationOptions(_Strict):
         "preserve_direction (the largest alpha F that can be met, unallocated = (1 - alpha) F)")
     wrench_weights: Annotated[list[Positive], Field(min_length=3, max_length=3)] | None = Field(
         None, description="(w_x, w_y, w_z) weighting the least-squares misfit of a saturated wrench")
+    polygon_sides: Annotated[int, Field(strict=True, ge=3, le=1024)] | None = Field(
+        None, description="circle traction on QP backends: sides of the polygon inscribed in each friction "
+        "circle (default 16; it holds cos(pi / k) of the circle)")
 
 
 class _Common(_Strict):
@@ -334,6 +348,16 @@ class AllocateResponse(BaseModel):
     joint_saturation: list[Literal[-1, 0, 1]] | None = Field(
         None, description="m flags, joint order: -1 at the lower limit, +1 at the upper limit, 0 inside "
         "(tolerance 1e-9 (1 + |limit|)); for an upstream controller's anti-windup")
+    traction_model: Literal["circle", "polygon"] | None = Field(
+        None, description="circle traction: 'circle' (second-order cones, exact) or 'polygon' (inscribed "
+        "polygons, conservative); absent for box traction")
+    traction_exact: bool | None = Field(None, description="circle traction: whether the circles were exact")
+    polygon_sides: int | None = Field(None, description="'polygon': its number of sides k")
+    normal_forces: list[float] | None = Field(None, description="circle traction: N per wheel with load "
+                                              "transfer (N)")
+    lifted_wheels: list[int] | None = Field(None, description="circle traction: wheels that lift off (0-based)")
+    contact_utilisation: list[float] | None = Field(None, description="circle traction: ||f_i|| / (mu N_i) "
+                                                    "per wheel")
     message: str | None = Field(None, description="notes from the backend or the service")
 
 
@@ -414,7 +438,7 @@ class RobotDetail(BaseModel):
     wheels: list[dict[str, float]]
     platform: dict[str, Any]
     motor: dict[str, float]
-    traction: dict[str, float]
+    traction: dict[str, Any] = Field(description="Eq. 33's coefficients, the model (box | circle) and mu")
     energy: dict[str, float]
     friction: dict[str, float]
     limits: LimitsOut | None = Field(None, description="explicit limits, or null for the Eq. 33 rule")

@@ -36,7 +36,8 @@ __all__ = ["AllocatorPool", "RobotCache", "allocate_one", "allocate_batch", "bui
            "step_one", "to_response"]
 
 # the library's names of per-step arguments -> the request's
-STATE_FIELDS = {"steering": "state.steering", "joint_velocity": "state.joint_velocity", "twist": "state.twist"}
+STATE_FIELDS = {"steering": "state.steering", "joint_velocity": "state.joint_velocity", "twist": "state.twist",
+                "acceleration": "state.acceleration"}
 
 
 class RobotCache:
@@ -222,6 +223,14 @@ def to_response(result: AllocationResult, lower: list[float], upper: list[float]
         d["fixed_joints"] = list(result.fixed_joints)
     if result.lost_directions is not None and len(result.lost_directions):
         d["lost_directions"] = [[float(v) for v in row] for row in result.lost_directions]
+    if result.normal_forces is not None:
+        d["traction_model"] = result.traction_model
+        d["traction_exact"] = result.traction_exact
+        d["polygon_sides"] = result.polygon_sides
+        d["normal_forces"] = [float(v) for v in result.normal_forces]
+        d["lifted_wheels"] = [int(i) for i in result.lifted_wheels]
+        if result.contact_utilisation is not None:
+            d["contact_utilisation"] = [float(v) for v in result.contact_utilisation]
     if result.power is not None:
         pw = result.power._asdict()
         d["power"] = {k: float(pw[k]) for k in ("output", "loss", "total")}
@@ -248,7 +257,8 @@ def _step(alloc: Allocator, state: State, wrench: list[float], limits: tuple | N
           warm_start: list[float] | None, time_limit: float) -> AllocationResult:
     try:
         return alloc.step(state.steering, wrench, twist=state.twist, joint_velocity=state.joint_velocity,
-                          limits=limits, warm_start=warm_start, time_limit=time_limit)
+                          limits=limits, warm_start=warm_start, time_limit=time_limit,
+                          acceleration=state.acceleration)
     except (AllocationInputError, BackendFailure) as e:
         raise service_error(e, backend=alloc.backend) from None
 
@@ -293,7 +303,8 @@ def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, se
             results = alloc.step_many([it.state.steering for it in req.items], [it.wrench for it in req.items],
                                       [it.state.joint_velocity for it in req.items],
                                       twist=[it.state.twist for it in req.items], limits=_limits(req),
-                                      warm_start=req.warm_start, after_each=budget, time_limit=budget_s)
+                                      warm_start=req.warm_start, after_each=budget, time_limit=budget_s,
+                                      acceleration=[it.state.acceleration for it in req.items])
         except (AllocationInputError, BackendFailure) as e:
             raise service_error(e, item=getattr(e, "item", None)) from None
     out = [to_response(r, r.lower.tolist(), r.upper.tolist()) for r in results]

@@ -56,7 +56,7 @@ INVALID = [
     ("missing steering", "state.steering", _DELETE, "state.steering"),
     ("both velocities", "state.twist", [0.1, 0.0, 0.0], "state.twist"),
     ("unknown field", "colour", "red", "colour"),
-    ("unknown state field", "state.acceleration", [0, 0, 0], "state.acceleration"),
+    ("unknown state field", "state.jerk", [0, 0, 0], "state.jerk"),
     ("unknown robot", "robot", "nope-9pcw", "robot"),
     ("robot wrong type", "robot", 42, "robot"),
     ("unknown backend", "backend", "nope", "backend"),
