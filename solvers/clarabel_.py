@@ -12,6 +12,7 @@ import clarabel
 import numpy as np
 
 from allocator.problem import AllocationProblem, Solution
+from solvers.newton import refine
 from solvers.qp import accept, check_convex, classify_failure, layout_for
 
 TOL = 1e-10
@@ -88,7 +89,7 @@ class ClarabelBackend:
             return Solution(None, "time_limit", sol.iterations, message=f"clarabel: {status} after "
                             f"{sol.iterations} iterations")
         if status in _SOLVED:
-            return accept(problem, x[:problem.m].copy(), self.name, iterations=sol.iterations,
+            return accept(problem, refine(problem, x[:problem.m].copy()), self.name, iterations=sol.iterations,
                           info={"status": str(status)})
         if status in _INFEASIBLE:
             return Solution(None, "infeasible", sol.iterations, message=str(status))

@@ -19,6 +19,7 @@ from allocator.criteria import CRITERIA, CriterionInfo
 from allocator.errors import AllocationInputError
 from allocator.problem import AllocationProblem, Options, Solution
 from solvers.deadlines import deadline_of, remaining, time_limit_settings
+from solvers.newton import refine
 from solvers.qp import accept, check_convex, classify_failure, energy_coefficients, has_energy, is_barrier, zone_weight
 
 DEFAULT_SOLVER = "CLARABEL"
@@ -168,7 +169,8 @@ class CvxpyBackend:
         if status == cp.USER_LIMIT and remaining(deadline) == 0.0:
             return Solution(None, "time_limit", iters, message=f"{solver}: {status} (time limit)")
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            sol = accept(problem, np.asarray(model.tau.value, dtype=float).copy(), self.name, iterations=iters,
+            sol = accept(problem, refine(problem, np.asarray(model.tau.value, dtype=float).copy()), self.name,
+                         iterations=iters,
                          info={"status": status, "solver": solver})
             if sol.status == "failed" and remaining(deadline) == 0.0:  # SCS' inaccurate answer at its limit
                 return Solution(None, "time_limit", iters, message=f"{solver}: {status} at the time limit "

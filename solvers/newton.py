@@ -11,6 +11,8 @@ search tries the full Newton step k = 1 first.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from allocator.problem import AllocationProblem, Solution
@@ -42,6 +44,22 @@ class NewtonBackend:
 
     def solve(self, problem: AllocationProblem) -> Solution:
         return descend(problem, newton_direction, self.name)
+
+
+def refine(problem: AllocationProblem, tau: np.ndarray, max_iterations: int = 10) -> np.ndarray:
+    """An interior-point answer on a smooth convex barrier criterion, refined by Newton steps in the null space
+    (quadratic convergence from a point this close). An interior-point solver stops at its gap tolerance,
+    which on a nearly flat direction of the barrier can leave the torques 1e-4 N m from the optimum while the
+    objective agrees to 1e-12; the refinement is kept only if it does not raise the criterion. Not applied
+    under friction circles (the null-space method knows only the box)."""
+    crit = problem.criterion
+    if not (crit.barrier and crit.convex and crit.smooth) or getattr(problem, "contact", None) is not None:
+        return tau
+    opts = dataclasses.replace(problem.options, start="warm_start", max_iterations=max_iterations, time_limit=None)
+    sol = descend(dataclasses.replace(problem, warm_start=tau, options=opts), newton_direction, "newton")
+    if sol.torques is None or sol.status not in ("optimal", "max_iterations") or not np.isfinite(sol.torques).all():
+        return tau
+    return sol.torques if crit.value(sol.torques) <= crit.value(tau) else tau
 
 
 def create(name: str = "newton") -> NewtonBackend:
