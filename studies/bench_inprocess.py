@@ -1,0 +1,334 @@
+"""The in-process section of `pcw-allocator bench`: `Allocator.step` along the paper trajectory.
+
+- latency: every selected backend x criterion, one `Allocator` each, stepped along the trajectory (each
+  step warm-started from the previous one, as a control loop runs it); median and p99 per step.
+- the targets of issue 11 measured in process, each side by side with its reference in one loop:
+  `step_vs_bare_osqp`, `naive_cvxpy_speedup`, `osqp_overhead`, `step_p99_newton_ms`, `step_p99_osqp_ms`.
+- `newton` against `gpm`: time, iterations, and how far apart the two optima are.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+
+from allocator import CRITERIA, Allocator, AllocatorError, allocate, backend_specs, installed_backends, load_robot
+from allocator.trajectory import trajectory_states
+
+from .benchtools import not_measured, perf, ratio, ratio_target, side_by_side, summarize, target
+
+PAPER_ROBOT = "paper-4pcw"
+CRITERIA_ORDER = ("energy", "min_norm", "feasible_zone", "energy_zone", "paper")
+
+
+class Paper:
+    """The paper robot and its states along the trajectory of Eq. 41 (1257 steps of 0.1 s)."""
+
+    def __init__(self) -> None:
+        self.robot = load_robot(PAPER_ROBOT)
+        self.states = trajectory_states(self.robot)
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def state(self, k: int) -> dict:
+        s = self.states
+        return {"steering": s.steering[k], "wrench": s.wrench[k], "joint_velocity": s.joint_velocity[k]}
+
+
+# --- which backends and criteria --------------------------------------------------------------------------
+def pairs(backends: Sequence[str] | None, criteria: Sequence[str] | None) -> list[tuple[str, str]]:
+    """(backend, criterion) pairs of the latency table: the selected (default: every installed) backends
+    with every selected criterion each solves."""
+    installed = installed_backends()
+    names = list(backends) if backends else installed
+    missing = [b for b in names if b not in installed]
+    if missing:
+        raise ValueError(f"--backends: {missing[0]!r} is not installed here; installed: {installed}")
+    crits = list(criteria) if criteria else list(CRITERIA_ORDER)
+    unknown = [c for c in crits if c not in CRITERIA]
+    if unknown:
+        raise ValueError(f"--criteria: unknown {unknown[0]!r}; criteria: {sorted(CRITERIA)}")
+    specs = backend_specs(include_missing=False)
+    return [(b, c) for b in names for c in crits if c in specs[b].criteria]
+
+
+# --- latency: one Allocator stepped along the states ------------------------------------------------------
+def step_latency(robot, states, backend: str, criterion: str, items: Sequence[int], budget: float,
+                 keep: bool = False) -> dict:
+    """`Allocator(robot, criterion, backend).step` over the items of `states`, in order, until `budget`
+    seconds have passed. The build and the first step (solver set-up, imports, compilation) are timed
+    apart and not counted. With keep, also {step: (objective, seconds, iterations, torques)}."""
+    row = {"backend": backend, "criterion": criterion}
+    kept: dict = {}
+    t0 = perf()
+    try:
+        alloc = Allocator(robot, criterion, backend)
+    except AllocatorError as exc:
+        return {**row, **summarize([]), "errors": 1, "first_error": f"{type(exc).__name__}: {exc}",
+                "statuses": {}}
+    row["build_ms"] = (perf() - t0) * 1e3
+    s = states
+    times, solve_ms, iters, statuses, errors = [], [], [], {}, []
+    start = perf()
+    for j, k in enumerate(items):
+        t0 = perf()
+        try:
+            res = alloc.step(s.steering[k], s.wrench[k], s.joint_velocity[k])
+        except AllocatorError as exc:  # a solver's failure on a valid problem: counted, the run goes on
+            errors.append(f"step {k}: {type(exc).__name__}: {exc}")
+            continue
+        dt = perf() - t0
+        if j == 0:
+            row["first_step_ms"] = dt * 1e3
+            continue
+        times.append(dt)
+        solve_ms.append(res.solve_time_ms)
+        if res.iterations is not None:
+            iters.append(res.iterations)
+        statuses[res.status] = statuses.get(res.status, 0) + 1
+        if keep:
+            kept[k] = (res.objective, dt, res.iterations, res.torques)
+        if perf() - start > budget:
+            break
+    row.update(summarize(times))
+    row.update({"solve_median_ms": float(np.median(solve_ms)) if solve_ms else None,
+                "iterations_mean": float(np.mean(iters)) if iters else None,
+                "iterations_max": int(np.max(iters)) if iters else None,
+                "statuses": statuses, "errors": len(errors), "first_error": errors[0] if errors else None})
+    if keep:
+        row["_kept"] = kept
+    return row
+
+
+def newton_vs_gpm(rows: list[dict]) -> dict:
+    """Per criterion both ran: time and iteration ratios on the common steps, and the optima's distance."""
+    by = {(r["backend"], r["criterion"]): r.get("_kept") for r in rows}
+    out = {}
+    for (backend, criterion), g in by.items():
+        nw = by.get(("newton", criterion))
+        if backend != "gpm" or not g or not nw:
+            continue
+        common = sorted(set(g) & set(nw))  # gpm may stop early on its budget
+        rel = [abs(g[k][0] - nw[k][0]) / max(1.0, abs(nw[k][0])) for k in common]
+        g_ms = float(np.median([g[k][1] for k in common])) * 1e3
+        n_ms = float(np.median([nw[k][1] for k in common])) * 1e3
+        g_it = [g[k][2] for k in common if g[k][2] is not None]
+        n_it = [nw[k][2] for k in common if nw[k][2] is not None]
+        out[criterion] = {
+            "steps_compared": len(common), "gpm_median_ms": g_ms, "newton_median_ms": n_ms,
+            "time_ratio_gpm_over_newton": ratio(g_ms, n_ms),
+            "gpm_iterations_mean": float(np.mean(g_it)) if g_it else None,
+            "newton_iterations_mean": float(np.mean(n_it)) if n_it else None,
+            "iteration_ratio_gpm_over_newton": ratio(np.mean(g_it), np.mean(n_it)) if g_it and n_it else None,
+            "max_relative_objective_difference": max(rel) if rel else None,
+            "max_torque_difference": max(float(np.abs(g[k][3] - nw[k][3]).max()) for k in common)}
+    return out
+
+
+# --- step_vs_bare_osqp ------------------------------------------------------------------------------------
+def step_vs_bare_osqp(paper: Paper, steps: int) -> dict:
+    """`Allocator.step` (osqp, energy) against a bare OSQP workspace doing update(q, l, u, Px, Ax) + solve()
+    on the same matrices, side by side, step by step, alternating which runs first.
+
+    The bare side gets the matrices solvers.qp's layout fills for exactly the problems our steps solve,
+    filled for every step before the timing; it is set up once (on step 0, like ours) with solvers.osqp_'s
+    SETTINGS, and warm-starts the way ours does (OSQP's warm_starting from the previous solution)."""
+    import osqp
+
+    from solvers.osqp_ import SETTINGS
+    from solvers.qp import layout_for
+
+    robot, items = paper.robot, list(range(min(steps, len(paper))))
+    builder = Allocator(robot, "energy", "osqp")  # builds the problems; never solves
+    problems = [builder.problem(**paper.state(k)) for k in items]
+    layout = layout_for(problems[0])
+    data = [layout.fill(p)[:5] for p in problems]  # (Px, q, Ax, l, u), outside the timing
+    Px, q, Ax, lo, up = data[0]
+    bare = osqp.OSQP()
+    bare.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), lo, up, **SETTINGS)
+    ours = Allocator(robot, "energy", "osqp")
+    tau_ours, tau_bare = {}, {}
+
+    def step_ours(k):
+        tau_ours[k] = ours.step(**paper.state(k)).torques
+
+    def step_bare(k):
+        Px, q, Ax, lo, up = data[k]
+        bare.update(q=q, l=lo, u=up, Px=Px, Ax=Ax)
+        tau_bare[k] = bare.solve(raise_error=False).x[:robot.m]
+
+    step_ours(0)  # set-up of both: not timed
+    bare.solve(raise_error=False)
+    t = side_by_side({"ours": step_ours, "bare": step_bare}, items[1:])
+    o, b = summarize(t["ours"]), summarize(t["bare"])
+    dev = max(float(np.abs(tau_ours[k] - tau_bare[k]).max()) for k in items[1:])
+    return ratio_target(
+        "step_vs_bare_osqp", "Allocator.step (osqp, energy) / bare OSQP update + solve, median",
+        ours=("Allocator.step", o), reference=("bare osqp update+solve", b),
+        method="Paper trajectory; one Allocator(robot, 'energy', 'osqp') stepped warm against one bare "
+               "osqp.OSQP workspace (solvers.osqp_.SETTINGS) set up once and warm-started by OSQP from its "
+               "previous solution; the bare side's Px, q, Ax, l, u are solvers.qp's layout filled for the same "
+               "problems before the timing; the two alternate which runs first at every step",
+        steps=len(items) - 1, max_torque_deviation=dev)
+
+
+# --- osqp_overhead ----------------------------------------------------------------------------------------
+def osqp_overhead(paper: Paper, steps: int) -> dict:
+    """One-shot `allocate()` (osqp, energy) against a bare one-shot OSQP (new solver, setup, solve) on the
+    same matrices, step by step, alternating which runs first; neither is warm-started."""
+    import osqp
+
+    from solvers.osqp_ import SETTINGS
+    from solvers.qp import layout_for
+
+    robot, items = paper.robot, list(range(min(steps, len(paper))))
+    builder = Allocator(robot, "energy", "osqp")
+    problems = [builder.problem(**paper.state(k)) for k in items]
+    layout = layout_for(problems[0])
+    data = []
+    for p in problems:  # the CSC matrices too: built before the timing
+        Px, q, Ax, lo, up = layout.fill(p)[:5]
+        data.append((layout.P_matrix(Px), q, layout.A_matrix(Ax), lo, up))
+    tau_ours, tau_bare = {}, {}
+
+    def one_shot_ours(k):
+        tau_ours[k] = allocate(robot, criterion="energy", backend="osqp", **paper.state(k)).torques
+
+    def one_shot_bare(k):
+        solver = osqp.OSQP()
+        solver.setup(*data[k], **SETTINGS)
+        tau_bare[k] = solver.solve(raise_error=False).x[:robot.m]
+
+    one_shot_ours(0)  # imports and first-use costs: not timed
+    one_shot_bare(0)
+    t = side_by_side({"ours": one_shot_ours, "bare": one_shot_bare}, items[1:])
+    o, b = summarize(t["ours"]), summarize(t["bare"])
+    dev = max(float(np.abs(tau_ours[k] - tau_bare[k]).max()) for k in items[1:])
+    return ratio_target(
+        "osqp_overhead", "one-shot allocate() (osqp, energy) / bare one-shot OSQP, median",
+        ours=("allocate()", o), reference=("bare osqp.OSQP() + setup + solve", b),
+        method="Bare = what a user calling OSQP once per problem does: osqp.OSQP(), setup(P, q, A, l, u, "
+               "**solvers.osqp_.SETTINGS), solve(), on the matrices our allocate() solves (solvers.qp's layout, "
+               "P and A as CSC, built before the timing, so the bare side does not pay for building them); "
+               "ours = allocate(robot, steering, wrench, joint_velocity, backend='osqp') from the robot state "
+               "(validation, C, Eq. 33 limits, the problem, OSQP set-up and solve, polish, objective, power); "
+               "neither warm-started; the two alternate which runs first at every step",
+        steps=len(items) - 1, max_torque_deviation=dev)
+
+
+# --- naive_cvxpy_speedup ----------------------------------------------------------------------------------
+def naive_cvxpy_step(robot, steering, wrench, joint_velocity):
+    """What a user writes without this project: the exact energy problem built and solved from scratch."""
+    import cvxpy as cp
+    C = robot.constraint_matrix(steering)
+    lo, up = robot.torque_limits(joint_velocity)
+    tau = cp.Variable(robot.m)
+    power = cp.sum(cp.multiply(robot.kappa_b, cp.square(tau)) + cp.multiply(robot.kappa_a, cp.abs(tau))
+                   + cp.pos(cp.multiply(joint_velocity, tau)))
+    problem = cp.Problem(cp.Minimize(power), [C.T @ tau == wrench, tau >= lo, tau <= up])
+    with warnings.catch_warnings():  # cvxpy's default solver sometimes says "may be inaccurate"
+        warnings.simplefilter("ignore", UserWarning)
+        problem.solve()
+    return tau.value, problem.solver_stats.solver_name
+
+
+NAIVE_BLOCK = 10
+
+
+def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] = ("newton", "osqp")) -> dict:
+    """cvxpy rebuilt per step against `Allocator.step` of each backend (energy), on the same steps, in
+    blocks of NAIVE_BLOCK steps per contender, the order rotating from block to block. Our side runs warm
+    inside its block as in a control loop (a cvxpy call between two of ours would evict ours from the
+    caches). The target compares with the fastest of `backends`."""
+    robot, items = paper.robot, list(range(min(steps, len(paper))))
+    allocators = {b: Allocator(robot, "energy", b) for b in backends}
+    tau: dict[str, dict] = {name: {} for name in ("cvxpy", *backends)}
+    solver = []
+
+    def naive(k):
+        tau["cvxpy"][k], name = naive_cvxpy_step(robot, **paper.state(k))
+        solver.append(name)
+
+    def ours(b):
+        def fn(k):
+            tau[b][k] = allocators[b].step(**paper.state(k)).torques
+        return fn
+
+    calls = {"cvxpy": naive, **{b: ours(b) for b in backends}}
+    for fn in calls.values():  # imports, first compilation, solver set-up: not timed
+        fn(items[0])
+    t = side_by_side(calls, items[1:], block=NAIVE_BLOCK)
+    s = {name: summarize(v) for name, v in t.items()}
+    fastest = min(backends, key=lambda b: s[b]["median_ms"])
+    per_backend = {}
+    for b in backends:
+        dev = [float(np.abs(tau["cvxpy"][k] - tau[b][k]).max()) for k in items[1:] if tau["cvxpy"][k] is not None]
+        per_backend[b] = {**s[b], "speedup": ratio(s["cvxpy"]["median_ms"], s[b]["median_ms"]),
+                          "max_torque_deviation": max(dev) if dev else None}
+    return ratio_target(
+        "naive_cvxpy_speedup",
+        "cvxpy rebuilt per step / the fastest energy backend's Allocator.step, median",
+        ours=(f"Allocator.step ({fastest})", s[fastest]), reference=("cvxpy rebuilt per step", s["cvxpy"]),
+        method=f"Paper trajectory; a cvxpy Problem with the exact energy (cp.abs, cp.pos) built and solved at "
+               f"every step with cvxpy's default solver ({solver[-1] if solver else '?'}), against warm "
+               f"Allocator.step of {', '.join(backends)} (smoothed energy, delta = 0.01 N m) on the same steps, "
+               f"in blocks of {NAIVE_BLOCK} steps per contender, the order rotating from block to block",
+        steps=len(items) - 1, fastest=fastest, backends=per_backend)
+
+
+# --- the section ------------------------------------------------------------------------------------------
+def step_p99_targets(rows: list[dict]) -> list[dict]:
+    """p99 of Allocator.step for newton and osqp (energy), from the latency table."""
+    out = []
+    for backend in ("newton", "osqp"):
+        name = f"step_p99_{backend}_ms"
+        desc = f"p99 of Allocator.step ({backend}, energy) in ms, paper robot"
+        row = next((r for r in rows if r["backend"] == backend and r["criterion"] == "energy"), None)
+        if row is None or row["p99_ms"] is None:
+            why = "not in this run's latency table (--backends / --criteria)" if row is None else row["first_error"]
+            out.append(not_measured(name, why, desc))
+            continue
+        out.append(target(name, row["p99_ms"], desc,
+                          ours=(f"Allocator.step ({backend})", row),
+                          method="The latency table's energy row: one Allocator stepped warm along the paper "
+                                 "trajectory, alone (first step excluded)", steps=row["n"]))
+    return out
+
+
+def run(cfg, paper: Paper, log) -> dict:
+    """The section: latency table, target comparisons, newton against gpm."""
+    todo = pairs(cfg.backends, cfg.criteria)
+    items = list(range(min(cfg.steps, len(paper))))
+    log(f"in process: {len(todo)} backend x criterion pairs, up to {len(items)} steps each "
+        f"(budget {cfg.budget:g} s each)")
+    rows = []
+    for backend, criterion in todo:
+        row = step_latency(paper.robot, paper.states, backend, criterion, items, cfg.budget,
+                           keep=backend in ("gpm", "newton"))
+        rows.append(row)
+        log(f"  {backend:>22} {criterion:>13}: median {_ms(row['median_ms'])} ms, p99 {_ms(row['p99_ms'])} ms "
+            f"(n={row['n']}{', errors ' + str(row['errors']) if row['errors'] else ''})")
+    gpm = newton_vs_gpm(rows)
+    for r in rows:
+        r.pop("_kept", None)
+    targets = []
+    for label, fn, steps in (("step_vs_bare_osqp", step_vs_bare_osqp, cfg.compare_steps),
+                             ("osqp_overhead", osqp_overhead, cfg.one_shot_steps),
+                             ("naive_cvxpy_speedup", naive_cvxpy, cfg.naive_steps)):
+        log(f"target {label}: {steps} steps side by side")
+        t = fn(paper, steps)
+        targets.append(t)
+        log(f"  {t['ours']} {_ms(t['ours_median_ms'])} ms [p99 {_ms(t['ours_p99_ms'])}] vs {t['reference']} "
+            f"{_ms(t['reference_median_ms'])} ms [p99 {_ms(t['reference_p99_ms'])}]: {t['value']:.3g} "
+            f"(goal {t['op']} {t['goal']:g})")
+    targets += step_p99_targets(rows)
+    return {"robot": PAPER_ROBOT, "trajectory_steps": len(paper), "steps_requested": len(items),
+            "latency": rows, "newton_vs_gpm": gpm, "targets": targets}
+
+
+def _ms(v) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.3f}"
