@@ -1,124 +1,217 @@
-"""`pcw-allocator bench` in its quickest mode on a tiny subset: the JSON has the expected structure and
-finite positive numbers. No timing thresholds here (timings belong to the benchmark, not the tests)."""
+"""`pcw-allocator bench` on a tiny run: the structure of its JSON and markdown, every named target present,
+the registered-section mechanism. No timing is asserted (timings belong to the benchmark, not the tests)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
+import sys
 
 import pytest
 
+from studies import bench
 from studies.cli import main
+
+NAMED_TARGETS = {"step_vs_bare_osqp", "naive_cvxpy_speedup", "osqp_overhead", "http_vs_healthz_p50",
+                 "batch_vs_inprocess", "step_p99_newton_ms", "step_p99_osqp_ms"}
+TARGET_KEYS = {"name", "description", "value", "goal", "op", "met", "ours", "ours_median_ms", "ours_p99_ms",
+               "reference", "reference_median_ms", "reference_p99_ms", "method", "section"}
 
 
 def _positive(x, what):
-    assert isinstance(x, (int, float)) and math.isfinite(x) and x > 0, f"{what}: {x!r}"
+    assert isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0, f"{what}: {x!r}"
 
 
 def _timing(d, what):
     assert d["n"] >= 1, what
-    for key in ("median_ms", "p99_ms", "mean_ms"):
+    for key in ("median_ms", "p99_ms", "mean_ms", "min_ms"):
         _positive(d[key], f"{what}.{key}")
-    assert d["median_ms"] <= d["p99_ms"] * (1 + 1e-12), what
-    if "min_ms" in d:
-        _positive(d["min_ms"], f"{what}.min_ms")
-        assert d["min_ms"] <= d["median_ms"], what
+    assert d["min_ms"] <= d["median_ms"] <= d["p99_ms"] * (1 + 1e-12), what
+
+
+def _run(tmp_path, *args):
+    path, md = tmp_path / "bench.json", tmp_path / "bench.md"
+    md.write_text("# Benchmarks\n\nhand-written\n\n" + bench.bench_report.BEGIN + "\nold\n" + bench.bench_report.END
+                  + "\n\ntail\n")
+    rc = main(["bench", "--quick", "--steps", "6", "--json", str(path), "--markdown", str(md), *args])
+    return rc, json.loads(path.read_text()), md.read_text()
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
+def full(tmp_path_factory):
+    """Every built-in section, tiny; the registered ones as they are on this branch."""
     out = tmp_path_factory.mktemp("bench")
-    path, md, png = out / "bench.json", out / "bench.md", out / "scaling.png"
-    rc = main(["bench", "--quick", "--section", "inprocess,scaling", "--backends", "newton,osqp",
-               "--criteria", "energy,min_norm", "--steps", "6", "--wheels", "2,4", "--profile", "always",
-               "--json", str(path), "--markdown", str(md), "--plot", str(png)])
-    assert rc == 0
-    assert md.read_text().startswith("# Benchmarks")
+    png = out / "scaling.png"
+    rc, report, md = _run(out, "--backends", "newton,osqp", "--criteria", "energy,min_norm", "--requests", "8",
+                          "--wheels", "2,4", "--profile", "never", "--plot", str(png))
     assert png.stat().st_size > 1000
-    return json.loads(path.read_text())
+    return rc, report, md
 
 
-def test_meta(report):
-    meta = report["meta"]
+def test_exit_code_and_markdown(full):
+    rc, report, md = full
+    assert rc == 0
+    assert md.startswith("# Benchmarks\n\nhand-written") and md.rstrip().endswith("tail")  # outside kept
+    assert "\nold\n" not in md and "### Targets" in md
+    for name in NAMED_TARGETS:
+        assert f"| {name} |" in md
+
+
+def test_meta(full):
+    meta = full[1]["meta"]
     assert meta["quick"] is True
-    assert meta["sections"] == ["inprocess", "scaling"]
+    assert meta["sections"] == [*bench.BUILTIN, *bench.SECTIONS]
     m = meta["machine"]
     _positive(m["nproc"], "nproc")
     assert m["cpu_model"] and m["python"] and "numpy" in m["versions"]
     _positive(meta["elapsed_s"], "elapsed_s")
 
 
-def test_inprocess(report):
-    ip = report["inprocess"]
-    pairs = {(r["backend"], r["criterion"]) for r in ip["results"]}
-    assert pairs == {("newton", "energy"), ("newton", "min_norm"), ("osqp", "energy"), ("osqp", "min_norm")}
-    for r in ip["results"]:
+def test_every_named_target(full):
+    targets = full[1]["targets"]
+    by = {t["name"]: t for t in targets}
+    assert len(by) == len(targets)  # no name twice
+    assert NAMED_TARGETS <= set(by)
+    for name in NAMED_TARGETS:
+        t = by[name]
+        assert TARGET_KEYS <= set(t), name
+        assert t["op"] in ("<=", ">=")
+        _positive(t["goal"], f"{name}.goal")
+        _positive(t["value"], f"{name}.value")
+        assert isinstance(t["met"], bool), name
+        assert t["met"] == (t["value"] <= t["goal"] if t["op"] == "<=" else t["value"] >= t["goal"])
+        _positive(t["ours_median_ms"], f"{name}.ours_median_ms")
+        _positive(t["ours_p99_ms"], f"{name}.ours_p99_ms")
+        assert isinstance(t["description"], str) and t["description"]
+        assert isinstance(t["method"], str) and t["method"]
+        if not name.startswith("step_p99"):  # ratios: both sides
+            assert t["reference"]
+            _positive(t["reference_median_ms"], f"{name}.reference_median_ms")
+            _positive(t["reference_p99_ms"], f"{name}.reference_p99_ms")
+            _positive(t["value_p99"], f"{name}.value_p99")
+    assert by["step_p99_osqp_ms"]["value"] == by["step_p99_osqp_ms"]["ours_p99_ms"]
+    assert "setup" in by["osqp_overhead"]["method"] and "Bare = " in by["osqp_overhead"]["method"]
+    naive = by["naive_cvxpy_speedup"]
+    assert naive["fastest"] in ("newton", "osqp") and set(naive["backends"]) == {"newton", "osqp"}
+    for b in naive["backends"].values():
+        assert b["max_torque_deviation"] < 0.5  # exact against smoothed energy: close, not equal
+    assert by["step_vs_bare_osqp"]["max_torque_deviation"] < 1e-3  # the same problems
+    assert by["batch_vs_inprocess"]["max_torque_deviation"] < 1e-9  # the same allocations, reset alike
+
+
+def test_inprocess(full):
+    ip = full[1]["inprocess"]
+    assert {(r["backend"], r["criterion"]) for r in ip["latency"]} == {
+        (b, c) for b in ("newton", "osqp") for c in ("energy", "min_norm")}
+    for r in ip["latency"]:
         _timing(r, f"{r['backend']}/{r['criterion']}")
         assert r["errors"] == 0, r["first_error"]
         assert sum(r["statuses"].values()) == r["n"]
-        _positive(r["first_call_ms"], "first_call_ms")
-    assert ip["fastest_energy_backend"] in ("newton", "osqp")
-    ratios = ip["ratios"]
-    o = ratios["osqp_overhead"]
-    _positive(o["ratio"], "osqp_overhead.ratio")
-    _timing(o["ours"], "osqp_overhead.ours")
-    _timing(o["bare"], "osqp_overhead.bare")
-    nv = ratios["naive_cvxpy_speedup"]
-    _positive(nv["ratio"], "naive.ratio")
-    _timing(nv["naive"], "naive")
-    assert nv["max_torque_deviation"] < 0.5  # exact vs smoothed energy: close, not equal
-    assert ratios["newton_vs_gpm"] == {}  # gpm not selected
+        _positive(r["first_step_ms"], "first_step_ms")
+        _positive(r["build_ms"], "build_ms")
+    assert ip["newton_vs_gpm"] == {}  # gpm not selected
 
 
-def test_scaling(report):
-    sc = report["scaling"]
+def test_http(full):
+    http = full[1]["http"]
+    assert "error" not in http, http.get("error")
+    for c in ("concurrency_1", "concurrency_16"):
+        for ep in ("allocate", "healthz"):
+            _timing(http[c][ep], f"{c} {ep}")
+    assert http["concurrency_1"]["failures"] == 0
+    for ep in ("allocate", "healthz"):
+        assert http["concurrency_16"][ep]["failures"] == 0
+        _positive(http["concurrency_16"][ep]["throughput_rps"], "throughput")
+    assert {t["name"] for t in http["targets"]} == {"http_vs_healthz_p50", "batch_vs_inprocess"}
+
+
+def test_scaling(full):
+    sc = full[1]["scaling"]
     assert sc["wheels"] == [2, 4]
-    rows = {(r["backend"], r["wheels"]) for r in sc["results"]}
-    assert rows == {(b, n) for b in ("newton", "osqp") for n in (2, 4)}
+    assert {(r["backend"], r["wheels"]) for r in sc["results"]} == {(b, n) for b in ("newton", "osqp") for n in (2, 4)}
     for r in sc["results"]:
         _timing(r, f"scaling {r['backend']} n={r['wheels']}")
     for g in sc["growth"].values():
-        assert isinstance(g["phrase"], str) and g["phrase"]
-        assert math.isfinite(g["exponent"])
+        assert isinstance(g["phrase"], str) and g["phrase"] and math.isfinite(g["exponent"])
 
 
-def test_targets_and_profiles(report):
-    names = {t["name"] for t in report["targets"]}
-    assert names == {"osqp_overhead", "naive_cvxpy_speedup"}
-    for t in report["targets"]:
-        _positive(t["value"], t["name"])
-        assert isinstance(t["met"], bool)
-    for name in names:  # --profile always
-        prof = report["profiles"][name]
-        _positive(prof["total_s"], f"profile {name}")
-        assert prof["self_time"] and prof["cumulative"]
+def test_registered_sections_listed(full):
+    reg = full[1]["registered"]
+    assert set(reg) == set(bench.SECTIONS)
+    for name, entry in reg.items():
+        assert entry["module"] == bench.SECTIONS[name]
+        assert entry["status"] in ("ok", "not available")
+
+
+FAKE = '''
+def measure(quick):
+    sum(i * i for i in range(300_000))  # something for the profiler to sample
+    return {"quick": quick, "targets": [
+        {"name": "fake_ratio", "description": "a fake", "value": 2.0, "goal": 1.5, "op": "<=", "met": True},
+        {"name": "fake_speedup", "description": "a fake", "value": 3.0, "goal": 2.0, "op": ">="}]}
+'''
+
+
+def test_registered_mechanism(tmp_path, monkeypatch):
+    """A registered module's targets join the run's (met recomputed); a missing one is "not available";
+    sections not run list their targets as not measured; --profile always profiles the section."""
+    (tmp_path / "fake_bench_section.py").write_text(FAKE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(bench, "SECTIONS", {"fake": "fake_bench_section", "absent": "no_such_bench_module"})
+    rc, report, md = _run(tmp_path, "--section", "fake,absent", "--profile", "always")
+    sys.modules.pop("fake_bench_section", None)
+    assert rc == 0
+    reg = report["registered"]
+    assert reg["absent"] == {"module": "no_such_bench_module", "status": "not available"}
+    assert reg["fake"]["status"] == "ok" and reg["fake"]["result"]["quick"] is True
+    by = {t["name"]: t for t in report["targets"]}
+    assert by["fake_ratio"]["met"] is False and by["fake_ratio"]["section"] == "fake"  # 2.0 > 1.5
+    assert by["fake_speedup"]["met"] is True
+    for name in NAMED_TARGETS:  # inprocess and http not run: listed, not measured
+        assert by[name]["met"] is None and by[name]["value"] is None and by[name]["not_measured"]
+    prof = report["profiles"]["section:fake"]
+    assert set(prof["targets"]) == {"fake_ratio", "fake_speedup"}
+    _positive(prof["total_s"], "profile total_s")
+    assert "| fake_ratio |" in md and "not available" in md
+
+
+def test_registered_error(tmp_path, monkeypatch):
+    (tmp_path / "broken_bench_section.py").write_text("def measure(quick):\n    raise ZeroDivisionError('x')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(bench, "SECTIONS", {"broken": "broken_bench_section"})
+    rc, report, _ = _run(tmp_path, "--section", "broken", "--profile", "never")
+    sys.modules.pop("broken_bench_section", None)
+    assert rc == 1
+    assert report["registered"]["broken"]["status"] == "error"
+    assert "ZeroDivisionError" in report["registered"]["broken"]["error"]
+
+
+def test_profiles(tmp_path):
+    """--profile always: one profile per code path, each naming the targets behind it."""
+    rc, report, _ = _run(tmp_path, "--section", "inprocess", "--backends", "newton,osqp", "--criteria", "energy",
+                         "--profile", "always", "--profile-dir", str(tmp_path / "prof"))
+    assert rc == 0
+    profiles = report["profiles"]
+    assert {"step:osqp", "step:newton", "allocate:osqp"} <= set(profiles)
+    assert set(profiles["step:osqp"]["targets"]) == {"step_vs_bare_osqp", "step_p99_osqp_ms"}
+    for key, prof in profiles.items():
+        _positive(prof["total_s"], key)
+        assert prof["cumulative"] and prof["self_time"]
+        assert (tmp_path / "prof" / f"{key.replace(':', '_')}.txt").exists()
 
 
 def test_bad_section():
+    p = argparse.ArgumentParser()
+    bench.configure(p)
     with pytest.raises(ValueError, match="--section"):
-        import argparse
-
-        from studies.bench import Config, configure
-        p = argparse.ArgumentParser()
-        configure(p)
-        Config(p.parse_args(["--section", "nope"]))
+        bench.Config(p.parse_args(["--section", "nope"]))
 
 
-def test_http_tiny(tmp_path):
-    path = tmp_path / "http.json"
-    rc = main(["bench", "--quick", "--section", "http", "--requests", "12", "--steps", "4", "--profile", "never",
-               "--json", str(path)])
-    assert rc == 0
-    http = json.loads(path.read_text())["http"]
-    assert "error" not in http, http.get("error")
-    for c in ("1", "16"):
-        d = http["concurrency"][c]
-        assert d["failures"] == 0
-        _timing(d["allocate"], f"c={c} allocate")
-        _timing(d["healthz"], f"c={c} healthz")
-        _positive(d["allocate_throughput_rps"], "throughput")
-    _positive(http["ratio_p50"], "ratio_p50")
-    b = http["batch"]
-    assert b["batch_size"] == 4 and b["layout"] == "items"
-    _positive(b["ratio"], "batch ratio")
-    _timing(b["per_allocation"], "batch per allocation")
+def test_render(full, tmp_path):
+    """--render prints and writes an earlier JSON without measuring."""
+    path = tmp_path / "in.json"
+    path.write_text(json.dumps(full[1]))
+    md = tmp_path / "out.md"
+    assert main(["bench", "--render", str(path), "--markdown", str(md)]) == 0
+    assert "| step_vs_bare_osqp |" in md.read_text()
