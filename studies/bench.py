@@ -22,6 +22,7 @@ of the JSON only.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import json
 import sys
@@ -207,8 +208,8 @@ def run_profiles(cfg: Config, report: dict, paper, log) -> dict:
         if kind == "server":
             prof = bench_http.profile_server(cfg, paper, cfg.profile_dir)
         elif kind == "section":
-            module = importlib.import_module(SECTIONS[what])
-            prof = bench_profile.profile(lambda: module.measure(quick=True), path.replace(":", "_"), cfg.profile_dir)
+            measure = importlib.import_module(SECTIONS[what]).measure
+            prof = bench_profile.profile(functools.partial(measure, quick=True), path.replace(":", "_"), cfg.profile_dir)
         else:
             loop = (bench_profile.step_loop if kind == "step" else bench_profile.allocate_loop)(
                 paper, what, cfg.profile_steps)

@@ -15,10 +15,26 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from allocator import CRITERIA, Allocator, AllocatorError, allocate, backend_specs, installed_backends, load_robot
+from allocator import (
+    CRITERIA,
+    Allocator,
+    AllocatorError,
+    allocate,
+    backend_specs,
+    installed_backends,
+    load_robot,
+)
 from allocator.trajectory import trajectory_states
 
-from .benchtools import not_measured, perf, ratio, ratio_target, side_by_side, summarize, target
+from .benchtools import (
+    not_measured,
+    perf,
+    ratio,
+    ratio_target,
+    side_by_side,
+    summarize,
+    target,
+)
 
 PAPER_ROBOT = "paper-4pcw"
 CRITERIA_ORDER = ("energy", "min_norm", "feasible_zone", "energy_zone", "paper")

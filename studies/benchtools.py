@@ -102,7 +102,7 @@ def ratio_target(name: str, description: str, ours: tuple[str, dict], reference:
                  **extra) -> dict:
     """A target of GOALS whose value is ours' median over the reference's (or the reverse for a speed-up,
     op ">=": the reference's median over ours); value_p99 is the same ratio of the p99s."""
-    op, goal = GOALS[name]
+    op = GOALS[name][0]
     o, r = ours[1].get("median_ms"), reference[1].get("median_ms")
     value = ratio(o, r) if op == "<=" else ratio(r, o)
     p99 = ratio(ours[1].get("p99_ms"), reference[1].get("p99_ms")) if op == "<=" else \

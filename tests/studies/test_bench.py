@@ -50,7 +50,7 @@ def full(tmp_path_factory):
 
 
 def test_exit_code_and_markdown(full):
-    rc, report, md = full
+    rc, _, md = full
     assert rc == 0
     assert md.startswith("# Benchmarks\n\nhand-written") and md.rstrip().endswith("tail")  # outside kept
     assert "\nold\n" not in md and "### Targets" in md
