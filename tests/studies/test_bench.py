@@ -194,7 +194,9 @@ def test_profiles(tmp_path):
     assert rc == 0
     profiles = report["profiles"]
     assert {"step:osqp", "step:newton", "allocate:osqp"} <= set(profiles)
-    assert set(profiles["step:osqp"]["targets"]) == {"step_vs_bare_osqp", "step_p99_osqp_ms"}
+    assert {"step_vs_bare_osqp", "step_p99_osqp_ms"} <= set(profiles["step:osqp"]["targets"])
+    fastest = next(t["fastest"] for t in report["targets"] if t["name"] == "naive_cvxpy_speedup")
+    assert "naive_cvxpy_speedup" in profiles[f"step:{fastest}"]["targets"]
     for key, prof in profiles.items():
         _positive(prof["total_s"], key)
         assert prof["cumulative"] and prof["self_time"]
