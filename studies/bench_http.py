@@ -61,7 +61,8 @@ class Server:
         import httpx
         cmd = [sys.executable]
         if self.profile_path:
-            cmd += ["-m", "pyinstrument", "-r", "json", "-o", self.profile_path, "--interval", "0.0002"]
+            cmd += ["-m", "pyinstrument", "-r", "json", "-o", self.profile_path, "--interval", "0.0002",
+                    "--use-timing-thread"]
         cmd += ["-m", "uvicorn", "api.app:app", "--host", "127.0.0.1", "--port", str(self.port),
                 "--workers", "1", "--log-level", "warning", "--no-access-log"]
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))

@@ -39,7 +39,7 @@ def profile(fn: Callable[[], object], label: str, profile_dir: str | None, top: 
     """fn() under pyinstrument: the project functions with the largest cumulative share, the functions with
     the most self time, and (with profile_dir) the full text report in DIR/label.txt."""
     from pyinstrument import Profiler
-    profiler = Profiler(interval=PROFILE_INTERVAL)
+    profiler = Profiler(interval=PROFILE_INTERVAL, use_timing_thread=True)  # the timer is slow on these VMs
     profiler.start()
     try:
         fn()

@@ -40,10 +40,10 @@ def _run(tmp_path, *args):
 
 @pytest.fixture(scope="module")
 def full(tmp_path_factory):
-    """Every built-in section, tiny; the registered ones as they are on this branch."""
+    """Every built-in section, tiny (the registered sections are other modules' to test: here, fakes)."""
     out = tmp_path_factory.mktemp("bench")
     png = out / "scaling.png"
-    rc, report, md = _run(out, "--backends", "newton,osqp", "--criteria", "energy,min_norm", "--requests", "8",
+    rc, report, md = _run(out, "--section", ",".join(bench.BUILTIN), "--backends", "newton,osqp", "--criteria", "energy,min_norm", "--requests", "8",
                           "--wheels", "2,4", "--profile", "never", "--plot", str(png))
     assert png.stat().st_size > 1000
     return rc, report, md
@@ -61,7 +61,7 @@ def test_exit_code_and_markdown(full):
 def test_meta(full):
     meta = full[1]["meta"]
     assert meta["quick"] is True
-    assert meta["sections"] == [*bench.BUILTIN, *bench.SECTIONS]
+    assert meta["sections"] == list(bench.BUILTIN)
     m = meta["machine"]
     _positive(m["nproc"], "nproc")
     assert m["cpu_model"] and m["python"] and "numpy" in m["versions"]
@@ -136,12 +136,12 @@ def test_scaling(full):
         assert isinstance(g["phrase"], str) and g["phrase"] and math.isfinite(g["exponent"])
 
 
-def test_registered_sections_listed(full):
-    reg = full[1]["registered"]
-    assert set(reg) == set(bench.SECTIONS)
-    for name, entry in reg.items():
-        assert entry["module"] == bench.SECTIONS[name]
-        assert entry["status"] in ("ok", "not available")
+def test_registry():
+    assert set(bench.SECTIONS) == {"gpm", "metrics", "sweep"}
+    assert all(m.startswith("studies.bench_") for m in bench.SECTIONS.values())
+    p = argparse.ArgumentParser()
+    bench.configure(p)
+    assert bench.Config(p.parse_args([])).sections == [*bench.BUILTIN, *bench.SECTIONS]
 
 
 FAKE = '''
