@@ -209,7 +209,8 @@ def run_profiles(cfg: Config, report: dict, paper, log) -> dict:
             prof = bench_http.profile_server(cfg, paper, cfg.profile_dir)
         elif kind == "section":
             measure = importlib.import_module(SECTIONS[what]).measure
-            prof = bench_profile.profile(functools.partial(measure, quick=True), path.replace(":", "_"), cfg.profile_dir)
+            prof = bench_profile.profile(functools.partial(measure, quick=True), path.replace(":", "_"),
+                                         cfg.profile_dir)
         else:
             loop = (bench_profile.step_loop if kind == "step" else bench_profile.allocate_loop)(
                 paper, what, cfg.profile_steps)

@@ -139,7 +139,8 @@ def sequential(client, n: int, bodies: list[dict]) -> dict:
         order = ("healthz", "allocate") if i % 2 == 0 else ("allocate", "healthz")
         for name in order:
             t0 = perf()
-            r = client.get("/healthz") if name == "healthz" else client.post("/v1/allocate", json=bodies[i % len(bodies)])
+            body = bodies[i % len(bodies)]
+            r = client.get("/healthz") if name == "healthz" else client.post("/v1/allocate", json=body)
             times[name].append(perf() - t0)
             failures += r.status_code != 200
     return {name: summarize(t) for name, t in times.items()} | {

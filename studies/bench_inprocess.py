@@ -84,8 +84,8 @@ def step_latency(robot, states, backend: str, criterion: str, items: Sequence[in
     try:
         alloc = Allocator(robot, criterion, backend)
     except AllocatorError as exc:
-        return {**row, **summarize([]), "errors": 1, "first_error": f"{type(exc).__name__}: {exc}",
-                "statuses": {}}
+        return {**row, **summarize([]), "solve_median_ms": None, "iterations_mean": None, "iterations_max": None,
+                "statuses": {}, "errors": 1, "first_error": f"{type(exc).__name__}: {exc}"}
     row["build_ms"] = (perf() - t0) * 1e3
     s = states
     times, solve_ms, iters, statuses, errors = [], [], [], {}, []

@@ -68,7 +68,7 @@ def sections(report: dict, markdown: bool) -> list[str]:
     if ip:
         heading(f"In process: Allocator.step along the paper trajectory ({ip['steps_requested']} steps "
                 f"requested), warm-started")
-        rows = [(r["backend"], r["criterion"], r["n"], fmt(r["median_ms"]), fmt(r["p99_ms"]), fmt(r.get("solve_median_ms")),
+        rows = [(r["backend"], r["criterion"], r["n"], fmt(r["median_ms"]), fmt(r["p99_ms"]), fmt(r["solve_median_ms"]),
                  fmt(r["iterations_mean"], 2), fmt(r.get("first_step_ms")),
                  (",".join(f"{k}={v}" for k, v in sorted(r["statuses"].items())) or "-")
                  + (f" err={r['errors']}" if r["errors"] else ""))

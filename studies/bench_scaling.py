@@ -39,11 +39,10 @@ def growth(points: list[tuple[int, float]]) -> dict:
         if len(big) >= 2 else None
     s = slope_big if slope_big is not None else slope
     first, last = points[0], points[-1]
-    for bound, shape in ((0.15, "flat: per-call overhead dominates"), (0.6, f"sublinear, about n^{s:.1f}"),
-                         (1.3, f"about linear, n^{s:.1f}"), (1.75, f"superlinear, n^{s:.1f}"),
-                         (2.3, f"about quadratic, n^{s:.1f}"), (float("inf"), f"steeply, n^{s:.1f}")):
-        if s < bound:
-            break
+    shapes = ((0.15, "flat: per-call overhead dominates"), (0.6, f"sublinear, about n^{s:.1f}"),
+              (1.3, f"about linear, n^{s:.1f}"), (1.75, f"superlinear, n^{s:.1f}"),
+              (2.3, f"about quadratic, n^{s:.1f}"), (float("inf"), f"steeply, n^{s:.1f}"))
+    shape = next(phrase for bound, phrase in shapes if s < bound)
     peak = max(points, key=lambda p: p[1])
     if peak[1] > 3 * max(first[1], last[1]):
         shape = f"irregular, peak {peak[1]:.3g} ms at n={peak[0]} (iteration counts vary with the geometry)"
@@ -85,7 +84,8 @@ def plot(section: dict, path: str) -> str:
     backends = sorted({r["backend"] for r in section["results"]}, key=lambda b: (b.startswith("qpsolvers:"), b))
     colors = plt.get_cmap("tab20").colors
     for i, b in enumerate(backends):
-        rows = sorted((r for r in section["results"] if r["backend"] == b and r["median_ms"]), key=lambda r: r["wheels"])
+        rows = sorted((r for r in section["results"] if r["backend"] == b and r["median_ms"]),
+                      key=lambda r: r["wheels"])
         if rows:
             ax.plot([r["wheels"] for r in rows], [r["median_ms"] for r in rows], marker="o", ms=4, lw=1.6,
                     ls="--" if b.startswith("qpsolvers:") else "-", color=colors[i % len(colors)], label=b)

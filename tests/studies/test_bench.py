@@ -43,7 +43,8 @@ def full(tmp_path_factory):
     """Every built-in section, tiny (the registered sections are other modules' to test: here, fakes)."""
     out = tmp_path_factory.mktemp("bench")
     png = out / "scaling.png"
-    rc, report, md = _run(out, "--section", ",".join(bench.BUILTIN), "--backends", "newton,osqp", "--criteria", "energy,min_norm", "--requests", "8",
+    rc, report, md = _run(out, "--section", ",".join(bench.BUILTIN), "--backends", "newton,osqp",
+                          "--criteria", "energy,min_norm", "--requests", "8",
                           "--wheels", "2,4", "--profile", "never", "--plot", str(png))
     assert png.stat().st_size > 1000
     return rc, report, md
