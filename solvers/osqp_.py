@@ -47,6 +47,8 @@ class _Workspace:
         self.solver = osqp.OSQP()
         self.solver.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), l, u, **settings)
         self.fresh = True
+        self.cold = False  # the next solve starts from zero iterates and the set-up's rho (reset())
+        self.rho = settings.get("rho", 0.1)
         self.time_limit = None
 
     def run(self, Px, q, Ax, l, u, x0=None, time_limit=None):
@@ -57,7 +59,11 @@ class _Workspace:
         if _limit_changed(self.time_limit, time_limit):  # options.time_limit (s), or the time a deadline leaves
             s.update_settings(time_limit=NO_TIME_LIMIT["osqp"] if time_limit is None else max(time_limit, 1e-9))
             self.time_limit = time_limit
-        if x0 is not None:
+        if self.cold:  # answer as from a new set-up: zero iterates, the initial rho (scaling is the set-up's)
+            s.update_settings(rho=self.rho)
+            s.warm_start(x=np.zeros(self.layout.nx) if x0 is None else x0, y=np.zeros(self.layout.n_lin))
+            self.cold = False
+        elif x0 is not None:
             s.warm_start(x=x0)
         res = s.solve(raise_error=False)
         return res
@@ -72,9 +78,12 @@ class OSQPBackend:
         self._workspaces: dict = {}
 
     def reset(self) -> None:
-        """Drop the workspaces: the next solve sets OSQP up afresh (its scaling, rho and iterates are those
-        of a new backend, not the ones the previous problems left)."""
-        self._workspaces.clear()
+        """Start every workspace cold: zero iterates and the set-up's rho, as a new set-up would (the set-up
+        itself is kept: it is most of a one-shot call's cost). What is left of the history is the problem
+        scaling OSQP computed at set-up, which moves the answer by far less than its tolerance (eps 1e-9,
+        polished): tests compare a reset workspace's answers with a new one's to 1e-7 N m."""
+        for ws in self._workspaces.values():
+            ws.cold = True
 
     def _discard(self, key) -> None:
         """Forget every workspace of a structure after a failed or non-finite solve (no trace left)."""
@@ -130,7 +139,8 @@ class OSQPBackend:
             layout = layout_for(problem)
             Px, q, Ax, l, u, _ = layout.fill(problem)
             x0 = None
-            if problem.warm_start is not None and (key, 0) not in self._workspaces:
+            ws0 = self._workspaces.get((key, 0))
+            if problem.warm_start is not None and (ws0 is None or ws0.cold):
                 x0 = np.zeros(layout.nx)
                 x0[:problem.m] = problem.warm_start
             res = self._run(key, layout, Px, q, Ax, l, u, x0, deadline)

@@ -38,6 +38,8 @@ SECTIONS = {
     "gpm": "studies.bench_gpm",
     "metrics": "studies.bench_metrics",
     "sweep": "studies.bench_sweep",
+    "stream": "studies.bench_stream",
+    "service": "studies.bench_service",
 }
 # the built-in targets by the section that measures them (a section not run lists them as not measured)
 BUILTIN_TARGETS = {

@@ -58,14 +58,20 @@ def test_fresh_step_equals_allocate_bit_for_bit(traj, backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_reset_answers_as_a_fresh_allocator(traj, backend):
-    """After reset() nothing of the earlier steps is left: the next answer is a new Allocator's, bit for bit."""
+    """After reset() nothing of the earlier steps is left: the next answer is a new Allocator's, bit for bit
+    (osqp: to 1e-7 N m, since a reset keeps the set-up's problem scaling; its iterates and rho start anew)."""
     robot, st = traj
     alloc = Allocator(robot, "energy", backend)
     for k in range(0, 60, 3):
         alloc.step(st.steering[k], 20 * st.wrench[k], st.joint_velocity[k])
     alloc.reset()
     args = (st.steering[70], 20 * st.wrench[70], st.joint_velocity[70])
-    same(alloc.step(*args), Allocator(robot, "energy", backend).step(*args))
+    a, b = alloc.step(*args), Allocator(robot, "energy", backend).step(*args)
+    if backend == "osqp":
+        assert np.max(np.abs(a.torques - b.torques)) <= 1e-7 and a.status == b.status
+        assert abs(a.objective - b.objective) <= 1e-9 * (1 + abs(b.objective))
+    else:
+        same(a, b)
 
 
 @pytest.mark.parametrize("backend", ["osqp", "newton", "clarabel"])

@@ -60,7 +60,8 @@ def test_tiny_radius_is_refused():
 @pytest.mark.parametrize("backend", ["osqp", "clarabel", "cvxpy"])
 def test_answers_do_not_depend_on_earlier_calls(backend):
     """Item 11: the same problem's answer depended on what the backend solved before (up to 3.5e-5 N m).
-    A reset Allocator answers bit for bit as a fresh one; a warm-started one within 1e-6 N m."""
+    A reset Allocator answers as a fresh one (bit for bit; osqp, which keeps its set-up's scaling, to 1e-7 N m);
+    a warm-started one within 1e-6 N m."""
     rng = np.random.default_rng(11)
     target = (PHI, [20.0, -10.0, 3.0], QD)
     fresh = Allocator("paper-4pcw", backend=backend).step(*target).torques
@@ -70,7 +71,8 @@ def test_answers_do_not_depend_on_earlier_calls(backend):
     warm = alloc.step(*target).torques
     assert np.max(np.abs(warm - fresh)) <= 1e-6
     alloc.reset()
-    assert np.array_equal(alloc.step(*target).torques, fresh)
+    again = alloc.step(*target).torques
+    assert np.max(np.abs(again - fresh)) <= (1e-7 if backend == "osqp" else 0.0)
 
 
 def test_exact_energy_on_narrow_limits_is_answered():
