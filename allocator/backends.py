@@ -136,6 +136,7 @@ def backend_spec(name: str) -> BackendSpec:
     return spec
 
 
+@functools.cache
 def backend_installed(spec: BackendSpec) -> bool:
     """Usable here: its packages and its module are present (and, for qpsolvers, that solver)."""
     if not spec.installed or importlib.util.find_spec(spec.module) is None:

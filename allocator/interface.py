@@ -26,6 +26,8 @@ from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_s
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import (
+    WRENCH_FLOOR,
+    WRENCH_RTOL,
     closest_wrench,
     kkt_residual,
     lost_directions,
@@ -337,7 +339,6 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
     contact = problem.contact
     crit = problem.criterion
-    tol = wrench_tolerance(C, F, lo, up)
     unallocated = None
     lost = None
     if saturated is not None:
@@ -365,8 +366,12 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         raise BackendFailure(name, sol.message or sol.status)
     # every branch returns torques within the limits (polish and the saturation step clip): never outside
     residual = float(np.abs(r).max()) if r.size else 0.0
-    if status == "optimal" and residual > tol:
-        raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance {tol:.3g})")
+    # the tolerance is at least its wrench-relative part: only a residual above that needs the capacity term
+    if status == "optimal" and residual > WRENCH_RTOL * float(np.abs(F).max()) + WRENCH_FLOOR:
+        tol = wrench_tolerance(C, F, lo, up)
+        if residual > tol:
+            raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance "
+                                 f"{tol:.3g})")
     objective = float(crit.values(tau).sum())
     if status == "optimal" and not np.isfinite(objective):
         raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
