@@ -36,7 +36,15 @@ from .feasibility import (
     strictly_feasible_point,
     wrench_tolerance,
 )
-from .problem import SATURATION_MODES, STARTS, AllocationProblem, AllocationResult, Options, Solution
+from .problem import (
+    PRECONDITIONERS,
+    SATURATION_MODES,
+    STARTS,
+    AllocationProblem,
+    AllocationResult,
+    Options,
+    Solution,
+)
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError, into_circles, polygon_normals
 from .validation import (
@@ -86,6 +94,13 @@ def _start(v: object, key: str) -> str:
     return str(v)
 
 
+def _preconditioner(v: object, key: str) -> str:
+    if v not in PRECONDITIONERS:
+        raise AllocationInputError("options.preconditioner",
+                                   f"unknown preconditioner {v!r}; preconditioners: {list(PRECONDITIONERS)}")
+    return str(v)
+
+
 def _weights(v: object, key: str) -> tuple:
     if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, (Sequence, np.ndarray)):
         raise AllocationInputError("options.weights", f"must be a list of numbers (one per joint), got {v!r}")
@@ -129,8 +144,8 @@ def _solver(v: object, key: str) -> str:
 # each option's check, defined once (the service's schema states the same bounds)
 OPTION_CHECKS = {"delta": _delta, "tolerance": _positive, "max_iterations": _max_iterations,
                  "time_limit": _positive, "weights": _weights, "zone_weight": _positive, "start": _start,
-                 "solver": _solver, "saturation": _saturation, "wrench_weights": _wrench_weights,
-                 "polygon_sides": _polygon_sides}
+                 "preconditioner": _preconditioner, "solver": _solver, "saturation": _saturation,
+                 "wrench_weights": _wrench_weights, "polygon_sides": _polygon_sides}
 
 
 def make_options(**options: object) -> Options:
@@ -689,7 +704,7 @@ def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, w
     robot: a Robot, a preset name or an inline description. steering: n angles (rad). wrench: (f_x, f_y,
     m_z). joint_velocity (2n) or twist (3): optional, feeds [tau qdot]+ and the reported power. limits:
     optional (lower, upper) override. warm_start: a previous torque vector. options: delta, tolerance,
-    max_iterations, time_limit, weights, zone_weight, start, solver.
+    max_iterations, time_limit, weights, zone_weight, start, preconditioner, solver.
     """
     return Allocator(robot, criterion, backend, failed_joints=failed_joints, **options).step(
         steering, wrench, joint_velocity, twist=twist, limits=limits, warm_start=warm_start,

@@ -37,6 +37,13 @@ STARTS: dict[str, str] = {
     "warm_start": "the previous torque projected onto the new C^T tau = F (Eq. 40)",
 }
 
+# gpm's search direction (options.preconditioner), defined once (docs/gpm.md)
+PRECONDITIONERS: dict[str, str] = {
+    "diagonal": "scaled projected gradient d = -P D P grad H, P = Z Z^T (Eq. 31's projector), D = diag(1/H'')",
+    "none": "the paper's plain projected steepest descent d = -P grad H / ||P grad H|| (Eq. 39)",
+}
+DEFAULT_PRECONDITIONER = "diagonal"
+
 
 @dataclass(frozen=True, eq=False)
 class Options:
@@ -49,6 +56,7 @@ class Options:
     weights: tuple | None = None  # min_norm weights
     zone_weight: float | None = None  # energy_zone's w
     start: str = "auto"  # gpm: all_ones | pseudo_inverse | warm_start | auto
+    preconditioner: str = DEFAULT_PRECONDITIONER  # gpm: diagonal (scaled) | none (the paper's plain method)
     solver: str | None = None  # cvxpy: underlying solver
     saturation: str = "least_squares"  # what a wrench beyond reach becomes (SATURATION_MODES)
     wrench_weights: tuple | None = None  # (w_x, w_y, w_z) of the least-squares misfit

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
 
 from allocator.criteria import CRITERIA
 from allocator.presets import PRESETS
-from allocator.problem import SATURATION_MODES, STARTS
+from allocator.problem import DEFAULT_PRECONDITIONER, PRECONDITIONERS, SATURATION_MODES, STARTS
 from allocator.validation import MAX_ITERATION_CAP, MAX_MAGNITUDE
 
 MAX_WHEELS = 32  # most PCWs an inline robot may have (64 joints)
@@ -192,6 +192,9 @@ class AllocationOptions(_Strict):
     zone_weight: Positive | None = Field(None, description="energy_zone's w (default 1)")
     start: Literal[tuple(STARTS)] | None = Field(  # type: ignore[valid-type]
         None, description="gpm starting point")
+    preconditioner: Literal[tuple(PRECONDITIONERS)] | None = Field(  # type: ignore[valid-type]
+        None, description=f"gpm search direction: diagonal (scaled projected gradient) or none (the paper's "
+                          f"plain steepest descent); default {DEFAULT_PRECONDITIONER}")
     solver: Name | None = Field(None, description="cvxpy: the underlying solver")
     saturation: Literal[tuple(SATURATION_MODES)] | None = Field(  # type: ignore[valid-type]
         None, description="a wrench beyond reach: least_squares (default, the closest wrench) or "
