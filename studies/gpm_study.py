@@ -55,7 +55,7 @@ def problems(robot, states, criterion: str, **options):
 
 
 def run_chain(backend, probs, start: str, tolerance: float | None = None, max_iterations: int | None = None,
-              repeats: int = 1):
+              repeats: int = 1, preconditioner: str | None = None):
     """Solve every step with one backend and start rule; the warm start chains each step's result.
 
     Returns dict of arrays: iterations, solve_ms (backend only), call_ms (solve_with), objective, torques,
@@ -76,6 +76,8 @@ def run_chain(backend, probs, start: str, tolerance: float | None = None, max_it
             changes["tolerance"] = tolerance
         if max_iterations is not None:
             changes["max_iterations"] = max_iterations
+        if preconditioner is not None:
+            changes["preconditioner"] = preconditioner
         p = dataclasses.replace(p, options=dataclasses.replace(p.options, **changes),
                                 warm_start=prev if start == "warm_start" else None)
         call_ms[k] = solve_ms[k] = np.inf
@@ -135,7 +137,8 @@ def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance
            "paper_table3": PAPER_TABLE3, "criteria": {}}
     say = progress or (lambda msg: None)
     for crit in criteria:
-        probs = problems(robot, states, crit, max_iterations=max_iterations, delta=delta)
+        # gpm here is the paper's plain method (preconditioner "none"); newton ignores the option
+        probs = problems(robot, states, crit, max_iterations=max_iterations, delta=delta, preconditioner="none")
         c = out["criteria"][crit] = {"gpm": {}, "newton": {}}
         ref = run_chain(N, probs, "warm_start", tolerance=REFERENCE_TOLERANCE)
         say(f"{crit}: newton reference done")
@@ -198,6 +201,92 @@ def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance
     return out
 
 
+WIDTHS = (0.1, 0.01)  # the paper's smoothing width and SPEC's
+VARIANTS = {"gpm_plain": ("gpm", "none"), "gpm_scaled": ("gpm", "diagonal"), "newton": ("newton", None)}
+
+
+def side_by_side(criteria=("paper", "energy_zone"), deltas=WIDTHS, steps: int | None = None,
+                 tolerance: float = 1e-8, starts=STARTS, robot="paper-4pcw", speed: float = 1.0,
+                 max_iterations: int = 5000, progress=None) -> dict:
+    """Table 3 with plain gpm (the paper's method, preconditioner "none"), scaled gpm ("diagonal") and
+    newton side by side: mean / p99 / max iterations per step for each starting point and smoothing width,
+    and the largest relative objective gap to the newton reference (tolerance 1e-12, warm-started)."""
+    from solvers import gpm, newton
+
+    robot, states = scenario(robot, speed, steps)
+    backends = {"gpm": gpm.create(), "newton": newton.create()}
+    say = progress or (lambda msg: None)
+    out = {"robot": robot.name, "steps": len(states), "speed": speed, "tolerance": tolerance,
+           "max_iterations": max_iterations, "paper_table3": PAPER_TABLE3, "widths": {}}
+    for delta in deltas:
+        w = out["widths"][f"{delta:g}"] = {}
+        for crit in criteria:
+            probs = problems(robot, states, crit, max_iterations=max_iterations, delta=delta)
+            ref = run_chain(backends["newton"], probs, "warm_start", tolerance=REFERENCE_TOLERANCE)
+            c = w[crit] = {}
+            for start in starts:
+                row = c[start] = {"paper": PAPER_TABLE3[start]}
+                for name, (backend, pre) in VARIANTS.items():
+                    r = run_chain(backends[backend], probs, start, tolerance=tolerance, preconditioner=pre)
+                    its = r["iterations"]
+                    row[name] = {"mean": float(np.mean(its)), "p99": float(np.percentile(its, 99)),
+                                 "max": int(np.max(its)),
+                                 "max_rel_objective_gap": float(np.max(_rel_gap(r["objective"], ref["objective"]))),
+                                 "capped_steps": sum(1 for s in r["status"] if "cap" in s or "stalled" in s)}
+                say(f"delta {delta:g} {crit} {start}: " + ", ".join(
+                    f"{n} {row[n]['mean']:.2f}" for n in VARIANTS))
+    return out
+
+
+def side_by_side_summary(res: dict) -> str:
+    lines = [f"Table 3 side by side: {res['robot']}, {res['steps']} steps, speed {res['speed']}, tolerance "
+             f"{res['tolerance']:g}; mean / p99 / max iterations per step; gap = largest relative objective gap "
+             f"to newton at 1e-12"]
+    for delta, w in res["widths"].items():
+        for crit, c in w.items():
+            lines.append(f"\n[delta {delta}, {crit}]")
+            lines.append(f"{'start':<16}{'paper':>7}  " + "  ".join(f"{n:>24}" for n in VARIANTS))
+            for start, row in c.items():
+                cells = "  ".join(f"{row[n]['mean']:>8.2f}/{row[n]['p99']:>5.0f}/{row[n]['max']:>4d} "
+                                  f"{row[n]['max_rel_objective_gap']:>5.0e}" for n in VARIANTS)
+                lines.append(f"{start:<16}{row['paper']:>7.2f}  {cells}")
+    return "\n".join(lines)
+
+
+def plot_side_by_side(res: dict, path: str) -> str:
+    """Bar chart: mean iterations per step by start, plain / scaled gpm / newton / the paper's Table 3, one
+    panel per (width, criterion); log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [(d, c) for d, w in res["widths"].items() for c in w]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.6), sharey=True, squeeze=False)
+    colors = {"paper": "0.6", "gpm_plain": "tab:red", "gpm_scaled": "tab:green", "newton": "tab:blue"}
+    labels = {"paper": "paper Table 3", "gpm_plain": "gpm plain (none)", "gpm_scaled": "gpm scaled (diagonal)",
+              "newton": "newton"}
+    for ax, (delta, crit) in zip(axes[0], panels):
+        c = res["widths"][delta][crit]
+        starts = list(c)
+        x = np.arange(len(starts))
+        for i, name in enumerate(("paper", *VARIANTS)):
+            vals = [c[s][name] if name == "paper" else c[s][name]["mean"] for s in starts]
+            ax.bar(x + (i - 1.5) * 0.2, np.maximum(vals, 1e-2), 0.2, color=colors[name], label=labels[name])
+        ax.set_xticks(x, [s.replace("_", " ") for s in starts], fontsize=8)
+        ax.set_yscale("log")
+        ax.set_title(f"{crit}, delta = {delta} N m", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("mean iterations per step")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"GPM iterations per step along the paper trajectory ({res['steps']} steps, tolerance "
+                 f"{res['tolerance']:g})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _summary(res: dict) -> str:
     lines = [f"GPM iteration study: {res['robot']}, {res['steps']} steps, speed {res['speed']}, "
              f"smoothing delta {res['delta'] if res['delta'] is not None else 'default (0.01)'}, "
@@ -250,23 +339,39 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--criteria", default="paper,energy_zone", help="comma-separated criteria")
     parser.add_argument("--steps", type=int, default=None, help="first N steps only (default: all 1257)")
     parser.add_argument("--tolerance", type=float, default=1e-8, help="tolerance of the start comparison")
+    parser.add_argument("--deltas", default=",".join(f"{d:g}" for d in WIDTHS),
+                        help="smoothing widths of the side-by-side table (default 0.1,0.01)")
+    parser.add_argument("--figure", default=None, help="write the side-by-side bar chart (PNG) to this file")
+    parser.add_argument("--detail", action="store_true",
+                        help="also the detailed study of plain gpm at --delta (tolerance sweep, timing, "
+                             "conditioning; about 15 min of one core on the whole trajectory)")
     parser.add_argument("--tolerances", default=",".join(f"{t:g}" for t in DEFAULT_TOLERANCES),
-                        help="tolerances of the warm-start sweep")
+                        help="tolerances of the warm-start sweep (--detail)")
     parser.add_argument("--speed", type=float, default=1.0, help="trajectory speed factor k")
     parser.add_argument("--max-iterations", type=int, default=5000)
-    parser.add_argument("--delta", type=float, default=None, help="smoothing width (default 0.01; paper 0.1)")
-    parser.add_argument("--timing-repeats", type=int, default=3, help="solves per step for the timing runs")
+    parser.add_argument("--delta", type=float, default=None, help="--detail: smoothing width (default 0.01; paper 0.1)")
+    parser.add_argument("--timing-repeats", type=int, default=3, help="--detail: solves per step for the timing runs")
     parser.add_argument("--json", default=None, help="also write the full result to this file")
 
 
 def run(args) -> int:
     import sys
 
-    res = study(criteria=tuple(c for c in args.criteria.split(",") if c), steps=args.steps,
-                tolerance=args.tolerance, tolerances=tuple(float(t) for t in args.tolerances.split(",") if t),
-                speed=args.speed, max_iterations=args.max_iterations, delta=args.delta,
-                timing_repeats=args.timing_repeats, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
-    print(_summary(res))
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    criteria = tuple(c for c in args.criteria.split(",") if c)
+    res = {"side_by_side": side_by_side(criteria=criteria, deltas=tuple(float(d) for d in args.deltas.split(",") if d),
+                                        steps=args.steps, tolerance=args.tolerance, speed=args.speed,
+                                        max_iterations=args.max_iterations, progress=say)}
+    print(side_by_side_summary(res["side_by_side"]))
+    if args.figure:
+        print(f"(figure written to {plot_side_by_side(res['side_by_side'], args.figure)})", file=sys.stderr)
+    if args.detail:
+        res["detail"] = study(criteria=criteria, steps=args.steps, tolerance=args.tolerance,
+                              tolerances=tuple(float(t) for t in args.tolerances.split(",") if t),
+                              speed=args.speed, max_iterations=args.max_iterations, delta=args.delta,
+                              timing_repeats=args.timing_repeats, progress=say)
+        print()
+        print(_summary(res["detail"]))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=1)

@@ -217,6 +217,8 @@ def run_scenario(robot, speed: float = 1.0, duration: float | None = None, *, de
                 kw = dict(extra or {})
                 if start is not None:
                     kw["start"] = start
+                if b == "gpm":
+                    kw["preconditioner"] = "none"  # Table 3: the paper's plain projected steepest descent
                 return allocate(robot, phi, F, qd, criterion, b, warm_start=warm, **kw)  # noqa: B023 (called in this step)
 
             res, used, errors = _try(one, backends)
