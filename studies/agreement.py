@@ -21,7 +21,10 @@ The torques are unique wherever the criterion is strictly convex on the feasible
 also at delta = 0), min_norm (weights > 0) and the barriers (1/g strictly convex) are; only saturated
 results are not, hence the unallocated wrench there.
 
-`paper` (non-convex) is run on the local backends (gpm, newton) that exist here, from the same start
+`gpm` runs as the paper's plain method (options.preconditioner = "none") and again as `gpm-scaled` (the scaled
+gradient projection, preconditioner "diagonal"): VARIANTS.
+
+`paper` (non-convex) is run on the local backends (gpm, gpm-scaled, newton) that exist here, from the same start
 (options.start = "pseudo_inverse"); their deviation is reported, and counted against the tolerance only as
 information (local methods may legitimately reach different local minima).
 """
@@ -46,6 +49,10 @@ CONFIGS = (("energy", 0.01), ("energy", 0.0), ("min_norm", None), ("feasible_zon
            ("energy_zone", 0.01), ("energy_zone", 0.0))
 PAPER_CONFIG = ("paper", 0.01)
 FRACTIONS = (1e-4, 1e-2, 0.3, 0.7, 0.95, 0.999, 1.05, 2.0)
+# backend variants run as their own column: name -> (backend, options). `gpm` is the paper's plain method,
+# `gpm-scaled` the scaled gradient projection (issue 18); every other name is a backend at its defaults.
+VARIANTS = {"gpm": ("gpm", {"preconditioner": "none"}), "gpm-scaled": ("gpm", {"preconditioner": "diagonal"})}
+LOCAL = ("gpm", "gpm-scaled", "newton")  # the null-space methods (local on the non-convex paper criterion)
 
 
 @dataclass
@@ -177,6 +184,7 @@ def available_backends(criterion: str, delta) -> list[str]:
         if delta == 0 and not spec.exact and criterion in ("energy", "energy_zone", "paper"):
             continue
         names.append(name)
+        names.extend(v for v, (base, _) in VARIANTS.items() if base == name and v != name)
     return sorted(names)
 
 
@@ -195,7 +203,9 @@ class Outcome:
 
 def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
     from allocator.interface import build_problem, make_options, solve_with
-    opts = {} if delta is None else {"delta": delta}
+    opts = dict(VARIANTS.get(name, (name, {}))[1])
+    if delta is not None:
+        opts["delta"] = delta
     if start is not None:
         opts["start"] = start
     try:
@@ -286,7 +296,7 @@ def run_suite(cases=None, configs=CONFIGS, backends=None, include_paper=True, lo
         if backends is not None:
             names = [n for n in names if n in backends]
         if criterion == "paper":
-            names = [n for n in names if n in ("gpm", "newton")]
+            names = [n for n in names if n in LOCAL]
         if not names:
             continue
         results = {}
@@ -296,7 +306,7 @@ def run_suite(cases=None, configs=CONFIGS, backends=None, include_paper=True, lo
             for case in cases:
                 key = (name, case.robot.m)
                 if key not in instances:
-                    instances[key] = backend_spec(name).create()
+                    instances[key] = backend_spec(VARIANTS.get(name, (name, {}))[0]).create()
                 out.append(run_case(instances[key], name, case, criterion, delta, start))
             results[name] = out
             s = _single_stats(out, cases)
@@ -409,7 +419,7 @@ def format_report(rep: Report, full: bool = True) -> str:
         for (label, name), (case, msg) in errs:
             lines.append(f"- {label} {name} on {case}: error {msg[:200]}")
     lines.append("")
-    local = {"gpm", "newton"}
+    local = set(LOCAL)
 
     def verdict(select):
         sel = {k: ps for k, ps in rep.pairs.items() if select(k)}
@@ -423,7 +433,7 @@ def format_report(rep: Report, full: bool = True) -> str:
 
     lines.append("Summary: convex backends among themselves: " + verdict(
         lambda k: k[0] not in rep.informational and not ({k[1], k[2]} & local)) + ".")
-    lines.append("Local backends (gpm, newton) against the rest on the convex criteria: " + verdict(
+    lines.append("Local backends (gpm, gpm-scaled, newton) against the rest on the convex criteria: " + verdict(
         lambda k: k[0] not in rep.informational and bool({k[1], k[2]} & local)) + ".")
     lines.append("paper (local backends, same start; informational): " + verdict(
         lambda k: k[0] in rep.informational) + ".")

@@ -15,7 +15,7 @@ import pytest
 from studies import agreement as A
 
 SUBSET_STEP = 3
-LOCAL = ("gpm", "newton")
+LOCAL = A.LOCAL  # gpm (plain), gpm-scaled, newton
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,7 @@ def test_results_meet_wrench_and_limits(convex_report, cases):
     assert not errors
 
 
-@pytest.mark.parametrize("local", ["gpm", "newton"])
+@pytest.mark.parametrize("local", ["gpm", "gpm-scaled", "newton"])
 @pytest.mark.parametrize("config", [("energy", 0.01), ("min_norm", None), ("feasible_zone", None),
                                     ("energy_zone", 0.01)])
 def test_local_backends_agree_with_clarabel(cases, local, config):
@@ -86,9 +86,9 @@ def test_local_backends_agree_with_clarabel(cases, local, config):
     # wherever the local backend says it converged, it reached clarabel's optimum
     assert ps.max_dtau <= A.TORQUE_TOL, (ps.worst, ps.failures[:3])
     assert ps.deviations == 0, ps.failures[:3]
-    # newton always converges; gpm (steepest descent) may stop at its 20000-iteration cap on badly
-    # conditioned random robots, and then says so (converged = False), on a small minority of cases
-    assert ps.unconverged <= (0 if local == "newton" else 0.1 * ps.cases), ps.failures[:5]
+    # newton and scaled gpm always converge; plain gpm (steepest descent) may stop at its 20000-iteration
+    # cap on badly conditioned random robots, and then says so (converged = False), on a small minority
+    assert ps.unconverged <= (0.1 * ps.cases if local == "gpm" else 0), ps.failures[:5]
 
 
 def test_local_backends_on_paper_agree_from_the_same_start(cases):
@@ -96,12 +96,22 @@ def test_local_backends_on_paper_agree_from_the_same_start(cases):
     if len(names) < 2:
         pytest.skip("needs both local backends (gpm, newton)")
     rep = A.run_suite(cases=cases, configs=(), backends=names, include_paper=True)
-    (ps,) = rep.pairs.values()
-    assert ps.errors == 0
-    # from the same start both reach the same stationary point of the same non-convex function, wherever
-    # both say they converged; gpm's non-convergence (iteration cap) is reported, on a small minority
-    assert ps.deviations == 0 and ps.mismatches == 0, A.format_report(rep)
-    assert ps.unconverged <= 0.1 * ps.cases, A.format_report(rep)
+    assert len(rep.pairs) == len(names) * (len(names) - 1) // 2
+    for (_, a, b), ps in rep.pairs.items():
+        assert ps.errors == 0, (a, b)
+        # from the same start all reach the same stationary point of the same non-convex function, wherever
+        # both say they converged; plain gpm's non-convergence (iteration cap) is reported, on a minority
+        assert ps.deviations == 0 and ps.mismatches == 0, (a, b, A.format_report(rep))
+        assert ps.unconverged <= 0.1 * ps.cases, (a, b, A.format_report(rep))
+
+
+def test_scaled_gpm_is_a_variant_with_its_own_options():
+    """gpm-scaled runs the gpm backend with preconditioner "diagonal", gpm with "none" (the paper's)."""
+    assert A.VARIANTS["gpm"] == ("gpm", {"preconditioner": "none"})
+    assert A.VARIANTS["gpm-scaled"] == ("gpm", {"preconditioner": "diagonal"})
+    for crit, delta in A.CONFIGS:
+        names = A.available_backends(crit, 0.01 if delta is None else delta)
+        assert ("gpm" in names) == ("gpm-scaled" in names), (crit, delta)
 
 
 def test_report_verdict_separates_iteration_caps_from_disagreements():
