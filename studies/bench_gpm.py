@@ -46,17 +46,26 @@ def _chain(robot, states, criterion, backend, steps, **options):
     from allocator import Allocator
 
     alloc = Allocator(robot, criterion, backend, **options)
-    its, ms, obj, unconverged = [], [], [], 0
+    scaled = backend == "gpm" and alloc.options.preconditioner == "diagonal"
+    probe = None
+    if scaled:
+        from solvers import gpm
+        probe = gpm.create()
+    its, ms, obj, unconverged, metrics = [], [], [], 0, []
     for k in range(steps):
         t0 = time.perf_counter()
-        r = alloc.step(states.steering[k], states.wrench[k], states.joint_velocity[k])
+        problem = alloc.problem(states.steering[k], states.wrench[k], states.joint_velocity[k])
+        r = alloc.solve(problem)
         wall = (time.perf_counter() - t0) * 1e3
+        if probe is not None:  # untimed: how often the metric was taken (1 + refreshes) on this step
+            sol = probe.solve(problem)
+            metrics.append(0 if sol.iterations == 0 else 1 + sol.info.get("metric_refreshes", 0))
         its.append(-1 if r.iterations is None else int(r.iterations))
         ms.append(min(wall, r.solve_time_ms) if r.solve_time_ms > 0 else wall)
         obj.append(r.objective)
         unconverged += not r.converged
     return {"iterations": np.array(its), "ms": np.array(ms), "objective": np.array(obj),
-            "unconverged": unconverged}
+            "unconverged": unconverged, "metric_evaluations": np.array(metrics) if scaled else None}
 
 
 def _summary(run, ref_obj):
@@ -65,6 +74,12 @@ def _summary(run, ref_obj):
     out = {"time_median_ms": float(np.median(ms)), "time_p99_ms": float(np.percentile(ms, 99)),
            "max_rel_objective_gap": float(gap.max()),
            "steps_within_accuracy": float(np.mean(gap <= ACCURACY)), "unconverged_steps": run["unconverged"]}
+    if run.get("metric_evaluations") is not None:
+        m = run["metric_evaluations"]
+        # metric evaluations per iteration: 1.0 would be Newton's count of Hessian evaluations
+        out["metric_evaluations_mean"] = float(m.mean())
+        out["metric_evaluations_per_iteration"] = float(m.sum() / max(its.sum(), 1))
+        out["iterations_after_first_mean"] = float(np.maximum(its - 1, 0).mean())
     if its.min() >= 0:
         out.update({"iterations_mean": float(its.mean()), "iterations_p99": float(np.percentile(its, 99)),
                     "iterations_max": int(its.max())})
@@ -132,6 +147,11 @@ def format_report(res: dict) -> str:
                   if "iterations_mean" in s else f"{'-':>8} {'-':>7} {'-':>7}")
             lines.append(f"{r['delta']:>6g} {r['criterion']:<12} {name:<11} {it} {s['time_median_ms']:>8.3f} "
                          f"{s['time_p99_ms']:>8.3f} {s['max_rel_objective_gap']:>9.1e}")
+    for r in res["runs"]:
+        s = r["variants"].get("gpm_scaled", {})
+        if "metric_evaluations_mean" in s:
+            lines.append(f"gpm_scaled delta {r['delta']:g} {r['criterion']}: metric taken {s['metric_evaluations_mean']:.2f} "
+                         f"times per step, {s['metric_evaluations_per_iteration']:.2f} per iteration")
     for t in res["targets"]:
         lines.append(f"target {t['name']}: {t['value']:.2f} {t['op']} {t['goal']:g} "
                      f"({'met' if t['met'] else 'NOT met'}; p99 {t['p99']:.1f}, max {t['max']}, "
