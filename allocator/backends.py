@@ -71,7 +71,9 @@ QPSOLVERS_KNOWN = ("clarabel", "daqp", "highs", "osqp", "piqp", "proxqp", "quadp
 _STATIC_SPECS = (
     BackendSpec("gpm", "solvers.gpm", "create", ALL_CRITERIA, False, ("numpy",),
                 "The paper's gradient projection method (Eqs. 31-40): projected steepest descent in the null "
-                "space of C^T with a line search that stays strictly inside the limits."),
+                "space of C^T with a line search that stays strictly inside the limits; scaled by a diagonal "
+                "curvature metric by default (options.preconditioner = 'diagonal'; 'none' = the paper's plain "
+                "steepest descent)."),
     BackendSpec("newton", "solvers.newton", "create", ALL_CRITERIA, False, ("numpy",),
                 "Newton's method in the null space of C^T on the smooth criteria, same barrier-safe line "
                 "search as gpm."),

@@ -8,6 +8,11 @@ for barrier criteria), and repeat until the projected gradient vanishes to optio
 projected), warm_start (the previous torque projected, Eq. 40), auto. The non-barrier criteria (energy,
 min_norm) use the active-set variant of solvers.nullspace (joints fixed on a limit, released by their
 multiplier's sign). `paper` is nonconvex: gpm finds a local minimum. See docs/gpm.md.
+
+options.preconditioner (allocator.problem.PRECONDITIONERS): "none" is the paper's direction above;
+"diagonal" (the default) is the scaled gradient projection d = -Z (Z^T M Z)^-1 Z^T grad H, the projected
+gradient in the metric M = diag(|H''|) taken at the start and re-taken only when a joint's curvature leaves a
+factor-2 band around it (ScaledDirection). Same loop, line search, starts and stopping rule.
 """
 
 from __future__ import annotations
