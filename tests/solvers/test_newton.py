@@ -36,8 +36,9 @@ def test_far_fewer_iterations_than_gpm(robot, criterion):
     for seed in range(4):
         steering, wrench, qd = random_case(seed, robot)
         for b in its:
+            extra = {"preconditioner": "none"} if b == "gpm" else {}  # the paper's plain steepest descent
             res = allocate(robot, steering, wrench, qd, criterion, b, start="all_ones", tolerance=1e-8,
-                           max_iterations=20000)
+                           max_iterations=20000, **extra)
             check_point(robot, res, steering, wrench, 1e-8, strict=criterion != "energy")
             its[b].append(res.iterations)
     assert max(its["newton"]) <= 30
