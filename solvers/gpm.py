@@ -23,7 +23,6 @@ from allocator.errors import AllocationInputError
 from allocator.problem import AllocationProblem, Solution
 from solvers.nullspace import descend
 
-
 CURVATURE_FLOOR = 1e-8  # relative: a joint's curvature counts as at least this times the largest |H''|
 
 
@@ -39,7 +38,7 @@ def steepest_descent_direction(Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: n
     return d, _first_step(g, h, d)
 
 
-def scaling(h):
+def scaling(h: np.ndarray) -> np.ndarray:
     """D = diag(1 / |H''|), |H''| floored at CURVATURE_FLOOR max |H''| (positive definite, finite)."""
     a = np.abs(h)
     top = float(np.max(a)) if a.size and np.isfinite(a).all() else np.inf
@@ -69,13 +68,13 @@ class ScaledDirection:
 
     __slots__ = ("metric", "refreshes", "_Z", "_factor")
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.metric = None
         self.refreshes = 0  # metric evaluations after the first one
         self._Z = None
         self._factor = None
 
-    def __call__(self, Z, g, h, r):
+    def __call__(self, Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float]:
         current = 1.0 / scaling(h)  # floored |H''| at the iterate
         if self.metric is None:
             self.metric, self._Z = current, None
