@@ -151,7 +151,8 @@ def format_report(res: dict) -> str:
         s = r["variants"].get("gpm_scaled", {})
         if "metric_evaluations_mean" in s:
             lines.append(f"gpm_scaled delta {r['delta']:g} {r['criterion']}: metric taken "
-                         f"{s['metric_evaluations_mean']:.2f} times per step, {s['metric_evaluations_per_iteration']:.2f} per iteration")
+                         f"{s['metric_evaluations_mean']:.2f} times per step, "
+                         f"{s['metric_evaluations_per_iteration']:.2f} per iteration")
     for t in res["targets"]:
         lines.append(f"target {t['name']}: {t['value']:.2f} {t['op']} {t['goal']:g} "
                      f"({'met' if t['met'] else 'NOT met'}; p99 {t['p99']:.1f}, max {t['max']}, "
