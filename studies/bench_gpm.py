@@ -123,6 +123,8 @@ def measure(quick: bool = False, variants=tuple(VARIANTS), log=None) -> dict:
         name = "gpm_iterations_per_step" if delta == 0.01 else f"gpm_iterations_per_step_delta_{delta:g}"
         targets.append({
             "name": name, "value": g["iterations_mean"], "goal": GOALS[delta], "op": "<=",
+            "description": f"scaled gpm iterations per step (mean), warm-started along the paper trajectory, "
+                           f"delta {delta:g}, worst of {'/'.join(CRITERIA)}",
             "met": bool(g["iterations_mean"] <= GOALS[delta] and accurate),
             "unit": "iterations per step (mean, worst criterion)", "delta": delta,
             "criterion": worst["criterion"], "p99": g["iterations_p99"], "max": g["iterations_max"],
@@ -131,6 +133,13 @@ def measure(quick: bool = False, variants=tuple(VARIANTS), log=None) -> dict:
                                                ("iterations_mean", "iterations_p99", "max_rel_objective_gap")}
                               for r in rows},
         })
+    gaps = [r["variants"]["gpm_scaled"]["max_rel_objective_gap"] for r in runs if "gpm_scaled" in r["variants"]]
+    if gaps:
+        targets.append({"name": "gpm_max_rel_objective_gap", "value": max(gaps), "goal": ACCURACY, "op": "<=",
+                        "met": bool(max(gaps) <= ACCURACY), "unit": "relative objective gap to newton at 1e-12",
+                        "description": "the accuracy the iteration counts are taken at: largest relative "
+                                       "objective gap of scaled gpm to the newton optimum over all steps, widths "
+                                       "and criteria"})
     return {"targets": targets, "runs": runs, "quick": quick, "steps": steps, "robot": robot.name,
             "accuracy": ACCURACY, "reference": f"newton, tolerance {REFERENCE_TOLERANCE:g}, warm-started",
             "seconds": time.perf_counter() - t_start}
@@ -154,9 +163,10 @@ def format_report(res: dict) -> str:
                          f"{s['metric_evaluations_mean']:.2f} times per step, "
                          f"{s['metric_evaluations_per_iteration']:.2f} per iteration")
     for t in res["targets"]:
-        lines.append(f"target {t['name']}: {t['value']:.2f} {t['op']} {t['goal']:g} "
-                     f"({'met' if t['met'] else 'NOT met'}; p99 {t['p99']:.1f}, max {t['max']}, "
-                     f"accurate to 1e-6: {t['accurate_to_1e-6']})")
+        extra = (f"; p99 {t['p99']:.1f}, max {t['max']}, accurate to 1e-6: {t['accurate_to_1e-6']}"
+                 if "p99" in t else "")
+        lines.append(f"target {t['name']}: {t['value']:.3g} {t['op']} {t['goal']:g} "
+                     f"({'met' if t['met'] else 'NOT met'}{extra})")
     return "\n".join(lines)
 
 

@@ -204,9 +204,11 @@ def test_bench_gpm_quick_reports_targets():
     res = bench_gpm.measure(quick=True, variants=("gpm_scaled", "newton"))
     names = {t["name"] for t in res["targets"]}
     assert "gpm_iterations_per_step" in names
+    assert "gpm_max_rel_objective_gap" in names
     for t in res["targets"]:
         assert t["op"] == "<=" and isinstance(t["met"], bool) and t["value"] >= 0
-        assert t["met"] == (t["value"] <= t["goal"] and t["accurate_to_1e-6"])
+        if "accurate_to_1e-6" in t:
+            assert t["met"] == (t["value"] <= t["goal"] and t["accurate_to_1e-6"])
     for run in res["runs"]:
         assert run["variants"]["newton"]["max_rel_objective_gap"] <= 1e-6  # newton at 1e-8 vs at 1e-12
 
