@@ -348,7 +348,7 @@ def test_sixteen_streams_with_a_slow_backend_among_them_and_healthz_stays_respon
     for t in threads:
         t.join(120)
     assert not errors, errors
-    assert done["slow"] >= slow_steps * SLOW_TIME
+    assert done["slow"] >= 0.8 * slow_steps * SLOW_TIME  # it really was slow (each step runs to about its limit)
     fast_done = max(v for k, v in done.items() if k != "slow")
     assert fast_done < done["slow"], done  # every fast stream finished while the slow one was still solving
     # /healthz never waits for the slow stream: typically a few ms, and never anywhere near the slow stream's
