@@ -446,7 +446,8 @@ def _circle_kkt(crit: Criterion, C: np.ndarray, lo: np.ndarray, up: np.ndarray, 
     return kkt_residual(crit, np.hstack([C, G]), lo, up, tau)
 
 
-def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution) -> tuple[Solution, tuple | None]:
+def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution,
+             deadline: float | None = None) -> tuple[Solution, tuple | None]:
     """After a backend found no torques meeting the wrench: what the result is (SPEC sections 4 and 8).
 
     The reachable target is computed independently of the backend and certified: the closest wrench (a
@@ -475,12 +476,19 @@ def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solut
             _, margin = strictly_feasible_point(C, F, lo, up)
             if margin <= 1e-9 * (1.0 + float(np.min(up - lo))):  # met only on the boundary: no interior
                 return sol, (tau_t, lost if len(lost) else None)
-        retry = backend.solve(_replace(problem, warm_start=tau_t))
+        left = _left(deadline)
+        if left == 0.0:
+            raise TimeLimitReached(name, "time limit reached: the backend found no torques meeting a wrench that "
+                                   "is reachable, and no time is left to ask it again")
+        retry = backend.solve(_with_time(_replace(problem, warm_start=tau_t), left))
         if retry.status in ("optimal", "max_iterations"):
             return retry, None
         raise BackendFailure(name, f"found no torques meeting the wrench ({sol.message or sol.status}), but the "
                              f"wrench is reachable (certified least squares / LP)")
-    second = backend.solve(_replace(problem, wrench=target, warm_start=tau_t))
+    left = _left(deadline)
+    if left == 0.0:  # no time for the least-cost allocation of the reached wrench: the certified point stands
+        return sol, (tau_t, lost if len(lost) else None)
+    second = backend.solve(_with_time(_replace(problem, wrench=target, warm_start=tau_t), left))
     if second.status in ("optimal", "max_iterations") and second.torques is not None \
             and np.shape(second.torques) == lo.shape and np.isfinite(second.torques).all():
         tau2 = np.minimum(np.maximum(np.asarray(second.torques, dtype=float), lo), up)
@@ -489,6 +497,17 @@ def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solut
         if float(np.abs(C.T @ tau2 - target).max()) <= tol:
             tau_t = tau2
     return sol, (tau_t, lost if len(lost) else None)
+
+
+def _left(deadline: float | None) -> float | None:
+    """Seconds left before a perf_counter() deadline (None: no limit), 0 when it has passed."""
+    return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
+
+
+def _with_time(problem: AllocationProblem, left: float | None) -> AllocationProblem:
+    if left is None:
+        return problem
+    return _replace(problem, options=_replace(problem.options, time_limit=max(left, 1e-9)))
 
 
 def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationResult:
@@ -508,7 +527,8 @@ def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationRe
     saturated = None
     if sol.status == "infeasible":
         if sub.m:
-            sol, saturated = saturate(backend, name, sub, sol)
+            deadline = None if sub.options.time_limit is None else t0 + sub.options.time_limit
+            sol, saturated = saturate(backend, name, sub, sol, deadline)
         elif float(np.abs(sub.wrench).max()) > wrench_tolerance(problem.C, problem.wrench, problem.lower,
                                                                  problem.upper):
             saturated = (np.zeros(0), np.eye(3))

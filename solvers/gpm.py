@@ -69,10 +69,10 @@ class ScaledDirection:
     __slots__ = ("metric", "refreshes", "_Z", "_factor")
 
     def __init__(self) -> None:
-        self.metric = None
+        self.metric: np.ndarray | None = None
         self.refreshes = 0  # metric evaluations after the first one
-        self._Z = None
-        self._factor = None
+        self._Z: np.ndarray | None = None
+        self._factor: np.ndarray | None = None
 
     def __call__(self, Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float]:
         current = 1.0 / scaling(h)  # floored |H''| at the iterate

@@ -21,7 +21,8 @@ GOOD = {"robot": "paper-4pcw", "state": {"steering": [0.1, 0.2, 0.3, 0.4],
                                          "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]},
         "wrench": [20.0, -10.0, 3.0], "criterion": "energy"}
 SLOW = {**GOOD, "criterion": "paper", "backend": "gpm",
-        "options": {"start": "all_ones", "tolerance": 1e-14, "max_iterations": 1_000_000, "time_limit": 2.0}}
+        "options": {"start": "all_ones", "tolerance": 1e-14, "max_iterations": 1_000_000, "time_limit": 2.0,
+                    "preconditioner": "none"}}
 MIXED = ("osqp", "clarabel", "newton", "gpm", "qpsolvers:daqp")
 
 

@@ -90,14 +90,14 @@ def test_stepping_meets_every_wrench_and_matches_fresh_answers(traj, backend):
 
 
 def test_warm_start_carried_between_steps(traj):
-    """gpm started from the previous step (Eq. 40) needs fewer iterations than from Scheme 2 each time."""
+    """The paper's gpm started from the previous step (Eq. 40) needs fewer iterations than from Scheme 2."""
     robot, st = traj
-    alloc = Allocator(robot, "energy", "gpm", delta=0.1)
+    alloc = Allocator(robot, "energy", "gpm", delta=0.1, preconditioner="none")
     warm, cold = [], []
     for k in range(1, 40):
         args = (st.steering[k], st.wrench[k], st.joint_velocity[k])
         warm.append(alloc.step(*args).iterations)
-        cold.append(allocate(robot, *args, backend="gpm", delta=0.1).iterations)
+        cold.append(allocate(robot, *args, backend="gpm", delta=0.1, preconditioner="none").iterations)
     assert np.mean(warm) < np.mean(cold)
 
 

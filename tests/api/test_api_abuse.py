@@ -20,7 +20,8 @@ GOOD = {"robot": ROBOT, "state": {"steering": [0.1, 0.2, 0.3, 0.4], "joint_veloc
         "wrench": [20.0, -10.0, 3.0], "criterion": "energy", "backend": "clarabel"}
 # a gpm call that runs until its time limit: the non-convex criterion from all-ones at a tolerance it cannot meet
 SLOW_GPM = {**GOOD, "criterion": "paper", "backend": "gpm",
-            "options": {"start": "all_ones", "tolerance": 1e-14, "max_iterations": 1_000_000, "time_limit": 1.0}}
+            "options": {"start": "all_ones", "tolerance": 1e-14, "max_iterations": 1_000_000, "time_limit": 1.0,
+                        "preconditioner": "none"}}
 
 
 def corpus() -> list[dict]:

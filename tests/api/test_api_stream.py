@@ -29,7 +29,8 @@ WRENCH = [20.0, -10.0, 3.0]
 SLOW_TIME = 0.3  # s per step of the slow configuration
 # gpm from all-ones with a tolerance it never meets: it runs until its time limit, every step
 SLOW = {"robot": ROBOT, "backend": "gpm",
-        "options": {"start": "all_ones", "tolerance": 1e-300, "max_iterations": 1_000_000, "time_limit": SLOW_TIME}}
+        "options": {"start": "all_ones", "tolerance": 1e-300, "max_iterations": 1_000_000, "time_limit": SLOW_TIME,
+                    "preconditioner": "none"}}  # the paper's plain method: it runs to its time limit
 
 
 @pytest.fixture(scope="module")
@@ -74,14 +75,15 @@ def test_pipelined_steps_are_answered_in_order_as_an_allocator_chains_them(serve
 
 
 def test_warm_start_is_carried_iterations_fall_after_the_first_step(server, traj):
-    with StreamClient(server.url, robot=ROBOT, backend="gpm") as s:
+    plain = {"preconditioner": "none"}  # the paper's gpm, whose iterations show the warm start clearly
+    with StreamClient(server.url, robot=ROBOT, backend="gpm", options=plain) as s:
         its = [s.step(st, w)["iterations"] for st, w in states(traj, 200, 12)]
     # a fresh Allocator on each of the same steps (what /v1/allocate does: it keeps no state)
     fresh = []
     with httpx.Client(base_url=server.url, timeout=60) as c:
         for st, w in states(traj, 200, 12):
-            fresh.append(c.post("/v1/allocate", json={"robot": ROBOT, "state": st, "wrench": w,
-                                                      "backend": "gpm"}).json()["iterations"])
+            fresh.append(c.post("/v1/allocate", json={"robot": ROBOT, "state": st, "wrench": w, "backend": "gpm",
+                                                      "options": plain}).json()["iterations"])
     assert its[0] == fresh[0]
     assert max(its[1:]) < its[0]
     assert all(a <= b for a, b in zip(its[1:], fresh[1:])) and sum(its[1:]) < sum(fresh[1:]), (its, fresh)
