@@ -9,62 +9,24 @@ by their PID afterwards. `pcw-allocator bench` calls it.
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
+from studies import servers
+
 GOAL = 1.05
-ROOT = Path(__file__).resolve().parents[1]
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _start(metrics: bool):
-    import httpx
-
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PCW_")}
-    env.update({"PCW_METRICS": "1" if metrics else "0", "PYTHONUNBUFFERED": "1"})
-    last = None
-    for _ in range(3):  # a probed port can be taken before the server binds it
-        port = _free_port()
-        proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "api.app:app", "--host", "127.0.0.1", "--port",
-                                 str(port), "--log-level", "warning"], cwd=ROOT, env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        url = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                if httpx.get(url + "/healthz", timeout=2).status_code == 200:
-                    return proc, url
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        last = proc.stderr.read().decode(errors="replace") if proc.poll() is not None else "timed out"
-        _stop(proc)
-    raise RuntimeError(f"server (metrics={'on' if metrics else 'off'}) did not start: {last}")
+def _start(metrics: bool) -> tuple[subprocess.Popen, str]:
+    return servers.start({"PCW_METRICS": "1" if metrics else "0"})
 
 
 def _stop(proc: subprocess.Popen) -> None:
     """Stop one server we started, by its PID."""
-    if proc.poll() is None:
-        os.kill(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
-    if proc.stderr is not None:
-        proc.stderr.close()
+    servers.stop(proc)
 
 
 def _bodies(count: int, rng: np.random.Generator) -> list[dict]:
