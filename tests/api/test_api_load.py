@@ -1,6 +1,8 @@
 """Bounded load test on loopback: 2,000 allocations at concurrency 16 against the real server, mixed
-backends, criteria and states (some saturated). Zero failures, every torque vector within the limits
-computed here, every optimal answer meets its wrench. No timing assertions: the numbers are printed."""
+backends, criteria and states (some saturated). No failures but the documented load shedding (503
+`overloaded` / `time_limit` when a request's deadline passes, at most 1 % of them), every torque vector
+within the limits computed here, every optimal answer meets its wrench. No timing assertions: the numbers
+are printed."""
 
 from __future__ import annotations
 
@@ -59,7 +61,9 @@ def test_load(server, robot):
     for c in clients:
         c.close()
 
-    failures = [(b, a) for b, a in zip(bodies, answers) if a[0] != 200]
+    shed = [(b, a) for b, a in zip(bodies, answers)
+            if a[0] == 503 and isinstance(a[1], dict) and a[1].get("error") in ("overloaded", "time_limit")]
+    failures = [(b, a) for b, a in zip(bodies, answers) if a[0] != 200 and (b, a) not in shed]
     outside, missed, saturated = 0, 0, 0
     for body, (status, res) in zip(bodies, answers):
         if status != 200:
@@ -73,10 +77,11 @@ def test_load(server, robot):
             missed += int(np.max(np.abs(C.T @ tau - F)) > 1e-6 * (1 + np.max(np.abs(F))))
         else:
             saturated += 1
-    print(f"\nload: {REQUESTS} requests, concurrency {CONCURRENCY}, {len(failures)} failures, "
+    print(f"\nload: {REQUESTS} requests, concurrency {CONCURRENCY}, {len(failures)} failures, {len(shed)} shed, "
           f"{saturated} saturated, {elapsed:.1f} s ({REQUESTS / elapsed:.0f} req/s), "
           f"{len(installed_backends())} backends")
     assert not failures, failures[:3]
+    assert len(shed) <= REQUESTS // 100, shed[:3]
     assert outside == 0
     assert missed == 0
     assert saturated >= REQUESTS // 10
