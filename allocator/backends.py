@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import importlib.metadata
 import importlib.util
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -41,12 +42,25 @@ class Backend(Protocol):
     # (raising AllocationInputError naming the field), run once when an Allocator is built
 
 
+# Where the backends live is not written here: the package that provides them declares them as entry
+# points (pyproject.toml), so the model names no module above it. BACKEND_GROUP maps a backend (or a
+# family, "qpsolvers") to its factory "module:callable"; FAMILY_GROUP maps a family to the callable that
+# lists its members installed here.
+BACKEND_GROUP = "pcw_allocator.backends"
+FAMILY_GROUP = "pcw_allocator.backend_families"
+
+
+@functools.cache
+def _entry_points(group: str) -> dict:
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=group)}
+
+
 @dataclass(frozen=True)
 class BackendSpec:
     """What the registry knows of a backend before importing it."""
 
     name: str
-    module: str  # module in solvers/ holding the backend
+    module: str  # module holding the backend (from its entry point; "" when no package provides it)
     factory: str  # callable in that module: factory(name) -> Backend
     criteria: frozenset
     exact: bool  # solves the exact (delta = 0) energy criteria
@@ -63,40 +77,52 @@ class BackendSpec:
         return getattr(module, self.factory)(self.name)
 
 
+def _spec(entry: str, name: str, criteria: frozenset, exact: bool, requires: tuple, description: str,
+          circle: str = "") -> BackendSpec:
+    """A spec whose module and factory come from the entry point `entry` of BACKEND_GROUP."""
+    ep = _entry_points(BACKEND_GROUP).get(entry)
+    module, _, factory = (ep.value if ep is not None else "").partition(":")
+    return BackendSpec(name, module, factory or "create", criteria, exact, requires, description, circle)
+
+
 # qpsolvers solvers we know of and whether they take the QP as sparse or dense; solvers installed at run
 # time but not in this list are offered too.
 QPSOLVERS_KNOWN = ("clarabel", "daqp", "highs", "osqp", "piqp", "proxqp", "quadprog", "scs", "cvxopt",
                    "ecos", "gurobi", "hpipm", "mosek", "qpalm", "qpoases", "qpswift", "qtqp", "sip")
 
-_STATIC_SPECS = (
-    BackendSpec("gpm", "solvers.gpm", "create", ALL_CRITERIA, False, ("numpy",),
-                "The paper's gradient projection method (Eqs. 31-40): projected steepest descent in the null "
-                "space of C^T with a line search that stays strictly inside the limits; scaled by a diagonal "
-                "curvature metric by default (options.preconditioner = 'diagonal'; 'none' = the paper's plain "
-                "steepest descent)."),
-    BackendSpec("newton", "solvers.newton", "create", ALL_CRITERIA, False, ("numpy",),
-                "Newton's method in the null space of C^T on the smooth criteria, same barrier-safe line "
-                "search as gpm."),
-    BackendSpec("osqp", "solvers.osqp_", "create", CONVEX_CRITERIA, True, ("osqp",),
-                "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place.",
-                circle="polygon"),
-    BackendSpec("clarabel", "solvers.clarabel_", "create", CONVEX_CRITERIA, True, ("clarabel",),
-                "Clarabel (interior-point conic solver) through its own API.", circle="cone"),
-    BackendSpec("cvxpy", "solvers.cvxpy_", "create", CONVEX_CRITERIA, True, ("cvxpy",),
-                "cvxpy parameterised (DPP) problems cached per structure; underlying solver selectable.",
-                circle="cone"),
-)
+def _static_specs() -> tuple:
+    return (
+        _spec("gpm", "gpm", ALL_CRITERIA, False, ("numpy",),
+                    "The paper's gradient projection method (Eqs. 31-40): projected steepest descent in the null "
+                    "space of C^T with a line search that stays strictly inside the limits; scaled by a diagonal "
+                    "curvature metric by default (options.preconditioner = 'diagonal'; 'none' = the paper's plain "
+                    "steepest descent)."),
+        _spec("newton", "newton", ALL_CRITERIA, False, ("numpy",),
+                    "Newton's method in the null space of C^T on the smooth criteria, same barrier-safe line "
+                    "search as gpm."),
+        _spec("osqp", "osqp", CONVEX_CRITERIA, True, ("osqp",),
+                    "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place.",
+                    circle="polygon"),
+        _spec("clarabel", "clarabel", CONVEX_CRITERIA, True, ("clarabel",),
+                    "Clarabel (interior-point conic solver) through its own API.", circle="cone"),
+        _spec("cvxpy", "cvxpy", CONVEX_CRITERIA, True, ("cvxpy",),
+                    "cvxpy parameterised (DPP) problems cached per structure; underlying solver selectable.",
+                    circle="cone"),
+    )
 
 
+@functools.cache
 def _qpsolvers_installed() -> tuple:
-    if importlib.util.find_spec("qpsolvers") is None:
+    """The solvers qpsolvers finds here, as the qpsolvers family's plugin lists them (loaded only if the
+    qpsolvers package itself is installed)."""
+    ep = _entry_points(FAMILY_GROUP).get("qpsolvers")
+    if ep is None or importlib.util.find_spec("qpsolvers") is None:
         return ()
-    import qpsolvers
-    return tuple(qpsolvers.available_solvers)
+    return tuple(ep.load()())
 
 
 def _qpsolvers_spec(solver: str) -> BackendSpec:
-    return BackendSpec(f"qpsolvers:{solver}", "solvers.qpsolvers_", "create", CONVEX_CRITERIA, True,
+    return _spec("qpsolvers", f"qpsolvers:{solver}", CONVEX_CRITERIA, True,
                        ("qpsolvers",), f"qpsolvers with the {solver} solver (QP; barrier criteria by SQP).",
                        circle="polygon")
 
@@ -110,7 +136,7 @@ def backend_specs(include_missing: bool = True) -> dict[str, BackendSpec]:
 def _backend_specs(include_missing: bool) -> tuple:
     # built once per process (the installed packages do not change while it runs): every allocate()
     # call looks its backend up here, and building the ~20 specs each time cost about 0.05-0.1 ms a call
-    specs = {s.name: s for s in _STATIC_SPECS}
+    specs = {s.name: s for s in _static_specs()}
     installed = set(_qpsolvers_installed())
     names = sorted(set(QPSOLVERS_KNOWN) | installed) if include_missing else sorted(installed)
     for solver in names:
@@ -120,6 +146,7 @@ def _backend_specs(include_missing: bool) -> tuple:
 
 
 def qpsolvers_solver_installed(name: str) -> bool:
+    """Whether qpsolvers finds that solver installed here."""
     return name in _qpsolvers_installed()
 
 
@@ -141,7 +168,7 @@ def backend_spec(name: str) -> BackendSpec:
 @functools.cache
 def backend_installed(spec: BackendSpec) -> bool:
     """Usable here: its packages and its module are present (and, for qpsolvers, that solver)."""
-    if not spec.installed or importlib.util.find_spec(spec.module) is None:
+    if not spec.module or not spec.installed or importlib.util.find_spec(spec.module) is None:
         return False
     if spec.name.startswith("qpsolvers:"):
         return qpsolvers_solver_installed(spec.name.split(":", 1)[1])

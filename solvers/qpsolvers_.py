@@ -157,5 +157,10 @@ class QpsolversBackend:
         return accept(problem, x[:problem.m].copy(), self.name)
 
 
+def available_solvers() -> tuple:
+    """The solvers qpsolvers finds installed here (the qpsolvers family's members, for the registry)."""
+    return tuple(qpsolvers.available_solvers)
+
+
 def create(name: str) -> QpsolversBackend:
     return QpsolversBackend(name)
