@@ -8,6 +8,7 @@ nonsmooth criterion. Barrier terms are +inf outside the open box l < tau < u.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -83,15 +84,22 @@ class Criterion:
         object.__setattr__(self, "barrier_weight", float(self.zone_weight) if info.zone_weighted else 1.0)
         if self.weights is None:
             object.__setattr__(self, "weights", np.ones_like(self.lower))
-        object.__setattr__(self, "_sign_qd", np.sign(self.joint_velocity))
-        object.__setattr__(self, "_abs_qd", np.abs(self.joint_velocity))
+
+    # |qd| and sign(qd), once per problem and only when a criterion term needs them
+    @cached_property
+    def abs_joint_velocity(self) -> np.ndarray:
+        return np.abs(self.joint_velocity)
+
+    @cached_property
+    def sign_joint_velocity(self) -> np.ndarray:
+        return np.sign(self.joint_velocity)
 
     # --- pieces ----------------------------------------------------------------------------------
     def _energy(self, tau):
         """Value, first and second derivative of the per-joint (smoothed) power."""
         qd, d = self.joint_velocity, self.delta
-        aq = self._abs_qd
-        y = self._sign_qd * tau
+        aq = self.abs_joint_velocity
+        y = self.sign_joint_velocity * tau
         p = self.kappa_b * tau * tau + self.kappa_a * E.smooth_abs(tau, d) + aq * E.smooth_pos(y, d)
         p1 = 2 * self.kappa_b * tau + self.kappa_a * E.smooth_abs_d1(tau, d) + qd * E.smooth_pos_d1(y, d)
         p2 = 2 * self.kappa_b + self.kappa_a * E.smooth_abs_d2(tau, d) + aq * E.smooth_pos_d2(y, d)
@@ -140,7 +148,7 @@ class Criterion:
         if info.energy:  # E.joint_power, with |qd| and sign(qd) computed once per problem
             d = self.delta
             return (self.kappa_b * tau * tau + self.kappa_a * E.smooth_abs(tau, d)
-                    + self._abs_qd * E.smooth_pos(self._sign_qd * tau, d))
+                    + self.abs_joint_velocity * E.smooth_pos(self.sign_joint_velocity * tau, d))
         return self.weights * tau * tau
 
     def value(self, tau) -> float:

@@ -27,7 +27,7 @@ def smooth_abs_d1(x: np.ndarray, delta: float) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if delta <= 0:
         return np.sign(x)
-    return np.clip(x / delta, -1.0, 1.0)
+    return np.minimum(np.maximum(x / delta, -1.0), 1.0)  # np.clip, at half its call cost (every Newton step)
 
 
 def smooth_abs_d2(x: np.ndarray, delta: float) -> np.ndarray:
@@ -51,7 +51,7 @@ def smooth_pos_d1(y: np.ndarray, delta: float) -> np.ndarray:
     y = np.asarray(y, dtype=float)
     if delta <= 0:
         return (y > 0).astype(float)
-    return np.clip((y + delta) / (2 * delta), 0.0, 1.0)
+    return np.minimum(np.maximum((y + delta) / (2 * delta), 0.0), 1.0)  # np.clip, at half its call cost
 
 
 def smooth_pos_d2(y: np.ndarray, delta: float) -> np.ndarray:

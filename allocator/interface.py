@@ -387,9 +387,13 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         if residual > tol:
             raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance "
                                  f"{tol:.3g})")
-    objective = float(crit.values(tau).sum())
-    if status == "optimal" and not np.isfinite(objective):
-        raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
+    # the objective is evaluated lazily (AllocationResult.objective); only a barrier criterion can be infinite
+    # at torques within the limits (on a limit), so only there is it needed now, for the check
+    objective: Callable[[], float] | float = partial(_objective, crit, tau)
+    if crit.barrier:
+        objective = _objective(crit, tau)
+        if status == "optimal" and not np.isfinite(objective):
+            raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
     # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
     # does not read it does not pay for the gradient and the multiplier fit
     optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
@@ -407,7 +411,7 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
             unallocated = r
         fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
         lo, up, crit = problem.lower, problem.upper, problem.criterion
-    power = crit.exact_power(tau) if problem.velocity_known else None
+    power = partial(crit.exact_power, tau) if problem.velocity_known else None
     traction_fields: dict = {}
     whole_contact = problem.contact
     if whole_contact is not None:
@@ -418,10 +422,15 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     message = sol.message
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
-    return AllocationResult(tau, status, objective, crit.name, name, sol.iterations, residual, elapsed_ms,
-                            unallocated, power, message, converged=sol.status != "max_iterations",
-                            optimality_measure=optimality, lower=lo, upper=up, fixed_joints=fixed_joints,
-                            lost_directions=lost, **traction_fields)
+    return AllocationResult(tau, status, crit.name, name, sol.iterations, residual, elapsed_ms, unallocated,
+                            message, converged=sol.status != "max_iterations", optimality_measure=optimality,
+                            lower=lo, upper=up, fixed_joints=fixed_joints, lost_directions=lost,
+                            objective_measure=objective, power_measure=power, **traction_fields)
+
+
+def _objective(crit: Criterion, tau: np.ndarray) -> float:
+    """H(tau) of a result."""
+    return float(crit.values(tau).sum())
 
 
 def _circle_kkt(crit: Criterion, C: np.ndarray, lo: np.ndarray, up: np.ndarray, tau: np.ndarray,

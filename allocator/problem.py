@@ -119,14 +119,12 @@ class AllocationResult:
 
     torques: np.ndarray
     status: str  # "optimal" | "saturated"
-    objective: float
     criterion: str
     backend: str
     iterations: int | None
     wrench_residual: float  # ||C^T tau - F||_inf
     solve_time_ms: float
     unallocated_wrench: np.ndarray | None = None
-    power: Power | None = None  # exact (delta = 0) power when joint velocities are known
     message: str = ""
     converged: bool = True  # False when the backend stopped at its iteration or time cap (see message)
     optimality_measure: Callable[[], float] | None = field(default=None, repr=False, compare=False)
@@ -139,6 +137,27 @@ class AllocationResult:
     normal_forces: np.ndarray | None = None  # circle traction: N per wheel with load transfer (N)
     lifted_wheels: tuple = ()  # circle traction: wheels that lift off (0-based)
     contact_utilisation: np.ndarray | None = None  # circle traction: ||f_i|| / (mu N_i) per wheel
+    # the objective and the power are evaluated on first access (a control loop that reads only the torques
+    # does not pay for them); either may be given as a value instead
+    objective_measure: Callable[[], float] | float = field(default=float("nan"), repr=False, compare=False)
+    power_measure: Callable[[], Power | None] | Power | None = field(default=None, repr=False, compare=False)
+
+    def __repr__(self) -> str:
+        return (f"AllocationResult(status={self.status!r}, torques={self.torques!r}, objective={self.objective!r}, "
+                f"criterion={self.criterion!r}, backend={self.backend!r}, iterations={self.iterations!r}, "
+                f"wrench_residual={self.wrench_residual!r}, unallocated_wrench={self.unallocated_wrench!r})")
+
+    @cached_property
+    def objective(self) -> float:
+        """H(tau), the criterion's value at the returned torques (on the joints left free)."""
+        m = self.objective_measure
+        return float(m() if callable(m) else m)
+
+    @cached_property
+    def power(self) -> Power | None:
+        """The exact (delta = 0) power split of Eq. 14 when the joint velocities are known, else None."""
+        m = self.power_measure
+        return m() if callable(m) else m
 
     @property
     def traction_exact(self) -> bool:

@@ -24,8 +24,8 @@ def newton_direction(Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: np.ndarray)
     gr = Z.T @ g
     H = Z.T @ (h[:, None] * Z)
     try:
-        L = np.linalg.cholesky(H)
-        y = np.linalg.solve(L.T, np.linalg.solve(L, gr))
+        np.linalg.cholesky(H)  # positive definite (else the reflected eigenvalues below)
+        y = np.linalg.solve(H, gr)  # one LU solve: numpy has no triangular solve, two would cost twice
     except np.linalg.LinAlgError:
         w, V = np.linalg.eigh(H)
         w = np.maximum(np.abs(w), 1e-8 * max(float(np.max(np.abs(w))), 1e-300))

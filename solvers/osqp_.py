@@ -9,6 +9,9 @@ same workspace.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+from typing import NamedTuple
+
 import numpy as np
 import osqp
 
@@ -28,6 +31,8 @@ FALLBACKS = (("unscaled", dict(scaling=0), False),
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 _TIME_LIMIT = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
 _INFEASIBLE = (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
+_EXT_CALLS = ("update_data_vec", "update_data_mat", "solve", "info", "solution")
+OSQP_INFTY = float(osqp.constant("OSQP_INFTY"))  # OSQP's infinity: row bounds are clipped to +-OSQP_INFTY
 
 
 def _limit_changed(old, new) -> bool:
@@ -38,14 +43,37 @@ def _limit_changed(old, new) -> bool:
     return abs(new - old) > 0.01 * old
 
 
+class _Result(NamedTuple):
+    """What a solve returns (the fields of osqp's solve() result that the backend reads)."""
+
+    x: np.ndarray
+    info: SimpleNamespace  # status_val, status, iter, status_polish
+
+
+def _result(ext) -> _Result:
+    """The solve's result, read off osqp's extension solver (what OSQP.solve() copies, minus the fields and
+    the derivative cache this backend never reads)."""
+    info = ext.info
+    return _Result(ext.solution.x, SimpleNamespace(status_val=info.status_val, status=info.status, iter=info.iter,
+                                                   status_polish=info.status_polish))
+
+
 class _Workspace:
-    """An OSQP solver set up for one layout; update() with new data, solve() warm-started."""
+    """An OSQP solver set up for one layout; update() with new data, solve() warm-started.
+
+    Per step it calls osqp's extension solver (OSQP._solver) directly: update_data_vec / update_data_mat /
+    solve are exactly what OSQP.update() and OSQP.solve() call, without their per-call Python work (two
+    importlib look-ups of OSQP_INFTY, the derivative cache, a namespace of every info field): about a third of
+    a warm step's time outside the solver (docs/benchmarks.md). The public API is used when the extension
+    object is not there (another osqp version); tests check both give the same torques bit for bit."""
 
     def __init__(self, layout: Layout, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, l: np.ndarray, u: np.ndarray,
-                 settings: dict) -> None:
+                 settings: dict, direct: bool = True) -> None:
         self.layout = layout
         self.solver = osqp.OSQP()
         self.solver.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), l, u, **settings)
+        ext = getattr(self.solver, "_solver", None)
+        self.ext = ext if direct and all(hasattr(ext, f) for f in _EXT_CALLS) else None
         self.fresh = True
         self.cold = False  # the next solve starts from zero iterates and the set-up's rho (reset())
         self.rho = settings.get("rho", 0.1)
@@ -53,8 +81,13 @@ class _Workspace:
 
     def run(self, Px, q, Ax, l, u, x0=None, time_limit=None):
         s = self.solver
+        ext = self.ext
         if not self.fresh:
-            s.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
+            if ext is None:
+                s.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
+            else:
+                ext.update_data_vec(q=q, l=np.maximum(l, -OSQP_INFTY), u=np.minimum(u, OSQP_INFTY))
+                ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
         self.fresh = False
         if _limit_changed(self.time_limit, time_limit):  # options.time_limit (s), or the time a deadline leaves
             s.update_settings(time_limit=NO_TIME_LIMIT["osqp"] if time_limit is None else max(time_limit, 1e-9))
@@ -65,16 +98,19 @@ class _Workspace:
             self.cold = False
         elif x0 is not None:
             s.warm_start(x=x0)
-        res = s.solve(raise_error=False)
-        return res
+        if ext is None:
+            return s.solve(raise_error=False)
+        ext.solve()
+        return _result(ext)
 
 
 class OSQPBackend:
     circle = "polygon"  # friction circles: the inscribed polygon (options.polygon_sides)
 
-    def __init__(self, name: str = "osqp", settings: dict | None = None) -> None:
+    def __init__(self, name: str = "osqp", settings: dict | None = None, direct: bool = True) -> None:
         self.name = name
         self.settings = dict(SETTINGS, **(settings or {}))
+        self.direct = direct  # per-step calls on osqp's extension solver (_Workspace); False: the public API
         self._workspaces: dict = {}
 
     def reset(self) -> None:
@@ -94,7 +130,8 @@ class OSQPBackend:
         ws = self._workspaces.get((key, variant))
         if ws is None:
             settings = dict(self.settings, **FALLBACKS[variant - 1][1]) if variant else self.settings
-            ws = self._workspaces[(key, variant)] = _Workspace(layout, Px, q, Ax, l, u, settings)
+            ws = self._workspaces[(key, variant)] = _Workspace(layout, Px, q, Ax, l, u, settings,
+                                                                 self.direct)
         return ws
 
     def _run(self, key, layout, Px, q, Ax, l, u, x0, deadline=None):

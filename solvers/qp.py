@@ -72,7 +72,7 @@ def envelope_abs(x: ArrayLike, delta: float) -> np.ndarray:
 def energy_coefficients(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Per-joint (kb, c, lin, const) with P_j(tau) = kb tau^2 + c A_delta(tau) + lin tau + const_j."""
     qd, d = crit.joint_velocity, crit.delta
-    aq = np.abs(qd)
+    aq = crit.abs_joint_velocity
     c = crit.kappa_a + 0.5 * aq
     lin = 0.5 * qd
     const = (crit.kappa_a * (d / 2) + aq * (d / 4)) if d > 0 else np.zeros_like(qd)

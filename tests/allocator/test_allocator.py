@@ -28,7 +28,9 @@ from allocator.kinematics import constraint_matrix
 from allocator.trajectory import trajectory_states
 
 BACKENDS = ["osqp", "clarabel", "cvxpy", "newton", "gpm", "qpsolvers:daqp"]
-COMPARED = [f.name for f in fields(AllocationResult) if f.name not in ("solve_time_ms", "optimality_measure")]
+COMPARED = [f.name for f in fields(AllocationResult)
+            if f.name not in ("solve_time_ms", "optimality_measure", "objective_measure", "power_measure")]
+COMPARED += ["objective", "power"]  # evaluated on access
 
 
 @pytest.fixture(scope="module")
