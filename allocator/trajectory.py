@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -54,6 +55,20 @@ class PaperTrajectory:
         return -self.amplitude * w**3 * np.sin(a)
 
 
+class Trajectory(Protocol):
+    """What trajectory_states needs of a trajectory: world pose, velocity and acceleration (analytic) over
+    [0, duration]. PaperTrajectory is one; studies define others (studies/traction_study.py)."""
+
+    @property
+    def duration(self) -> float: ...
+
+    def pose(self, t: ArrayLike) -> np.ndarray: ...
+
+    def velocity(self, t: ArrayLike) -> np.ndarray: ...
+
+    def acceleration(self, t: ArrayLike) -> np.ndarray: ...
+
+
 def platform_twist(pose: np.ndarray, world_velocity: np.ndarray) -> np.ndarray:
     """Twist in the platform frame: v = R(theta)^T (xdot, ydot), omega = thetadot."""
     pose, wv = np.asarray(pose, float), np.asarray(world_velocity, float)
@@ -73,7 +88,7 @@ def platform_acceleration(pose: np.ndarray, world_velocity: np.ndarray,
                      rotated[..., 2]], axis=-1)
 
 
-def initial_steering(robot: Robot, trajectory: PaperTrajectory, t0: float = 0.0, probe: float = 1e-3) -> np.ndarray:
+def initial_steering(robot: Robot, trajectory: Trajectory, t0: float = 0.0, probe: float = 1e-3) -> np.ndarray:
     """Steering angles aligned with each caster's initial direction of travel.
 
     At rest (t = 0 on Eq. 41) the velocity is zero; the direction of travel is the limit of v_p(t)/|v_p(t)|
@@ -103,7 +118,7 @@ class TrajectoryStates:
         return len(self.time)
 
 
-def trajectory_states(robot: Robot, trajectory: PaperTrajectory | None = None, step: float = PAPER_STEP,
+def trajectory_states(robot: Robot, trajectory: Trajectory | None = None, step: float = PAPER_STEP,
                       duration: float | None = None, rtol: float = 1e-10, atol: float = 1e-12,
                       times=None) -> TrajectoryStates:
     """Integrate the caster ODE phidot = f(phi, xdot) with solve_ivp and sample every `step` seconds

@@ -15,6 +15,8 @@ SUBCOMMANDS = {
     "bench": ("studies.bench", "benchmarks: allocation latency, service throughput, scaling"),
     "sweep": ("studies.sweep", "design sweeps on Dask: robots x trajectories x allocators -> Parquet rows"),
     "gpm-study": ("studies.gpm_study", "GPM iterations per starting point along the paper trajectory (Table 3)"),
+    "traction-study": ("studies.traction_study", "box traction (Eq. 33) vs friction circles with load transfer: "
+                       "energy, contact-force utilisation, slip, lift-off"),
     "robot": ("studies.robot_cli", "robot descriptions: import a URDF as an inline description"),
     "replay": ("studies.replay", "allocate every step of a recorded run (MCAP) and write the results as MCAP"),
 }
