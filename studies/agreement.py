@@ -32,6 +32,7 @@ information (local methods may legitimately reach different local minima).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import math
 import sys
@@ -63,6 +64,7 @@ class Case:
     wrench: np.ndarray
     joint_velocity: np.ndarray
     failed_joints: tuple = ()  # motors that give no torque (SPEC section 8)
+    acceleration: np.ndarray | None = None  # circle traction's load transfer (None: the wrench's force / mass)
 
 
 # --- corpus ------------------------------------------------------------------------------------------
@@ -199,9 +201,12 @@ class Outcome:
     message: str = ""
     ms: float = math.nan
     converged: bool = True  # False: the backend stopped at its iteration cap and says so
+    traction: str = "box"  # circle traction: "circle" (exact cones) or "polygon", as the result states
+    polygon_sides: int | None = None
+    contact_excess: float = -math.inf  # circle traction: max (||f_i|| - mu N_i) / (mu N_i) (<= 1e-9 required)
 
 
-def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
+def run_case(solver, name, case: Case, criterion, delta, start=None, bound_scale=None) -> Outcome:
     from allocator.interface import build_problem, make_options, solve_with
     opts = dict(VARIANTS.get(name, (name, {}))[1])
     if delta is not None:
@@ -210,7 +215,11 @@ def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
         opts["start"] = start
     try:
         problem = build_problem(case.robot, case.steering, case.wrench, case.joint_velocity, criterion,
-                                options=make_options(**opts), failed_joints=case.failed_joints)
+                                options=make_options(**opts), failed_joints=case.failed_joints,
+                                acceleration=case.acceleration)
+        if bound_scale is not None:  # the circles shrunk to bound_scale of their radius (the polygon's bound)
+            problem = dataclasses.replace(problem, contact=dataclasses.replace(
+                problem.contact, bound=bound_scale * problem.contact.bound))
         t0 = time.perf_counter()
         r = solve_with(solver, name, problem)
         ms = (time.perf_counter() - t0) * 1e3
@@ -218,8 +227,23 @@ def run_case(solver, name, case: Case, criterion, delta, start=None) -> Outcome:
         return Outcome("error", message=f"{type(exc).__name__}: {exc}")
     lo, up = problem.lower, problem.upper
     inside = bool(np.all(r.torques >= lo - 1e-12) and np.all(r.torques <= up + 1e-12))
-    return Outcome(r.status, r.torques, r.objective, r.unallocated_wrench, r.wrench_residual, inside, r.message, ms,
-                   r.converged)
+    out = Outcome(r.status, r.torques, r.objective, r.unallocated_wrench, r.wrench_residual, inside, r.message, ms,
+                  r.converged)
+    if r.normal_forces is not None:
+        out.traction = r.traction_model
+        out.polygon_sides = r.polygon_sides
+        out.contact_excess = contact_excess(case.robot, r.torques, r.normal_forces,
+                                            bound_scale if bound_scale is not None else 1.0)
+    return out
+
+
+def contact_excess(robot, tau, normal_forces, scale: float = 1.0) -> float:
+    """max over wheels of (||f_i|| - mu N_i) / (mu N_i), relative; for a lifted wheel (N_i = 0) relative to the
+    mean load mu M g / n (any force on it is an excess)."""
+    f = np.linalg.norm(np.asarray(tau).reshape(-1, 2) / np.column_stack([robot.radius, robot.offset]), axis=1)
+    cap = scale * robot.mu * np.asarray(normal_forces)
+    ref = np.where(cap > 0, cap, scale * robot.mu * robot.total_mass * 9.81 / robot.n)
+    return float(np.max((f - cap) / ref))
 
 
 @dataclass
@@ -377,6 +401,278 @@ def _compare(ra, rb, cases) -> PairStats:
     return ps
 
 
+# --- friction circles (issue 15) -------------------------------------------------------------------------
+CIRCLE_CONFIGS = (("energy", 0.01), ("energy", 0.0), ("min_norm", None))
+CIRCLE_FRACTIONS = (0.01, 0.3, 0.7, 1.0, 2.0)  # of the box's reach in a random direction (an LP): the circles'
+# reach is smaller, so 0.7 and 1.0 are near or beyond it and 2.0 always beyond
+CONTACT_TOL = 1e-9  # relative: ||f_i|| <= (1 + 1e-9) mu N_i at every returned solution
+
+
+def circle_description(desc: dict, mu: float, com_height: float) -> dict:
+    d = dict(desc)
+    d["traction"] = dict(d.get("traction") or {}, model="circle", mu=mu)
+    d["platform"] = dict(d["platform"], com_height=com_height)
+    d.pop("limits", None)
+    return d
+
+
+def _lifting_acceleration(robot, rng: np.random.Generator):
+    """An acceleration (body frame) under which some wheel lifts off and the robot does not tip: along random
+    directions, the largest magnitude <= mu g that does not tip, if a wheel is lifted there; None if none."""
+    from allocator.traction import TippingError
+
+    for _ in range(40):
+        d = rng.normal(size=2)
+        d /= np.linalg.norm(d)
+        lo, hi = 0.0, robot.mu * 9.81
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            try:
+                robot.normal_forces(np.append(mid * d, 0.0))
+                lo = mid
+            except TippingError:
+                hi = mid
+        acc = np.append(0.98 * lo * d, rng.normal(0, 1.0))
+        if robot.normal_forces(acc)[1]:
+            return acc
+    return None
+
+
+def circle_corpus(seed: int = 20190615) -> list[Case]:
+    """The circle-traction corpus: the paper robot (mu 0.6) with its mass centre at 0 and 0.3 m, and random
+    robots of 3, 5 and 6 PCWs (mu 0.5-0.9, com_height 0-0.25 m); per robot, states with no acceleration (the
+    wrench's force over the mass), with a random acceleration, and with one that lifts a wheel off; wrenches
+    at CIRCLE_FRACTIONS of the box's reach along random directions."""
+    from allocator.presets import preset
+    from allocator.robot import build_robot
+    from allocator.traction import TippingError
+
+    rng = np.random.default_rng(seed)
+    paper = preset("paper-4pcw")
+    robots = [("paper h=0", build_robot(circle_description(paper, 0.6, 0.0))),
+              ("paper h=0.3", build_robot(circle_description(paper, 0.6, 0.3)))]
+    for n, h in ((3, 0.2), (5, 0.25), (6, 0.0)):
+        for _ in range(20):  # a random robot whose wheels carry load at rest
+            desc = random_robot_description(rng, n)
+            try:
+                robot = build_robot(circle_description(desc, float(rng.uniform(0.5, 0.9)), h))
+            except ValueError:
+                continue
+            if robot.normal_force.min() > 0.05 * robot.normal_force.mean():
+                break
+        robots.append((f"random n={n} h={h:g}", robot))
+    cases: list[Case] = []
+    for label, robot in robots:
+        states = [("no acc", None), ("acc", None), ("lift", None)]
+        for kind, _ in states:
+            acc = None
+            if kind == "acc":
+                acc = np.append(rng.normal(0, 0.25 * robot.mu * 9.81, 2), rng.normal(0, 1.0))
+                try:
+                    robot.normal_forces(acc)
+                except TippingError:
+                    acc = 0.3 * acc
+            elif kind == "lift":
+                if robot.com_height == 0:
+                    continue
+                acc = _lifting_acceleration(robot, rng)
+                if acc is None:
+                    continue
+            for frac in CIRCLE_FRACTIONS:
+                phi = rng.uniform(-np.pi, np.pi, robot.n)
+                C = robot.constraint_matrix(phi)
+                qd = C @ rng.normal(0, [0.8, 0.8, 1.0])
+                lower, upper = robot.torque_limits(qd)
+                d = rng.normal(size=3)
+                d /= np.linalg.norm(d)
+                smax = max_wrench_scale(C, d, lower, upper)
+                cases.append(Case(f"circle {label} {kind} frac={frac:g}", robot, phi, frac * smax * d, qd,
+                                  acceleration=acc))
+    return cases
+
+
+def circle_backends(criterion: str, delta) -> dict[str, str]:
+    """The installed backends (and variants) that solve this criterion under friction circles, from the
+    registry's data: name -> "exact" (circle = cone or any other exact method) or "polygon"."""
+    from allocator.backends import backend_specs
+
+    specs = backend_specs(include_missing=False)
+    out = {}
+    for name in available_backends(criterion, delta):
+        spec = specs.get(VARIANTS.get(name, (name, {}))[0])
+        if spec is not None and spec.circle:
+            out[name] = "polygon" if spec.circle == "polygon" else "exact"
+    return out
+
+
+@dataclass
+class PolygonStats:
+    """A polygon backend against the exact reference on the same cases: E_exact(mu) <= E_polygon <=
+    E_exact(mu cos(pi/k)) (the k-gon holds the circle of radius cos(pi/k) mu N), and the statuses in that
+    order (saturated under the circles => saturated under the polygon => ...)."""
+
+    reference: str
+    sides: int | None = None
+    cases: int = 0
+    both_optimal: int = 0
+    max_gap: float = 0.0  # (H_polygon - H_exact) / max(1, |H_exact|)
+    max_gap_bound: float = 0.0  # (H_exact(mu cos(pi/k)) - H_exact) / max(1, |H_exact|) where both optimal
+    violations: int = 0
+    failures: list = field(default_factory=list)
+
+
+@dataclass
+class CircleReport:
+    pairs: dict  # (criterion label, a, b) -> PairStats, among the exact backends
+    singles: dict  # (criterion label, backend) -> dict of counts, times and violations
+    kinds: dict  # backend -> "exact" | "polygon"
+    polygons: dict  # (criterion label, backend) -> PolygonStats
+    n_cases: int
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        return (all(not (ps.deviations or ps.mismatches or ps.errors) for ps in self.pairs.values())
+                and all(not s["violations"] and not s["errors"] for s in self.singles.values())
+                and all(not p.violations for p in self.polygons.values()))
+
+
+def run_circle_suite(cases=None, configs=CIRCLE_CONFIGS, backends=None, log=None) -> CircleReport:
+    """The circle corpus through every backend that solves circles: exact backends pairwise (the usual
+    tolerances), polygon backends against the first exact one (clarabel if installed) within their bound,
+    and every returned solution inside mu N_i (CONTACT_TOL) and its claim (exact / polygon) as the registry's."""
+    from allocator.backends import backend_spec
+
+    t_start = time.perf_counter()
+    cases = circle_corpus() if cases is None else cases
+    instances: dict = {}
+    pairs, singles, polygons, kinds = {}, {}, {}, {}
+
+    def solve_all(name, criterion, delta, bound_scale=None):
+        out = []
+        for case in cases:
+            key = (name, case.robot.m)
+            if key not in instances:
+                instances[key] = backend_spec(VARIANTS.get(name, (name, {}))[0]).create()
+            out.append(run_case(instances[key], name, case, criterion, delta, bound_scale=bound_scale))
+        return out
+
+    for criterion, delta in configs:
+        label = config_label(criterion, delta)
+        able = circle_backends(criterion, 0.01 if delta is None else delta)
+        if backends is not None:
+            able = {n: k for n, k in able.items() if n in backends}
+        kinds.update(able)
+        results = {}
+        for name, kind in able.items():
+            t0 = time.perf_counter()
+            out = solve_all(name, criterion, delta)
+            results[name] = out
+            s = _single_stats(out, cases)
+            expected = "polygon" if kind == "polygon" else "circle"
+            for o, c in zip(out, cases):
+                if o.status == "error":
+                    continue
+                if o.traction != expected:
+                    s["violations"].append((c.label, f"result says traction {o.traction!r}, registry {kind!r}"))
+                if o.contact_excess > CONTACT_TOL:
+                    s["violations"].append((c.label, f"contact force beyond mu N by {o.contact_excess:.2e}"))
+            s["max_contact_excess"] = max((o.contact_excess for o in out if o.status != "error"), default=-math.inf)
+            s["seconds"] = time.perf_counter() - t0
+            singles[(label, name)] = s
+            if log:
+                log(f"circle {label:14s} {name:20s} {s['optimal']:4d} optimal {s['saturated']:4d} saturated "
+                    f"{s['errors']:3d} errors {len(s['violations'])} violations ({s['seconds']:.1f} s)")
+        exact = sorted((n for n, k in able.items() if k == "exact"), key=lambda n: (n != "clarabel", n))
+        for i, a in enumerate(exact):
+            for b in exact[i + 1:]:
+                pairs[(label, a, b)] = _compare(results[a], results[b], cases)
+        if not exact:
+            continue
+        ref = exact[0]
+        for name in (n for n, k in able.items() if k == "polygon"):
+            polygons[(label, name)] = _polygon_stats(results[name], results[ref], cases, ref,
+                                                     lambda c: solve_all(ref, criterion, delta, c))
+    return CircleReport(pairs, singles, kinds, polygons, len(cases), time.perf_counter() - t_start)
+
+
+def _polygon_stats(poly, exact, cases, ref, solve_scaled) -> PolygonStats:
+    ps = PolygonStats(ref)
+    sides = {o.polygon_sides for o in poly if o.polygon_sides}
+    if len(sides) != 1:
+        ps.violations += 1
+        ps.failures.append(("all", f"polygon sides reported: {sorted(sides)}"))
+        return ps
+    (k,) = sides
+    ps.sides = k
+    small = solve_scaled(math.cos(math.pi / k))  # the exact optimum in the circles of radius cos(pi/k) mu N
+    for p, e, s, c in zip(poly, exact, small, cases):
+        ps.cases += 1
+        if "error" in (p.status, e.status, s.status):
+            ps.violations += 1
+            ps.failures.append((c.label, f"error: {p.message or e.message or s.message}"))
+            continue
+        wtol = WRENCH_TOL * (1 + float(np.max(np.abs(c.wrench))))
+        bad = []
+        if e.status == "saturated" and p.status != "saturated":
+            bad.append("optimal in the polygon but saturated in the circles")
+        if s.status == "optimal" and p.status != "optimal":
+            bad.append(f"saturated in the polygon but optimal in the circles of radius cos(pi/{k})")
+        if p.status == e.status == "optimal":
+            ps.both_optimal += 1
+            scale = max(1.0, abs(e.objective))
+            gap = (p.objective - e.objective) / scale
+            ps.max_gap = max(ps.max_gap, gap)
+            if gap < -OBJECTIVE_TOL:
+                bad.append(f"polygon below the exact optimum by {-gap:.2e}")
+            if s.status == "optimal":
+                ps.max_gap_bound = max(ps.max_gap_bound, (s.objective - e.objective) / scale)
+                if p.objective > s.objective + OBJECTIVE_TOL * scale:
+                    bad.append(f"polygon above the cos(pi/k) bound by {(p.objective - s.objective) / scale:.2e}")
+        if p.status == "saturated":
+            miss_p = float(np.linalg.norm(p.unallocated))
+            if e.status == "saturated" and miss_p < float(np.linalg.norm(e.unallocated)) - wtol:
+                bad.append("polygon misses less of the wrench than the circles")
+            if s.status == "saturated" and miss_p > float(np.linalg.norm(s.unallocated)) + wtol:
+                bad.append(f"polygon misses more of the wrench than the circles of radius cos(pi/{k})")
+        if bad:
+            ps.violations += 1
+            ps.failures.append((c.label, "; ".join(bad)))
+    return ps
+
+
+def format_circle_report(rep: CircleReport) -> str:
+    lines = [f"Friction circles (traction.model = \"circle\"): {rep.n_cases} cases, {rep.seconds:.0f} s; exact backends "
+             f"pairwise to |dtau| <= {TORQUE_TOL:g} N m, |dH| <= {OBJECTIVE_TOL:g} max(1,|H|); polygon backends "
+             f"between the exact optimum at mu and at mu cos(pi/k); every solution ||f_i|| <= (1 + {CONTACT_TOL:g}) "
+             "mu N_i.", "",
+             "| criterion | backend | solves circles | optimal | saturated | errors | violations | max (‖f‖ − μN)/μN "
+             "| median ms |", "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for (label, name), s in rep.singles.items():
+        lines.append(f"| {label} | {name} | {rep.kinds.get(name, '?')} | {s['optimal']} | {s['saturated']} | "
+                     f"{s['errors']} | {len(s['violations'])} | {s['max_contact_excess']:.1e} | {s['median_ms']:.2f} |")
+    if rep.pairs:
+        lines += ["", "| criterion | exact pair | opt/sat | max dtau | max dH | max dwrench | beyond tol | status "
+                      "mismatch | errors |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for (label, a, b), ps in rep.pairs.items():
+            lines.append(f"| {label} | {a} / {b} | {ps.both_optimal}/{ps.both_saturated} | {ps.max_dtau:.1e} | "
+                         f"{ps.max_dH:.1e} | {ps.max_dwrench:.1e} | {ps.deviations} | {ps.mismatches} | {ps.errors} |")
+    if rep.polygons:
+        lines += ["", "| criterion | polygon backend | reference | k | both optimal | max gap | max gap allowed "
+                      "(exact at μ cos(π/k)) | violations |", "|---|---|---|---:|---:|---:|---:|---:|"]
+        for (label, name), p in rep.polygons.items():
+            lines.append(f"| {label} | {name} | {p.reference} | {p.sides} | {p.both_optimal} | {p.max_gap:.1e} | "
+                         f"{p.max_gap_bound:.1e} | {p.violations} |")
+    fails = [((k, a, b), f) for (k, a, b), ps in rep.pairs.items() for f in ps.failures[:1]]
+    fails += [(k, v) for k, s in rep.singles.items() for v in s["violations"][:3]]
+    fails += [(k, f) for k, p in rep.polygons.items() for f in p.failures[:3]]
+    if fails:
+        lines += ["", "Failures:"] + [f"- {' '.join(key)} on {case}: {msg}" for key, (case, msg) in fails[:60]]
+    lines += ["", "Result (circles): " + ("all agree, every solution inside its circles." if rep.ok
+                                          else "DISAGREEMENTS (see above).")]
+    return "\n".join(lines)
+
+
 # --- report ------------------------------------------------------------------------------------------
 def format_report(rep: Report, full: bool = True) -> str:
     lines = [f"Solver agreement: {rep.n_cases} cases, {rep.seconds:.0f} s; tolerances |dtau| <= {TORQUE_TOL:g} N m, "
@@ -451,12 +747,14 @@ def format_report(rep: Report, full: bool = True) -> str:
 
 REPORT_BEGIN = "<!-- agreement-report:begin -->"
 REPORT_END = "<!-- agreement-report:end -->"
+CIRCLE_BEGIN = "<!-- circle-agreement-report:begin -->"
+CIRCLE_END = "<!-- circle-agreement-report:end -->"
 
 
-def write_into_docs(text: str, path="docs/solvers.md"):
+def write_into_docs(text: str, path="docs/solvers.md", begin=REPORT_BEGIN, end=REPORT_END):
     """Replace the report block of docs/solvers.md (between the markers) with text."""
     from .docblocks import write_block
-    return write_block(path, REPORT_BEGIN, REPORT_END, text)
+    return write_block(path, begin, end, text)
 
 
 # --- CLI ---------------------------------------------------------------------------------------------
@@ -467,16 +765,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--docs", default="docs/solvers.md",
                         help="write the report into this file's agreement block ('' to skip)")
     parser.add_argument("--brief", action="store_true", help="only pairs with deviations >= 1e-6 or failures")
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--no-circle", action="store_true", help="skip the friction-circle corpus")
+    g.add_argument("--circle-only", action="store_true", help="only the friction-circle corpus")
 
 
 def _cli(args) -> int:
-    cases = corpus()[:: max(args.subset, 1)]
     backends = None if not args.backends else [b.strip() for b in args.backends.split(",")]
-    rep = run_suite(cases=cases, backends=backends, include_paper=not args.no_paper,
-                    log=lambda s: print(s, file=sys.stderr, flush=True))
-    text = format_report(rep, full=not args.brief)
-    print(text)
-    if args.docs:
-        if write_into_docs(text, args.docs):
+    log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    ok = True
+    if not args.circle_only:
+        cases = corpus()[:: max(args.subset, 1)]
+        rep = run_suite(cases=cases, backends=backends, include_paper=not args.no_paper, log=log)
+        text = format_report(rep, full=not args.brief)
+        print(text)
+        ok = rep.ok
+        if args.docs and write_into_docs(text, args.docs):
             print(f"(report written into {args.docs})", file=sys.stderr)
-    return 0 if rep.ok else 1
+    if not args.no_circle:
+        crep = run_circle_suite(cases=circle_corpus()[:: max(args.subset, 1)], backends=backends, log=log)
+        text = format_circle_report(crep)
+        print(text)
+        ok = ok and crep.ok
+        if args.docs and write_into_docs(text, args.docs, CIRCLE_BEGIN, CIRCLE_END):
+            print(f"(circle report written into {args.docs})", file=sys.stderr)
+    return 0 if ok else 1
