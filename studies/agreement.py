@@ -439,7 +439,7 @@ def _lifting_acceleration(robot, rng: np.random.Generator):
 
 
 def circle_corpus(seed: int = 20190615) -> list[Case]:
-    """The circle-traction corpus: the paper robot (mu 0.6) with its mass centre at 0 and 0.3 m, and random
+    """The circle-traction corpus: the paper robot (mu 0.6) with its mass centre at 0 and 0.5 m, and random
     robots of 3, 5 and 6 PCWs (mu 0.5-0.9, com_height 0-0.25 m); per robot, states with no acceleration (the
     wrench's force over the mass), with a random acceleration, and with one that lifts a wheel off; wrenches
     at CIRCLE_FRACTIONS of the box's reach along random directions."""
@@ -450,7 +450,7 @@ def circle_corpus(seed: int = 20190615) -> list[Case]:
     rng = np.random.default_rng(seed)
     paper = preset("paper-4pcw")
     robots = [("paper h=0", build_robot(circle_description(paper, 0.6, 0.0))),
-              ("paper h=0.3", build_robot(circle_description(paper, 0.6, 0.3)))]
+              ("paper h=0.5", build_robot(circle_description(paper, 0.6, 0.5)))]
     for n, h in ((3, 0.2), (5, 0.25), (6, 0.0)):
         for _ in range(20):  # a random robot whose wheels carry load at rest
             desc = random_robot_description(rng, n)

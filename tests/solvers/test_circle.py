@@ -193,3 +193,76 @@ def test_box_results_carry_no_traction_fields():
     res = allocate("paper-4pcw", [0.1, 0.2, 0.3, 0.4], [20.0, -10.0, 3.0], backend="osqp")
     assert res.normal_forces is None and res.traction_model == "box"
     assert "normal_forces" not in res.to_dict()
+
+
+# --- properties under load transfer (issue 15 item 3) ------------------------------------------------------
+def _same_n_box(robot_c, problem_c):
+    """Eq. 33's box with the circle model's normal forces of this step, |tau_j| <= mu N_i lever_j, within the
+    motors: the box a box robot would have if it knew the load transfer."""
+    bound = robot_c.mu * np.repeat(problem_c.contact.normal_forces, 2) * robot_c.lever
+    motor = robot_c.motor_limit
+    return np.maximum(-motor, -bound), np.minimum(motor, bound)
+
+
+def _loaded_cases(seed, count=10):
+    """(phi, F, qd, acceleration) with load transfer, up to the point of lifting a wheel (h = 0.5 m)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(count):
+        phi, F, qd = cases(seed + 100 + k, 1)[0]
+        a = rng.normal(size=2)
+        a *= rng.uniform(0.5, 4.0) / np.linalg.norm(a)
+        out.append((phi, 0.5 * F, qd, np.append(a, rng.normal())))
+    return out
+
+
+def test_circle_set_inside_the_box_with_load_transfer():
+    """Under load transfer and lift-off, the problem's limits lie in Eq. 33's box with the same N, and every
+    point of every circle lies in that box's traction part |tau_j| <= mu N_i lever_j (so circle & motors lies
+    in box & motors: the circle's feasible set is inside the box's)."""
+    r = circle_robot(h=0.5)
+    rng = np.random.default_rng(11)
+    lifted_seen = 0
+    for phi, F, qd, acc in _loaded_cases(12):
+        p = build_problem(r, phi, F, qd, acceleration=acc)
+        lo_b, up_b = _same_n_box(r, p)
+        assert np.all(p.lower >= lo_b - 1e-12) and np.all(p.upper <= up_b + 1e-12)
+        lifted_seen += bool(p.contact.lifted)
+        for i in range(r.n):
+            ang = rng.uniform(0, 2 * np.pi, 50)
+            f = r.mu * p.contact.normal_forces[i] * np.column_stack([np.cos(ang), np.sin(ang)])
+            tau = f * np.array([r.radius[i], r.offset[i]])
+            traction = r.mu * p.contact.normal_forces[i] * np.array([r.radius[i], r.offset[i]])
+            assert np.all(np.abs(tau) <= traction * (1 + 1e-12) + 1e-15)
+    assert lifted_seen >= 1
+
+
+@pytest.mark.parametrize("backend", EXACT)
+def test_circle_equals_box_with_the_same_normal_forces_when_its_answer_fits(backend):
+    """With load transfer (h = 0.5 m, explicit accelerations): where the optimum in Eq. 33's box with the
+    circle model's N already lies in every circle, the circle's optimum is that box optimum."""
+    rc, rb = circle_robot(h=0.5), circle_robot(model="box", h=0.5)
+    same = 0
+    for phi, F, qd, acc in _loaded_cases(13, 16):
+        p = build_problem(rc, phi, F, qd, acceleration=acc)
+        box = allocate(rb, phi, F, qd, backend=backend, limits=_same_n_box(rc, p))
+        if box.status != "optimal":
+            continue
+        f = np.linalg.norm(box.torques.reshape(-1, 2) / np.column_stack([rc.radius, rc.offset]), axis=1)
+        if np.all(f <= rc.mu * p.contact.normal_forces * (1 - 1e-6)):
+            c = allocate(rc, phi, F, qd, backend=backend, acceleration=acc)
+            assert c.status == "optimal"
+            np.testing.assert_allclose(c.torques, box.torques, atol=1e-6)
+            same += 1
+    assert same >= 3
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_no_height_gives_the_static_normal_forces_in_every_result(seed):
+    """com_height = 0: whatever the wrench (and any acceleration), the results carry the static N."""
+    r = circle_robot(h=0.0)
+    for phi, F, qd in cases(20 + seed, 6):
+        for acc in (None, [4.0, -3.0, 2.0]):
+            res = allocate(r, phi, F, qd, backend=(EXACT + POLYGON)[0], acceleration=acc)
+            np.testing.assert_allclose(res.normal_forces, r.normal_force, rtol=1e-12)
+            assert res.lifted_wheels == ()

@@ -127,3 +127,92 @@ def test_report_verdict_separates_iteration_caps_from_disagreements():
         rep = report(**{bad: 1})
         assert not rep.ok
         assert "DISAGREEMENTS" in A.format_report(rep)
+
+
+# --- friction circles (issue 15) ------------------------------------------------------------------------
+CIRCLE_SUBSET_STEP = 2
+
+
+@pytest.fixture(scope="module")
+def circle_cases():
+    return A.circle_corpus()[::CIRCLE_SUBSET_STEP]
+
+
+@pytest.fixture(scope="module")
+def circle_report(circle_cases):
+    """Every exact circle backend the registry lists, and osqp for the polygons (the qpsolvers family runs in
+    `pcw-allocator agree --circle-only`)."""
+    kinds = A.circle_backends("energy", 0.01)
+    names = [n for n, k in kinds.items() if k == "exact"] + [n for n in ("osqp",) if kinds.get(n) == "polygon"]
+    return A.run_circle_suite(cases=circle_cases, backends=names)
+
+
+def test_circle_corpus_is_fixed_and_covers_the_cases():
+    full = A.circle_corpus()
+    assert [c.label for c in full] == [c.label for c in A.circle_corpus()]
+    assert all(c.robot.traction_model == "circle" for c in full)
+    assert {c.robot.n for c in full} >= {3, 4, 5, 6}
+    assert any(c.robot.com_height == 0 for c in full) and any(c.robot.com_height > 0 for c in full)
+    assert any(c.acceleration is None for c in full) and any(c.acceleration is not None for c in full)
+    lifting = [c for c in full if c.acceleration is not None and c.robot.normal_forces(c.acceleration)[1]]
+    assert {c.robot.n for c in lifting} >= {4, 5}  # a wheel lifts off (the paper robot and a 5-wheel one)
+    assert any("frac=2" in c.label for c in full) and any("frac=0.01" in c.label for c in full)
+
+
+def test_circle_backends_come_from_the_registry():
+    from allocator.backends import backend_specs
+
+    specs = backend_specs(include_missing=False)
+    for name, kind in A.circle_backends("energy", 0.01).items():
+        spec = specs[A.VARIANTS.get(name, (name, {}))[0]]
+        assert spec.circle and kind == ("polygon" if spec.circle == "polygon" else "exact")
+    # every installed backend the registry says solves circles is in the suite
+    assert {n for n, s in specs.items() if s.circle and s.installed} <= set(A.circle_backends("energy", 0.01))
+
+
+def test_circle_suite_ran_below_and_beyond_reach(circle_report):
+    assert circle_report.singles
+    for key, s in circle_report.singles.items():
+        assert s["optimal"] > 0 and s["saturated"] > 0, key
+        assert s["errors"] == 0, (key, s["error_examples"])
+
+
+def test_circle_exact_backends_agree(circle_report):
+    if not circle_report.pairs:
+        pytest.skip("needs two exact circle backends (clarabel, cvxpy)")
+    for key, ps in circle_report.pairs.items():
+        assert ps.max_dtau <= A.TORQUE_TOL and ps.max_dH <= A.OBJECTIVE_TOL, (key, ps.worst)
+        assert ps.deviations == 0 and ps.mismatches == 0 and ps.errors == 0, (key, ps.failures[:3])
+
+
+def test_circle_polygon_within_its_bound(circle_report):
+    if not circle_report.polygons:
+        pytest.skip("needs an exact and a polygon circle backend")
+    for key, p in circle_report.polygons.items():
+        assert p.violations == 0, (key, p.failures[:3])
+        assert p.both_optimal > 0 and p.sides
+        assert p.max_gap <= p.max_gap_bound + A.OBJECTIVE_TOL, key
+
+
+def test_circle_solutions_inside_mu_n(circle_report):
+    bad = {k: s["violations"][:3] for k, s in circle_report.singles.items() if s["violations"]}
+    assert not bad
+    for key, s in circle_report.singles.items():
+        assert s["max_contact_excess"] <= A.CONTACT_TOL, key
+    assert circle_report.ok
+    assert "all agree" in A.format_circle_report(circle_report)
+
+
+def test_contact_excess_counts_force_on_a_lifted_wheel():
+    from allocator.robot import build_robot
+    from allocator.presets import preset
+
+    r = build_robot(A.circle_description(preset("paper-4pcw"), 0.6, 0.5))
+    N = np.array([0.0, 200.0, 300.0, 206.3])
+    tau = np.zeros(8)
+    assert A.contact_excess(r, tau, N) <= 0
+    tau[0] = 1e-3  # a small force on the lifted wheel 0
+    assert A.contact_excess(r, tau, N) > A.CONTACT_TOL
+    tau[:] = 0
+    tau[2] = 0.6 * 200.0 * r.radius[1] * (1 + 1e-6)  # wheel 1 just outside its circle
+    assert A.contact_excess(r, tau, N) == pytest.approx(1e-6, rel=1e-3)
