@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import importlib.util
 import math
 import sys
@@ -592,7 +593,7 @@ def run_circle_suite(cases=None, configs=CIRCLE_CONFIGS, backends=None, log=None
         ref = exact[0]
         for name in (n for n, k in able.items() if k == "polygon"):
             polygons[(label, name)] = _polygon_stats(results[name], results[ref], cases, ref,
-                                                     lambda c: solve_all(ref, criterion, delta, c))
+                                                     functools.partial(solve_all, ref, criterion, delta))
     return CircleReport(pairs, singles, kinds, polygons, len(cases), time.perf_counter() - t_start)
 
 
@@ -642,10 +643,10 @@ def _polygon_stats(poly, exact, cases, ref, solve_scaled) -> PolygonStats:
 
 
 def format_circle_report(rep: CircleReport) -> str:
-    lines = [f"Friction circles (traction.model = \"circle\"): {rep.n_cases} cases, {rep.seconds:.0f} s; exact backends "
-             f"pairwise to |dtau| <= {TORQUE_TOL:g} N m, |dH| <= {OBJECTIVE_TOL:g} max(1,|H|); polygon backends "
-             f"between the exact optimum at mu and at mu cos(pi/k); every solution ||f_i|| <= (1 + {CONTACT_TOL:g}) "
-             "mu N_i.", "",
+    lines = [f"Friction circles (traction.model = \"circle\"): {rep.n_cases} cases, {rep.seconds:.0f} s; exact "
+             f"backends pairwise to |dtau| <= {TORQUE_TOL:g} N m, |dH| <= {OBJECTIVE_TOL:g} max(1,|H|); polygon "
+             f"backends between the exact optimum at mu and at mu cos(pi/k); every solution "
+             f"||f_i|| <= (1 + {CONTACT_TOL:g}) mu N_i.", "",
              "| criterion | backend | solves circles | optimal | saturated | errors | violations | max (‖f‖ − μN)/μN "
              "| median ms |", "|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for (label, name), s in rep.singles.items():

@@ -483,7 +483,8 @@ def format_table(res: dict) -> str:
         box = s["models"]["box"]["energy_total_J"]
         for m, v in s["models"].items():
             peaks = " ".join(f"{p:6.3f}" if p != "inf" else "   inf" for p in v["peak_utilisation"])
-            lines.append(f"{name:<12}{m:<10}{v['energy_total_J']:12.5g}{100 * (v['energy_total_J'] - box) / box:+10.4f}%"
+            rel = 100 * (v["energy_total_J"] - box) / box
+            lines.append(f"{name:<12}{m:<10}{v['energy_total_J']:12.5g}{rel:+10.4f}%"
                          f"{peaks:>34}{v['slip_steps']:>7d}/{s['steps']:<4d}{v['status'].get('saturated', 0):>11d}")
         pv = s["polygon_vs_exact"]
         lines.append(f"{'':<12}polygon k={pv['polygon_sides']}: max step gap {pv['max_step_gap']:.2e} (bound: "

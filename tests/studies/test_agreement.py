@@ -204,8 +204,8 @@ def test_circle_solutions_inside_mu_n(circle_report):
 
 
 def test_contact_excess_counts_force_on_a_lifted_wheel():
-    from allocator.robot import build_robot
     from allocator.presets import preset
+    from allocator.robot import build_robot
 
     r = build_robot(A.circle_description(preset("paper-4pcw"), 0.6, 0.5))
     N = np.array([0.0, 200.0, 300.0, 206.3])
