@@ -66,7 +66,9 @@ class BackendSpec:
     exact: bool  # solves the exact (delta = 0) energy criteria
     requires: tuple  # importable modules the backend needs
     description: str
-    circle: str = ""  # friction circles (traction.model = "circle"): "cone" exact, "polygon" inscribed, "" no
+    # friction circles (traction.model = "circle"): "cone" exact (second-order cones), "interior" exact (the
+    # null-space interior path, solvers.circles), "polygon" inscribed polygons, "" not solved
+    circle: str = ""
 
     @property
     def installed(self) -> bool:
@@ -96,10 +98,12 @@ def _static_specs() -> tuple:
                     "The paper's gradient projection method (Eqs. 31-40): projected steepest descent in the null "
                     "space of C^T with a line search that stays strictly inside the limits; scaled by a diagonal "
                     "curvature metric by default (options.preconditioner = 'diagonal'; 'none' = the paper's plain "
-                    "steepest descent)."),
+                    "steepest descent). Friction circles exactly: an interior (log-barrier) path in the null "
+                    "space, then the active circles as equalities.", circle="interior"),
         _spec("newton", "newton", ALL_CRITERIA, False, ("numpy",),
                     "Newton's method in the null space of C^T on the smooth criteria, same barrier-safe line "
-                    "search as gpm."),
+                    "search as gpm. Friction circles exactly: an interior (log-barrier) path in the null space, "
+                    "then the active circles as equalities.", circle="interior"),
         _spec("osqp", "osqp", CONVEX_CRITERIA, True, ("osqp",),
                     "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place.",
                     circle="polygon"),

@@ -538,8 +538,9 @@ def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationRe
 
 
 def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> tuple[AllocationProblem, str]:
-    """The problem as this backend solves the friction circles: "cone" backends exactly ("circle"),
-    "polygon" backends with the inscribed options.polygon_sides-gon ("polygon"); others cannot."""
+    """The problem as this backend solves the friction circles: "cone" backends (second-order cones) and
+    "interior" backends (gpm, newton: solvers.circles) exactly ("circle"), "polygon" backends with the
+    inscribed options.polygon_sides-gon ("polygon"); others cannot."""
     kind = getattr(backend, "circle", "")
     contact = problem.contact
     if kind == "polygon" and contact is not None:
@@ -547,10 +548,13 @@ def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> t
         contact = dataclasses.replace(contact, polygon=problem.options.polygon_sides)
         key = tuple(problem.structure_key[:-1]) + (contact.signature,)
         return _replace(problem, contact=contact, structure_key=key), "polygon"
-    if kind == "cone":
+    if kind in EXACT_CIRCLE_KINDS:
         return problem, "circle"
     raise AllocationInputError("backend", f"backend {name!r} cannot solve traction.model = 'circle' (friction "
                                f"circles); backends that can: {circle_backends()}")
+
+
+EXACT_CIRCLE_KINDS = ("cone", "interior")  # backend.circle values that solve the circles exactly
 
 
 def circle_backends() -> list[str]:

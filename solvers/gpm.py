@@ -21,6 +21,7 @@ import numpy as np
 
 from allocator.errors import AllocationInputError
 from allocator.problem import AllocationProblem, Solution
+from solvers import circles
 from solvers.nullspace import descend
 
 CURVATURE_FLOOR = 1e-8  # relative: a joint's curvature counts as at least this times the largest |H''|
@@ -106,6 +107,8 @@ DIRECTIONS = {"none": lambda: steepest_descent_direction, "diagonal": ScaledDire
 class GPMBackend:
     """Projected steepest descent in the null space of C^T (stateless: nothing to reset)."""
 
+    circle = "interior"  # friction circles: exact, by the interior path of solvers.circles
+
     def __init__(self, name: str = "gpm") -> None:
         self.name = name
 
@@ -113,6 +116,13 @@ class GPMBackend:
         """Nothing is carried between solves."""
 
     def solve(self, problem: AllocationProblem) -> Solution:
+        if problem.contact is not None:  # friction circles: box first, then the interior path if needed
+            sol = circles.solve(problem, self.name, self._box, f"gpm-{problem.options.preconditioner}")
+            sol.info["preconditioner"] = problem.options.preconditioner
+            return sol
+        return self._box(problem)
+
+    def _box(self, problem: AllocationProblem) -> Solution:
         name = problem.options.preconditioner
         if name not in DIRECTIONS:
             raise AllocationInputError("options.preconditioner",

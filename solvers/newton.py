@@ -16,6 +16,7 @@ import dataclasses
 import numpy as np
 
 from allocator.problem import AllocationProblem, Solution
+from solvers import circles
 from solvers.nullspace import descend
 
 
@@ -36,6 +37,8 @@ def newton_direction(Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: np.ndarray)
 class NewtonBackend:
     """Newton's method in the null space of C^T (stateless: nothing to reset)."""
 
+    circle = "interior"  # friction circles: exact, by the interior path of solvers.circles
+
     def __init__(self, name: str = "newton") -> None:
         self.name = name
 
@@ -43,6 +46,11 @@ class NewtonBackend:
         """Nothing is carried between solves."""
 
     def solve(self, problem: AllocationProblem) -> Solution:
+        if problem.contact is not None:  # friction circles: box first, then the interior path if needed
+            return circles.solve(problem, self.name, self._box, "newton")
+        return descend(problem, newton_direction, self.name)
+
+    def _box(self, problem: AllocationProblem) -> Solution:
         return descend(problem, newton_direction, self.name)
 
 
