@@ -42,6 +42,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import linprog
 
+from allocator.feasibility import wrench_tolerance
 from allocator.problem import AllocationProblem, Solution
 from allocator.traction import Contact, gauge, polygon_normals
 from solvers.nullspace import (
@@ -60,7 +61,7 @@ T_START = 1e-2  # first barrier weight, relative to (1 + |H|) / K
 T_FINAL = 1e-7  # last barrier weight, relative to (1 + |H|) / K (then step 4)
 T_REDUCTION = 0.05
 ACTIVE_SLACK = 1e-3  # a circle with c_k below this at the end of the path starts in the active set
-LP_SIDES = 32  # the inscribed polygon of the phase-one LP
+LP_SIDES = (32, 256)  # the inscribed polygons of the phase-one LP (the finer one only if the first finds nothing)
 KKT_ITERATIONS = 30
 KKT_ROUNDS = 8
 STAGE_ITERATIONS = 100  # a stage not centred after this many iterations (plain gpm) moves on: the path is a means
@@ -242,9 +243,10 @@ class ScaledDirection:
     def __init__(self, circles: Circles) -> None:
         self.circles = circles
         self.metric: np.ndarray | None = None
-        self.h_ref = self.s_ref = None
+        self.h_ref: np.ndarray | None = None
+        self.s_ref: np.ndarray | None = None
         self.refreshes = 0
-        self._key: tuple | None = None
+        self._key: np.ndarray | None = None
         self._L: np.ndarray | None = None
 
     def refresh_needed(self, h: np.ndarray, s: np.ndarray) -> bool:
@@ -295,8 +297,20 @@ def interior_start(problem: AllocationProblem, ns: NullSpace, circles: Circles, 
     aim = warm if warm is not None and inside(warm, lo, up, strict) else target
     anchor, how = ns.particular, "moved"
     if not (inside(anchor, lo, up, True) and circles.slack(anchor).min() > 0):
-        anchor, how = polygon_lp(problem, contact), "lp"
+        for sides in LP_SIDES:
+            anchor, how = polygon_lp(problem, contact, sides), "lp"
+            if anchor is not None:
+                break
         if anchor is None:
+            # a wrench within 1 - cos(pi / 256) of the circles' reach: the warm start itself if it is strictly
+            # inside and meets the wrench to the interface's tolerance (the saturation step hands back such a
+            # certified point); the path then keeps its C^T tau, and the interface's polish the rest
+            if problem.warm_start is not None:
+                w = np.asarray(problem.warm_start, dtype=float)
+                miss = float(np.abs(problem.C.T @ w - problem.wrench).max())
+                if inside(w, lo, up, strict) and circles.slack(w).min() > 0 and \
+                        miss <= wrench_tolerance(problem.C, problem.wrench, lo, up):
+                    return w, f"given (off the wrench by {miss:.2g})"
             return None, "infeasible"
         anchor = ns.project(anchor)
         if not (inside(anchor, lo, up, True) and circles.slack(anchor).min() > 0):
@@ -308,11 +322,11 @@ def interior_start(problem: AllocationProblem, ns: NullSpace, circles: Circles, 
     return anchor + min(1.0, FRACTION_TO_BOUNDARY * k) * d, how
 
 
-def polygon_lp(problem: AllocationProblem, contact: Contact) -> np.ndarray | None:
-    """The max-margin point of C^T tau = F, the box and each circle's inscribed LP_SIDES-gon (margins relative
+def polygon_lp(problem: AllocationProblem, contact: Contact, sides: int) -> np.ndarray | None:
+    """The max-margin point of C^T tau = F, the box and each circle's inscribed `sides`-gon (margins relative
     to each joint's range and each circle's radius), or None when the margin is not positive."""
     m, lo, up = problem.m, problem.lower, problem.upper
-    normals, apothem = polygon_normals(LP_SIDES)
+    normals, apothem = polygon_normals(sides)
     width = np.maximum(up - lo, 1e-300)
     rows, rhs = [], []
     eye = np.eye(m)
@@ -322,13 +336,13 @@ def polygon_lp(problem: AllocationProblem, contact: Contact) -> np.ndarray | Non
     rhs.append(up / width)
     for k, (ja, jb) in enumerate(contact.joints):
         R = contact.bound[k]
-        block = np.zeros((LP_SIDES, m + 1))
+        block = np.zeros((sides, m + 1))
         for jc, c in ((ja, 0), (jb, 1)):
             if jc >= 0:
                 block[:, jc] = normals[:, c] * contact.inv_lever[k, c] / R
         block[:, -1] = 1.0  # n . f / R + s <= cos(pi / p)
         rows.append(block)
-        rhs.append(np.full(LP_SIDES, apothem))
+        rhs.append(np.full(sides, apothem))
     cost = np.zeros(m + 1)
     cost[-1] = -1.0
     res = linprog(cost, A_ub=np.vstack(rows), b_ub=np.concatenate(rhs), A_eq=np.hstack([problem.C.T, np.zeros((3, 1))]),
@@ -350,6 +364,7 @@ def solve_active(problem: AllocationProblem, ns: NullSpace, circles: Circles, ta
     s0 = circles.slack(tau)
     W = s0 <= ACTIVE_SLACK
     lam_all = t / np.maximum(s0, 1e-300)
+    fixed = fixed.copy()
     Z = ns.face_basis(~fixed)
     info: dict = {"active_circles": 0}
     for _ in range(KKT_ROUNDS):
@@ -396,7 +411,7 @@ def solve_active(problem: AllocationProblem, ns: NullSpace, circles: Circles, ta
         free = ~fixed
         strict = bool(crit.barrier)
         if not inside(x[free], lo[free], up[free], strict):
-            return None, dict(info, kkt="left the box")
+            return None, dict(info, kkt="left the box")  # the path's point stands
         # the box multipliers of the fixed joints (sign), with the active circles' normals beside C
         _, g, _ = crit.terms(x)
         G = circles.gradients(x)[:, idx]
@@ -406,8 +421,10 @@ def solve_active(problem: AllocationProblem, ns: NullSpace, circles: Circles, ta
             res = g + M @ coef
             at_up = fixed & (x >= up)
             viol = np.where(at_up, res, np.where(fixed, -res, -np.inf))
-            if viol.max() > tol:
-                return None, dict(info, kkt="a box multiplier has the wrong sign")
+            if viol.max() > tol:  # release that joint and solve again
+                fixed[int(np.argmax(viol))] = False
+                Z = ns.face_basis(~fixed)
+                continue
         return x, {"active_circles": int(q), "multipliers": lam.tolist()}
     return None, dict(info, kkt="working set did not settle")
 
@@ -538,7 +555,7 @@ def solve(problem: AllocationProblem, name: str, box_solve: Callable[[Allocation
     if exact is not None:
         tau, status, message = exact, "optimal", ""
         info["circles"] = "interior path, then the active circles as equalities (KKT)"
-    elif status == "optimal" and (pg > tol or not centred_all):  # the path's point: feasible, within ~t K of the optimal value
+    elif status == "optimal" and (pg > tol or not centred_all):  # the path's point: feasible, ~t K from optimal
         status = "max_iterations"
         message = (f"the active circles did not certify ({kkt_info.get('kkt')}); interior point at barrier "
                    f"{t:.3g}, projected gradient {pg:.3g} > tolerance {tol:g}")

@@ -50,9 +50,10 @@ def test_batch_and_errors(client, robot):
     r = client.post("/v1/allocate/batch", json={"robot": inline, "items": items, "backend": "clarabel"})
     assert r.status_code == 200, r.text
     assert all("normal_forces" in x for x in r.json()["results"])
-    # gpm cannot solve circles: a 422 naming the backend
+    # gpm solves circles exactly (the null-space interior path): labelled like the cones
     r = client.post("/v1/allocate", json={"robot": inline, **items[0], "backend": "gpm"})
-    assert r.status_code == 422 and r.json()["field"] == "backend"
+    assert r.status_code == 200, r.text
+    assert r.json()["traction_model"] == "circle" and r.json()["traction_exact"] is True
     # a tipping acceleration: a 422 naming state.acceleration
     r = client.post("/v1/allocate", json={"robot": inline, "state": {"steering": [0.0] * 4,
                                           "acceleration": [-40.0, 0.0, 0.0]}, "wrench": [1.0, 0.0, 0.0],

@@ -176,11 +176,10 @@ def test_failed_motor_under_circles():
 
 
 @pytest.mark.parametrize("backend", ["gpm", "newton"])
-def test_null_space_backends_refuse_circles(backend):
-    with pytest.raises(AllocationInputError) as e:
-        Allocator(circle_robot(), "energy", backend)
-    assert e.value.field == "backend"
-    assert "circle" in e.value.message
+def test_null_space_backends_solve_circles_exactly(backend):
+    """(tests/solvers/test_circle_nullspace.py has their accuracy.)"""
+    res = Allocator(circle_robot(), "energy", backend).step([0.1, 0.2, 0.3, 0.4], [300.0, -100.0, 10.0])
+    assert res.traction_model == "circle" and res.traction_exact
 
 
 def test_polygon_sides_option_checked():
