@@ -1,7 +1,7 @@
 """Admission and deadlines: no request may starve, poison or outlast the others.
 
 - A request's deadline starts when it arrives (PCW_SOLVE_TIME_LIMIT later); waiting counts against it.
-- Solves run in bounded thread pools, one per backend (PCW_SOLVE_THREADS each), so a slow backend's
+- Solves run in bounded thread pools, one per backend (PCW_SOLVE_THREADS each, api/workers.py), so a slow backend's
   requests queue behind each other, never in front of a fast backend's; the event loop (and so `/healthz`,
   `/readyz`, parsing, authentication) never waits for a solve.
 - A backend's queue is bounded (PCW_MAX_QUEUED): past it, or when a request's deadline passes while it
@@ -19,20 +19,21 @@ from dataclasses import dataclass, field
 from typing import TypeVar
 
 import anyio
-import anyio.from_thread
-import anyio.to_thread
 
 from .errors import Overloaded, TimeLimitError
 from .settings import Settings
+from .workers import Workers, run_in
 
 T = TypeVar("T")
 
 
 @dataclass
 class Pool:
-    """One backend's solve threads and the requests waiting for them."""
+    """One backend's solve threads and the requests waiting for them (a request holds a limiter token from
+    admission until its solve has ended, so at most `threads.size` solves run at once)."""
 
     limiter: anyio.CapacityLimiter
+    threads: Workers
     waiting: int = 0
     shed: int = 0
 
@@ -45,7 +46,8 @@ class Admission:
     def pool(self, backend: str) -> Pool:
         p = self.pools.get(backend)
         if p is None:
-            p = self.pools[backend] = Pool(anyio.CapacityLimiter(self.settings.solve_threads))
+            n = self.settings.solve_threads
+            p = self.pools[backend] = Pool(anyio.CapacityLimiter(n), Workers(n, f"solve-{backend}"))
         return p
 
     def stats(self) -> dict:
@@ -67,14 +69,10 @@ class Admission:
             p.limiter.release_on_behalf_of(borrower)
             raise TimeLimitError(f"the solve-time cap of {cap} s passed while the request waited", backend=backend)
 
-        def solve_then_release() -> T:
-            try:
-                return solve(left)
-            finally:
-                anyio.from_thread.run_sync(p.limiter.release_on_behalf_of, borrower)
-
+        # the token goes back (on the event loop) when the solve has really ended, even if abandoned
         with anyio.move_on_after(left + self.settings.deadline_grace):
-            return await anyio.to_thread.run_sync(solve_then_release, abandon_on_cancel=True)
+            return await run_in(p.threads, lambda: solve(left),
+                                after=lambda: p.limiter.release_on_behalf_of(borrower))
         raise TimeLimitError(f"backend {backend!r} did not finish within the solve-time cap of {cap} s "
                              f"(PCW_SOLVE_TIME_LIMIT); the solve was abandoned", backend=backend)
 

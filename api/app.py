@@ -42,7 +42,9 @@ class Gate:
     request without the right bearer token gets 401 before its body is read; a body over PCW_MAX_BODY_BYTES
     gets 413 (by Content-Length, or as it streams); a body that takes longer than PCW_BODY_TIMEOUT gets 408
     (no half-open upload holds a connection); a batch with more than PCW_MAX_BATCH items gets 422 before
-    the body is validated (one json.loads, no models)."""
+    the body is validated (one json.loads, no models). Then a well-formed POST /v1/allocate or
+    /v1/allocate/batch is answered by `allocate.serve_fast` (the same validation and answer as its FastAPI
+    route, without FastAPI's per-request machinery); everything else goes on to FastAPI."""
 
     def __init__(self, app: ASGIApp, settings: Settings) -> None:
         self.app = app
@@ -77,13 +79,16 @@ class Gate:
             return await _respond(send, 408, error_body("request_timeout", f"the request body did not arrive "
                                                         f"within {settings.body_timeout} s (PCW_BODY_TIMEOUT)"))
         body = b"".join(chunks)
+        data = allocate.NOT_PARSED
         if path.rstrip("/") == "/v1/allocate/batch":
-            count = _batch_items(body)
+            count, data = _batch_items(body)
             if count is not None and count > settings.max_batch:
                 return await _respond(send, 422, error_body(
                     "invalid_input", f"items: at most {settings.max_batch} items per batch, got {count}",
                     field="items", errors=[{"field": "items", "message": f"at most {settings.max_batch} items "
                                             f"per batch, got {count}"}]))
+        if await allocate.serve_fast(scope, body, send, data):  # a well-formed allocation: answered here
+            return
         sent = False
 
         async def replay() -> Message:
@@ -106,15 +111,16 @@ def _bearer_ok(header: bytes | None, token: str) -> bool:
     return secrets.compare_digest(header[7:].strip(), token.encode("ascii"))
 
 
-def _batch_items(body: bytes) -> int | None:
+def _batch_items(body: bytes) -> tuple[int | None, object]:
     """How many items a batch body holds (None when it is not a JSON object with an items list: the
-    model's validation then says what is wrong)."""
+    model's validation then says what is wrong), and the parsed body (for the fast path, which then does not
+    parse it again; `allocate.NOT_PARSED` when it is not JSON)."""
     try:
         data = json.loads(body)
     except (ValueError, RecursionError):
-        return None
+        return None, allocate.NOT_PARSED
     items = data.get("items") if isinstance(data, dict) else None
-    return len(items) if isinstance(items, list) else None
+    return (len(items) if isinstance(items, list) else None), data
 
 
 async def _respond(send: Send, status: int, body: dict, headers: list | None = None) -> None:

@@ -137,12 +137,17 @@ def validation_body(errs) -> dict:
                       errors=errors)
 
 
+def service_response(exc: ServiceError) -> JSONResponse:
+    """The response to a ServiceError (the handler's, and the allocation endpoints' fast path's)."""
+    return JSONResponse(exc.body(), status_code=exc.status_code, headers=exc.headers)
+
+
 def install(app: FastAPI) -> None:
     """Register the handlers on the application."""
 
     @app.exception_handler(ServiceError)
     async def _service(request: Request, exc: ServiceError):
-        return JSONResponse(exc.body(), status_code=exc.status_code, headers=exc.headers)
+        return service_response(exc)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):

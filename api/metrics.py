@@ -66,11 +66,12 @@ class Metrics:
 
     # --- what the endpoints report ---------------------------------------------------------------------
     def results(self, responses: Iterable) -> None:
-        """Solve times and saturation of answered results (AllocateResponse objects)."""
+        """Solve times and saturation of answered results (responses as `api.service.to_response` gives
+        them)."""
         for resp in responses:
-            labels = (resp.backend, resp.criterion)
-            self.solve.labels(*labels).observe(resp.solve_time_ms / 1e3)
-            if resp.status == "saturated":
+            labels = (resp["backend"], resp["criterion"])
+            self.solve.labels(*labels).observe(resp["solve_time_ms"] / 1e3)
+            if resp["status"] == "saturated":
                 self.saturated.labels(*labels).inc()
 
     def failure(self, exc: Exception, backend: str, criterion: str) -> None:

@@ -16,6 +16,8 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+from pydantic_core import to_json
+
 from allocator import (
     PRESETS,
     AllocationInputError,
@@ -29,11 +31,11 @@ from allocator import (
 )
 
 from .errors import BackendError, InputError, ServiceError, TimeLimitError
-from .models import AllocateRequest, AllocateResponse, BatchRequest, BatchResponse, State, StreamConfig
+from .models import AllocateRequest, BatchRequest, State, StreamConfig
 from .settings import Settings
 
-__all__ = ["AllocatorPool", "RobotCache", "allocate_one", "allocate_batch", "build_allocator", "installed_backends",
-           "step_one", "to_response"]
+__all__ = ["AllocatorPool", "RobotCache", "allocate_one", "allocate_batch", "build_allocator", "dumps",
+           "installed_backends", "step_one", "to_response"]
 
 # the library's names of per-step arguments -> the request's
 STATE_FIELDS = {"steering": "state.steering", "joint_velocity": "state.joint_velocity", "twist": "state.twist",
@@ -198,45 +200,53 @@ def _finite(x: float | None) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def to_response(result: AllocationResult, lower: list[float], upper: list[float]) -> AllocateResponse:
-    """One result as JSON (the one serialisation of /v1/allocate, the batch and the stream)."""
-    d: dict = {
-        "torques": [float(t) for t in result.torques],
-        "status": result.status,
-        "objective": _finite(result.objective),
-        "criterion": result.criterion,
-        "backend": result.backend,
-        "iterations": None if result.iterations is None else int(result.iterations),
-        "solve_time_ms": float(result.solve_time_ms),
-        "wrench_residual": float(result.wrench_residual),
-        "optimality": _finite(result.optimality),
-        "limits": {"lower": lower, "upper": upper},
-        "joint_saturation": result.joint_saturation.tolist(),
-    }
-    notes = [result.message] if result.message else []
-    if d["objective"] is None:
-        notes.append(f"objective is {result.objective} (not finite): the torques touch a limit, where the "
-                     f"{result.criterion} barrier is infinite")
+def to_response(result: AllocationResult, lower: list[float], upper: list[float]) -> dict:
+    """One result as the /v1/allocate response, a dict of plain JSON values (the one serialisation of
+    /v1/allocate, the batch and the stream: `dumps` writes it). It holds the fields of
+    `api.models.AllocateResponse` that apply to the result, in the model's order, as the model would hold
+    them (tests/api/test_api_serialise.py checks it against the model), without building the model: the
+    result is ours, so the model's validation of it would only cost time."""
+    objective = _finite(result.objective)
+    d: dict = {"torques": result.torques.tolist(), "status": result.status}
     if result.status == "saturated" and result.unallocated_wrench is not None:
         d["unallocated_wrench"] = [float(v) for v in result.unallocated_wrench]
+    d["objective"] = objective
+    d["criterion"] = result.criterion
+    d["backend"] = result.backend
+    d["iterations"] = None if result.iterations is None else int(result.iterations)
+    d["solve_time_ms"] = float(result.solve_time_ms)
+    d["wrench_residual"] = float(result.wrench_residual)
+    if result.power is not None:
+        pw = result.power
+        d["power"] = {"output": float(pw.output), "loss": float(pw.loss), "total": float(pw.total)}
+    d["optimality"] = _finite(result.optimality)
+    d["limits"] = {"lower": lower, "upper": upper}
     if result.fixed_joints:
-        d["fixed_joints"] = list(result.fixed_joints)
+        d["fixed_joints"] = [int(j) for j in result.fixed_joints]
     if result.lost_directions is not None and len(result.lost_directions):
         d["lost_directions"] = [[float(v) for v in row] for row in result.lost_directions]
+    d["joint_saturation"] = result.joint_saturation.tolist()
     if result.normal_forces is not None:
         d["traction_model"] = result.traction_model
-        d["traction_exact"] = result.traction_exact
-        d["polygon_sides"] = result.polygon_sides
+        d["traction_exact"] = bool(result.traction_exact)
+        d["polygon_sides"] = None if result.polygon_sides is None else int(result.polygon_sides)
         d["normal_forces"] = [float(v) for v in result.normal_forces]
         d["lifted_wheels"] = [int(i) for i in result.lifted_wheels]
         if result.contact_utilisation is not None:
             d["contact_utilisation"] = [float(v) for v in result.contact_utilisation]
-    if result.power is not None:
-        pw = result.power._asdict()
-        d["power"] = {k: float(pw[k]) for k in ("output", "loss", "total")}
+    notes = [result.message] if result.message else []
+    if objective is None:
+        notes.append(f"objective is {result.objective} (not finite): the torques touch a limit, where the "
+                     f"{result.criterion} barrier is infinite")
     if notes:
         d["message"] = "; ".join(notes)
-    return AllocateResponse(**d)
+    return d
+
+
+def dumps(obj: object) -> bytes:
+    """Compact JSON (UTF-8) of plain values, written by pydantic's serialiser: the text pydantic wrote for
+    the response models (a non-finite float as null), in a tenth of the time of `json.dumps`."""
+    return to_json(obj, inf_nan_mode="null")
 
 
 def _check_time(total_ms: float, settings: Settings, backend: str, k: int, count: int) -> None:
@@ -263,22 +273,22 @@ def _step(alloc: Allocator, state: State, wrench: list[float], limits: tuple | N
         raise service_error(e, backend=alloc.backend) from None
 
 
-def _respond(result: AllocationResult, settings: Settings, backend: str) -> AllocateResponse:
+def _respond(result: AllocationResult, settings: Settings, backend: str) -> dict:
     _check_time(result.solve_time_ms, settings, backend, 0, 1)
     return to_response(result, result.lower.tolist(), result.upper.tolist())
 
 
 def step_one(alloc: Allocator, state: State, wrench: list[float], limits: tuple | None,
-             warm_start: list[float] | None, settings: Settings) -> AllocateResponse:
-    """One step of an Allocator as the /v1/allocate response (a stream's step, with the whole solve-time
+             warm_start: list[float] | None, settings: Settings) -> dict:
+    """One step of an Allocator as the /v1/allocate response (`to_response`) (a stream's step, with the whole solve-time
     cap as its budget; /v1/allocate's is the same with a pooled Allocator)."""
     return _respond(_step(alloc, state, wrench, limits, warm_start, settings.solve_time_limit), settings,
                     alloc.backend)
 
 
 def allocate_one(req: AllocateRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
-                 time_left: float | None = None) -> AllocateResponse:
-    """One step; time_left: what is left of the request's deadline (default: the whole cap)."""
+                 time_left: float | None = None) -> dict:
+    """One step (the response as `to_response` gives it); time_left: what is left of the request's deadline (default: the whole cap)."""
     budget = settings.solve_time_limit if time_left is None else time_left
     with borrowed(req, cache, pool, settings) as alloc:
         result = _step(alloc, req.state, req.wrench, _limits(req), req.warm_start, budget)
@@ -286,8 +296,9 @@ def allocate_one(req: AllocateRequest, cache: RobotCache, pool: AllocatorPool, s
 
 
 def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
-                   time_left: float | None = None) -> BatchResponse:
-    """Many steps in order, chained; time_left: what is left of the request's deadline."""
+                   time_left: float | None = None) -> dict:
+    """Many steps in order, chained, as the batch response (`api.models.BatchResponse`'s fields, plain);
+    time_left: what is left of the request's deadline."""
     budget_s = settings.solve_time_limit if time_left is None else time_left
     if len(req.items) > settings.max_batch:
         raise InputError("items", f"at most {settings.max_batch} items per batch, got {len(req.items)}")
@@ -308,4 +319,4 @@ def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, se
         except (AllocationInputError, BackendFailure) as e:
             raise service_error(e, item=getattr(e, "item", None)) from None
     out = [to_response(r, r.lower.tolist(), r.upper.tolist()) for r in results]
-    return BatchResponse(results=out, solve_time_ms=total[0])
+    return {"results": out, "solve_time_ms": total[0]}

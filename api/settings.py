@@ -72,6 +72,7 @@ class Settings(BaseSettings):
         return v or None  # PCW_TOKEN= (empty) means no token
 
 
-def get_settings(request: Request) -> Settings:
-    """FastAPI dependency: the settings of the application serving this request."""
+async def get_settings(request: Request) -> Settings:
+    """FastAPI dependency: the settings of the application serving this request (async: FastAPI would run a
+    plain function in its thread pool)."""
     return request.app.state.settings

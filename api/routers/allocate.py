@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Body, Depends, Request
+import json
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from fastapi import APIRouter, Body, Request
+from fastapi.responses import Response
+from pydantic import BaseModel
+from starlette.types import Message, Scope, Send
 
 from .. import service
 from ..admission import Admission
-from ..metrics import observing
+from ..errors import ServiceError, service_response
+from ..metrics import Metrics, observing
 from ..models import (
     EXAMPLE_INLINE_ROBOT,
     EXAMPLE_REQUEST,
@@ -16,8 +25,8 @@ from ..models import (
     BatchResponse,
 )
 from ..service import AllocatorPool, RobotCache
-from ..settings import Settings, get_settings
-from .common import arrival, errors, get_admission, get_metrics, get_pool, get_robots
+from ..settings import Settings
+from .common import arrival, errors, token_matches
 
 router = APIRouter(tags=["allocate"])
 
@@ -32,38 +41,131 @@ _EXAMPLES = {
 
 # The solves run in the backend's bounded thread pool (api/admission.py), never on the event loop; the
 # request's deadline started when it arrived (stamped by the outermost middleware).
+#
+# What a request costs beyond its solve is kept small. The answer's JSON text is written once, from plain
+# values, in the solve thread (`service.to_response`, `service.dumps`); `response_model` stays for the
+# OpenAPI schema (FastAPI neither validates nor re-encodes a `Response` an endpoint returns). And a
+# well-formed request does not go through FastAPI's request handling at all: `serve_fast`, called by the
+# gate (api/app.py) once it has the body, validates it with the same model as FastAPI would (json.loads,
+# then the model's validation of the Python value) and answers it; anything else (another content type,
+# a body that is not JSON or does not validate, a token FastAPI's bearer check would refuse) goes on to
+# the FastAPI route below, which answers exactly as before, with the same error bodies. Errors after
+# validation are the service's own (`errors.service_response`, what its handler sends); an unexpected
+# exception propagates to the server-error middleware, as from the route.
+
+
+async def _allocate(state: Any, req: AllocateRequest, arrived: float) -> bytes:
+    settings: Settings = state.settings
+    robots: RobotCache = state.robots
+    pool: AllocatorPool = state.pool
+    admission: Admission = state.admission
+    metrics: Metrics | None = state.metrics
+    backend = service.backend_of(req, settings)
+
+    def solve(left: float) -> tuple[dict, bytes]:
+        resp = service.allocate_one(req, robots, pool, settings, left)
+        return resp, service.dumps(resp)
+
+    with observing(metrics, backend, req.criterion or settings.default_criterion, "/v1/allocate"):
+        resp, text = await admission.run(backend, arrived, solve)
+    if metrics is not None:
+        metrics.results((resp,))
+    return text
+
+
+async def _allocate_batch(state: Any, req: BatchRequest, arrived: float) -> bytes:
+    settings: Settings = state.settings
+    robots: RobotCache = state.robots
+    pool: AllocatorPool = state.pool
+    admission: Admission = state.admission
+    metrics: Metrics | None = state.metrics
+    backend = service.backend_of(req, settings)
+
+    def solve(left: float) -> tuple[dict, bytes]:
+        resp = service.allocate_batch(req, robots, pool, settings, left)
+        return resp, service.dumps(resp)
+
+    with observing(metrics, backend, req.criterion or settings.default_criterion, "/v1/allocate/batch"):
+        resp, text = await admission.run(backend, arrived, solve)
+    if metrics is not None:
+        metrics.results(resp["results"])
+    return text
+
+
+def _json(text: bytes) -> Response:
+    return Response(text, media_type="application/json")
 
 
 @router.post("/allocate", response_model=AllocateResponse, response_model_exclude_unset=True,
              responses=errors(401, 408, 413, 422, 502, 503), summary="Allocate joint torques for one step")
-async def allocate(request: Request, req: AllocateRequest = Body(openapi_examples=_EXAMPLES),
-                   robots: RobotCache = Depends(get_robots), pool: AllocatorPool = Depends(get_pool),
-                   admission: Admission = Depends(get_admission), settings: Settings = Depends(get_settings),
-                   metrics=Depends(get_metrics)) -> AllocateResponse:
+async def allocate(request: Request, req: AllocateRequest = Body(openapi_examples=_EXAMPLES)) -> Response:
     """Torques meeting the wrench within the limits at the least criterion cost. An infeasible wrench is
     not an error: the answer is the in-limit torques closest to it, `status: saturated`, with the
     `unallocated_wrench`."""
-    backend = service.backend_of(req, settings)
-    with observing(metrics, backend, req.criterion or settings.default_criterion, "/v1/allocate"):
-        resp = await admission.run(backend, arrival(request),
-                                   lambda left: service.allocate_one(req, robots, pool, settings, left))
-    if metrics is not None:
-        metrics.results((resp,))
-    return resp
+    return _json(await _allocate(request.app.state, req, arrival(request)))
 
 
 @router.post("/allocate/batch", response_model=BatchResponse, response_model_exclude_unset=True,
              responses=errors(401, 408, 413, 422, 502, 503), summary="Allocate many steps of one robot, in order")
-async def allocate_batch(request: Request, req: BatchRequest, robots: RobotCache = Depends(get_robots),
-                         pool: AllocatorPool = Depends(get_pool), admission: Admission = Depends(get_admission),
-                         settings: Settings = Depends(get_settings), metrics=Depends(get_metrics)) -> BatchResponse:
+async def allocate_batch(request: Request, req: BatchRequest) -> Response:
     """Items are solved in order; each item's warm start is the previous item's torques. The result is what
     the same items posted one by one to /v1/allocate, each with the previous torques as `warm_start`, give.
     Every item is validated before any is solved."""
-    backend = service.backend_of(req, settings)
-    with observing(metrics, backend, req.criterion or settings.default_criterion, "/v1/allocate/batch"):
-        resp = await admission.run(backend, arrival(request),
-                                   lambda left: service.allocate_batch(req, robots, pool, settings, left))
-    if metrics is not None:
-        metrics.results(resp.results)
-    return resp
+    return _json(await _allocate_batch(request.app.state, req, arrival(request)))
+
+
+# --- the fast path (see above) ------------------------------------------------------------------------------
+_FAST: dict[str, tuple[type[BaseModel], Callable[[Any, Any, float], Awaitable[bytes]]]] = {
+    "/v1/allocate": (AllocateRequest, _allocate),
+    "/v1/allocate/batch": (BatchRequest, _allocate_batch),
+}
+NOT_PARSED: Any = object()
+
+
+def _header(headers: list[tuple[bytes, bytes]], name: bytes) -> bytes | None:
+    for key, value in headers:  # the first one, as Starlette's Headers.get
+        if key == name:
+            return value
+    return None
+
+
+def _bearer_accepts(headers: list[tuple[bytes, bytes]], token: str) -> bool:
+    """What `common.require_token` (FastAPI's HTTPBearer, then the comparison) accepts, exactly."""
+    raw = _header(headers, b"authorization")
+    if raw is None:
+        return False
+    scheme, _, param = raw.decode("latin-1").partition(" ")
+    credentials = param.strip()
+    return bool(scheme and credentials) and scheme.lower() == "bearer" and token_matches(credentials, token)
+
+
+async def serve_fast(scope: Scope, body: bytes, send: Send, data: Any = NOT_PARSED) -> bool:
+    """Answer a well-formed POST /v1/allocate or /v1/allocate/batch (True), or leave it to the FastAPI
+    route (False: nothing was sent). `data`: the body already parsed (the gate's batch count)."""
+    route = _FAST.get(scope.get("path", ""))
+    if route is None or scope.get("method") != "POST" or scope.get("root_path"):
+        return False
+    headers = scope.get("headers") or []
+    if _header(headers, b"content-type") != b"application/json":
+        return False
+    app = scope.get("app")
+    state = getattr(app, "state", None)
+    settings = getattr(state, "settings", None)
+    if settings is None or (settings.token is not None and not _bearer_accepts(headers, settings.token)):
+        return False
+    model, handle = route
+    try:
+        req = model.model_validate(json.loads(body) if data is NOT_PARSED else data)
+    except (ValueError, RecursionError):  # not JSON, not valid (ValidationError is a ValueError)
+        return False
+    arrived = float((scope.get("state") or {}).get("arrived") or time.monotonic())
+    try:
+        response: Response = _json(await handle(state, req, arrived))
+    except ServiceError as e:
+        response = service_response(e)
+    await response(scope, _no_more_body, send)
+    return True
+
+
+async def _no_more_body() -> Message:
+    return {"type": "http.disconnect"}

@@ -1,4 +1,7 @@
-"""What the /v1 routers share: the auth dependency, the robot cache dependency, documented errors."""
+"""What the /v1 routers share: the auth dependency, the robot cache dependency, documented errors.
+
+The dependencies are `async def`: FastAPI runs a plain `def` dependency in its thread pool, a thread hop
+per dependency per request; these only read the application's state, so they run on the event loop."""
 
 from __future__ import annotations
 
@@ -18,8 +21,8 @@ from ..settings import Settings, get_settings
 bearer = HTTPBearer(auto_error=False, description="required when the server sets PCW_TOKEN")
 
 
-def require_token(settings: Settings = Depends(get_settings),
-                  credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+async def require_token(settings: Settings = Depends(get_settings),
+                        credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
     """401 unless the server has no token or the request carries `Authorization: Bearer <token>`."""
     if settings.token is None:
         return
@@ -35,12 +38,12 @@ def token_matches(given: str, token: str) -> bool:
         return False
 
 
-def get_robots(request: Request) -> RobotCache:
+async def get_robots(request: Request) -> RobotCache:
     """The preset robots, built once per application."""
     return request.app.state.robots
 
 
-def get_admission(request: Request) -> Admission:
+async def get_admission(request: Request) -> Admission:
     """The bounded solve pools and their queues (api/admission.py)."""
     return request.app.state.admission
 
@@ -50,12 +53,12 @@ def arrival(request: Request) -> float:
     return float(getattr(request.state, "arrived", None) or time.monotonic())
 
 
-def get_pool(request: Request) -> AllocatorPool:
+async def get_pool(request: Request) -> AllocatorPool:
     """The Allocators built so far, lent to one request at a time."""
     return request.app.state.pool
 
 
-def get_metrics(request: Request) -> Metrics | None:
+async def get_metrics(request: Request) -> Metrics | None:
     """The application's Metrics (api/metrics.py), or None when PCW_METRICS is off."""
     return request.app.state.metrics
 

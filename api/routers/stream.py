@@ -17,8 +17,8 @@ Protocol (docs/api.md):
   before it is accepted. A token is never read from the URL.
 
 Each connection owns one Allocator, built for it (not from the pool), so the warm start is carried from
-step to step. Steps are solved one after the other in a worker thread (a limiter of its own, so that
-streams never take the threads that the HTTP endpoints and /healthz run in): a slow backend on one
+step to step. Steps are solved one after the other in a worker thread (threads of their own,
+api/workers.py, so that streams never take the threads that the HTTP endpoints' solves run in): a slow backend on one
 connection stalls neither the event loop nor other connections. At most PCW_STREAM_MAX_IN_FLIGHT steps of
 a connection are received and not yet answered; a step beyond that is answered (in its turn) by an error
 frame of kind `too_many_in_flight`, without being solved. A client that keeps sending without reading
@@ -35,7 +35,6 @@ from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
-import anyio
 from fastapi import APIRouter, WebSocket
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
@@ -47,6 +46,7 @@ from .. import service
 from ..errors import InputError, ServiceError, error_body, validation_body
 from ..models import StreamConfig, StreamReady, StreamStep
 from ..settings import Settings
+from ..workers import Workers, run_in
 
 log = logging.getLogger("api")
 
@@ -77,11 +77,11 @@ def _authorised(ws: WebSocket, settings: Settings) -> bool:
                                                                  settings.token.encode())
 
 
-def _limiter(app) -> anyio.CapacityLimiter:
-    limiter = getattr(app.state, "stream_limiter", None)
-    if limiter is None:
-        limiter = app.state.stream_limiter = anyio.CapacityLimiter(STREAM_THREADS)
-    return limiter
+def _threads(app) -> Workers:
+    threads = getattr(app.state, "stream_threads", None)
+    if threads is None:
+        threads = app.state.stream_threads = Workers(STREAM_THREADS, "stream")
+    return threads
 
 
 class _Close(Exception):
@@ -109,7 +109,7 @@ class Session:
         self.ws = ws
         self.settings = settings
         self.robots = ws.app.state.robots
-        self.limiter = _limiter(ws.app)
+        self.threads = _threads(ws.app)
         self.queue: deque[tuple[str, Any]] = deque()
         self.wake = asyncio.Event()
         self.in_flight = 0  # steps received and not yet answered
@@ -234,8 +234,7 @@ class Session:
             except ValidationError as e:
                 body = validation_body(e.errors())
                 raise _Close(CLOSE_POLICY, "configuration: " + body["message"], {"error": body}) from None
-            alloc = await anyio.to_thread.run_sync(service.build_allocator, config, self.robots, self.settings,
-                                                   limiter=self.limiter)
+            alloc = await run_in(self.threads, lambda: service.build_allocator(config, self.robots, self.settings))
         except ServiceError as e:
             raise _Close(CLOSE_POLICY, "configuration: " + e.message, {"error": e.body()}) from None
         self.alloc, self.config = alloc, config
@@ -251,7 +250,7 @@ class Session:
             step = StreamStep.model_validate(obj)
         except ValidationError as e:
             return _error_frame(k, validation_body(e.errors()))
-        return await anyio.to_thread.run_sync(self._solve, step, limiter=self.limiter)
+        return await run_in(self.threads, lambda: self._solve(step))
 
     def _solve(self, step: StreamStep) -> str:
         """In a worker thread: the step through the connection's Allocator, as the answer's text."""
@@ -267,7 +266,7 @@ class Session:
             log.exception("stream: unexpected error in a step")
             self.alloc = None
             return _error_frame(step.id, error_body("internal_error", "internal error; please report it"))
-        return f'{{"id":{json.dumps(step.id)},{response.model_dump_json(exclude_unset=True)[1:]}'
+        return service.dumps({"id": step.id, **response}).decode()
 
 
 @router.websocket("/v1/stream")
