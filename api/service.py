@@ -288,7 +288,8 @@ def step_one(alloc: Allocator, state: State, wrench: list[float], limits: tuple 
 
 def allocate_one(req: AllocateRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
                  time_left: float | None = None) -> dict:
-    """One step (the response as `to_response` gives it); time_left: what is left of the request's deadline (default: the whole cap)."""
+    """One step (the response as `to_response` gives it); time_left: what is left of the request's deadline
+    (default: the whole cap)."""
     budget = settings.solve_time_limit if time_left is None else time_left
     with borrowed(req, cache, pool, settings) as alloc:
         result = _step(alloc, req.state, req.wrench, _limits(req), req.warm_start, budget)

@@ -73,6 +73,7 @@ async def run_in(workers: Workers, fn: Callable[[], T], after: Callable[[], Any]
                     fut.set_exception(value)
 
     def job() -> None:
+        value: Any
         try:
             value, ok = fn(), True
         except BaseException as e:  # noqa: BLE001 - handed to the awaiting task, which re-raises it

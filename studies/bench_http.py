@@ -1,7 +1,8 @@
 """The HTTP section of `pcw-allocator bench`: a real uvicorn server, side by side with its own /healthz.
 
-A `uvicorn api.app:app` process on a free 127.0.0.1 port (one worker, --no-access-log), started here and
-stopped by its pid. The client is httpx on the same machine: its cost is in every latency, for both
+A `uvicorn api.app:app` process on a free 127.0.0.1 port (one worker, --no-access-log, the default
+settings), started and stopped by its pid through `studies.servers.Server`.
+The client is httpx on the same machine: its cost is in every latency, for both
 endpoints alike. Request bodies follow the HTTP contract (docs/api.md).
 
 - `http_vs_healthz_p50`: concurrency 1, /healthz and /v1/allocate requests alternating, p50 against p50.
@@ -15,97 +16,24 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Self
 
 import numpy as np
 
 from allocator import Allocator
 
+from . import servers
 from .bench_inprocess import PAPER_ROBOT, Paper
 from .benchtools import perf, ratio, ratio_target, summarize
 
-ROOT = Path(__file__).resolve().parent.parent
 CONCURRENCY = 16
 
 
-# --- the server -------------------------------------------------------------------------------------------
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-class ServerError(RuntimeError):
-    """The server did not start, or answered a benchmark request with an error."""
-
-
-class Server:
-    """`uvicorn api.app:app` on 127.0.0.1 as a subprocess (optionally under pyinstrument, writing a JSON
-    profile to `profile_path` when stopped); stopped by its pid on exit."""
-
-    def __init__(self, profile_path: str | None = None):
-        self.port = free_port()
-        self.profile_path = profile_path
-        self.proc: subprocess.Popen | None = None
-        self.url = f"http://127.0.0.1:{self.port}"
-
-    def __enter__(self) -> Self:
-        import httpx
-        cmd = [sys.executable]
-        if self.profile_path:
-            cmd += ["-m", "pyinstrument", "-r", "json", "-o", self.profile_path, "--interval", "0.0002",
-                    "--use-timing-thread"]
-        cmd += ["-m", "uvicorn", "api.app:app", "--host", "127.0.0.1", "--port", str(self.port),
-                "--workers", "1", "--log-level", "warning", "--no-access-log"]
-        env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        self.log = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=self.log)
-        deadline = perf() + 60
-        while perf() < deadline:
-            if self.proc.poll() is not None:
-                raise ServerError(f"uvicorn exited with code {self.proc.returncode} before serving: "
-                                   f"{self._log_tail()}")
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        self.__exit__()
-        raise ServerError("uvicorn did not answer /healthz within 60 s")
-
-    def _log_tail(self) -> str:
-        self.log.seek(0)
-        return self.log.read().decode(errors="replace")[-500:]
-
-    @property
-    def cpu_seconds(self) -> float | None:
-        """User + system CPU time of the server process (all its threads), from /proc."""
-        try:
-            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        except (OSError, ValueError, IndexError):
-            return None
-
-    def __exit__(self, *exc) -> bool:
-        proc = self.proc
-        if proc is not None and proc.poll() is None:
-            proc.send_signal(signal.SIGINT)  # lets pyinstrument write its profile
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        self.log.close()
-        return False
+# --- the server: studies.servers.Server (the benchmarks' one way to start one) ---------------------------
+Server = servers.Server
+ServerError = servers.ServerError
 
 
 # --- bodies (docs/api.md) ---------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """Benchmarks of the WebSocket /v1/stream (issue 14): `measure(quick) -> dict`, called by `pcw-allocator bench`.
 
-On a real uvicorn server (a subprocess on a free 127.0.0.1 port, stopped by its PID), over the paper
+On a real uvicorn server (`studies.servers.Server`: a subprocess on a free 127.0.0.1 port, stopped by its
+PID), over the paper
 trajectory (paper-4pcw, `energy`, `osqp`, each step warm-started from the one before everywhere):
 
 - `stream_vs_step`: one stream round trip (`api.client.StreamClient.step`) per step against one in-process
@@ -20,16 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
+
+from .servers import Server
 
 ROBOT = "paper-4pcw"
 BACKEND = "osqp"
@@ -39,57 +36,6 @@ GOALS = {
     "stream_vs_http": ("stream round trip per step / POST /v1/allocate per step (p50)", "<=", 0.5),
 }
 perf = time.perf_counter
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-class _Server:
-    """`python -m uvicorn api.app:app` on 127.0.0.1 and a free port; stopped by its own PID on exit."""
-
-    def __init__(self) -> None:
-        self.port = _free_port()
-        self.proc: subprocess.Popen | None = None
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def __enter__(self) -> _Server:
-        import httpx
-
-        root = Path(__file__).resolve().parent.parent
-        env = {k: v for k, v in os.environ.items() if not k.startswith("PCW_")}
-        env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
-        self.proc = subprocess.Popen([sys.executable, "-m", "uvicorn", "api.app:app", "--host", "127.0.0.1",
-                                      "--port", str(self.port), "--log-level", "warning", "--no-access-log"],
-                                     cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = perf() + 60
-        while perf() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"uvicorn exited with code {self.proc.returncode} before serving")
-            try:
-                if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        self.__exit__()
-        raise RuntimeError("uvicorn did not answer /healthz within 60 s")
-
-    def __exit__(self, *exc) -> None:
-        proc = self.proc
-        if proc is None or proc.poll() is not None:
-            return
-        os.kill(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
 
 
 def _stats(times_s: list[float]) -> dict:
@@ -112,7 +58,7 @@ def _latencies(url: str, steps, rounds: int) -> dict[str, list[float]]:
 
     from allocator import Allocator
     from api.client import StreamClient
-    from api.service import to_response
+    from api.service import dumps, to_response
 
     out: dict[str, list[float]] = {"step": [], "step_response": [], "stream": [], "http": []}
     alloc = Allocator(ROBOT, criterion=CRITERION, backend=BACKEND)
@@ -132,7 +78,7 @@ def _latencies(url: str, steps, rounds: int) -> dict[str, list[float]]:
             for st, w in steps:  # what the server does per step, without the transport (optimality included)
                 t0 = perf()
                 r = alloc.step(st["steering"], w, st["joint_velocity"])
-                to_response(r, r.lower.tolist(), r.upper.tolist()).model_dump_json(exclude_unset=True)
+                dumps(to_response(r, r.lower.tolist(), r.upper.tolist()))
                 out["step_response"].append(perf() - t0)
             s.configure(robot=ROBOT, criterion=CRITERION, backend=BACKEND)  # a fresh Allocator: the same chain
             for st, w in steps:
@@ -206,7 +152,7 @@ def measure(quick: bool) -> dict:
     steps = _steps(quick)
     rounds = 2 if quick else 3
     seconds = 2.0 if quick else 5.0
-    with _Server() as server:
+    with Server() as server:
         lat = _latencies(server.url, steps, rounds)
         sustained = {str(n): _sustained(server.url, steps, n, seconds) for n in (1, 16)}
     st, sr, sm, ht = (_stats(lat[k]) for k in ("step", "step_response", "stream", "http"))
