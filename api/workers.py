@@ -9,6 +9,10 @@ same callback, whether or not the awaiting task is still there.
 
 Cancelling the awaiting task abandons the job: its thread finishes it in the background (a solve cannot be
 interrupted), `after` still runs when it does, and its result is dropped.
+
+Why not `concurrent.futures.ThreadPoolExecutor` with `asyncio.wrap_future`, which hops the same way: its
+threads are joined at interpreter exit, so one abandoned solve (a backend that ignores its time limit) would
+hold up the server's shutdown for as long as it runs; these threads are daemons.
 """
 
 from __future__ import annotations
