@@ -249,6 +249,16 @@ def dumps(obj: object) -> bytes:
     return to_json(obj, inf_nan_mode="null")
 
 
+# a backend ends within its time limit + 10 % (docs/solvers.md, the fuzz run): what it is given is what is left
+# of the cap divided by 1.1, so that an honouring backend never overruns the cap that _check_time enforces
+BACKEND_OVERRUN = 0.1
+
+
+def backend_budget(seconds_left: float) -> float:
+    """The time limit handed to the backend when seconds_left remain of the request's solve-time cap."""
+    return seconds_left / (1.0 + BACKEND_OVERRUN)
+
+
 def _check_time(total_ms: float, settings: Settings, backend: str, k: int, count: int) -> None:
     """The solve-time cap: passed to the backends as options.time_limit (those that honour it stop), and
     checked here on the time actually spent, so that no backend can exceed it unnoticed."""
@@ -282,15 +292,15 @@ def step_one(alloc: Allocator, state: State, wrench: list[float], limits: tuple 
              warm_start: list[float] | None, settings: Settings) -> dict:
     """One step of an Allocator as the /v1/allocate response (`to_response`) (a stream's step, with the whole solve-time
     cap as its budget; /v1/allocate's is the same with a pooled Allocator)."""
-    return _respond(_step(alloc, state, wrench, limits, warm_start, settings.solve_time_limit), settings,
-                    alloc.backend)
+    return _respond(_step(alloc, state, wrench, limits, warm_start, backend_budget(settings.solve_time_limit)),
+                    settings, alloc.backend)
 
 
 def allocate_one(req: AllocateRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
                  time_left: float | None = None) -> dict:
     """One step (the response as `to_response` gives it); time_left: what is left of the request's deadline
     (default: the whole cap)."""
-    budget = settings.solve_time_limit if time_left is None else time_left
+    budget = backend_budget(settings.solve_time_limit if time_left is None else time_left)
     with borrowed(req, cache, pool, settings) as alloc:
         result = _step(alloc, req.state, req.wrench, _limits(req), req.warm_start, budget)
     return _respond(result, settings, alloc.backend)
@@ -300,7 +310,7 @@ def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, se
                    time_left: float | None = None) -> dict:
     """Many steps in order, chained, as the batch response (`api.models.BatchResponse`'s fields, plain);
     time_left: what is left of the request's deadline."""
-    budget_s = settings.solve_time_limit if time_left is None else time_left
+    budget_s = backend_budget(settings.solve_time_limit if time_left is None else time_left)
     if len(req.items) > settings.max_batch:
         raise InputError("items", f"at most {settings.max_batch} items per batch, got {len(req.items)}")
     count = len(req.items)

@@ -30,6 +30,8 @@ class Fake:
             time.sleep(3.0)
         if kind == "slow":
             time.sleep(0.05)
+        if kind == "deadline":  # uses its whole time limit and 3 % more (within the documented + 10 %)
+            time.sleep(1.03 * problem.options.time_limit)
         return Solution(tau, "optimal", iterations=1)
 
 

@@ -277,6 +277,30 @@ def test_single_solve_time_cap(monkeypatch):
     assert r.status_code == 503 and r.json()["error"] == "time_limit" and "item" not in r.json()
 
 
+def test_a_backend_that_uses_its_whole_time_limit_stays_within_the_cap(monkeypatch):
+    """Regression (load test, gpm on `paper` beyond reach): a backend ending at its time limit plus a few
+    per cent (within the documented + 10 %) got the whole remaining cap as its limit and so overran the cap
+    the service enforces: 503 time_limit. The service now hands it what is left / 1.1."""
+    from allocator import interface
+    from allocator.backends import ALL_CRITERIA, BackendSpec
+    from api.app import create_app
+    from api.settings import Settings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+    monkeypatch.setattr(interface, "backend_spec",
+                        lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",),
+                                                 "test double"))
+    with TestClient(create_app(Settings(solve_time_limit=0.2)), raise_server_exceptions=False) as c:
+        r = c.post("/v1/allocate", json={**GOOD, "backend": "fake:deadline"})
+        assert r.status_code == 200, r.text
+        assert 0.2 / 1.1 * 1e3 <= r.json()["solve_time_ms"] < 200.0
+        items = [{"state": GOOD["state"], "wrench": GOOD["wrench"]}]
+        r = c.post("/v1/allocate/batch", json={"robot": ROBOT, "backend": "fake:deadline", "items": items})
+        assert r.status_code == 200, r.text
+
+
 def test_outside_limits_backend_never_leaks(fake_app):
     """A backend answering outside the limits is clipped (allocate) or refused: never returned outside."""
     r = fake_app.post("/v1/allocate", json={**GOOD, "backend": "fake:outside"})
