@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -73,7 +74,21 @@ def platform_acceleration(pose: np.ndarray, world_velocity: np.ndarray,
                      rotated[..., 2]], axis=-1)
 
 
-def initial_steering(robot: Robot, trajectory: PaperTrajectory, t0: float = 0.0, probe: float = 1e-3) -> np.ndarray:
+class Trajectory(Protocol):
+    """What the states need of a trajectory: world pose, velocity and acceleration at times t, and its span
+    (PaperTrajectory; studies.sweep_task.SampledTrajectory for a user's file)."""
+
+    @property
+    def duration(self) -> float: ...
+
+    def pose(self, t: ArrayLike) -> np.ndarray: ...
+
+    def velocity(self, t: ArrayLike) -> np.ndarray: ...
+
+    def acceleration(self, t: ArrayLike) -> np.ndarray: ...
+
+
+def initial_steering(robot: Robot, trajectory: Trajectory, t0: float = 0.0, probe: float = 1e-3) -> np.ndarray:
     """Steering angles aligned with each caster's initial direction of travel.
 
     At rest (t = 0 on Eq. 41) the velocity is zero; the direction of travel is the limit of v_p(t)/|v_p(t)|
@@ -103,22 +118,22 @@ class TrajectoryStates:
         return len(self.time)
 
 
-def trajectory_states(robot: Robot, trajectory: PaperTrajectory | None = None, step: float = PAPER_STEP,
-                      duration: float | None = None, rtol: float = 1e-10, atol: float = 1e-12,
-                      times=None) -> TrajectoryStates:
-    """Integrate the caster ODE phidot = f(phi, xdot) with solve_ivp and sample every `step` seconds
-    over [0, duration] (or at the given increasing `times`).
+def sample_times(trajectory: Trajectory, step: float = PAPER_STEP, duration: float | None = None) -> np.ndarray:
+    """0, step, 2 step, ... up to `duration` (default: the trajectory's), the end included."""
+    duration = trajectory.duration if duration is None else float(duration)
+    return np.arange(0.0, duration + 1e-9, step)
+
+
+def caster_steering(robot: Robot, trajectory: Trajectory, times: ArrayLike, rtol: float = 1e-10,
+                    atol: float = 1e-12) -> np.ndarray:
+    """The steering angles (T, n) at `times`: the caster ODE phidot = f(phi, xdot) integrated with solve_ivp
+    from t = 0, each caster aligned with its initial direction of travel.
 
     The caster aligns with time constant b/|v|, so a fixed 0.1 s Euler step would be wrong: DOP853 at tight
-    tolerances is used instead, starting at t = 0 aligned with each caster's initial direction of travel.
+    tolerances is used instead. It depends on the geometry (x, y, offset) and the trajectory only, so callers
+    that vary inertias or friction may solve it once and pass it to `trajectory_states(steering=...)`.
     """
-    trajectory = trajectory or PaperTrajectory()
-    if times is None:
-        duration = trajectory.duration if duration is None else float(duration)
-        times = np.arange(0.0, duration + 1e-9, step)
     times = np.asarray(times, dtype=float)
-    if times.ndim != 1 or times[0] < 0 or np.any(np.diff(times) <= 0):
-        raise ValueError("times: must be increasing and start at t >= 0")
 
     def rhs(t, phi):
         tw = platform_twist(trajectory.pose(t), trajectory.velocity(t))
@@ -128,7 +143,26 @@ def trajectory_states(robot: Robot, trajectory: PaperTrajectory | None = None, s
     sol = solve_ivp(rhs, (0.0, max(times[-1], 1e-12)), phi0, method="DOP853", t_eval=times, rtol=rtol, atol=atol)
     if not sol.success:
         raise RuntimeError(f"caster ODE integration failed: {sol.message}")
-    steering = sol.y.T
+    return sol.y.T
+
+
+def trajectory_states(robot: Robot, trajectory: Trajectory | None = None, step: float = PAPER_STEP,
+                      duration: float | None = None, rtol: float = 1e-10, atol: float = 1e-12,
+                      times: ArrayLike | None = None, steering: ArrayLike | None = None) -> TrajectoryStates:
+    """The states along a trajectory sampled every `step` seconds over [0, duration] (or at the given
+    increasing `times`): the caster angles from `caster_steering` (or the given `steering` at those times,
+    solved before for the same geometry), then the twist, acceleration, steering rates, joint velocities and
+    the required wrench of this robot.
+    """
+    trajectory = trajectory or PaperTrajectory()
+    times = sample_times(trajectory, step, duration) if times is None else np.asarray(times, dtype=float)
+    if times.ndim != 1 or times[0] < 0 or np.any(np.diff(times) <= 0):
+        raise ValueError("times: must be increasing and start at t >= 0")
+    if steering is None:
+        steering = caster_steering(robot, trajectory, times, rtol, atol)
+    steering = np.asarray(steering, dtype=float)
+    if steering.shape != (len(times), robot.n):
+        raise ValueError(f"steering: expected shape {(len(times), robot.n)}, got {steering.shape}")
     pose = trajectory.pose(times)
     wv, wa = trajectory.velocity(times), trajectory.acceleration(times)
     twist = platform_twist(pose, wv)

@@ -14,6 +14,8 @@ SUBCOMMANDS = {
     "agree": ("studies.agreement", "run the solver-agreement suite and print the report"),
     "bench": ("studies.bench", "benchmarks: allocation latency, service throughput, scaling"),
     "sweep": ("studies.sweep", "design sweeps on Dask: robots x trajectories x allocators -> Parquet rows"),
+    "sweep-report": ("studies.sweep_report", "a sweep's report again from its stored rows (summary, figures, "
+                     "the sensitivity study's tables)"),
     "gpm-study": ("studies.gpm_study", "GPM iterations per starting point along the paper trajectory (Table 3)"),
     "robot": ("studies.robot_cli", "robot descriptions: import a URDF as an inline description"),
     "replay": ("studies.replay", "allocate every step of a recorded run (MCAP) and write the results as MCAP"),

@@ -121,7 +121,11 @@ def heatmap_figure(df, a: str, b: str, metric: str, path: str) -> None:
     plt.close(fig)
 
 
-def write_report(out, spec, tasks, df, outcome=None, plots=True, heatmap=None, metric=None) -> str:
+def write_report(out, spec, tasks, df, outcome=None, plots=True, heatmap=None, metric=None, results_dir=None,
+                 figure=None) -> str:
+    """summary.md, pareto.png and heatmap.png into out; for `[report] kind = "sensitivity"` also
+    sensitivity.md / .json (into results_dir, default out) and the study's figure (figure, default
+    results_dir/sensitivity.png). Returns the summary's text."""
     text = summary_table(spec, df, outcome)
     figures = []
     if plots and "energy_total_J" in df and df["energy_total_J"].notna().any():
@@ -133,16 +137,8 @@ def write_report(out, spec, tasks, df, outcome=None, plots=True, heatmap=None, m
             heatmap_figure(df, keys[0], keys[1], m, os.path.join(out, "heatmap.png"))
             figures.append("heatmap.png")
     if spec.report.get("kind") == "sensitivity":
-        from studies import sensitivity
-
-        study = sensitivity_study(tasks, df, spec.report.get("names"))
-        with open(os.path.join(out, "sensitivity.json"), "w") as fh:
-            json.dump({"sweeps": study}, fh, indent=1)
-        with open(os.path.join(out, "sensitivity.md"), "w") as fh:
-            fh.write(sensitivity.markdown(study, [], []))
-        if plots:
-            sensitivity.figure(study, os.path.join(out, "sensitivity.png"))
-            figures.append("sensitivity.png")
+        written = write_sensitivity(out, spec, tasks, df, results_dir=results_dir, figure=figure, plots=plots)
+        figures += [os.path.relpath(f, out) for f in written["figures"]]
     if figures:
         text += "\nFigures: " + ", ".join(figures) + "\n"
     with open(os.path.join(out, "summary.md"), "w") as fh:
@@ -150,8 +146,201 @@ def write_report(out, spec, tasks, df, outcome=None, plots=True, heatmap=None, m
     return text
 
 
+# --- `pcw-allocator sweep-report DIR`: the report again from the stored rows ----------------------------------
+def configure(parser) -> None:
+    parser.add_argument("out", help="a sweep's result directory (pcw-allocator sweep SPEC --out DIR)")
+    parser.add_argument("--spec", default=None,
+                        help="the sweep file (default: the one recorded in DIR/tasks.json, which also holds its text)")
+    parser.add_argument("--to", default=None, metavar="RESULTS_DIR",
+                        help="where sensitivity.md and sensitivity.json go (default: DIR)")
+    parser.add_argument("--figure", default=None, help="the sensitivity figure's path (default: RESULTS_DIR/sensitivity.png)")
+    parser.add_argument("--heatmap", default=None, metavar="A,B", help="the heat map's two parameters")
+    parser.add_argument("--metric", default=None, help="the heat map's metric (default energy_total_J)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+
+
+def load_sweep(out: str, spec_path: str | None = None):
+    """(spec, tasks, rows) of a sweep directory, from its tasks.json and Parquet parts (nothing is run). The
+    tasks carry their ids, columns and (part, point) labels; their resolved parameters stay in the rows'
+    params_json."""
+    from studies.sweep_spec import Task, load_spec, parse_spec
+    from studies.sweep_store import Store
+
+    store = Store(out)
+    if not os.path.exists(os.path.join(out, "tasks.json")):
+        raise FileNotFoundError(f"{out}: no tasks.json (not a sweep directory)")
+    doc = store.tasks()
+    spec = load_spec(spec_path) if spec_path else parse_spec(doc["spec"], doc.get("spec_path"))
+    tasks = [Task(t["task_id"], {}, t["columns"], [(lab["part"], lab["point"]) for lab in t["labels"]])
+             for t in doc["tasks"]]
+    return spec, tasks, store.read()
+
+
+def run(args) -> int:
+    from studies.sweep_store import Store
+
+    spec, tasks, df = load_sweep(args.out, args.spec)
+    if not len(df):
+        raise ValueError(f"{args.out}: no rows yet")
+    missing = len({t.task_id for t in tasks} - set(df["task_id"]))
+    Store(args.out).write_results(df)
+    text = write_report(args.out, spec, tasks, df, plots=not args.no_plots,
+                        heatmap=args.heatmap.split(",") if args.heatmap else None, metric=args.metric,
+                        results_dir=args.to, figure=args.figure)
+    print(text)
+    if missing:
+        print(f"note: {missing} of {len(tasks)} tasks have no row yet (re-run the sweep with the same --out)")
+    return 0
+
+
 # --- the sensitivity study from sweep rows -----------------------------------------------------------
 DEFAULT_NAMES = {"paper": "paper_gpm", "energy": "energy_optimum"}
+EXTRA_SECTIONS = ("calibration_target_J", "calibrations", "predictions", "table3")
+# a difference "beyond rounding" (the record compared against has the same definitions)
+ENERGY_RTOL = 1e-6
+PERCENT_ATOL = 1e-3
+
+
+def _spec_relative(spec, path):
+    if path is None or os.path.isabs(path) or not spec.path:
+        return path
+    return os.path.join(os.path.dirname(os.path.abspath(spec.path)), path)
+
+
+def write_sensitivity(out, spec, tasks, df, results_dir=None, figure=None, plots=True) -> dict:
+    """The sensitivity study's sensitivity.json, sensitivity.md and figure from the sweep's rows.
+
+    `[report]` of the sweep file may name (relative to it) `extras`: a sensitivity.json whose sections that
+    are not sweeps (the calibration, the predictions, Table 3: bisections and per-start runs, from
+    `pcw-allocator reproduce --sensitivity-only`) are carried over; `compare`: a previous record, compared
+    point by point (differences beyond rounding listed in the markdown); `notes`: a markdown file appended."""
+    from studies import sensitivity
+
+    results_dir = results_dir or out
+    os.makedirs(results_dir, exist_ok=True)
+    rep = spec.report
+    study = sensitivity_study(tasks, df, rep.get("names"))
+    extras_path = _spec_relative(spec, rep.get("extras"))
+    extras = {}
+    if extras_path:
+        with open(extras_path) as fh:
+            extras = {k: v for k, v in json.load(fh).items() if k in EXTRA_SECTIONS}
+    errors = int(df["error"].notna().sum()) if "error" in df else 0
+    res = {"sweeps": study,
+           "ranges": {p: {"values": sensitivity.SWEEPS[p][0], "unit": sensitivity.SWEEPS[p][1],
+                          "why": sensitivity.SWEEPS[p][2]} for p in study if p in sensitivity.SWEEPS},
+           "source": {"sweep": spec.name, "spec": spec.path, "tasks": len(tasks), "rows": int(len(df)),
+                      "failed": errors, "extras_from": rep.get("extras"),
+                      "extras_sections": sorted(extras)},
+           "table3": extras.get("table3", []), "calibration_target_J": extras.get("calibration_target_J"),
+           "calibrations": extras.get("calibrations", []), "predictions": extras.get("predictions", []),
+           "paper": sensitivity.PAPER, "duration": spec.base.get("duration")}
+    compare_path = _spec_relative(spec, rep.get("compare"))
+    comparison = None
+    if compare_path:
+        with open(compare_path) as fh:
+            comparison = compare_studies(study, json.load(fh)["sweeps"])
+        res["comparison"] = {"against": rep.get("compare"), **comparison}
+    figures = []
+    if plots:
+        fig = figure or os.path.join(results_dir, "sensitivity.png")
+        sensitivity.figure(study, fig)
+        figures.append(fig)
+    with open(os.path.join(results_dir, "sensitivity.json"), "w") as fh:
+        json.dump(res, fh, indent=1)
+    text = sensitivity_markdown(spec, res, comparison)
+    notes = _spec_relative(spec, rep.get("notes"))
+    if notes:
+        with open(notes) as fh:
+            text += "\n" + fh.read()
+    with open(os.path.join(results_dir, "sensitivity.md"), "w") as fh:
+        fh.write(text)
+    return {"json": res, "markdown": text, "figures": figures}
+
+
+def sensitivity_markdown(spec, res, comparison=None) -> str:
+    from studies import sensitivity
+
+    src = res["source"]
+    lines = [f"Generated from the rows of `pcw-allocator sweep {src['spec']} --out DIR` ({src['tasks']} tasks, "
+             f"{src['rows']} rows, {src['failed']} failed) by `pcw-allocator sweep-report DIR` "
+             "(docs/reproduction.md, \"The study as a sweep\").", ""]
+    if src["extras_sections"]:
+        lines += [f"The calibration, the predictions and Table 3 are not sweeps; they are carried over from "
+                  f"`{src['extras_from']}` (`pcw-allocator reproduce --sensitivity-only`).", ""]
+    text = "\n".join(lines) + "\n" + sensitivity.markdown(res["sweeps"], res["calibrations"], res["predictions"],
+                                                          res["table3"])
+    if comparison is not None:
+        text += "\n" + comparison_markdown(res["comparison"]["against"], comparison)
+    return text
+
+
+# (key in a point, label, kind) of what the comparison looks at; kind: energy (relative), percent (absolute
+# points), count (exact)
+COMPARED = (("scheme1_total_J", "Scheme 1 total [J]", "energy"), ("scheme1_loss_J", "Scheme 1 loss [J]", "energy"),
+            ("scheme2_total_J", "Scheme 2 total [J]", "energy"),
+            ("scheme_steps_over_limit", "schemes' steps over limit", "count"))
+COMPARED_OPT = (("total_J", "total [J]", "energy"), ("saving_vs_scheme2_percent", "saving vs S2 [%]", "percent"),
+                ("peak_positive_reduction_percent", "peak+ red. [%]", "percent"),
+                ("peak_negative_reduction_percent", "peak- red. [%]", "percent"),
+                ("steps_over_limit", "steps over limit", "count"))
+
+
+def compare_studies(new: dict, old: dict) -> dict:
+    """Point by point: the largest differences of each kind and every difference beyond rounding
+    (energies > ENERGY_RTOL relative, percentages > PERCENT_ATOL points, counts unequal)."""
+    worst = {"energy": 0.0, "percent": 0.0, "count": 0}
+    beyond, points, missing = [], 0, []
+    for part, pts in old.items():
+        have = {pt["value"]: pt for pt in new.get(part, [])}
+        for o in pts:
+            n = have.get(o["value"])
+            if n is None:
+                missing.append([part, o["value"]])
+                continue
+            points += 1
+            pairs = [(k, lab, kind, n.get(k), o.get(k)) for k, lab, kind in COMPARED]
+            for opt in ("paper_gpm", "energy_optimum"):
+                pairs += [(f"{opt}.{k}", f"{opt} {lab}", kind, (n.get(opt) or {}).get(k), (o.get(opt) or {}).get(k))
+                          for k, lab, kind in COMPARED_OPT]
+            for key, lab, kind, a, b in pairs:
+                if a is None or b is None:
+                    continue
+                if kind == "energy":
+                    d = abs(a - b) / max(abs(b), 1e-300)
+                    off = d > ENERGY_RTOL
+                elif kind == "percent":
+                    d = abs(a - b)
+                    off = d > PERCENT_ATOL
+                else:
+                    d = abs(int(a) - int(b))
+                    off = d != 0
+                worst[kind] = max(worst[kind], d)
+                if off:
+                    beyond.append({"part": part, "value": o["value"], "quantity": key, "label": lab,
+                                   "before": b, "now": a,
+                                   "difference": (a - b) / b if kind == "energy" else a - b, "kind": kind})
+    return {"points": points, "missing": missing, "max_energy_rel": worst["energy"],
+            "max_percent_abs": worst["percent"], "max_count_abs": worst["count"], "beyond_rounding": beyond}
+
+
+def comparison_markdown(against, c) -> str:
+    lines = [f"Against the previous record (`{against}`), point by point: {c['points']} points; largest "
+             f"differences: energies {c['max_energy_rel']:.1e} relative, percentages {c['max_percent_abs']:.1e} "
+             f"points, step counts {c['max_count_abs']}."]
+    if c["missing"]:
+        lines[0] += f" Not in the sweep: {', '.join(f'{p} = {v:g}' for p, v in c['missing'])}."
+    if c["beyond_rounding"]:
+        lines += ["", f"Differences beyond rounding (energies > {ENERGY_RTOL:g} relative, percentages > "
+                      f"{PERCENT_ATOL:g} points, counts unequal):", "",
+                  "| parameter | value | quantity | before | now | difference |", "|---|---|---|---|---|---|"]
+        for d in c["beyond_rounding"]:
+            diff = f"{100 * d['difference']:+.3f} %" if d["kind"] == "energy" else f"{d['difference']:+.4g}"
+            lines.append(f"| {d['part']} | {d['value']:g} | {d['label']} | {d['before']:.6g} | {d['now']:.6g} | "
+                         f"{diff} |")
+    else:
+        lines += ["", "No difference beyond rounding."]
+    return "\n".join(lines) + "\n"
 
 
 def sensitivity_study(tasks, df, names=None) -> dict:
@@ -173,7 +362,9 @@ def sensitivity_study(tasks, df, names=None) -> dict:
                            "scheme1_loss_J": r["scheme1_energy_loss_J"],
                            "scheme2_total_J": r["scheme2_energy_total_J"], "duration_s": r["duration_s"],
                            "scheme_steps_over_limit": int(max(r["scheme1_steps_over_limit"],
-                                                              r["scheme2_steps_over_limit"]))})
+                                                              r["scheme2_steps_over_limit"])),
+                           "scheme1_peak_abs_torque": max(r["scheme1_peak_positive_torque"],
+                                                          -r["scheme1_peak_negative_torque"])})
                 ref_pos = max(r["scheme1_peak_positive_torque"], r["scheme2_peak_positive_torque"])
                 ref_neg = max(abs(r["scheme1_peak_negative_torque"]), abs(r["scheme2_peak_negative_torque"]))
                 name = names.get(r["criterion"], r["criterion"])
@@ -185,4 +376,5 @@ def sensitivity_study(tasks, df, names=None) -> dict:
                     "steps_over_limit": int(r["steps_over_limit"]),
                     "steps_saturated": int(r["steps_saturated"]),
                 }
+                pt.setdefault("saturated_steps", {})[name] = int(r["steps_saturated"])
     return {p: [pts[v] for v in sorted(pts, key=lambda x: (x is None, x))] for p, pts in study.items()}

@@ -110,41 +110,25 @@ def trajectory_for(params: dict, resources: dict):
 
 
 def states_for(robot, params: dict, resources: dict):
-    """The trajectory's states for this robot. The caster ODE depends on the geometry (x, y, offset) only and
-    is solved once per process per geometry and trajectory; the rest (twist, joint velocities, wrench) is
-    evaluated for this robot."""
-    from scipy.integrate import solve_ivp
-
-    from allocator.trajectory import TrajectoryStates, initial_steering, platform_acceleration, platform_twist
+    """The trajectory's states for this robot, by allocator.trajectory.trajectory_states. The caster ODE
+    depends on the geometry (x, y, offset) only and is solved once per process per geometry and trajectory
+    (allocator.trajectory.caster_steering); the rest (twist, joint velocities, wrench) is evaluated for this
+    robot."""
+    from allocator.trajectory import caster_steering, sample_times, trajectory_states
 
     traj, tkey = trajectory_for(params, resources)
     duration = traj.duration if params["duration"] is None else min(float(params["duration"]), traj.duration)
-    times = np.arange(0.0, duration + 1e-9, float(params["step"]))
+    times = sample_times(traj, float(params["step"]), duration)
     if len(times) < 2:
         raise ValueError("the trajectory has fewer than 2 steps")
     geometry = (tuple(robot.x), tuple(robot.y), tuple(robot.offset))
 
     def ode():
         STATS["odes_solved"] += 1
-
-        def rhs(t, phi):
-            return robot.steering_rates(phi, platform_twist(traj.pose(t), traj.velocity(t)))
-
-        sol = solve_ivp(rhs, (0.0, times[-1]), initial_steering(robot, traj), method="DOP853", t_eval=times,
-                        rtol=1e-10, atol=1e-12)
-        if not sol.success:
-            raise RuntimeError(f"caster ODE integration failed: {sol.message}")
-        return sol.y.T
+        return caster_steering(robot, traj, times)
 
     steering = _cached(_STEERING, (geometry, tkey, len(times), float(params["step"])), ode)
-    pose = traj.pose(times)
-    wv, wa = traj.velocity(times), traj.acceleration(times)
-    twist = platform_twist(pose, wv)
-    acc = platform_acceleration(pose, wv, wa)
-    rates = np.array([robot.steering_rates(p, tw) for p, tw in zip(steering, twist)])
-    qdot = np.array([robot.joint_velocity(p, tw) for p, tw in zip(steering, twist)])
-    wrench = np.array([robot.required_wrench(p, tw, a) for p, tw, a in zip(steering, twist, acc)])
-    return TrajectoryStates(times, pose, twist, acc, steering, rates, qdot, wrench)
+    return trajectory_states(robot, traj, times=times, steering=steering)
 
 
 def _trapezoid(y, t):

@@ -289,3 +289,144 @@ def test_sensitivity_sweep_file_gives_the_studys_numbers(tmp_path, monkeypatch):
                           "peak_negative_reduction_percent"):
                     assert a[opt][k] == pytest.approx(b[opt][k], abs=0.05), (p, a["value"], opt, k)
                 assert a[opt]["steps_over_limit"] == b[opt]["steps_over_limit"]
+
+
+# --- the trajectory sampling is allocator.trajectory's --------------------------------------------------------
+def _desc(offset=None, rolling_coulomb=None, rolling_inertia=None):
+    from allocator.presets import preset
+
+    desc = preset("paper-4pcw")
+    for w in desc["wheels"]:
+        if offset is not None:
+            w["offset"] = offset
+        if rolling_inertia is not None:
+            w["rolling_inertia"] = rolling_inertia
+    if rolling_coulomb is not None:
+        desc["friction"] = {"rolling_coulomb": rolling_coulomb}
+    return desc
+
+
+def test_task_states_are_trajectory_states(tmp_path):
+    """states_for calls allocator.trajectory.trajectory_states (the caster ODE solved once per geometry and
+    shared by robots that differ in inertia or friction): bit for bit what trajectory_states gives each robot
+    alone, for the paper trajectory and a trajectory file; and the numbers of the sweep's former copy of the
+    sampling (pinned: the refactoring changed no result)."""
+    from allocator.trajectory import PaperTrajectory, trajectory_states
+    from studies import sweep_task
+    from studies.sweep_task import SampledTrajectory, robot_for, states_for
+
+    fields = ("time", "pose", "twist", "acceleration", "steering", "steering_rate", "joint_velocity", "wrench")
+    a, b = _desc(0.04, rolling_coulomb=0.1), _desc(0.04, rolling_inertia=0.006)
+    params = {"trajectory": None, "speed": 2.0, "duration": 3.0, "step": 0.1}
+    odes = sweep_task.STATS["odes_solved"]
+    got = [states_for(robot_for(d), {**params, "robot": d}, {}) for d in (a, b)]
+    assert sweep_task.STATS["odes_solved"] - odes <= 1  # one geometry: one ODE (none if already cached)
+    for d, st in zip((a, b), got):
+        ref = trajectory_states(robot_for(d), PaperTrajectory(2.0), duration=3.0)
+        for f in fields:
+            assert np.array_equal(getattr(st, f), getattr(ref, f)), f
+    # pinned from the sweep's own sampling before it called trajectory_states (commit 785d89e)
+    st = got[0]
+    np.testing.assert_allclose(st.steering[-1], [1.1423592093894257, 1.0412505746083964, 0.8461172541466464,
+                                                 0.96896649429227], rtol=1e-12)
+    np.testing.assert_allclose(st.wrench.sum(0), [112.24091987872289, 253.95331856892773, 8.174031122481594],
+                               rtol=1e-12)
+    np.testing.assert_allclose(st.joint_velocity[-1][0::2], [7.48682230266415, 6.104100487399599,
+                                                             7.0265711548504255, 8.256170189760464], rtol=1e-12)
+    assert st.steering_rate.sum() == pytest.approx(-10.310266885228089, rel=1e-12)
+
+    t = np.linspace(0.0, 20.0, 41)
+    pose = np.stack([np.sin(t / 5), 0.1 * t, 0.1 * t], axis=1)
+    res = {"abc": {"t": t, "pose": pose}}
+    fp = {"trajectory": {"path": str(tmp_path / "none.npz"), "sha256": "abc"}, "speed": 1.5, "duration": 6.0,
+          "step": 0.1, "robot": a}
+    st = states_for(robot_for(a), fp, res)
+    ref = trajectory_states(robot_for(a), SampledTrajectory(t, pose, 1.5), times=st.time)
+    assert st.time[-1] == pytest.approx(6.0)
+    for f in fields:
+        assert np.array_equal(getattr(st, f), getattr(ref, f)), f
+
+
+# --- the sensitivity study's report from the sweep's rows ---------------------------------------------------
+def _small_sensitivity_file(tmp_path, compare=None):
+    """docs/sweeps/sensitivity.toml (its allocators, references and report) cut to 2 s and two parts of two
+    points each, as YAML (the report's extras and notes dropped; `compare` set if given)."""
+    import tomllib
+
+    import yaml
+
+    here = os.path.dirname(__file__)
+    with open(os.path.join(here, "..", "..", "docs", "sweeps", "sensitivity.toml"), "rb") as fh:
+        raw = tomllib.load(fh)
+    raw["base"]["duration"] = 2.0
+    raw["parts"] = [{"name": "speed", "grid": {"speed": [1.0, 12.0]}},
+                    {"name": "rolling_coulomb", "grid": {"robot.friction.rolling_coulomb": [0.0, 0.1]}}]
+    raw["report"] = {k: v for k, v in raw["report"].items() if k not in ("extras", "compare", "notes")}
+    if compare:
+        raw["report"]["compare"] = compare
+    path = tmp_path / "sens.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return str(path)
+
+
+def _table_lines(text):
+    return [line for line in text.splitlines() if line.startswith(("| speed |", "| rolling_coulomb |"))]
+
+
+def test_sweep_report_reproduces_the_sensitivity_table(tmp_path, monkeypatch):
+    """`pcw-allocator sweep` then `pcw-allocator sweep-report` on a small sensitivity sweep: the table and the
+    JSON are those of the in-process study (studies.sensitivity.sweep: run_scenario, allocate() per step) on
+    the same points, and the report's own point-by-point comparison finds nothing beyond rounding."""
+    from studies import sensitivity
+
+    monkeypatch.setitem(sensitivity.SWEEPS, "speed", ([1.0, 12.0],) + sensitivity.SWEEPS["speed"][1:])
+    monkeypatch.setitem(sensitivity.SWEEPS, "rolling_coulomb",
+                        ([0.0, 0.1],) + sensitivity.SWEEPS["rolling_coulomb"][1:])
+    old = sensitivity.sweep(sweeps=["speed", "rolling_coulomb"], duration=2.0, progress=False)
+    ref = tmp_path / "inprocess.json"
+    ref.write_text(json.dumps({"sweeps": old}))
+    spec = _small_sensitivity_file(tmp_path, compare=str(ref))
+    out, docs = tmp_path / "out", tmp_path / "docs"
+    assert main(["sweep", spec, "--out", str(out), "--serial", "--no-progress", "--no-plots"]) == 0
+    assert len(pd.read_parquet(out / "results.parquet")) == 8  # 4 points x 2 allocators (0.0 friction is set)
+    assert main(["sweep-report", str(out), "--to", str(docs), "--figure", str(tmp_path / "f.png")]) == 0
+    md, js = (docs / "sensitivity.md").read_text(), json.loads((docs / "sensitivity.json").read_text())
+    assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
+
+    # the table, line by line, is the in-process study's
+    assert _table_lines(md) == _table_lines(sensitivity.markdown(old, [], []))
+    assert len(_table_lines(md)) == 4
+    # and the JSON's numbers
+    for p in old:
+        assert [pt["value"] for pt in js["sweeps"][p]] == [pt["value"] for pt in old[p]]
+        for a, b in zip(js["sweeps"][p], old[p]):
+            for k in ("scheme1_total_J", "scheme1_loss_J", "scheme2_total_J", "scheme1_peak_abs_torque"):
+                assert a[k] == pytest.approx(b[k], rel=1e-12), (p, a["value"], k)
+            assert a["scheme_steps_over_limit"] == b["scheme_steps_over_limit"]
+            assert a["saturated_steps"] == b["saturated_steps"]
+            for opt in ("paper_gpm", "energy_optimum"):
+                for k in ("total_J", "saving_vs_scheme2_percent", "peak_positive_reduction_percent",
+                          "peak_negative_reduction_percent"):
+                    assert a[opt][k] == pytest.approx(b[opt][k], rel=1e-9, abs=1e-9), (p, a["value"], opt, k)
+                assert a[opt]["steps_over_limit"] == b[opt]["steps_over_limit"]
+    c = js["comparison"]
+    assert c["points"] == 4 and c["beyond_rounding"] == [] and c["missing"] == []
+    assert "No difference beyond rounding." in md
+    assert js["source"]["tasks"] == 8 and js["source"]["failed"] == 0
+
+
+def test_sensitivity_comparison_lists_what_moved():
+    from studies.sweep_report import compare_studies
+
+    pt = {"value": 16.0, "scheme1_total_J": 100.0, "scheme1_loss_J": 50.0, "scheme2_total_J": 101.0,
+          "scheme_steps_over_limit": 3,
+          "paper_gpm": {"total_J": 99.0, "saving_vs_scheme2_percent": 1.0, "peak_positive_reduction_percent": 2.0,
+                        "peak_negative_reduction_percent": 3.0, "steps_over_limit": 0}}
+    moved = json.loads(json.dumps(pt))
+    moved["paper_gpm"]["total_J"] = 98.0
+    moved["scheme1_total_J"] = 100.0 * (1 + 1e-9)  # rounding
+    c = compare_studies({"speed": [moved]}, {"speed": [pt, {**pt, "value": 1.0}]})
+    assert c["points"] == 1 and c["missing"] == [["speed", 1.0]]
+    assert [(d["quantity"], d["before"], d["now"]) for d in c["beyond_rounding"]] == [
+        ("paper_gpm.total_J", 99.0, 98.0)]
+    assert c["beyond_rounding"][0]["difference"] == pytest.approx(-1 / 99)
