@@ -10,7 +10,10 @@ the paper's Table 2 row for Scheme 1 (1.38e4 J); the other rows (Scheme 1's loss
 distribution), the saving and the peaks are then *predicted* at that value and set beside the paper's.
 Nothing is tuned to more than that one number.
 
-Run: ``pcw-allocator reproduce --sensitivity-only --out out`` (``--quick`` for a shortened smoke run).
+Run: ``pcw-allocator reproduce --sensitivity-only --out out`` (``--quick`` for a shortened smoke run). The
+sweeps' record in docs/ comes from the same points run as a sweep (docs/sweeps/sensitivity.toml, then
+``pcw-allocator sweep-report``: studies.sweep_report.write_sensitivity, in this module's format); this
+module's own sweep() stays as the in-process reference the tests compare the sweep with.
 """
 
 from __future__ import annotations

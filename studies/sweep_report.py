@@ -150,10 +150,12 @@ def write_report(out, spec, tasks, df, outcome=None, plots=True, heatmap=None, m
 def configure(parser) -> None:
     parser.add_argument("out", help="a sweep's result directory (pcw-allocator sweep SPEC --out DIR)")
     parser.add_argument("--spec", default=None,
-                        help="the sweep file (default: the one recorded in DIR/tasks.json, which also holds its text)")
+                        help="the sweep file for the report's settings (default: the one recorded in DIR/tasks.json "
+                             "as it is now, else the text recorded there)")
     parser.add_argument("--to", default=None, metavar="RESULTS_DIR",
                         help="where sensitivity.md and sensitivity.json go (default: DIR)")
-    parser.add_argument("--figure", default=None, help="the sensitivity figure's path (default: RESULTS_DIR/sensitivity.png)")
+    parser.add_argument("--figure", default=None,
+                        help="the sensitivity figure's path (default: RESULTS_DIR/sensitivity.png)")
     parser.add_argument("--heatmap", default=None, metavar="A,B", help="the heat map's two parameters")
     parser.add_argument("--metric", default=None, help="the heat map's metric (default energy_total_J)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -162,7 +164,8 @@ def configure(parser) -> None:
 def load_sweep(out: str, spec_path: str | None = None):
     """(spec, tasks, rows) of a sweep directory, from its tasks.json and Parquet parts (nothing is run). The
     tasks carry their ids, columns and (part, point) labels; their resolved parameters stay in the rows'
-    params_json."""
+    params_json. The spec (for its name and [report]) is spec_path, else the sweep file recorded in
+    tasks.json if it still exists, else the text recorded there."""
     from studies.sweep_spec import Task, load_spec, parse_spec
     from studies.sweep_store import Store
 
@@ -170,7 +173,10 @@ def load_sweep(out: str, spec_path: str | None = None):
     if not os.path.exists(os.path.join(out, "tasks.json")):
         raise FileNotFoundError(f"{out}: no tasks.json (not a sweep directory)")
     doc = store.tasks()
-    spec = load_spec(spec_path) if spec_path else parse_spec(doc["spec"], doc.get("spec_path"))
+    recorded = doc.get("spec_path")
+    if spec_path is None and recorded and os.path.exists(recorded):
+        spec_path = recorded  # the file as it is now: its [report] may have changed since the sweep ran
+    spec = load_spec(spec_path) if spec_path else parse_spec(doc["spec"], recorded)
     tasks = [Task(t["task_id"], {}, t["columns"], [(lab["part"], lab["point"]) for lab in t["labels"]])
              for t in doc["tasks"]]
     return spec, tasks, store.read()
@@ -230,7 +236,7 @@ def write_sensitivity(out, spec, tasks, df, results_dir=None, figure=None, plots
            "ranges": {p: {"values": sensitivity.SWEEPS[p][0], "unit": sensitivity.SWEEPS[p][1],
                           "why": sensitivity.SWEEPS[p][2]} for p in study if p in sensitivity.SWEEPS},
            "source": {"sweep": spec.name, "spec": spec.path, "tasks": len(tasks), "rows": int(len(df)),
-                      "failed": errors, "extras_from": rep.get("extras"),
+                      "failed": errors, "extras_from": extras_path and os.path.relpath(extras_path),
                       "extras_sections": sorted(extras)},
            "table3": extras.get("table3", []), "calibration_target_J": extras.get("calibration_target_J"),
            "calibrations": extras.get("calibrations", []), "predictions": extras.get("predictions", []),
@@ -240,7 +246,7 @@ def write_sensitivity(out, spec, tasks, df, results_dir=None, figure=None, plots
     if compare_path:
         with open(compare_path) as fh:
             comparison = compare_studies(study, json.load(fh)["sweeps"])
-        res["comparison"] = {"against": rep.get("compare"), **comparison}
+        res["comparison"] = {"against": os.path.relpath(compare_path), **comparison}
     figures = []
     if plots:
         fig = figure or os.path.join(results_dir, "sensitivity.png")

@@ -19,7 +19,7 @@ import numpy as np
 
 METRICS = ("energy_total_J", "energy_loss_J", "energy_output_J", "util_peak", "util_peak_rolling",
            "util_mean_rolling", "util_peak_steering", "util_mean_steering", "steps", "steps_saturated",
-           "steps_fallback", "unallocated_max", "unallocated_integral", "peak_positive_torque",
+           "steps_fallback", "steps_unconverged", "unallocated_max", "unallocated_integral", "peak_positive_torque",
            "peak_negative_torque", "steps_over_limit", "solve_time_ms_total", "solve_time_ms_mean",
            "iterations_total", "iterations_mean", "task_time_s", "duration_s")
 LIMIT_TOL = 1e-9
@@ -151,7 +151,7 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
     lower, upper = np.empty((T, m)), np.empty((T, m))
     power = np.empty(T)
     unalloc = np.zeros(T)
-    saturated = fallback_steps = 0
+    saturated = fallback_steps = unconverged = 0
     solve_ms, iters, have_iters = 0.0, 0, False
     for k in range(T):
         phi, F, qd = st.steering[k], st.wrench[k], st.joint_velocity[k]
@@ -177,6 +177,7 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
         if res.iterations is not None:
             iters += int(res.iterations)
             have_iters = True
+        unconverged += not res.converged  # stopped at its iteration or time cap
         if res.status == "saturated":
             saturated += 1
             if res.unallocated_wrench is not None:
@@ -192,6 +193,7 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
         "util_peak_rolling": float(util[:, 0::2].max()), "util_mean_rolling": float(util[:, 0::2].mean()),
         "util_peak_steering": float(util[:, 1::2].max()), "util_mean_steering": float(util[:, 1::2].mean()),
         "steps": T, "steps_saturated": saturated, "steps_fallback": fallback_steps,
+        "steps_unconverged": unconverged,
         "unallocated_max": float(unalloc.max()), "unallocated_integral": _trapezoid(unalloc, st.time),
         "peak_positive_torque": float(tau.max()), "peak_negative_torque": float(tau.min()),
         "steps_over_limit": int(np.count_nonzero(((tau > upper + LIMIT_TOL) | (tau < lower - LIMIT_TOL)).any(1))),

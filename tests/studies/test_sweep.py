@@ -64,7 +64,8 @@ def direct(offset=None, speed=1.0, duration=3.0, criterion="energy", backend="cl
     util = np.abs(tau) / lim
     return {"energy_total_J": e, "util_peak_rolling": util[:, 0::2].max(), "util_peak_steering": util[:, 1::2].max(),
             "util_mean_rolling": util[:, 0::2].mean(), "steps": len(tau),
-            "steps_saturated": sum(r.status == "saturated" for r in res)}
+            "steps_saturated": sum(r.status == "saturated" for r in res),
+            "steps_unconverged": sum(not r.converged for r in res)}
 
 
 # --- the sweep file -----------------------------------------------------------------------------------
@@ -128,6 +129,7 @@ def test_serial_rows_equal_direct_allocator(tmp_path):
         assert r["util_mean_rolling"] == pytest.approx(d["util_mean_rolling"], rel=1e-9)
         assert r["steps"] == d["steps"] == 31
         assert r["steps_saturated"] == d["steps_saturated"]
+        assert r["steps_unconverged"] == d["steps_unconverged"]
 
 
 def test_failing_task_records_error_and_the_sweep_goes_on(tmp_path):
