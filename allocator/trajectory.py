@@ -55,6 +55,20 @@ class PaperTrajectory:
         return -self.amplitude * w**3 * np.sin(a)
 
 
+class Trajectory(Protocol):
+    """What trajectory_states needs of a trajectory: world pose, velocity and acceleration (analytic) over
+    [0, duration]. PaperTrajectory is one; studies define others (studies/traction_study.py)."""
+
+    @property
+    def duration(self) -> float: ...
+
+    def pose(self, t: ArrayLike) -> np.ndarray: ...
+
+    def velocity(self, t: ArrayLike) -> np.ndarray: ...
+
+    def acceleration(self, t: ArrayLike) -> np.ndarray: ...
+
+
 def platform_twist(pose: np.ndarray, world_velocity: np.ndarray) -> np.ndarray:
     """Twist in the platform frame: v = R(theta)^T (xdot, ydot), omega = thetadot."""
     pose, wv = np.asarray(pose, float), np.asarray(world_velocity, float)
@@ -72,20 +86,6 @@ def platform_acceleration(pose: np.ndarray, world_velocity: np.ndarray,
     w = twist[..., 2]
     return np.stack([rotated[..., 0] + w * twist[..., 1], rotated[..., 1] - w * twist[..., 0],
                      rotated[..., 2]], axis=-1)
-
-
-class Trajectory(Protocol):
-    """What the states need of a trajectory: world pose, velocity and acceleration at times t, and its span
-    (PaperTrajectory; studies.sweep_task.SampledTrajectory for a user's file)."""
-
-    @property
-    def duration(self) -> float: ...
-
-    def pose(self, t: ArrayLike) -> np.ndarray: ...
-
-    def velocity(self, t: ArrayLike) -> np.ndarray: ...
-
-    def acceleration(self, t: ArrayLike) -> np.ndarray: ...
 
 
 def initial_steering(robot: Robot, trajectory: Trajectory, t0: float = 0.0, probe: float = 1e-3) -> np.ndarray:
