@@ -383,4 +383,6 @@ def sensitivity_study(tasks, df, names=None) -> dict:
                     "steps_saturated": int(r["steps_saturated"]),
                 }
                 pt.setdefault("saturated_steps", {})[name] = int(r["steps_saturated"])
+                if r.get("steps_unconverged") is not None and r["steps_unconverged"] == r["steps_unconverged"]:
+                    pt[name]["steps_unconverged"] = int(r["steps_unconverged"])  # stopped at the iteration cap
     return {p: [pts[v] for v in sorted(pts, key=lambda x: (x is None, x))] for p, pts in study.items()}
