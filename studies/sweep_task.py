@@ -19,7 +19,7 @@ import numpy as np
 
 METRICS = ("energy_total_J", "energy_loss_J", "energy_output_J", "util_peak", "util_peak_rolling",
            "util_mean_rolling", "util_peak_steering", "util_mean_steering", "steps", "steps_saturated",
-           "steps_fallback", "unallocated_max", "unallocated_integral", "peak_positive_torque",
+           "steps_fallback", "steps_unconverged", "unallocated_max", "unallocated_integral", "peak_positive_torque",
            "peak_negative_torque", "steps_over_limit", "solve_time_ms_total", "solve_time_ms_mean",
            "iterations_total", "iterations_mean", "task_time_s", "duration_s")
 LIMIT_TOL = 1e-9
@@ -110,41 +110,25 @@ def trajectory_for(params: dict, resources: dict):
 
 
 def states_for(robot, params: dict, resources: dict):
-    """The trajectory's states for this robot. The caster ODE depends on the geometry (x, y, offset) only and
-    is solved once per process per geometry and trajectory; the rest (twist, joint velocities, wrench) is
-    evaluated for this robot."""
-    from scipy.integrate import solve_ivp
-
-    from allocator.trajectory import TrajectoryStates, initial_steering, platform_acceleration, platform_twist
+    """The trajectory's states for this robot, by allocator.trajectory.trajectory_states. The caster ODE
+    depends on the geometry (x, y, offset) only and is solved once per process per geometry and trajectory
+    (allocator.trajectory.caster_steering); the rest (twist, joint velocities, wrench) is evaluated for this
+    robot."""
+    from allocator.trajectory import caster_steering, sample_times, trajectory_states
 
     traj, tkey = trajectory_for(params, resources)
     duration = traj.duration if params["duration"] is None else min(float(params["duration"]), traj.duration)
-    times = np.arange(0.0, duration + 1e-9, float(params["step"]))
+    times = sample_times(traj, float(params["step"]), duration)
     if len(times) < 2:
         raise ValueError("the trajectory has fewer than 2 steps")
     geometry = (tuple(robot.x), tuple(robot.y), tuple(robot.offset))
 
     def ode():
         STATS["odes_solved"] += 1
-
-        def rhs(t, phi):
-            return robot.steering_rates(phi, platform_twist(traj.pose(t), traj.velocity(t)))
-
-        sol = solve_ivp(rhs, (0.0, times[-1]), initial_steering(robot, traj), method="DOP853", t_eval=times,
-                        rtol=1e-10, atol=1e-12)
-        if not sol.success:
-            raise RuntimeError(f"caster ODE integration failed: {sol.message}")
-        return sol.y.T
+        return caster_steering(robot, traj, times)
 
     steering = _cached(_STEERING, (geometry, tkey, len(times), float(params["step"])), ode)
-    pose = traj.pose(times)
-    wv, wa = traj.velocity(times), traj.acceleration(times)
-    twist = platform_twist(pose, wv)
-    acc = platform_acceleration(pose, wv, wa)
-    rates = np.array([robot.steering_rates(p, tw) for p, tw in zip(steering, twist)])
-    qdot = np.array([robot.joint_velocity(p, tw) for p, tw in zip(steering, twist)])
-    wrench = np.array([robot.required_wrench(p, tw, a) for p, tw, a in zip(steering, twist, acc)])
-    return TrajectoryStates(times, pose, twist, acc, steering, rates, qdot, wrench)
+    return trajectory_states(robot, traj, times=times, steering=steering)
 
 
 def _trapezoid(y, t):
@@ -167,7 +151,7 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
     lower, upper = np.empty((T, m)), np.empty((T, m))
     power = np.empty(T)
     unalloc = np.zeros(T)
-    saturated = fallback_steps = 0
+    saturated = fallback_steps = unconverged = 0
     solve_ms, iters, have_iters = 0.0, 0, False
     for k in range(T):
         phi, F, qd = st.steering[k], st.wrench[k], st.joint_velocity[k]
@@ -193,6 +177,7 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
         if res.iterations is not None:
             iters += int(res.iterations)
             have_iters = True
+        unconverged += not res.converged  # stopped at its iteration or time cap
         if res.status == "saturated":
             saturated += 1
             if res.unallocated_wrench is not None:
@@ -208,6 +193,7 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
         "util_peak_rolling": float(util[:, 0::2].max()), "util_mean_rolling": float(util[:, 0::2].mean()),
         "util_peak_steering": float(util[:, 1::2].max()), "util_mean_steering": float(util[:, 1::2].mean()),
         "steps": T, "steps_saturated": saturated, "steps_fallback": fallback_steps,
+        "steps_unconverged": unconverged,
         "unallocated_max": float(unalloc.max()), "unallocated_integral": _trapezoid(unalloc, st.time),
         "peak_positive_torque": float(tau.max()), "peak_negative_torque": float(tau.min()),
         "steps_over_limit": int(np.count_nonzero(((tau > upper + LIMIT_TOL) | (tau < lower - LIMIT_TOL)).any(1))),
