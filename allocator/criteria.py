@@ -156,7 +156,18 @@ class Criterion:
         return float(self.values(np.asarray(tau, dtype=float)).sum())
 
     def gradient(self, tau) -> np.ndarray:
-        return self.terms(tau)[1]
+        """grad H(tau): the second component of terms(), computed alone where the criterion is a plain sum
+        (what the optimality measure of every result needs)."""
+        info = self.info
+        if info.product or info.barrier:
+            return self.terms(tau)[1]
+        tau = np.asarray(tau, dtype=float)
+        g = 2 * self.weights * tau if info.quadratic else 0.0
+        if info.energy:
+            d = self.delta
+            g = g + (2 * self.kappa_b * tau + self.kappa_a * E.smooth_abs_d1(tau, d)
+                     + self.joint_velocity * E.smooth_pos_d1(self.sign_joint_velocity * tau, d))
+        return g
 
     def hessian_diagonal(self, tau) -> np.ndarray:
         return self.terms(tau)[2]

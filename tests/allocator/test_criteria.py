@@ -165,3 +165,16 @@ def test_exact_power_is_eq_14(tau, qd):
     assert p.output == pytest.approx(out, rel=1e-12, abs=1e-12)
     assert p.loss == pytest.approx(loss, rel=1e-12)
     assert p.total == pytest.approx(out + loss, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["energy", "min_norm"])
+@pytest.mark.parametrize("delta", [0.0, 0.01])
+def test_gradient_alone_equals_the_terms_gradient_bit_for_bit(name, delta):
+    """Criterion.gradient computes only the gradient for plain sums: the same numbers as terms()[1]."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        tau = rng.normal(scale=0.05, size=8) * rng.choice([1, 100], size=8)
+        qd = rng.normal(size=8) * rng.choice([0, 1], size=8)
+        c = Criterion(name, -np.full(8, 10.0), np.full(8, 10.0), qd, np.full(8, 3.39), np.full(8, 2.31),
+                      delta=delta, weights=rng.uniform(0.5, 2, size=8) if name == "min_norm" else None)
+        assert np.array_equal(c.gradient(tau), c.terms(tau)[1])
