@@ -54,7 +54,10 @@ _EXAMPLES = {
 # exception propagates to the server-error middleware, as from the route.
 
 
-async def _allocate(state: Any, req: AllocateRequest, arrived: float) -> bytes:
+async def _answer(state: Any, req: AllocateRequest | BatchRequest, arrived: float, path: str,
+                  solve_with: Callable[..., dict], results: Callable[[dict], Any]) -> bytes:
+    """The answer's JSON text: solve_with(req, robots, pool, settings, seconds left) in the backend's pool,
+    written once in the solve thread; results(response) are the results the metrics count."""
     settings: Settings = state.settings
     robots: RobotCache = state.robots
     pool: AllocatorPool = state.pool
@@ -63,33 +66,23 @@ async def _allocate(state: Any, req: AllocateRequest, arrived: float) -> bytes:
     backend = service.backend_of(req, settings)
 
     def solve(left: float) -> tuple[dict, bytes]:
-        resp = service.allocate_one(req, robots, pool, settings, left)
+        resp = solve_with(req, robots, pool, settings, left)
         return resp, service.dumps(resp)
 
-    with observing(metrics, backend, req.criterion or settings.default_criterion, "/v1/allocate"):
+    with observing(metrics, backend, req.criterion or settings.default_criterion, path):
         resp, text = await admission.run(backend, arrived, solve)
     if metrics is not None:
-        metrics.results((resp,))
+        metrics.results(results(resp))
     return text
+
+
+async def _allocate(state: Any, req: AllocateRequest, arrived: float) -> bytes:
+    return await _answer(state, req, arrived, "/v1/allocate", service.allocate_one, lambda resp: (resp,))
 
 
 async def _allocate_batch(state: Any, req: BatchRequest, arrived: float) -> bytes:
-    settings: Settings = state.settings
-    robots: RobotCache = state.robots
-    pool: AllocatorPool = state.pool
-    admission: Admission = state.admission
-    metrics: Metrics | None = state.metrics
-    backend = service.backend_of(req, settings)
-
-    def solve(left: float) -> tuple[dict, bytes]:
-        resp = service.allocate_batch(req, robots, pool, settings, left)
-        return resp, service.dumps(resp)
-
-    with observing(metrics, backend, req.criterion or settings.default_criterion, "/v1/allocate/batch"):
-        resp, text = await admission.run(backend, arrived, solve)
-    if metrics is not None:
-        metrics.results(resp["results"])
-    return text
+    return await _answer(state, req, arrived, "/v1/allocate/batch", service.allocate_batch,
+                         lambda resp: resp["results"])
 
 
 def _json(text: bytes) -> Response:

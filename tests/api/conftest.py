@@ -133,3 +133,34 @@ def client(server):
 def robot():
     """The preset, built once in the test process (its solver caches reused, as the server does)."""
     return load_robot("paper-4pcw")
+
+
+@pytest.fixture
+def fake_backend_client(monkeypatch):
+    """A factory of in-process clients (FastAPI's TestClient) of an app whose registry also knows the
+    misbehaving backends of fakebackends.py as `fake:<kind>` (the real registry has none):
+    `with fake_backend_client(solve_time_limit=0.5) as c: c.post(...)`; keyword arguments are Settings."""
+    import contextlib
+    import warnings
+
+    from allocator import interface
+    from allocator.backends import ALL_CRITERIA, BackendSpec, backend_spec
+    from api.app import create_app
+    from api.settings import Settings
+
+    def spec(name):
+        if isinstance(name, str) and name.startswith("fake:"):
+            return BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",), "test double")
+        return backend_spec(name)
+
+    monkeypatch.setattr(interface, "backend_spec", spec)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+
+    @contextlib.contextmanager
+    def client(**settings):
+        with TestClient(create_app(Settings(**settings)), raise_server_exceptions=False) as c:
+            yield c
+
+    return client

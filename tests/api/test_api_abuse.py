@@ -9,7 +9,6 @@ import os
 import signal
 import socket
 import time
-import warnings
 
 import httpx
 import numpy as np
@@ -144,25 +143,10 @@ def test_non_ascii_token_is_refused_at_start_up():
 
 
 @pytest.mark.parametrize("kind,status", [("nan", 502), ("shape", 502), ("fail", 502), ("hang", 503)])
-def test_injected_faults_are_bounded_and_recovered(monkeypatch, kind, status):
+def test_injected_faults_are_bounded_and_recovered(fake_backend_client, kind, status):
     """A backend that returns NaN, the wrong shape, fails, or hangs past its deadline: a bounded error, and
     the next ordinary request is answered."""
-    from allocator import interface
-    from allocator.backends import ALL_CRITERIA, BackendSpec, backend_spec
-    from api.app import create_app
-    from api.settings import Settings
-
-    def spec(name):
-        if isinstance(name, str) and name.startswith("fake:"):
-            return BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",), "test double")
-        return backend_spec(name)
-
-    monkeypatch.setattr(interface, "backend_spec", spec)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from fastapi.testclient import TestClient
-    with TestClient(create_app(Settings(solve_time_limit=0.5, deadline_grace=0.1)),
-                    raise_server_exceptions=False) as c:
+    with fake_backend_client(solve_time_limit=0.5, deadline_grace=0.1) as c:
         t0 = time.perf_counter()
         r = c.post("/v1/allocate", json={**GOOD, "backend": f"fake:{kind}"})
         assert r.status_code == status and time.perf_counter() - t0 < 2.5, r.text

@@ -205,23 +205,8 @@ def test_batch_too_large_is_422(auth_server):
 # --- backend failures: misbehaving backends injected in-process (the registry has none) -----------------
 
 @pytest.fixture
-def fake_app(monkeypatch):
-    from allocator import interface
-    from allocator.backends import ALL_CRITERIA, BackendSpec, backend_spec
-    from api.app import create_app
-    from api.settings import Settings
-
-    def spec(name):
-        if isinstance(name, str) and name.startswith("fake:"):
-            return BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",), "test double")
-        return backend_spec(name)
-
-    monkeypatch.setattr(interface, "backend_spec", spec)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from fastapi.testclient import TestClient
-    app = create_app(Settings(solve_time_limit=0.12, default_backend="gpm"))
-    with TestClient(app, raise_server_exceptions=False) as c:
+def fake_app(fake_backend_client):
+    with fake_backend_client(solve_time_limit=0.12, default_backend="gpm") as c:
         yield c
 
 
@@ -260,39 +245,17 @@ def test_batch_solve_time_cap(fake_app):
     assert fake_app.post("/v1/allocate", json={**GOOD, "backend": "fake:slow"}).status_code == 200
 
 
-def test_single_solve_time_cap(monkeypatch):
-    from allocator import interface
-    from allocator.backends import ALL_CRITERIA, BackendSpec
-    from api.app import create_app
-    from api.settings import Settings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from fastapi.testclient import TestClient
-    monkeypatch.setattr(interface, "backend_spec",
-                        lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",),
-                                                 "test double"))
-    with TestClient(create_app(Settings(solve_time_limit=0.01)), raise_server_exceptions=False) as c:
+def test_single_solve_time_cap(fake_backend_client):
+    with fake_backend_client(solve_time_limit=0.01) as c:
         r = c.post("/v1/allocate", json={**GOOD, "backend": "fake:slow"})  # 50 ms > 10 ms
     assert r.status_code == 503 and r.json()["error"] == "time_limit" and "item" not in r.json()
 
 
-def test_a_backend_that_uses_its_whole_time_limit_stays_within_the_cap(monkeypatch):
+def test_a_backend_that_uses_its_whole_time_limit_stays_within_the_cap(fake_backend_client):
     """Regression (load test, gpm on `paper` beyond reach): a backend ending at its time limit plus a few
     per cent (within the documented + 10 %) got the whole remaining cap as its limit and so overran the cap
     the service enforces: 503 time_limit. The service now hands it what is left / 1.1."""
-    from allocator import interface
-    from allocator.backends import ALL_CRITERIA, BackendSpec
-    from api.app import create_app
-    from api.settings import Settings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        from fastapi.testclient import TestClient
-    monkeypatch.setattr(interface, "backend_spec",
-                        lambda name: BackendSpec(name, "fakebackends", "create", ALL_CRITERIA, True, ("numpy",),
-                                                 "test double"))
-    with TestClient(create_app(Settings(solve_time_limit=0.2)), raise_server_exceptions=False) as c:
+    with fake_backend_client(solve_time_limit=0.2) as c:
         r = c.post("/v1/allocate", json={**GOOD, "backend": "fake:deadline"})
         assert r.status_code == 200, r.text
         assert 0.2 / 1.1 * 1e3 <= r.json()["solve_time_ms"] < 200.0

@@ -39,7 +39,7 @@ def _results():
     yield "circle", Allocator(_circle_robot(), "energy", "clarabel").step(STEERING, [20.0, -10.0, 3.0], QDOT)
     yield "polygon", Allocator(_circle_robot(), "energy", "osqp").step(STEERING, [20.0, -10.0, 3.0], QDOT)
     base = Allocator("paper-4pcw", "energy", "osqp").step(STEERING, [20.0, -10.0, 3.0], QDOT)
-    yield "non-finite objective", dataclasses.replace(base, objective=float("inf"), message="a note")
+    yield "non-finite objective", dataclasses.replace(base, objective_measure=float("inf"), message="a note")
 
 
 @pytest.mark.parametrize("case", [name for name, _ in _results()])
