@@ -48,6 +48,14 @@ WRENCH_RTOL = 1e-6  # relative wrench tolerance: a wrench is met when missed by 
 WRENCH_FLOOR = 1e-9  # ... plus this times the robot's wrench capacity here (for wrenches of nearly zero size)
 
 
+def optimality_tolerance(tolerance: float, gradient: np.ndarray) -> float:
+    """The stopping tolerance of the iterative methods (gpm, newton, the SQP of the barrier criteria):
+    options.tolerance relative to the criterion's gradient, tolerance * (1 + ||grad H(tau)||_inf). Absolute on a
+    criterion whose gradient is ~1e7 (barriers of narrow limits, huge wrenches) it cannot be met in floating
+    point (eps ||grad H|| is already 1e-9) and a call ran to its iteration cap (docs/solvers.md, tolerances)."""
+    return tolerance * (1.0 + (float(np.abs(gradient).max()) if gradient.size else 0.0))
+
+
 def wrench_capacity(C: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """The largest wrench component the joints could produce one at a time: max_k sum_j |C_jk| max(|l_j|, |u_j|)
     (a scale for absolute tolerances that does not depend on the wrench asked for)."""

@@ -15,6 +15,7 @@ import dataclasses
 
 import numpy as np
 
+from allocator.feasibility import polish
 from allocator.problem import AllocationProblem, Solution
 from solvers.nullspace import descend
 
@@ -50,8 +51,10 @@ def refine(problem: AllocationProblem, tau: np.ndarray, max_iterations: int = 10
     """An interior-point answer on a smooth convex barrier criterion, refined by Newton steps in the null space
     (quadratic convergence from a point this close). An interior-point solver stops at its gap tolerance,
     which on a nearly flat direction of the barrier can leave the torques 1e-4 N m from the optimum while the
-    objective agrees to 1e-12; the refinement is kept only if it does not raise the criterion. Not applied
-    under friction circles (the null-space method knows only the box)."""
+    objective agrees to 1e-12; the refinement is kept only if it does not raise the criterion above that of
+    the answer as the interface would return it (polished onto C^T tau = F: an answer that misses the wrench,
+    as Clarabel's AlmostSolved ones do by 1e-5, can sit below the optimum). Not applied under friction circles
+    (the null-space method knows only the box)."""
     crit = problem.criterion
     if not (crit.barrier and crit.convex and crit.smooth) or getattr(problem, "contact", None) is not None:
         return tau
@@ -59,7 +62,8 @@ def refine(problem: AllocationProblem, tau: np.ndarray, max_iterations: int = 10
     sol = descend(dataclasses.replace(problem, warm_start=tau, options=opts), newton_direction, "newton")
     if sol.torques is None or sol.status not in ("optimal", "max_iterations") or not np.isfinite(sol.torques).all():
         return tau
-    return sol.torques if crit.value(sol.torques) <= crit.value(tau) else tau
+    as_returned = polish(problem.C, problem.wrench, problem.lower, problem.upper, tau)[0]
+    return sol.torques if crit.value(sol.torques) <= crit.value(as_returned) else tau
 
 
 def create(name: str = "newton") -> NewtonBackend:

@@ -17,10 +17,11 @@ and leaves the free set; the next directions live in the null space of C_free^T.
 gradient on the current face vanishes, the multipliers of the fixed joints are checked and the joint whose
 multiplier has the wrong sign by more than the tolerance is released. Iterates never leave [l, u].
 
-Stopping rule (options.tolerance, absolute, in the criterion's gradient units, e.g. W/(N m) for energy):
-stop when ||Z_f Z_f^T grad H(tau)||_inf <= tolerance (the projected gradient on the free face) and no
-fixed joint has a multiplier of the wrong sign by more than tolerance. For an interior point this is exactly
-the optimality measure that allocate() reports (feasibility.kkt_residual).
+Stopping rule (options.tolerance relative to the gradient: feasibility.optimality_tolerance, tol =
+options.tolerance * (1 + ||grad H(tau)||_inf)): stop when ||Z_f Z_f^T grad H(tau)||_inf <= tol (the projected
+gradient on the free face) and no fixed joint has a multiplier of the wrong sign by more than tol. For an
+interior point the left-hand side is exactly the optimality measure that allocate() reports
+(feasibility.kkt_residual).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np
 
 from allocator.criteria import Criterion
 from allocator.errors import AllocationInputError
-from allocator.feasibility import strictly_feasible_point
+from allocator.feasibility import optimality_tolerance, strictly_feasible_point
 from allocator.problem import STARTS, AllocationProblem, Solution
 from allocator.schemes import scheme2
 
@@ -39,6 +40,11 @@ FRACTION_TO_BOUNDARY = 0.99  # barrier criteria: step at most this fraction of t
 LINE_SEARCH_ETA = 1e-3  # "exact" line search: stop when |phi'(k)| <= ETA |phi'(0)|
 LINE_SEARCH_MAX_EVALS = 30
 BOUND_TOL = 1e-12  # a joint within BOUND_TOL (1 + u - l) of a limit is on it
+# stalled at floating-point resolution: STALL_ITERATIONS steps in a row each shorter than STALL_STEP (1 + |tau|)
+# and decreasing H by at most STALL_DECREASE max(1, |H|) (an iterate pinned in a sliver of the open box, where
+# the barrier's gradient is ~1e28, moved by 4e-16 per step: 20,000 such steps took a minute; the paper's plain
+# gpm legitimately crawls by steps of 1e-9 with decreases of 1e-16 |H| and still converges)
+STALL_STEP, STALL_DECREASE, STALL_ITERATIONS = 1e-14, 1e-14, 3
 
 
 class NullSpace:
@@ -194,6 +200,12 @@ def line_search(criterion: Criterion, tau: np.ndarray, d: np.ndarray, kmax: floa
     return best[1], best[2], best[1] >= kcap
 
 
+def stalled(step: np.ndarray, tau: np.ndarray, before: float, after: float) -> bool:
+    """A step that no longer moves tau or H beyond floating-point resolution (STALL_STEP, STALL_DECREASE)."""
+    return float(np.abs(step).max()) <= STALL_STEP * (1.0 + float(np.abs(tau).max())) and \
+        before - after <= STALL_DECREASE * max(1.0, abs(before))
+
+
 # --- the descent loop ------------------------------------------------------------------------------------
 def _release(ns: NullSpace, g, tau, fixed, lower, upper, tol):
     """Index of the fixed joint to release (multiplier of the wrong sign by more than tol), or None."""
@@ -236,12 +248,12 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
         tau = np.where(at_lo, lo, np.where(at_up, up, tau))
         fixed = at_lo | at_up
     Z = ns.face_basis(~fixed)
-    tol = opts.tolerance
     deadline = None if opts.time_limit is None else time.perf_counter() + opts.time_limit
     terms = crit.terms(tau)
-    it, releases, status, message = 0, 0, "optimal", ""
+    it, releases, stalls, status, message = 0, 0, 0, "optimal", ""
     while True:
         p, g, h = terms
+        tol = optimality_tolerance(opts.tolerance, g)
         r = Z @ (Z.T @ g)
         pg = float(np.abs(r).max()) if r.size else 0.0
         if pg <= tol:
@@ -253,7 +265,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
             Z = ns.face_basis(~fixed)
             continue
         if it >= opts.max_iterations:
-            status, message = "max_iterations", f"projected gradient {pg:.3g} > tolerance {tol:g}"
+            status, message = "max_iterations", f"projected gradient {pg:.3g} > tolerance {tol:.3g}"
             break
         if deadline is not None and time.perf_counter() > deadline:
             status, message = "max_iterations", f"time limit reached (projected gradient {pg:.3g})"
@@ -270,6 +282,11 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
             status, message = "max_iterations", f"line search stalled (projected gradient {pg:.3g})"
             break
         tau = tau + k * d
+        stalls = stalls + 1 if (barrier or not hit) and stalled(k * d, tau, float(p.sum()), float(new_terms[0].sum())) else 0
+        if stalls >= STALL_ITERATIONS:
+            terms = new_terms
+            status, message = "max_iterations", f"stalled at floating-point resolution (projected gradient {pg:.3g})"
+            break
         if hit and not barrier:
             # onto the limit: snap the blocking joint (and any other that got there) and fix it
             tau = np.clip(tau, lo, up)

@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from allocator.feasibility import kkt_residual, strictly_feasible_point
+from allocator.feasibility import kkt_residual, optimality_tolerance, strictly_feasible_point
 from allocator.problem import AllocationProblem, Solution
 
 from .deadlines import deadline_of, remaining
@@ -192,13 +192,13 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str, scaled_first: 
         if accepted:
             tau, value = trial, v
         kkt = kkt_residual(crit, problem.C, lo, up, tau)
-        gscale = 1.0 + float(np.max(np.abs(crit.gradient(tau)))) if crit.smooth else 1.0
+        stop = optimality_tolerance(tol, crit.gradient(tau)) if crit.smooth else tol
         tsize = 1.0 + float(np.max(np.abs(tau)))
         # converged, or stalled at floating-point resolution (near the limits the barrier's gradient is so
         # large that the KKT residual cannot drop below ~eps |grad|): a step below 1e-9 that no longer
         # decreases H by more than 1e-14 |H|
         stalled = step <= 1e-9 * tsize and decrease <= 1e-14 * max(1.0, abs(value))
-        if kkt <= tol * gscale or step <= 1e-13 * tsize or stalled:
+        if kkt <= stop or step <= 1e-13 * tsize or stalled:
             return Solution(tau, "optimal", it, info={"qp_iterations": total_inner, "kkt": kkt,
                                                       "newton_fallbacks": fallbacks})
     recent = sum(decreases[-5:])

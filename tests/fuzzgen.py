@@ -57,10 +57,12 @@ def _robot(rng: np.random.Generator, n: int, coincident: bool = False) -> tuple[
     return {"wheels": wheels, "platform": {"mass": float(rng.uniform(10, 80))}}, None
 
 
-def make_case(seed: int) -> Case:
+def make_case(seed: int, max_wheels: int = 8) -> Case:
+    """Case `seed` of the corpus; max_wheels > 8 draws robots of 2 to max_wheels casters (the default corpus
+    is unchanged)."""
     rng = np.random.default_rng(seed)
     family = FAMILIES[seed % len(FAMILIES)]
-    n = int(rng.integers(2, 9))
+    n = int(rng.integers(2, max_wheels + 1))
     desc, steer = _robot(rng, n, coincident=family == "coincident" and n >= 3)
     m = 2 * n
     upper = rng.uniform(0.5, 8.0, m)
@@ -109,18 +111,21 @@ class Report:
     by_backend: dict = field(default_factory=dict)
     violations: list = field(default_factory=list)
     max_seconds: float = 0.0
+    longest: dict = field(default_factory=dict)  # per backend: (seconds, seed) of its longest call
 
     def add(self, case: Case, out: Outcome) -> None:
         self.calls += 1
         b = self.by_backend.setdefault(out.backend, {})
         b[out.kind] = b.get(out.kind, 0) + 1
         self.max_seconds = max(self.max_seconds, out.seconds)
+        if out.seconds >= self.longest.get(out.backend, (-1.0, None))[0]:
+            self.longest[out.backend] = (out.seconds, case.seed)
 
     def violate(self, case: Case, backend: str, what: str) -> None:
         self.violations.append({"seed": case.seed, "family": case.family, "backend": backend, "what": what})
 
 
-def run_case(case: Case, backends: list[str], report: Report, time_limit: float = 1.0) -> None:
+def run_case(case: Case, backends: list[str], report: Report, time_limit: float | None = 1.0) -> None:
     """Every backend on one case; each result checked (no escaped exception, finite outputs, optimal meets
     the wrench with a finite objective within OBJECTIVE_RTOL of the best backend's, saturated confirmed by
     an LP (or the strict-feasibility margin for barrier criteria) with a non-zero unallocated wrench)."""
@@ -180,27 +185,63 @@ def run_case(case: Case, backends: list[str], report: Report, time_limit: float 
                 report.violate(case, backend, f"objective {obj:.9g} above the best {best:.9g}")
 
 
+def summarise(reports: list[dict]) -> dict:
+    """Several runs' summaries (pieces of one run, by seed range) as one."""
+    out: dict = {"cases": 0, "calls": 0, "backends": {}, "wall_s": 0.0, "max_call_s": 0.0, "longest_call": {},
+                 "seeds": [], "violations": [], "violation_count": 0}
+    for r in reports:
+        for key in ("cases", "calls", "wall_s", "violation_count"):
+            out[key] += r[key]
+        out["max_call_s"] = max(out["max_call_s"], r["max_call_s"])
+        out["seeds"] += r.get("seeds", [])
+        out["violations"] = (out["violations"] + r["violations"])[:200]
+        for backend, kinds in r["backends"].items():
+            mine = out["backends"].setdefault(backend, {})
+            for kind, count in kinds.items():
+                mine[kind] = mine.get(kind, 0) + count
+        for backend, (sec, seed) in r.get("longest_call", {}).items():
+            if sec >= out["longest_call"].get(backend, (-1.0, None))[0]:
+                out["longest_call"][backend] = (sec, seed)
+    for key in ("time_limit_s", "max_wheels"):
+        if reports and key in reports[0]:
+            out[key] = reports[0][key]
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", type=int, default=2000)
-    ap.add_argument("--start", type=int, default=0)
+    ap.add_argument("--start", type=int, default=0, help="first seed (run a long corpus in pieces by seed range)")
     ap.add_argument("--backends", default="osqp,clarabel,newton,qpsolvers:daqp")
-    ap.add_argument("--out", default=None, help="directory for fuzz.json and fuzz.md")
+    ap.add_argument("--time-limit", default="1", help="seconds per call, or 'none' (default options)")
+    ap.add_argument("--max-wheels", type=int, default=8, help="robots of 2 to this many casters (default 8)")
+    ap.add_argument("--out", default=None, help="directory for fuzz.json")
+    ap.add_argument("--json", default=None, help="file for this run's summary (e.g. one piece of a run)")
+    ap.add_argument("--merge", nargs="+", default=None, help="summaries to merge into --out/fuzz.json, no run")
     args = ap.parse_args()
-    from tqdm import tqdm
+    if args.merge:
+        summary = summarise([json.loads(open(f).read()) for f in args.merge])
+    else:
+        from tqdm import tqdm
 
-    backends = args.backends.split(",")
-    report = Report()
-    t0 = time.perf_counter()
-    for seed in tqdm(range(args.start, args.start + args.cases), unit="case"):
-        run_case(make_case(seed), backends, report)
-    wall = time.perf_counter() - t0
-    summary = {"cases": args.cases, "calls": report.calls, "backends": report.by_backend, "wall_s": wall,
-               "max_call_s": report.max_seconds, "violations": report.violations[:200],
-               "violation_count": len(report.violations)}
+        limit = None if args.time_limit.lower() == "none" else float(args.time_limit)
+        backends = args.backends.split(",")
+        report = Report()
+        t0 = time.perf_counter()
+        for seed in tqdm(range(args.start, args.start + args.cases), unit="case", mininterval=30):
+            run_case(make_case(seed, args.max_wheels), backends, report, time_limit=limit)
+        wall = time.perf_counter() - t0
+        summary = {"cases": args.cases, "calls": report.calls, "backends": report.by_backend, "wall_s": wall,
+                   "max_call_s": report.max_seconds, "longest_call": report.longest,
+                   "seeds": [[args.start, args.start + args.cases - 1]], "time_limit_s": limit,
+                   "max_wheels": args.max_wheels, "violations": report.violations[:200],
+                   "violation_count": len(report.violations)}
     print(json.dumps({k: v for k, v in summary.items() if k != "violations"}, indent=1))
-    for v in report.violations[:20]:
+    for v in summary["violations"][:20]:
         print(v)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(json.dumps(summary, indent=1))
     if args.out:
         import pathlib
         out = pathlib.Path(args.out)

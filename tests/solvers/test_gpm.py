@@ -17,6 +17,7 @@ from scipy.linalg import null_space
 from scipy.optimize import linprog, minimize
 
 from allocator import AllocationInputError, UnknownBackendError, allocate, load_robot
+from allocator.feasibility import optimality_tolerance
 from allocator.interface import build_problem, make_options, solve_with
 from allocator.schemes import scheme2
 from robotgen import random_description
@@ -41,8 +42,16 @@ def random_case(seed, robot, scale=3.0):
     return steering, wrench, qd
 
 
+def stopping_tolerance(res, tol):
+    """The methods' stopping tolerance at the result: tol relative to the criterion's gradient there
+    (feasibility.optimality_tolerance; the criterion is the one the result's optimality measure is bound to)."""
+    crit = res.optimality_measure.args[0]
+    return optimality_tolerance(tol, crit.gradient(res.torques))
+
+
 def check_point(robot, res, steering, wrench, tol, lower=None, upper=None, strict=False):
-    """C^T tau = F to 1e-9, limits hold exactly (strictly for barrier criteria), optimality <= tol."""
+    """C^T tau = F to 1e-9, limits hold exactly (strictly for barrier criteria), optimality <= tol (relative
+    to the gradient, as the methods stop)."""
     C = robot.constraint_matrix(steering)
     lo, up = (robot.torque_limits(None) if lower is None else (lower, upper))
     tau = res.torques
@@ -52,7 +61,7 @@ def check_point(robot, res, steering, wrench, tol, lower=None, upper=None, stric
         assert np.all(tau > lo) and np.all(tau < up)
     else:
         assert np.all(tau >= lo) and np.all(tau <= up)
-    assert res.optimality <= tol, (res.optimality, tol)
+    assert res.optimality <= stopping_tolerance(res, tol), (res.optimality, tol)
     assert isinstance(res.iterations, int) and res.iterations >= 0
 
 
