@@ -13,6 +13,23 @@ TIME_LIMIT_SETTING = {"osqp": "time_limit", "clarabel": "time_limit", "highs": "
 NO_TIME_LIMIT = {"osqp": 1e10, "clarabel": float("inf"), "highs": float("inf"), "scs": 0.0}  # each one's default
 
 
+# solvers with neither a wall-clock limit nor a bounded method, but an iteration cap (ProxQP: proxsuite's Settings
+# have max_iter, outer iterations, and no time limit; qpsolvers forwards max_iter): under a time limit the cap is
+# what fits in the time left at the measured cost of one iteration (daqp, piqp and quadprog are bounded methods:
+# an active set, and an interior point of at most 250 iterations)
+ITERATION_CAP_SETTING = {"proxqp": "max_iter"}
+FIRST_ITERATION_COST = 1e-5  # s per iteration and per variable, before any iteration has been timed (conservative:
+# 2.4e-6 measured for ProxQP on a loaded 2-core machine, 186 variables)
+
+
+def iteration_cap(seconds: float | None, seconds_per_iteration: float, cap: int) -> int:
+    """The iterations that fit in `seconds` at `seconds_per_iteration` each, between 1 and the solver's own cap
+    (the cap itself without a limit)."""
+    if seconds is None:
+        return cap
+    return int(min(cap, max(1.0, seconds / max(seconds_per_iteration, 1e-12))))
+
+
 def time_limit_settings(solver: str, seconds: float | None, explicit_default: bool = False) -> dict:
     """{setting: seconds} for the solver (any case), or {} when the solver has none. Without a limit: {}, or
     the solver's own default when explicit_default (for interfaces that keep a solver's settings from one

@@ -10,13 +10,15 @@ order 1e-8 N m (measured), far below the agreement tolerance (documented in docs
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import numpy as np
 import qpsolvers
 
 from allocator.problem import AllocationProblem, Solution
-from solvers.deadlines import deadline_after, deadline_of, remaining, time_limit_settings
+from solvers.deadlines import (FIRST_ITERATION_COST, ITERATION_CAP_SETTING, deadline_after, deadline_of,
+                              iteration_cap, remaining, time_limit_settings)
 from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
 
@@ -65,6 +67,7 @@ class QpsolversBackend:
         self.solver = name.split(":", 1)[1]
         self.dense = self.solver in qpsolvers.dense_solvers and self.solver not in qpsolvers.sparse_solvers
         self.kwargs = TOLERANCES.get(self.solver, {})
+        self._iteration_cost: dict = {}  # ITERATION_CAP_SETTING solvers: s per iteration measured, per size
 
     def _qp(self, sigma):
         """QP solve as the natural problem first; if the solver finds nothing and the answer is small
@@ -110,12 +113,20 @@ class QpsolversBackend:
         limit = time_limit_settings(self.solver, remaining(deadline))
         if limit:  # options.time_limit, or the solver's own safety net (HiGHS) if that is shorter
             kwargs = dict(kwargs, **{k: min(v, kwargs.get(k, v)) for k, v in limit.items()})
+        cap_key = ITERATION_CAP_SETTING.get(self.solver)
+        nx = len(q)
+        if cap_key is not None and deadline is not None:  # no wall-clock limit: the iterations that fit
+            cost = self._iteration_cost.get(nx, FIRST_ITERATION_COST * nx)
+            kwargs = dict(kwargs, **{cap_key: iteration_cap(remaining(deadline), cost, kwargs[cap_key])})
+        t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 sol = qpsolvers.solve_problem(prob, solver=self.solver, initvals=x0, **kwargs)
         except SOLVER_ERRORS.get(self.solver, ()) + (qpsolvers.QPError,) as exc:  # the solver's own failures
             return None, f"{type(exc).__name__}: {exc}", None
+        if cap_key is not None:
+            self._note_iteration_cost(nx, time.perf_counter() - t0, sol)
         if not sol.found and sol.x is not None and "CLOSEST_PRIMAL_FEASIBLE" in str(sol.extras.get("info", "") and
                                                                               sol.extras["info"].status):
             return np.asarray(sol.x, dtype=float), "closest primal feasible", None
@@ -127,8 +138,15 @@ class QpsolversBackend:
                 return None, "loose osqp solve without a successful polish", None
         return np.asarray(sol.x, dtype=float), "found", None
 
+    def _note_iteration_cost(self, nx: int, seconds: float, sol) -> None:
+        """Keep the largest cost of one iteration seen at this size (ProxQP reports its outer iterations)."""
+        its = getattr(sol.extras.get("info"), "iter_ext", 0) or 0
+        if its >= 10:  # fewer: the set-up dominates
+            self._iteration_cost[nx] = max(self._iteration_cost.get(nx, 0.0), seconds / its)
+
     def reset(self) -> None:
-        """Nothing is carried between solves (qpsolvers sets every solver up afresh on each call)."""
+        """Nothing is carried between solves (qpsolvers sets every solver up afresh on each call); the timed
+        cost of an iteration (for iteration caps under a time limit) is kept."""
 
     def solve(self, problem: AllocationProblem) -> Solution:
         refused = check_convex(problem, self.name)
