@@ -3,8 +3,9 @@
 Steepest descent projected on the null space of C^T: from a start tau on C^T tau = F, step along the unit
 projected direction (P_v)_unit = Z Z^T grad H / ||Z Z^T grad H|| (Eq. 39) by the step k that minimises H
 along it ("exact" line search: 1-D safeguarded Newton, capped so the iterate stays strictly inside the limits
-for barrier criteria), and repeat until the projected gradient vanishes to options.tolerance
-(||Z Z^T grad H||_inf <= tolerance). Starting points (options.start): all_ones, pseudo_inverse (Scheme 2
+for barrier criteria), and repeat until the projected gradient vanishes to options.tolerance relative to
+the gradient (||Z Z^T grad H||_inf <= tolerance (1 + ||grad H||_inf), feasibility.optimality_tolerance).
+Starting points (options.start): all_ones, pseudo_inverse (Scheme 2
 projected), warm_start (the previous torque projected, Eq. 40), auto. The non-barrier criteria (energy,
 min_norm) use the active-set variant of solvers.nullspace (joints fixed on a limit, released by their
 multiplier's sign). `paper` is nonconvex: gpm finds a local minimum. See docs/gpm.md.

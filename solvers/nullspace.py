@@ -282,7 +282,8 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
             status, message = "max_iterations", f"line search stalled (projected gradient {pg:.3g})"
             break
         tau = tau + k * d
-        stalls = stalls + 1 if (barrier or not hit) and stalled(k * d, tau, float(p.sum()), float(new_terms[0].sum())) else 0
+        no_progress = (barrier or not hit) and stalled(k * d, tau, float(p.sum()), float(new_terms[0].sum()))
+        stalls = stalls + 1 if no_progress else 0
         if stalls >= STALL_ITERATIONS:
             terms = new_terms
             status, message = "max_iterations", f"stalled at floating-point resolution (projected gradient {pg:.3g})"

@@ -17,8 +17,15 @@ import numpy as np
 import qpsolvers
 
 from allocator.problem import AllocationProblem, Solution
-from solvers.deadlines import (FIRST_ITERATION_COST, ITERATION_CAP_SETTING, deadline_after, deadline_of,
-                              iteration_cap, remaining, time_limit_settings)
+from solvers.deadlines import (
+    FIRST_ITERATION_COST,
+    ITERATION_CAP_SETTING,
+    deadline_after,
+    deadline_of,
+    iteration_cap,
+    remaining,
+    time_limit_settings,
+)
 from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
 
@@ -117,7 +124,7 @@ class QpsolversBackend:
         nx = len(q)
         if cap_key is not None and deadline is not None:  # no wall-clock limit: the iterations that fit
             cost = self._iteration_cost.get(nx, FIRST_ITERATION_COST * nx)
-            kwargs = dict(kwargs, **{cap_key: iteration_cap(remaining(deadline), cost, kwargs[cap_key])})
+            kwargs = dict(kwargs, **{cap_key: iteration_cap(remaining(deadline), cost, int(kwargs[cap_key]))})
         t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():

@@ -94,3 +94,83 @@ def test_exact_energy_on_narrow_limits_is_answered():
             a, b = out["osqp"].objective, out["clarabel"].objective
             assert abs(a - b) <= 1e-5 * (1 + abs(b)), (seed, a, b)
     assert failures == {"osqp": 0, "clarabel": 0} and compared > 10
+
+
+# --- item 8: a call's time with default options, and seed 20847 ------------------------------------------------
+def test_newton_stops_on_a_tolerance_relative_to_the_gradient():
+    """Item 8: newton's tolerance was absolute on the projected gradient; on a 31-caster robot with narrow limits
+    (energy_zone, objective 1.3e6, gradient ~1e8) it cannot be met in floating point and newton ran its 20,000
+    iterations (26 s). Relative to the gradient (feasibility.optimality_tolerance) it converges in a few."""
+    c = make_case(99, max_wheels=32)
+    r = allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend="newton")
+    ref = allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend="osqp")
+    assert len(c.steering) == 31 and r.status == "optimal" and r.converged, r.message
+    assert r.iterations <= 50, r.iterations
+    assert r.objective <= ref.objective + 1e-9 * abs(ref.objective)
+
+
+@pytest.mark.parametrize("backend", ["newton", "gpm"])
+def test_null_space_descent_stops_when_stalled(backend):
+    """Item 8: a saturated energy_zone case (two aligned casters): the least-cost allocation of the reached
+    wrench starts pinned in a sliver of the open box (barrier gradient ~1e28); every step moved tau by 4e-16 and
+    the descent ran 20,000 of them (58 s newton, 72 s gpm). It now stops after STALL_ITERATIONS such steps."""
+    from allocator.feasibility import closest_wrench
+    from allocator.interface import build_problem
+    from solvers import gpm, newton
+    from solvers.nullspace import STALL_ITERATIONS
+
+    c = make_case(123, max_wheels=32)
+    robot = load_robot(c.robot)
+    problem = build_problem(robot, c.steering, c.wrench, c.joint_velocity, c.criterion)
+    tau_t, missed = closest_wrench(problem.C, problem.wrench, problem.lower, problem.upper)
+    import dataclasses
+    second = dataclasses.replace(problem, wrench=problem.wrench - missed, warm_start=tau_t)
+    sol = (newton if backend == "newton" else gpm).create().solve(second)
+    assert sol.iterations <= STALL_ITERATIONS + 2, (sol.iterations, sol.message)
+    assert "stalled at floating-point resolution" in sol.message
+    r = allocate(robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend=backend)
+    assert r.status == "saturated"
+
+
+def test_clarabel_almost_solved_answer_is_refined_to_the_optimum():
+    """Seed 20847 (narrow limits, energy_zone): Clarabel ends AlmostSolved (barrier cones of 1/g ~ 1e5, gradient
+    6e7) at a point that misses the wrench by 1.5e-5, where the criterion is 2e-4 below the optimum; the
+    null-space refinement did reach the optimum but was discarded for not beating that infeasible point, and
+    the polished answer came back 4e-5 (relative) above osqp/newton. The refinement now competes with the answer
+    as polished onto C^T tau = F."""
+    c = make_case(20847)
+    objs = {b: allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend=b,
+                        time_limit=1.0).objective for b in ("osqp", "clarabel", "newton", "cvxpy")}
+    best = min(objs.values())
+    assert all(v <= best + 1e-9 * abs(best) for v in objs.values()), objs
+
+
+def test_proxqp_gets_an_iteration_cap_that_fits_the_time_limit(monkeypatch):
+    """Item 8: ProxQP has no wall-clock limit (proxsuite's settings: max_iter, no time limit), so with
+    time_limit = 0.5 it still took 31.7 s. Under a time limit each of its QPs now gets the iterations that fit
+    in the time left (deadlines.iteration_cap), and the call takes the deadline path (the SQP's iterate,
+    converged = False, or TimeLimitReached)."""
+    import qpsolvers
+
+    import solvers.qpsolvers_ as Q
+    from allocator import TimeLimitReached
+    from solvers.deadlines import iteration_cap
+
+    assert iteration_cap(None, 1e-3, 2000) == 2000 and iteration_cap(0.5, 1e-3, 2000) == 500
+    assert iteration_cap(0.0, 1e-3, 2000) == 1
+    caps = []
+    solve = qpsolvers.solve_problem
+
+    def spy(prob, solver, initvals=None, **kw):
+        caps.append(kw.get("max_iter"))
+        return solve(prob, solver=solver, initvals=initvals, **kw)
+
+    monkeypatch.setattr(Q.qpsolvers, "solve_problem", spy)
+    c = make_case(99, max_wheels=32)  # 31 casters, narrow limits, energy_zone: two of its QPs ran 2000 iterations
+    try:
+        r = allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion,
+                     backend="qpsolvers:proxqp", time_limit=0.3)
+        assert r.converged or "time limit" in r.message, r.message
+    except TimeLimitReached:
+        pass
+    assert caps and max(caps) < 2000, caps
