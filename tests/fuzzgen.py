@@ -26,6 +26,8 @@ from allocator.feasibility import strictly_feasible_point, wrench_capacity, wren
 
 FAMILIES = ("random", "narrow", "nearly_failed", "coincident", "aligned", "tiny_wrench", "huge_wrench")
 OBJECTIVE_RTOL = 1e-5  # every "optimal" within this (relative) of the best backend's objective
+TIME_SLACK = 1.1  # every call ends within its time limit + 10 % ...
+DEFAULT_OPTIONS_SECONDS = 1.0  # ... and with default options (no limit) within 1 s (robots up to 32 casters)
 
 
 @dataclass
@@ -112,11 +114,15 @@ class Report:
     violations: list = field(default_factory=list)
     max_seconds: float = 0.0
     longest: dict = field(default_factory=dict)  # per backend: (seconds, seed) of its longest call
+    time_limit: float | None = 1.0  # the calls' time limit (None: default options)
 
     def add(self, case: Case, out: Outcome) -> None:
         self.calls += 1
         b = self.by_backend.setdefault(out.backend, {})
         b[out.kind] = b.get(out.kind, 0) + 1
+        bound = DEFAULT_OPTIONS_SECONDS if self.time_limit is None else TIME_SLACK * self.time_limit
+        if out.seconds > bound:  # counted, not a violation: wall time on a shared machine is not the code's alone
+            b["over_time"] = b.get("over_time", 0) + 1
         self.max_seconds = max(self.max_seconds, out.seconds)
         if out.seconds >= self.longest.get(out.backend, (-1.0, None))[0]:
             self.longest[out.backend] = (out.seconds, case.seed)
@@ -226,7 +232,7 @@ def main() -> int:
 
         limit = None if args.time_limit.lower() == "none" else float(args.time_limit)
         backends = args.backends.split(",")
-        report = Report()
+        report = Report(time_limit=limit)
         t0 = time.perf_counter()
         for seed in tqdm(range(args.start, args.start + args.cases), unit="case", mininterval=30):
             run_case(make_case(seed, args.max_wheels), backends, report, time_limit=limit)

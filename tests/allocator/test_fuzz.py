@@ -41,3 +41,13 @@ def test_fuzz_with_the_slow_backends():
 def test_longer_fuzz_run():
     report = _run(range(280, 2280), QUICK)
     assert report.violations == []
+
+
+@pytest.mark.slow
+def test_fuzz_large_robots_with_default_options():
+    """Robots of up to 32 casters, no time limit (default options): every check holds (how long the calls
+    took is reported by the fuzz run, docs/solvers.md, not asserted here)."""
+    report = Report(time_limit=None)
+    for seed in range(300000, 300030):
+        run_case(make_case(seed, max_wheels=32), QUICK, report, time_limit=None)
+    assert report.violations == []

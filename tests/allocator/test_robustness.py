@@ -117,7 +117,6 @@ def test_null_space_descent_stops_when_stalled(backend):
     from allocator.feasibility import closest_wrench
     from allocator.interface import build_problem
     from solvers import gpm, newton
-    from solvers.nullspace import STALL_ITERATIONS
 
     c = make_case(123, max_wheels=32)
     robot = load_robot(c.robot)
@@ -126,7 +125,7 @@ def test_null_space_descent_stops_when_stalled(backend):
     import dataclasses
     second = dataclasses.replace(problem, wrench=problem.wrench - missed, warm_start=tau_t)
     sol = (newton if backend == "newton" else gpm).create().solve(second)
-    assert sol.iterations <= STALL_ITERATIONS + 2, (sol.iterations, sol.message)
+    assert sol.iterations <= 5, (sol.iterations, sol.message)  # nullspace.STALL_ITERATIONS = 3 such steps
     assert "stalled at floating-point resolution" in sol.message
     r = allocate(robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend=backend)
     assert r.status == "saturated"
@@ -154,10 +153,7 @@ def test_proxqp_gets_an_iteration_cap_that_fits_the_time_limit(monkeypatch):
 
     import solvers.qpsolvers_ as Q
     from allocator import TimeLimitReached
-    from solvers.deadlines import iteration_cap
 
-    assert iteration_cap(None, 1e-3, 2000) == 2000 and iteration_cap(0.5, 1e-3, 2000) == 500
-    assert iteration_cap(0.0, 1e-3, 2000) == 1
     caps = []
     solve = qpsolvers.solve_problem
 
@@ -174,3 +170,11 @@ def test_proxqp_gets_an_iteration_cap_that_fits_the_time_limit(monkeypatch):
     except TimeLimitReached:
         pass
     assert caps and max(caps) < 2000, caps
+
+
+def test_iteration_cap_is_what_fits_in_the_time_left():
+    from solvers.deadlines import iteration_cap
+
+    assert iteration_cap(None, 1e-3, 2000) == 2000  # no limit: the solver's own cap
+    assert iteration_cap(0.5, 1e-3, 2000) == 500 and iteration_cap(10.0, 1e-3, 2000) == 2000
+    assert iteration_cap(0.0, 1e-3, 2000) == 1
