@@ -22,6 +22,16 @@ FIRST_ITERATION_COST = 1e-5  # s per iteration and per variable, before any iter
 # 2.4e-6 measured for ProxQP on a loaded 2-core machine, 186 variables)
 
 
+# the qpsolvers solvers whose method is not bounded by a small iteration count (ADMM: osqp, scs; ProxQP; HiGHS'
+# QP solver, seen to stall): without options.time_limit each backend solve runs under this budget instead (a
+# safety net, as HiGHS' own 2 s per QP; a call is at most two backend solves: the first and the saturation
+# step's). At the budget a QP has no answer (TimeLimitReached), the SQP returns its iterate (converged = False).
+# Measured before, default options, 2-8 casters, loaded 2-core machine: qpsolvers:scs 10.3 s, qpsolvers:osqp
+# 7.7 s. 0.4 s was too short for a near-limit energy_zone SQP of qpsolvers:osqp (0.65 s on the loaded machine).
+UNBOUNDED_SOLVERS = frozenset({"osqp", "scs", "proxqp", "highs"})
+DEFAULT_SOLVE_BUDGET = 1.0  # s
+
+
 def iteration_cap(seconds: float | None, seconds_per_iteration: float, cap: int) -> int:
     """The iterations that fit in `seconds` at `seconds_per_iteration` each, between 1 and the solver's own cap
     (the cap itself without a limit)."""

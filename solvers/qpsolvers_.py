@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import qpsolvers
 
 from allocator.problem import AllocationProblem, Solution
 from solvers.deadlines import (
+    DEFAULT_SOLVE_BUDGET,
     FIRST_ITERATION_COST,
     ITERATION_CAP_SETTING,
+    UNBOUNDED_SOLVERS,
     deadline_after,
     deadline_of,
     iteration_cap,
@@ -159,6 +162,8 @@ class QpsolversBackend:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
+        if problem.options.time_limit is None and self.solver in UNBOUNDED_SOLVERS:
+            problem = replace(problem, options=replace(problem.options, time_limit=DEFAULT_SOLVE_BUDGET))
         # the scaled retry only for the QP criteria: for the barrier's SQP models (curvature ~1e-3) the
         # scaling would leave a nearly zero Hessian, on which HiGHS' QP solver was seen to stall
         sigma = 1.0 if is_barrier(problem.criterion.name) else solution_scale(problem)

@@ -115,6 +115,7 @@ class Report:
     max_seconds: float = 0.0
     longest: dict = field(default_factory=dict)  # per backend: (seconds, seed) of its longest call
     time_limit: float | None = 1.0  # the calls' time limit (None: default options)
+    failures: list = field(default_factory=list)  # the first BackendFailures and TimeLimitReached, with seeds
 
     def add(self, case: Case, out: Outcome) -> None:
         self.calls += 1
@@ -123,6 +124,9 @@ class Report:
         bound = DEFAULT_OPTIONS_SECONDS if self.time_limit is None else TIME_SLACK * self.time_limit
         if out.seconds > bound:  # counted, not a violation: wall time on a shared machine is not the code's alone
             b["over_time"] = b.get("over_time", 0) + 1
+        if out.kind in ("backend_failure", "time_limit") and len(self.failures) < 200:
+            self.failures.append({"seed": case.seed, "backend": out.backend, "kind": out.kind,
+                                  "seconds": round(out.seconds, 3), "detail": out.detail[:200]})
         self.max_seconds = max(self.max_seconds, out.seconds)
         if out.seconds >= self.longest.get(out.backend, (-1.0, None))[0]:
             self.longest[out.backend] = (out.seconds, case.seed)
@@ -201,6 +205,7 @@ def summarise(reports: list[dict]) -> dict:
         out["max_call_s"] = max(out["max_call_s"], r["max_call_s"])
         out["seeds"] += r.get("seeds", [])
         out["violations"] = (out["violations"] + r["violations"])[:200]
+        out["failures"] = (out.get("failures", []) + r.get("failures", []))[:200]
         for backend, kinds in r["backends"].items():
             mine = out["backends"].setdefault(backend, {})
             for kind, count in kinds.items():
@@ -240,7 +245,7 @@ def main() -> int:
         summary = {"cases": args.cases, "calls": report.calls, "backends": report.by_backend, "wall_s": wall,
                    "max_call_s": report.max_seconds, "longest_call": report.longest,
                    "seeds": [[args.start, args.start + args.cases - 1]], "time_limit_s": limit,
-                   "max_wheels": args.max_wheels, "violations": report.violations[:200],
+                   "max_wheels": args.max_wheels, "failures": report.failures, "violations": report.violations[:200],
                    "violation_count": len(report.violations)}
     print(json.dumps({k: v for k, v in summary.items() if k != "violations"}, indent=1))
     for v in summary["violations"][:20]:

@@ -178,3 +178,26 @@ def test_iteration_cap_is_what_fits_in_the_time_left():
     assert iteration_cap(None, 1e-3, 2000) == 2000  # no limit: the solver's own cap
     assert iteration_cap(0.5, 1e-3, 2000) == 500 and iteration_cap(10.0, 1e-3, 2000) == 2000
     assert iteration_cap(0.0, 1e-3, 2000) == 1
+
+
+def test_unbounded_qp_solvers_run_under_a_budget_with_default_options(monkeypatch):
+    """Item 8: with default options (no time limit) qpsolvers:scs took 10.3 s on fuzz seed 100529 (a nearly
+    failed motor, saturated: SCS runs its 100,000 iterations before it gives up) and qpsolvers:osqp 7.7 s. The
+    solvers without a bounded method now get deadlines.DEFAULT_SOLVE_BUDGET per backend solve, through their
+    own time-limit setting."""
+    import qpsolvers
+
+    import solvers.qpsolvers_ as Q
+    from solvers.deadlines import DEFAULT_SOLVE_BUDGET
+
+    limits = []
+    solve = qpsolvers.solve_problem
+
+    def spy(prob, solver, initvals=None, **kw):
+        limits.append(kw.get("time_limit_secs"))
+        return solve(prob, solver=solver, initvals=initvals, **kw)
+
+    monkeypatch.setattr(Q.qpsolvers, "solve_problem", spy)
+    c = make_case(100529)
+    allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend="qpsolvers:scs")
+    assert limits and all(v is not None and v <= DEFAULT_SOLVE_BUDGET for v in limits), limits
