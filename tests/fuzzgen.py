@@ -178,7 +178,15 @@ def run_case(case: Case, backends: list[str], report: Report, time_limit: float 
                 report.violate(case, backend, f"optimal misses the wrench by {miss:.3g} (tol {tol:.3g})")
             if not np.isfinite(r.objective):
                 report.violate(case, backend, "optimal with a non-finite objective")
-            results[backend] = r.objective
+            if r.converged:
+                results[backend] = r.objective
+            else:  # stopped at its time limit or cap and says so (converged = False): it claims no optimum, so it
+                # is counted, not compared (the agreement suite's rule); its wrench and limits are checked above
+                kinds = report.by_backend[backend]
+                kinds["unconverged"] = kinds.get("unconverged", 0) + 1
+                if len(report.failures) < 200:
+                    report.failures.append({"seed": case.seed, "backend": backend, "kind": "unconverged",
+                                            "seconds": round(seconds, 3), "detail": r.message[:200]})
         else:
             if r.unallocated_wrench is None or (not np.any(r.unallocated_wrench) and case.criterion != "energy_zone"):
                 report.violate(case, backend, "saturated without an unallocated wrench")
