@@ -4,6 +4,7 @@ each solver's own time-limit setting under the name its API takes."""
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 from allocator.problem import AllocationProblem
 
@@ -22,14 +23,23 @@ FIRST_ITERATION_COST = 1e-5  # s per iteration and per variable, before any iter
 # 2.4e-6 measured for ProxQP on a loaded 2-core machine, 186 variables)
 
 
-# the qpsolvers solvers whose method is not bounded by a small iteration count (ADMM: osqp, scs; ProxQP; HiGHS'
-# QP solver, seen to stall): without options.time_limit each backend solve runs under this budget instead (a
-# safety net, as HiGHS' own 2 s per QP; a call is at most two backend solves: the first and the saturation
-# step's). At the budget a QP has no answer (TimeLimitReached), the SQP returns its iterate (converged = False).
-# Measured before, default options, 2-8 casters, loaded 2-core machine: qpsolvers:scs 10.3 s, qpsolvers:osqp
-# 7.7 s. 0.4 s was too short for a near-limit energy_zone SQP of qpsolvers:osqp (0.65 s on the loaded machine).
+# the solvers whose method is not bounded by a small iteration count (ADMM: osqp, scs; ProxQP; HiGHS' QP solver,
+# seen to stall), through their own API or qpsolvers: without options.time_limit each backend solve runs under
+# this budget instead (a safety net, as HiGHS' own 2 s per QP; a call is at most two backend solves: the first
+# and the saturation step's). At the budget a QP has no answer (TimeLimitReached; in the saturation step the
+# certified point stands), the SQP returns its iterate (converged = False). Measured before, default options,
+# loaded 2-core machine: 2-8 casters, qpsolvers:scs 10.3 s, qpsolvers:osqp 7.7 s; 32 casters, the osqp backend
+# 39 s (saturated: the second solve ran ADMM's 2e5 iterations and both retries; 2.3 s on a quiet machine, now
+# 1.1 s). 0.4 s was too short for a near-limit energy_zone SQP of qpsolvers:osqp (0.65 s, loaded machine).
 UNBOUNDED_SOLVERS = frozenset({"osqp", "scs", "proxqp", "highs"})
 DEFAULT_SOLVE_BUDGET = 1.0  # s
+
+
+def with_default_budget(problem: AllocationProblem, solver: str) -> AllocationProblem:
+    """The problem with time_limit = DEFAULT_SOLVE_BUDGET when it has none and the solver is unbounded."""
+    if problem.options.time_limit is not None or solver not in UNBOUNDED_SOLVERS:
+        return problem
+    return replace(problem, options=replace(problem.options, time_limit=DEFAULT_SOLVE_BUDGET))
 
 
 def iteration_cap(seconds: float | None, seconds_per_iteration: float, cap: int) -> int:

@@ -13,7 +13,7 @@ import numpy as np
 import osqp
 
 from allocator.problem import AllocationProblem, Solution
-from solvers.deadlines import NO_TIME_LIMIT, deadline_after, deadline_of, remaining
+from solvers.deadlines import NO_TIME_LIMIT, deadline_after, deadline_of, remaining, with_default_budget
 from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
 
@@ -128,6 +128,7 @@ class OSQPBackend:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
+        problem = with_default_budget(problem, "osqp")
         deadline = deadline_of(problem)
         key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0, "qp")
         try:

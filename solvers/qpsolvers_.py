@@ -12,22 +12,20 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import replace
 
 import numpy as np
 import qpsolvers
 
 from allocator.problem import AllocationProblem, Solution
 from solvers.deadlines import (
-    DEFAULT_SOLVE_BUDGET,
     FIRST_ITERATION_COST,
     ITERATION_CAP_SETTING,
-    UNBOUNDED_SOLVERS,
     deadline_after,
     deadline_of,
     iteration_cap,
     remaining,
     time_limit_settings,
+    with_default_budget,
 )
 from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
@@ -162,8 +160,7 @@ class QpsolversBackend:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
-        if problem.options.time_limit is None and self.solver in UNBOUNDED_SOLVERS:
-            problem = replace(problem, options=replace(problem.options, time_limit=DEFAULT_SOLVE_BUDGET))
+        problem = with_default_budget(problem, self.solver)
         # the scaled retry only for the QP criteria: for the barrier's SQP models (curvature ~1e-3) the
         # scaling would leave a nearly zero Hessian, on which HiGHS' QP solver was seen to stall
         sigma = 1.0 if is_barrier(problem.criterion.name) else solution_scale(problem)
