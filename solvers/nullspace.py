@@ -40,11 +40,12 @@ FRACTION_TO_BOUNDARY = 0.99  # barrier criteria: step at most this fraction of t
 LINE_SEARCH_ETA = 1e-3  # "exact" line search: stop when |phi'(k)| <= ETA |phi'(0)|
 LINE_SEARCH_MAX_EVALS = 30
 BOUND_TOL = 1e-12  # a joint within BOUND_TOL (1 + u - l) of a limit is on it
-# stalled at floating-point resolution: STALL_ITERATIONS steps in a row each shorter than STALL_STEP (1 + |tau|)
-# and decreasing H by at most STALL_DECREASE max(1, |H|) (an iterate pinned in a sliver of the open box, where
-# the barrier's gradient is ~1e28, moved by 4e-16 per step: 20,000 such steps took a minute; the paper's plain
-# gpm legitimately crawls by steps of 1e-9 with decreases of 1e-16 |H| and still converges)
-STALL_STEP, STALL_DECREASE, STALL_ITERATIONS = 1e-14, 1e-14, 3
+# stalled at floating-point resolution: STALL_ITERATIONS steps in a row each moving tau by at most STALL_STEP
+# (1 + |tau|), a few ulps. An iterate pinned 2e-15 from a limit (a saturated barrier case: the reached wrench is
+# met only in a sliver of the open box, barrier gradient ~1e28) moved 4e-16 per step, each still lowering H by
+# 1e-5 of itself (the barrier is that steep), for 20,000 steps: 33-72 s. The paper's plain gpm legitimately
+# crawls by steps of 1e-9 and still converges.
+STALL_STEP, STALL_ITERATIONS = 1e-14, 3
 
 
 class NullSpace:
@@ -200,10 +201,9 @@ def line_search(criterion: Criterion, tau: np.ndarray, d: np.ndarray, kmax: floa
     return best[1], best[2], best[1] >= kcap
 
 
-def stalled(step: np.ndarray, tau: np.ndarray, before: float, after: float) -> bool:
-    """A step that no longer moves tau or H beyond floating-point resolution (STALL_STEP, STALL_DECREASE)."""
-    return float(np.abs(step).max()) <= STALL_STEP * (1.0 + float(np.abs(tau).max())) and \
-        before - after <= STALL_DECREASE * max(1.0, abs(before))
+def stalled(step: np.ndarray, tau: np.ndarray) -> bool:
+    """A step that no longer moves tau beyond floating-point resolution (STALL_STEP)."""
+    return float(np.abs(step).max()) <= STALL_STEP * (1.0 + float(np.abs(tau).max()))
 
 
 # --- the descent loop ------------------------------------------------------------------------------------
@@ -282,7 +282,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
             status, message = "max_iterations", f"line search stalled (projected gradient {pg:.3g})"
             break
         tau = tau + k * d
-        no_progress = (barrier or not hit) and stalled(k * d, tau, float(p.sum()), float(new_terms[0].sum()))
+        no_progress = (barrier or not hit) and stalled(k * d, tau)
         stalls = stalls + 1 if no_progress else 0
         if stalls >= STALL_ITERATIONS:
             terms = new_terms

@@ -109,16 +109,19 @@ def test_newton_stops_on_a_tolerance_relative_to_the_gradient():
     assert r.objective <= ref.objective + 1e-9 * abs(ref.objective)
 
 
+@pytest.mark.parametrize("seed,wheels", [(123, 32), (4575, 8), (13903, 8)])
 @pytest.mark.parametrize("backend", ["newton", "gpm"])
-def test_null_space_descent_stops_when_stalled(backend):
+def test_null_space_descent_stops_when_stalled(backend, seed, wheels):
     """Item 8: a saturated energy_zone case (two aligned casters): the least-cost allocation of the reached
     wrench starts pinned in a sliver of the open box (barrier gradient ~1e28); every step moved tau by 4e-16 and
-    the descent ran 20,000 of them (58 s newton, 72 s gpm). It now stops after STALL_ITERATIONS such steps."""
+    the descent ran 20,000 of them (58 s newton, 72 s gpm). It now stops after STALL_ITERATIONS such steps.
+    Seeds 4575 and 13903 (4 and 2 casters): the same, each ulp-sized step still lowering H by 1e-5 of itself
+    (newton 33 s with default options; 1 s, the limit, in the fuzz run)."""
     from allocator.feasibility import closest_wrench
     from allocator.interface import build_problem
     from solvers import gpm, newton
 
-    c = make_case(123, max_wheels=32)
+    c = make_case(seed, max_wheels=wheels)
     robot = load_robot(c.robot)
     problem = build_problem(robot, c.steering, c.wrench, c.joint_velocity, c.criterion)
     tau_t, missed = closest_wrench(problem.C, problem.wrench, problem.lower, problem.upper)
