@@ -29,8 +29,8 @@ FIRST_ITERATION_COST = 1e-5  # s per iteration and per variable, before any iter
 # and the saturation step's). At the budget a QP has no answer (TimeLimitReached; in the saturation step the
 # certified point stands), the SQP returns its iterate (converged = False). Measured before, default options,
 # loaded 2-core machine: 2-8 casters, qpsolvers:scs 10.3 s, qpsolvers:osqp 7.7 s; 32 casters, the osqp backend
-# 39 s (saturated: the second solve ran ADMM's 2e5 iterations and both retries; 2.3 s on a quiet machine, now
-# 1.1 s with a 1 s budget). 0.4 s was too short for a near-limit energy_zone SQP of qpsolvers:osqp (0.65 s, loaded machine).
+# 39 s (saturated: the second solve ran ADMM's 2e5 iterations and both retries; 2.3 s on a quiet machine, 1.1 s
+# with a 1 s budget). 0.4 s was too short for a near-limit energy_zone SQP of qpsolvers:osqp (0.65 s, loaded).
 UNBOUNDED_SOLVERS = frozenset({"osqp", "scs", "proxqp", "highs"})
 DEFAULT_SOLVE_BUDGET = 0.9  # s (a call that needs both solves at their budget ends after 1 s)
 
