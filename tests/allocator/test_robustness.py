@@ -191,7 +191,6 @@ def test_unbounded_qp_solvers_run_under_a_budget_with_default_options(monkeypatc
     import qpsolvers
 
     import solvers.qpsolvers_ as Q
-    from solvers.deadlines import DEFAULT_SOLVE_BUDGET
 
     limits = []
     solve = qpsolvers.solve_problem
@@ -203,4 +202,4 @@ def test_unbounded_qp_solvers_run_under_a_budget_with_default_options(monkeypatc
     monkeypatch.setattr(Q.qpsolvers, "solve_problem", spy)
     c = make_case(100529)
     allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend="qpsolvers:scs")
-    assert limits and all(v is not None and v <= DEFAULT_SOLVE_BUDGET for v in limits), limits
+    assert limits and all(v is not None and v <= 1.0 for v in limits), limits  # deadlines.DEFAULT_SOLVE_BUDGET
