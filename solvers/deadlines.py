@@ -4,6 +4,7 @@ each solver's own time-limit setting under the name its API takes."""
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 from allocator.problem import AllocationProblem
 
@@ -11,6 +12,42 @@ from allocator.problem import AllocationProblem
 # solvers not listed have none (daqp, piqp, proxqp, quadprog): there the SQP still stops between subproblems
 TIME_LIMIT_SETTING = {"osqp": "time_limit", "clarabel": "time_limit", "highs": "time_limit", "scs": "time_limit_secs"}
 NO_TIME_LIMIT = {"osqp": 1e10, "clarabel": float("inf"), "highs": float("inf"), "scs": 0.0}  # each one's default
+
+
+# solvers with neither a wall-clock limit nor a bounded method, but an iteration cap (ProxQP: proxsuite's Settings
+# have max_iter, outer iterations, and no time limit; qpsolvers forwards max_iter): under a time limit the cap is
+# what fits in the time left at the measured cost of one iteration (daqp, piqp and quadprog are bounded methods:
+# an active set, and an interior point of at most 250 iterations)
+ITERATION_CAP_SETTING = {"proxqp": "max_iter"}
+FIRST_ITERATION_COST = 1e-5  # s per iteration and per variable, before any iteration has been timed (conservative:
+# 2.4e-6 measured for ProxQP on a loaded 2-core machine, 186 variables)
+
+
+# the solvers whose method is not bounded by a small iteration count (ADMM: osqp, scs; ProxQP; HiGHS' QP solver,
+# seen to stall), through their own API or qpsolvers: without options.time_limit each backend solve runs under
+# this budget instead (a safety net, as HiGHS' own 2 s per QP; a call is at most two backend solves: the first
+# and the saturation step's). At the budget a QP has no answer (TimeLimitReached; in the saturation step the
+# certified point stands), the SQP returns its iterate (converged = False). Measured before, default options,
+# loaded 2-core machine: 2-8 casters, qpsolvers:scs 10.3 s, qpsolvers:osqp 7.7 s; 32 casters, the osqp backend
+# 39 s (saturated: the second solve ran ADMM's 2e5 iterations and both retries; 2.3 s on a quiet machine, 1.1 s
+# with a 1 s budget). 0.4 s was too short for a near-limit energy_zone SQP of qpsolvers:osqp (0.65 s, loaded).
+UNBOUNDED_SOLVERS = frozenset({"osqp", "scs", "proxqp", "highs"})
+DEFAULT_SOLVE_BUDGET = 0.9  # s (a call that needs both solves at their budget ends after 1 s)
+
+
+def with_default_budget(problem: AllocationProblem, solver: str) -> AllocationProblem:
+    """The problem with time_limit = DEFAULT_SOLVE_BUDGET when it has none and the solver is unbounded."""
+    if problem.options.time_limit is not None or solver not in UNBOUNDED_SOLVERS:
+        return problem
+    return replace(problem, options=replace(problem.options, time_limit=DEFAULT_SOLVE_BUDGET))
+
+
+def iteration_cap(seconds: float | None, seconds_per_iteration: float, cap: int) -> int:
+    """The iterations that fit in `seconds` at `seconds_per_iteration` each, between 1 and the solver's own cap
+    (the cap itself without a limit)."""
+    if seconds is None:
+        return cap
+    return int(min(cap, max(1.0, seconds / max(seconds_per_iteration, 1e-12))))
 
 
 def time_limit_settings(solver: str, seconds: float | None, explicit_default: bool = False) -> dict:
