@@ -48,9 +48,8 @@ from allocator.traction import Contact, gauge, polygon_normals
 from solvers.nullspace import (
     BOUND_TOL,
     FRACTION_TO_BOUNDARY,
-    LINE_SEARCH_ETA,
-    LINE_SEARCH_MAX_EVALS,
     NullSpace,
+    bracketed_newton,
     inside,
     max_step,
     resolve_start,
@@ -175,38 +174,14 @@ def backtrack(model: BarrierModel, tau: np.ndarray, d: np.ndarray, kcap: float, 
 
 def line_search(model: BarrierModel, tau: np.ndarray, d: np.ndarray, kcap: float, k0: float,
                 phi0: float, slope0: float) -> tuple[float, bool]:
-    """descend()'s exact line search on B_t: minimise phi(k) on (0, kcap] by safeguarded 1-D Newton on phi'.
+    """descend()'s exact line search on B_t (nullspace.bracketed_newton on phi(k) = B_t(tau + k d)).
     Returns (k, k is the cap); k = 0: no decrease found."""
-    a, b, b_known = 0.0, kcap, False
-    k = kcap if not (np.isfinite(k0) and 0.0 < k0 < kcap) else k0
-    target = LINE_SEARCH_ETA * abs(slope0)
-    slack = 8 * np.finfo(float).eps * (1.0 + abs(phi0))
-    best = None
-    for _ in range(LINE_SEARCH_MAX_EVALS):
-        phi, dphi, d2phi = model.along(tau + k * d, d)
-        if not np.isfinite(phi) or not np.isfinite(dphi):
-            b, b_known = k, True
-            k = 0.5 * (a + b)
-            continue
-        if phi <= phi0 + slack and (best is None or phi < best[0]):
-            best = (phi, k)
-        if abs(dphi) <= target and phi <= phi0 + slack:
-            return k, k >= kcap
-        if dphi < 0:
-            a = k
-            if k >= kcap:
-                return k, True
-        else:
-            b, b_known = k, True
-        kn = k - dphi / d2phi if d2phi > 0 else np.nan
-        if not (np.isfinite(kn) and a < kn < b):
-            kn = 0.5 * (a + b) if b_known else kcap
-        if b - a <= 1e-15 * max(1.0, kcap):
-            break
-        k = kn
-    if best is None:
-        return 0.0, False
-    return best[1], best[1] >= kcap
+
+    def phi_at(k: float) -> tuple[float, float, float, bool]:
+        return (*model.along(tau + k * d, d), True)
+
+    k, found, hit, _ = bracketed_newton(phi_at, kcap, k0, phi0, slope0)
+    return (k, hit) if found else (0.0, False)
 
 
 # --- directions on the path ----------------------------------------------------------------------------

@@ -27,6 +27,8 @@ interior point the left-hand side is exactly the optimality measure that allocat
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -151,36 +153,33 @@ def feasible_start(problem: AllocationProblem, ns: NullSpace, tau: np.ndarray,
 
 
 # --- line search -------------------------------------------------------------------------------------------
-def line_search(criterion: Criterion, tau: np.ndarray, d: np.ndarray, kmax: float, barrier: bool, k0: float,
-                phi0: float, slope0: float) -> tuple[float, tuple, bool]:
-    """Minimise phi(k) = H(tau + k d) over 0 < k <= kcap (kcap = FRACTION_TO_BOUNDARY kmax for barrier
-    criteria, kmax otherwise): safeguarded 1-D Newton on phi' inside a bracket, started at k0.
+def bracketed_newton(phi_at: Callable[[float], tuple[float, float, float, Any]], kcap: float, k0: float,
+                     phi0: float, slope0: float) -> tuple[float, Any, bool, float]:
+    """Minimise phi(k) over 0 < k <= kcap by safeguarded 1-D Newton on phi' inside a bracket, started at k0
+    (an "exact" line search: it stops when |phi'(k)| <= LINE_SEARCH_ETA |phi'(0)|). phi_at(k) gives (phi,
+    phi', phi'', payload); phi = inf (beyond a barrier) shrinks the bracket.
 
-    Returns (k, terms at tau + k d, hit) where hit says k is the cap (the iterate reached the limit for a
-    non-barrier criterion). Never evaluates outside the box. k = 0 means no decrease was found.
-    """
-    kcap = FRACTION_TO_BOUNDARY * kmax if barrier else kmax
-    dd = d * d
+    Returns (k, payload at k, hit, a): hit says k is the cap; payload is None when no point with phi <= phi0
+    (up to rounding) was found, and a is then the largest k where phi' < 0 was seen (0 if none)."""
     a, b, b_known = 0.0, kcap, False  # phi'(a) < 0; phi'(b) > 0 once b_known
     k = kcap if not (np.isfinite(k0) and 0.0 < k0 < kcap) else k0
     best = None
     target = LINE_SEARCH_ETA * abs(slope0)
-    slack = 8 * np.finfo(float).eps * (1.0 + abs(phi0))  # decreases below rounding of H are not visible
+    slack = 8 * np.finfo(float).eps * (1.0 + abs(phi0))  # decreases below rounding of phi are not visible
     for _ in range(LINE_SEARCH_MAX_EVALS):
-        terms = criterion.terms(tau + k * d)
-        phi, dphi, d2phi = float(terms[0].sum()), float(terms[1] @ d), float(terms[2] @ dd)
+        phi, dphi, d2phi, payload = phi_at(k)
         if not np.isfinite(phi) or not np.isfinite(dphi):  # only possible at the cap of a barrier
             b, b_known = k, True
             k = 0.5 * (a + b)
             continue
         if phi <= phi0 + slack and (best is None or phi < best[0]):
-            best = (phi, k, terms)
+            best = (phi, k, payload)
         if abs(dphi) <= target and phi <= phi0 + slack:
-            return k, terms, k >= kcap
+            return k, payload, k >= kcap, a
         if dphi < 0:
             a = k
             if k >= kcap:  # minimum at (or beyond) the cap
-                return k, terms, True
+                return k, payload, True, a
         else:
             b, b_known = k, True
         kn = k - dphi / d2phi if d2phi > 0 else np.nan
@@ -190,15 +189,37 @@ def line_search(criterion: Criterion, tau: np.ndarray, d: np.ndarray, kmax: floa
             break
         k = kn
     if best is None:
-        # nonconvex criterion (paper): no decrease at the points tried; backtrack from the smallest
-        k = a if a > 0 else kcap
-        for _ in range(60):
-            k *= 0.5
-            terms = criterion.terms(tau + k * d)
-            if float(np.sum(terms[0])) < phi0:
-                return k, terms, False
-        return 0.0, criterion.terms(tau), False
-    return best[1], best[2], best[1] >= kcap
+        return 0.0, None, False, a
+    return best[1], best[2], best[1] >= kcap, a
+
+
+def line_search(criterion: Criterion, tau: np.ndarray, d: np.ndarray, kmax: float, barrier: bool, k0: float,
+                phi0: float, slope0: float) -> tuple[float, tuple, bool]:
+    """Minimise phi(k) = H(tau + k d) over 0 < k <= kcap (kcap = FRACTION_TO_BOUNDARY kmax for barrier
+    criteria, kmax otherwise): bracketed_newton, started at k0; for the nonconvex `paper` criterion, where it
+    may find no decrease, halving from the smallest step tried.
+
+    Returns (k, terms at tau + k d, hit) where hit says k is the cap (the iterate reached the limit for a
+    non-barrier criterion). Never evaluates outside the box. k = 0 means no decrease was found.
+    """
+    kcap = FRACTION_TO_BOUNDARY * kmax if barrier else kmax
+    dd = d * d
+
+    def phi_at(k: float) -> tuple[float, float, float, tuple]:
+        terms = criterion.terms(tau + k * d)
+        return float(terms[0].sum()), float(terms[1] @ d), float(terms[2] @ dd), terms
+
+    k, terms, hit, a = bracketed_newton(phi_at, kcap, k0, phi0, slope0)
+    if terms is not None:
+        return k, terms, hit
+    # nonconvex criterion (paper): no decrease at the points tried; backtrack from the smallest
+    k = a if a > 0 else kcap
+    for _ in range(60):
+        k *= 0.5
+        terms = criterion.terms(tau + k * d)
+        if float(np.sum(terms[0])) < phi0:
+            return k, terms, False
+    return 0.0, criterion.terms(tau), False
 
 
 def stalled(step: np.ndarray, tau: np.ndarray) -> bool:

@@ -27,3 +27,12 @@ def random_description(rng: np.random.Generator, n: int | None = None, *, massle
     m = 2 * n
     return {"name": "random", "wheels": wheels, "platform": platform,
             "limits": {"lower": [-5.0] * m, "upper": [5.0] * m}}
+
+
+def random_case(seed: int, robot, scale: float = 3.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steering, wrench and joint velocities of one random control step of `robot` (torques of a few N m)."""
+    rng = np.random.default_rng(seed)
+    steering = rng.uniform(-np.pi, np.pi, robot.n)
+    wrench = rng.normal(size=3) * np.array([scale * 20, scale * 20, scale * 5])
+    qd = rng.normal(size=robot.m) * 3.0
+    return steering, wrench, qd

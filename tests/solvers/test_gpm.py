@@ -20,7 +20,7 @@ from allocator import AllocationInputError, UnknownBackendError, allocate, load_
 from allocator.feasibility import optimality_tolerance
 from allocator.interface import build_problem, make_options, solve_with
 from allocator.schemes import scheme2
-from robotgen import random_description
+from robotgen import random_case, random_description
 from solvers import gpm, newton
 
 BACKENDS = ("gpm", "newton")
@@ -31,15 +31,6 @@ CONVEX = ("energy", "feasible_zone", "energy_zone", "min_norm")
 @pytest.fixture(scope="module")
 def robot():
     return load_robot("paper-4pcw")
-
-
-def random_case(seed, robot, scale=3.0):
-    """Steering, wrench and joint velocities of one random control step (torques of a few N m)."""
-    rng = np.random.default_rng(seed)
-    steering = rng.uniform(-np.pi, np.pi, robot.n)
-    wrench = rng.normal(size=3) * np.array([scale * 20, scale * 20, scale * 5])
-    qd = rng.normal(size=robot.m) * 3.0
-    return steering, wrench, qd
 
 
 def stopping_tolerance(res, tol):

@@ -20,6 +20,7 @@ from scipy.optimize import minimize
 from allocator import AllocationInputError, Allocator, allocate, load_robot
 from allocator.interface import OPTION_CHECKS, build_problem, make_options, solve_with
 from allocator.problem import DEFAULT_PRECONDITIONER, PRECONDITIONERS
+from robotgen import random_case
 from solvers import gpm, newton
 from solvers.gpm import METRIC_RATIO, ScaledDirection, scaling, steepest_descent_direction
 
@@ -29,14 +30,6 @@ CONVEX = ("energy", "feasible_zone", "energy_zone", "min_norm")
 @pytest.fixture(scope="module")
 def robot():
     return load_robot("paper-4pcw")
-
-
-def random_case(seed, robot, scale=3.0):
-    rng = np.random.default_rng(seed)
-    steering = rng.uniform(-np.pi, np.pi, robot.n)
-    wrench = rng.normal(size=3) * np.array([scale * 20, scale * 20, scale * 5])
-    qd = rng.normal(size=robot.m) * 3.0
-    return steering, wrench, qd
 
 
 def _basis(C):
