@@ -35,6 +35,14 @@ UNBOUNDED_SOLVERS = frozenset({"osqp", "scs", "proxqp", "highs"})
 DEFAULT_SOLVE_BUDGET = 0.9  # s (a call that needs both solves at their budget ends after 1 s)
 
 
+def time_limit_of(problem: AllocationProblem, solver: str) -> float | None:
+    """options.time_limit, or DEFAULT_SOLVE_BUDGET when it has none and the solver is unbounded."""
+    limit = problem.options.time_limit
+    if limit is None and solver in UNBOUNDED_SOLVERS:
+        return DEFAULT_SOLVE_BUDGET
+    return limit
+
+
 def with_default_budget(problem: AllocationProblem, solver: str) -> AllocationProblem:
     """The problem with time_limit = DEFAULT_SOLVE_BUDGET when it has none and the solver is unbounded."""
     if problem.options.time_limit is not None or solver not in UNBOUNDED_SOLVERS:

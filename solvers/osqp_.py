@@ -16,7 +16,7 @@ import numpy as np
 import osqp
 
 from allocator.problem import AllocationProblem, Solution
-from solvers.deadlines import NO_TIME_LIMIT, deadline_after, deadline_of, remaining, with_default_budget
+from solvers.deadlines import NO_TIME_LIMIT, deadline_after, remaining, time_limit_of, with_default_budget
 from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
 
@@ -165,12 +165,11 @@ class OSQPBackend:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
-        problem = with_default_budget(problem, "osqp")
-        deadline = deadline_of(problem)
+        deadline = deadline_after(time_limit_of(problem, "osqp"))  # (no dataclass copy per control step)
         key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0, "qp")
         try:
             if is_barrier(problem.criterion.name):
-                sol = solve_sqp(problem, self._qp(key), self.name)
+                sol = solve_sqp(with_default_budget(problem, "osqp"), self._qp(key), self.name)
                 if sol.status != "optimal":
                     self._discard(key)
                 return sol
