@@ -281,19 +281,22 @@ def kkt_residual(criterion: Criterion, C: np.ndarray, lower: np.ndarray, upper: 
     `gradient` may pass the criterion's gradient at tau when the caller has it already.
     """
     lo, hi = criterion.subgradient_interval(tau, gradient=gradient)
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         return float("inf")
     scale = active_tol * (1.0 + np.abs(upper - lower))
     at_up = tau >= upper - scale
     at_lo = tau <= lower + scale
-    lo_e = np.where(at_lo, -np.inf, lo)
-    hi_e = np.where(at_up, np.inf, hi)
-    determined = ~(at_up | at_lo) & (lo == hi)
-    rows = determined if determined.sum() >= 3 else ~(at_up | at_lo)
-    if rows.sum() == 0:
+    free = ~(at_up | at_lo)
+    determined = free & (lo == hi)
+    rows = determined if determined.sum() >= 3 else free
+    if not rows.any():
         return 0.0
     target = 0.5 * (lo + hi)
     lam = np.linalg.lstsq(C[rows], -target[rows], rcond=None)[0]  # numpy's: a third of scipy's call overhead
     g = -(C @ lam)
-    dist = np.maximum(lo_e - g, 0.0) + np.maximum(g - hi_e, 0.0)
-    return float(np.max(dist))
+    # dist(g_j, I_j) = max(lo_j - g_j, g_j - hi_j, 0), the interval open below at a lower bound and above at
+    # an upper bound (those sides contribute nothing); NaN propagates
+    below, above = lo - g, g - hi
+    below[at_lo] = 0.0
+    above[at_up] = 0.0
+    return float(np.maximum(np.maximum(below.max(), above.max()), 0.0))
