@@ -3,7 +3,12 @@
 The QP criteria use solvers.qp's canonical layout converted to Clarabel's A x + s = b, s in K form (zero
 cone for C^T tau = F, nonnegative cone for the bounds and the |.| lifting); the barrier criteria are solved
 directly as second-order cones (z_j >= 1/((u_j - tau_j)(tau_j - l_j)), see solvers.qp), not by SQP.
-One solver per structure, updated in place (presolve off, structural zeros kept) on later calls.
+A new Clarabel solver for every solve. Clarabel can update a solver's data in place, but the update keeps the
+equilibration (Ruiz scaling) computed for the set-up's data, so an answer depends on the problems solved
+before it: on the agreement corpus, an energy_zone (delta = 0) case with a failed motor came out 2.6e-3 N m
+from the fresh answer after another failed-motor case of the same structure (both "Solved"; the KKT measure
+3.6 against 0.006). The set-up costs about 0.12 ms per step on the paper robot (0.43 against 0.31 ms for
+`energy`); every answer is the fresh one (tests/solvers/test_backends.py).
 """
 
 from __future__ import annotations
@@ -42,49 +47,28 @@ class ClarabelBackend:
 
     def __init__(self, name: str = "clarabel") -> None:
         self.name = name
-        self._solvers: dict = {}
-        self._time_limits: dict = {}  # the time_limit each cached solver's settings carry
 
     def reset(self) -> None:
-        """Drop the cached solvers: the next solve builds Clarabel afresh (as a new backend would)."""
-        self._solvers.clear()
-        self._time_limits.clear()
-
-    def _discard(self, key) -> None:
-        self._solvers.pop(key, None)
-        self._time_limits.pop(key, None)
+        """Nothing is carried between solves (every solve sets Clarabel up anew)."""
 
     def solve(self, problem: AllocationProblem) -> Solution:
         refused = check_convex(problem, self.name)
         if refused is not None:
             return refused
-        key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0)
         layout = layout_for(problem, conic=True)
         Px, q, Ax, lo, up, _ = layout.fill(problem)
         Acx, b = layout.conic_data(problem, Px, q, Ax, lo, up)
         try:  # Clarabel's own calls: it raises plain Exception on bad data or a failed factorisation
-            solver = self._solvers.get(key)
-            if solver is None:
-                cp = layout.conic_pattern
-                cones = [clarabel.ZeroConeT(cp["n_zero"]), clarabel.NonnegativeConeT(cp["n_nonneg"])]
-                cones += [clarabel.SecondOrderConeT(3)] * cp["n_soc"]
-                solver = clarabel.DefaultSolver(layout.P_matrix(Px), q, layout.conic_A_matrix(Acx), b, cones,
-                                                _settings(problem.options.time_limit))
-                self._solvers[key] = solver
-                self._time_limits[key] = problem.options.time_limit
-            else:
-                solver.update(P=Px, q=q, A=Acx, b=b)
-                if self._time_limits.get(key) != problem.options.time_limit:
-                    solver.update(settings=_settings(problem.options.time_limit))
-                    self._time_limits[key] = problem.options.time_limit
+            cp = layout.conic_pattern
+            cones = [clarabel.ZeroConeT(cp["n_zero"]), clarabel.NonnegativeConeT(cp["n_nonneg"])]
+            cones += [clarabel.SecondOrderConeT(3)] * cp["n_soc"]
+            solver = clarabel.DefaultSolver(layout.P_matrix(Px), q, layout.conic_A_matrix(Acx), b, cones,
+                                            _settings(problem.options.time_limit))
             sol = solver.solve()
         except Exception as exc:  # noqa: BLE001 - only Clarabel's calls are in the try
-            self._discard(key)  # rebuild on the next call
             return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
         status = sol.status
         x = np.asarray(sol.x)
-        if status not in _SOLVED or not np.isfinite(x).all():
-            self._discard(key)  # a failed solve leaves no trace: the next call starts from a new solver
         if status == clarabel.SolverStatus.MaxTime:
             return Solution(None, "time_limit", sol.iterations, message=f"clarabel: {status} after "
                             f"{sol.iterations} iterations")

@@ -29,6 +29,11 @@ SOLVER_OPTIONS = {
     "SCS": dict(eps_abs=1e-9, eps_rel=1e-9, max_iters=100000),
     "ECOS": dict(abstol=1e-10, reltol=1e-10, feastol=1e-10),
 }
+# solvers that cvxpy warm-starts by updating the previous solve's solver in place, which keeps the
+# equilibration computed for that solve's data: the answer then depends on the problems solved before
+# (Clarabel: 1.1 on the KKT measure, 2.0e-3 N m, on an agreement case; see solvers/clarabel_.py). Never
+# warm-started, so every answer is a fresh solver's.
+NO_WARM_START = frozenset({"CLARABEL"})
 
 
 class _Model:
@@ -165,7 +170,7 @@ class CvxpyBackend:
         status = model.problem.status
         stats = model.problem.solver_stats
         iters = getattr(stats, "num_iters", None)
-        self._warm = status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+        self._warm = status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and solver not in NO_WARM_START
         if status == cp.USER_LIMIT and remaining(deadline) == 0.0:
             return Solution(None, "time_limit", iters, message=f"{solver}: {status} (time limit)")
         if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):

@@ -20,10 +20,11 @@ def steps():
     return robot, trajectory_states(robot, duration=30.0)
 
 
-@pytest.mark.parametrize("name", ["osqp", "clarabel", "cvxpy"])
+@pytest.mark.parametrize("name", ["osqp", "cvxpy"])
 def test_set_up_once_per_structure_and_updated_in_place(steps, name):
-    """Along a trajectory an Allocator's backend keeps one solver per structure, and its in-place updated
-    answers equal those of a backend built from scratch for every step."""
+    """Along a trajectory an Allocator's backend keeps one solver (osqp) or compiled model (cvxpy) per
+    structure, and its in-place updated answers equal those of a backend built from scratch for every step.
+    (Clarabel is set up for every solve: test_the_answer_does_not_depend_on_the_problems_solved_before.)"""
     robot, st = steps
     alloc = Allocator(robot, "energy", name)
     for k in range(0, 300, 10):
@@ -32,7 +33,7 @@ def test_set_up_once_per_structure_and_updated_in_place(steps, name):
         p = build_problem(robot, st.steering[k], 30 * st.wrench[k], st.joint_velocity[k], "energy")
         b = fresh.solve(p)
         assert np.max(np.abs(a.torques - b.torques)) <= 1e-6
-    cache = {"osqp": "_workspaces", "clarabel": "_solvers", "cvxpy": "_models"}[name]
+    cache = {"osqp": "_workspaces", "cvxpy": "_models"}[name]
     assert len(getattr(alloc._backend, cache)) == 1
 
 
@@ -59,3 +60,21 @@ def test_cvxpy_underlying_solver_is_selectable_and_reports_trouble():
     with pytest.raises(AllocationInputError, match="OSQP") as e:  # OSQP cannot take the barrier's cones:
         allocate(*args, criterion="feasible_zone", backend="cvxpy", solver="OSQP")  # refused before solving
     assert e.value.field == "options.solver"
+
+
+@pytest.mark.parametrize("name", ["clarabel", "cvxpy"])
+def test_the_answer_does_not_depend_on_the_problems_solved_before(name):
+    """Regression (full agreement run): Clarabel updated in place keeps the equilibration of the set-up's
+    data, so after one failed-motor case another of the same structure came out 2.6e-3 N m (cvxpy, which
+    warm-starts Clarabel that way: 2.0e-3) from a fresh solver's answer. Every answer is now the fresh one."""
+    from studies.agreement import failed_motor_cases, run_case
+
+    cases = {c.label: c for c in failed_motor_cases(np.random.default_rng(20190102)) if "n=6" in c.label}
+    target = cases["failed[3] n=6 frac=0.5"]
+    fresh = run_case(backend_spec(name).create(), name, target, "energy_zone", 0.0)
+    for before in ("failed[2] n=6 frac=0.5", "failed[6] n=6 frac=0.5", "failed[2] n=6 frac=1.5"):
+        solver = backend_spec(name).create()
+        run_case(solver, name, cases[before], "energy_zone", 0.0)
+        after = run_case(solver, name, target, "energy_zone", 0.0)
+        assert after.status == fresh.status == "optimal"
+        assert np.abs(after.torques - fresh.torques).max() <= 1e-9, before
