@@ -24,7 +24,7 @@ def steps():
 def test_set_up_once_per_structure_and_updated_in_place(steps, name):
     """Along a trajectory an Allocator's backend keeps one solver (osqp, clarabel) or compiled model (cvxpy)
     per structure, and its in-place updated answers equal those of a backend built from scratch for every
-    step (clarabel: its scales stay within SCALE_DRIFT along a trajectory, so it is not set up again)."""
+    step."""
     robot, st = steps
     alloc = Allocator(robot, "energy", name)
     for k in range(0, 300, 10):
@@ -66,8 +66,8 @@ def test_cvxpy_underlying_solver_is_selectable_and_reports_trouble():
 def test_the_answer_does_not_depend_on_the_problems_solved_before(name):
     """Regression (full agreement run): Clarabel updated in place keeps the equilibration of the set-up's
     data, so after one failed-motor case another of the same structure came out 2.6e-3 N m (cvxpy, which
-    warm-starts Clarabel that way: 2.0e-3) from a fresh solver's answer. Clarabel is now set up anew when the
-    data's scales drift (solvers.clarabel_.SCALE_DRIFT); cvxpy never warm-starts it."""
+    warm-starts Clarabel that way: 2.0e-3) from a fresh solver's answer. Clarabel's equilibration is now off
+    (an updated solver answers as a new one); cvxpy never warm-starts Clarabel."""
     from studies.agreement import failed_motor_cases, run_case
 
     cases = {c.label: c for c in failed_motor_cases(np.random.default_rng(20190102)) if "n=6" in c.label}
@@ -83,9 +83,8 @@ def test_the_answer_does_not_depend_on_the_problems_solved_before(name):
 
 @pytest.mark.parametrize("criterion,delta", [("energy", 0.0), ("feasible_zone", None), ("energy_zone", 0.0)])
 def test_clarabel_in_sequence_answers_as_fresh_over_the_corpus(criterion, delta):
-    """Every 3rd agreement case solved in order on one backend: each answer within 1e-5 N m of a fresh
-    backend's (the determinism tolerance of docs/solvers.md; the update path is kept only while the data's
-    scales stay within SCALE_DRIFT of the set-up's)."""
+    """Every 3rd agreement case solved in order on one backend: each answer is a fresh backend's, bit for bit
+    (Clarabel updated in place, its equilibration off)."""
     from studies.agreement import corpus, run_case
 
     seq = backend_spec("clarabel").create()
@@ -96,4 +95,4 @@ def test_clarabel_in_sequence_answers_as_fresh_over_the_corpus(criterion, delta)
         assert a.status == b.status, case.label
         if a.torques is not None:
             worst = max(worst, float(np.abs(a.torques - b.torques).max()))
-    assert worst <= 1e-5
+    assert worst == 0.0
