@@ -26,8 +26,9 @@ from api.client import StreamClient, StreamClosed, StreamError, stream_url
 
 STATE = {"steering": [0.1, 0.2, 0.3, 0.4], "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]}
 WRENCH = [20.0, -10.0, 3.0]
-SLOW_TIME = 0.3  # s per step of the slow configuration
-# gpm from all-ones with a tolerance it never meets: it runs until its time limit, every step
+SLOW_TIME = 0.3  # s per step of the slow configuration, at most
+# gpm from all-ones with a tolerance it never meets: the paper's plain method works each step until its time
+# limit or until its steps stall at floating-point resolution (~800 iterations, ~50 ms here)
 SLOW = {"robot": ROBOT, "backend": "gpm",
         "options": {"start": "all_ones", "tolerance": 1e-300, "max_iterations": 1_000_000, "time_limit": SLOW_TIME,
                     "preconditioner": "none"}}  # the paper's plain method: it runs to its time limit
@@ -302,8 +303,9 @@ def test_handshake_with_the_token_streams(auth_server):
 
 # --- 16 streams, one of them slow, and /healthz -----------------------------------------------------------
 def test_sixteen_streams_with_a_slow_backend_among_them_and_healthz_stays_responsive(server, traj):
-    slow_steps, fast_steps, fast_count = 10, 20, 15
+    slow_steps, fast_steps, fast_count = 40, 20, 15
     done: dict[str, float] = {}
+    solve_ms: dict[str, float] = {}  # each stream's total solve time, as its answers report it
     errors: list[BaseException] = []
     barrier = threading.Barrier(fast_count + 1)
     t0 = [0.0]
@@ -313,7 +315,9 @@ def test_sixteen_streams_with_a_slow_backend_among_them_and_healthz_stays_respon
             with StreamClient(server.url, **SLOW) as s:
                 barrier.wait()
                 for st, w in states(traj, 0, slow_steps):
-                    assert s.step(st, w)["iterations"] > 0
+                    r = s.step(st, w)
+                    assert r["iterations"] > 100  # the plain method working hard
+                    solve_ms["slow"] = solve_ms.get("slow", 0.0) + r["solve_time_ms"]
             done["slow"] = time.perf_counter() - t0[0]
         except BaseException as e:  # noqa: BLE001 - reported by the test
             errors.append(e)
@@ -323,7 +327,9 @@ def test_sixteen_streams_with_a_slow_backend_among_them_and_healthz_stays_respon
             with StreamClient(server.url, robot=ROBOT, backend="osqp") as s:
                 barrier.wait()
                 for st, w in states(traj, 10 * i, fast_steps):
-                    assert s.step(st, w)["status"] in ("optimal", "saturated")
+                    r = s.step(st, w)
+                    assert r["status"] in ("optimal", "saturated")
+                    solve_ms[f"fast{i}"] = solve_ms.get(f"fast{i}", 0.0) + r["solve_time_ms"]
             done[f"fast{i}"] = time.perf_counter() - t0[0]
         except BaseException as e:  # noqa: BLE001
             errors.append(e)
@@ -350,7 +356,10 @@ def test_sixteen_streams_with_a_slow_backend_among_them_and_healthz_stays_respon
     for t in threads:
         t.join(120)
     assert not errors, errors
-    assert done["slow"] >= 0.8 * slow_steps * SLOW_TIME  # it really was slow (each step runs to about its limit)
+    # it really was slow: its solves took seconds, several times any fast stream's (whose reported solve times
+    # include waiting for the interpreter while 16 streams share 2 cores: 0.15-0.36 s here, against 3.2 s)
+    assert solve_ms["slow"] >= 1000.0, solve_ms
+    assert solve_ms["slow"] >= 3 * max(v for k, v in solve_ms.items() if k != "slow"), solve_ms
     fast_done = max(v for k, v in done.items() if k != "slow")
     assert fast_done < done["slow"], done  # every fast stream finished while the slow one was still solving
     # /healthz never waits for the slow stream: typically a few ms, and never anywhere near the slow stream's
