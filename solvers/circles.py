@@ -51,7 +51,10 @@ from solvers.nullspace import (
     NullSpace,
     bracketed_newton,
     inside,
+    joint_to_release,
     max_step,
+    onto_bounds,
+    reduced_newton_solve,
     resolve_start,
     start_point,
 )
@@ -190,16 +193,7 @@ Direction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 def newton_direction(Z: np.ndarray, g: np.ndarray, Hm: np.ndarray) -> np.ndarray:
     """-Z (Z^T H Z)^-1 Z^T g with the full Hessian of B_t (eigenvalues reflected and floored if indefinite)."""
-    A = Z.T @ Hm @ Z
-    gr = Z.T @ g
-    try:
-        L = np.linalg.cholesky(A)
-        y = np.linalg.solve(L.T, np.linalg.solve(L, gr))
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(0.5 * (A + A.T))
-        w = np.maximum(np.abs(w), 1e-8 * max(float(np.max(np.abs(w))), 1e-300))
-        y = V @ ((V.T @ gr) / w)
-    return -(Z @ y)
+    return -(Z @ reduced_newton_solve(Z.T @ Hm @ Z, Z.T @ g))
 
 
 def steepest_direction(Z: np.ndarray, g: np.ndarray, Hm: np.ndarray) -> np.ndarray:
@@ -429,13 +423,8 @@ def solve(problem: AllocationProblem, name: str, box_solve: Callable[[Allocation
     opts, crit = problem.options, problem.criterion
     lo, up = problem.lower, problem.upper
     barrier_box = bool(crit.barrier)
-    width = 1.0 + (up - lo)
-    if barrier_box:
-        fixed = np.zeros(problem.m, dtype=bool)
-    else:
-        at_lo, at_up = tau <= lo + BOUND_TOL * width, tau >= up - BOUND_TOL * width
-        tau = np.where(at_lo, lo, np.where(at_up, up, tau))
-        fixed = at_lo | at_up
+    width = 1.0 + (up - lo)  # the scale of BOUND_TOL, per joint
+    tau, fixed = onto_bounds(tau, lo, up, barrier_box)
     Z = ns.face_basis(~fixed)
     scale = (1.0 + abs(crit.value(tau))) / circles.K
     t, t_final = T_START * scale, T_FINAL * scale
@@ -444,7 +433,6 @@ def solve(problem: AllocationProblem, name: str, box_solve: Callable[[Allocation
     deadline = None if opts.time_limit is None else time.perf_counter() + opts.time_limit
     it, stages, status, message, stage_it, centred_all = 0, 1, "optimal", "", 0, True
     model = BarrierModel(problem, circles, t)
-    from solvers.nullspace import _release  # the box's multiplier test, shared with descend()
     while True:
         val, g, h, s = model.evaluate(tau)
         Hm = model.hessian(tau, h, s)
@@ -460,7 +448,7 @@ def solve(problem: AllocationProblem, name: str, box_solve: Callable[[Allocation
         if not centred and stage_it >= STAGE_ITERATIONS:
             centred, centred_all = True, False
         if centred:
-            j = _release(ns, g, tau, fixed, lo, up, tol) if fixed.any() else None
+            j = joint_to_release(ns, g, tau, fixed, lo, up, tol) if fixed.any() else None
             if j is not None:
                 fixed[j] = False
                 Z = ns.face_basis(~fixed)

@@ -18,20 +18,12 @@ import numpy as np
 from allocator.feasibility import polish
 from allocator.problem import AllocationProblem, Solution
 from solvers import circles
-from solvers.nullspace import descend
+from solvers.nullspace import descend, reduced_newton_solve
 
 
 def newton_direction(Z: np.ndarray, g: np.ndarray, h: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, float]:
     """Newton step on the face spanned by Z; k0 = 1 (the full step)."""
-    gr = Z.T @ g
-    H = Z.T @ (h[:, None] * Z)
-    try:
-        np.linalg.cholesky(H)  # positive definite (else the reflected eigenvalues below)
-        y = np.linalg.solve(H, gr)  # one LU solve: numpy has no triangular solve, two would cost twice
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(H)
-        w = np.maximum(np.abs(w), 1e-8 * max(float(np.max(np.abs(w))), 1e-300))
-        y = V @ ((V.T @ gr) / w)
+    y = reduced_newton_solve(Z.T @ (h[:, None] * Z), Z.T @ g)
     return -(Z @ y), 1.0
 
 

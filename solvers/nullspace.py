@@ -222,13 +222,37 @@ def line_search(criterion: Criterion, tau: np.ndarray, d: np.ndarray, kmax: floa
     return 0.0, criterion.terms(tau), False
 
 
+def onto_bounds(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray, barrier: bool) -> tuple[np.ndarray, np.ndarray]:
+    """A start's joints within BOUND_TOL of a limit put on it, and which joints are fixed there (none for a
+    barrier criterion, whose iterates stay strictly inside)."""
+    if barrier:
+        return tau, np.zeros(tau.shape, dtype=bool)
+    width = 1.0 + (upper - lower)
+    at_lo, at_up = tau <= lower + BOUND_TOL * width, tau >= upper - BOUND_TOL * width
+    return np.where(at_lo, lower, np.where(at_up, upper, tau)), at_lo | at_up
+
+
+def reduced_newton_solve(A: np.ndarray, gr: np.ndarray) -> np.ndarray:
+    """y = A^-1 gr for a reduced Hessian A = Z^T H Z; where A is not positive definite (the nonconvex
+    `paper` criterion, or rounding) its eigenvalues are reflected and floored (|lambda|, at least 1e-8 max
+    |lambda|), so that -Z y stays a descent direction."""
+    try:
+        np.linalg.cholesky(A)  # positive definite (else the reflected eigenvalues below)
+        return np.linalg.solve(A, gr)  # one LU solve: numpy has no triangular solve, two would cost twice
+    except np.linalg.LinAlgError:
+        w, V = np.linalg.eigh(0.5 * (A + A.T))
+        w = np.maximum(np.abs(w), 1e-8 * max(float(np.max(np.abs(w))), 1e-300))
+        return V @ ((V.T @ gr) / w)
+
+
 def stalled(step: np.ndarray, tau: np.ndarray) -> bool:
     """A step that no longer moves tau beyond floating-point resolution (STALL_STEP)."""
     return float(np.abs(step).max()) <= STALL_STEP * (1.0 + float(np.abs(tau).max()))
 
 
 # --- the descent loop ------------------------------------------------------------------------------------
-def _release(ns: NullSpace, g, tau, fixed, lower, upper, tol):
+def joint_to_release(ns: NullSpace, g: np.ndarray, tau: np.ndarray, fixed: np.ndarray, lower: np.ndarray,
+                     upper: np.ndarray, tol: float) -> int | None:
     """Index of the fixed joint to release (multiplier of the wrong sign by more than tol), or None."""
     free = ~fixed
     if free.sum() == 0:
@@ -261,13 +285,8 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
         msg = "no torque strictly inside the limits meets the wrench" if barrier else \
             "no torque within the limits meets the wrench"
         return Solution(None, "infeasible", 0, msg, {"start": start})
-    width = 1.0 + (up - lo)
-    if barrier:
-        fixed = np.zeros(problem.m, dtype=bool)
-    else:
-        at_lo, at_up = tau <= lo + BOUND_TOL * width, tau >= up - BOUND_TOL * width
-        tau = np.where(at_lo, lo, np.where(at_up, up, tau))
-        fixed = at_lo | at_up
+    width = 1.0 + (up - lo)  # the scale of BOUND_TOL, per joint
+    tau, fixed = onto_bounds(tau, lo, up, barrier)
     Z = ns.face_basis(~fixed)
     deadline = None if opts.time_limit is None else time.perf_counter() + opts.time_limit
     terms = crit.terms(tau)
@@ -278,7 +297,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
         r = Z @ (Z.T @ g)
         pg = float(np.abs(r).max()) if r.size else 0.0
         if pg <= tol:
-            j = _release(ns, g, tau, fixed, lo, up, tol) if fixed.any() else None
+            j = joint_to_release(ns, g, tau, fixed, lo, up, tol) if fixed.any() else None
             if j is None:
                 break
             fixed[j] = False
