@@ -147,24 +147,31 @@ def test_clarabel_almost_solved_answer_is_refined_to_the_optimum():
     assert all(v <= best + 1e-9 * abs(best) for v in objs.values()), objs
 
 
+def spy_on_qpsolvers(monkeypatch, keyword: str) -> list:
+    """The values of `keyword` that the qpsolvers backends pass to qpsolvers.solve_problem, call by call."""
+    import qpsolvers
+
+    import solvers.qpsolvers_ as Q
+
+    seen: list = []
+    solve = qpsolvers.solve_problem
+
+    def spy(prob, solver, initvals=None, **kw):
+        seen.append(kw.get(keyword))
+        return solve(prob, solver=solver, initvals=initvals, **kw)
+
+    monkeypatch.setattr(Q.qpsolvers, "solve_problem", spy)
+    return seen
+
+
 def test_proxqp_gets_an_iteration_cap_that_fits_the_time_limit(monkeypatch):
     """Item 8: ProxQP has no wall-clock limit (proxsuite's settings: max_iter, no time limit), so with
     time_limit = 0.5 it still took 31.7 s. Under a time limit each of its QPs now gets the iterations that fit
     in the time left (deadlines.iteration_cap), and the call takes the deadline path (the SQP's iterate,
     converged = False, or TimeLimitReached)."""
-    import qpsolvers
-
-    import solvers.qpsolvers_ as Q
     from allocator import TimeLimitReached
 
-    caps = []
-    solve = qpsolvers.solve_problem
-
-    def spy(prob, solver, initvals=None, **kw):
-        caps.append(kw.get("max_iter"))
-        return solve(prob, solver=solver, initvals=initvals, **kw)
-
-    monkeypatch.setattr(Q.qpsolvers, "solve_problem", spy)
+    caps = spy_on_qpsolvers(monkeypatch, "max_iter")
     c = make_case(99, max_wheels=32)  # 31 casters, narrow limits, energy_zone: two of its QPs ran 2000 iterations
     try:
         r = allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion,
@@ -188,18 +195,7 @@ def test_unbounded_qp_solvers_run_under_a_budget_with_default_options(monkeypatc
     failed motor, saturated: SCS runs its 100,000 iterations before it gives up) and qpsolvers:osqp 7.7 s. The
     solvers without a bounded method now get deadlines.DEFAULT_SOLVE_BUDGET per backend solve, through their
     own time-limit setting."""
-    import qpsolvers
-
-    import solvers.qpsolvers_ as Q
-
-    limits = []
-    solve = qpsolvers.solve_problem
-
-    def spy(prob, solver, initvals=None, **kw):
-        limits.append(kw.get("time_limit_secs"))
-        return solve(prob, solver=solver, initvals=initvals, **kw)
-
-    monkeypatch.setattr(Q.qpsolvers, "solve_problem", spy)
+    limits = spy_on_qpsolvers(monkeypatch, "time_limit_secs")
     c = make_case(100529)
     allocate(c.robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend="qpsolvers:scs")
     assert limits and all(v is not None and v <= 1.0 for v in limits), limits  # deadlines.DEFAULT_SOLVE_BUDGET
