@@ -231,7 +231,8 @@ def osqp_overhead(paper: Paper, steps: int) -> dict:
                "**solvers.osqp_.SETTINGS), solve(), on the matrices our allocate() solves (solvers.qp's layout, "
                "P and A as CSC, built before the timing, so the bare side does not pay for building them); "
                "ours = allocate(robot, steering, wrench, joint_velocity, backend='osqp') from the robot state "
-               "(validation, C, Eq. 33 limits, the problem, OSQP set-up and solve, polish, objective, power); "
+               "(validation, C, Eq. 33 limits, the problem, OSQP set-up and solve, polish; the objective and "
+               "the power are evaluated when read, and neither side reads them); "
                "neither warm-started; the two alternate which runs first at every step",
         steps=len(items) - 1, max_torque_deviation=dev)
 
