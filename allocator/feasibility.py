@@ -249,8 +249,18 @@ def polish(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarr
     A correction that does not reduce the residual is not kept, so polishing never makes it worse.
 
     Returns (tau, r) with r = F - C^T tau at the returned tau."""
+    tau, r, _ = polish_with_residual(C, wrench, lower, upper, tau, rounds=rounds)
+    return tau, r
+
+
+def polish_with_residual(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                         tau: np.ndarray, wrench_magnitude: float | None = None,
+                         rounds: int = 3) -> tuple[np.ndarray, np.ndarray, float]:
+    """polish, also returning max |r| (the result's wrench residual); wrench_magnitude: max |F| if known."""
     tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), lower), upper)  # np.clip, at half its cost
-    tol = 1e-12 * (1.0 + np.abs(wrench).max())
+    if wrench_magnitude is None:
+        wrench_magnitude = float(np.abs(wrench).max()) if wrench.size else 0.0
+    tol = 1e-12 * (1.0 + wrench_magnitude)
     r = wrench - C.T @ tau
     rmax = np.abs(r).max()
     for _ in range(rounds):
@@ -268,7 +278,7 @@ def polish(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarr
         if not rmax_trial < rmax:
             break
         tau, r, rmax = trial, r_trial, rmax_trial
-    return tau, r
+    return tau, r, float(rmax)
 
 
 def kkt_residual(criterion: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,

@@ -31,7 +31,7 @@ from .feasibility import (
     closest_wrench,
     kkt_residual,
     lost_directions,
-    polish,
+    polish_with_residual,
     reachable_scale,
     strictly_feasible_point,
     wrench_tolerance,
@@ -199,13 +199,17 @@ def build_problem(robot: Robot, steering: VectorLike, wrench: VectorLike, joint_
     options = options or DEFAULT_OPTIONS
     info = criterion_info(criterion)
     weights = _joint_weights(options, robot.m)
-    return _problem(robot, info, options, weights, steering, wrench, joint_velocity, twist, limits, warm_start,
+    ws = None if warm_start is None else finite_vector(warm_start, robot.m, "warm_start")
+    return _problem(robot, info, options, weights, steering, wrench, joint_velocity, twist, limits, ws,
                     check_failed_joints(failed_joints, robot.m), acceleration)
 
 
-def _joint_weights(options: Options, m: int) -> np.ndarray | None:
+def _joint_weights(options: Options, m: int) -> np.ndarray:
+    """options.weights as a read-only array (ones when not given), checked against the joint count."""
     if options.weights is None:
-        return None
+        w = np.ones(m)
+        w.flags.writeable = False
+        return w
     if len(options.weights) != m:
         raise AllocationInputError("options.weights", f"must have {m} values (one per joint), got "
                                    f"{len(options.weights)}")
@@ -215,8 +219,9 @@ def _joint_weights(options: Options, m: int) -> np.ndarray | None:
 
 
 def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.ndarray | None, steering, wrench,
-             joint_velocity, twist, limits, warm_start, failed: tuple[int, ...] = (),
+             joint_velocity, twist, limits, ws: np.ndarray | None, failed: tuple[int, ...] = (),
              acceleration=None) -> AllocationProblem:
+    """The problem of one step; ws: the warm start, already checked (finite_vector) or our own torques."""
     phi = bounded_vector(steering, robot.n, "steering")
     F = bounded_vector(wrench, 3, "wrench")
     C = robot.constraint_matrix_of(phi)
@@ -249,7 +254,6 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
     crit = Criterion(info.name, lower, upper, qdz, robot.kappa_a, robot.kappa_b, delta=options.delta,
                      weights=weights,
                      zone_weight=options.zone_weight if options.zone_weight is not None else DEFAULT_ZONE_WEIGHT)
-    ws = None if warm_start is None else finite_vector(warm_start, robot.m, "warm_start")
     if options.start == "warm_start" and ws is None:
         raise AllocationInputError("warm_start", "is required with options.start = 'warm_start'")
     key: tuple = (robot.m, info.name, options.delta > 0, qd is not None)
@@ -356,6 +360,7 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     crit = problem.criterion
     unallocated = None
     lost = None
+    residual = None  # max |r|, when already known
     if saturated is not None:
         tau, lost = saturated
         if contact is not None:
@@ -366,23 +371,25 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     elif sol.status in ("optimal", "max_iterations"):
         if sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
             raise BackendFailure(name, "returned no finite torque vector of the right length")
-        tau, r = polish(C, F, lo, up, sol.torques)  # within the limits, r = F - C^T tau
+        # within the limits, r = F - C^T tau
+        tau, r, residual = polish_with_residual(C, F, lo, up, sol.torques, problem.wrench_magnitude)
         if crit.barrier and not np.isfinite(crit.values(tau).sum()):
             # polishing put a joint on a limit, where the barrier is infinite: keep the solver's interior answer
             tau = np.minimum(np.maximum(np.asarray(sol.torques, dtype=float), lo), up)
-            r = F - C.T @ tau
+            r, residual = F - C.T @ tau, None
         if contact is not None:
             tau = into_circles(tau, contact)
-            r = F - C.T @ tau
+            r, residual = F - C.T @ tau, None
         status = "optimal"
     elif sol.status == "time_limit":
         raise TimeLimitReached(name, sol.message or "time limit reached")
     else:
         raise BackendFailure(name, sol.message or sol.status)
     # every branch returns torques within the limits (polish and the saturation step clip): never outside
-    residual = float(np.abs(r).max()) if r.size else 0.0
+    if residual is None:
+        residual = float(np.abs(r).max()) if r.size else 0.0
     # the tolerance is at least its wrench-relative part: only a residual above that needs the capacity term
-    if status == "optimal" and residual > WRENCH_RTOL * float(np.abs(F).max()) + WRENCH_FLOOR:
+    if status == "optimal" and residual > WRENCH_RTOL * problem.wrench_magnitude + WRENCH_FLOOR:
         tol = wrench_tolerance(C, F, lo, up)
         if residual > tol:
             raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance "
@@ -627,8 +634,8 @@ class Allocator:
                 failed_joints: Sequence[int] | None = None, time_limit: float | None = None,
                 acceleration: VectorLike | None = None) -> AllocationProblem:
         """The problem `step` would solve (validated; the previous torques as warm start unless given)."""
-        if warm_start is None:
-            warm_start = self._previous
+        # the previous step's torques are this Allocator's own finite array: checked only when the caller's
+        ws = self._previous if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")
         failed = self.failed_joints if failed_joints is None else check_failed_joints(failed_joints, self.robot.m)
         options = self.options
         if time_limit is not None:
@@ -636,7 +643,7 @@ class Allocator:
             if options.time_limit is None or limit < options.time_limit:
                 options = _replace(options, time_limit=limit)
         return _problem(self.robot, self.info, options, self._weights, steering, wrench, joint_velocity,
-                        twist, limits, warm_start, failed, acceleration)
+                        twist, limits, ws, failed, acceleration)
 
     def solve(self, problem: AllocationProblem) -> AllocationResult:
         """Solve a built problem on this Allocator's backend, with the shared steps; remembers the torques."""

@@ -84,6 +84,17 @@ class AllocationProblem:
     def m(self) -> int:
         return self.C.shape[0]
 
+    # per-problem magnitudes that several of the shared checks read (computed once, on first use)
+    @cached_property
+    def wrench_magnitude(self) -> float:
+        """max_k |F_k|."""
+        return float(np.abs(self.wrench).max()) if self.wrench.size else 0.0
+
+    @cached_property
+    def widest_limit(self) -> float:
+        """max_j (upper_j - lower_j)."""
+        return float((self.upper - self.lower).max()) if self.upper.size else 0.0
+
 
 @dataclass(eq=False)
 class Solution:

@@ -69,7 +69,7 @@ class ClarabelBackend:
             return refused
         key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0)
         layout = layout_for(problem, conic=True)
-        Px, q, Ax, lo, up, _ = layout.fill(problem)
+        Px, q, Ax, lo, up = layout.fill(problem)
         Acx, b = layout.conic_data(problem, Px, q, Ax, lo, up)
         try:  # Clarabel's own calls: it raises plain Exception on bad data or a failed factorisation
             solver = self._solvers.get(key)

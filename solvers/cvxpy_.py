@@ -93,7 +93,7 @@ class _Model:
         if "weights" in self.params:
             self.params["weights"].value = np.asarray(crit.weights, dtype=float)
         if "kb" in self.params:
-            kb, c, lin, _ = energy_coefficients(crit)
+            kb, c, lin = energy_coefficients(crit)
             self.params["kb"].value = np.asarray(kb, dtype=float)
             self.params["c"].value = c
             self.params["lin"].value = lin

@@ -52,10 +52,15 @@ class _Result(NamedTuple):
 
 def _result(ext) -> _Result:
     """The solve's result, read off osqp's extension solver (what OSQP.solve() copies, minus the fields and
-    the derivative cache this backend never reads)."""
-    info = ext.info
-    return _Result(ext.solution.x, SimpleNamespace(status_val=info.status_val, status=info.status, iter=info.iter,
-                                                   status_polish=info.status_polish))
+    the derivative cache this backend never reads). The info is the solver's own, valid until its next solve."""
+    return _Result(ext.solution.x, ext.info)
+
+
+def _relabelled(res: _Result, status: str) -> _Result:
+    """res with its info's status replaced (a retry's), leaving the solver's own info object alone."""
+    info = res.info
+    return _Result(res.x, SimpleNamespace(status_val=info.status_val, status=status, iter=info.iter,
+                                          status_polish=info.status_polish))
 
 
 class _Workspace:
@@ -147,8 +152,7 @@ class OSQPBackend:
             fb = self._workspace(key, layout, Px, q, Ax, l, u, variant=k)
             res2 = fb.run(Px, q, Ax, l, u, x0, remaining(deadline))
             if res2.info.status_val in _SOLVED and (not need_polish or res2.info.status_polish == 1):
-                res2.info.status = f"{res2.info.status} ({label} retry)"
-                return res2
+                return _relabelled(res2, f"{res2.info.status} ({label} retry)")
         return res
 
     def _qp(self, key):
@@ -174,7 +178,7 @@ class OSQPBackend:
                     self._discard(key)
                 return sol
             layout = layout_for(problem)
-            Px, q, Ax, l, u, _ = layout.fill(problem)
+            Px, q, Ax, l, u = layout.fill(problem)
             x0 = None
             ws0 = self._workspaces.get((key, 0))
             if problem.warm_start is not None and (ws0 is None or ws0.cold):
@@ -186,13 +190,15 @@ class OSQPBackend:
             return Solution(None, "failed", message=f"{self.name}: {type(exc).__name__}: {exc}")
         st = res.info.status_val
         info = {"status": res.info.status, "polish": res.info.status_polish}
-        if st not in _SOLVED or not np.isfinite(res.x).all():
-            self._discard(key)  # a failed solve leaves no trace: the next call starts from a new workspace
+        if st in _SOLVED:
+            sol = accept(problem, res.x[:problem.m].copy(), self.name, iterations=res.info.iter, info=info)
+            if sol.status != "optimal" and not np.isfinite(res.x).all():
+                self._discard(key)  # a non-finite iterate leaves no trace: the next call starts anew
+            return sol
+        self._discard(key)  # a failed solve leaves no trace: the next call starts from a new workspace
         if st == _TIME_LIMIT or (st == osqp.SolverStatus.OSQP_MAX_ITER_REACHED and remaining(deadline) == 0.0):
             return Solution(None, "time_limit", res.info.iter,
                             message=f"osqp: {res.info.status} after {res.info.iter} ADMM iterations")
-        if st in _SOLVED:
-            return accept(problem, res.x[:problem.m].copy(), self.name, iterations=res.info.iter, info=info)
         if st in _INFEASIBLE:
             return Solution(None, "infeasible", res.info.iter, message=res.info.status)
         return classify_failure(problem, self.name, res.info.status)

@@ -69,14 +69,18 @@ def envelope_abs(x: ArrayLike, delta: float) -> np.ndarray:
     return np.where(ax <= delta, x * x / (2 * delta), ax - delta / 2)
 
 
-def energy_coefficients(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Per-joint (kb, c, lin, const) with P_j(tau) = kb tau^2 + c A_delta(tau) + lin tau + const_j."""
-    qd, d = crit.joint_velocity, crit.delta
-    aq = crit.abs_joint_velocity
-    c = crit.kappa_a + 0.5 * aq
-    lin = 0.5 * qd
-    const = (crit.kappa_a * (d / 2) + aq * (d / 4)) if d > 0 else np.zeros_like(qd)
-    return crit.kappa_b, c, lin, const
+def energy_coefficients(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-joint (kb, c, lin) with P_j(tau) = kb tau^2 + c A_delta(tau) + lin tau + const_j (energy_constant)."""
+    c = crit.kappa_a + 0.5 * crit.abs_joint_velocity
+    return crit.kappa_b, c, 0.5 * crit.joint_velocity
+
+
+def energy_constant(crit: Criterion) -> float:
+    """sum_j const_j of energy_coefficients' split: kappa_a,j delta/2 + |qd_j| delta/4 (0 for delta = 0)."""
+    d = crit.delta
+    if d <= 0:
+        return 0.0
+    return float((crit.kappa_a * (d / 2) + crit.abs_joint_velocity * (d / 4)).sum())
 
 
 def zone_weight(crit: Criterion) -> float:
@@ -232,26 +236,24 @@ class Layout:
 
     # --- data -----------------------------------------------------------------------------------
     def T(self, lower: np.ndarray, upper: np.ndarray, delta: float) -> float:
-        return float(max(-lower.min(), upper.max())) + 2 * delta + 1.0  # = max |l_j|, |u_j| (l <= u)
+        return float(np.maximum(upper, -lower).max()) + 2 * delta + 1.0  # max |l_j|, |u_j| (l <= u), + margin
 
-    def fill(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-        """Px (diagonal), q, A data, l, u and the objective constant for problem p (for barrier criteria on
-        a non-conic layout: the energy part only; solvers.sqp adds its barrier model per iteration)."""
+    def fill(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Px (diagonal), q, A data, l, u for problem p (for barrier criteria on a non-conic layout: the energy
+        part only; solvers.sqp adds its barrier model per iteration). The objective's constant: constant(p)."""
         m = self.m
         crit = p.criterion
         Px = np.zeros(self.nx)
         q = np.zeros(self.nx)
-        const = 0.0
         if self.quadratic:
             Px[:m] = 2.0 * crit.weights
         if self.energy:
-            kb, c, lin, cst = energy_coefficients(crit)
+            kb, c, lin = energy_coefficients(crit)
             Px[:m] += 2.0 * kb
             q[:m] += lin
             q[self.i_t:self.i_t + m] = c
             if self.smooth:
                 Px[self.i_w:self.i_w + m] = c / crit.delta
-            const += float(cst.sum())
         if self.barrier and self.conic:
             q[self.i_z:self.i_z + m] = zone_weight(crit)
         Ax = self.A_template.copy()
@@ -270,7 +272,11 @@ class Layout:
                 lo[r:r + m], up[r:r + m] = -crit.delta, crit.delta
                 r += m
             up[r:r + m] = self.T(p.lower, p.upper, crit.delta)
-        return Px, q, Ax, lo, up, const
+        return Px, q, Ax, lo, up
+
+    def constant(self, p: AllocationProblem) -> float:
+        """The constant of fill(p)'s objective: 1/2 x^T P x + q^T x + constant(p) is the criterion's value."""
+        return energy_constant(p.criterion) if self.energy else 0.0
 
     def P_matrix(self, Px: np.ndarray) -> sp.csc_matrix:
         return sp.csc_matrix((Px, self.P_indices, self.P_indptr), shape=(self.nx, self.nx))
@@ -450,7 +456,7 @@ def check_convex(problem: AllocationProblem, backend: str) -> Solution | None:
 
 
 def wrench_scale(problem: AllocationProblem) -> float:
-    return 1.0 + float(np.max(np.abs(problem.wrench)))
+    return 1.0 + problem.wrench_magnitude
 
 
 def classify_failure(problem: AllocationProblem, backend: str, message: str) -> Solution:
@@ -472,18 +478,17 @@ def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, mess
     wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier)."""
     if tau is None:
         return classify_failure(problem, backend, message or "no solution")
-    F = problem.wrench
-    resid = np.abs(problem.C.T @ tau - F).max()
-    if not resid <= 1e-5 * (1.0 + np.abs(F).max()):  # also catches NaN and inf in tau
+    resid = np.abs(problem.C.T @ tau - problem.wrench).max()
+    if not resid <= 1e-5 * wrench_scale(problem):  # also catches NaN and inf in tau
         return classify_failure(problem, backend, f"solution misses the wrench by {resid:.3g}")
     lo, up = problem.lower, problem.upper
+    # how far tau is beyond its limits (> 0 outside, <= 0 inside): one reduction on the control-step path
+    beyond = np.maximum(lo - tau, tau - up).max()
     if problem.criterion.barrier:
-        if not ((tau > lo).all() and (tau < up).all()):
+        if not beyond < 0.0:
             return classify_failure(problem, backend, "solution on the boundary of the limits")
-    else:
-        slack = 1e-6 * (1.0 + (up - lo).max())
-        if (tau < lo - slack).any() or (tau > up + slack).any():
-            return classify_failure(problem, backend, "solution outside the limits")
+    elif beyond > 1e-6 * (1.0 + problem.widest_limit):
+        return classify_failure(problem, backend, "solution outside the limits")
     if problem.contact is not None and gauge(tau, problem.contact).max() > 1.0 + 1e-6:
         return classify_failure(problem, backend, "solution outside the friction circles")
     return Solution(np.asarray(tau, dtype=float), "optimal", iterations, message, info or {})

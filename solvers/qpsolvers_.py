@@ -168,7 +168,7 @@ class QpsolversBackend:
             return solve_sqp(problem, self._qp(sigma), self.name, scaled_first=self.solver in SCALED_FIRST)
         deadline = deadline_of(problem)
         layout = layout_for(problem)
-        Px, q, Ax, lo, up, _ = layout.fill(problem)
+        Px, q, Ax, lo, up = layout.fill(problem)
         x, msg, _ = self._qp_solve(layout, Px, q, Ax, lo, up, None, deadline=deadline)
         if x is None and remaining(deadline) != 0.0:
             # infeasible wrenches end here (the retries below are for feasible problems only: they can

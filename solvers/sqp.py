@@ -140,7 +140,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str, scaled_first: 
     lo, up = problem.lower, problem.upper
     m = problem.m
     # the energy part of the QP does not change between iterations: fill it once
-    P0, q0, Ax, l0, u0, _ = lay.fill(problem)
+    P0, q0, Ax, l0, u0 = lay.fill(problem)
     A = lay.A_matrix(Ax)
     order = [True, False] if scaled_first else [False, True]
     for it in range(1, MAX_SQP_ITERATIONS + 1):

@@ -162,7 +162,7 @@ def step_vs_bare_osqp(paper: Paper, steps: int) -> dict:
     builder = Allocator(robot, "energy", "osqp")  # builds the problems; never solves
     problems = [builder.problem(**paper.state(k)) for k in items]
     layout = layout_for(problems[0])
-    data = [layout.fill(p)[:5] for p in problems]  # (Px, q, Ax, l, u), outside the timing
+    data = [layout.fill(p) for p in problems]  # (Px, q, Ax, l, u), outside the timing
     Px, q, Ax, lo, up = data[0]
     bare = osqp.OSQP()
     bare.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), lo, up, **SETTINGS)
@@ -207,7 +207,7 @@ def osqp_overhead(paper: Paper, steps: int) -> dict:
     layout = layout_for(problems[0])
     data = []
     for p in problems:  # the CSC matrices too: built before the timing
-        Px, q, Ax, lo, up = layout.fill(p)[:5]
+        Px, q, Ax, lo, up = layout.fill(p)
         data.append((layout.P_matrix(Px), q, layout.A_matrix(Ax), lo, up))
     tau_ours, tau_bare = {}, {}
 

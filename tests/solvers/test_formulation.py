@@ -75,7 +75,8 @@ def _lift(layout, crit, tau):
 def test_lifted_objective_equals_criterion_value(criterion, delta, conic):
     p = _problem(criterion, delta)
     lay = layout_for(p, conic=conic)
-    Px, q, Ax, lo, up, const = lay.fill(p)
+    Px, q, Ax, lo, up = lay.fill(p)
+    const = lay.constant(p)
     rng = np.random.default_rng(1)
     for scale in (1e-3, 0.02, 1.0, 3.0):
         tau = np.clip(rng.normal(0, scale, p.m), 0.9 * p.lower, 0.9 * p.upper)
@@ -104,7 +105,8 @@ def test_qp_optimum_objective_equals_criterion(criterion, delta):
     for seed in range(5):
         p = _problem(criterion, delta, seed)
         lay = layout_for(p)
-        Px, q, Ax, lo, up, const = lay.fill(p)
+        Px, q, Ax, lo, up = lay.fill(p)
+        const = lay.constant(p)
         s = osqp.OSQP()
         s.setup(lay.P_matrix(Px), q, lay.A_matrix(Ax), lo, up, **SETTINGS)
         res = s.solve(raise_error=False)
