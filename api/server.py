@@ -12,6 +12,9 @@ def configure(parser) -> None:
     parser.add_argument("--workers", type=int, default=1,
                         help="uvicorn worker processes (default 1); the service is stateless, so any number")
     parser.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    parser.add_argument("--cpu-latency-us", type=int, metavar="US",
+                        help="hold the CPU wake-up latency at US microseconds while serving (Linux PM QoS; "
+                             "default: PCW_CPU_LATENCY_US, unset: leave the idle states alone)")
 
 
 def run(args) -> int:
@@ -23,7 +26,20 @@ def run(args) -> int:
 
     # the WebSocket layer refuses frames far over the stream's cap before buffering them; frames just over
     # it reach the application, which closes with 1009 and a reason
-    ws_max_size = 2 * Settings().stream_max_frame_bytes + 1024
-    uvicorn.run("api.app:app", host=args.host, port=args.port, workers=args.workers, log_level=args.log_level,
-                ws_max_size=ws_max_size)
+    settings = Settings()
+    ws_max_size = 2 * settings.stream_max_frame_bytes + 1024
+    latency = settings.cpu_latency_us if args.cpu_latency_us is None else args.cpu_latency_us
+    with _held_latency(latency):  # system-wide: it covers every worker process
+        uvicorn.run("api.app:app", host=args.host, port=args.port, workers=args.workers, log_level=args.log_level,
+                    ws_max_size=ws_max_size)
     return 0
+
+
+def _held_latency(microseconds: int | None):
+    """allocator.realtime.hold_cpu_latency(microseconds) for the server's lifetime, or nothing when unset."""
+    import contextlib
+
+    if microseconds is None:
+        return contextlib.nullcontext()
+    from allocator.realtime import hold_cpu_latency
+    return hold_cpu_latency(microseconds)

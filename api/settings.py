@@ -49,6 +49,11 @@ class Settings(BaseSettings):
     metrics: bool = Field(True, description="measure the service and serve GET /metrics (Prometheus)")
     stream_max_frame_bytes: int = Field(65536, gt=0, le=16 * 1024 * 1024, description="largest /v1/stream "
                                         "frame (bytes); a larger one closes the stream with code 1009")
+    cpu_latency_us: int | None = Field(None, ge=0, le=2_000_000_000, description="hold the CPU wake-up latency "
+                                       "at this many microseconds while `pcw-allocator serve` runs (Linux PM "
+                                       "QoS, /dev/cpu_dma_latency; allocator/realtime.py): idle cores then "
+                                       "skip the deep sleep states that double a request's solve time after "
+                                       "an idle gap, at a cost in power. Unset: the system's idle states")
     stream_max_in_flight: int = Field(32, gt=0, le=100_000, description="most steps of one /v1/stream "
                                       "connection received and not yet answered; a step beyond gets a "
                                       "too_many_in_flight error frame")

@@ -22,6 +22,7 @@ of the JSON only.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import importlib
 import json
@@ -75,6 +76,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", choices=("auto", "always", "never"), default="auto",
                         help="pyinstrument behind missed targets (auto), behind every target, or never")
     parser.add_argument("--profile-dir", metavar="DIR", help="write the full pyinstrument reports to DIR")
+    parser.add_argument("--cpu-latency-us", type=int, metavar="US",
+                        help="hold the CPU wake-up latency at US microseconds for the run (Linux PM QoS, "
+                             "/dev/cpu_dma_latency: allocator/realtime.py); recorded in the report's meta")
     parser.add_argument("--render", metavar="JSON",
                         help="measure nothing: print and write (--markdown, --plot) an earlier --json")
 
@@ -221,6 +225,14 @@ def run_profiles(cfg: Config, report: dict, paper, log) -> dict:
     return profiles
 
 
+def _cpu_latency(microseconds: int | None):
+    """hold_cpu_latency(microseconds), or a block that holds nothing (yielding None) without the flag."""
+    if microseconds is None:
+        return contextlib.nullcontext(None)
+    from allocator.realtime import hold_cpu_latency
+    return hold_cpu_latency(microseconds)
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = Config(args)
 
@@ -234,7 +246,10 @@ def run(args: argparse.Namespace) -> int:
             report["meta"]["plot"] = plot(report["scaling"], cfg.plot)
     else:
         argv = sys.argv[1:] if sys.argv[1:2] == ["bench"] else ["bench"]
-        report = bench(cfg, "pcw-allocator " + " ".join(argv), log)
+        with _cpu_latency(args.cpu_latency_us) as held:
+            report = bench(cfg, "pcw-allocator " + " ".join(argv), log)
+        report["meta"]["cpu_latency"] = (None if args.cpu_latency_us is None
+                                         else {"requested_us": args.cpu_latency_us, "held": held})
     print(bench_report.text(report))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

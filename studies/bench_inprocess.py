@@ -297,6 +297,33 @@ def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] = ("newton", "
         steps=len(items) - 1, fastest=fastest, backends=per_backend)
 
 
+# --- a control loop's idle gap -----------------------------------------------------------------------------
+IDLE_GAP_S = 0.001  # a 1 kHz loop's gap between two steps, slept (the CPU idles, as between two ticks)
+
+
+def idle_gap(paper: Paper, steps: int, backend: str = "osqp") -> dict:
+    """`Allocator.step` back to back against the same step after the CPU slept IDLE_GAP_S, alternating step by
+    step (the idle-state cost a real loop pays and a tight loop does not: allocator/realtime.py). A
+    diagnostic, not a target."""
+    import time
+
+    items = list(range(min(steps, len(paper))))
+    alloc = Allocator(paper.robot, "energy", backend)
+    alloc.step(**paper.state(items[0]))
+    tight, after = [], []
+    for j, k in enumerate(items[1:]):
+        if j % 2:
+            time.sleep(IDLE_GAP_S)
+        t0 = perf()
+        alloc.step(**paper.state(k))
+        (after if j % 2 else tight).append(perf() - t0)
+    t, a = summarize(tight), summarize(after)
+    return {"backend": backend, "gap_s": IDLE_GAP_S, "steps": len(items) - 1,
+            "back_to_back": t, "after_idle": a, "ratio_p50": ratio(a["median_ms"], t["median_ms"]),
+            "method": f"One Allocator(paper, 'energy', {backend!r}) along the trajectory; every other step "
+                      f"follows a time.sleep({IDLE_GAP_S:g}) (the CPU idles), the others run back to back"}
+
+
 # --- the section ------------------------------------------------------------------------------------------
 def step_p99_targets(rows: list[dict]) -> list[dict]:
     """p99 of Allocator.step for newton and osqp (energy), from the latency table."""
@@ -343,8 +370,11 @@ def run(cfg, paper: Paper, log) -> dict:
             f"{_ms(t['reference_median_ms'])} ms [p99 {_ms(t['reference_p99_ms'])}]: {t['value']:.3g} "
             f"(goal {t['op']} {t['goal']:g})")
     targets += step_p99_targets(rows)
+    gap = idle_gap(paper, min(cfg.steps, 600))
+    log(f"idle gap: step {_ms(gap['back_to_back']['median_ms'])} ms back to back, "
+        f"{_ms(gap['after_idle']['median_ms'])} ms after {gap['gap_s'] * 1e3:g} ms idle")
     return {"robot": PAPER_ROBOT, "trajectory_steps": len(paper), "steps_requested": len(items),
-            "latency": rows, "newton_vs_gpm": gpm, "targets": targets}
+            "latency": rows, "newton_vs_gpm": gpm, "idle_gap": gap, "targets": targets}
 
 
 def _ms(v) -> str:

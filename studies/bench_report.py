@@ -76,6 +76,14 @@ def sections(report: dict, markdown: bool) -> list[str]:
         out += table(["backend", "criterion", "n", "median ms", "p99 ms", "solve ms", "iters", "first step ms",
                       "status"], rows, markdown)
         out.append("")
+        gap = ip.get("idle_gap")
+        if gap:
+            heading("A control loop's idle gap (diagnostic)")
+            out += [f"Allocator.step ({gap['backend']}, energy): {fmt(gap['back_to_back']['median_ms'])} ms "
+                    f"[p99 {fmt(gap['back_to_back']['p99_ms'])}] back to back, "
+                    f"{fmt(gap['after_idle']['median_ms'])} ms [p99 {fmt(gap['after_idle']['p99_ms'])}] after "
+                    f"{gap['gap_s'] * 1e3:g} ms of idle CPU ({fmt(gap['ratio_p50'], 2)}x; "
+                    f"{cpu_latency_text(report['meta'])}; allocator/realtime.py).", ""]
         gpm = ip.get("newton_vs_gpm") or {}
         if gpm:
             heading("newton against gpm (same steps)")
@@ -165,6 +173,16 @@ def profile_lines(report: dict, markdown: bool) -> list[str]:
     return out
 
 
+def cpu_latency_text(meta: dict) -> str:
+    """How the run treated the CPU's idle states (bench --cpu-latency-us)."""
+    c = meta.get("cpu_latency")
+    if not c:
+        return "CPU idle states as the system has them"
+    if not c["held"]:
+        return f"CPU wake-up latency {c['requested_us']} us requested, not granted"
+    return f"CPU wake-up latency held at {c['requested_us']} us (/dev/cpu_dma_latency)"
+
+
 def text(report: dict) -> str:
     return "\n".join(sections(report, markdown=False) + profile_lines(report, markdown=False))
 
@@ -178,7 +196,8 @@ def markdown_block(report: dict, page_dir: str = "docs") -> str:
              f"- CPU: {m['cpu_model']}, {m['nproc']} cores (`nproc`)",
              f"- Python {m['python']} ({m['implementation']}), {m['platform']}",
              "- " + ", ".join(f"{k} {v}" for k, v in m["versions"].items()),
-             f"- load average (1, 5, 15 min) at start {m['loadavg_start']}, at end {meta.get('loadavg_end')}", ""]
+             f"- load average (1, 5, 15 min) at start {m['loadavg_start']}, at end {meta.get('loadavg_end')}",
+             f"- {cpu_latency_text(meta)}", ""]
     lines += sections(report, markdown=True)
     if report.get("scaling") and meta.get("plot"):
         lines += [f"![cost per allocation against wheels]({os.path.relpath(meta['plot'], page_dir)})", ""]

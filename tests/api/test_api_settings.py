@@ -43,3 +43,35 @@ def test_defaults_apply_to_requests():
         assert (res["backend"], res["criterion"]) == ("gpm", "min_norm")
         listing = c.get("/v1/backends").json()
         assert (listing["default_backend"], listing["default_criterion"]) == ("gpm", "min_norm")
+
+
+def test_cpu_latency_from_environment_and_flag(monkeypatch, tmp_path):
+    """PCW_CPU_LATENCY_US (or serve --cpu-latency-us, which wins) is held for the server's lifetime; unset,
+    nothing is held."""
+    import argparse
+    import struct
+
+    from api import server
+    assert Settings().cpu_latency_us is None
+    monkeypatch.setenv("PCW_CPU_LATENCY_US", "-1")
+    with pytest.raises(ValidationError):
+        Settings()
+    monkeypatch.setenv("PCW_CPU_LATENCY_US", "20")
+    assert Settings().cpu_latency_us == 20
+    qos = tmp_path / "qos"
+    qos.write_bytes(b"")
+    seen = []
+    monkeypatch.setattr("allocator.realtime.CPU_DMA_LATENCY", str(qos))
+
+    def fake_uvicorn_run(*_, **__):
+        seen.append(qos.read_bytes())
+
+    monkeypatch.setattr("uvicorn.run", fake_uvicorn_run)
+    parser = argparse.ArgumentParser()
+    server.configure(parser)
+    assert server.run(parser.parse_args([])) == 0  # from the environment
+    assert server.run(parser.parse_args(["--cpu-latency-us", "7"])) == 0  # the flag wins
+    monkeypatch.delenv("PCW_CPU_LATENCY_US")
+    qos.write_bytes(b"")
+    assert server.run(parser.parse_args([])) == 0  # unset: nothing written
+    assert seen == [struct.pack("i", 20), struct.pack("i", 7), b""]

@@ -112,6 +112,22 @@ def test_inprocess(full):
         _positive(r["first_step_ms"], "first_step_ms")
         _positive(r["build_ms"], "build_ms")
     assert ip["newton_vs_gpm"] == {}  # gpm not selected
+    gap = ip["idle_gap"]  # the diagnostic beside the latency table: both halves of the same loop timed
+    _timing(gap["back_to_back"], "idle_gap.back_to_back")
+    _timing(gap["after_idle"], "idle_gap.after_idle")
+    assert gap["back_to_back"]["n"] + gap["after_idle"]["n"] == gap["steps"]
+    assert gap["ratio_p50"] == pytest.approx(gap["after_idle"]["median_ms"] / gap["back_to_back"]["median_ms"])
+    assert full[1]["meta"]["cpu_latency"] is None  # not asked for: the system's idle states, and it says so
+    assert "idle states as the system has them" in full[2]
+
+
+def test_cpu_latency_flag_is_recorded(tmp_path):
+    rc, report, md = _run(tmp_path, "--section", "inprocess", "--backends", "osqp", "--criteria", "energy",
+                          "--profile", "never", "--cpu-latency-us", "50")
+    assert rc == 0
+    c = report["meta"]["cpu_latency"]
+    assert c["requested_us"] == 50 and isinstance(c["held"], bool)  # held where the system lets us
+    assert ("held at 50 us" if c["held"] else "50 us requested, not granted") in md
 
 
 def test_http(full):
