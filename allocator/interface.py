@@ -526,17 +526,18 @@ def _with_time(problem: AllocationProblem, left: float | None) -> AllocationProb
     return _replace(problem, options=_replace(problem.options, time_limit=max(left, 1e-9)))
 
 
-def run(backend: Backend, name: str, problem: AllocationProblem) -> AllocationResult:
+def run(backend: Backend, name: str, problem: AllocationProblem, none_fixed: bool = False) -> AllocationResult:
     """One allocation on a backend: fixed joints taken out, the backend's solve, the saturation step, and the
-    shared post-processing (finish). What `Allocator.solve`, `allocate` and the studies' `solve_with` run."""
+    shared post-processing (finish). What `Allocator.solve`, `allocate` and the studies' `solve_with` run.
+    none_fixed: the caller knows no joint is fixed (the robot's own limits, checked once)."""
     t0 = time.perf_counter()
     traction = "box"
     if problem.contact is not None:
         problem, traction = _with_traction(backend, name, problem)
-    fixed = fixed_mask(problem.lower, problem.upper)
+    fixed = None if none_fixed else fixed_mask(problem.lower, problem.upper)
     full = None
     sub = problem
-    if fixed.any():
+    if fixed is not None and fixed.any():
         sub, tau_x = reduce_fixed(problem, fixed)
         full = (problem, fixed, tau_x)
     sol = backend.solve(sub) if sub.m else Solution(np.zeros(0), "infeasible", 0)
@@ -620,6 +621,8 @@ class Allocator:
         if check is not None:
             check(self.info, self.options)
         self._previous: np.ndarray | None = None
+        # the robot's own limits (most steps use them as they are) fix no joint: checked here, not per step
+        self._static_free = not fixed_mask(*self.robot.static_limits).any()
 
     @property
     def criterion(self) -> str:
@@ -647,7 +650,9 @@ class Allocator:
 
     def solve(self, problem: AllocationProblem) -> AllocationResult:
         """Solve a built problem on this Allocator's backend, with the shared steps; remembers the torques."""
-        result = run(self._backend, self.spec.name, problem)
+        static = self.robot.static_limits
+        none_fixed = self._static_free and problem.lower is static[0] and problem.upper is static[1]
+        result = run(self._backend, self.spec.name, problem, none_fixed)
         self._previous = result.torques
         return result
 
