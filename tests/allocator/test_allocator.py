@@ -217,3 +217,27 @@ def test_a_bug_in_a_backend_is_not_relabelled_as_a_solver_failure(monkeypatch):
     monkeypatch.setattr(alloc._backend, "solve", broken)
     with pytest.raises(ZeroDivisionError):
         alloc.step([0.0] * 4, [1.0, 0, 0])
+
+
+@pytest.mark.parametrize("backend", ["osqp", "newton"])
+def test_fixed_joints_found_on_every_step_beside_the_robots_own_limits(backend):
+    """The Allocator checks the robot's own limits for fixed joints once, when built, and skips the per-step
+    check only for steps that use exactly those limits: a failed motor (the Allocator's or a step's) and a
+    limits override pinning a joint still come out at their fixed torque, step after step, with the other
+    joints meeting the wrench."""
+    robot = load_robot("paper-4pcw")
+    lo, up = (np.array(v) for v in robot.static_limits)
+    pinned_lo, pinned_up = lo.copy(), up.copy()
+    pinned_lo[5] = pinned_up[5] = 0.7  # joint 5 stuck at 0.7 N m
+    F = np.array([5.0, -2.0, 0.5])
+    plain, failed = Allocator(robot, "energy", backend), Allocator(robot, "energy", backend, failed_joints=[2])
+    for k in range(3):
+        phi = [0.1 * k, 0.2, 0.3, 0.4]
+        C = robot.constraint_matrix(phi)
+        for r, joint, value in ((failed.step(phi, F), 2, 0.0),
+                                (plain.step(phi, F, failed_joints=[6]), 6, 0.0),
+                                (plain.step(phi, F, limits=(pinned_lo, pinned_up)), 5, 0.7)):
+            assert r.torques[joint] == value and r.fixed_joints == (joint,)
+            np.testing.assert_allclose(C.T @ r.torques, F, atol=1e-8)
+        r = plain.step(phi, F)  # the robot's own limits again: nothing fixed
+        assert r.fixed_joints == () and r.status == "optimal"
