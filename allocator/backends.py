@@ -107,6 +107,10 @@ def _static_specs() -> tuple:
         _spec("osqp", "osqp", CONVEX_CRITERIA, True, ("osqp",),
                     "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place.",
                     circle="polygon"),
+        _spec("daqp", "daqp", CONVEX_CRITERIA, True, ("daqp",),
+                    "DAQP (dual active-set QP solver) through its own API; one daqp.Model per structure, updated "
+                    "in place with the data that changed and warm-started from its working set (barrier "
+                    "criteria by SQP).", circle="polygon"),
         _spec("clarabel", "clarabel", CONVEX_CRITERIA, True, ("clarabel",),
                     "Clarabel (interior-point conic solver) through its own API.", circle="cone"),
         _spec("cvxpy", "cvxpy", CONVEX_CRITERIA, True, ("cvxpy",),

@@ -1,0 +1,201 @@
+"""The `daqp` backend: DAQP (dual active-set QP solver) through its own API (daqp.Model, daqp >= 0.11).
+
+One daqp.Model per problem structure (solvers.qp.Layout: m, criterion, delta > 0, the polygons' rows), set up on
+first use; every later call hands it only the data that changed (Model.update with H, f, A or the bounds: the
+bytes are compared with what it holds) and solves from the working set and iterate the previous solve left, so
+a control loop never sets it up again. Barrier criteria: sequential QP (solvers.sqp) on the same Model.
+
+DAQP's form: minimise 1/2 x'Hx + f'x subject to blower <= [x; A x] <= bupper, the first nx rows simple bounds
+on x (here every variable's one-variable range of the layout: tau's limits, w's [-delta, delta], t's [0, T]), the
+rest dense general rows: C^T tau = F (sense 5: an equality), the |.| lifting rows and the polygons' rows.
+
+H is only positive semidefinite: the t_j of the |.| lifting have no curvature (and delta = 0 has no w either).
+H is diagonal, so DAQP's semi-proximal method regularises those coordinates alone (eps_prox < 0, its automatic
+choice) and iterates proximal points until two are within eta_prox / eps_prox of each other, a stationarity
+test of size eta_prox on the gradient. DAQP's automatic eta_prox is 1e-6, which left torques 2.3e-7 N m from
+Clarabel's on the paper trajectory (warm-started; 7e-10 from a fresh Model): 1e-10 stops them within 5e-8 N m
+of osqp and Clarabel (at the worst step Clarabel is the one off: osqp agrees with daqp to 1e-14 there) for
+about two more proximal iterations on average (docs/solvers.md). primal_tol 1e-9 (DAQP's default 1e-6) so that
+the lifting rows t_j >= |tau_j - w_j|, and with them the energy, hold to the tolerance the other backends meet.
+
+Time limits: DAQP 0.11's own wall-clock limit (the time_limit setting, seconds, 0 = none; exit flag -7),
+checked between its iterations. Without options.time_limit none is set: an active-set method ends after
+finitely many working sets (DAQP's iter_limit, 10000, and its cycling test are the safety net), as the
+qpsolvers:daqp path has none either (solvers.deadlines).
+"""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+
+from allocator.problem import AllocationProblem, Solution
+from solvers.deadlines import deadline_after, remaining
+from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
+from solvers.sqp import solve_sqp
+
+SETTINGS = dict(primal_tol=1e-9, eta_prox=1e-10)  # the rest DAQP's defaults (eps_prox automatic): docstring
+DAQP_INF = 1e30  # DAQP's infinity: bounds are clipped to +-DAQP_INF
+EQUALITY = 5  # DAQP's sense of an equality row (active and immutable)
+# DAQP's exit flags (its include/constants.h): > 0 a solution, < 0 none
+OPTIMAL, SOFT_OPTIMAL = 1, 2
+INFEASIBLE, ITERATION_LIMIT, TIME_LIMIT = -1, -4, -7
+FLAGS = {OPTIMAL: "optimal", SOFT_OPTIMAL: "soft optimal", INFEASIBLE: "infeasible", -2: "cycling",
+         -3: "unbounded", ITERATION_LIMIT: "iteration limit", -5: "non-convex",
+         -6: "overdetermined initial working set", TIME_LIMIT: "time limit", -8: "unsupported"}
+if "time_limit" not in daqp.Model().settings:  # an older daqp silently ignores settings it does not know
+    raise ImportError(f"the daqp backend needs daqp >= 0.11 (the time_limit setting); found {daqp.__file__}")
+
+
+def describe(flag: int) -> str:
+    """DAQP's exit flag as words, with the number (messages and Solution.info)."""
+    return f"{FLAGS.get(flag, 'unknown exit flag')} (exit flag {flag})"
+
+
+class _Form:
+    """A layout's rows in DAQP's order: each variable's range as a simple bound (x[0..nx-1]), then the other
+    rows as dense general rows; index maps from the layout's data to DAQP's arrays, built once per layout."""
+
+    def __init__(self, layout: Layout) -> None:
+        box = np.flatnonzero(layout.kinds == "box")
+        by_var = np.argsort(layout.box_var[box], kind="stable")
+        if not np.array_equal(layout.box_var[box][by_var], np.arange(layout.nx)):
+            raise ValueError("the DAQP form needs exactly one range row per variable of the layout")
+        general = np.flatnonzero(layout.kinds != "box")
+        self.rows = np.concatenate([box[by_var], general])  # layout row of each DAQP row
+        self.shape = (len(general), layout.nx)
+        where = np.full(layout.n_lin, -1)
+        where[general] = np.arange(len(general))
+        in_general = where[layout.A_rows] >= 0
+        self.src = np.flatnonzero(in_general)  # positions in the layout's A data (CSC)
+        self.dst = where[layout.A_rows[in_general]] * layout.nx + layout.A_cols[in_general]  # in dense A
+        self.sense = np.zeros(len(self.rows), dtype=np.intc)
+        self.sense[layout.nx + np.flatnonzero(layout.kinds[general] == "eq")] = EQUALITY
+
+    def H(self, Px: np.ndarray) -> np.ndarray:
+        return np.diag(Px)
+
+    def A(self, Ax: np.ndarray) -> np.ndarray:
+        A = np.zeros(self.shape)
+        A.flat[self.dst] = Ax[self.src]
+        return A
+
+    def bounds(self, l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(bupper, blower)."""
+        return np.minimum(u[self.rows], DAQP_INF), np.maximum(l[self.rows], -DAQP_INF)
+
+
+class _Workspace:
+    """A daqp.Model for one layout: set up on the first run, afterwards updated with what changed.
+
+    Every array handed to DAQP is a new one: the Model keeps pointers to them (it reads H and f again in its
+    proximal iterations), so they must never change after the hand-over."""
+
+    def __init__(self, layout: Layout, settings: dict) -> None:
+        self.form = _Form(layout)
+        self.settings = settings
+        self.model: daqp.Model | None = None
+        self.sent: tuple = ()  # the bytes of the Px, q, Ax and (l, u) the model holds
+        self.time_limit = 0.0  # the model's time_limit setting (0: none)
+
+    def run(self, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, l: np.ndarray, u: np.ndarray,
+            time_limit: float | None = None) -> tuple[int, np.ndarray | None, int]:
+        """(DAQP's exit flag, x or None, iterations) of one solve (a negative flag from the set-up or the
+        update: that flag, no x)."""
+        form = self.form
+        data = (Px.tobytes(), q.tobytes(), Ax.tobytes(), l.tobytes() + u.tobytes())
+        limit = 0.0 if time_limit is None else max(time_limit, 1e-9)
+        if self.model is None:
+            model = daqp.Model()
+            model.settings = dict(self.settings, time_limit=limit)
+            bu, bl = form.bounds(l, u)
+            flag, _ = model.setup(form.H(Px), q.copy(), form.A(Ax), bu, bl, form.sense.copy())
+            if flag < 0:
+                return flag, None, 0
+            self.model, self.time_limit = model, limit
+        else:
+            model = self.model
+            changed: dict = {}
+            old = self.sent
+            if data[0] != old[0]:
+                changed["H"] = form.H(Px)
+            if data[1] != old[1]:
+                changed["f"] = q.copy()
+            if data[2] != old[2]:
+                changed["A"] = form.A(Ax)
+            if data[3] != old[3]:
+                changed["bupper"], changed["blower"] = form.bounds(l, u)
+            if changed:
+                flag = model.update(**changed)
+                if flag < 0:
+                    return flag, None, 0
+            if limit != self.time_limit:
+                model.settings = {"time_limit": limit}
+                self.time_limit = limit
+        self.sent = data
+        x, _, flag, info = model.solve()
+        return flag, x, info["iterations"]
+
+
+class DAQPBackend:
+    circle = "polygon"  # friction circles: the inscribed polygon (options.polygon_sides)
+
+    def __init__(self, name: str = "daqp", settings: dict | None = None) -> None:
+        self.name = name
+        self.settings = dict(SETTINGS, **(settings or {}))
+        self._workspaces: dict = {}
+
+    def reset(self) -> None:
+        """Drop every Model: the next solve sets DAQP up afresh, as a new backend would (a set-up is about
+        20 us here, so nothing is kept)."""
+        self._workspaces.clear()
+
+    def _discard(self, key) -> None:
+        """Forget a structure's Model after a solve without an answer (its working set is not reliable)."""
+        self._workspaces.pop(key, None)
+
+    def _run(self, key, layout, Px, q, Ax, l, u, time_limit=None) -> tuple[int, np.ndarray | None, int]:
+        ws = self._workspaces.get(key)
+        if ws is None:
+            ws = self._workspaces[key] = _Workspace(layout, self.settings)
+        flag, x, its = ws.run(Px, q, Ax, l, u, time_limit)
+        if flag <= 0 or x is None or not np.isfinite(x).all():
+            self._discard(key)  # a failed solve leaves no trace: the next call starts from a new Model
+        return flag, x, its
+
+    def _qp(self, key):
+        def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
+            # x0 is not used: the Model starts from the working set of the previous subproblem
+            flag, x, its = self._run(key, layout, Px, q, Ax, l, u, time_limit)
+            if flag > 0:
+                return x, describe(flag), its
+            return None, describe(flag), its
+        return qp_solve
+
+    def solve(self, problem: AllocationProblem) -> Solution:
+        refused = check_convex(problem, self.name)
+        if refused is not None:
+            return refused
+        key = (problem.structure_key, problem.criterion.name, problem.criterion.delta > 0, "qp")
+        if is_barrier(problem.criterion.name):
+            sol = solve_sqp(problem, self._qp(key), self.name)
+            if sol.status != "optimal":
+                self._discard(key)
+            return sol
+        # daqp is not among solvers.deadlines.UNBOUNDED_SOLVERS: no default budget, options.time_limit only
+        deadline = deadline_after(problem.options.time_limit)
+        layout = layout_for(problem)
+        Px, q, Ax, l, u = layout.fill(problem)
+        flag, x, its = self._run(key, layout, Px, q, Ax, l, u, remaining(deadline))
+        if flag > 0 and x is not None:
+            return accept(problem, x[:problem.m].copy(), self.name, iterations=its,
+                          info={"status": describe(flag), "exitflag": flag})
+        if flag == TIME_LIMIT:
+            return Solution(None, "time_limit", its, message=f"daqp: {describe(flag)} after {its} iterations")
+        if flag == INFEASIBLE:
+            return Solution(None, "infeasible", its, message=f"daqp: {describe(flag)}")
+        return classify_failure(problem, self.name, f"{describe(flag)} after {its} iterations")
+
+
+def create(name: str = "daqp") -> DAQPBackend:
+    return DAQPBackend(name)
