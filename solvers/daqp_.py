@@ -10,18 +10,27 @@ on x (here every variable's one-variable range of the layout: tau's limits, w's 
 rest dense general rows: C^T tau = F (sense 5: an equality), the |.| lifting rows and the polygons' rows.
 
 H is only positive semidefinite: the t_j of the |.| lifting have no curvature (and delta = 0 has no w either).
-H is diagonal, so DAQP's semi-proximal method regularises those coordinates alone (eps_prox < 0, its automatic
-choice) and iterates proximal points until two are within eta_prox / eps_prox of each other, a stationarity
-test of size eta_prox on the gradient. DAQP's automatic eta_prox is 1e-6, which left torques 2.3e-7 N m from
-Clarabel's on the paper trajectory (warm-started; 7e-10 from a fresh Model): 1e-10 stops them within 5e-8 N m
-of osqp and Clarabel (at the worst step Clarabel is the one off: osqp agrees with daqp to 1e-14 there) for
-about two more proximal iterations on average (docs/solvers.md). primal_tol 1e-9 (DAQP's default 1e-6) so that
-the lifting rows t_j >= |tau_j - w_j|, and with them the energy, hold to the tolerance the other backends meet.
+H is diagonal, so DAQP's semi-proximal method regularises those coordinates alone, with curvature eps_prox, and
+iterates proximal points until two are within eta_prox / eps_prox of each other (a stationarity test of size
+eta_prox on the gradient). Settings, measured against Clarabel and OSQP on the paper trajectory (every 2nd
+step, as computed and 20x) and the agreement corpus (docs/solvers.md):
+- eps_prox = 1e-2 instead of DAQP's automatic 1e-6: with 1e-6 the exact energy (delta = 0) came out up to
+  2e-9 (relative) above the references' criterion value (torques 1e-10 off the kinks, times slopes
+  kappa_a + |qd|); with 1e-2, of the order of tau's curvature 2 kappa_b and t's cost kappa_a + |qd|/2, it is
+  never more than 5e-13 above OSQP's over the corpus, for about two more iterations (a fraction of a
+  microsecond each; the time per step did not change measurably). 1 was too large (53 iterations per step).
+- eta_prox = 1e-10 instead of the automatic 1e-6: 1e-6 left torques 2.3e-7 N m from Clarabel's on the paper
+  trajectory when warm-started (7e-10 from a new Model); 1e-10 keeps them within 1e-8 N m of the closer of
+  OSQP and Clarabel.
+- primal_tol = 1e-9 (DAQP's default 1e-6): the lifting rows t_j >= |tau_j - w_j|, and so the energy, hold to
+  the tolerance the other backends meet.
 
-Time limits: DAQP 0.11's own wall-clock limit (the time_limit setting, seconds, 0 = none; exit flag -7),
-checked between its iterations. Without options.time_limit none is set: an active-set method ends after
-finitely many working sets (DAQP's iter_limit, 10000, and its cycling test are the safety net), as the
-qpsolvers:daqp path has none either (solvers.deadlines).
+Time limits: options.time_limit becomes DAQP's own wall-clock limit (daqp >= 0.11: the time_limit setting, in
+seconds, 0 = none; exit flag -7), which DAQP reads every 32 iterations (measured, daqp 0.11.0): a solve that
+needs fewer (a warm step needs about 5, a cold one up to ~80 on the agreement corpus, at well under a
+microsecond each) ends regardless. Without options.time_limit there is none: daqp is not among
+solvers.deadlines.UNBOUNDED_SOLVERS (an active-set method ends after finitely many working sets; DAQP's
+iter_limit, 10000, and its cycling test are the safety net), so no default budget either.
 """
 
 from __future__ import annotations
@@ -34,7 +43,7 @@ from solvers.deadlines import deadline_after, remaining
 from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
 
-SETTINGS = dict(primal_tol=1e-9, eta_prox=1e-10)  # the rest DAQP's defaults (eps_prox automatic): docstring
+SETTINGS = dict(eps_prox=1e-2, eta_prox=1e-10, primal_tol=1e-9)  # the rest DAQP's defaults (docstring)
 DAQP_INF = 1e30  # DAQP's infinity: bounds are clipped to +-DAQP_INF
 EQUALITY = 5  # DAQP's sense of an equality row (active and immutable)
 # DAQP's exit flags (its include/constants.h): > 0 a solution, < 0 none
@@ -182,7 +191,6 @@ class DAQPBackend:
             if sol.status != "optimal":
                 self._discard(key)
             return sol
-        # daqp is not among solvers.deadlines.UNBOUNDED_SOLVERS: no default budget, options.time_limit only
         deadline = deadline_after(problem.options.time_limit)
         layout = layout_for(problem)
         Px, q, Ax, l, u = layout.fill(problem)

@@ -27,7 +27,7 @@ from allocator import (
 from allocator.kinematics import constraint_matrix
 from allocator.trajectory import trajectory_states
 
-BACKENDS = ["osqp", "clarabel", "cvxpy", "newton", "gpm", "qpsolvers:daqp"]
+BACKENDS = ["osqp", "clarabel", "cvxpy", "newton", "gpm", "daqp", "qpsolvers:daqp"]
 COMPARED = [f.name for f in fields(AllocationResult)
             if f.name not in ("solve_time_ms", "optimality_measure", "objective_measure", "power_measure")]
 COMPARED += ["objective", "power"]  # evaluated on access
@@ -76,7 +76,7 @@ def test_reset_answers_as_a_fresh_allocator(traj, backend):
         same(a, b)
 
 
-@pytest.mark.parametrize("backend", ["osqp", "newton", "clarabel"])
+@pytest.mark.parametrize("backend", ["osqp", "newton", "clarabel", "daqp"])
 def test_stepping_meets_every_wrench_and_matches_fresh_answers(traj, backend):
     """Along the trajectory the warm-started Allocator meets each step's wrench and reaches the optimum a
     fresh one reaches (warm starts change iterations, not the answer beyond the solvers' tolerance)."""
@@ -122,7 +122,7 @@ def test_step_many_validates_every_item_before_solving(traj):
     assert a._previous is None  # nothing was solved
 
 
-@pytest.mark.parametrize("backend", ["osqp", "newton", "clarabel"])
+@pytest.mark.parametrize("backend", ["osqp", "newton", "clarabel", "daqp"])
 def test_one_allocator_per_thread_gives_the_serial_answers(traj, backend):
     robot, st = traj
     ks = list(range(0, 80, 2))

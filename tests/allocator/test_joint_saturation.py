@@ -16,7 +16,7 @@ import pytest
 from allocator import Allocator, allocate, load_robot
 from allocator.problem import SATURATION_TOL, joint_saturation
 
-BACKENDS = ["osqp", "clarabel", "gpm", "newton", "cvxpy"]
+BACKENDS = ["osqp", "clarabel", "gpm", "newton", "cvxpy", "daqp"]
 ZERO = [0.0, 0.0, 0.0, 0.0]
 
 

@@ -57,7 +57,7 @@ def test_tiny_radius_is_refused():
     assert e.value.field == "wheels[0].radius"
 
 
-@pytest.mark.parametrize("backend", ["osqp", "clarabel", "cvxpy"])
+@pytest.mark.parametrize("backend", ["osqp", "clarabel", "cvxpy", "daqp"])
 def test_answers_do_not_depend_on_earlier_calls(backend):
     """Item 11: the same problem's answer depended on what the backend solved before (up to 3.5e-5 N m).
     A reset Allocator answers as a fresh one (bit for bit; osqp, which keeps its set-up's scaling, to 1e-7 N m);

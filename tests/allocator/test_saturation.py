@@ -14,7 +14,7 @@ from allocator.kinematics import constraint_matrix
 
 PHI = [0.1, 0.2, 0.3, 0.4]
 QD = [1, 0, 1, 0, 1, 0, 1, 0]
-BACKENDS = ["osqp", "clarabel", "cvxpy", "newton", "gpm", "qpsolvers:daqp", "qpsolvers:quadprog"]
+BACKENDS = ["osqp", "clarabel", "cvxpy", "newton", "gpm", "daqp", "qpsolvers:daqp", "qpsolvers:quadprog"]
 
 
 def reachable(C, F, lo, up) -> bool:
@@ -99,7 +99,7 @@ def test_coincident_wheel_centres_no_linalg_error(backend):
 
 
 # --- direction-preserving and weighted saturation -------------------------------------------------------
-@pytest.mark.parametrize("backend", ["osqp", "clarabel", "newton", "gpm", "qpsolvers:daqp"])
+@pytest.mark.parametrize("backend", ["osqp", "clarabel", "newton", "gpm", "daqp", "qpsolvers:daqp"])
 def test_preserve_direction_scales_the_wrench(robot, backend):
     """Issue 14: [2000, -10, 3] came back bent ([1504, 162, -48] unallocated). Under preserve_direction the
     unallocated part is (1 - alpha) F with alpha the largest reachable scale, checked by bisection on an LP."""

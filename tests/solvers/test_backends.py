@@ -10,7 +10,7 @@ from allocator.backends import backend_spec
 from allocator.feasibility import closest_wrench
 from allocator.trajectory import trajectory_states
 
-CONVEX = ["osqp", "clarabel", "cvxpy", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp",
+CONVEX = ["osqp", "clarabel", "cvxpy", "daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp",
           "qpsolvers:piqp", "qpsolvers:highs", "qpsolvers:osqp", "qpsolvers:clarabel", "qpsolvers:scs"]
 
 
@@ -20,9 +20,9 @@ def steps():
     return robot, trajectory_states(robot, duration=30.0)
 
 
-@pytest.mark.parametrize("name", ["osqp", "clarabel", "cvxpy"])
+@pytest.mark.parametrize("name", ["osqp", "clarabel", "cvxpy", "daqp"])
 def test_set_up_once_per_structure_and_updated_in_place(steps, name):
-    """Along a trajectory an Allocator's backend keeps one solver (osqp, clarabel) or compiled model (cvxpy)
+    """Along a trajectory an Allocator's backend keeps one solver (osqp, clarabel, daqp) or compiled model (cvxpy)
     per structure, and its in-place updated answers equal those of a backend built from scratch for every
     step."""
     robot, st = steps
@@ -33,7 +33,7 @@ def test_set_up_once_per_structure_and_updated_in_place(steps, name):
         p = build_problem(robot, st.steering[k], 30 * st.wrench[k], st.joint_velocity[k], "energy")
         b = fresh.solve(p)
         assert np.max(np.abs(a.torques - b.torques)) <= 1e-6
-    cache = {"osqp": "_workspaces", "clarabel": "_solvers", "cvxpy": "_models"}[name]
+    cache = {"osqp": "_workspaces", "clarabel": "_solvers", "cvxpy": "_models", "daqp": "_workspaces"}[name]
     assert len(getattr(alloc._backend, cache)) == 1
 
 

@@ -13,7 +13,7 @@ from allocator.interface import build_problem
 from allocator.presets import preset
 
 EXACT = [b for b in ("clarabel", "cvxpy") if b in installed_backends()]
-POLYGON = [b for b in ("osqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:clarabel")
+POLYGON = [b for b in ("osqp", "daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:clarabel")
            if b in installed_backends()]
 MU = 0.6
 

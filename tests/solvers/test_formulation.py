@@ -10,7 +10,7 @@ from allocator import allocate, build_problem, load_robot, make_options
 from allocator.energy import smooth_abs, smooth_pos
 from solvers.qp import envelope_abs, layout_for
 
-CONVEX_BACKENDS = ["osqp", "clarabel", "cvxpy", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp",
+CONVEX_BACKENDS = ["osqp", "clarabel", "cvxpy", "daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp",
                    "qpsolvers:piqp", "qpsolvers:highs"]
 
 

@@ -18,8 +18,8 @@ from solvers.sqp import scaled_subproblem, solve_sqp
 from studies import agreement as A
 
 HARD = {
-    "random#27 n=8 frac=0.999": ("qpsolvers:clarabel", "qpsolvers:osqp", "osqp", "qpsolvers:proxqp"),
-    "random#0 n=2 frac=0.999": ("qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:highs", "qpsolvers:proxqp",
+    "random#27 n=8 frac=0.999": ("qpsolvers:clarabel", "qpsolvers:osqp", "osqp", "qpsolvers:proxqp", "daqp"),
+    "random#0 n=2 frac=0.999": ("daqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:highs", "qpsolvers:proxqp",
                                 "qpsolvers:osqp"),
     "random#10 n=5 frac=0.999": ("qpsolvers:osqp", "qpsolvers:piqp"),
 }

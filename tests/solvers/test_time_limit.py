@@ -50,7 +50,7 @@ def test_a_tiny_time_limit_stops_the_solver(paper_robot, paper_states, backend, 
     assert np.max(np.abs(free.torques - roomy.torques)) <= 1e-7
 
 
-@pytest.mark.parametrize("backend", ["osqp", "qpsolvers:daqp", "qpsolvers:quadprog"])
+@pytest.mark.parametrize("backend", ["osqp", "daqp", "qpsolvers:daqp", "qpsolvers:quadprog"])
 def test_sqp_at_its_time_limit_returns_its_feasible_iterate(paper_robot, paper_states, backend):
     if not backend_spec(backend).installed:
         pytest.skip(f"{backend} not installed")
