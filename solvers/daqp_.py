@@ -14,13 +14,16 @@ H is diagonal, so DAQP's semi-proximal method regularises those coordinates alon
 iterates proximal points until two are within eta_prox / eps_prox of each other (a stationarity test of size
 eta_prox on the gradient). Settings, measured against Clarabel and OSQP on the paper trajectory (every 2nd
 step, as computed and 20x) and the agreement corpus (docs/solvers.md):
-- eps_prox = 1e-2 instead of DAQP's automatic 1e-6: with 1e-6 the exact energy (delta = 0) came out up to
-  2e-9 (relative) above the references' criterion value (torques 1e-10 off the kinks, times slopes
-  kappa_a + |qd|); with 1e-2, of the order of tau's curvature 2 kappa_b and t's cost kappa_a + |qd|/2, it is
-  never more than 5e-13 above OSQP's over the corpus, for about two more iterations (a fraction of a
-  microsecond each; the time per step did not change measurably). 1 was too large (53 iterations per step).
+- eps_prox = -1e-2: DAQP's automatic policy (negative: proximal terms only on the coordinates without
+  curvature, none when H is positive definite, as for min_norm) at magnitude 1e-2 instead of its 1e-6. With
+  1e-6 the exact energy (delta = 0) came out up to 2e-9 (relative) above the references' criterion value
+  (torques 1e-10 off the kinks, times slopes kappa_a + |qd|); with 1e-2, of the order of tau's curvature
+  2 kappa_b and t's cost kappa_a + |qd|/2, it is never more than 5e-13 above OSQP's over the agreement corpus,
+  for about one more iteration per step (a fraction of a microsecond; the step time did not change
+  measurably). +1e-2 (forced on every coordinate) gave the same answers but 5 iterations instead of 1 for
+  min_norm; 1e-3 left 3e-11; 1 took 53 iterations per step.
 - eta_prox = 1e-10 instead of the automatic 1e-6: 1e-6 left torques 2.3e-7 N m from Clarabel's on the paper
-  trajectory when warm-started (7e-10 from a new Model); 1e-10 keeps them within 1e-8 N m of the closer of
+  trajectory when warm-started (7e-10 from a new Model); 1e-10 keeps them within 4e-8 N m of the closer of
   OSQP and Clarabel.
 - primal_tol = 1e-9 (DAQP's default 1e-6): the lifting rows t_j >= |tau_j - w_j|, and so the energy, hold to
   the tolerance the other backends meet.
@@ -43,7 +46,7 @@ from solvers.deadlines import deadline_after, remaining
 from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
 from solvers.sqp import solve_sqp
 
-SETTINGS = dict(eps_prox=1e-2, eta_prox=1e-10, primal_tol=1e-9)  # the rest DAQP's defaults (docstring)
+SETTINGS = dict(eps_prox=-1e-2, eta_prox=1e-10, primal_tol=1e-9)  # the rest DAQP's defaults (docstring)
 DAQP_INF = 1e30  # DAQP's infinity: bounds are clipped to +-DAQP_INF
 EQUALITY = 5  # DAQP's sense of an equality row (active and immutable)
 # DAQP's exit flags (its include/constants.h): > 0 a solution, < 0 none

@@ -35,9 +35,9 @@ def _closest(r, refs) -> float:
 @pytest.mark.parametrize("criterion,delta", CONFIGS)
 def test_agrees_with_clarabel_and_osqp_along_the_paper_trajectory(paper, criterion, delta):
     """Warm-started Allocators side by side, the wrench as computed and scaled 20x (near the limits): the daqp
-    torques are within 1e-6 N m of the closer of Clarabel and OSQP (measured over the whole trajectory: 2.6e-7)
-    and 2e-5 of both (Clarabel's barrier answers are the loosest: 5.7e-6 measured), and no reference spends
-    less (criterion value) by more than 1e-9."""
+    torques are within 1e-6 N m of the closer of Clarabel and OSQP (measured over the whole trajectory: 4e-8)
+    and 2e-5 of both (Clarabel's barrier answers are the loosest: 6e-6 measured), and no reference spends
+    less (criterion value) by more than 1e-9 (measured: 4e-12)."""
     robot, st = paper
     alloc = {b: Allocator(robot, criterion, b, delta=delta) for b in ("daqp", "clarabel", "osqp")}
     worst = 0.0
