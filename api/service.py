@@ -76,6 +76,8 @@ class AllocatorPool:
             alloc = idle.pop() if idle else None
             if alloc is not None:
                 self._count -= 1
+                if not idle:  # no empty list stays behind: the eviction below takes the oldest key's first
+                    del self._idle[key]
         if alloc is None:
             alloc = build()
         ok = False

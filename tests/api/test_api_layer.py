@@ -37,6 +37,25 @@ def test_pool_is_bounded_least_recently_used_first():
     assert list(pool._idle) == [(7,), (8,), (9,)]
 
 
+def test_pool_evicts_while_the_oldest_kind_is_all_lent_out():
+    """Regression (the load test, once a 14th backend made its kinds outnumber the capacity): a kind whose only
+    Allocator was lent out left an empty list as the oldest entry, and the eviction's pop(0) raised IndexError
+    on the next give-back beyond the capacity."""
+    pool = AllocatorPool(capacity=1)
+
+    def build():
+        return Allocator("paper-4pcw", backend="gpm")
+
+    with pool.lend(("a",), build):
+        pass
+    with pool.lend(("a",), build) as a:  # the kind's one idle Allocator, lent out
+        for kind in ("b", "c"):
+            with pool.lend((kind,), build):
+                pass
+        assert len(pool) == 1 and list(pool._idle) == [("c",)]
+    assert len(pool) == 1 and list(pool._idle) == [("a",)] and pool._idle[("a",)] == [a]
+
+
 def test_pool_resets_what_it_lends():
     """A borrowed Allocator carries no warm start of the request before it."""
     pool = AllocatorPool()
