@@ -61,7 +61,10 @@ if "time_limit" not in daqp.Model().settings:  # an older daqp silently ignores 
 
 def describe(flag: int) -> str:
     """DAQP's exit flag as words, with the number (messages and Solution.info)."""
-    return f"{FLAGS.get(flag, 'unknown exit flag')} (exit flag {flag})"
+    return DESCRIPTIONS.get(flag) or f"{FLAGS.get(flag, 'unknown exit flag')} (exit flag {flag})"
+
+
+DESCRIPTIONS = {flag: f"{words} (exit flag {flag})" for flag, words in FLAGS.items()}  # formatted once
 
 
 class _Form:
@@ -171,7 +174,7 @@ class DAQPBackend:
         if ws is None:
             ws = self._workspaces[key] = _Workspace(layout, self.settings)
         flag, x, its = ws.run(Px, q, Ax, l, u, time_limit)
-        if flag <= 0 or x is None or not np.isfinite(x).all():
+        if flag <= 0 or x is None:
             self._discard(key)  # a failed solve leaves no trace: the next call starts from a new Model
         return flag, x, its
 
@@ -179,8 +182,10 @@ class DAQPBackend:
         def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
             # x0 is not used: the Model starts from the working set of the previous subproblem
             flag, x, its = self._run(key, layout, Px, q, Ax, l, u, time_limit)
-            if flag > 0:
+            if flag > 0 and np.isfinite(x).all():
                 return x, describe(flag), its
+            if flag > 0:
+                self._discard(key)  # a non-finite iterate leaves no trace
             return None, describe(flag), its
         return qp_solve
 
@@ -199,8 +204,11 @@ class DAQPBackend:
         Px, q, Ax, l, u = layout.fill(problem)
         flag, x, its = self._run(key, layout, Px, q, Ax, l, u, remaining(deadline))
         if flag > 0 and x is not None:
-            return accept(problem, x[:problem.m].copy(), self.name, iterations=its,
-                          info={"status": describe(flag), "exitflag": flag})
+            sol = accept(problem, x[:problem.m].copy(), self.name, iterations=its,
+                         info={"status": describe(flag), "exitflag": flag})
+            if sol.status != "optimal" and not np.isfinite(x).all():
+                self._discard(key)  # a non-finite iterate leaves no trace: the next call starts anew
+            return sol
         if flag == TIME_LIMIT:
             return Solution(None, "time_limit", its, message=f"daqp: {describe(flag)} after {its} iterations")
         if flag == INFEASIBLE:

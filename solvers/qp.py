@@ -249,8 +249,11 @@ class Layout:
             Px[:m] = 2.0 * crit.weights
         if self.energy:
             kb, c, lin = energy_coefficients(crit)
-            Px[:m] += 2.0 * kb
-            q[:m] += lin
+            if self.quadratic:
+                Px[:m] += 2.0 * kb
+            else:
+                Px[:m] = 2.0 * kb
+            q[:m] = lin  # nothing else writes q[:m]
             q[self.i_t:self.i_t + m] = c
             if self.smooth:
                 Px[self.i_w:self.i_w + m] = c / crit.delta

@@ -256,11 +256,16 @@ def naive_cvxpy_step(robot, steering, wrench, joint_velocity):
 NAIVE_BLOCK = 10
 
 
-def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] = ("newton", "osqp")) -> dict:
+NAIVE_CONTENDERS = ("newton", "osqp", "daqp")  # our fastest energy backends (daqp where it is installed)
+
+
+def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] | None = None) -> dict:
     """cvxpy rebuilt per step against `Allocator.step` of each backend (energy), on the same steps, in
     blocks of NAIVE_BLOCK steps per contender, the order rotating from block to block. Our side runs warm
     inside its block as in a control loop (a cvxpy call between two of ours would evict ours from the
-    caches). The target compares with the fastest of `backends`."""
+    caches). The target compares with the fastest of `backends` (default: NAIVE_CONTENDERS installed here)."""
+    if backends is None:
+        backends = [b for b in NAIVE_CONTENDERS if b in installed_backends()]
     robot, items = paper.robot, list(range(min(steps, len(paper))))
     allocators = {b: Allocator(robot, "energy", b) for b in backends}
     tau: dict[str, dict] = {name: {} for name in ("cvxpy", *backends)}

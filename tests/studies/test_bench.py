@@ -94,7 +94,7 @@ def test_every_named_target(full):
     assert by["step_p99_osqp_ms"]["value"] == by["step_p99_osqp_ms"]["ours_p99_ms"]
     assert "setup" in by["osqp_overhead"]["method"] and "Bare = " in by["osqp_overhead"]["method"]
     naive = by["naive_cvxpy_speedup"]
-    assert naive["fastest"] in ("newton", "osqp") and set(naive["backends"]) == {"newton", "osqp"}
+    assert naive["fastest"] in ("newton", "osqp", "daqp") and set(naive["backends"]) == {"newton", "osqp", "daqp"}
     for b in naive["backends"].values():
         assert b["max_torque_deviation"] < 0.5  # exact against smoothed energy: close, not equal
     assert by["step_vs_bare_osqp"]["max_torque_deviation"] < 1e-3  # the same problems
