@@ -182,7 +182,7 @@ class DAQPBackend:
         def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
             # x0 is not used: the Model starts from the working set of the previous subproblem
             flag, x, its = self._run(key, layout, Px, q, Ax, l, u, time_limit)
-            if flag > 0 and np.isfinite(x).all():
+            if flag > 0 and x is not None and np.isfinite(x).all():
                 return x, describe(flag), its
             if flag > 0:
                 self._discard(key)  # a non-finite iterate leaves no trace
