@@ -9,7 +9,8 @@ from dataclasses import replace
 from allocator.problem import AllocationProblem
 
 # the time-limit setting of each solver, under the name its own API (and qpsolvers / cvxpy) takes, in seconds;
-# solvers not listed have none (daqp, piqp, proxqp, quadprog): there the SQP still stops between subproblems
+# solvers not listed have none through these interfaces (piqp, proxqp, quadprog, and daqp through qpsolvers; the daqp
+# backend sets DAQP's own time_limit itself, solvers/daqp_.py): there the SQP still stops between subproblems
 TIME_LIMIT_SETTING = {"osqp": "time_limit", "clarabel": "time_limit", "highs": "time_limit", "scs": "time_limit_secs"}
 NO_TIME_LIMIT = {"osqp": 1e10, "clarabel": float("inf"), "highs": float("inf"), "scs": 0.0}  # each one's default
 
