@@ -17,6 +17,7 @@ from . import errors
 from .admission import Admission
 from .errors import error_body
 from .metrics import Metrics, MetricsMiddleware
+from .models import BatchRequest
 from .routers import allocate, backends, health, robots, stream
 from .routers import metrics as metrics_router
 from .routers.common import require_token
@@ -42,7 +43,8 @@ class Gate:
     request without the right bearer token gets 401 before its body is read; a body over PCW_MAX_BODY_BYTES
     gets 413 (by Content-Length, or as it streams); a body that takes longer than PCW_BODY_TIMEOUT gets 408
     (no half-open upload holds a connection); a batch with more than PCW_MAX_BATCH items gets 422 before
-    the body is validated (one json.loads, no models). Then a well-formed POST /v1/allocate or
+    any item is solved (counted on the validated request, or, when the body does not validate, on one
+    json.loads of it, so that a long batch is refused for its length first). Then a well-formed POST /v1/allocate or
     /v1/allocate/batch is answered by `allocate.serve_fast` (the same validation and answer as its FastAPI
     route, without FastAPI's per-request machinery); everything else goes on to FastAPI."""
 
@@ -79,7 +81,7 @@ class Gate:
             return await _respond(send, 408, error_body("request_timeout", f"the request body did not arrive "
                                                         f"within {settings.body_timeout} s (PCW_BODY_TIMEOUT)"))
         body = b"".join(chunks)
-        data = allocate.NOT_PARSED
+        data: object = allocate.NOT_PARSED
         if path.rstrip("/") == "/v1/allocate/batch":
             count, data = _batch_items(body)
             if count is not None and count > settings.max_batch:
@@ -111,16 +113,19 @@ def _bearer_ok(header: bytes | None, token: str) -> bool:
     return secrets.compare_digest(header[7:].strip(), token.encode("ascii"))
 
 
-def _batch_items(body: bytes) -> tuple[int | None, object]:
+def _batch_items(body: bytes) -> tuple[int | None, BatchRequest | None]:
     """How many items a batch body holds (None when it is not a JSON object with an items list: the
-    model's validation then says what is wrong), and the parsed body (for the fast path, which then does not
-    parse it again; `allocate.NOT_PARSED` when it is not JSON)."""
+    model's validation then says what is wrong), and the validated request (for the fast path, which then
+    does not parse it again; None when the body does not validate: the fast path leaves it to the route)."""
+    req = allocate.parse(BatchRequest, body)
+    if req is not None:
+        return len(req.items), req
     try:
         data = json.loads(body)
     except (ValueError, RecursionError):
-        return None, allocate.NOT_PARSED
+        return None, None
     items = data.get("items") if isinstance(data, dict) else None
-    return (len(items) if isinstance(items, list) else None), data
+    return (len(items) if isinstance(items, list) else None), None
 
 
 async def _respond(send: Send, status: int, body: dict, headers: list | None = None) -> None:

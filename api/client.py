@@ -1,4 +1,4 @@
-"""A small client of the WebSocket `/v1/stream` (SPEC section 8), on the `websockets` library (sync API).
+"""A small client of the WebSocket `/v1/stream` (SPEC section 8), on the `websockets` library.
 
 ```python
 from api.client import StreamClient
@@ -14,21 +14,47 @@ a stream the server closed raises `StreamClosed` with the close `code` and `reas
 1008 configuration error or refused token, 1009 frame too big). `submit()` and `receive()` pipeline steps
 (the server answers in order). The client imports nothing of the service or the library: a controller can
 use it alone, with `websockets` installed.
+
+The connection is websockets' sans-I/O protocol on a blocking socket that the thread waiting for an answer
+reads itself (`_Connection`), not websockets' threaded client, whose reader thread hands every message
+over to the waiting thread: one thread wake-up less per answer, and less CPU taken from a server on the
+same machine. It is opened as websockets' client opens one (its `connect` does the TCP, proxy and TLS
+set-up and follows redirects); a thread of its own answers the server's keepalive pings while nobody reads
+(it looks every few seconds), so an idle stream stays open as before.
 """
 
 from __future__ import annotations
 
 import json
+import select
+import socket
+import threading
+from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
-from websockets.exceptions import ConnectionClosed, InvalidStatus
-from websockets.sync.client import ClientConnection, connect
+from websockets.client import ClientProtocol
+from websockets.exceptions import ConnectionClosed, InvalidStatus, SecurityError
+from websockets.frames import Frame, Opcode
+from websockets.http11 import USER_AGENT, Response
+from websockets.protocol import CLOSED, OPEN
+from websockets.sync.utils import Deadline
+from websockets.uri import WebSocketURI, parse_uri
+
+_websockets_opener: Any
+try:  # websockets with `reconnect` (17.4 is pinned): its threaded client's opening (TCP, proxies, TLS, redirects)
+    from websockets.sync.client import reconnect as _websockets_opener
+except ImportError:  # pragma: no cover - older websockets: _PlainOpener
+    _websockets_opener = None
 
 __all__ = ["StreamClient", "StreamClosed", "StreamError", "stream_url"]
 
 STREAM_PATH = "/v1/stream"
+MAX_REDIRECTS = 10  # as websockets' client
+CLOSE_TIMEOUT = 10.0  # s to wait for the server's end of the closing handshake (websockets' default)
+KEEPALIVE_POLL = 5.0  # s between looks at an idle connection (the server pings every 20 s, waits 20 s)
+RECV_BYTES = 65536
 
 
 class StreamError(Exception):
@@ -74,8 +100,16 @@ def _config(robot, criterion, backend, options, limits, **extra) -> dict:
     return cfg
 
 
+_PLAIN_TYPES = frozenset({float, int, str, bool, type(None)})
+
+
 def _plain(x):
     """numpy arrays and scalars as JSON lists and numbers."""
+    kind = type(x)
+    if kind in _PLAIN_TYPES:  # what a frame mostly holds, returned as it is (as below, faster)
+        return x
+    if kind is list and all(type(v) in _PLAIN_TYPES for v in x):
+        return list(x)
     tolist = getattr(x, "tolist", None)
     if tolist is not None:
         return tolist()
@@ -84,6 +118,243 @@ def _plain(x):
     if isinstance(x, (list, tuple)):
         return [_plain(v) for v in x]
     return x
+
+
+class _PlainOpener:
+    """What `_Connection` uses of websockets' opener, without proxies or redirects (for a websockets without
+    `reconnect`): a TCP connection to the URI's host and port, TLS for wss with the default context."""
+
+    def __init__(self, url: str, additional_headers: Mapping[str, str] | None) -> None:
+        self.uri = url
+        self.ws_uri: WebSocketURI = parse_uri(url)
+        self.additional_headers = additional_headers
+
+    def open_socket(self, deadline: Deadline) -> socket.socket:
+        sock = socket.create_connection((self.ws_uri.host, self.ws_uri.port), timeout=deadline.timeout())
+        sock.settimeout(None)
+        return sock
+
+    def enable_tls(self, sock: socket.socket, deadline: Deadline) -> socket.socket:
+        import ssl
+
+        sock.settimeout(deadline.timeout())
+        sock = ssl.create_default_context().wrap_socket(sock, server_hostname=self.ws_uri.host)
+        sock.settimeout(None)
+        return sock
+
+    def process_redirect(self, exc: Exception) -> Exception:
+        return exc
+
+
+def _opener(url: str, headers: Mapping[str, str] | None, timeout: float | None) -> Any:
+    if _websockets_opener is None:
+        return _PlainOpener(url, headers)
+    return _websockets_opener(url, additional_headers=headers, open_timeout=timeout, compression=None,
+                              max_size=None)
+
+
+class _Connection:
+    """A WebSocket client connection: websockets' `ClientProtocol` (sans-I/O) on a blocking socket.
+
+    `recv` reads the socket in the calling thread (its timeout a select() before each read: the socket
+    itself stays blocking, so that a `send` from another thread meanwhile is a plain blocking write, as in
+    websockets' client); `_lock` guards the protocol; `_reading` is held by whoever reads the socket: the
+    caller of `recv`, or the keepalive thread, which looks every KEEPALIVE_POLL s whether data waits while
+    nobody reads (the server's pings, which the protocol answers) and keeps what it reads for `recv`. Raises
+    what websockets' threaded connection raises: ConnectionClosed once the connection is closed,
+    TimeoutError, and on opening InvalidStatus (a refused handshake) or the socket's errors."""
+
+    def __init__(self, url: str, headers: Mapping[str, str] | None, timeout: float | None) -> None:
+        self._lock = threading.Lock()
+        self._reading = threading.Lock()
+        self._messages: deque[str | bytes] = deque()
+        self._fragments: list[bytes] = []
+        self._text = True
+        self._stop = threading.Event()
+        self._open(url, headers, timeout)
+        self._keeper = threading.Thread(target=self._keep_alive, name="stream-client-keepalive", daemon=True)
+        self._keeper.start()
+
+    # --- opening ------------------------------------------------------------------------------------
+    def _open(self, url: str, headers: Mapping[str, str] | None, timeout: float | None) -> None:
+        """TCP (and proxy), TLS, the opening handshake; redirects followed as websockets' client does."""
+        opener = _opener(url, headers, timeout)
+        deadline = Deadline(timeout)
+        for _ in range(MAX_REDIRECTS):
+            try:
+                self._handshake(opener, deadline)
+                return
+            except Exception as exc:
+                target = opener.process_redirect(exc)
+                if isinstance(target, Exception):
+                    if target is exc:
+                        raise
+                    raise target from exc
+                opener.uri, opener.ws_uri = target, parse_uri(target)
+        raise SecurityError(f"more than {MAX_REDIRECTS} redirects")
+
+    def _handshake(self, opener: Any, deadline: Deadline) -> None:
+        sock = opener.open_socket(deadline)  # blocking (no timeout), as websockets leaves it
+        try:
+            if sock.family in (socket.AF_INET, socket.AF_INET6):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, True)
+            if opener.ws_uri.secure:
+                sock = opener.enable_tls(sock, deadline)
+            self.sock = sock
+            self.protocol = protocol = ClientProtocol(opener.ws_uri, max_size=None)
+            request = protocol.connect()
+            if opener.additional_headers is not None:
+                request.headers.update(opener.additional_headers)
+            request.headers.setdefault("User-Agent", USER_AGENT)
+            with self._lock:
+                protocol.send_request(request)
+                self._flush()
+            with self._reading:
+                answered = False
+                while not answered:
+                    for event in self._read(deadline.timeout()):
+                        if isinstance(event, Response):
+                            answered = True
+                            if protocol.handshake_exc is not None:
+                                raise protocol.handshake_exc
+                        else:
+                            self._take(event)  # a frame that came with the response
+                    if not answered and protocol.state is CLOSED:  # the connection ended first
+                        raise protocol.handshake_exc or ConnectionError("connection closed during the handshake")
+        except BaseException:
+            sock.close()
+            raise
+
+    # --- the socket ---------------------------------------------------------------------------------
+    def _flush(self) -> None:
+        """Write what the protocol has to send (holding _lock); b"" is the end of our side of the stream."""
+        for data in self.protocol.data_to_send():
+            if data:
+                self.sock.sendall(data)
+            else:
+                try:
+                    self.sock.shutdown(socket.SHUT_WR)
+                except OSError:
+                    pass
+
+    def _readable(self, timeout: float | None) -> bool:
+        pending = getattr(self.sock, "pending", None)  # TLS: bytes decrypted already, not in the socket
+        if pending is not None and pending():
+            return True
+        return bool(select.select([self.sock], [], [], timeout)[0])
+
+    def _read(self, timeout: float | None) -> list:
+        """One read of the socket (waiting at most `timeout` s: TimeoutError) fed to the protocol; the
+        events. The end of the stream, or a socket error, closes the protocol (state CLOSED)."""
+        if not self._readable(timeout):
+            raise TimeoutError("timed out")
+        try:
+            data = self.sock.recv(RECV_BYTES)
+        except OSError:
+            data = b""
+        with self._lock:
+            if data:
+                self.protocol.receive_data(data)
+            else:
+                self.protocol.receive_eof()
+            events = self.protocol.events_received()
+            try:
+                self._flush()  # pongs, the reply to a close frame
+            except OSError:
+                self.protocol.receive_eof()
+        return events
+
+    def _take(self, event: Any) -> None:
+        """A frame received (holding _reading): a whole message joins the queue (the protocol answers pings)."""
+        if not isinstance(event, Frame) or event.opcode not in (Opcode.TEXT, Opcode.BINARY, Opcode.CONT):
+            return
+        if event.opcode is not Opcode.CONT:
+            self._text = event.opcode is Opcode.TEXT
+            self._fragments = []
+        self._fragments.append(bytes(event.data))
+        if not event.fin:
+            return
+        data = b"".join(self._fragments)
+        self._fragments = []
+        if not self._text:
+            self._messages.append(data)
+            return
+        try:
+            self._messages.append(data.decode())
+        except UnicodeDecodeError:
+            with self._lock:
+                self.protocol.fail(1007, "invalid UTF-8")  # as websockets' connection does
+                self._flush()
+
+    # --- messages -----------------------------------------------------------------------------------
+    def send(self, text: str) -> None:
+        with self._lock:
+            if self.protocol.state is OPEN:
+                self.protocol.send_text(text.encode())
+                try:
+                    self._flush()
+                    return
+                except OSError:
+                    self.protocol.receive_eof()
+        self._wait_closed()
+        raise self.protocol.close_exc
+
+    def recv(self, timeout: float | None = None) -> str | bytes:
+        """The next message (text as str); TimeoutError when none arrives within `timeout` s."""
+        deadline = Deadline(timeout)
+        with self._reading:
+            while not self._messages:
+                if self.protocol.state is CLOSED:
+                    raise self.protocol.close_exc
+                for event in self._read(deadline.timeout()):
+                    self._take(event)
+            return self._messages.popleft()
+
+    # --- closing ------------------------------------------------------------------------------------
+    def _wait_closed(self, timeout: float = CLOSE_TIMEOUT) -> None:
+        """Read (keeping nothing new) until the protocol is closed, at most `timeout` s; close the socket."""
+        deadline = Deadline(timeout)
+        if self._reading.acquire(timeout=timeout):  # another thread may be reading
+            try:
+                while self.protocol.state is not CLOSED:
+                    self._read(deadline.timeout())
+            except TimeoutError:
+                pass
+            finally:
+                self._reading.release()
+        self._stop.set()
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        with self._lock:
+            self.protocol.receive_eof()
+
+    def close(self) -> None:
+        """The closing handshake (code 1000), waited for at most CLOSE_TIMEOUT s; then the socket is closed."""
+        with self._lock:
+            if self.protocol.state is OPEN:
+                self.protocol.send_close(1000)
+                try:
+                    self._flush()
+                except OSError:
+                    self.protocol.receive_eof()
+        self._wait_closed()
+
+    def _keep_alive(self) -> None:
+        while not self._stop.wait(KEEPALIVE_POLL):
+            if not self._reading.acquire(blocking=False):
+                continue  # someone reads: pings are answered
+            try:
+                while self.protocol.state is not CLOSED and self._readable(0.0):
+                    for event in self._read(0.0):
+                        self._take(event)
+                if self.protocol.state is CLOSED:
+                    return
+            except (OSError, ValueError, TimeoutError):  # the socket was closed meanwhile
+                return
+            finally:
+                self._reading.release()
 
 
 class StreamClient:
@@ -103,7 +374,7 @@ class StreamClient:
         self.token = token
         self.timeout = timeout
         self.ready: dict | None = None
-        self._ws: ClientConnection | None = None
+        self._ws: _Connection | None = None
         self._next_id = 0
         self._pending: list[Any] = []  # ids submitted and not yet received, in order
 
@@ -111,9 +382,7 @@ class StreamClient:
     def open(self) -> StreamClient:
         headers = {"Authorization": f"Bearer {self.token}"} if self.token is not None else None
         try:
-            # entered as a context manager (websockets >= 17.1 wants it; earlier ones return themselves)
-            self._ws = connect(self.url, additional_headers=headers, open_timeout=self.timeout,
-                               max_size=None, compression=None).__enter__()
+            self._ws = _Connection(self.url, headers, self.timeout)
         except InvalidStatus as e:
             status = e.response.status_code
             try:

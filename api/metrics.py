@@ -68,9 +68,13 @@ class Metrics:
     def results(self, responses: Iterable) -> None:
         """Solve times and saturation of answered results (responses as `api.service.to_response` gives
         them)."""
+        solve: dict[tuple, Histogram] = {}  # each label set looked up once per call (a batch has one)
         for resp in responses:
             labels = (resp["backend"], resp["criterion"])
-            self.solve.labels(*labels).observe(resp["solve_time_ms"] / 1e3)
+            child = solve.get(labels)
+            if child is None:
+                child = solve[labels] = self.solve.labels(*labels)
+            child.observe(resp["solve_time_ms"] / 1e3)
             if resp["status"] == "saturated":
                 self.saturated.labels(*labels).inc()
 

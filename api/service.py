@@ -171,8 +171,12 @@ def allocator_args(req: AllocateRequest | BatchRequest | StreamConfig, cache: Ro
 
 def build_allocator(req: StreamConfig, cache: RobotCache, settings: Settings) -> Allocator:
     """A new Allocator of its own (a stream connection's: not from the pool, warm start carried between
-    its steps)."""
+    its steps). Its time limit is each step's budget (`step_one`: the whole solve-time cap), or the
+    configuration's own when shorter: the options every step would be solved with, set once, so that a step
+    does not copy them (Allocator.step replaces the time limit only when it is given a shorter one)."""
     robot, _, criterion, backend, opts, failed = allocator_args(req, cache, settings)
+    budget = backend_budget(settings.solve_time_limit)
+    opts["time_limit"] = min(opts.get("time_limit", budget), budget)
     try:
         return Allocator(robot, criterion, backend, failed_joints=failed, **opts)
     except (AllocationInputError, BackendFailure) as e:

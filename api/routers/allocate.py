@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -46,12 +45,18 @@ _EXAMPLES = {
 # values, in the solve thread (`service.to_response`, `service.dumps`); `response_model` stays for the
 # OpenAPI schema (FastAPI neither validates nor re-encodes a `Response` an endpoint returns). And a
 # well-formed request does not go through FastAPI's request handling at all: `serve_fast`, called by the
-# gate (api/app.py) once it has the body, validates it with the same model as FastAPI would (json.loads,
-# then the model's validation of the Python value) and answers it; anything else (another content type,
-# a body that is not JSON or does not validate, a token FastAPI's bearer check would refuse) goes on to
-# the FastAPI route below, which answers exactly as before, with the same error bodies. Errors after
-# validation are the service's own (`errors.service_response`, what its handler sends); an unexpected
-# exception propagates to the server-error middleware, as from the route.
+# gate (api/app.py) once it has the body, validates it with the same model as FastAPI would and answers it;
+# anything else (another content type, a body that is not JSON or does not validate, a token FastAPI's
+# bearer check would refuse) goes on to the FastAPI route below, which answers exactly as before, with the
+# same error bodies. Errors after validation are the service's own (`errors.service_response`, what its
+# handler sends); an unexpected exception propagates to the server-error middleware, as from the route.
+#
+# The fast path parses and validates in one pass (`model_validate_json`, pydantic's JSON parser): the route
+# parses with json.loads and validates the Python value. The models are strict, so both accept the same
+# bodies as the same values (tests/api/test_api_serialise.py compares them, the numbers bit for bit); a
+# body the one pass refuses goes to the route, which then says what is wrong (or, for a JSON text that only
+# json.loads reads, such as one with a byte-order mark, answers it), so nothing is refused that the route
+# would answer.
 
 
 async def _answer(state: Any, req: AllocateRequest | BatchRequest, arrived: float, path: str,
@@ -115,6 +120,14 @@ _FAST: dict[str, tuple[type[BaseModel], Callable[[Any, Any, float], Awaitable[by
 NOT_PARSED: Any = object()
 
 
+def parse(model: type[BaseModel], body: bytes) -> Any:
+    """The body validated as `model` in one pass, or None (not JSON, or not valid: the route says why)."""
+    try:
+        return model.model_validate_json(body)
+    except (ValueError, RecursionError):  # ValidationError is a ValueError
+        return None
+
+
 def _header(headers: list[tuple[bytes, bytes]], name: bytes) -> bytes | None:
     for key, value in headers:  # the first one, as Starlette's Headers.get
         if key == name:
@@ -134,7 +147,8 @@ def _bearer_accepts(headers: list[tuple[bytes, bytes]], token: str) -> bool:
 
 async def serve_fast(scope: Scope, body: bytes, send: Send, data: Any = NOT_PARSED) -> bool:
     """Answer a well-formed POST /v1/allocate or /v1/allocate/batch (True), or leave it to the FastAPI
-    route (False: nothing was sent). `data`: the body already parsed (the gate's batch count)."""
+    route (False: nothing was sent). `data`: what the gate made of the body already (api/app.py's batch
+    count): the validated request, or None when it did not validate."""
     route = _FAST.get(scope.get("path", ""))
     if route is None or scope.get("method") != "POST" or scope.get("root_path"):
         return False
@@ -147,9 +161,8 @@ async def serve_fast(scope: Scope, body: bytes, send: Send, data: Any = NOT_PARS
     if settings is None or (settings.token is not None and not _bearer_accepts(headers, settings.token)):
         return False
     model, handle = route
-    try:
-        req = model.model_validate(json.loads(body) if data is NOT_PARSED else data)
-    except (ValueError, RecursionError):  # not JSON, not valid (ValidationError is a ValueError)
+    req = parse(model, body) if data is NOT_PARSED else data
+    if not isinstance(req, model):
         return False
     arrived = float((scope.get("state") or {}).get("arrived") or time.monotonic())
     try:

@@ -97,6 +97,17 @@ def _frame_id(obj: dict) -> Any:
     return k if isinstance(k, (int, str)) and not isinstance(k, bool) else None
 
 
+def _parse_step(text: str) -> StreamStep | None:
+    """A step frame parsed and validated in one pass (pydantic's JSON parser), or None: then the frame is
+    read with json.loads and, if it is a step, validated in its turn, which gives the same step or its error
+    frame (the model is strict: both ways accept the same frames as the same values, tests/api/
+    test_api_stream.py). A configuration frame never validates as a step (no `config` field)."""
+    try:
+        return StreamStep.model_validate_json(text)
+    except (ValueError, RecursionError):  # ValidationError is a ValueError
+        return None
+
+
 def _error_frame(k: Any, body: dict) -> str:
     return json.dumps({"id": k, "error": body})
 
@@ -156,7 +167,8 @@ class Session:
                 pass  # the client went first
 
     # --- frames in ------------------------------------------------------------------------------------
-    def _decode(self, message: Mapping[str, Any]) -> dict:
+    def _text(self, message: Mapping[str, Any]) -> str:
+        """The frame's text (a binary frame's UTF-8), after the size check."""
         text = message.get("text")
         if text is None:
             data = message.get("bytes") or b""
@@ -170,6 +182,10 @@ class Session:
             size = len(text.encode())
             if size > self.settings.stream_max_frame_bytes:
                 raise self._too_big(size)
+        return text
+
+    @staticmethod
+    def _loads(text: str) -> dict:
         try:
             obj = json.loads(text)
         except (ValueError, RecursionError) as e:
@@ -188,7 +204,16 @@ class Session:
             message = await self.ws.receive()
             if message["type"] == "websocket.disconnect":
                 return
-            obj = self._decode(message)
+            text = self._text(message)
+            entry: tuple[str, Any]
+            # a step (the common frame) is parsed and validated in one pass; any other frame, and a step
+            # that does not validate, is read as before (json.loads), its step validated in its turn
+            step = _parse_step(text) if self.configured and self.in_flight < cap else None
+            if step is not None:
+                self.in_flight += 1
+                self._queue(("step", step), cap)
+                continue
+            obj = self._loads(text)
             if not self.configured:
                 self.configured = True
                 entry = ("config", obj)
@@ -199,11 +224,14 @@ class Session:
             else:
                 self.in_flight += 1
                 entry = ("step", obj)
-            if len(self.queue) >= UNREAD_FACTOR * cap:
-                raise _Close(CLOSE_POLICY, f"more than {UNREAD_FACTOR * cap} frames wait to be answered: "
-                             f"read the answers")
-            self.queue.append(entry)
-            self.wake.set()
+            self._queue(entry, cap)
+
+    def _queue(self, entry: tuple[str, Any], cap: int) -> None:
+        if len(self.queue) >= UNREAD_FACTOR * cap:
+            raise _Close(CLOSE_POLICY, f"more than {UNREAD_FACTOR * cap} frames wait to be answered: "
+                         f"read the answers")
+        self.queue.append(entry)
+        self.wake.set()
 
     # --- frames handled, in order ---------------------------------------------------------------------
     async def _work(self) -> None:
@@ -244,12 +272,14 @@ class Session:
                            joints=alloc.robot.m, max_frame_bytes=self.settings.stream_max_frame_bytes,
                            max_in_flight=self.settings.stream_max_in_flight).model_dump_json()
 
-    async def _step(self, obj: dict) -> str:
-        k = _frame_id(obj)
-        try:
-            step = StreamStep.model_validate(obj)
-        except ValidationError as e:
-            return _error_frame(k, validation_body(e.errors()))
+    async def _step(self, obj: StreamStep | dict) -> str:
+        if isinstance(obj, StreamStep):
+            step = obj
+        else:
+            try:
+                step = StreamStep.model_validate(obj)
+            except ValidationError as e:
+                return _error_frame(_frame_id(obj), validation_body(e.errors()))
         return await run_in(self.threads, lambda: self._solve(step))
 
     def _solve(self, step: StreamStep) -> str:
