@@ -165,7 +165,7 @@ def allocator_args(req: AllocateRequest | BatchRequest | StreamConfig, cache: Ro
     backend = backend_of(req, settings)
     opts = _options(req, settings)
     failed = req.failed_joints
-    key = (robot_key, criterion, backend, json.dumps(opts, sort_keys=True), tuple(failed or ()))
+    key = (robot_key, criterion, backend, json.dumps(opts, sort_keys=True) if opts else "", tuple(failed or ()))
     return robot, key, criterion, backend, opts, failed
 
 
