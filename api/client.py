@@ -26,7 +26,7 @@ set-up and follows redirects); a thread of its own answers the server's keepaliv
 from __future__ import annotations
 
 import json
-import select
+import selectors
 import socket
 import threading
 from collections import deque
@@ -156,7 +156,7 @@ def _opener(url: str, headers: Mapping[str, str] | None, timeout: float | None) 
 class _Connection:
     """A WebSocket client connection: websockets' `ClientProtocol` (sans-I/O) on a blocking socket.
 
-    `recv` reads the socket in the calling thread (its timeout a select() before each read: the socket
+    `recv` reads the socket in the calling thread (its timeout a selector's wait before each read: the socket
     itself stays blocking, so that a `send` from another thread meanwhile is a plain blocking write, as in
     websockets' client); `_lock` guards the protocol; `_reading` is held by whoever reads the socket: the
     caller of `recv`, or the keepalive thread, which looks every KEEPALIVE_POLL s whether data waits while
@@ -171,6 +171,7 @@ class _Connection:
         self._fragments: list[bytes] = []
         self._text = True
         self._stop = threading.Event()
+        self._poller: selectors.BaseSelector | None = None
         self._open(url, headers, timeout)
         self._keeper = threading.Thread(target=self._keep_alive, name="stream-client-keepalive", daemon=True)
         self._keeper.start()
@@ -201,6 +202,9 @@ class _Connection:
             if opener.ws_uri.secure:
                 sock = opener.enable_tls(sock, deadline)
             self.sock = sock
+            if self._poller is not None:  # a redirect's earlier socket
+                self._poller.close()
+                self._poller = None
             self.protocol = protocol = ClientProtocol(opener.ws_uri, max_size=None)
             request = protocol.connect()
             if opener.additional_headers is not None:
@@ -241,17 +245,20 @@ class _Connection:
         pending = getattr(self.sock, "pending", None)  # TLS: bytes decrypted already, not in the socket
         if pending is not None and pending():
             return True
-        return bool(select.select([self.sock], [], [], timeout)[0])
+        if self._poller is None:  # a selector (epoll), not select(): no limit on the descriptor's number
+            self._poller = selectors.DefaultSelector()
+            self._poller.register(self.sock, selectors.EVENT_READ)
+        return bool(self._poller.select(timeout))
 
     def _read(self, timeout: float | None) -> list:
         """One read of the socket (waiting at most `timeout` s: TimeoutError) fed to the protocol; the
         events. The end of the stream, or a socket error, closes the protocol (state CLOSED)."""
-        if not self._readable(timeout):
-            raise TimeoutError("timed out")
         try:
-            data = self.sock.recv(RECV_BYTES)
-        except OSError:
+            data = self.sock.recv(RECV_BYTES) if self._readable(timeout) else None
+        except (OSError, ValueError):  # the socket or its selector closed (by close() in another thread)
             data = b""
+        if data is None:
+            raise TimeoutError("timed out")
         with self._lock:
             if data:
                 self.protocol.receive_data(data)
@@ -324,8 +331,10 @@ class _Connection:
                 self._reading.release()
         self._stop.set()
         try:
+            if self._poller is not None:
+                self._poller.close()
             self.sock.close()
-        except OSError:
+        except (OSError, KeyError, ValueError):
             pass
         with self._lock:
             self.protocol.receive_eof()

@@ -113,3 +113,47 @@ def test_the_opener_without_websockets_reconnect(server, monkeypatch):
     with StreamClient(server.url, robot=ROBOT, backend="osqp") as s:
         assert "torques" in s.step(STATE, WRENCH)
     assert opened == [1]
+
+
+def test_close_from_another_thread_ends_a_waiting_receive(server):
+    s = StreamClient(server.url, robot=ROBOT, backend="osqp").open()
+    got: list = []
+
+    def wait():
+        try:
+            s.receive()
+        except StreamClosed as e:
+            got.append(e)
+
+    reader = threading.Thread(target=wait)
+    reader.start()
+    time.sleep(0.2)  # the reader waits in the socket
+    t0 = time.perf_counter()
+    s.close()
+    reader.join(30)
+    assert time.perf_counter() - t0 < 5 and not reader.is_alive()
+    assert len(got) == 1 and got[0].code == 1000
+
+
+def test_a_process_with_many_open_descriptors(server):
+    """The socket's number may be over 1024 (what select() can watch): the client waits on a selector."""
+    import os
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = 1300
+    if soft < want:
+        if hard != resource.RLIM_INFINITY and hard < want:
+            pytest.skip(f"at most {hard} open files here")
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+    fds: list[int] = []
+    try:
+        while len(fds) < 1100:
+            fds.extend(os.pipe())
+        with StreamClient(server.url, robot=ROBOT, backend="osqp") as s:
+            assert s._ws is not None and s._ws.sock.fileno() > 1024
+            assert "torques" in s.step(STATE, WRENCH)
+    finally:
+        for fd in fds:
+            os.close(fd)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
