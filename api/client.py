@@ -226,7 +226,7 @@ class _Connection:
                     if not answered and protocol.state is CLOSED:  # the connection ended first
                         raise protocol.handshake_exc or ConnectionError("connection closed during the handshake")
         except BaseException:
-            sock.close()
+            self._close_socket(sock)
             raise
 
     # --- the socket ---------------------------------------------------------------------------------
@@ -242,6 +242,8 @@ class _Connection:
                     pass
 
     def _readable(self, timeout: float | None) -> bool:
+        if self.sock.fileno() < 0:  # closed (by another thread): its read ends the stream
+            return True
         pending = getattr(self.sock, "pending", None)  # TLS: bytes decrypted already, not in the socket
         if pending is not None and pending():
             return True
@@ -269,7 +271,19 @@ class _Connection:
                 self._flush()  # pongs, the reply to a close frame
             except OSError:
                 self.protocol.receive_eof()
+            if self.protocol.state is CLOSED:  # nothing more to read or write (every reader checks the state)
+                self._stop.set()
+                self._close_socket(self.sock)
         return events
+
+    def _close_socket(self, sock: socket.socket) -> None:
+        try:
+            if self._poller is not None:
+                self._poller.close()
+                self._poller = None
+            sock.close()
+        except (OSError, KeyError, ValueError):
+            pass
 
     def _take(self, event: Any) -> None:
         """A frame received (holding _reading): a whole message joins the queue (the protocol answers pings)."""
@@ -330,13 +344,8 @@ class _Connection:
             finally:
                 self._reading.release()
         self._stop.set()
-        try:
-            if self._poller is not None:
-                self._poller.close()
-            self.sock.close()
-        except (OSError, KeyError, ValueError):
-            pass
         with self._lock:
+            self._close_socket(self.sock)
             self.protocol.receive_eof()
 
     def close(self) -> None:
