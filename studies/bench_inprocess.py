@@ -302,6 +302,52 @@ def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] | None = None)
         steps=len(items) - 1, fastest=fastest, backends=per_backend)
 
 
+# --- what every backend's step shares ----------------------------------------------------------------------
+class _Answered:
+    """A backend that returns torques solved beforehand (the step's own work without a solve)."""
+
+    name = "answered"
+
+    def __init__(self, torques: list) -> None:
+        self.torques, self.k = torques, 0
+
+    def solve(self, problem):
+        from allocator.problem import Solution
+        return Solution(self.torques[self.k], "optimal", 1)
+
+    def reset(self) -> None:
+        pass
+
+
+def shared_path(paper: Paper, steps: int) -> dict:
+    """`Allocator.step` (energy) whose backend hands back osqp's torques for the step, solved beforehand: the
+    per-step work every backend shares (input checks, C, the problem, fixed joints, polish, the result), and
+    osqp's step beside it for the part that is the backend's. A diagnostic, not a target."""
+    from allocator.interface import run
+
+    items = list(range(min(steps, len(paper))))
+    osqp_alloc = Allocator(paper.robot, "energy", "osqp")
+    answers = [osqp_alloc.step(**paper.state(k)).torques for k in items]
+    builder = Allocator(paper.robot, "energy", "osqp")  # builds the step's problem; never solves
+    backend = _Answered(answers)
+
+    def shared(k):  # what Allocator.step does (the robot's own limits fix no joint: none_fixed, as it finds)
+        backend.k = k
+        run(backend, backend.name, builder.problem(**paper.state(k)), none_fixed=True)
+
+    shared(items[0])
+
+    def whole(k):
+        osqp_alloc.step(**paper.state(k))
+
+    t = side_by_side({"shared": shared, "osqp": whole}, items[1:])
+    s, o = summarize(t["shared"]), summarize(t["osqp"])
+    return {"steps": len(items) - 1, "shared": s, "osqp_step": o, "shared_fraction_p50": ratio(s["median_ms"],
+                                                                                               o["median_ms"]),
+            "method": "Allocator(paper, 'energy', 'osqp') whose backend returns the torques osqp found for the "
+                      "same step (solved beforehand), against a real osqp Allocator, alternating step by step"}
+
+
 # --- a control loop's idle gap -----------------------------------------------------------------------------
 IDLE_GAP_S = 0.001  # a 1 kHz loop's gap between two steps, slept (the CPU idles, as between two ticks)
 
@@ -375,11 +421,14 @@ def run(cfg, paper: Paper, log) -> dict:
             f"{_ms(t['reference_median_ms'])} ms [p99 {_ms(t['reference_p99_ms'])}]: {t['value']:.3g} "
             f"(goal {t['op']} {t['goal']:g})")
     targets += step_p99_targets(rows)
+    shared = shared_path(paper, min(cfg.steps, 600))
+    log(f"shared per-step path: {_ms(shared['shared']['median_ms'])} ms of osqp's "
+        f"{_ms(shared['osqp_step']['median_ms'])} ms step")
     gap = idle_gap(paper, min(cfg.steps, 600))
     log(f"idle gap: step {_ms(gap['back_to_back']['median_ms'])} ms back to back, "
         f"{_ms(gap['after_idle']['median_ms'])} ms after {gap['gap_s'] * 1e3:g} ms idle")
     return {"robot": PAPER_ROBOT, "trajectory_steps": len(paper), "steps_requested": len(items),
-            "latency": rows, "newton_vs_gpm": gpm, "idle_gap": gap, "targets": targets}
+            "latency": rows, "newton_vs_gpm": gpm, "shared_path": shared, "idle_gap": gap, "targets": targets}
 
 
 def _ms(v) -> str:

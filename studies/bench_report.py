@@ -76,6 +76,14 @@ def sections(report: dict, markdown: bool) -> list[str]:
         out += table(["backend", "criterion", "n", "median ms", "p99 ms", "solve ms", "iters", "first step ms",
                       "status"], rows, markdown)
         out.append("")
+        sh = ip.get("shared_path")
+        if sh:
+            heading("What every backend's step shares (diagnostic)")
+            out += [f"Allocator.step with a backend that hands back torques solved beforehand: "
+                    f"{fmt(sh['shared']['median_ms'])} ms [p99 {fmt(sh['shared']['p99_ms'])}], against "
+                    f"{fmt(sh['osqp_step']['median_ms'])} ms [p99 {fmt(sh['osqp_step']['p99_ms'])}] for osqp's whole "
+                    f"step ({fmt(100 * sh['shared_fraction_p50'], 0)} %): input checks, C, the problem, fixed "
+                    f"joints, polish and the result, the same for every backend.", ""]
         gap = ip.get("idle_gap")
         if gap:
             heading("A control loop's idle gap (diagnostic)")

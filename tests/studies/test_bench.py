@@ -112,6 +112,10 @@ def test_inprocess(full):
         _positive(r["first_step_ms"], "first_step_ms")
         _positive(r["build_ms"], "build_ms")
     assert ip["newton_vs_gpm"] == {}  # gpm not selected
+    sh = ip["shared_path"]  # the per-step work every backend shares, beside osqp's whole step
+    _timing(sh["shared"], "shared_path.shared")
+    _timing(sh["osqp_step"], "shared_path.osqp_step")
+    assert sh["shared"]["n"] == sh["osqp_step"]["n"] == sh["steps"]
     gap = ip["idle_gap"]  # the diagnostic beside the latency table: both halves of the same loop timed
     _timing(gap["back_to_back"], "idle_gap.back_to_back")
     _timing(gap["after_idle"], "idle_gap.after_idle")
