@@ -353,26 +353,30 @@ IDLE_GAP_S = 0.001  # a 1 kHz loop's gap between two steps, slept (the CPU idles
 
 
 def idle_gap(paper: Paper, steps: int, backend: str = "osqp") -> dict:
-    """`Allocator.step` back to back against the same step after the CPU slept IDLE_GAP_S, alternating step by
-    step (the idle-state cost a real loop pays and a tight loop does not: allocator/realtime.py). A
+    """`Allocator.step` back to back against the same steps each after the CPU slept IDLE_GAP_S (the idle-state
+    cost a real loop pays and a tight loop does not: allocator/realtime.py): one pass along the trajectory
+    back to back, then, reset, the same pass with the sleeps (the first step of each not counted). A
     diagnostic, not a target."""
     import time
 
     items = list(range(min(steps, len(paper))))
     alloc = Allocator(paper.robot, "energy", backend)
-    alloc.step(**paper.state(items[0]))
-    tight, after = [], []
-    for j, k in enumerate(items[1:]):
-        if j % 2:
-            time.sleep(IDLE_GAP_S)
-        t0 = perf()
-        alloc.step(**paper.state(k))
-        (after if j % 2 else tight).append(perf() - t0)
-    t, a = summarize(tight), summarize(after)
-    return {"backend": backend, "gap_s": IDLE_GAP_S, "steps": len(items) - 1,
+    passes: dict[bool, list[float]] = {False: [], True: []}
+    for idle in (False, True):
+        alloc.reset()
+        for j, k in enumerate(items):
+            if idle:
+                time.sleep(IDLE_GAP_S)
+            t0 = perf()
+            alloc.step(**paper.state(k))
+            if j:
+                passes[idle].append(perf() - t0)
+    t, a = summarize(passes[False]), summarize(passes[True])
+    return {"backend": backend, "gap_s": IDLE_GAP_S, "steps": len(passes[False]) + len(passes[True]),
             "back_to_back": t, "after_idle": a, "ratio_p50": ratio(a["median_ms"], t["median_ms"]),
-            "method": f"One Allocator(paper, 'energy', {backend!r}) along the trajectory; every other step "
-                      f"follows a time.sleep({IDLE_GAP_S:g}) (the CPU idles), the others run back to back"}
+            "method": f"One Allocator(paper, 'energy', {backend!r}) along the trajectory twice: back to back, "
+                      f"then (reset) each step after a time.sleep({IDLE_GAP_S:g}) (the CPU idles); the first "
+                      f"step of each pass not counted"}
 
 
 # --- the section ------------------------------------------------------------------------------------------
