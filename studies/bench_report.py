@@ -39,6 +39,11 @@ def _side(t: dict, side: str) -> str:
     return f"{t[side]}: {fmt(t[side + '_median_ms'])} [{fmt(t[side + '_p99_ms'])}] ms"
 
 
+def ms_p99(d: dict) -> str:
+    """A timing summary as "median ms [p99 x]"."""
+    return f"{fmt(d['median_ms'])} ms [p99 {fmt(d['p99_ms'])}]"
+
+
 def verdict(t: dict) -> str:
     if t["met"] is None:
         return "not measured" + (f" ({t['not_measured']})" if t.get("not_measured") else "")
@@ -80,18 +85,16 @@ def sections(report: dict, markdown: bool) -> list[str]:
         if sh:
             heading("What every backend's step shares (diagnostic)")
             out += [f"Allocator.step with a backend that hands back torques solved beforehand: "
-                    f"{fmt(sh['shared']['median_ms'])} ms [p99 {fmt(sh['shared']['p99_ms'])}], against "
-                    f"{fmt(sh['osqp_step']['median_ms'])} ms [p99 {fmt(sh['osqp_step']['p99_ms'])}] for osqp's whole "
-                    f"step ({fmt(100 * sh['shared_fraction_p50'], 0)} %): input checks, C, the problem, fixed "
-                    f"joints, polish and the result, the same for every backend.", ""]
+                    f"{ms_p99(sh['shared'])}, against {ms_p99(sh['osqp_step'])} for osqp's whole step "
+                    f"({fmt(100 * sh['shared_fraction_p50'], 0)} %): input checks, C, the problem, fixed joints, "
+                    f"polish and the result, the same for every backend.", ""]
         gap = ip.get("idle_gap")
         if gap:
             heading("A control loop's idle gap (diagnostic)")
-            out += [f"Allocator.step ({gap['backend']}, energy): {fmt(gap['back_to_back']['median_ms'])} ms "
-                    f"[p99 {fmt(gap['back_to_back']['p99_ms'])}] back to back, "
-                    f"{fmt(gap['after_idle']['median_ms'])} ms [p99 {fmt(gap['after_idle']['p99_ms'])}] after "
-                    f"{gap['gap_s'] * 1e3:g} ms of idle CPU ({fmt(gap['ratio_p50'], 2)}x; "
-                    f"{cpu_latency_text(report['meta'])}; allocator/realtime.py).", ""]
+            out += [f"Allocator.step ({gap['backend']}, energy): {ms_p99(gap['back_to_back'])} back to back, "
+                    f"{ms_p99(gap['after_idle'])} after {gap['gap_s'] * 1e3:g} ms of idle CPU "
+                    f"({fmt(gap['ratio_p50'], 2)}x; {cpu_latency_text(report['meta'])}; allocator/realtime.py).",
+                    ""]
         gpm = ip.get("newton_vs_gpm") or {}
         if gpm:
             heading("newton against gpm (same steps)")
