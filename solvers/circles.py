@@ -46,7 +46,6 @@ from allocator.feasibility import wrench_tolerance
 from allocator.problem import AllocationProblem, Solution
 from allocator.traction import Contact, gauge, polygon_normals
 from solvers.nullspace import (
-    BOUND_TOL,
     FRACTION_TO_BOUNDARY,
     NullSpace,
     bracketed_newton,
@@ -56,6 +55,7 @@ from solvers.nullspace import (
     onto_bounds,
     reduced_newton_solve,
     resolve_start,
+    snap_blocked,
     start_point,
 )
 
@@ -500,13 +500,7 @@ def solve(problem: AllocationProblem, name: str, box_solve: Callable[[Allocation
         stage_it += 1
         tau = tau + k * d
         if hit and not barrier_box and kbox <= kcirc:
-            tau = np.clip(tau, lo, up)
-            near_lo, near_up = tau <= lo + BOUND_TOL * width, tau >= up - BOUND_TOL * width
-            near_lo[jblock] |= d[jblock] < 0
-            near_up[jblock] |= d[jblock] > 0
-            new_fixed = (near_lo | near_up) & ~fixed
-            tau = np.where(near_lo & new_fixed, lo, np.where(near_up & new_fixed, up, tau))
-            fixed |= new_fixed
+            tau, fixed = snap_blocked(tau, lo, up, width, jblock, d, fixed)
             Z = ns.face_basis(~fixed)
     info: dict = {"start": start, "start_found": how, "circles": "interior path", "barrier_stages": stages,
                   "barrier_final": t, "projected_gradient": pg, "box_iterations": it0,

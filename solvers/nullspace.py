@@ -114,7 +114,7 @@ def start_point(problem: AllocationProblem, ns: NullSpace, start: str) -> np.nda
     return ns.project(np.asarray(problem.warm_start, dtype=float))
 
 
-def max_step(tau: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[float, int | None]:
+def max_step(tau: np.ndarray, d: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[float, int]:
     """Largest k >= 0 with lower <= tau + k d <= upper, and the index of the joint that blocks it."""
     num = np.where(d > 0, upper - tau, lower - tau)
     k = np.divide(num, d, out=np.full(d.shape, np.inf), where=d != 0)
@@ -232,6 +232,19 @@ def onto_bounds(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray, barrier: 
     return np.where(at_lo, lower, np.where(at_up, upper, tau)), at_lo | at_up
 
 
+def snap_blocked(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray, width: np.ndarray, blocking: int,
+                 d: np.ndarray, fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """After a step that reached a limit: tau clipped, the blocking joint (moving along d) and every free joint
+    within BOUND_TOL * width of a limit put on it; returns (tau, the fixed joints with them added)."""
+    tau = np.clip(tau, lower, upper)
+    near_lo, near_up = tau <= lower + BOUND_TOL * width, tau >= upper - BOUND_TOL * width
+    near_lo[blocking] |= d[blocking] < 0
+    near_up[blocking] |= d[blocking] > 0
+    new_fixed = (near_lo | near_up) & ~fixed
+    tau = np.where(near_lo & new_fixed, lower, np.where(near_up & new_fixed, upper, tau))
+    return tau, fixed | new_fixed
+
+
 def reduced_newton_solve(A: np.ndarray, gr: np.ndarray) -> np.ndarray:
     """y = A^-1 gr for a reduced Hessian A = Z^T H Z; where A is not positive definite (the nonconvex
     `paper` criterion, or rounding) its eigenvalues are reflected and floored (|lambda|, at least 1e-8 max
@@ -330,13 +343,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
             break
         if hit and not barrier:
             # onto the limit: snap the blocking joint (and any other that got there) and fix it
-            tau = np.clip(tau, lo, up)
-            near_lo, near_up = tau <= lo + BOUND_TOL * width, tau >= up - BOUND_TOL * width
-            near_lo[jblock] |= d[jblock] < 0
-            near_up[jblock] |= d[jblock] > 0
-            new_fixed = (near_lo | near_up) & ~fixed
-            tau = np.where(near_lo & new_fixed, lo, np.where(near_up & new_fixed, up, tau))
-            fixed |= new_fixed
+            tau, fixed = snap_blocked(tau, lo, up, width, jblock, d, fixed)
             Z = ns.face_basis(~fixed)
             terms = crit.terms(tau)
         else:
