@@ -17,7 +17,7 @@ from . import errors
 from .admission import Admission
 from .errors import error_body
 from .metrics import Metrics, MetricsMiddleware
-from .models import BatchRequest
+from .models import BatchRequest, validate_json
 from .routers import allocate, backends, health, robots, stream
 from .routers import metrics as metrics_router
 from .routers.common import require_token
@@ -117,7 +117,7 @@ def _batch_items(body: bytes) -> tuple[int | None, BatchRequest | None]:
     """How many items a batch body holds (None when it is not a JSON object with an items list: the
     model's validation then says what is wrong), and the validated request (for the fast path, which then
     does not parse it again; None when the body does not validate: the fast path leaves it to the route)."""
-    req = allocate.parse(BatchRequest, body)
+    req = validate_json(BatchRequest, body)
     if req is not None:
         return len(req.items), req
     try:

@@ -454,3 +454,13 @@ class Health(BaseModel):
     status: Literal["ok"]
     version: str
     backends: list[str] = Field(description="installed backends")
+
+
+def validate_json(model: type[BaseModel], data: str | bytes) -> Any:
+    """`data` parsed and validated as `model` in one pass (pydantic's JSON parser), or None when it is not
+    JSON or not valid: the caller then reads it the slower way, which says what is wrong (the models are
+    strict, so both ways accept the same texts as the same values)."""
+    try:
+        return model.model_validate_json(data)
+    except (ValueError, RecursionError):  # ValidationError is a ValueError
+        return None

@@ -22,6 +22,7 @@ from ..models import (
     AllocateResponse,
     BatchRequest,
     BatchResponse,
+    validate_json,
 )
 from ..service import AllocatorPool, RobotCache
 from ..settings import Settings
@@ -120,14 +121,6 @@ _FAST: dict[str, tuple[type[BaseModel], Callable[[Any, Any, float], Awaitable[by
 NOT_PARSED: Any = object()
 
 
-def parse(model: type[BaseModel], body: bytes) -> Any:
-    """The body validated as `model` in one pass, or None (not JSON, or not valid: the route says why)."""
-    try:
-        return model.model_validate_json(body)
-    except (ValueError, RecursionError):  # ValidationError is a ValueError
-        return None
-
-
 def _header(headers: list[tuple[bytes, bytes]], name: bytes) -> bytes | None:
     for key, value in headers:  # the first one, as Starlette's Headers.get
         if key == name:
@@ -161,7 +154,7 @@ async def serve_fast(scope: Scope, body: bytes, send: Send, data: Any = NOT_PARS
     if settings is None or (settings.token is not None and not _bearer_accepts(headers, settings.token)):
         return False
     model, handle = route
-    req = parse(model, body) if data is NOT_PARSED else data
+    req = validate_json(model, body) if data is NOT_PARSED else data
     if not isinstance(req, model):
         return False
     arrived = float((scope.get("state") or {}).get("arrived") or time.monotonic())

@@ -44,7 +44,7 @@ from allocator import Allocator
 
 from .. import service
 from ..errors import InputError, ServiceError, error_body, validation_body
-from ..models import StreamConfig, StreamReady, StreamStep
+from ..models import StreamConfig, StreamReady, StreamStep, validate_json
 from ..settings import Settings
 from ..workers import Workers, run_in
 
@@ -95,17 +95,6 @@ class _Close(Exception):
 def _frame_id(obj: dict) -> Any:
     k = obj.get("id")
     return k if isinstance(k, (int, str)) and not isinstance(k, bool) else None
-
-
-def _parse_step(text: str) -> StreamStep | None:
-    """A step frame parsed and validated in one pass (pydantic's JSON parser), or None: then the frame is
-    read with json.loads and, if it is a step, validated in its turn, which gives the same step or its error
-    frame (the model is strict: both ways accept the same frames as the same values, tests/api/
-    test_api_stream.py). A configuration frame never validates as a step (no `config` field)."""
-    try:
-        return StreamStep.model_validate_json(text)
-    except (ValueError, RecursionError):  # ValidationError is a ValueError
-        return None
 
 
 def _error_frame(k: Any, body: dict) -> str:
@@ -207,8 +196,10 @@ class Session:
             text = self._text(message)
             entry: tuple[str, Any]
             # a step (the common frame) is parsed and validated in one pass; any other frame, and a step
-            # that does not validate, is read as before (json.loads), its step validated in its turn
-            step = _parse_step(text) if self.configured and self.in_flight < cap else None
+            # that does not validate, is read as before (json.loads), its step validated in its turn, which
+            # gives the same step or its error frame (a configuration frame never validates as a step: it
+            # has no `config` field)
+            step = validate_json(StreamStep, text) if self.configured and self.in_flight < cap else None
             if step is not None:
                 self.in_flight += 1
                 self._queue(("step", step), cap)

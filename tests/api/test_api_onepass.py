@@ -1,5 +1,5 @@
-"""Requests and stream steps parsed and validated in one pass (pydantic's JSON parser: `allocate.parse`,
-`stream._parse_step`) against what they replace: json.loads, then the model's validation of the Python
+"""Requests and stream steps parsed and validated in one pass (pydantic's JSON parser: `api.models.validate_json`,
+for requests and stream steps) against what they replace: json.loads, then the model's validation of the Python
 value (what FastAPI's route does, and what the stream did for every step frame).
 
 Independent facts used: Python's json module as the reference parser (its floats are correctly rounded),
@@ -23,9 +23,7 @@ from allocator import Allocator
 from allocator.trajectory import trajectory_states
 from api import service
 from api.client import StreamClient
-from api.models import AllocateRequest, BatchRequest, StreamConfig, StreamStep
-from api.routers.allocate import parse
-from api.routers.stream import _parse_step
+from api.models import AllocateRequest, BatchRequest, StreamConfig, StreamStep, validate_json
 from api.settings import Settings
 
 STEERING = "[0.1, 0.2, 0.3, 0.4]"
@@ -111,7 +109,7 @@ ONLY_JSON_LOADS = {"byte-order mark"}  # JSON that json.loads reads and pydantic
 @pytest.mark.parametrize("name", list(EDGES))
 def test_one_pass_reads_an_allocation_request_as_json_loads_and_the_model(name):
     text = EDGES[name]
-    new, old = parse(AllocateRequest, text.encode()), _old(AllocateRequest, text.encode())
+    new, old = validate_json(AllocateRequest, text.encode()), _old(AllocateRequest, text.encode())
     assert _agrees(new, old)
     assert (new is None and old is not None) == (name in ONLY_JSON_LOADS)  # the fast path leaves only those
 
@@ -134,7 +132,7 @@ def _batch(items: str) -> str:
     _batch('{"state": {"steering": ' + STEERING + '}, "wrench": [1, 2, 3], "warm_start": [0]}'),
 ])
 def test_one_pass_reads_a_batch_as_json_loads_and_the_model(text):
-    assert _same(parse(BatchRequest, text.encode()), _old(BatchRequest, text))  # (none only json.loads reads)
+    assert _same(validate_json(BatchRequest, text.encode()), _old(BatchRequest, text))  # (none only json.loads reads)
 
 
 def _step(wrench: str, extra: str = "", id_: str = "7") -> str:
@@ -150,7 +148,7 @@ def _step(wrench: str, extra: str = "", id_: str = "7") -> str:
     '{"id": 1, "id": 2, "state": {"steering": [0, 0, 0, 0]}, "wrench": [1, 2, 3]}',
 ])
 def test_one_pass_reads_a_stream_step_as_json_loads_and_the_model(text):
-    assert _same(_parse_step(text), _old(StreamStep, text))
+    assert _same(validate_json(StreamStep, text), _old(StreamStep, text))
 
 
 @settings(max_examples=300, deadline=None)
@@ -161,7 +159,7 @@ def test_one_pass_reads_every_number_to_the_same_bits(values, formats):
     for text in (BASE % (wrench, ""), _step(wrench)):
         model = AllocateRequest if text.startswith('{"robot"') else StreamStep
         old = _old(model, text)
-        new = parse(model, text.encode()) if model is AllocateRequest else _parse_step(text)
+        new = validate_json(model, text.encode()) if model is AllocateRequest else validate_json(StreamStep, text)
         assert _same(new, old), text
 
 
