@@ -24,6 +24,8 @@ from allocator import (
     installed_backends,
     load_robot,
 )
+from allocator.interface import run as run_step
+from allocator.problem import Solution
 from allocator.trajectory import trajectory_states
 
 from .benchtools import (
@@ -312,7 +314,6 @@ class _Answered:
         self.torques, self.k = torques, 0
 
     def solve(self, problem):
-        from allocator.problem import Solution
         return Solution(self.torques[self.k], "optimal", 1)
 
     def reset(self) -> None:
@@ -323,8 +324,6 @@ def shared_path(paper: Paper, steps: int) -> dict:
     """`Allocator.step` (energy) whose backend hands back osqp's torques for the step, solved beforehand: the
     per-step work every backend shares (input checks, C, the problem, fixed joints, polish, the result), and
     osqp's step beside it for the part that is the backend's. A diagnostic, not a target."""
-    from allocator.interface import run
-
     items = list(range(min(steps, len(paper))))
     osqp_alloc = Allocator(paper.robot, "energy", "osqp")
     answers = [osqp_alloc.step(**paper.state(k)).torques for k in items]
@@ -333,7 +332,7 @@ def shared_path(paper: Paper, steps: int) -> dict:
 
     def shared(k):  # what Allocator.step does (the robot's own limits fix no joint: none_fixed, as it finds)
         backend.k = k
-        run(backend, backend.name, builder.problem(**paper.state(k)), none_fixed=True)
+        run_step(backend, backend.name, builder.problem(**paper.state(k)), none_fixed=True)
 
     shared(items[0])
 
