@@ -133,14 +133,17 @@ def normal_forces(A: np.ndarray, split: np.ndarray, b: np.ndarray, full_rank: bo
         # the generalised Hessian A_S A_S^T, with a tiny ridge where fewer than 3 wheels are on (a
         # transient of the iteration or, if it persists, tipping)
         d = -np.linalg.solve(AS @ AS.T + ridge * np.eye(3), grad)
+        size = np.abs(grad).max()
         t = 1.0
         for _ in range(60):
             phi_t, grad_t = dual(lam + t * d)
-            if phi_t <= phi + 1e-4 * t * float(grad @ d):
+            # Armijo on the dual, or a step that halves the residual A N - b: near the solution the dual's
+            # decrease is below its rounding (phi ~ M g times the multipliers) while the residual still falls
+            if phi_t <= phi + 1e-4 * t * float(grad @ d) or np.abs(grad_t).max() <= 0.5 * size:
                 break
             t *= 0.5
         else:
-            raise TippingError("no N >= 0 balances the moments")
+            break  # no step makes progress: at the rounding floor (the residual check below decides)
         lam, phi, grad = lam + t * d, phi_t, grad_t
     else:
         raise TippingError("no N >= 0 balances the moments (the dual of the load split is unbounded)")

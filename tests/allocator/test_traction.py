@@ -120,6 +120,43 @@ def test_lift_off_when_the_acceleration_tips_a_wheel():
     np.testing.assert_allclose(res.normal_forces, N)
 
 
+@pytest.mark.parametrize("h", [0.3, 0.6])
+def test_tipping_is_decided_as_a_linear_program_decides_it(h):
+    # regression: the dual Newton iteration of the load split stopped on an Armijo test at the rounding floor
+    # of the dual (its value ~ M g times the multipliers) with the residual A N - b a hair above its tolerance,
+    # and after max_iterations steps without progress called a balanced robot tipped (12 of 400 of these
+    # accelerations at h = 0.3, e.g. (5, 5, 0), on an AMD EPYC host). Independent truth: scipy's LP for
+    # "some N >= 0 with A N = b", and the balance of the N returned.
+    from scipy.optimize import linprog
+
+    from allocator.traction import TippingError
+
+    r = load_robot(circle(preset("paper-4pcw"), h=h))
+    A = balance_matrix(r.x, r.y)
+
+    def balanced(a):  # some N >= 0 with A N = b
+        b = load_balance_rhs(r.total_mass, r.total_com, r.com_height, com_acceleration(a, r.total_com))
+        return linprog(np.zeros(r.n), A_eq=A, b_eq=b, bounds=[(0, None)] * r.n, method="highs").status == 0
+
+    rng = np.random.default_rng(1)
+    wrong, tipped = [], 0
+    for _ in range(300):
+        a = np.append(rng.uniform(-10, 10, 2), rng.uniform(-2, 2))
+        try:
+            N, _ = r.normal_forces(a)
+        except TippingError:
+            tipped += 1
+            if balanced(1.02 * a):  # balanced even 2 % harder: not at the verge of tipping
+                wrong.append(tuple(a))
+            continue
+        assert balanced(0.98 * a)  # a robot we call balanced is (up to the verge)
+        assert np.all(N >= 0)
+        np.testing.assert_allclose(balance(r, N, com_acceleration(a, r.total_com)), 0,
+                                   atol=1e-8 * r.total_mass * GRAVITY)
+    assert not wrong, f"called tipped, but an LP balances them: {wrong[:5]}"
+    assert tipped >= 5  # the sweep reaches beyond the verge too
+
+
 def test_tipping_over_is_an_input_error():
     r = load_robot(circle(preset("paper-4pcw"), h=0.6))
     with pytest.raises(AllocationInputError) as e:
