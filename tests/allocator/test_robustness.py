@@ -116,7 +116,10 @@ def test_null_space_descent_stops_when_stalled(backend, seed, wheels):
     wrench starts pinned in a sliver of the open box (barrier gradient ~1e28); every step moved tau by 4e-16 and
     the descent ran 20,000 of them (58 s newton, 72 s gpm). It now stops after STALL_ITERATIONS such steps.
     Seeds 4575 and 13903 (4 and 2 casters): the same, each ulp-sized step still lowering H by 1e-5 of itself
-    (newton 33 s with default options; 1 s, the limit, in the fuzz run)."""
+    (newton 33 s with default options; 1 s, the limit, in the fuzz run). Where the reached wrench's sliver has
+    no width at all in floating point (closest_wrench's vertex differs in its last bits between hosts: seeds
+    123 and 4575 on an AMD EPYC host) the descent stops at once for want of an interior start instead; both
+    are the quick stop this test is about, and the allocation is saturated either way."""
     from allocator.feasibility import closest_wrench
     from allocator.interface import build_problem
     from solvers import gpm, newton
@@ -128,8 +131,9 @@ def test_null_space_descent_stops_when_stalled(backend, seed, wheels):
     import dataclasses
     second = dataclasses.replace(problem, wrench=problem.wrench - missed, warm_start=tau_t)
     sol = (newton if backend == "newton" else gpm).create().solve(second)
-    assert sol.iterations <= 5, (sol.iterations, sol.message)  # nullspace.STALL_ITERATIONS = 3 such steps
-    assert "stalled at floating-point resolution" in sol.message
+    assert (sol.iterations or 0) <= 5, (sol.iterations, sol.message)  # nullspace.STALL_ITERATIONS = 3 such steps
+    assert ("stalled at floating-point resolution" in sol.message
+            or "no torque strictly inside the limits meets the wrench" in sol.message), sol.message
     r = allocate(robot, c.steering, c.wrench, c.joint_velocity, criterion=c.criterion, backend=backend)
     assert r.status == "saturated"
 
