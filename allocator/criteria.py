@@ -84,6 +84,8 @@ class Criterion:
         object.__setattr__(self, "barrier_weight", float(self.zone_weight) if info.zone_weighted else 1.0)
         if self.weights is None:
             object.__setattr__(self, "weights", np.ones_like(self.lower))
+        if info.energy:  # every energy term needs |qd|: set now, not through the cached property's first call
+            object.__setattr__(self, "abs_joint_velocity", np.abs(self.joint_velocity))
 
     # |qd| and sign(qd), once per problem and only when a criterion term needs them
     @cached_property

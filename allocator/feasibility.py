@@ -255,14 +255,18 @@ def polish(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarr
 
 def polish_with_residual(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                          tau: np.ndarray, wrench_magnitude: float | None = None,
-                         rounds: int = 3) -> tuple[np.ndarray, np.ndarray, float]:
-    """polish, also returning max |r| (the result's wrench residual); wrench_magnitude: max |F| if known."""
-    tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), lower), upper)  # np.clip, at half its cost
+                         rounds: int = 3, residual: tuple | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """polish, also returning max |r| (the result's wrench residual); wrench_magnitude: max |F| if known;
+    residual: (r, max |r|) at tau when the caller has them and tau is already within [lower, upper]."""
+    if residual is None:
+        tau = np.minimum(np.maximum(np.asarray(tau, dtype=float), lower), upper)  # np.clip, at half its cost
+        r = wrench - C.T @ tau
+        rmax = np.abs(r).max()
+    else:
+        r, rmax = residual
     if wrench_magnitude is None:
         wrench_magnitude = float(np.abs(wrench).max()) if wrench.size else 0.0
     tol = 1e-12 * (1.0 + wrench_magnitude)
-    r = wrench - C.T @ tau
-    rmax = np.abs(r).max()
     for _ in range(rounds):
         if rmax <= tol:
             break

@@ -53,6 +53,7 @@ from .validation import (
     MAX_SMOOTHING,
     MIN_SMOOTHING,
     bounded_vector,
+    bounded_vectors,
     finite_vector,
     number,
 )
@@ -222,12 +223,20 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
              joint_velocity, twist, limits, ws: np.ndarray | None, failed: tuple[int, ...] = (),
              acceleration=None) -> AllocationProblem:
     """The problem of one step; ws: the warm start, already checked (finite_vector) or our own torques."""
-    phi = bounded_vector(steering, robot.n, "steering")
-    F = bounded_vector(wrench, 3, "wrench")
+    state = None  # a control step's steering, wrench and joint velocities, checked together
+    if joint_velocity is not None and twist is None:
+        state = bounded_vectors((steering, robot.n), (wrench, 3), (joint_velocity, robot.m))
+    if state is not None:
+        phi, F, qd_given = state
+    else:  # one by one, for the error that names the field
+        phi = bounded_vector(steering, robot.n, "steering")
+        F = bounded_vector(wrench, 3, "wrench")
     C = robot.constraint_matrix_of(phi)
     if joint_velocity is not None and twist is not None:
         raise AllocationInputError("twist", "give joint_velocity or twist, not both")
-    if joint_velocity is not None:
+    if state is not None:
+        qd = qd_given
+    elif joint_velocity is not None:
         qd = bounded_vector(joint_velocity, robot.m, "joint_velocity")
     elif twist is not None:
         qd = C @ bounded_vector(twist, 3, "twist")
@@ -369,10 +378,15 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         unallocated = r
         status = "saturated"
     elif sol.status in ("optimal", "max_iterations"):
-        if sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
+        checked = sol.checked  # (torques, r, max |r|): torques the backend found finite and within the limits
+        known = None
+        if checked is not None and checked[0] is sol.torques:
+            known = checked[1:]
+        elif sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
             raise BackendFailure(name, "returned no finite torque vector of the right length")
         # within the limits, r = F - C^T tau
-        tau, r, residual = polish_with_residual(C, F, lo, up, sol.torques, problem.wrench_magnitude)
+        tau, r, residual = polish_with_residual(C, F, lo, up, sol.torques, problem.wrench_magnitude,
+                                                residual=known)
         if crit.barrier and not np.isfinite(crit.values(tau).sum()):
             # polishing put a joint on a limit, where the barrier is infinite: keep the solver's interior answer
             tau = np.minimum(np.maximum(np.asarray(sol.torques, dtype=float), lo), up)

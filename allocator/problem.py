@@ -7,6 +7,7 @@ for every backend.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -87,8 +88,10 @@ class AllocationProblem:
     # per-problem magnitudes that several of the shared checks read (computed once, on first use)
     @cached_property
     def wrench_magnitude(self) -> float:
-        """max_k |F_k|."""
-        return float(np.abs(self.wrench).max()) if self.wrench.size else 0.0
+        """max_k |F_k| (NaN if F holds a NaN). In Python floats: three values, a third of a numpy reduction."""
+        values = [abs(v) for v in self.wrench.tolist()]
+        total = sum(values)  # of values >= 0: NaN exactly when one of them is
+        return max(values, default=0.0) if total == total else math.nan
 
     @cached_property
     def widest_limit(self) -> float:
@@ -105,6 +108,9 @@ class Solution:
     iterations: int | None = None
     message: str = ""
     info: dict = field(default_factory=dict)
+    # (torques, r, max |r|) with r = F - C^T torques, when the backend checked that these torques are finite
+    # and within the limits (solvers.qp.accept): the shared post-processing reuses r instead of computing it
+    checked: tuple | None = field(default=None, repr=False)
 
 
 def joint_saturation(torques, lower, upper) -> np.ndarray:

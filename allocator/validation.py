@@ -51,6 +51,27 @@ def bounded_vector(values, length: int, field: str) -> np.ndarray:
     return arr
 
 
+def bounded_vectors(*items: tuple[object, int]) -> tuple[np.ndarray, ...] | None:
+    """Several (values, length) as float arrays when each is a list, tuple or array of its length and every
+    value of all of them is at most MAX_MAGNITUDE in magnitude (one reduction for all of them: the state of
+    every control step); None when any is not, and the caller then checks each with bounded_vector, whose
+    error names the field."""
+    arrays = []
+    for values, length in items:
+        if not isinstance(values, (list, tuple, np.ndarray)):
+            return None
+        try:
+            arr = np.asarray(values, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            return None
+        if arr.shape != (length,):
+            return None
+        arrays.append(arr)
+    if not np.abs(np.concatenate(arrays)).max() <= MAX_MAGNITUDE:  # NaN fails too
+        return None
+    return tuple(arrays)
+
+
 def number(value, field: str, *, low: float | None = None, high: float | None = None,
            low_open: bool = False) -> float:
     """A finite real number within [low, high] (low excluded with low_open), or AllocationInputError."""

@@ -88,7 +88,10 @@ class _Form:
         self.sense[layout.nx + np.flatnonzero(layout.kinds[general] == "eq")] = EQUALITY
 
     def H(self, Px: np.ndarray) -> np.ndarray:
-        return np.diag(Px)
+        """diag(Px), a new array (np.diag's work without its Python-level checks: half its time)."""
+        H = np.zeros((len(Px), len(Px)))
+        H.ravel()[::len(Px) + 1] = Px
+        return H
 
     def A(self, Ax: np.ndarray) -> np.ndarray:
         A = np.zeros(self.shape)
@@ -107,6 +110,7 @@ class _Workspace:
     proximal iterations), so they must never change after the hand-over."""
 
     def __init__(self, layout: Layout, settings: dict) -> None:
+        self.layout = layout
         self.form = _Form(layout)
         self.settings = settings
         self.model: daqp.Model | None = None
@@ -200,7 +204,8 @@ class DAQPBackend:
                 self._discard(key)
             return sol
         deadline = deadline_after(problem.options.time_limit)
-        layout = layout_for(problem)
+        ws = self._workspaces.get(key)  # the key determines the layout: the workspace's, once there is one
+        layout = layout_for(problem) if ws is None else ws.layout
         Px, q, Ax, l, u = layout.fill(problem)
         flag, x, its = self._run(key, layout, Px, q, Ax, l, u, remaining(deadline))
         if flag > 0 and x is not None:

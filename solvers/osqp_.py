@@ -177,10 +177,10 @@ class OSQPBackend:
                 if sol.status != "optimal":
                     self._discard(key)
                 return sol
-            layout = layout_for(problem)
+            ws0 = self._workspaces.get((key, 0))  # the key determines the layout: the workspace's, once there
+            layout = layout_for(problem) if ws0 is None else ws0.layout
             Px, q, Ax, l, u = layout.fill(problem)
             x0 = None
-            ws0 = self._workspaces.get((key, 0))
             if problem.warm_start is not None and (ws0 is None or ws0.cold):
                 x0 = np.zeros(layout.nx)
                 x0[:problem.m] = problem.warm_start

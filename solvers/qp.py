@@ -21,9 +21,9 @@ lifted with w_j (the envelope's quadratic part) and t_j >= |tau_j - w_j|:
 
     c_j A_delta(tau_j) = min { c_j t_j + c_j w_j^2 / (2 delta) : -t_j <= tau_j - w_j <= t_j }.
 
-w_j is bounded to [-delta, delta] and t_j to [0, T] (never active: the minimiser has w = clip(tau, +-delta)
-and t = |tau - w| <= max|l|, |u|); the bounds keep the optimal set bounded when c_j = 0. delta = 0 drops w
-(the exact criterion, |.| lifted by t alone).
+w_j is bounded to [-delta, delta] and t_j to [0, T_j], T_j = max(|l_j|, |u_j|) + 2 delta + 1 (never active:
+the minimiser has w = clip(tau, +-delta) and t = |tau - w| <= max(|l_j|, |u_j|) + delta); the bounds keep the
+optimal set bounded when c_j = 0. delta = 0 drops w (the exact criterion, |.| lifted by t alone).
 
 Barrier (feasible_zone, energy_zone): 1/g_j with g_j = (u_j - tau_j)(tau_j - l_j). Conic (Clarabel):
 z_j >= 1/g_j  <=>  s_j^2 <= g_j, v_j s_j >= 1, z_j >= v_j^2, three second-order cones of dimension 3:
@@ -235,8 +235,9 @@ class Layout:
         return 1.0  # w or t box
 
     # --- data -----------------------------------------------------------------------------------
-    def T(self, lower: np.ndarray, upper: np.ndarray, delta: float) -> float:
-        return float(np.maximum(upper, -lower).max()) + 2 * delta + 1.0  # max |l_j|, |u_j| (l <= u), + margin
+    def T(self, lower: np.ndarray, upper: np.ndarray, delta: float) -> np.ndarray:
+        """T_j, the t_j's upper bound: max(|l_j|, |u_j|) (l <= u) + 2 delta + 1 (never active; no reduction)."""
+        return np.maximum(upper, -lower) + (2 * delta + 1.0)
 
     def fill(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Px (diagonal), q, A data, l, u for problem p (for barrier criteria on a non-conic layout: the energy
@@ -478,10 +479,15 @@ def classify_failure(problem: AllocationProblem, backend: str, message: str) -> 
 def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, message: str = "",
            iterations: int | None = None, info: dict | None = None) -> Solution:
     """Solution for a solver's claimed optimum, falling back to classify_failure when tau misses the
-    wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier)."""
+    wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier).
+
+    Torques within the limits carry the residual r = F - C^T tau and max |r| computed here (Solution.checked):
+    the shared post-processing (interface.finish) starts its polish from them instead of computing them again."""
     if tau is None:
         return classify_failure(problem, backend, message or "no solution")
-    resid = np.abs(problem.C.T @ tau - problem.wrench).max()
+    tau = np.asarray(tau, dtype=float)
+    r = problem.wrench - problem.C.T @ tau
+    resid = np.abs(r).max()
     if not resid <= 1e-5 * wrench_scale(problem):  # also catches NaN and inf in tau
         return classify_failure(problem, backend, f"solution misses the wrench by {resid:.3g}")
     lo, up = problem.lower, problem.upper
@@ -490,8 +496,9 @@ def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, mess
     if problem.criterion.barrier:
         if not beyond < 0.0:
             return classify_failure(problem, backend, "solution on the boundary of the limits")
-    elif beyond > 1e-6 * (1.0 + problem.widest_limit):
+    elif beyond > 0.0 and beyond > 1e-6 * (1.0 + problem.widest_limit):  # (widest_limit only when outside)
         return classify_failure(problem, backend, "solution outside the limits")
     if problem.contact is not None and gauge(tau, problem.contact).max() > 1.0 + 1e-6:
         return classify_failure(problem, backend, "solution outside the friction circles")
-    return Solution(np.asarray(tau, dtype=float), "optimal", iterations, message, info or {})
+    checked = (tau, r, float(resid)) if beyond <= 0.0 else None
+    return Solution(tau, "optimal", iterations, message, info or {}, checked=checked)

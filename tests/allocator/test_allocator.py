@@ -191,6 +191,11 @@ def test_construction_validates_once_naming_the_field(kwargs, field):
     (([0.0] * 3, [1, 0, 0]), "steering"), (([0.0] * 4, [1, 0]), "wrench"),
     (([0.0] * 4, [1, 0, float("nan")]), "wrench"), (([0.0] * 4, [1e9, 0, 0]), "wrench[0]"),
     (([0.0] * 4, [1, 0, 0], [1.0] * 7), "joint_velocity"),
+    # with joint velocities the three are checked in one reduction; a failure still names its field
+    (([0.0] * 4, [1e9, 0, 0], [0.0] * 8), "wrench[0]"), (([0.0] * 3 + [2e6], [1, 0, 0], [0.0] * 8), "steering[3]"),
+    (([0.0] * 4, [1, 0, 0], [0.0] * 7 + [float("nan")]), "joint_velocity"),
+    (("abcd", [1, 0, 0], [0.0] * 8), "steering"),
+    (([0.0] * 4, [1, 0, 0], [0.0] * 7 + [-3e6]), "joint_velocity[7]"),
 ])
 def test_step_validates_the_state_naming_the_field(args, field):
     with pytest.raises(AllocationInputError) as e:
@@ -241,3 +246,35 @@ def test_fixed_joints_found_on_every_step_beside_the_robots_own_limits(backend):
             np.testing.assert_allclose(C.T @ r.torques, F, atol=1e-8)
         r = plain.step(phi, F)  # the robot's own limits again: nothing fixed
         assert r.fixed_joints == () and r.status == "optimal"
+
+
+def test_finish_reuses_the_checked_residual_only_for_the_torques_checked():
+    """solvers.qp.accept hands on r = F - C^T tau for torques it found finite and within the limits
+    (Solution.checked); the shared post-processing starts its polish from it, with the same result bit for bit
+    as computing it again, and ignores it when a backend replaced the torques after the check."""
+    from allocator.interface import finish
+    from allocator.problem import Solution
+    from solvers.qp import accept
+
+    robot = load_robot("paper-4pcw")
+    phi, F, qd = [0.1, 0.2, 0.3, 0.4], [20.0, -5.0, 2.0], [1.0, -0.5, 2.0, 0.1, -1.0, 0.3, 0.2, 0.0]
+    problem = Allocator(robot, "energy", "osqp").problem(phi, F, qd)
+    tau = Allocator(robot, "energy", "clarabel").step(phi, F, qd).torques
+    sol = accept(problem, tau.copy(), "test")
+    assert sol.checked is not None and sol.checked[0] is sol.torques
+    np.testing.assert_array_equal(sol.checked[1], problem.wrench - problem.C.T @ sol.torques)
+    again = Solution(sol.torques.copy(), "optimal", sol.iterations)  # nothing checked: finish computes r
+    a, b = finish(sol, "test", problem, 0.0), finish(again, "test", problem, 0.0)
+    np.testing.assert_array_equal(a.torques, b.torques)
+    assert a.wrench_residual == b.wrench_residual and a.joint_saturation.tolist() == b.joint_saturation.tolist()
+    # 1e-9 beyond a limit: within accept's tolerance, so optimal, but nothing is handed on and finish clips
+    import dataclasses
+    upper = problem.upper.copy()
+    upper[0] = tau[0] - 1e-9
+    tight = dataclasses.replace(problem, upper=upper)
+    beyond = accept(tight, tau.copy(), "test")
+    assert beyond.status == "optimal" and beyond.checked is None
+    assert finish(beyond, "test", tight, 0.0).torques[0] <= upper[0]
+    sol.torques = np.full(robot.m, np.nan)  # replaced after the check: the stale residual is not used
+    with pytest.raises(BackendFailure, match="no finite torque vector"):
+        finish(sol, "test", problem, 0.0)
