@@ -25,8 +25,8 @@ from allocator import (
     load_robot,
 )
 from allocator.interface import run as run_step
-from allocator.problem import Solution
 from allocator.trajectory import trajectory_states
+from solvers.qp import accept
 
 from .benchtools import (
     not_measured,
@@ -306,7 +306,8 @@ def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] | None = None)
 
 # --- what every backend's step shares ----------------------------------------------------------------------
 class _Answered:
-    """A backend that returns torques solved beforehand (the step's own work without a solve)."""
+    """A backend that returns torques solved beforehand (the step's own work without a solve), handed over
+    through solvers.qp.accept as the QP backends hand over theirs (its checks, and the residual finish reuses)."""
 
     name = "answered"
 
@@ -314,7 +315,7 @@ class _Answered:
         self.torques, self.k = torques, 0
 
     def solve(self, problem):
-        return Solution(self.torques[self.k], "optimal", 1)
+        return accept(problem, self.torques[self.k].copy(), self.name, iterations=1)
 
     def reset(self) -> None:
         pass
@@ -322,8 +323,8 @@ class _Answered:
 
 def shared_path(paper: Paper, steps: int) -> dict:
     """`Allocator.step` (energy) whose backend hands back osqp's torques for the step, solved beforehand: the
-    per-step work every backend shares (input checks, C, the problem, fixed joints, polish, the result), and
-    osqp's step beside it for the part that is the backend's. A diagnostic, not a target."""
+    per-step work every QP backend shares (input checks, C, the problem, fixed joints, accept's checks, polish,
+    the result), and osqp's step beside it for the part that is the backend's. A diagnostic, not a target."""
     items = list(range(min(steps, len(paper))))
     osqp_alloc = Allocator(paper.robot, "energy", "osqp")
     answers = [osqp_alloc.step(**paper.state(k)).torques for k in items]

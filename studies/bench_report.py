@@ -87,7 +87,7 @@ def sections(report: dict, markdown: bool) -> list[str]:
             out += [f"Allocator.step with a backend that hands back torques solved beforehand: "
                     f"{ms_p99(sh['shared'])}, against {ms_p99(sh['osqp_step'])} for osqp's whole step "
                     f"({fmt(100 * sh['shared_fraction_p50'], 0)} %): input checks, C, the problem, fixed joints, "
-                    f"polish and the result, the same for every backend.", ""]
+                    f"accept's checks, polish and the result, the same for every QP backend.", ""]
         gap = ip.get("idle_gap")
         if gap:
             heading("A control loop's idle gap (diagnostic)")
