@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import dataclasses
+from math import isfinite, sqrt
 
 import numpy as np
 from scipy.linalg import lstsq
@@ -289,8 +290,41 @@ def kkt_residual(criterion: Criterion, C: np.ndarray, lower: np.ndarray, upper: 
     -inf at an active lower bound (the normal cone of the box). For an interior point of a smooth criterion
     this is the infinity norm of the projected gradient; zero means tau satisfies the KKT conditions.
     `gradient` may pass the criterion's gradient at tau when the caller has it already.
+
+    lam is the minimum-norm least-squares solution of C[rows] lam = -mid(I)[rows] (the rows of the free joints
+    whose interval is a point when there are at least 3 of them, else of all free joints). With three columns
+    (box traction) and at most KKT_SMALL_ROWS joints, a well-conditioned fit is solved from the 3 x 3 normal
+    equations in Python floats (_kkt_small: a few microseconds, against ~15 for numpy's lstsq call alone);
+    everything else, rank-deficient or ill-conditioned fits included, goes through numpy's lstsq
+    (_kkt_residual_lstsq), which defines the measure.
     """
     lo, hi = criterion.subgradient_interval(tau, gradient=gradient)
+    m, p = C.shape
+    if p == 3 and m <= KKT_SMALL_ROWS:
+        value = _kkt_small(lo.tolist(), None if hi is lo else hi.tolist(), C.tolist(), lower.tolist(),
+                           upper.tolist(), tau.tolist(), active_tol)
+        if value is not None:
+            return value
+    return _kkt_lstsq(lo, hi, C, lower, upper, tau, active_tol)
+
+
+KKT_SMALL_ROWS = 64  # _kkt_small's loops in Python floats beat numpy's calls up to about this many joints (measured)
+KKT_SMALL_COND = 100.0  # ... for fits with ||A||_F ||A^+||_F (>= cond_2(A)) up to this: the normal equations'
+# error, eps cond^2 relative to the gradient, is then below 3e-12 (measured on the fuzz corpus: 4e-12), far below
+# the default stopping tolerance (1e-8 relative to it); a worse-conditioned or rank-deficient fit (fewer than 3
+# free joints, coincident wheels, ...) goes to lstsq: its minimum-norm multiplier (singular values cut at eps)
+
+
+def _kkt_residual_lstsq(criterion: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                        tau: np.ndarray, active_tol: float = 1e-9, gradient: np.ndarray | None = None) -> float:
+    """kkt_residual with every fit through numpy's lstsq (the reference the fast path is tested against)."""
+    lo, hi = criterion.subgradient_interval(tau, gradient=gradient)
+    return _kkt_lstsq(lo, hi, C, lower, upper, tau, active_tol)
+
+
+def _kkt_lstsq(lo: np.ndarray, hi: np.ndarray, C: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+               tau: np.ndarray, active_tol: float) -> float:
+    """kkt_residual from the subgradient interval [lo, hi], the multiplier fitted by numpy's lstsq."""
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         return float("inf")
     scale = active_tol * (1.0 + np.abs(upper - lower))
@@ -310,3 +344,93 @@ def kkt_residual(criterion: Criterion, C: np.ndarray, lower: np.ndarray, upper: 
     below[at_lo] = 0.0
     above[at_up] = 0.0
     return float(np.maximum(np.maximum(below.max(), above.max()), 0.0))
+
+
+def _kkt_small(lo: list, hi: list | None, C: list, lower: list, upper: list, tau: list,
+               active_tol: float) -> float | None:
+    """_kkt_lstsq for three columns in Python floats, the fit by Cholesky of the 3 x 3 normal equations; None
+    when that fit is rank-deficient or worse conditioned than KKT_SMALL_COND, or anything is not finite (the
+    caller then takes the lstsq route). `hi` None: the interval is a point (hi is lo)."""
+    if hi is None:
+        hi = lo
+    total = sum(lo) if hi is lo else sum(lo) + sum(hi)
+    if not isfinite(total):  # a non-finite end (or an overflow: lstsq's route decides)
+        return None
+    m = len(tau)
+    at_lo = [False] * m
+    at_up = [False] * m
+    free = []
+    determined = []
+    for j in range(m):
+        t, lj, uj = tau[j], lower[j], upper[j]
+        s = active_tol * (1.0 + abs(uj - lj))
+        if t >= uj - s:
+            at_up[j] = True
+            if t <= lj + s:
+                at_lo[j] = True
+        elif t <= lj + s:
+            at_lo[j] = True
+        else:
+            free.append(j)
+            if lo[j] == hi[j]:
+                determined.append(j)
+    rows = determined if len(determined) >= 3 else free
+    if not rows:
+        return 0.0
+    if len(rows) < 3:
+        return None  # fewer rows than columns: rank-deficient, lstsq's minimum-norm multiplier
+    # normal equations N lam = b of C[rows] lam = -mid[rows]
+    n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
+    for j in rows:
+        c0, c1, c2 = C[j]
+        y = -0.5 * (lo[j] + hi[j])
+        n00 += c0 * c0
+        n01 += c0 * c1
+        n02 += c0 * c2
+        n11 += c1 * c1
+        n12 += c1 * c2
+        n22 += c2 * c2
+        b0 += c0 * y
+        b1 += c1 * y
+        b2 += c2 * y
+    # N = R^T R, R upper triangular [[r00, r01, r02], [0, r11, r12], [0, 0, r22]]; R^-1 = [[i00, i01, i02], ...]
+    if not n00 > 0.0:
+        return None
+    r00 = sqrt(n00)
+    r01, r02 = n01 / r00, n02 / r00
+    d1 = n11 - r01 * r01
+    if not d1 > 0.0:
+        return None
+    r11 = sqrt(d1)
+    r12 = (n12 - r01 * r02) / r11
+    d2 = n22 - r02 * r02 - r12 * r12
+    if not d2 > 0.0:
+        return None
+    r22 = sqrt(d2)
+    i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
+    i01 = -r01 * i00 * i11
+    i12 = -r12 * i11 * i22
+    i02 = (r01 * r12 - r02 * r11) * i00 * i11 * i22
+    # ||A||_F^2 = trace N = ||R||_F^2 and ||A^+||_F = ||R^-1||_F: their product bounds cond_2(A) from above
+    inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
+    if not (n00 + n11 + n22) * inv_f2 <= KKT_SMALL_COND * KKT_SMALL_COND:
+        return None
+    # lam = R^-1 R^-T b
+    y0 = i00 * b0
+    y1 = i01 * b0 + i11 * b1
+    y2 = i02 * b0 + i12 * b1 + i22 * b2
+    l0 = i00 * y0 + i01 * y1 + i02 * y2
+    l1 = i11 * y1 + i12 * y2
+    l2 = i22 * y2
+    if not isfinite(l0 + l1 + l2):
+        return None
+    # dist(g_j, I_j) for g = -C lam, open below at a lower bound and above at an upper bound (as _kkt_lstsq)
+    worst = 0.0
+    for j in range(m):
+        c0, c1, c2 = C[j]
+        g = -(c0 * l0 + c1 * l1 + c2 * l2)
+        if not at_lo[j] and lo[j] - g > worst:
+            worst = lo[j] - g
+        if not at_up[j] and g - hi[j] > worst:
+            worst = g - hi[j]
+    return worst if isfinite(worst) else None
