@@ -126,14 +126,14 @@ def normal_forces(A: np.ndarray, split: np.ndarray, b: np.ndarray, full_rank: bo
 
     phi, grad = dual(lam)
     for _ in range(max_iterations):
-        if np.abs(grad).max() <= tol:
+        size = np.abs(grad).max()  # max |A N - b|
+        if size <= tol:
             break
         S = (A.T @ lam) > 0
         AS = A[:, S]
         # the generalised Hessian A_S A_S^T, with a tiny ridge where fewer than 3 wheels are on (a
         # transient of the iteration or, if it persists, tipping)
         d = -np.linalg.solve(AS @ AS.T + ridge * np.eye(3), grad)
-        size = np.abs(grad).max()
         t = 1.0
         for _ in range(60):
             phi_t, grad_t = dual(lam + t * d)

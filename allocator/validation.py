@@ -33,16 +33,24 @@ def finite_vector(values, length: int, field: str) -> np.ndarray:
     return arr
 
 
+def _vector_of_length(values, length: int) -> np.ndarray | None:
+    """values as a float array of shape (length,) when it is a list, tuple or array that converts to one, else
+    None (the quick conversion of the control-step path; finite_vector says what is wrong)."""
+    if not isinstance(values, (list, tuple, np.ndarray)):
+        return None
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return arr if arr.shape == (length,) else None
+
+
 def bounded_vector(values, length: int, field: str) -> np.ndarray:
     """finite_vector, and every value at most MAX_MAGNITUDE in magnitude (one reduction when all is well:
     this runs on every control step)."""
-    if isinstance(values, (list, tuple, np.ndarray)):
-        try:
-            arr = np.asarray(values, dtype=float)
-        except (TypeError, ValueError, OverflowError):
-            arr = None
-        if arr is not None and arr.shape == (length,) and np.abs(arr).max() <= MAX_MAGNITUDE:  # NaN fails too
-            return arr
+    arr = _vector_of_length(values, length)
+    if arr is not None and np.abs(arr).max() <= MAX_MAGNITUDE:  # NaN fails too
+        return arr
     arr = finite_vector(values, length, field)
     big = np.flatnonzero(np.abs(arr) > MAX_MAGNITUDE)
     if big.size:
@@ -58,13 +66,8 @@ def bounded_vectors(*items: tuple[object, int]) -> tuple[np.ndarray, ...] | None
     error names the field."""
     arrays = []
     for values, length in items:
-        if not isinstance(values, (list, tuple, np.ndarray)):
-            return None
-        try:
-            arr = np.asarray(values, dtype=float)
-        except (TypeError, ValueError, OverflowError):
-            return None
-        if arr.shape != (length,):
+        arr = _vector_of_length(values, length)
+        if arr is None:
             return None
         arrays.append(arr)
     if not np.abs(np.concatenate(arrays)).max() <= MAX_MAGNITUDE:  # NaN fails too
