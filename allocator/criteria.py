@@ -7,7 +7,7 @@ nonsmooth criterion. Barrier terms are +inf outside the open box l < tau < u.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 import numpy as np
@@ -86,6 +86,19 @@ class Criterion:
             object.__setattr__(self, "weights", np.ones_like(self.lower))
         if info.energy:  # every energy term needs |qd|: set now, not through the cached property's first call
             object.__setattr__(self, "abs_joint_velocity", np.abs(self.joint_velocity))
+
+    def on(self, lower: np.ndarray, upper: np.ndarray, joint_velocity: np.ndarray) -> Criterion:
+        """This criterion (name, coefficients, delta, weights, zone weight) on another step's limits and joint
+        velocities: what Criterion(...) with them gives, without deriving again what they do not change
+        (the control step's path: the Allocator binds its criterion once, and each step to its data)."""
+        crit = object.__new__(Criterion)
+        d = self.__dict__
+        state = {key: d[key] for key in _BOUND_ONCE}
+        state["lower"], state["upper"], state["joint_velocity"] = lower, upper, joint_velocity
+        if self.info.energy:  # as __post_init__
+            state["abs_joint_velocity"] = np.abs(joint_velocity)
+        crit.__dict__.update(state)
+        return crit
 
     # |qd| and sign(qd), once per problem and only when a criterion term needs them
     @cached_property
@@ -206,3 +219,8 @@ class Criterion:
     def exact_power(self, tau: np.ndarray) -> E.Power | None:
         """Exact (delta = 0) power split of Eq. 14 at tau (W)."""
         return E.power_split(tau, self.joint_velocity, self.kappa_a, self.kappa_b, 0.0)
+
+
+# what Criterion.on carries over: every field (those set in __init__ and those __post_init__ derives from them)
+# but the step's data; the cached per-step values (|qd|, sign qd) are not fields and are not carried
+_BOUND_ONCE = tuple(f.name for f in fields(Criterion) if f.name not in ("lower", "upper", "joint_velocity"))

@@ -201,8 +201,8 @@ def build_problem(robot: Robot, steering: VectorLike, wrench: VectorLike, joint_
     info = criterion_info(criterion)
     weights = _joint_weights(options, robot.m)
     ws = None if warm_start is None else finite_vector(warm_start, robot.m, "warm_start")
-    return _problem(robot, info, options, weights, steering, wrench, joint_velocity, twist, limits, ws,
-                    check_failed_joints(failed_joints, robot.m), acceleration)
+    return _problem(robot, bound_criterion(robot, info, options, weights), options, steering, wrench,
+                    joint_velocity, twist, limits, ws, check_failed_joints(failed_joints, robot.m), acceleration)
 
 
 def _joint_weights(options: Options, m: int) -> np.ndarray:
@@ -219,10 +219,20 @@ def _joint_weights(options: Options, m: int) -> np.ndarray:
     return w
 
 
-def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.ndarray | None, steering, wrench,
-             joint_velocity, twist, limits, ws: np.ndarray | None, failed: tuple[int, ...] = (),
-             acceleration=None) -> AllocationProblem:
-    """The problem of one step; ws: the warm start, already checked (finite_vector) or our own torques."""
+def bound_criterion(robot: Robot, info: CriterionInfo, options: Options, weights: np.ndarray) -> Criterion:
+    """The criterion with the robot's coefficients and the options (delta, weights, zone weight), on the
+    robot's static limits at rest: what each step binds to its own limits and joint velocities
+    (Criterion.on)."""
+    lower, upper = robot.static_limits
+    return Criterion(info.name, lower, upper, np.zeros(robot.m), robot.kappa_a, robot.kappa_b,
+                     delta=options.delta, weights=weights,
+                     zone_weight=options.zone_weight if options.zone_weight is not None else DEFAULT_ZONE_WEIGHT)
+
+
+def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, joint_velocity, twist, limits,
+             ws: np.ndarray | None, failed: tuple[int, ...] = (), acceleration=None) -> AllocationProblem:
+    """The problem of one step; base: bound_criterion's; ws: the warm start, already checked (finite_vector)
+    or our own torques."""
     state = None  # a control step's steering, wrench and joint velocities, checked together
     if joint_velocity is not None and twist is None:
         state = bounded_vectors((steering, robot.n), (wrench, 3), (joint_velocity, robot.m))
@@ -260,12 +270,10 @@ def _problem(robot: Robot, info: CriterionInfo, options: Options, weights: np.nd
     if qd is not None and robot.has_friction:
         # Eq. 8: the motors also supply joint friction; C^T (tau - tau_f) = F  <=>  C^T tau = F + C^T tau_f
         F = F + C.T @ robot.joint_friction(qd)
-    crit = Criterion(info.name, lower, upper, qdz, robot.kappa_a, robot.kappa_b, delta=options.delta,
-                     weights=weights,
-                     zone_weight=options.zone_weight if options.zone_weight is not None else DEFAULT_ZONE_WEIGHT)
+    crit = base.on(lower, upper, qdz)
     if options.start == "warm_start" and ws is None:
         raise AllocationInputError("warm_start", "is required with options.start = 'warm_start'")
-    key: tuple = (robot.m, info.name, options.delta > 0, qd is not None)
+    key: tuple = (robot.m, crit.name, options.delta > 0, qd is not None)
     if contact is not None:
         key += (contact.signature,)
     return AllocationProblem(C, F, lower, upper, qdz, crit, options, ws, scaling=robot.lever,
@@ -630,6 +638,7 @@ class Allocator:
                                        f"'circle' (friction circles: docs/solvers.md); backends that can: "
                                        f"{circle_backends()}")
         self._weights = _joint_weights(self.options, self.robot.m)
+        self._criterion = bound_criterion(self.robot, self.info, self.options, self._weights)
         self._backend: Backend = self.spec.create()
         check = getattr(self._backend, "check", None)  # a backend's own option checks (e.g. cvxpy's solver)
         if check is not None:
@@ -659,8 +668,8 @@ class Allocator:
             limit = _positive(time_limit, "time_limit")
             if options.time_limit is None or limit < options.time_limit:
                 options = _replace(options, time_limit=limit)
-        return _problem(self.robot, self.info, options, self._weights, steering, wrench, joint_velocity,
-                        twist, limits, ws, failed, acceleration)
+        return _problem(self.robot, self._criterion, options, steering, wrench, joint_velocity, twist, limits,
+                        ws, failed, acceleration)
 
     def solve(self, problem: AllocationProblem) -> AllocationResult:
         """Solve a built problem on this Allocator's backend, with the shared steps; remembers the torques."""
@@ -709,7 +718,7 @@ class Allocator:
         problems = []
         for k in range(count):
             try:
-                problems.append(_problem(self.robot, self.info, self.options, self._weights, steering[k], wrench[k],
+                problems.append(_problem(self.robot, self._criterion, self.options, steering[k], wrench[k],
                                          None if joint_velocity is None else joint_velocity[k],
                                          None if twist is None else twist[k], limits, None, self.failed_joints,
                                          None if acceleration is None else acceleration[k]))

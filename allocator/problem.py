@@ -85,13 +85,17 @@ class AllocationProblem:
     def m(self) -> int:
         return self.C.shape[0]
 
-    # per-problem magnitudes that several of the shared checks read (computed once, on first use)
-    @cached_property
-    def wrench_magnitude(self) -> float:
-        """max_k |F_k| (NaN if F holds a NaN). In Python floats: three values, a third of a numpy reduction."""
+    # max_k |F_k| (NaN if F holds a NaN), which the shared checks of every step read: computed with the problem
+    # (a lazily cached property cost more on the control-step path, where it is always read)
+    wrench_magnitude: float = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # in Python floats: three values, a third of a numpy reduction
         values = [abs(v) for v in self.wrench.tolist()]
         total = sum(values)  # of values >= 0: NaN exactly when one of them is
-        return max(values, default=0.0) if total == total else math.nan
+        object.__setattr__(self, "wrench_magnitude", max(values, default=0.0) if total == total else math.nan)
+
+    # the widest range of the limits, which only a torque outside them needs (computed on first use)
 
     @cached_property
     def widest_limit(self) -> float:

@@ -10,6 +10,7 @@ import numpy as np
 from .errors import AllocationInputError
 
 MAX_MAGNITUDE = 1e6  # no physical parameter, state, wrench or limit of a PCW robot is this large in SI units
+MAX_SQUARED = MAX_MAGNITUDE * MAX_MAGNITUDE  # the per-step checks' sufficient test (bounded_vectors)
 MAX_ITERATION_CAP = 1_000_000  # options.max_iterations at most (a safety net: gpm needs up to ~8e3)
 MIN_LENGTH = 1e-4  # m: the shortest wheel radius or caster offset (1/r and 1/b enter C)
 MIN_SMOOTHING = 1e-6  # N m: a smoothing width below this is numerically a kink (1/delta in the QP lifting)
@@ -49,7 +50,7 @@ def bounded_vector(values, length: int, field: str) -> np.ndarray:
     """finite_vector, and every value at most MAX_MAGNITUDE in magnitude (one reduction when all is well:
     this runs on every control step)."""
     arr = _vector_of_length(values, length)
-    if arr is not None and np.abs(arr).max() <= MAX_MAGNITUDE:  # NaN fails too
+    if arr is not None and arr @ arr <= MAX_SQUARED:  # (see bounded_vectors)
         return arr
     arr = finite_vector(values, length, field)
     big = np.flatnonzero(np.abs(arr) > MAX_MAGNITUDE)
@@ -70,7 +71,11 @@ def bounded_vectors(*items: tuple[object, int]) -> tuple[np.ndarray, ...] | None
         if arr is None:
             return None
         arrays.append(arr)
-    if not np.abs(np.concatenate(arrays)).max() <= MAX_MAGNITUDE:  # NaN fails too
+    x = np.concatenate(arrays)
+    # sum x_k^2 <= MAX_MAGNITUDE^2 implies every |x_k| <= MAX_MAGNITUDE (one call; NaN and inf fail it): a
+    # sufficient test, so that the rare vector it refuses whose values are all within the bound (the sum of
+    # squares over the bound) is taken by the exact check one by one, which accepts it
+    if not x @ x <= MAX_SQUARED:
         return None
     return tuple(arrays)
 

@@ -214,6 +214,7 @@ class Layout:
         # row bounds that never change (the |.| lifting rows: [0, inf]; the lower end of t's range: 0)
         self._lo_template = np.zeros(self.n_lin)
         self._up_template = np.full(self.n_lin, INF)
+        self._kept_bounds: tuple | None = None  # row_bounds' last (lower, upper, delta, l, u), for read-only limits
         self.P_indptr = np.arange(self.nx + 1, dtype=np.int64)
         self.P_indices = np.arange(self.nx, dtype=np.int64)
 
@@ -262,21 +263,41 @@ class Layout:
             q[self.i_z:self.i_z + m] = zone_weight(crit)
         Ax = self.A_template.copy()
         Ax[self.pos_CT] = p.C
+        if self.K and self.polygon:
+            Ax[self.pos_poly] = -self.poly_normals[None, :, :] * p.contact.inv_lever[:, None, :]
+        lo, up = self.row_bounds(p)
+        lo, up = lo.copy(), up.copy()
+        lo[:3] = up[:3] = p.wrench
+        return Px, q, Ax, lo, up
+
+    def row_bounds(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
+        """l, u of every row but C^T tau = F's (rows 0-2: 0 and inf here, the wrench in fill): the torque
+        limits, the lifting's ranges and the polygons' rows. Not to be written to.
+
+        They depend only on the limits, delta and the polygons. For limits that cannot change (read-only
+        arrays: the robot's static limits, which a control loop's steps share) and no polygons, the last
+        ones are kept and handed out again while the same arrays come (one entry, replaced whole, so that
+        threads sharing the layout each see a consistent one)."""
+        lower, upper, delta = p.lower, p.upper, p.criterion.delta
+        kept = self._kept_bounds
+        if kept is not None and kept[0] is lower and kept[1] is upper and kept[2] == delta:
+            return kept[3], kept[4]
+        m = self.m
         lo = self._lo_template.copy()
         up = self._up_template.copy()
-        lo[:3] = up[:3] = p.wrench
-        lo[3:3 + m], up[3:3 + m] = p.lower, p.upper
+        lo[3:3 + m], up[3:3 + m] = lower, upper
         if self.K and self.polygon:
-            ct = p.contact
-            Ax[self.pos_poly] = -self.poly_normals[None, :, :] * ct.inv_lever[:, None, :]
-            lo[self.n_base:] = np.repeat(-self.poly_apothem * ct.bound, self.polygon)
+            lo[self.n_base:] = np.repeat(-self.poly_apothem * p.contact.bound, self.polygon)
         if self.energy:
             r = 3 + 3 * m
             if self.smooth:
-                lo[r:r + m], up[r:r + m] = -crit.delta, crit.delta
+                lo[r:r + m], up[r:r + m] = -delta, delta
                 r += m
-            up[r:r + m] = self.T(p.lower, p.upper, crit.delta)
-        return Px, q, Ax, lo, up
+            up[r:r + m] = self.T(lower, upper, delta)
+        if not (self.K or lower.flags.writeable or upper.flags.writeable):
+            lo.flags.writeable = up.flags.writeable = False
+            self._kept_bounds = (lower, upper, delta, lo, up)
+        return lo, up
 
     def constant(self, p: AllocationProblem) -> float:
         """The constant of fill(p)'s objective: 1/2 x^T P x + q^T x + constant(p) is the criterion's value."""

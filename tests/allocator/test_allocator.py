@@ -278,3 +278,82 @@ def test_finish_reuses_the_checked_residual_only_for_the_torques_checked():
     sol.torques = np.full(robot.m, np.nan)  # replaced after the check: the stale residual is not used
     with pytest.raises(BackendFailure, match="no finite torque vector"):
         finish(sol, "test", problem, 0.0)
+
+
+@pytest.mark.parametrize("criterion", ["energy", "min_norm", "energy_zone", "feasible_zone", "paper"])
+def test_a_criterion_bound_to_a_step_is_the_criterion_built_for_it(criterion):
+    """Criterion.on (the Allocator binds its criterion once and each step to that step's limits and joint
+    velocities) gives what a Criterion built from the same data gives: every field, and the value, gradient
+    and Hessian at torques inside the limits; nothing derived from the template's own step is carried over."""
+    from dataclasses import fields as dc_fields
+
+    from allocator.criteria import Criterion
+
+    robot = load_robot("paper-4pcw")
+    rng = np.random.default_rng(7)
+    lo, up = (np.asarray(v, dtype=float) for v in robot.static_limits)
+    qd0 = rng.normal(size=robot.m)
+    template = Criterion(criterion, lo, up, qd0, robot.kappa_a, robot.kappa_b, delta=0.02,
+                         weights=np.linspace(1, 2, robot.m), zone_weight=3.0)
+    template.terms(0.5 * (lo + up))  # its cached per-step values (sign of qd) now exist: they must not carry over
+    _ = template.sign_joint_velocity
+    lo2, up2, qd = 0.8 * lo, 0.9 * up, rng.normal(size=robot.m)
+    bound = template.on(lo2, up2, qd)
+    fresh = Criterion(criterion, lo2, up2, qd, robot.kappa_a, robot.kappa_b, delta=0.02,
+                      weights=np.linspace(1, 2, robot.m), zone_weight=3.0)
+    for f in dc_fields(Criterion):
+        x, y = getattr(bound, f.name), getattr(fresh, f.name)
+        assert (np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y), f.name
+    np.testing.assert_array_equal(bound.sign_joint_velocity, np.sign(qd))
+    tau = lo2 + (up2 - lo2) * rng.uniform(0.1, 0.9, robot.m)
+    for a, b in zip(bound.terms(tau), fresh.terms(tau)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_row_bounds_are_kept_only_for_limits_that_cannot_change():
+    """solvers.qp.Layout.fill hands out the rows' bounds kept from an earlier step only when the very same
+    read-only limits come again (the robot's static limits); a step with other limits (an override, a
+    writable array) gets its own, and a fill after it is right again: each against a Layout built anew."""
+    import dataclasses
+
+    from solvers.qp import Layout, layout_for
+
+    robot = load_robot("paper-4pcw")
+    alloc = Allocator(robot, "energy", "osqp")
+    phi, F, qd = [0.1, 0.2, 0.3, 0.4], [20.0, -5.0, 2.0], [1.0, -0.5, 2.0, 0.1, -1.0, 0.3, 0.2, 0.0]
+    static = alloc.problem(phi, F, qd)
+    lower = static.lower.copy()
+    lower[3] = -0.5
+    override = dataclasses.replace(static, lower=lower)  # writable: not kept
+    layout = layout_for(static)
+    for p in (static, static, override, static, override):
+        fresh = Layout(layout.m, layout.name, layout.smooth, layout.conic)
+        for a, b in zip(layout.fill(p), fresh.fill(p)):
+            np.testing.assert_array_equal(a, b)
+    lo, up = layout.fill(override)[3:]
+    assert lo[3 + 3] == -0.5 and layout.fill(static)[3][3 + 3] == robot.static_limits[0][3]
+    lo[:] = 7.0  # what fill hands out is the caller's own: writing to it leaves the kept bounds alone
+    np.testing.assert_array_equal(layout.fill(static)[3], fresh.fill(static)[3])
+
+
+def test_large_values_within_the_bound_are_accepted_one_by_one():
+    """The per-step check of the state is a sufficient test (sum of squares <= 1e12); a state whose values are
+    each within 1e6 but whose squares add up beyond it is checked value by value and accepted, and a value
+    over 1e6 is still refused, naming its field and index."""
+    alloc = Allocator("paper-4pcw", "energy", "osqp")
+    r = alloc.step([0.0] * 4, [9e5, -9e5, 9e5], [9e5] * 8)
+    assert r.status == "saturated"  # far beyond the motors, but a valid request
+    with pytest.raises(AllocationInputError) as e:
+        alloc.step([0.0] * 4, [9e5, -9e5, 9e5], [9e5] * 7 + [1.000001e6])
+    assert e.value.field == "joint_velocity[7]"
+
+
+def test_the_wrench_magnitude_follows_the_wrench():
+    """AllocationProblem.wrench_magnitude (max |F|, read by every step's checks) is computed with the problem,
+    also when a problem is derived from another (the saturation step's reached wrench)."""
+    import dataclasses
+
+    p = Allocator("paper-4pcw").problem([0.0] * 4, [3.0, -7.5, 1.0])
+    assert p.wrench_magnitude == 7.5
+    assert dataclasses.replace(p, wrench=np.array([0.5, 0.25, -2.0])).wrench_magnitude == 2.0
+    assert np.isnan(dataclasses.replace(p, wrench=np.array([0.5, np.nan, 1.0])).wrench_magnitude)
