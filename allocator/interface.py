@@ -44,6 +44,8 @@ from .problem import (
     AllocationResult,
     Options,
     Solution,
+    assemble,
+    wrench_magnitude,
 )
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError, into_circles, polygon_normals
@@ -276,8 +278,10 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
     key: tuple = (robot.m, crit.name, options.delta > 0, qd is not None)
     if contact is not None:
         key += (contact.signature,)
-    return AllocationProblem(C, F, lower, upper, qdz, crit, options, ws, scaling=robot.lever,
-                             structure_key=key, velocity_known=qd is not None, contact=contact)
+    return assemble(AllocationProblem, dict(
+        C=C, wrench=F, lower=lower, upper=upper, joint_velocity=qdz, criterion=crit, options=options, warm_start=ws,
+        scaling=robot.lever, structure_key=key, velocity_known=qd is not None, contact=contact,
+        wrench_magnitude=wrench_magnitude(F)))
 
 
 def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: np.ndarray,
@@ -451,10 +455,12 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     message = sol.message
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
-    return AllocationResult(tau, status, crit.name, name, sol.iterations, residual, elapsed_ms, unallocated,
-                            message, converged=sol.status != "max_iterations", optimality_measure=optimality,
-                            lower=lo, upper=up, fixed_joints=fixed_joints, lost_directions=lost,
-                            objective_measure=objective, power_measure=power, **traction_fields)
+    return assemble(AllocationResult, dict(
+        torques=tau, status=status, criterion=crit.name, backend=name, iterations=sol.iterations,
+        wrench_residual=residual, solve_time_ms=elapsed_ms, unallocated_wrench=unallocated, message=message,
+        converged=sol.status != "max_iterations", optimality_measure=optimality, lower=lo, upper=up,
+        fixed_joints=fixed_joints, lost_directions=lost, objective_measure=objective, power_measure=power,
+        **traction_fields))
 
 
 def _objective(crit: Criterion, tau: np.ndarray) -> float:

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from functools import cached_property
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -80,27 +81,28 @@ class AllocationProblem:
     structure_key: tuple = ()  # identifies problems with the same sparsity/sizes (for solver caches)
     velocity_known: bool = False  # joint velocities (or a twist) were given: the result reports the power
     contact: Contact | None = None  # friction circles (traction.model = "circle"); None: the box alone
+    # max_k |F_k|, which the shared checks of every step read: computed with the problem (wrench_magnitude)
+    wrench_magnitude: float = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "wrench_magnitude", wrench_magnitude(self.wrench))
 
     @property
     def m(self) -> int:
         return self.C.shape[0]
 
-    # max_k |F_k| (NaN if F holds a NaN), which the shared checks of every step read: computed with the problem
-    # (a lazily cached property cost more on the control-step path, where it is always read)
-    wrench_magnitude: float = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        # in Python floats: three values, a third of a numpy reduction
-        values = [abs(v) for v in self.wrench.tolist()]
-        total = sum(values)  # of values >= 0: NaN exactly when one of them is
-        object.__setattr__(self, "wrench_magnitude", max(values, default=0.0) if total == total else math.nan)
-
     # the widest range of the limits, which only a torque outside them needs (computed on first use)
-
     @cached_property
     def widest_limit(self) -> float:
         """max_j (upper_j - lower_j)."""
         return float((self.upper - self.lower).max()) if self.upper.size else 0.0
+
+
+def wrench_magnitude(wrench: np.ndarray) -> float:
+    """max_k |F_k| (NaN if F holds a NaN), in Python floats: three values, a third of a numpy reduction."""
+    values = [abs(v) for v in wrench.tolist()]
+    total = sum(values)  # of values >= 0: NaN exactly when one of them is
+    return max(values, default=0.0) if total == total else math.nan
 
 
 @dataclass(eq=False)
@@ -233,3 +235,28 @@ class AllocationResult:
             d["message"] = self.message
         d["converged"] = self.converged
         return d
+
+
+# --- the control step's construction of the frozen types -----------------------------------------------
+_Frozen = TypeVar("_Frozen", "AllocationProblem", "AllocationResult")
+_DEFAULTS: dict[type, dict[str, Any]] = {
+    cls: {f.name: f.default for f in fields(cls) if f.default is not MISSING}
+    for cls in (AllocationProblem, AllocationResult)}
+_FIELD_COUNT: dict[type, int] = {cls: len(fields(cls)) for cls in _DEFAULTS}
+
+
+def assemble(cls: type[_Frozen], values: dict[str, Any]) -> _Frozen:
+    """cls(**values) for AllocationProblem or AllocationResult, with every field set in one update of the
+    instance's dict instead of one object.__setattr__ each (what a frozen dataclass's __init__ does: three
+    times the cost, on the path of every control step). values: the fields without a default, any others,
+    and what __post_init__ would derive (AllocationProblem's wrench_magnitude); the defaults fill the rest.
+    An unknown or a missing field is a TypeError, as from the constructor."""
+    state = dict(_DEFAULTS[cls])
+    state.update(values)
+    if len(state) != _FIELD_COUNT[cls]:
+        names = {f.name for f in fields(cls)}
+        raise TypeError(f"{cls.__name__}: unknown fields {sorted(set(state) - names)}, missing "
+                        f"{sorted(names - set(state))}")
+    obj = object.__new__(cls)
+    obj.__dict__.update(state)
+    return obj
