@@ -92,13 +92,23 @@ class Criterion:
         velocities: what Criterion(...) with them gives, without deriving again what they do not change
         (the control step's path: the Allocator binds its criterion once, and each step to its data)."""
         crit = object.__new__(Criterion)
-        d = self.__dict__
-        state = {key: d[key] for key in _BOUND_ONCE}
+        state = crit.__dict__
+        state.update(self._bound_once)
         state["lower"], state["upper"], state["joint_velocity"] = lower, upper, joint_velocity
         if self.info.energy:  # as __post_init__
             state["abs_joint_velocity"] = np.abs(joint_velocity)
-        crit.__dict__.update(state)
         return crit
+
+    @property
+    def _bound_once(self) -> dict:
+        """The fields `on` carries over (_BOUND_ONCE), taken once per template and handed on with them (so
+        that a criterion made by `on` is a template as good as the one it was made from)."""
+        once = self.__dict__.get("_bound_once")
+        if once is None:
+            once = {key: getattr(self, key) for key in _BOUND_ONCE}
+            once["_bound_once"] = once
+            self.__dict__["_bound_once"] = once
+        return once
 
     # |qd| and sign(qd), once per problem and only when a criterion term needs them
     @cached_property

@@ -46,6 +46,7 @@ def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray
 
 
 WRENCH_RTOL = 1e-6  # relative wrench tolerance: a wrench is met when missed by at most this times its size ...
+POLISHED = 1e-12  # polish: a residual max |F - C^T tau| <= POLISHED (1 + max |F|) needs no correction
 WRENCH_FLOOR = 1e-9  # ... plus this times the robot's wrench capacity here (for wrenches of nearly zero size)
 
 
@@ -267,7 +268,7 @@ def polish_with_residual(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, u
         r, rmax = residual
     if wrench_magnitude is None:
         wrench_magnitude = float(np.abs(wrench).max()) if wrench.size else 0.0
-    tol = 1e-12 * (1.0 + wrench_magnitude)
+    tol = POLISHED * (1.0 + wrench_magnitude)
     for _ in range(rounds):
         if rmax <= tol:
             break

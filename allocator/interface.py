@@ -26,6 +26,7 @@ from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_s
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import (
+    POLISHED,
     WRENCH_FLOOR,
     WRENCH_RTOL,
     closest_wrench,
@@ -45,7 +46,7 @@ from .problem import (
     Options,
     Solution,
     assemble,
-    wrench_magnitude,
+    max_abs,
 )
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError, into_circles, polygon_normals
@@ -281,7 +282,7 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
     return assemble(AllocationProblem, dict(
         C=C, wrench=F, lower=lower, upper=upper, joint_velocity=qdz, criterion=crit, options=options, warm_start=ws,
         scaling=robot.lever, structure_key=key, velocity_known=qd is not None, contact=contact,
-        wrench_magnitude=wrench_magnitude(F)))
+        wrench_magnitude=max_abs(F)))
 
 
 def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: np.ndarray,
@@ -397,8 +398,11 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         elif sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
             raise BackendFailure(name, "returned no finite torque vector of the right length")
         # within the limits, r = F - C^T tau
-        tau, r, residual = polish_with_residual(C, F, lo, up, sol.torques, problem.wrench_magnitude,
-                                                residual=known)
+        if known is not None and known[1] <= POLISHED * (1.0 + problem.wrench_magnitude):
+            tau, (r, residual) = sol.torques, known  # polish_with_residual would leave them as they are
+        else:
+            tau, r, residual = polish_with_residual(C, F, lo, up, sol.torques, problem.wrench_magnitude,
+                                                    residual=known)
         if crit.barrier and not np.isfinite(crit.values(tau).sum()):
             # polishing put a joint on a limit, where the barrier is infinite: keep the solver's interior answer
             tau = np.minimum(np.maximum(np.asarray(sol.torques, dtype=float), lo), up)

@@ -81,11 +81,11 @@ class AllocationProblem:
     structure_key: tuple = ()  # identifies problems with the same sparsity/sizes (for solver caches)
     velocity_known: bool = False  # joint velocities (or a twist) were given: the result reports the power
     contact: Contact | None = None  # friction circles (traction.model = "circle"); None: the box alone
-    # max_k |F_k|, which the shared checks of every step read: computed with the problem (wrench_magnitude)
+    # max_k |F_k|, which the shared checks of every step read: computed with the problem (max_abs)
     wrench_magnitude: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "wrench_magnitude", wrench_magnitude(self.wrench))
+        object.__setattr__(self, "wrench_magnitude", max_abs(self.wrench))
 
     @property
     def m(self) -> int:
@@ -98,9 +98,10 @@ class AllocationProblem:
         return float((self.upper - self.lower).max()) if self.upper.size else 0.0
 
 
-def wrench_magnitude(wrench: np.ndarray) -> float:
-    """max_k |F_k| (NaN if F holds a NaN), in Python floats: three values, a third of a numpy reduction."""
-    values = [abs(v) for v in wrench.tolist()]
+def max_abs(vector: np.ndarray) -> float:
+    """max_k |v_k| (NaN if v holds a NaN; 0 for no values) in Python floats: for the three values of a wrench
+    or a wrench residual, a third of a numpy reduction."""
+    values = [abs(v) for v in vector.tolist()]
     total = sum(values)  # of values >= 0: NaN exactly when one of them is
     return max(values, default=0.0) if total == total else math.nan
 

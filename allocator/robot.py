@@ -113,6 +113,8 @@ class Robot:
     traction_model: str = "box"  # "box" (Eq. 33) | "circle" (friction circles with load transfer, issue 15)
     mu: float = 0.0  # the circle's friction coefficient
     com_height: float = 0.0  # height of the mass centre above the ground (m): load transfer
+    n: int = field(init=False)  # number of PCWs (fields, not properties: every control step reads them)
+    m: int = field(init=False)  # number of joints, 2n
     joint_mass: np.ndarray = field(init=False)
     lever: np.ndarray = field(init=False)  # per joint: r_i for rolling, b_i for steering
     normal_force: np.ndarray = field(init=False)  # per wheel (N)
@@ -126,6 +128,8 @@ class Robot:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        set_(self, "n", len(self.x))
+        set_(self, "m", 2 * len(self.x))
         set_(self, "joint_mass", dynamics.joint_mass_diagonal(self.radius, self.wheel_mass,
                                                              self.rolling_inertia, self.steering_inertia))
         lever = np.empty(2 * self.n)
@@ -151,16 +155,6 @@ class Robot:
                     arr.flags.writeable = False
 
     # --- sizes and totals -------------------------------------------------------------------------
-    @property
-    def n(self) -> int:
-        """Number of PCWs."""
-        return len(self.x)
-
-    @property
-    def m(self) -> int:
-        """Number of joints, 2n."""
-        return 2 * len(self.x)
-
     @property
     def total_mass(self) -> float:
         return float(self.platform_mass + self.wheel_mass.sum())

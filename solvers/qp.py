@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike
 
 from allocator.criteria import CRITERIA, Criterion
 from allocator.feasibility import closest_wrench, strictly_feasible_point
-from allocator.problem import AllocationProblem, Solution
+from allocator.problem import AllocationProblem, Solution, max_abs
 from allocator.traction import gauge, polygon_normals
 
 INF = np.inf
@@ -508,7 +508,7 @@ def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, mess
         return classify_failure(problem, backend, message or "no solution")
     tau = np.asarray(tau, dtype=float)
     r = problem.wrench - problem.C.T @ tau
-    resid = np.abs(r).max()
+    resid = max_abs(r)  # (NaN when tau holds a NaN or an inf)
     if not resid <= 1e-5 * wrench_scale(problem):  # also catches NaN and inf in tau
         return classify_failure(problem, backend, f"solution misses the wrench by {resid:.3g}")
     lo, up = problem.lower, problem.upper
@@ -521,5 +521,5 @@ def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, mess
         return classify_failure(problem, backend, "solution outside the limits")
     if problem.contact is not None and gauge(tau, problem.contact).max() > 1.0 + 1e-6:
         return classify_failure(problem, backend, "solution outside the friction circles")
-    checked = (tau, r, float(resid)) if beyond <= 0.0 else None
+    checked = (tau, r, resid) if beyond <= 0.0 else None
     return Solution(tau, "optimal", iterations, message, info or {}, checked=checked)
