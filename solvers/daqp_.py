@@ -86,6 +86,16 @@ class _Form:
         self.dst = where[layout.A_rows[in_general]] * layout.nx + layout.A_cols[in_general]  # in dense A
         self.sense = np.zeros(len(self.rows), dtype=np.intc)
         self.sense[layout.nx + np.flatnonzero(layout.kinds[general] == "eq")] = EQUALITY
+        # the control step's direct path (no polygon rows): the dense rows' constant coefficients, where C's
+        # entries go in them, and where the wrench's three rows are among DAQP's rows
+        self.layout = layout
+        self.direct = not layout.K
+        self.A_template = self.A(layout.A_template)
+        dense = np.full(layout.nnz, -1)
+        dense[self.src] = self.dst
+        self.dst_CT = dense[layout.pos_CT]  # (m, 3): C[j, i]'s place in the dense rows
+        self.eq_rows = np.array([np.flatnonzero(self.rows == k)[0] for k in range(3)])  # layout rows 0-2
+        self._kept: tuple | None = None  # static_bounds' last (l, u, bupper, blower)
 
     def H(self, Px: np.ndarray) -> np.ndarray:
         """diag(Px), a new array (np.diag's work without its Python-level checks: half its time)."""
@@ -102,6 +112,26 @@ class _Form:
         """(bupper, blower)."""
         return np.minimum(u[self.rows], DAQP_INF), np.maximum(l[self.rows], -DAQP_INF)
 
+    def data(self, problem: AllocationProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                         np.ndarray]:
+        """(Px, f, A, bupper, blower) of a problem in DAQP's form, new arrays: what form.A and form.bounds make
+        of the layout's fill, built directly when there are no polygon rows (C into the dense rows' template;
+        the rows' bounds but the wrench's kept in DAQP's order while the layout keeps them, Layout.row_bounds)."""
+        layout = self.layout
+        Px, f = layout.cost(problem)
+        if not self.direct:
+            _, _, Ax, l, u = layout.fill(problem)
+            return (Px, f, self.A(Ax)) + self.bounds(l, u)
+        A = self.A_template.copy()
+        A.flat[self.dst_CT] = problem.C
+        l, u = layout.row_bounds(problem)
+        kept = self._kept
+        if kept is None or kept[0] is not l or kept[1] is not u:
+            kept = self._kept = (l, u) + self.bounds(l, u)  # (a new entry replaces the old one whole)
+        bu, bl = kept[2].copy(), kept[3].copy()
+        bu[self.eq_rows] = bl[self.eq_rows] = problem.wrench
+        return Px, f, A, bu, bl
+
 
 class _Workspace:
     """A daqp.Model for one layout: set up on the first run, afterwards updated with what changed.
@@ -117,18 +147,18 @@ class _Workspace:
         self.sent: tuple = ()  # the bytes of the Px, q, Ax and (l, u) the model holds
         self.time_limit = 0.0  # the model's time_limit setting (0: none)
 
-    def run(self, Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, l: np.ndarray, u: np.ndarray,
+    def run(self, Px: np.ndarray, f: np.ndarray, A: np.ndarray, bu: np.ndarray, bl: np.ndarray,
             time_limit: float | None = None) -> tuple[int, np.ndarray | None, int]:
-        """(DAQP's exit flag, x or None, iterations) of one solve (a negative flag from the set-up or the
+        """(DAQP's exit flag, x or None, iterations) of one solve of the data in DAQP's form (_Form.data; the
+        diagonal of H as Px), arrays that are the caller's no longer (a negative flag from the set-up or the
         update: that flag, no x)."""
         form = self.form
-        data = (Px.tobytes(), q.tobytes(), Ax.tobytes(), l.tobytes() + u.tobytes())
+        data = (Px.tobytes(), f.tobytes(), A.tobytes(), bu.tobytes() + bl.tobytes())
         limit = 0.0 if time_limit is None else max(time_limit, 1e-9)
         if self.model is None:
             model = daqp.Model()
             model.settings = dict(self.settings, time_limit=limit)
-            bu, bl = form.bounds(l, u)
-            flag, _ = model.setup(form.H(Px), q.copy(), form.A(Ax), bu, bl, form.sense.copy())
+            flag, _ = model.setup(form.H(Px), f, A, bu, bl, form.sense.copy())
             if flag < 0:
                 return flag, None, 0
             self.model, self.time_limit = model, limit
@@ -139,11 +169,11 @@ class _Workspace:
             if data[0] != old[0]:
                 changed["H"] = form.H(Px)
             if data[1] != old[1]:
-                changed["f"] = q.copy()
+                changed["f"] = f
             if data[2] != old[2]:
-                changed["A"] = form.A(Ax)
+                changed["A"] = A
             if data[3] != old[3]:
-                changed["bupper"], changed["blower"] = form.bounds(l, u)
+                changed["bupper"], changed["blower"] = bu, bl
             if changed:
                 flag = model.update(**changed)
                 if flag < 0:
@@ -173,11 +203,14 @@ class DAQPBackend:
         """Forget a structure's Model after a solve without an answer (its working set is not reliable)."""
         self._workspaces.pop(key, None)
 
-    def _run(self, key, layout, Px, q, Ax, l, u, time_limit=None) -> tuple[int, np.ndarray | None, int]:
+    def _workspace(self, key, layout: Layout) -> _Workspace:
         ws = self._workspaces.get(key)
         if ws is None:
             ws = self._workspaces[key] = _Workspace(layout, self.settings)
-        flag, x, its = ws.run(Px, q, Ax, l, u, time_limit)
+        return ws
+
+    def _run(self, key, ws: _Workspace, Px, f, A, bu, bl, time_limit=None) -> tuple[int, np.ndarray | None, int]:
+        flag, x, its = ws.run(Px, f, A, bu, bl, time_limit)
         if flag <= 0 or x is None:
             self._discard(key)  # a failed solve leaves no trace: the next call starts from a new Model
         return flag, x, its
@@ -185,7 +218,9 @@ class DAQPBackend:
     def _qp(self, key):
         def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
             # x0 is not used: the Model starts from the working set of the previous subproblem
-            flag, x, its = self._run(key, layout, Px, q, Ax, l, u, time_limit)
+            ws = self._workspace(key, layout)
+            form = ws.form
+            flag, x, its = self._run(key, ws, Px, q.copy(), form.A(Ax), *form.bounds(l, u), time_limit)
             if flag > 0 and x is not None and np.isfinite(x).all():
                 return x, describe(flag), its
             if flag > 0:
@@ -205,9 +240,10 @@ class DAQPBackend:
             return sol
         deadline = deadline_after(problem.options.time_limit)
         ws = self._workspaces.get(key)  # the key determines the layout: the workspace's, once there is one
-        layout = layout_for(problem) if ws is None else ws.layout
-        Px, q, Ax, l, u = layout.fill(problem)
-        flag, x, its = self._run(key, layout, Px, q, Ax, l, u, remaining(deadline))
+        if ws is None:
+            ws = self._workspace(key, layout_for(problem))
+        Px, f, A, bu, bl = ws.form.data(problem)
+        flag, x, its = self._run(key, ws, Px, f, A, bu, bl, remaining(deadline))
         if flag > 0 and x is not None:
             sol = accept(problem, x[:problem.m].copy(), self.name, iterations=its,
                          info={"status": describe(flag), "exitflag": flag})

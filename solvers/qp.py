@@ -243,6 +243,18 @@ class Layout:
     def fill(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Px (diagonal), q, A data, l, u for problem p (for barrier criteria on a non-conic layout: the energy
         part only; solvers.sqp adds its barrier model per iteration). The objective's constant: constant(p)."""
+        Px, q = self.cost(p)
+        Ax = self.A_template.copy()
+        Ax[self.pos_CT] = p.C
+        if self.K and self.polygon:
+            Ax[self.pos_poly] = -self.poly_normals[None, :, :] * p.contact.inv_lever[:, None, :]
+        lo, up = self.row_bounds(p)
+        lo, up = lo.copy(), up.copy()
+        lo[:3] = up[:3] = p.wrench
+        return Px, q, Ax, lo, up
+
+    def cost(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
+        """fill's Px (the diagonal of P) and q: new arrays."""
         m = self.m
         crit = p.criterion
         Px = np.zeros(self.nx)
@@ -261,14 +273,7 @@ class Layout:
                 Px[self.i_w:self.i_w + m] = c / crit.delta
         if self.barrier and self.conic:
             q[self.i_z:self.i_z + m] = zone_weight(crit)
-        Ax = self.A_template.copy()
-        Ax[self.pos_CT] = p.C
-        if self.K and self.polygon:
-            Ax[self.pos_poly] = -self.poly_normals[None, :, :] * p.contact.inv_lever[:, None, :]
-        lo, up = self.row_bounds(p)
-        lo, up = lo.copy(), up.copy()
-        lo[:3] = up[:3] = p.wrench
-        return Px, q, Ax, lo, up
+        return Px, q
 
     def row_bounds(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
         """l, u of every row but C^T tau = F's (rows 0-2: 0 and inf here, the wrench in fill): the torque

@@ -162,10 +162,10 @@ def test_only_what_changed_is_sent_and_the_answers_are_those_of_sending_everythi
             return super().run(*args, **kwargs)
 
     class SendAllBackend(D.DAQPBackend):
-        def _run(self, key, layout, *args):
+        def _workspace(self, key, layout):
             if key not in self._workspaces:
                 self._workspaces[key] = SendAll(layout, self.settings)
-            return super()._run(key, layout, *args)
+            return super()._workspace(key, layout)
 
     robot, st = paper
     monkeypatch.setattr(D.daqp, "Model", Spy)
@@ -226,3 +226,33 @@ def test_time_limit_is_daqps_own_clock():
     assert free.status == roomy.status == ref.status == "optimal"
     assert np.array_equal(free.torques, roomy.torques)
     assert np.abs(free.torques - ref.torques).max() <= 1e-6
+
+
+@pytest.mark.parametrize("criterion,delta", [("energy", 0.01), ("energy", 0.0), ("min_norm", 0.01)])
+def test_direct_data_are_the_layouts_data_in_daqps_order(paper, criterion, delta):
+    """_Form.data, the control step's direct build of DAQP's H, f, A and bounds (C into the dense rows'
+    template; the bounds kept in DAQP's order while the layout keeps its rows' bounds), is bit for bit what
+    form.A and form.bounds make of the layout's fill, along the trajectory, with a limits override between
+    steps (a writable array: nothing kept) and back."""
+    import dataclasses
+
+    from solvers.daqp_ import _Form
+    from solvers.qp import layout_for
+
+    robot, st = paper
+    alloc = Allocator(robot, criterion, "daqp", delta=delta)
+    form = None
+    for k in range(0, 120, 3):
+        p = alloc.problem(st.steering[k], st.wrench[k], st.joint_velocity[k])
+        if k % 2:
+            lower = p.lower.copy()
+            lower[2] = 0.5 * lower[2]
+            p = dataclasses.replace(p, lower=lower)
+        layout = layout_for(p)
+        form = form or _Form(layout)
+        Px, f, A, bu, bl = form.data(p)
+        Px2, q2, Ax2, l2, u2 = layout.fill(p)
+        for a, b in zip((Px, f, A, bu, bl), (Px2, q2, form.A(Ax2)) + form.bounds(l2, u2)):
+            assert np.array_equal(a, b), k
+        bu[:] = 0.0  # what data hands out is the caller's: the kept bounds are untouched
+        assert np.array_equal(form.data(p)[3], form.bounds(l2, u2)[0])
