@@ -214,6 +214,8 @@ class Layout:
         # row bounds that never change (the |.| lifting rows: [0, inf]; the lower end of t's range: 0)
         self._lo_template = np.zeros(self.n_lin)
         self._up_template = np.full(self.n_lin, INF)
+        self._zeros = np.zeros(self.m)  # cost's blocks without a term (read, never written)
+        self._zeros.flags.writeable = False
         self._kept_bounds: tuple | None = None  # row_bounds' last (lower, upper, delta, l, u), for read-only limits
         self.P_indptr = np.arange(self.nx + 1, dtype=np.int64)
         self.P_indices = np.arange(self.nx, dtype=np.int64)
@@ -254,26 +256,27 @@ class Layout:
         return Px, q, Ax, lo, up
 
     def cost(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
-        """fill's Px (the diagonal of P) and q: new arrays."""
+        """fill's Px (the diagonal of P) and q, new arrays: per block of variables (tau, w, t, then the cones'
+        s, v, z), each joined once."""
         m = self.m
         crit = p.criterion
-        Px = np.zeros(self.nx)
-        q = np.zeros(self.nx)
-        if self.quadratic:
-            Px[:m] = 2.0 * crit.weights
+        zero = self._zeros
+        P_tau = 2.0 * crit.weights if self.quadratic else zero
+        q_tau = zero
+        P_parts, q_parts = [P_tau], [q_tau]
         if self.energy:
             kb, c, lin = energy_coefficients(crit)
-            if self.quadratic:
-                Px[:m] += 2.0 * kb
-            else:
-                Px[:m] = 2.0 * kb
-            q[:m] = lin  # nothing else writes q[:m]
-            q[self.i_t:self.i_t + m] = c
-            if self.smooth:
-                Px[self.i_w:self.i_w + m] = c / crit.delta
-        if self.barrier and self.conic:
-            q[self.i_z:self.i_z + m] = zone_weight(crit)
-        return Px, q
+            P_parts[0] = P_tau + 2.0 * kb if self.quadratic else 2.0 * kb
+            q_parts[0] = lin
+            if self.smooth:  # w
+                P_parts.append(c / crit.delta)
+                q_parts.append(zero)
+            P_parts.append(zero)  # t
+            q_parts.append(c)
+        if self.barrier and self.conic:  # s, v, z
+            P_parts += [zero, zero, zero]
+            q_parts += [zero, zero, np.full(m, zone_weight(crit))]
+        return np.concatenate(P_parts), np.concatenate(q_parts)
 
     def row_bounds(self, p: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
         """l, u of every row but C^T tau = F's (rows 0-2: 0 and inf here, the wrench in fill): the torque
