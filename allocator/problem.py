@@ -122,12 +122,12 @@ def joint_saturation(torques, lower, upper) -> np.ndarray:
     up = np.asarray(upper, dtype=float)
     if tau.shape != lo.shape or tau.shape != up.shape:
         raise ValueError(f"torques {tau.shape}, lower {lo.shape} and upper {up.shape} must have one shape")
-    at_lower = tau <= lo + SATURATION_TOL * (1.0 + np.abs(lo))
-    at_upper = tau >= up - SATURATION_TOL * (1.0 + np.abs(up))
-    flags = np.zeros(tau.shape, dtype=np.int8)
-    flags[at_upper] = 1
-    flags[at_lower] = -1
-    return flags
+    # in Python floats, joint by joint (the same IEEE operations as numpy's, so the same flags): a dozen numpy
+    # calls on a handful of joints cost ~9 us per result, this ~2 us
+    tol = SATURATION_TOL
+    flags = [-1 if t <= lj + tol * (1.0 + abs(lj)) else 1 if t >= uj - tol * (1.0 + abs(uj)) else 0
+             for t, lj, uj in zip(tau.ravel().tolist(), lo.ravel().tolist(), up.ravel().tolist())]
+    return np.array(flags, dtype=np.int8).reshape(tau.shape)
 
 
 @dataclass(frozen=True)
