@@ -33,6 +33,7 @@ import logging
 import secrets
 from collections import deque
 from collections.abc import Mapping
+from functools import partial
 from typing import Any
 
 from fastapi import APIRouter, WebSocket
@@ -46,7 +47,7 @@ from .. import service
 from ..errors import InputError, ServiceError, error_body, validation_body
 from ..models import StreamConfig, StreamReady, StreamStep, validate_json
 from ..settings import Settings
-from ..workers import Workers, run_in
+from ..workers import Workers, run_in, start_in
 
 log = logging.getLogger("api")
 
@@ -112,6 +113,7 @@ class Session:
         self.threads = _threads(ws.app)
         self.queue: deque[tuple[str, Any]] = deque()
         self.wake = asyncio.Event()
+        self.idle = False  # the worker waits for a frame (nothing queued, nothing being handled)
         self.in_flight = 0  # steps received and not yet answered
         self.configured = False  # a configuration has been received (not necessarily applied yet)
         self.alloc: Allocator | None = None
@@ -202,7 +204,13 @@ class Session:
             step = validate_json(StreamStep, text) if self.configured and self.in_flight < cap else None
             if step is not None:
                 self.in_flight += 1
-                self._queue(("step", step), cap)
+                if self.idle and not self.queue:
+                    # nothing ahead of it and the worker waits: the solve starts now, from here, and its answer
+                    # wakes the worker (when it is delivered), which sends it; waking the worker first would
+                    # delay the solve by a task switch of the event loop (the solve thread waits for the GIL)
+                    self.queue.append(("solving", start_in(self.threads, partial(self._solve, step), self.wake.set)))
+                else:
+                    self._queue(("step", step), cap)
                 continue
             obj = self._loads(text)
             if not self.configured:
@@ -229,9 +237,19 @@ class Session:
         while True:
             while not self.queue:
                 self.wake.clear()
-                await self.wake.wait()
+                self.idle = True
+                try:
+                    await self.wake.wait()
+                finally:
+                    self.idle = False
             kind, obj = self.queue.popleft()
-            if kind == "config":
+            if kind == "solving":  # a step whose solve the reader started (obj: its future, usually done)
+                try:
+                    text = await obj
+                finally:
+                    self.in_flight -= 1
+                await self._send(text)
+            elif kind == "config":
                 await self._send(await self._configure(obj))
             elif kind == "reject":
                 await self._send(_error_frame(obj, error_body(
