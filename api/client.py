@@ -102,15 +102,16 @@ def stream_url(url: str) -> str:
 
 
 def _dumps(obj: Any) -> bytes | str:
-    """A frame's JSON text (UTF-8 bytes from pydantic_core; json.dumps's str without it, or for what pydantic_core
-    cannot write). NaN and infinities are written as json.dumps writes them (NaN, Infinity), for the server to
-    refuse with the field's name as before."""
+    """A frame's JSON text, numpy arrays and scalars as lists and numbers (`_plain`): UTF-8 bytes from
+    pydantic_core, which hands `_plain` only what it cannot write itself; json.dumps's str of `_plain(obj)`
+    without it, or for what pydantic_core cannot write even so. NaN and infinities are written as json.dumps
+    writes them (NaN, Infinity), for the server to refuse with the field's name as before."""
     if _to_json is not None:
         try:
-            return _to_json(obj, inf_nan_mode="constants")
+            return _to_json(obj, inf_nan_mode="constants", fallback=_plain)
         except Exception:  # noqa: BLE001 - not pydantic_core's to write: json.dumps decides (or raises)
             pass
-    return json.dumps(obj)
+    return json.dumps(_plain(obj))
 
 
 def _loads(text: str | bytes) -> Any:
@@ -519,9 +520,9 @@ class StreamClient:
         if id is None:
             id = self._next_id
             self._next_id += 1
-        frame = {"id": id, "state": _plain(state), "wrench": _plain(wrench)}
+        frame = {"id": id, "state": state, "wrench": wrench}  # numpy values written as lists by _dumps
         if warm_start is not None:
-            frame["warm_start"] = _plain(warm_start)
+            frame["warm_start"] = warm_start
         self._send(frame)
         self._pending.append(id)
         return id

@@ -33,9 +33,23 @@ def test_non_finite_values_are_written_as_the_json_module_writes_them():
     assert math.isnan(out[0]) and out[1:] == [math.inf, -math.inf]
 
 
+def test_numpy_values_are_written_as_lists_and_numbers_with_or_without_pydantic_core(monkeypatch):
+    frame = {"id": 1, "state": {"steering": np.array([0.1, np.nan]), "joint_velocity": (np.float32(0.5), 2)},
+             "wrench": np.arange(3.0), "flags": [np.int64(3), np.bool_(True)]}
+    plain = {"id": 1, "state": {"steering": [0.1, math.nan], "joint_velocity": [0.5, 2]}, "wrench": [0.0, 1.0, 2.0],
+             "flags": [3, True]}
+    fast = json.loads(_dumps(frame))
+    monkeypatch.setattr(client_module, "_to_json", None)
+    slow = json.loads(_dumps(frame))
+    for out in (fast, slow):
+        assert math.isnan(out["state"]["steering"][1])
+        out["state"]["steering"][1] = plain["state"]["steering"][1] = 0.0
+        assert out == plain
+
+
 def test_what_neither_can_write_raises_typeerror_as_before():
     with pytest.raises(TypeError):
-        _dumps({"x": np.int64(3)})
+        _dumps({"x": object()})
 
 
 def test_without_pydantic_core(monkeypatch):
