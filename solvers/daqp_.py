@@ -95,7 +95,7 @@ class _Form:
         dense[self.src] = self.dst
         self.dst_CT = dense[layout.pos_CT]  # (m, 3): C[j, i]'s place in the dense rows
         self.eq_rows = np.array([np.flatnonzero(self.rows == k)[0] for k in range(3)])  # layout rows 0-2
-        self._kept: tuple | None = None  # static_bounds' last (l, u, bupper, blower)
+        self._kept: tuple | None = None  # data's last (l, u, bupper, blower): the layout's row bounds in DAQP's order
 
     def H(self, Px: np.ndarray) -> np.ndarray:
         """diag(Px), a new array (np.diag's work without its Python-level checks: half its time)."""
@@ -140,11 +140,10 @@ class _Workspace:
     proximal iterations), so they must never change after the hand-over."""
 
     def __init__(self, layout: Layout, settings: dict) -> None:
-        self.layout = layout
-        self.form = _Form(layout)
+        self.form = _Form(layout)  # (its layout: form.layout)
         self.settings = settings
         self.model: daqp.Model | None = None
-        self.sent: tuple = ()  # the bytes of the Px, q, Ax and (l, u) the model holds
+        self.sent: tuple = ()  # the bytes of the Px, f, A and (bupper, blower) the model holds
         self.time_limit = 0.0  # the model's time_limit setting (0: none)
 
     def run(self, Px: np.ndarray, f: np.ndarray, A: np.ndarray, bu: np.ndarray, bl: np.ndarray,
