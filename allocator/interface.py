@@ -6,9 +6,9 @@ there), and `step()` is called every tick with the state and the wanted wrench. 
 previous step, owns its backend's workspace, and serves one thread at a time. `allocate()` is the one-shot
 convenience: exactly a fresh `Allocator(...).step(...)`.
 
-After any backend, `finish()` applies the checks every backend shares, once: polish into the box and back
-onto C^T tau = F, saturation (the closest wrench and what is left unallocated), the wrench residual, the
-objective, the exact power and the (lazy) optimality measure. Torques never leave the limits.
+`run` is one allocation on a backend: the fixed joints taken out (allocator/fixed.py), the backend's
+solve, the saturation step and the shared post-processing (allocator/postprocess.py: `saturate`, `finish`).
+The options and their checks are in allocator/options.py.
 """
 
 from __future__ import annotations
@@ -16,150 +16,30 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import fields
-from functools import partial
 from typing import TypeVar
 
 import numpy as np
 
 from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_supports, installed_backends
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
-from .errors import AllocationInputError, BackendFailure, TimeLimitReached
-from .feasibility import (
-    POLISHED,
-    WRENCH_FLOOR,
-    WRENCH_RTOL,
-    closest_wrench,
-    kkt_residual,
-    lost_directions,
-    polish_with_residual,
-    reachable_scale,
-    strictly_feasible_point,
-    wrench_tolerance,
-)
-from .problem import (
-    PRECONDITIONERS,
-    SATURATION_MODES,
-    STARTS,
-    AllocationProblem,
-    AllocationResult,
-    Options,
-    Solution,
-    assemble,
-    max_abs,
-)
+from .errors import AllocationInputError, BackendFailure
+from .feasibility import wrench_tolerance
+from .fixed import FIXED_WIDTH, fixed_mask, reduce_fixed
+from .options import DEFAULT_OPTIONS, OPTION_CHECKS, OPTION_NAMES, START_NAMES, _positive, make_options
+from .postprocess import finish, saturate
+from .problem import AllocationProblem, AllocationResult, Options, Solution, assemble, max_abs
 from .robot import Robot, circle_box, load_robot
-from .traction import Contact, TippingError, into_circles, polygon_normals
-from .validation import (
-    MAX_ITERATION_CAP,
-    MAX_MAGNITUDE,
-    MAX_SMOOTHING,
-    MIN_SMOOTHING,
-    bounded_vector,
-    bounded_vectors,
-    finite_vector,
-    number,
-)
+from .traction import Contact, TippingError
+from .validation import bounded_vector, bounded_vectors, finite_vector
 
-OPTION_NAMES = tuple(f.name for f in fields(Options))
-DEFAULT_OPTIONS = Options()  # immutable (frozen; numbers, strings, tuples): shared by calls without options
-START_NAMES = tuple(STARTS)
-# a joint whose limits lie within FIXED_WIDTH + 1e-9 (|l| + |u|) of each other is fixed at their midpoint (a
-# failed or stuck motor; a nearly failed one, where 5e-8 N m of freedom is far below any torque resolution and
-# only makes the problem ill-conditioned: barrier curvatures of 1e15 and more)
-FIXED_WIDTH = 1e-7
+# re-exported: the names callers have imported from here (the options, the fixed-joint reduction, finish)
+__all__ = ["Allocator", "allocate", "build_problem", "solve_with", "run", "make_options", "finish", "saturate",
+           "fixed_mask", "reduce_fixed", "FIXED_WIDTH", "OPTION_CHECKS", "OPTION_NAMES", "DEFAULT_OPTIONS",
+           "START_NAMES", "circle_backends", "step_limits", "check_failed_joints", "bound_criterion",
+           "circle_limits"]
 
 VectorLike = Sequence[float] | np.ndarray
 _T = TypeVar("_T")
-
-
-# --- options ---------------------------------------------------------------------------------------------
-def _positive(v: object, key: str) -> float:
-    return number(v, f"options.{key}", low=0.0, high=MAX_MAGNITUDE, low_open=True)
-
-
-def _delta(v: object, key: str) -> float:
-    d = number(v, "options.delta", low=0.0, high=MAX_SMOOTHING)
-    if 0 < d < MIN_SMOOTHING:
-        raise AllocationInputError("options.delta", f"must be 0 (exact) or at least {MIN_SMOOTHING:g} N m, got {d:g}")
-    return d
-
-
-def _max_iterations(v: object, key: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_ITERATION_CAP:
-        raise AllocationInputError("options.max_iterations", f"must be an integer from 1 to {MAX_ITERATION_CAP}, "
-                                   f"got {v!r}")
-    return int(v)
-
-
-def _start(v: object, key: str) -> str:
-    if v not in STARTS:
-        raise AllocationInputError("options.start", f"unknown start {v!r}; starts: {list(STARTS)}")
-    return str(v)
-
-
-def _preconditioner(v: object, key: str) -> str:
-    if v not in PRECONDITIONERS:
-        raise AllocationInputError("options.preconditioner",
-                                   f"unknown preconditioner {v!r}; preconditioners: {list(PRECONDITIONERS)}")
-    return str(v)
-
-
-def _weights(v: object, key: str) -> tuple:
-    if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, (Sequence, np.ndarray)):
-        raise AllocationInputError("options.weights", f"must be a list of numbers (one per joint), got {v!r}")
-    w = bounded_vector(v, len(v), "options.weights")
-    if np.any(w <= 0):
-        raise AllocationInputError("options.weights", "weights must be > 0")
-    return tuple(float(x) for x in w)
-
-
-def _saturation(v: object, key: str) -> str:
-    if v not in SATURATION_MODES:
-        raise AllocationInputError("options.saturation", f"unknown mode {v!r}; modes: {list(SATURATION_MODES)}")
-    return str(v)
-
-
-def _wrench_weights(v: object, key: str) -> tuple:
-    if isinstance(v, (str, bytes, Mapping)) or not isinstance(v, (Sequence, np.ndarray)):
-        raise AllocationInputError("options.wrench_weights", f"must be 3 numbers (w_x, w_y, w_z), got {v!r}")
-    w = bounded_vector(v, 3, "options.wrench_weights")
-    if np.any(w <= 0):
-        raise AllocationInputError("options.wrench_weights", "weights must be > 0")
-    return tuple(float(x) for x in w)
-
-
-MAX_POLYGON_SIDES = 1024
-
-
-def _polygon_sides(v: object, key: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 3 <= v <= MAX_POLYGON_SIDES:
-        raise AllocationInputError("options.polygon_sides", f"must be an integer from 3 to {MAX_POLYGON_SIDES}, "
-                                   f"got {v!r}")
-    return int(v)
-
-
-def _solver(v: object, key: str) -> str:
-    if not isinstance(v, str) or not v.strip():
-        raise AllocationInputError("options.solver", f"must be a solver name, got {v!r}")
-    return v
-
-
-# each option's check, defined once (the service's schema states the same bounds)
-OPTION_CHECKS = {"delta": _delta, "tolerance": _positive, "max_iterations": _max_iterations,
-                 "time_limit": _positive, "weights": _weights, "zone_weight": _positive, "start": _start,
-                 "preconditioner": _preconditioner, "solver": _solver, "saturation": _saturation,
-                 "wrench_weights": _wrench_weights, "polygon_sides": _polygon_sides}
-
-
-def make_options(**options: object) -> Options:
-    """Options from keyword arguments; unknown names and bad values raise errors naming them."""
-    if not options:
-        return DEFAULT_OPTIONS
-    unknown = set(options) - set(OPTION_NAMES)
-    if unknown:
-        raise AllocationInputError(f"options.{sorted(unknown)[0]}", f"unknown option; options: {list(OPTION_NAMES)}")
-    return Options(**{k: OPTION_CHECKS[k](v, k) for k, v in options.items() if v is not None})
 
 
 # --- the per-step problem ----------------------------------------------------------------------------------
@@ -306,256 +186,6 @@ def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: n
     contact = Contact(np.column_stack([2 * wheels, 2 * wheels + 1]), inv[wheels], bound[wheels], N, inv,
                       robot.mu, lifted)
     return lower, upper, contact
-
-
-# --- fixed joints, saturation and the shared post-processing --------------------------------------------
-def fixed_mask(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Joints whose torque is fixed (failed motors, limits with lower == upper)."""
-    return (upper - lower) <= FIXED_WIDTH + 1e-9 * (np.abs(lower) + np.abs(upper))
-
-
-def reduce_fixed(problem: AllocationProblem, fixed: np.ndarray) -> tuple[AllocationProblem, np.ndarray]:
-    """The problem on the free joints, the fixed ones moved to the wrench: C_f^T tau_f = F - C_x^T tau_x.
-    Returns (reduced problem, tau_x on the fixed joints (midpoint of their limits))."""
-    free = ~fixed
-    tau_x = 0.5 * (problem.lower[fixed] + problem.upper[fixed])
-    crit = problem.criterion
-    lower, upper = problem.lower, problem.upper
-    contact = problem.contact
-    key_tail = tuple(problem.structure_key[1:])
-    if contact is not None:
-        lower, upper, contact = _reduce_contact(contact, fixed, lower, upper)
-        key_tail = key_tail[:-1] + (None if contact is None else contact.signature,)
-    sub_crit = Criterion(crit.name, lower[free], upper[free], problem.joint_velocity[free],
-                         crit.kappa_a[free], crit.kappa_b[free], delta=crit.delta,
-                         weights=None if crit.weights is None else crit.weights[free], zone_weight=crit.zone_weight)
-    C = problem.C
-    ws = None if problem.warm_start is None else problem.warm_start[free]
-    m_free = int(free.sum())
-    return AllocationProblem(C[free], problem.wrench - C[fixed].T @ tau_x, lower[free], upper[free],
-                             problem.joint_velocity[free], sub_crit, problem.options, ws,
-                             scaling=None if problem.scaling is None else problem.scaling[free],
-                             structure_key=(m_free,) + key_tail,
-                             velocity_known=problem.velocity_known, contact=contact), tau_x
-
-
-def _reduce_contact(contact: Contact, fixed: np.ndarray, lower: np.ndarray,
-                    upper: np.ndarray) -> tuple[np.ndarray, np.ndarray, Contact | None]:
-    """The circles on the free joints: a wheel with both joints fixed leaves them (nothing left to choose);
-    with one fixed at tau_x, its circle becomes a bound on the other, |tau_free| / lever <= sqrt((mu N)^2 -
-    (tau_x / lever_x)^2) (tightened into the box); joint indices renumbered to the free joints."""
-    lower, upper = lower.copy(), upper.copy()
-    index = np.cumsum(~fixed) - 1
-    keep = []
-    for k, (ja, jb) in enumerate(contact.joints):
-        fa, fb = fixed[ja], fixed[jb]
-        if fa and fb:
-            continue
-        if fa or fb:
-            jx, jf, cx, cf = (ja, jb, 0, 1) if fa else (jb, ja, 1, 0)
-            used = 0.5 * (lower[jx] + upper[jx]) * contact.inv_lever[k, cx]
-            room = np.sqrt(max(contact.bound[k] ** 2 - used * used, 0.0)) / contact.inv_lever[k, cf]
-            lo_f, up_f = max(lower[jf], -room), min(upper[jf], room)
-            if lo_f > up_f:  # the override's range misses the room left: the point of it nearest to 0
-                lo_f = up_f = min(max(0.0, lower[jf]), upper[jf])
-            lower[jf], upper[jf] = lo_f, up_f
-            continue
-        keep.append(k)
-    if not keep:
-        return lower, upper, None
-    ks = np.array(keep)
-    import dataclasses
-    return lower, upper, dataclasses.replace(contact, joints=index[contact.joints[ks]],
-                                             inv_lever=contact.inv_lever[ks], bound=contact.bound[ks])
-
-
-def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: float,
-           saturated: tuple | None = None, full: tuple | None = None, traction: str = "box") -> AllocationResult:
-    """A backend's Solution as an AllocationResult, with the checks every backend shares (done once here).
-
-    saturated: (tau, lost directions) when the wrench is beyond reach (Allocator.solve's saturation step).
-    full: (problem, fixed mask, tau on the fixed joints) when `problem` is the free joints' part of it.
-    traction: "box", "circle" (cones) or "polygon" (the backend's account of the friction circles).
-    Under friction circles every wheel's contact force ends inside its circle (traction.into_circles)."""
-    C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
-    contact = problem.contact
-    crit = problem.criterion
-    unallocated = None
-    lost = None
-    residual = None  # max |r|, when already known
-    if saturated is not None:
-        tau, lost = saturated
-        if contact is not None:
-            tau = into_circles(tau, contact)
-        r = F - C.T @ tau
-        unallocated = r
-        status = "saturated"
-    elif sol.status in ("optimal", "max_iterations"):
-        checked = sol.checked  # (torques, r, max |r|): torques the backend found finite and within the limits
-        known = None
-        if checked is not None and checked[0] is sol.torques:
-            known = checked[1:]
-        elif sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
-            raise BackendFailure(name, "returned no finite torque vector of the right length")
-        # within the limits, r = F - C^T tau
-        if known is not None and known[1] <= POLISHED * (1.0 + problem.wrench_magnitude):
-            tau, (r, residual) = sol.torques, known  # polish_with_residual would leave them as they are
-        else:
-            tau, r, residual = polish_with_residual(C, F, lo, up, sol.torques, problem.wrench_magnitude,
-                                                    residual=known)
-        if crit.barrier and not np.isfinite(crit.values(tau).sum()):
-            # polishing put a joint on a limit, where the barrier is infinite: keep the solver's interior answer
-            tau = np.minimum(np.maximum(np.asarray(sol.torques, dtype=float), lo), up)
-            r, residual = F - C.T @ tau, None
-        if contact is not None:
-            tau = into_circles(tau, contact)
-            r, residual = F - C.T @ tau, None
-        status = "optimal"
-    elif sol.status == "time_limit":
-        raise TimeLimitReached(name, sol.message or "time limit reached")
-    else:
-        raise BackendFailure(name, sol.message or sol.status)
-    # every branch returns torques within the limits (polish and the saturation step clip): never outside
-    if residual is None:
-        residual = float(np.abs(r).max()) if r.size else 0.0
-    # the tolerance is at least its wrench-relative part: only a residual above that needs the capacity term
-    if status == "optimal" and residual > WRENCH_RTOL * problem.wrench_magnitude + WRENCH_FLOOR:
-        tol = wrench_tolerance(C, F, lo, up)
-        if residual > tol:
-            raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance "
-                                 f"{tol:.3g})")
-    # the objective is evaluated lazily (AllocationResult.objective); only a barrier criterion can be infinite
-    # at torques within the limits (on a limit), so only there is it needed now, for the check
-    objective: Callable[[], float] | float = partial(_objective, crit, tau)
-    if crit.barrier:
-        objective = _objective(crit, tau)
-        if status == "optimal" and not np.isfinite(objective):
-            raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
-    # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
-    # does not read it does not pay for the gradient and the multiplier fit
-    optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
-    fixed_joints: tuple = ()
-    if contact is not None and optimality is not None:
-        optimality = partial(_circle_kkt, crit, C, lo, up, tau, contact)
-    if full is not None:  # put the fixed joints back
-        problem, fixed, tau_x = full
-        whole = np.empty(problem.m)
-        whole[~fixed], whole[fixed] = tau, tau_x
-        tau = whole
-        r = problem.wrench - problem.C.T @ tau
-        residual = float(np.abs(r).max())
-        if unallocated is not None:
-            unallocated = r
-        fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
-        lo, up, crit = problem.lower, problem.upper, problem.criterion
-    power = partial(crit.exact_power, tau) if problem.velocity_known else None
-    traction_fields: dict = {}
-    whole_contact = problem.contact
-    if whole_contact is not None:
-        traction_fields = dict(traction_model=traction, normal_forces=whole_contact.normal_forces,
-                               lifted_wheels=whole_contact.lifted,
-                               contact_utilisation=whole_contact.wheel_utilisation(tau),
-                               polygon_sides=problem.options.polygon_sides if traction == "polygon" else None)
-    message = sol.message
-    if sol.status == "max_iterations":
-        message = (message + "; " if message else "") + "iteration cap reached"
-    return assemble(AllocationResult, dict(
-        torques=tau, status=status, criterion=crit.name, backend=name, iterations=sol.iterations,
-        wrench_residual=residual, solve_time_ms=elapsed_ms, unallocated_wrench=unallocated, message=message,
-        converged=sol.status != "max_iterations", optimality_measure=optimality, lower=lo, upper=up,
-        fixed_joints=fixed_joints, lost_directions=lost, objective_measure=objective, power_measure=power,
-        **traction_fields))
-
-
-def _objective(crit: Criterion, tau: np.ndarray) -> float:
-    """H(tau) of a result."""
-    return float(crit.values(tau).sum())
-
-
-def _circle_kkt(crit: Criterion, C: np.ndarray, lo: np.ndarray, up: np.ndarray, tau: np.ndarray,
-                contact: Contact) -> float:
-    """kkt_residual with the normals of the circles (or polygon facets) that are active at tau (within 1e-7
-    of the bound) added to C's columns: the gradient may also lean on an active circle (the multipliers' signs are not
-    checked for the circles' columns)."""
-    f = contact.forces(tau)
-    if contact.polygon:  # the active facets' normals n_j (per wheel: the facets within 1e-7 of the bound)
-        normals, apothem = polygon_normals(contact.polygon)
-        act = (f @ normals.T) >= (1.0 - 1e-7) * apothem * contact.bound[:, None]
-        cols = [(k, normals[j]) for k, j in zip(*np.nonzero(act))]
-    else:
-        act = np.sqrt((f * f).sum(axis=1)) >= (1.0 - 1e-7) * contact.bound
-        cols = [(k, f[k]) for k in np.flatnonzero(act)]
-    if not cols:
-        return kkt_residual(crit, C, lo, up, tau)
-    G = np.zeros((C.shape[0], len(cols)))
-    for c, (k, direction) in enumerate(cols):
-        for side in range(2):
-            G[contact.joints[k, side], c] = direction[side] * contact.inv_lever[k, side]
-    return kkt_residual(crit, np.hstack([C, G]), lo, up, tau)
-
-
-def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution,
-             deadline: float | None = None) -> tuple[Solution, tuple | None]:
-    """After a backend found no torques meeting the wrench: what the result is (SPEC sections 4 and 8).
-
-    The reachable target is computed independently of the backend and certified: the closest wrench (a
-    bounded least squares, options.wrench_weights) or, with options.saturation = "preserve_direction", alpha F
-    for the largest reachable alpha (an LP). If the target is the wrench itself, the backend was wrong (or, for
-    a barrier criterion, the wrench is met only on the boundary of the limits): it is asked once more, started
-    from the certified point, and fails honestly if it still finds nothing. Otherwise the backend allocates the
-    reached wrench at least criterion cost (its answer is kept where it meets the target), so the saturated
-    torques are also the energy-optimal way of producing what can be produced.
-
-    Returns (solution, None) when the wrench is met after all, else (solution, (tau, lost directions))."""
-    C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
-    tol = wrench_tolerance(C, F, lo, up)
-    opts = problem.options
-    contact = problem.contact  # the circles (or the polygons) the backend solved with, if any
-    if opts.saturation == "preserve_direction":
-        alpha, tau_t = reachable_scale(C, F, lo, up, contact=contact)
-        target = alpha * F
-    else:
-        tau_t, missed = closest_wrench(C, F, lo, up, opts.wrench_weights, contact=contact)
-        target = F - missed
-    lost = lost_directions(C)
-    if float(np.abs(F - target).max()) <= tol:
-        crit = problem.criterion
-        if crit.barrier:
-            _, margin = strictly_feasible_point(C, F, lo, up)
-            if margin <= 1e-9 * (1.0 + float(np.min(up - lo))):  # met only on the boundary: no interior
-                return sol, (tau_t, lost if len(lost) else None)
-        left = _left(deadline)
-        if left == 0.0:
-            raise TimeLimitReached(name, "time limit reached: the backend found no torques meeting a wrench that "
-                                   "is reachable, and no time is left to ask it again")
-        retry = backend.solve(_with_time(_replace(problem, warm_start=tau_t), left))
-        if retry.status in ("optimal", "max_iterations"):
-            return retry, None
-        raise BackendFailure(name, f"found no torques meeting the wrench ({sol.message or sol.status}), but the "
-                             f"wrench is reachable (certified least squares / LP)")
-    left = _left(deadline)
-    if left == 0.0:  # no time for the least-cost allocation of the reached wrench: the certified point stands
-        return sol, (tau_t, lost if len(lost) else None)
-    second = backend.solve(_with_time(_replace(problem, wrench=target, warm_start=tau_t), left))
-    if second.status in ("optimal", "max_iterations") and second.torques is not None \
-            and np.shape(second.torques) == lo.shape and np.isfinite(second.torques).all():
-        tau2 = np.minimum(np.maximum(np.asarray(second.torques, dtype=float), lo), up)
-        if contact is not None:
-            tau2 = into_circles(tau2, contact)
-        if float(np.abs(C.T @ tau2 - target).max()) <= tol:
-            tau_t = tau2
-    return sol, (tau_t, lost if len(lost) else None)
-
-
-def _left(deadline: float | None) -> float | None:
-    """Seconds left before a perf_counter() deadline (None: no limit), 0 when it has passed."""
-    return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
-
-
-def _with_time(problem: AllocationProblem, left: float | None) -> AllocationProblem:
-    if left is None:
-        return problem
-    return _replace(problem, options=_replace(problem.options, time_limit=max(left, 1e-9)))
 
 
 def run(backend: Backend, name: str, problem: AllocationProblem, none_fixed: bool = False) -> AllocationResult:

@@ -511,7 +511,7 @@ def accept(problem: AllocationProblem, tau: ArrayLike | None, backend: str, mess
     wrench (solvers at loose tolerances on near-infeasible problems) or leaves the open box (barrier).
 
     Torques within the limits carry the residual r = F - C^T tau and max |r| computed here (Solution.checked):
-    the shared post-processing (interface.finish) starts its polish from them instead of computing them again."""
+    the shared post-processing (postprocess.finish) starts its polish from them instead of computing them again."""
     if tau is None:
         return classify_failure(problem, backend, message or "no solution")
     tau = np.asarray(tau, dtype=float)

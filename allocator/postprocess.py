@@ -1,0 +1,228 @@
+"""The shared post-processing of every backend's answer (done once, here): `finish` turns a backend's
+Solution into an AllocationResult (polish into the box and back onto C^T tau = F, the wrench residual, the
+objective, the exact power, the (lazy) optimality measure; the fixed joints put back), and `saturate` is the
+saturation step after a backend found no torques meeting the wrench (the closest wrench, what is left
+unallocated). Torques never leave the limits."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from functools import partial
+from typing import TypeVar
+
+import numpy as np
+
+from .backends import Backend
+from .criteria import Criterion
+from .errors import BackendFailure, TimeLimitReached
+from .feasibility import (
+    POLISHED,
+    WRENCH_FLOOR,
+    WRENCH_RTOL,
+    closest_wrench,
+    kkt_residual,
+    lost_directions,
+    polish_with_residual,
+    reachable_scale,
+    strictly_feasible_point,
+    wrench_tolerance,
+)
+from .problem import AllocationProblem, AllocationResult, Solution, assemble
+from .traction import Contact, into_circles, polygon_normals
+
+_T = TypeVar("_T")
+
+
+def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: float,
+           saturated: tuple | None = None, full: tuple | None = None, traction: str = "box") -> AllocationResult:
+    """A backend's Solution as an AllocationResult, with the checks every backend shares (done once here).
+
+    saturated: (tau, lost directions) when the wrench is beyond reach (Allocator.solve's saturation step).
+    full: (problem, fixed mask, tau on the fixed joints) when `problem` is the free joints' part of it.
+    traction: "box", "circle" (cones) or "polygon" (the backend's account of the friction circles).
+    Under friction circles every wheel's contact force ends inside its circle (traction.into_circles)."""
+    C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
+    contact = problem.contact
+    crit = problem.criterion
+    unallocated = None
+    lost = None
+    residual = None  # max |r|, when already known
+    if saturated is not None:
+        tau, lost = saturated
+        if contact is not None:
+            tau = into_circles(tau, contact)
+        r = F - C.T @ tau
+        unallocated = r
+        status = "saturated"
+    elif sol.status in ("optimal", "max_iterations"):
+        checked = sol.checked  # (torques, r, max |r|): torques the backend found finite and within the limits
+        known = None
+        if checked is not None and checked[0] is sol.torques:
+            known = checked[1:]
+        elif sol.torques is None or np.shape(sol.torques) != lo.shape or not np.isfinite(sol.torques).all():
+            raise BackendFailure(name, "returned no finite torque vector of the right length")
+        # within the limits, r = F - C^T tau
+        if known is not None and known[1] <= POLISHED * (1.0 + problem.wrench_magnitude):
+            tau, (r, residual) = sol.torques, known  # polish_with_residual would leave them as they are
+        else:
+            tau, r, residual = polish_with_residual(C, F, lo, up, sol.torques, problem.wrench_magnitude,
+                                                    residual=known)
+        if crit.barrier and not np.isfinite(crit.values(tau).sum()):
+            # polishing put a joint on a limit, where the barrier is infinite: keep the solver's interior answer
+            tau = np.minimum(np.maximum(np.asarray(sol.torques, dtype=float), lo), up)
+            r, residual = F - C.T @ tau, None
+        if contact is not None:
+            tau = into_circles(tau, contact)
+            r, residual = F - C.T @ tau, None
+        status = "optimal"
+    elif sol.status == "time_limit":
+        raise TimeLimitReached(name, sol.message or "time limit reached")
+    else:
+        raise BackendFailure(name, sol.message or sol.status)
+    # every branch returns torques within the limits (polish and the saturation step clip): never outside
+    if residual is None:
+        residual = float(np.abs(r).max()) if r.size else 0.0
+    # the tolerance is at least its wrench-relative part: only a residual above that needs the capacity term
+    if status == "optimal" and residual > WRENCH_RTOL * problem.wrench_magnitude + WRENCH_FLOOR:
+        tol = wrench_tolerance(C, F, lo, up)
+        if residual > tol:
+            raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance "
+                                 f"{tol:.3g})")
+    # the objective is evaluated lazily (AllocationResult.objective); only a barrier criterion can be infinite
+    # at torques within the limits (on a limit), so only there is it needed now, for the check
+    objective: Callable[[], float] | float = partial(_objective, crit, tau)
+    if crit.barrier:
+        objective = _objective(crit, tau)
+        if status == "optimal" and not np.isfinite(objective):
+            raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
+    # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
+    # does not read it does not pay for the gradient and the multiplier fit
+    optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
+    fixed_joints: tuple = ()
+    if contact is not None and optimality is not None:
+        optimality = partial(_circle_kkt, crit, C, lo, up, tau, contact)
+    if full is not None:  # put the fixed joints back
+        problem, fixed, tau_x = full
+        whole = np.empty(problem.m)
+        whole[~fixed], whole[fixed] = tau, tau_x
+        tau = whole
+        r = problem.wrench - problem.C.T @ tau
+        residual = float(np.abs(r).max())
+        if unallocated is not None:
+            unallocated = r
+        fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
+        lo, up, crit = problem.lower, problem.upper, problem.criterion
+    power = partial(crit.exact_power, tau) if problem.velocity_known else None
+    traction_fields: dict = {}
+    whole_contact = problem.contact
+    if whole_contact is not None:
+        traction_fields = dict(traction_model=traction, normal_forces=whole_contact.normal_forces,
+                               lifted_wheels=whole_contact.lifted,
+                               contact_utilisation=whole_contact.wheel_utilisation(tau),
+                               polygon_sides=problem.options.polygon_sides if traction == "polygon" else None)
+    message = sol.message
+    if sol.status == "max_iterations":
+        message = (message + "; " if message else "") + "iteration cap reached"
+    return assemble(AllocationResult, dict(
+        torques=tau, status=status, criterion=crit.name, backend=name, iterations=sol.iterations,
+        wrench_residual=residual, solve_time_ms=elapsed_ms, unallocated_wrench=unallocated, message=message,
+        converged=sol.status != "max_iterations", optimality_measure=optimality, lower=lo, upper=up,
+        fixed_joints=fixed_joints, lost_directions=lost, objective_measure=objective, power_measure=power,
+        **traction_fields))
+
+
+def _objective(crit: Criterion, tau: np.ndarray) -> float:
+    """H(tau) of a result."""
+    return float(crit.values(tau).sum())
+
+
+def _circle_kkt(crit: Criterion, C: np.ndarray, lo: np.ndarray, up: np.ndarray, tau: np.ndarray,
+                contact: Contact) -> float:
+    """kkt_residual with the normals of the circles (or polygon facets) that are active at tau (within 1e-7
+    of the bound) added to C's columns: the gradient may also lean on an active circle (the multipliers' signs are not
+    checked for the circles' columns)."""
+    f = contact.forces(tau)
+    if contact.polygon:  # the active facets' normals n_j (per wheel: the facets within 1e-7 of the bound)
+        normals, apothem = polygon_normals(contact.polygon)
+        act = (f @ normals.T) >= (1.0 - 1e-7) * apothem * contact.bound[:, None]
+        cols = [(k, normals[j]) for k, j in zip(*np.nonzero(act))]
+    else:
+        act = np.sqrt((f * f).sum(axis=1)) >= (1.0 - 1e-7) * contact.bound
+        cols = [(k, f[k]) for k in np.flatnonzero(act)]
+    if not cols:
+        return kkt_residual(crit, C, lo, up, tau)
+    G = np.zeros((C.shape[0], len(cols)))
+    for c, (k, direction) in enumerate(cols):
+        for side in range(2):
+            G[contact.joints[k, side], c] = direction[side] * contact.inv_lever[k, side]
+    return kkt_residual(crit, np.hstack([C, G]), lo, up, tau)
+
+
+def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution,
+             deadline: float | None = None) -> tuple[Solution, tuple | None]:
+    """After a backend found no torques meeting the wrench: what the result is (SPEC sections 4 and 8).
+
+    The reachable target is computed independently of the backend and certified: the closest wrench (a
+    bounded least squares, options.wrench_weights) or, with options.saturation = "preserve_direction", alpha F
+    for the largest reachable alpha (an LP). If the target is the wrench itself, the backend was wrong (or, for
+    a barrier criterion, the wrench is met only on the boundary of the limits): it is asked once more, started
+    from the certified point, and fails honestly if it still finds nothing. Otherwise the backend allocates the
+    reached wrench at least criterion cost (its answer is kept where it meets the target), so the saturated
+    torques are also the energy-optimal way of producing what can be produced.
+
+    Returns (solution, None) when the wrench is met after all, else (solution, (tau, lost directions))."""
+    C, F, lo, up = problem.C, problem.wrench, problem.lower, problem.upper
+    tol = wrench_tolerance(C, F, lo, up)
+    opts = problem.options
+    contact = problem.contact  # the circles (or the polygons) the backend solved with, if any
+    if opts.saturation == "preserve_direction":
+        alpha, tau_t = reachable_scale(C, F, lo, up, contact=contact)
+        target = alpha * F
+    else:
+        tau_t, missed = closest_wrench(C, F, lo, up, opts.wrench_weights, contact=contact)
+        target = F - missed
+    lost = lost_directions(C)
+    if float(np.abs(F - target).max()) <= tol:
+        crit = problem.criterion
+        if crit.barrier:
+            _, margin = strictly_feasible_point(C, F, lo, up)
+            if margin <= 1e-9 * (1.0 + float(np.min(up - lo))):  # met only on the boundary: no interior
+                return sol, (tau_t, lost if len(lost) else None)
+        left = _left(deadline)
+        if left == 0.0:
+            raise TimeLimitReached(name, "time limit reached: the backend found no torques meeting a wrench that "
+                                   "is reachable, and no time is left to ask it again")
+        retry = backend.solve(_with_time(_replace(problem, warm_start=tau_t), left))
+        if retry.status in ("optimal", "max_iterations"):
+            return retry, None
+        raise BackendFailure(name, f"found no torques meeting the wrench ({sol.message or sol.status}), but the "
+                             f"wrench is reachable (certified least squares / LP)")
+    left = _left(deadline)
+    if left == 0.0:  # no time for the least-cost allocation of the reached wrench: the certified point stands
+        return sol, (tau_t, lost if len(lost) else None)
+    second = backend.solve(_with_time(_replace(problem, wrench=target, warm_start=tau_t), left))
+    if second.status in ("optimal", "max_iterations") and second.torques is not None \
+            and np.shape(second.torques) == lo.shape and np.isfinite(second.torques).all():
+        tau2 = np.minimum(np.maximum(np.asarray(second.torques, dtype=float), lo), up)
+        if contact is not None:
+            tau2 = into_circles(tau2, contact)
+        if float(np.abs(C.T @ tau2 - target).max()) <= tol:
+            tau_t = tau2
+    return sol, (tau_t, lost if len(lost) else None)
+
+
+def _left(deadline: float | None) -> float | None:
+    """Seconds left before a perf_counter() deadline (None: no limit), 0 when it has passed."""
+    return None if deadline is None else max(deadline - time.perf_counter(), 0.0)
+
+
+def _with_time(problem: AllocationProblem, left: float | None) -> AllocationProblem:
+    if left is None:
+        return problem
+    return _replace(problem, options=_replace(problem.options, time_limit=max(left, 1e-9)))
+
+
+def _replace(obj: _T, **changes: object) -> _T:
+    return dataclasses.replace(obj, **changes)  # type: ignore[type-var]
