@@ -10,14 +10,34 @@ from allocator import load_robot
 
 
 def random_robot(n: int, seed: int):
-    """A random n-PCW robot with its mass centre off the reference point (so mu_p's terms all act)."""
+    """A random n-PCW robot that stands on all its wheels: the PCWs at evenly spread angles (jittered) around
+    the reference point, so that the mass centre, off the reference point (mu_p's terms all act), lies well
+    inside the tyres' support polygon; limits wide enough that a random acceleration never saturates."""
     rng = np.random.default_rng(seed)
-    return load_robot(random_description(rng, n, com=(0.03, -0.02)))
+    desc = random_description(rng, n, com=(0.03, -0.02))
+    angles = 2 * np.pi * np.arange(n) / n + rng.uniform(-0.1, 0.1, n) * (2 * np.pi / n)
+    for w, a in zip(desc["wheels"], angles):
+        rad = rng.uniform(0.25, 0.4)
+        w["x"], w["y"] = float(rad * np.cos(a)), float(rad * np.sin(a))
+    desc["limits"] = {"lower": [-1e3] * 2 * n, "upper": [1e3] * 2 * n}
+    robot = load_robot(desc)
+    assert robot.normal_force.min() > 0.3 * robot.normal_force.mean()  # every wheel well loaded
+    return robot
 
 
 def random_motion(rng, n):
-    """Random steering, twist and acceleration of a moving robot (speeds ~0.5 m/s, casters misaligned)."""
+    """Random steering, twist and acceleration of a moving robot (speeds ~0.5 m/s, casters at any angle)."""
     return rng.uniform(-np.pi, np.pi, n), rng.normal(size=3) * 0.5, rng.normal(size=3)
+
+
+def random_drive(rng, robot):
+    """A random state a robot drives through on the floor: twist ~0.3 m/s, each caster within 0.6 rad of its
+    direction of travel (so casters swing at a few rad/s, not the tens of rad/s of a caster facing
+    backwards, whose swing lifts wheels off the floor), acceleration ~1 m/s^2."""
+    xd = rng.normal(size=3) * 0.3
+    vp = np.stack([xd[0] - xd[2] * robot.y, xd[1] + xd[2] * robot.x], axis=-1)
+    phi = np.arctan2(vp[:, 1], vp[:, 0]) + rng.uniform(-0.6, 0.6, robot.n)
+    return phi, xd, rng.normal(size=3)
 
 
 def no_slip_qacc(twin, acceleration) -> np.ndarray:
