@@ -54,7 +54,8 @@ def paper_bodies(robot: Robot, i: int) -> PcwBodies:
 
 def _from_mapping(d: Mapping[str, Any]) -> PcwBodies:
     c, w, r = d.get("caster", {}), d.get("wheel", {}), d.get("rotor", {})
-    return PcwBodies(CasterBody(float(c.get("mass", 0.0)), tuple(float(v) for v in c.get("com", (0.0, 0.0))),
+    com = c.get("com", (0.0, 0.0))
+    return PcwBodies(CasterBody(float(c.get("mass", 0.0)), (float(com[0]), float(com[1])),
                                 float(c.get("yaw_inertia", 0.0))),
                      WheelBody(float(w.get("mass", 0.0)), float(w.get("axle_inertia", 0.0)),
                                float(w.get("yaw_inertia", 0.0))),

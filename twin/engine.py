@@ -16,8 +16,8 @@ import numpy as np
 
 from allocator import Robot
 
-from .mjcf import ContactSettings, build_mjcf, friction_coefficient, layout
 from .bodies import robot_bodies
+from .mjcf import ContactSettings, build_mjcf, friction_coefficient, layout
 
 
 @dataclass(frozen=True)

@@ -23,8 +23,9 @@ SETTLE = 0.02  # s: contacts settle from a freshly set state (one mj_forward the
 
 
 def delivered_error(robot, dt, phi, xd, xdd) -> float:
-    """|a - xddot| / |xddot| after SETTLE s (a few contact time constants at the largest timestep) of allocating, every step, the wrench that the model says gives
-    xddot at the twin's current state (energy criterion, daqp), then applying it."""
+    """|a - xddot| / |xddot| after SETTLE s (a few contact time constants at the largest timestep) of
+    allocating, every step, the wrench that the model says gives xddot at the twin's current state (energy
+    criterion, daqp), then applying it."""
     twin = Twin(robot, ContactSettings(timestep=dt))
     alloc = Allocator(robot, "energy", "daqp", delta=0.0)
     twin.set_state([0.0, 0.0, 0.3], phi, xd)

@@ -86,7 +86,8 @@ def test_required_wrench_is_mujocos_inverse_dynamics_under_the_no_slip_constrain
 
 def test_platform_acceleration_needs_the_omega_cross_v_term():
     """The pitfall of issue 25: MuJoCo's world acceleration rotated into the body frame is not the derivative
-    of the body-frame twist; the inverse dynamics disagree with the model by far more than the 1e-6 tolerance without it."""
+    of the body-frame twist; the inverse dynamics disagree with the model by far more than the 1e-6 tolerance
+    without it."""
     robot = random_robot(4, seed=24)
     twin = Twin(robot)
     rng = np.random.default_rng(7)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from robotgen import random_description
 
 from allocator import load_robot
+from robotgen import random_description
 
 
 def random_robot(n: int, seed: int):
