@@ -16,17 +16,18 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from typing import TypeVar
 
 import numpy as np
 
 from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_supports, installed_backends
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
-from .errors import AllocationInputError, BackendFailure
+from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import wrench_tolerance
 from .fixed import FIXED_WIDTH, fixed_mask, reduce_fixed
 from .options import DEFAULT_OPTIONS, OPTION_CHECKS, OPTION_NAMES, START_NAMES, _positive, make_options
-from .postprocess import finish, saturate
+from .postprocess import finish, recovered, saturate
 from .problem import AllocationProblem, AllocationResult, Options, Solution, assemble, max_abs
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError
@@ -188,11 +189,29 @@ def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: n
     return lower, upper, contact
 
 
-def run(backend: Backend, name: str, problem: AllocationProblem, none_fixed: bool = False) -> AllocationResult:
+def run(backend: Backend, name: str, problem: AllocationProblem, none_fixed: bool = False,
+        recover: bool = True) -> AllocationResult:
     """One allocation on a backend: fixed joints taken out, the backend's solve, the saturation step, and the
-    shared post-processing (finish). What `Allocator.solve`, `allocate` and the studies' `solve_with` run.
-    none_fixed: the caller knows no joint is fixed (the robot's own limits, checked once)."""
+    shared post-processing (finish, with the certificate). What `Allocator.solve`, `allocate` and the studies'
+    `solve_with` run. none_fixed: the caller knows no joint is fixed (the robot's own limits, checked once).
+    recover: when the backend fails (BackendFailure, not its time limit) or its "optimal" answer fails the
+    certificate, ask the FALLBACKS in turn (allocator/postprocess.py: `recovered`)."""
     t0 = time.perf_counter()
+    try:
+        result = _run_once(backend, name, problem, none_fixed, t0)
+    except TimeLimitReached:
+        raise
+    except BackendFailure as failure:
+        if not recover:
+            raise
+        return recovered(name, problem, t0, partial(run, recover=False), None, failure)
+    if recover and result.status == "optimal" and not result.certified and problem.contact is None:
+        return recovered(name, problem, t0, partial(run, recover=False), result, None)
+    return result
+
+
+def _run_once(backend: Backend, name: str, problem: AllocationProblem, none_fixed: bool,
+              t0: float) -> AllocationResult:
     traction = "box"
     if problem.contact is not None:
         problem, traction = _with_traction(backend, name, problem)
@@ -251,7 +270,7 @@ def solve_with(solver: Backend, name: str, problem: AllocationProblem,
     """Run one backend on a built problem with the shared steps (the studies' entry point)."""
     if has_velocity is not None and has_velocity != problem.velocity_known:
         problem = _replace(problem, velocity_known=bool(has_velocity))
-    return run(solver, name, problem)
+    return run(solver, name, problem, recover=False)
 
 
 # --- Allocator ---------------------------------------------------------------------------------------------

@@ -15,8 +15,9 @@ from typing import TypeVar
 import numpy as np
 
 from .backends import Backend
+from .certificate import certificate_tolerance, certified
 from .criteria import Criterion
-from .errors import BackendFailure, TimeLimitReached
+from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import (
     POLISHED,
     WRENCH_FLOOR,
@@ -76,6 +77,8 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         if contact is not None:
             tau = into_circles(tau, contact)
             r, residual = F - C.T @ tau, None
+        elif tau is not sol.torques:  # the polish moved the answer: never above the raw answer's criterion
+            tau, r, residual = _not_above_raw(crit, C, F, lo, up, sol.torques, tau, r, residual)
         status = "optimal"
     elif sol.status == "time_limit":
         raise TimeLimitReached(name, sol.message or "time limit reached")
@@ -100,6 +103,7 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
     # does not read it does not pay for the gradient and the multiplier fit
     optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
+    sub_crit, sub_C, sub_lo, sub_up = crit, C, lo, up
     fixed_joints: tuple = ()
     if contact is not None and optimality is not None:
         optimality = partial(_circle_kkt, crit, C, lo, up, tau, contact)
@@ -114,6 +118,21 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
             unallocated = r
         fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
         lo, up, crit = problem.lower, problem.upper, problem.criterion
+    # the certificate (allocator/certificate.py), on the whole problem: the limits of every joint exactly and
+    # the wrench (above); the bound on H(tau) - H* of the free joints' part (a fixed joint has no room to move)
+    gap = float("nan")
+    certified_ok = False
+    message = sol.message
+    if status == "optimal" and contact is None:
+        inside = bool((tau >= lo).all() and (tau <= up).all())
+        sub_tau = tau if full is None else tau[~full[1]]
+        value = objective() if callable(objective) else objective
+        if inside:
+            certified_ok, gap = certified(sub_crit, sub_C, sub_lo, sub_up, sub_tau, r, value)
+        if not certified_ok:
+            message = (message + "; " if message else "") + (
+                f"not certified optimal: the bound on H - H* is {gap:.3g} (tolerance "
+                f"{certificate_tolerance(value):.3g})" if inside else "torques outside the limits")
     power = partial(crit.exact_power, tau) if problem.velocity_known else None
     traction_fields: dict = {}
     whole_contact = problem.contact
@@ -122,15 +141,34 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
                                lifted_wheels=whole_contact.lifted,
                                contact_utilisation=whole_contact.wheel_utilisation(tau),
                                polygon_sides=problem.options.polygon_sides if traction == "polygon" else None)
-    message = sol.message
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
+    converged = sol.status != "max_iterations" and (status != "optimal" or contact is not None or certified_ok)
     return assemble(AllocationResult, dict(
         torques=tau, status=status, criterion=crit.name, backend=name, iterations=sol.iterations,
         wrench_residual=residual, solve_time_ms=elapsed_ms, unallocated_wrench=unallocated, message=message,
-        converged=sol.status != "max_iterations", optimality_measure=optimality, lower=lo, upper=up,
+        converged=converged, certified=certified_ok, optimality_gap=gap, optimality_measure=optimality,
+        lower=lo, upper=up,
         fixed_joints=fixed_joints, lost_directions=lost, objective_measure=objective, power_measure=power,
         **traction_fields))
+
+
+def _not_above_raw(crit: Criterion, C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray, raw: np.ndarray,
+                   tau: np.ndarray, r: np.ndarray,
+                   residual: float | None) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """The polished torques, or the backend's raw answer (clipped into the box) where that one meets the wrench
+    within its tolerance and the polish raised the criterion above it by more than the certificate's tolerance
+    (on nearly rank-deficient statics the polish's minimum-norm correction of a 1e-9 residual moves the torques
+    along the weak direction: 9.4 times the optimum's energy, issue 26)."""
+    clipped = np.minimum(np.maximum(np.asarray(raw, dtype=float), lo), up)
+    r_raw = F - C.T @ clipped
+    res_raw = float(np.abs(r_raw).max())
+    if res_raw > wrench_tolerance(C, F, lo, up):
+        return tau, r, residual
+    h_raw = _objective(crit, clipped)
+    if _objective(crit, tau) > h_raw + certificate_tolerance(h_raw):
+        return clipped, r_raw, res_raw
+    return tau, r, residual
 
 
 def _objective(crit: Criterion, tau: np.ndarray) -> float:
@@ -197,8 +235,19 @@ def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solut
         retry = backend.solve(_with_time(_replace(problem, warm_start=tau_t), left))
         if retry.status in ("optimal", "max_iterations"):
             return retry, None
-        raise BackendFailure(name, f"found no torques meeting the wrench ({sol.message or sol.status}), but the "
-                             f"wrench is reachable (certified least squares / LP)")
+        # F is within the wrench tolerance of the certified target, but not strictly inside the reach (a wrench
+        # at the edge of the reachable set): allocate the target itself, which is reachable (issue 26: every
+        # backend raised "found no torques ... but the wrench is reachable" there)
+        left = _left(deadline)
+        if not np.array_equal(target, F) and left != 0.0:
+            inner = backend.solve(_with_time(_replace(problem, wrench=target, warm_start=tau_t), left))
+            if inner.status in ("optimal", "max_iterations"):
+                return inner, None
+        # the certified point itself: within the limits and on the wrench within tolerance; the certificate
+        # (finish) says whether it is optimal
+        return Solution(tau_t, "max_iterations", retry.iterations,
+                        message=f"found no torques meeting the wrench ({sol.message or sol.status}), which is "
+                        f"reachable: the certified closest point"), None
     left = _left(deadline)
     if left == 0.0:  # no time for the least-cost allocation of the reached wrench: the certified point stands
         return sol, (tau_t, lost if len(lost) else None)
@@ -226,3 +275,47 @@ def _with_time(problem: AllocationProblem, left: float | None) -> AllocationProb
 
 def _replace(obj: _T, **changes: object) -> _T:
     return dataclasses.replace(obj, **changes)  # type: ignore[type-var]
+
+
+# the methods asked, in turn, when a backend fails or its answer fails the certificate: an interior-point
+# method (conic, no shared code with the QP layouts but the problem), the null-space Newton method, ADMM
+FALLBACKS = ("clarabel", "newton", "osqp")
+
+
+def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callable[..., AllocationResult],
+              result: AllocationResult | None, failure: BackendFailure | None) -> AllocationResult:
+    """After backend `name` failed (failure) or returned an uncertified "optimal" (result): the first fallback
+    whose answer is certified (or saturated), labelled with `name` and a message saying who answered; else the
+    best uncertified answer, converged = False; else the original failure is raised again."""
+    from .backends import backend_spec, check_supports  # the registry: backends are loaded by name
+
+    deadline = None if problem.options.time_limit is None else t0 + problem.options.time_limit
+    crit = problem.criterion
+    why = f"{name} failed ({failure})" if failure is not None else f"{name}'s answer was {result.message}" \
+        if result is not None else name
+    best = result
+    for fb in FALLBACKS:
+        if fb == name:
+            continue
+        left = _left(deadline)
+        if left == 0.0:
+            break
+        try:
+            spec = backend_spec(fb)
+            check_supports(spec, crit.name, crit.delta)
+            if not spec.installed:
+                continue
+            answer = run_one(spec.create(), fb, _with_time(problem, left))
+        except (BackendFailure, AllocationInputError):
+            continue
+        if answer.status == "saturated" or answer.certified:
+            note = f"{why}; answered by {fb}" + (" (certified)" if answer.certified else "")
+            return _replace(answer, backend=name, message=note, solve_time_ms=(time.perf_counter() - t0) * 1e3)
+        if best is None or answer.objective < best.objective:
+            best = answer
+    if best is None:
+        assert failure is not None
+        raise failure
+    note = f"{why}; no fallback ({', '.join(f for f in FALLBACKS if f != name)}) certified an answer"
+    return _replace(best, backend=name, converged=False, message=note,
+                    solve_time_ms=(time.perf_counter() - t0) * 1e3)

@@ -150,7 +150,10 @@ class AllocationResult:
     solve_time_ms: float
     unallocated_wrench: np.ndarray | None = None
     message: str = ""
-    converged: bool = True  # False when the backend stopped at its iteration or time cap (see message)
+    converged: bool = True  # False when the backend stopped at its iteration or time cap, or when an "optimal"
+    # answer failed its certificate (see message)
+    certified: bool = False  # "optimal" and the certificate holds: H(tau) - H* <= optimality_gap <= tolerance
+    optimality_gap: float = float("nan")  # the certificate's bound on H(tau) - H* (allocator/certificate.py)
     optimality_measure: Callable[[], float] | None = field(default=None, repr=False, compare=False)
     lower: np.ndarray | None = field(default=None, repr=False)  # the limits the step was solved in
     upper: np.ndarray | None = field(default=None, repr=False)
@@ -235,6 +238,8 @@ class AllocationResult:
         if self.message:
             d["message"] = self.message
         d["converged"] = self.converged
+        d["certified"] = self.certified
+        d["optimality_gap"] = self.optimality_gap
         return d
 
 

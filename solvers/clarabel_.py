@@ -21,7 +21,7 @@ import numpy as np
 
 from allocator.problem import AllocationProblem, Solution
 from solvers.newton import refine
-from solvers.qp import accept, check_convex, classify_failure, layout_for
+from solvers.qp import accept, check_convex, classify_failure, layout_for, non_finite
 
 TOL = 1e-10
 
@@ -71,6 +71,9 @@ class ClarabelBackend:
         layout = layout_for(problem, conic=True)
         Px, q, Ax, lo, up = layout.fill(problem)
         Acx, b = layout.conic_data(problem, Px, q, Ax, lo, up)
+        bad = non_finite(Px, q, Acx, b, b)
+        if bad:
+            return Solution(None, "failed", message=f"{self.name}: {bad}")
         try:  # Clarabel's own calls: it raises plain Exception on bad data or a failed factorisation
             solver = self._solvers.get(key)
             if solver is None:

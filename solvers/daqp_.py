@@ -43,7 +43,7 @@ import numpy as np
 
 from allocator.problem import AllocationProblem, Solution
 from solvers.deadlines import deadline_after, remaining
-from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
+from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for, non_finite
 from solvers.sqp import solve_sqp
 
 SETTINGS = dict(eps_prox=-1e-2, eta_prox=1e-10, primal_tol=1e-9)  # the rest DAQP's defaults (docstring)
@@ -217,6 +217,9 @@ class DAQPBackend:
     def _qp(self, key):
         def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
             # x0 is not used: the Model starts from the working set of the previous subproblem
+            bad = non_finite(Px, q, Ax, l, u)
+            if bad:
+                return None, bad, 0
             ws = self._workspace(key, layout)
             form = ws.form
             flag, x, its = self._run(key, ws, Px, q.copy(), form.A(Ax), *form.bounds(l, u), time_limit)

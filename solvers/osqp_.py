@@ -15,9 +15,10 @@ from typing import NamedTuple
 import numpy as np
 import osqp
 
+from allocator.feasibility import wrench_tolerance
 from allocator.problem import AllocationProblem, Solution
 from solvers.deadlines import NO_TIME_LIMIT, deadline_after, remaining, time_limit_of, with_default_budget
-from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for
+from solvers.qp import Layout, accept, check_convex, classify_failure, is_barrier, layout_for, non_finite
 from solvers.sqp import solve_sqp
 
 SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-9, eps_dual_inf=1e-9, max_iter=200000,
@@ -157,6 +158,9 @@ class OSQPBackend:
 
     def _qp(self, key):
         def qp_solve(layout, Px, q, Ax, l, u, x0, time_limit=None):
+            bad = non_finite(Px, q, Ax, l, u)
+            if bad:
+                return None, bad, 0
             deadline = deadline_after(time_limit)
             res = self._run(key, layout, Px, q, Ax, l, u, x0, deadline)
             st = res.info.status_val
@@ -197,11 +201,25 @@ class OSQPBackend:
             return sol
         self._discard(key)  # a failed solve leaves no trace: the next call starts from a new workspace
         if st == _TIME_LIMIT or (st == osqp.SolverStatus.OSQP_MAX_ITER_REACHED and remaining(deadline) == 0.0):
+            iterate = _usable_iterate(problem, res.x)
+            if iterate is not None:  # stopped, but on the wrench within the limits: the iterate, said so (issue 26);
+                # the shared certificate decides whether it is optimal
+                return Solution(iterate, "max_iterations", res.info.iter,
+                                message=f"osqp: {res.info.status} after {res.info.iter} ADMM iterations")
             return Solution(None, "time_limit", res.info.iter,
                             message=f"osqp: {res.info.status} after {res.info.iter} ADMM iterations")
         if st in _INFEASIBLE:
             return Solution(None, "infeasible", res.info.iter, message=res.info.status)
         return classify_failure(problem, self.name, res.info.status)
+
+
+def _usable_iterate(problem: AllocationProblem, x: np.ndarray | None) -> np.ndarray | None:
+    """ADMM's last iterate clipped into the box, if finite and meeting the wrench within its tolerance."""
+    if x is None or not np.isfinite(x[:problem.m]).all():
+        return None
+    tau = np.minimum(np.maximum(x[:problem.m], problem.lower), problem.upper)
+    miss = float(np.abs(problem.C.T @ tau - problem.wrench).max())
+    return tau if miss <= wrench_tolerance(problem.C, problem.wrench, problem.lower, problem.upper) else None
 
 
 def create(name: str = "osqp") -> OSQPBackend:

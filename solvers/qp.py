@@ -479,6 +479,19 @@ def _layout(m: int, name: str, smooth: bool, conic: bool, contact: tuple = (), p
     return Layout(m, name, smooth, conic, contact, polygon)
 
 
+def non_finite(Px: np.ndarray, q: np.ndarray, Ax: np.ndarray, lo: np.ndarray, up: np.ndarray) -> str:
+    """What is not finite in a QP's data (the matrices and the linear cost anywhere, the bounds where NaN or
+    where an infinite bound faces the wrong way), or "": every backend checks this before its solver's call,
+    so that no solver sees such data (qpsolvers' SCS raised ValueError("ScsWork allocation error!") on a
+    barrier model's infinite curvature: issue 26)."""
+    for label, a in (("P", Px), ("q", q), ("A", Ax)):
+        if not np.isfinite(a).all():
+            return f"non-finite entries in the solver's {label} data"
+    if np.isnan(lo).any() or np.isnan(up).any() or (lo == np.inf).any() or (up == -np.inf).any():
+        return "non-finite entries in the solver's bounds"
+    return ""
+
+
 def check_convex(problem: AllocationProblem, backend: str) -> Solution | None:
     """Solution(status="failed") for a criterion a convex backend cannot take, else None."""
     crit = problem.criterion

@@ -27,7 +27,7 @@ from solvers.deadlines import (
     time_limit_settings,
     with_default_budget,
 )
-from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for
+from solvers.qp import accept, check_convex, classify_failure, is_barrier, layout_for, non_finite
 from solvers.sqp import solve_sqp
 
 # tight tolerances per solver (names as qpsolvers' keyword arguments)
@@ -101,6 +101,9 @@ class QpsolversBackend:
         divide by sigma and the objective (divided by sigma) becomes sigma/2 x'Px + q'x. For tiny wrenches this keeps
         the data O(1) where some solvers' absolute infeasibility tests (proxqp's, which qpsolvers does not
         let us set) would otherwise declare a feasible problem infeasible)."""
+        bad = non_finite(Px, q, Ax, lo, up)
+        if bad:
+            return None, bad, None
         if self.solver in NEEDS_DEFINITE:
             Px = np.maximum(Px, RIDGE)
         if sigma != 1.0:

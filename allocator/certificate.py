@@ -1,0 +1,114 @@
+"""The optimality certificate of a result (issue 26): a bound on H(tau) - H* from the KKT conditions.
+
+For a convex separable criterion H = sum_j h_j and any multiplier lam, weak duality gives (SPEC section 4's
+problem: C^T tau = F, l <= tau <= u)
+
+    H* >= lam^T F + sum_j min_{l_j <= x <= u_j} (h_j(x) - (C lam)_j x),
+
+so with d_j the subgradient of h_j(x) - (C lam)_j x at tau_j nearest to 0 and mu_j a lower bound on h_j''
+(the criterion's strong convexity: 2 kappa_b for the energy, 2 w_j for min_norm, 32 w / (u - l)^4 for the
+barrier), each joint's term is at most min(d_j^2 / (2 mu_j), |d_j| x (distance from tau_j to the bound d_j
+points away from)), and
+
+    H(tau) - H* <= sum_j that + |lam^T (C^T tau - F)|.
+
+Any lam gives a valid bound; the least-squares fit of grad H on the joints off their limits gives a tight one
+at an optimum. No active set is guessed and no threshold decides which joint sits on a limit. A joint within
+the kink band of the exact energy (|tau_j| <= 1e-7, Criterion.subgradient_interval) takes the
+subdifferential at the kink plus its Lipschitz slack times |tau_j|. The non-convex `paper` criterion gets no
+global bound: its certificate is stationarity, max_j |d_j| <= CERTIFICATE_RTOL (1 + ||grad H||_inf).
+
+The tolerance, stated once (docs/solvers.md): a result is certified optimal when the bound is at most
+CERTIFICATE_RTOL |H(tau)| + CERTIFICATE_ATOL.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .criteria import Criterion
+
+CERTIFICATE_RTOL = 1e-6
+CERTIFICATE_ATOL = 1e-9
+KINK_BAND = 1e-7  # Criterion.subgradient_interval's default kink_tol
+
+
+def certificate_tolerance(objective: float) -> float:
+    """The most H(tau) may exceed the optimum for a result to be certified optimal."""
+    return CERTIFICATE_RTOL * abs(objective) + CERTIFICATE_ATOL
+
+
+def curvature_floor(crit: Criterion) -> np.ndarray:
+    """mu_j <= h_j'' everywhere on (l_j, u_j): the criterion's strong convexity per joint (zeros where none)."""
+    info = crit.info
+    mu = np.zeros(crit.lower.shape)
+    if info.quadratic:
+        mu = mu + 2.0 * np.asarray(crit.weights)
+    if info.energy:
+        mu = mu + 2.0 * crit.kappa_b
+    if info.barrier:
+        width = crit.upper - crit.lower
+        with np.errstate(divide="ignore", over="ignore"):
+            mu = mu + crit.barrier_weight * 32.0 / width ** 4
+    return mu
+
+
+def multiplier(C: np.ndarray, target: np.ndarray, rows: np.ndarray, exact: bool = False) -> np.ndarray:
+    """lam fitting C[rows] lam = target[rows]: the 3 x 3 normal equations (fast), or numpy's lstsq (exact:
+    minimum norm, singular values cut at eps) when asked or when the normal equations are singular."""
+    A, b = C[rows], target[rows]
+    if not exact and A.shape[0] >= A.shape[1]:
+        try:
+            return np.linalg.solve(A.T @ A, A.T @ b)
+        except np.linalg.LinAlgError:
+            pass
+    return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+def gap_bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+              residual: np.ndarray, exact_fit: bool = False) -> float:
+    """The bound on H(tau) - H* of the module docstring (+inf where it cannot be formed: non-finite data);
+    residual: F - C^T tau. For `paper`, the stationarity measure max_j |d_j| instead."""
+    lo, hi = crit.subgradient_interval(tau)
+    mid = 0.5 * (lo + hi)
+    if not np.isfinite(mid).all():
+        return float("inf")
+    band = 1e-9 * (1.0 + upper - lower)
+    off = (tau > lower + band) & (tau < upper - band)
+    rows = off & (lo == hi)  # joints off their limits and off a kink, where grad H = C lam is to hold
+    if int(rows.sum()) < C.shape[1]:
+        rows = off if off.any() else np.ones(tau.shape, dtype=bool)  # any multiplier is valid: fit what there is
+    lam = multiplier(C, mid, rows, exact_fit)
+    g = C @ lam
+    d = np.clip(0.0, lo - g, hi - g)  # the subgradient of h_j - g_j x at tau_j nearest to 0
+    if not crit.convex:
+        moving = np.where(d > 0, tau > lower + band, tau < upper - band)  # a limit holds d pointing outwards
+        return float(np.abs(d[moving]).max()) if moving.any() else 0.0
+    room = np.where(d > 0, tau - lower, upper - tau)  # how far tau_j may move against d_j within the box
+    mu = curvature_floor(crit)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        quad = np.where(mu > 0, d * d / (2.0 * np.where(mu > 0, mu, 1.0)), np.inf)
+    terms = np.minimum(quad, np.abs(d) * room)
+    total = float(terms.sum()) + abs(float(lam @ residual))
+    if lo is not hi:  # the exact energy's kink band: the subdifferential at 0, so the slack of |tau_j| off it
+        kink = lo != hi
+        if kink.any():
+            total += float(((np.maximum(np.abs(lo), np.abs(hi)) + np.abs(g)) * np.abs(tau))[kink].sum())
+    return total
+
+
+def certified(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+              residual: np.ndarray, objective: float) -> tuple[bool, float]:
+    """(whether tau is certified optimal, the bound): the fast fit first, numpy's lstsq when it fails."""
+    bound = gap_bound(crit, C, lower, upper, tau, residual)
+    tol = _tolerance(crit, tau, objective)
+    if bound <= tol:
+        return True, bound
+    bound = min(bound, gap_bound(crit, C, lower, upper, tau, residual, exact_fit=True))
+    return bound <= tol, bound
+
+
+def _tolerance(crit: Criterion, tau: np.ndarray, objective: float) -> float:
+    if crit.convex:
+        return certificate_tolerance(objective)
+    return CERTIFICATE_RTOL * (1.0 + float(np.abs(crit.gradient(tau)).max()))

@@ -1,0 +1,200 @@
+"""A reference outside the pipeline (issue 26): SPEC sections 3-4 typed into cvxpy, nothing else shared.
+
+It imports nothing from `allocator/` or `solvers/`: it takes the data of one control step (C, F, the limits,
+the joint velocities, the energy coefficients kappa_a, kappa_b of the robot) and the criterion's name, writes
+the criterion from SPEC's formulas, and solves it with two conic solvers at tight tolerances: Clarabel (an
+interior-point method) and SCS (a first-order splitting method) as the tie-breaker.
+
+- energy: sum_j kappa_b tau^2 + kappa_a s(tau) + |qd| p(sign(qd) tau) (Eq. 22), with SPEC's smoothing of
+  width delta: s(x) = x^2/(2 delta) + delta/2 on |x| <= delta, else |x| (= huber(x, delta)/(2 delta) +
+  delta/2 in cvxpy's huber), p(y) = (y + delta)^2/(4 delta) on |y| <= delta, 0 below, y above
+  (= (s(y) + y)/2); delta = 0: |x| and max(y, 0);
+- feasible_zone: sum_j 1/((u - tau)(tau - l)) (Eq. 37), written (1/(u - tau) + 1/(tau - l))/(u - l), the
+  same function (the two factors sum to u - l), in cvxpy's inv_pos;
+- energy_zone: energy + w feasible_zone, w = 1 (docs/model.md's default);
+- min_norm: sum_j w_j tau^2.
+
+A joint with lower == upper (a failed motor) is fixed there and leaves the barrier. The wrench is met when
+the closest in-limit wrench misses it by at most WRENCH_ATOL (1 + |F|) (stage 1: a bounded least squares);
+otherwise the reference reports the smallest miss and no optimum (the allocation is saturated). The
+reference's optimum is the lower of the two solvers' objectives at answers meeting the wrench to 1e-7, each
+evaluated by `objective` (numpy, the same formulas).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+WRENCH_ATOL = 1e-6  # stage 1: a wrench is reachable when the closest in-limit wrench is this close (x (1 + |F|))
+ZONE_WEIGHT = 1.0  # energy_zone's w (docs/model.md)
+CRITERIA = ("energy", "energy_zone", "feasible_zone", "min_norm")
+
+
+@dataclass
+class Step:
+    """One control step's data: what the reference shares with the pipeline (the robot's C and limits)."""
+
+    C: np.ndarray  # (m, 3)
+    wrench: np.ndarray  # (3,)
+    lower: np.ndarray
+    upper: np.ndarray
+    joint_velocity: np.ndarray  # zeros when not given
+    kappa_a: np.ndarray
+    kappa_b: np.ndarray
+    criterion: str
+    delta: float = 0.01
+
+
+@dataclass
+class Reference:
+    reachable: bool | None  # None: the reference could not decide (both solvers failed)
+    objective: float = math.nan  # the optimum (reachable), else nan
+    torques: np.ndarray | None = None
+    miss: float = math.nan  # ||C^T tau - F||_2 at the closest in-limit wrench
+    solvers: str = ""  # which solvers answered, and their objectives' spread
+    spread: float = math.nan  # |H_clarabel - H_scs| / (1 + |H|) where both answered
+
+
+def smooth_abs(x: np.ndarray, delta: float) -> np.ndarray:
+    if delta == 0:
+        return np.abs(x)
+    return np.where(np.abs(x) <= delta, x * x / (2 * delta) + delta / 2, np.abs(x))
+
+
+def smooth_pos(y: np.ndarray, delta: float) -> np.ndarray:
+    if delta == 0:
+        return np.maximum(y, 0.0)
+    return np.where(y < -delta, 0.0, np.where(y > delta, y, (y + delta) ** 2 / (4 * delta)))
+
+
+def objective(step: Step, tau: np.ndarray) -> float:
+    """H(tau) of SPEC section 4 (numpy), on the joints whose limits are apart (+inf outside a barrier's box)."""
+    tau = np.asarray(tau, dtype=float)
+    l, u, qd, d = step.lower, step.upper, step.joint_velocity, step.delta
+    free = u > l
+    energy = step.kappa_b * tau ** 2 + step.kappa_a * smooth_abs(tau, d) + np.abs(qd) * smooth_pos(np.sign(qd) * tau, d)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = (u - tau) * (tau - l)
+        zone = np.where(g > 0, 1.0 / np.where(g > 0, g, 1.0), np.inf)
+    terms = {"energy": energy, "min_norm": tau ** 2, "feasible_zone": zone,
+             "energy_zone": energy + ZONE_WEIGHT * zone}[step.criterion]
+    return float(terms[free].sum())
+
+
+def _expression(step: Step, tau):
+    import cvxpy as cp
+
+    l, u, qd, d = step.lower, step.upper, step.joint_velocity, step.delta
+    free = np.flatnonzero(u > l)
+    t = tau[free]
+
+    def energy():
+        ka, kb, aq, sg = step.kappa_a[free], step.kappa_b[free], np.abs(qd[free]), np.sign(qd[free])
+        y = cp.multiply(sg, t)
+        if d == 0:
+            s, p = cp.abs(t), cp.pos(y)
+        else:
+            s = cp.huber(t, d) / (2 * d) + d / 2
+            p = (cp.huber(y, d) / (2 * d) + d / 2 + y) / 2
+        return cp.sum(cp.multiply(kb, cp.square(t)) + cp.multiply(ka, s) + cp.multiply(aq, p))
+
+    def zone():
+        w = 1.0 / (u[free] - l[free])
+        return cp.sum(cp.multiply(w, cp.inv_pos(u[free] - t) + cp.inv_pos(t - l[free])))
+
+    if step.criterion == "energy":
+        return energy()
+    if step.criterion == "min_norm":
+        return cp.sum_squares(t)
+    if step.criterion == "feasible_zone":
+        return zone()
+    if step.criterion == "energy_zone":
+        return energy() + ZONE_WEIGHT * zone()
+    raise ValueError(f"no reference for criterion {step.criterion!r} (convex criteria: {CRITERIA})")
+
+
+SOLVER_SETTINGS = {
+    "CLARABEL": dict(tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12, max_iter=200),
+    "SCS": dict(eps_abs=1e-10, eps_rel=1e-10, max_iters=20000, acceleration_lookback=10),
+}
+
+
+def _solve(problem, solver: str) -> bool:
+    import cvxpy as cp
+
+    try:
+        problem.solve(solver=solver, **SOLVER_SETTINGS[solver])
+    except (cp.error.SolverError, ValueError, ArithmeticError, ZeroDivisionError):
+        return False
+    return problem.status in ("optimal", "optimal_inaccurate")
+
+
+def closest_miss(step: Step) -> tuple[float, np.ndarray | None]:
+    """Stage 1: min ||C^T tau - F||_2 over l <= tau <= u (Clarabel, then SCS if it fails)."""
+    import cvxpy as cp
+
+    m = step.C.shape[0]
+    tau = cp.Variable(m)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(step.C.T @ tau - step.wrench)), [tau >= step.lower, tau <= step.upper])
+    for solver in ("CLARABEL", "SCS"):
+        if _solve(prob, solver) and tau.value is not None:
+            t = np.clip(tau.value, step.lower, step.upper)
+            return float(np.linalg.norm(step.C.T @ t - step.wrench)), t
+    return math.nan, None
+
+
+def particular_and_null_space(C: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tau_p = (C^T)^+ F and an orthonormal basis Z of the null space of C^T (numpy's SVD, singular values
+    below 1e-15 of the largest cut): every tau_p + Z y meets C^T tau = F to rounding, however ill-conditioned
+    C is (at cond(C) = 1e10 a conic solver's equality residual of 1e-8 buys 10 N m of torque: solved with the
+    equality as a constraint, Clarabel and SCS differed by 8 % and 140 %)."""
+    U, s, Vt = np.linalg.svd(C.T)
+    r = int(np.sum(s > 1e-15 * s[0])) if s.size and s[0] > 0 else 0
+    tau_p = Vt[:r].T @ ((U[:, :r].T @ F) / s[:r])
+    return tau_p, Vt[r:].T
+
+
+def solve(step: Step, solvers: tuple[str, ...] = ("CLARABEL", "SCS"), tie_break: bool = False) -> Reference:
+    """The reference of one step (module docstring): the solvers in turn until one answers (all of them with
+    tie_break, keeping the lowest objective)."""
+    import cvxpy as cp
+
+    F = np.asarray(step.wrench, dtype=float)
+    wtol = WRENCH_ATOL * (1 + float(np.abs(F).max()))
+    tau_p, Z = particular_and_null_space(step.C, F)
+    if float(np.abs(step.C.T @ tau_p - F).max()) > wtol:  # F outside the range of C^T
+        return _unreachable(step, wtol)
+    y = cp.Variable(max(Z.shape[1], 1))
+    tau = tau_p + (Z @ y if Z.shape[1] else 0 * y[0])
+    prob = cp.Problem(cp.Minimize(_expression(step, tau)), [tau >= step.lower, tau <= step.upper])
+    answers = {}
+    for solver in solvers:
+        if not _solve(prob, solver) or y.value is None:
+            continue
+        t = np.clip(tau_p + (Z @ np.asarray(y.value, dtype=float) if Z.shape[1] else 0.0), step.lower, step.upper)
+        if float(np.abs(step.C.T @ t - F).max()) > 1e-7 * (1 + float(np.abs(F).max())):
+            continue
+        h = objective(step, t)
+        if math.isfinite(h):
+            answers[solver] = (h, t)
+            if not tie_break:
+                break
+    if not answers:
+        out = _unreachable(step, wtol)
+        if out.reachable is False:
+            return out
+        return Reference(None, miss=out.miss, solvers="no answer (a barrier's box without interior, or both failed)")
+    best = min(answers, key=lambda k: answers[k][0])
+    h, t = answers[best]
+    hs = [v[0] for v in answers.values()]
+    return Reference(True, h, t, 0.0, ",".join(sorted(answers)), (max(hs) - min(hs)) / (1 + abs(h)))
+
+
+def _unreachable(step: Step, wtol: float) -> Reference:
+    miss, _ = closest_miss(step)
+    if not math.isfinite(miss):
+        return Reference(None, solvers="stage 1 failed")
+    return Reference(False if miss > wtol else None, miss=miss)
