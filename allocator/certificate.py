@@ -24,6 +24,8 @@ CERTIFICATE_RTOL |H(tau)| + CERTIFICATE_ATOL.
 
 from __future__ import annotations
 
+from math import isfinite, sqrt
+
 import numpy as np
 
 from .criteria import Criterion
@@ -69,7 +71,24 @@ def gap_bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarr
               residual: np.ndarray, exact_fit: bool = False) -> float:
     """The bound on H(tau) - H* of the module docstring (+inf where it cannot be formed: non-finite data);
     residual: F - C^T tau. For `paper`, the stationarity measure max_j |d_j| instead."""
+    return _bound(crit, C, lower, upper, tau, residual, exact_fit)[0]
+
+
+def _bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+           residual: np.ndarray, exact_fit: bool = False) -> tuple[float, float | None]:
+    """(gap_bound, a lower bound on H(tau) when the fast path computed one, else None)."""
     lo, hi = crit.subgradient_interval(tau)
+    if crit.convex and not exact_fit and C.shape[1] == 3 and C.shape[0] <= SMALL_ROWS:
+        fast = _gap_small(crit, lo.tolist(), hi.tolist(), C.tolist(), lower.tolist(), upper.tolist(), tau.tolist(),
+                          residual.tolist())
+        if fast is not None:
+            return fast
+    return _gap_numpy(crit, C, lower, upper, tau, residual, exact_fit, lo, hi), None
+
+
+def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+               residual: np.ndarray, exact_fit: bool, lo: np.ndarray, hi: np.ndarray) -> float:
+    """gap_bound through numpy (any size; lstsq's minimum-norm multiplier with exact_fit)."""
     mid = 0.5 * (lo + hi)
     if not np.isfinite(mid).all():
         return float("inf")
@@ -98,9 +117,13 @@ def gap_bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarr
 
 
 def certified(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
-              residual: np.ndarray, objective: float) -> tuple[bool, float]:
-    """(whether tau is certified optimal, the bound): the fast fit first, numpy's lstsq when it fails."""
-    bound = gap_bound(crit, C, lower, upper, tau, residual)
+              residual: np.ndarray, objective: float | None = None) -> tuple[bool, float]:
+    """(whether tau is certified optimal, the bound): the fast fit first, numpy's lstsq when it fails.
+    objective: H(tau) if known; else the tolerance is taken on a lower bound of it (stricter), which the fast
+    path computes on the way (the energy's sum of kappa_b tau^2 + kappa_a |tau|, min_norm's exactly)."""
+    bound, h_low = _bound(crit, C, lower, upper, tau, residual)
+    if objective is None:
+        objective = h_low if h_low is not None else float(crit.values(tau).sum())
     tol = _tolerance(crit, tau, objective)
     if bound <= tol:
         return True, bound
@@ -112,3 +135,100 @@ def _tolerance(crit: Criterion, tau: np.ndarray, objective: float) -> float:
     if crit.convex:
         return certificate_tolerance(objective)
     return CERTIFICATE_RTOL * (1.0 + float(np.abs(crit.gradient(tau)).max()))
+
+
+SMALL_ROWS = 64  # _gap_small's loops in Python floats beat numpy's calls up to about this many joints
+SMALL_COND = 1e4  # ... for normal equations with ||A||_F ||A^+||_F up to this (else numpy's route decides)
+
+
+def _gap_small(crit: Criterion, lo: list, hi: list, C: list, lower: list, upper: list, tau: list,
+               residual: list) -> tuple[float, float | None] | None:
+    """gap_bound for three columns in Python floats (the control step's path: a numpy call costs more than
+    this whole loop on a few joints), the multiplier from the 3 x 3 normal equations by Cholesky; None when
+    those are singular or worse conditioned than SMALL_COND, or a value is not finite (numpy's route then).
+    Returns (the bound, a lower bound on H(tau) for the non-barrier criteria, else None)."""
+    info = crit.info
+    kb = crit.kappa_b.tolist() if info.energy else None
+    w = np.asarray(crit.weights).tolist() if info.quadratic else None
+    zw = 32.0 * crit.barrier_weight if info.barrier else 0.0
+    m = len(tau)
+    rows = []
+    off = []
+    for j in range(m):
+        t, lj, uj = tau[j], lower[j], upper[j]
+        band = 1e-9 * (1.0 + uj - lj)
+        if lj + band < t < uj - band:
+            off.append(j)
+            if lo[j] == hi[j]:
+                rows.append(j)
+    if len(rows) < 3:
+        rows = off if len(off) >= 3 else []
+    if not rows:
+        return None
+    n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
+    for j in rows:
+        c0, c1, c2 = C[j]
+        y = 0.5 * (lo[j] + hi[j])
+        n00 += c0 * c0
+        n01 += c0 * c1
+        n02 += c0 * c2
+        n11 += c1 * c1
+        n12 += c1 * c2
+        n22 += c2 * c2
+        b0 += c0 * y
+        b1 += c1 * y
+        b2 += c2 * y
+    if not n00 > 0.0:
+        return None
+    r00 = sqrt(n00)
+    r01, r02 = n01 / r00, n02 / r00
+    d1 = n11 - r01 * r01
+    if not d1 > 0.0:
+        return None
+    r11 = sqrt(d1)
+    r12 = (n12 - r01 * r02) / r11
+    d2 = n22 - r02 * r02 - r12 * r12
+    if not d2 > 0.0:
+        return None
+    r22 = sqrt(d2)
+    i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
+    i01 = -r01 * i00 * i11
+    i12 = -r12 * i11 * i22
+    i02 = (r01 * r12 - r02 * r11) * i00 * i11 * i22
+    inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
+    if not (n00 + n11 + n22) * inv_f2 <= SMALL_COND * SMALL_COND:
+        return None
+    y0 = i00 * b0
+    y1 = i01 * b0 + i11 * b1
+    y2 = i02 * b0 + i12 * b1 + i22 * b2
+    l0 = i00 * y0 + i01 * y1 + i02 * y2
+    l1 = i11 * y1 + i12 * y2
+    l2 = i22 * y2
+    total = abs(l0 * residual[0] + l1 * residual[1] + l2 * residual[2])
+    ka = crit.kappa_a.tolist() if info.energy else []
+    h_low = 0.0
+    for j in range(m):
+        t = tau[j]
+        if kb is not None:
+            h_low += kb[j] * t * t + ka[j] * abs(t)
+        if w is not None:
+            h_low += w[j] * t * t
+        c0, c1, c2 = C[j]
+        g = c0 * l0 + c1 * l1 + c2 * l2
+        a, b = lo[j] - g, hi[j] - g
+        d = a if a > 0.0 else b if b < 0.0 else 0.0  # the subgradient nearest to 0
+        if d != 0.0:
+            room = tau[j] - lower[j] if d > 0.0 else upper[j] - tau[j]
+            mu = 0.0
+            if kb is not None:
+                mu += 2.0 * kb[j]
+            if w is not None:
+                mu += 2.0 * w[j]
+            if zw:
+                width = upper[j] - lower[j]
+                mu += zw / (width * width * width * width)
+            linear = abs(d) * room
+            total += min(d * d / (2.0 * mu), linear) if mu > 0.0 else linear
+        if lo[j] != hi[j]:  # the kink band: the subdifferential at 0, so the slack of |tau_j| off it
+            total += (max(abs(lo[j]), abs(hi[j])) + abs(g)) * abs(tau[j])
+    return (total, None if info.barrier else h_low) if isfinite(total) else None

@@ -194,18 +194,19 @@ def run(backend: Backend, name: str, problem: AllocationProblem, none_fixed: boo
     """One allocation on a backend: fixed joints taken out, the backend's solve, the saturation step, and the
     shared post-processing (finish, with the certificate). What `Allocator.solve`, `allocate` and the studies'
     `solve_with` run. none_fixed: the caller knows no joint is fixed (the robot's own limits, checked once).
-    recover: when the backend fails (BackendFailure, not its time limit) or its "optimal" answer fails the
-    certificate, ask the FALLBACKS in turn (allocator/postprocess.py: `recovered`)."""
+    recover: when the backend fails (BackendFailure; TimeLimitReached only where the limit was the backend's
+    own budget, not options.time_limit) or its "optimal" answer fails the certificate, ask the FALLBACKS in
+    turn (allocator/postprocess.py: `recovered`)."""
     t0 = time.perf_counter()
     try:
         result = _run_once(backend, name, problem, none_fixed, t0)
-    except TimeLimitReached:
-        raise
     except BackendFailure as failure:
-        if not recover:
+        # a time limit of the caller's is final; a backend's own budget (no options.time_limit) is not
+        if not recover or (isinstance(failure, TimeLimitReached) and problem.options.time_limit is not None):
             raise
         return recovered(name, problem, t0, partial(run, recover=False), None, failure)
-    if recover and result.status == "optimal" and not result.certified and problem.contact is None:
+    if recover and result.status == "optimal" and not result.certified and not result.converged \
+            and problem.contact is None:
         return recovered(name, problem, t0, partial(run, recover=False), result, None)
     return result
 

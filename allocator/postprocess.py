@@ -30,7 +30,7 @@ from .feasibility import (
     strictly_feasible_point,
     wrench_tolerance,
 )
-from .problem import AllocationProblem, AllocationResult, Solution, assemble
+from .problem import DEFAULT_TOLERANCE, AllocationProblem, AllocationResult, Solution, assemble
 from .traction import Contact, into_circles, polygon_normals
 
 _T = TypeVar("_T")
@@ -126,13 +126,14 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     if status == "optimal" and contact is None:
         inside = bool((tau >= lo).all() and (tau <= up).all())
         sub_tau = tau if full is None else tau[~full[1]]
-        value = objective() if callable(objective) else objective
+        value = None if callable(objective) else objective  # known for the barriers (checked above)
         if inside:
             certified_ok, gap = certified(sub_crit, sub_C, sub_lo, sub_up, sub_tau, r, value)
         if not certified_ok:
+            h = objective() if callable(objective) else objective
             message = (message + "; " if message else "") + (
                 f"not certified optimal: the bound on H - H* is {gap:.3g} (tolerance "
-                f"{certificate_tolerance(value):.3g})" if inside else "torques outside the limits")
+                f"{certificate_tolerance(h):.3g})" if inside else "torques outside the limits")
     power = partial(crit.exact_power, tau) if problem.velocity_known else None
     traction_fields: dict = {}
     whole_contact = problem.contact
@@ -143,7 +144,11 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
                                polygon_sides=problem.options.polygon_sides if traction == "polygon" else None)
     if sol.status == "max_iterations":
         message = (message + "; " if message else "") + "iteration cap reached"
-    converged = sol.status != "max_iterations" and (status != "optimal" or contact is not None or certified_ok)
+    # a looser options.tolerance than the default asks for a looser answer: the certificate is reported, and
+    # only decides `converged` (and the recovery) at the default tolerance or a tighter one
+    strict = problem.options.tolerance <= DEFAULT_TOLERANCE
+    converged = sol.status != "max_iterations" and (status != "optimal" or contact is not None or certified_ok
+                                                    or not strict)
     return assemble(AllocationResult, dict(
         torques=tau, status=status, criterion=crit.name, backend=name, iterations=sol.iterations,
         wrench_residual=residual, solve_time_ms=elapsed_ms, unallocated_wrench=unallocated, message=message,

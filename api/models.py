@@ -343,6 +343,12 @@ class AllocateResponse(BaseModel):
     wrench_residual: float = Field(description="||C^T tau - F||_inf")
     power: Power | None = Field(None, description="present when joint velocities are known (exact, W)")
     optimality: float | None = Field(None, description="KKT residual; null when saturated")
+    converged: bool = Field(True, description="false when the backend stopped at its iteration or time cap, or "
+                            "when an optimal answer failed its certificate (see message)")
+    certified: bool = Field(False, description="the optimality certificate holds: the objective is within the "
+                            "tolerance of docs/solvers.md of the optimum (status optimal, box traction)")
+    optimality_gap: float | None = Field(None, description="the certificate's bound on objective - optimum "
+                                         "(the criterion's unit); null when not computed")
     limits: LimitsOut | None = Field(None, description="the torque limits the torques respect")
     fixed_joints: list[int] | None = Field(None, description="joints whose torque was fixed (failed motors, "
                                            "limits with lower == upper)")

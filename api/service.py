@@ -226,6 +226,9 @@ def to_response(result: AllocationResult, lower: list[float], upper: list[float]
         pw = result.power
         d["power"] = {"output": float(pw.output), "loss": float(pw.loss), "total": float(pw.total)}
     d["optimality"] = _finite(result.optimality)
+    d["converged"] = bool(result.converged)
+    d["certified"] = bool(result.certified)
+    d["optimality_gap"] = _finite(result.optimality_gap)
     d["limits"] = {"lower": lower, "upper": upper}
     if result.fixed_joints:
         d["fixed_joints"] = [int(j) for j in result.fixed_joints]

@@ -142,7 +142,8 @@ def make_case(seed: int) -> Case:
         wrench = C.T @ rng.uniform(-delta / 3 if delta else -3e-3, delta / 3 if delta else 3e-3, m)
     elif kind == "random" and rng.uniform() < 0.3:
         d = rng.normal(size=3)
-        wrench = rng.uniform(0.2, 2.0) * max_wrench_scale(C, d / np.linalg.norm(d), lo_eff, up_eff) * d / np.linalg.norm(d)
+        d /= np.linalg.norm(d)
+        wrench = rng.uniform(0.2, 2.0) * max_wrench_scale(C, d, lo_eff, up_eff) * d
     else:  # made by in-limit torques (reachable), shrunk a little for the barrier criteria's interior
         t0 = rng.uniform(0.05, 0.9) * rng.uniform(lo_eff, up_eff)
         wrench = C.T @ t0

@@ -89,7 +89,8 @@ def test_exact_energy_on_narrow_limits_is_answered():
                                         backend=backend, delta=0.0, time_limit=1.0)
             except BackendFailure:
                 failures[backend] += 1
-        if len(out) == 2 and all(r.status == "optimal" for r in out.values()):
+        # an answer that stopped at its cap and says so (converged = False) claims no optimum: not compared
+        if len(out) == 2 and all(r.status == "optimal" and r.converged for r in out.values()):
             compared += 1
             a, b = out["osqp"].objective, out["clarabel"].objective
             assert abs(a - b) <= 1e-5 * (1 + abs(b)), (seed, a, b)

@@ -13,7 +13,7 @@ import pytest
 from allocator import BackendFailure, TimeLimitReached, allocate, build_problem, load_robot
 from allocator.backends import backend_spec
 from allocator.feasibility import closest_wrench
-from allocator.interface import Allocator
+from allocator.interface import Allocator, solve_with
 from allocator.trajectory import trajectory_states
 from robotgen import random_case, random_description
 
@@ -205,10 +205,15 @@ def test_exit_flags_become_statuses(paper):
     nonconvex = build_problem(robot, st.steering[k], st.wrench[k], st.joint_velocity[k], "paper")
     refused = DAQPBackend().solve(nonconvex)
     assert refused.status == "failed" and "non-convex" in refused.message
-    with pytest.raises(BackendFailure, match="iteration limit"):
-        a = Allocator(robot, "energy", "daqp")
-        a._backend = DAQPBackend("daqp", {"iter_limit": 2})
-        a.step(st.steering[k], 20 * st.wrench[k], st.joint_velocity[k])
+    with pytest.raises(BackendFailure, match="iteration limit"):  # the pipeline without its recovery
+        solve_with(DAQPBackend("daqp", {"iter_limit": 2}), "daqp", p)
+    # an Allocator recovers (issue 26): another method answers, certified, and the message names the failure
+    a = Allocator(robot, "energy", "daqp")
+    a._backend = DAQPBackend("daqp", {"iter_limit": 2})
+    r = a.step(st.steering[k], 20 * st.wrench[k], st.joint_velocity[k])
+    assert r.certified and r.converged and "iteration limit" in r.message and "answered by" in r.message
+    ref = backend_spec("clarabel").create().solve(p)
+    assert np.abs(r.torques - ref.torques).max() <= 1e-5
 
 
 def test_time_limit_is_daqps_own_clock():

@@ -1,0 +1,217 @@
+"""The optimality certificate (allocator/certificate.py) and the defects of issue 26, each against the outside
+reference (studies/reference.py: SPEC's criteria typed into cvxpy, solved by Clarabel; no code shared with
+allocator/ or solvers/ but the robot's C and limits)."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import warnings
+
+import numpy as np
+import pytest
+
+from allocator import AllocatorError, allocate, build_problem, load_robot, make_options
+from allocator.backends import backend_spec
+from allocator.certificate import certificate_tolerance, gap_bound
+from allocator.feasibility import wrench_tolerance
+from allocator.interface import solve_with
+from studies import reference as R
+from studies.fuzz_classes import CLASSES, make_case
+from studies.fuzz_reference import judge, reference_line, step_of
+
+DATA = json.loads((pathlib.Path(__file__).parent.parent / "data" / "rank_deficient_steps.json").read_text())
+
+
+def _ref(step: R.Step) -> R.Reference:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return R.solve(step)
+
+
+def _steps():
+    for label, d in DATA.items():
+        robot = load_robot(d["robot"])
+        C = robot.constraint_matrix(d["steering"])
+        lo, up = robot.torque_limits()
+        step = R.Step(C, np.array(d["wrench"]), lo, up, C @ np.array(d["twist"]), robot.kappa_a, robot.kappa_b,
+                      "energy", 0.01)
+        yield label, d, robot, step
+
+
+@pytest.mark.parametrize("backend", ["osqp", "clarabel", "daqp", "newton"])
+def test_nearly_rank_deficient_statics_never_above_the_reference(backend):
+    """Three casters within a few centimetres, steered 1e-10 rad off the configuration where their contact
+    points meet (cond(C) ~ 1e12), a twist given: the returned energy was up to 3.4 times the optimum
+    (osqp, clarabel, daqp agreeing on the wrong answer, labelled optimal; newton another one). Now no "optimal"
+    is above the reference's optimum beyond the certificate's tolerance, and each meets the wrench."""
+    for label, d, robot, step in _steps():
+        ref = _ref(step)
+        assert ref.reachable, label
+        r = allocate(robot, d["steering"], d["wrench"], twist=d["twist"], backend=backend)
+        assert r.status == "optimal"
+        h = R.objective(step, r.torques)
+        assert h <= ref.objective + certificate_tolerance(ref.objective), (label, h / ref.objective)
+        assert np.abs(step.C.T @ r.torques - step.wrench).max() <= wrench_tolerance(step.C, step.wrench, step.lower,
+                                                                                     step.upper)
+        assert r.certified and r.converged and r.optimality_gap <= certificate_tolerance(r.objective)
+
+
+class _Recording:
+    """A backend that keeps the first Solution it returns (the raw answer the pipeline then post-processes)."""
+
+    def __init__(self, inner):
+        self.inner, self.first = inner, None
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def solve(self, problem):
+        sol = self.inner.solve(problem)
+        if self.first is None:
+            self.first = sol
+        return sol
+
+
+def _raw_and_result(case, backend):
+    """A backend's raw answer and the pipeline's result of that same solve."""
+    robot = load_robot(case.robot)
+    problem = build_problem(robot, case.steering, case.wrench, case.joint_velocity, case.criterion,
+                            limits=(case.lower, case.upper), options=make_options(delta=case.delta))
+    solver = _Recording(backend_spec(backend).create())
+    result = solve_with(solver, backend, problem)
+    return problem, solver.first, result
+
+
+@pytest.mark.parametrize("backend", ["osqp", "clarabel", "daqp"])
+def test_polish_never_raises_the_criterion_above_the_raw_answer(backend):
+    """Property over the corpus's first cases (no failed joint: the raw answer is then the backend's answer to
+    the whole problem; the QP criteria): wherever the backend's raw answer, clipped into the limits, meets the
+    wrench within its tolerance, the result's criterion is not above it beyond the certificate's tolerance."""
+    checked = 0
+    for seed in range(0, 72):
+        case = make_case(seed)
+        if case.failed_joints or case.criterion in ("energy_zone", "feasible_zone"):
+            continue
+        try:
+            problem, raw, result = _raw_and_result(case, backend)
+        except AllocatorError:
+            continue
+        if raw is None or raw.torques is None or result.status != "optimal":
+            continue
+        tau = np.clip(raw.torques, problem.lower, problem.upper)
+        C, F = problem.C, problem.wrench
+        if np.abs(C.T @ tau - F).max() > wrench_tolerance(C, F, problem.lower, problem.upper):
+            continue
+        h_raw = problem.criterion.value(tau)
+        assert result.objective <= h_raw + certificate_tolerance(h_raw), (seed, result.objective, h_raw)
+        checked += 1
+    assert checked >= 20
+
+
+def test_gap_bound_bounds_the_distance_to_the_reference_optimum():
+    """For feasible torques moved off the reference's optimum along the null space of C^T (and clipped), the
+    certificate's bound is at least H(tau) - H* (weak duality), and at the optimum itself it is within the
+    tolerance."""
+    rng = np.random.default_rng(3)
+    checked = 0
+    for seed in range(2, 200, 6):  # smoothing_zone, narrow_asym, ... : every class but the rank-deficient
+        case = make_case(seed)
+        if case.kind in ("rank_deficient", "edge") or case.failed_joints:
+            continue
+        step = step_of(case)
+        ref = _ref(step)
+        if not ref.reachable:
+            continue
+        problem = build_problem(load_robot(case.robot), case.steering, case.wrench, case.joint_velocity,
+                                case.criterion, limits=(case.lower, case.upper), options=make_options(delta=case.delta))
+        crit = problem.criterion
+        _, Z = R.particular_and_null_space(step.C, step.wrench)
+        for scale in (0.0, 1e-4, 1e-2):
+            tau = ref.torques + scale * (Z @ rng.normal(size=Z.shape[1])) * (step.upper - step.lower)
+            tau = np.clip(tau, step.lower + 1e-12, step.upper - 1e-12) if crit.barrier else np.clip(tau, step.lower,
+                                                                                                   step.upper)
+            r = step.wrench - step.C.T @ tau
+            bound = gap_bound(crit, step.C, step.lower, step.upper, tau, r)
+            excess = R.objective(step, tau) - ref.objective
+            assert bound >= excess - 1e-9 * (1 + abs(ref.objective)), (seed, scale, bound, excess)
+            checked += 1
+    assert checked >= 15
+
+
+@pytest.mark.parametrize("seed", [160, 184, 256])
+@pytest.mark.parametrize("backend", ["newton", "gpm", "daqp"])
+def test_wrench_at_the_edge_of_the_reach_is_answered(seed, backend):
+    """Wrenches 1e-6 inside (or, within the wrench tolerance, outside) the reachable set: every backend raised
+    BackendFailure ("found no torques meeting the wrench ... but the wrench is reachable"). Now each answers,
+    within the limits and meeting the wrench, and no "optimal" is above the reference."""
+    case = make_case(seed)
+    assert case.kind == "edge"
+    line = _allocate_line(case, backend)
+    assert line["outcome"] in ("optimal", "saturated"), line
+    ref = reference_line(case)
+    assert judge(case, step_of(case), ref, line) in ([], ["unconverged"]), line
+
+
+def _allocate_line(case, backend, time_limit=None):
+    from studies.fuzz_reference import run_line
+    return run_line(case, backend, time_limit=time_limit)
+
+
+@pytest.mark.parametrize("seed", [21, 27])
+def test_clarabel_insufficient_progress_is_recovered(seed):
+    """Barrier criteria on narrow, asymmetric limits: Clarabel stopped with InsufficientProgress
+    (BackendFailure). Now another method answers, within the limits and on the wrench."""
+    case = make_case(seed)
+    line = _allocate_line(case, "clarabel", time_limit=2.0)
+    assert line["outcome"] in ("optimal", "saturated"), line
+    step = step_of(case)
+    tau = np.array(line["torques"])
+    assert np.all(tau >= step.lower) and np.all(tau <= step.upper)
+    assert np.isfinite(R.objective(step, tau))
+
+
+def test_osqp_iteration_cap_is_recovered():
+    """The exact energy on narrow limits (corpus seed 9): osqp stopped at its 200,000-iteration cap and the call
+    was a BackendFailure. Now the answer comes back (another method's, or osqp's iterate with converged =
+    False), never above the reference when it claims to be optimal."""
+    case = make_case(9)
+    line = _allocate_line(case, "osqp", time_limit=None)
+    assert line["outcome"] == "optimal", line
+    assert judge(case, step_of(case), reference_line(case), line) in ([], ["unconverged"]), line
+
+
+@pytest.mark.parametrize("joint", [5, 6, 7])
+def test_scs_non_finite_barrier_model_stays_in_the_error_tree(joint):
+    """paper-4pcw, every caster steered 0.8 rad, energy_zone, one joint's limits 1.5e-7 wide: the SQP handed
+    qpsolvers' SCS a non-finite matrix entry and it raised ValueError("ScsWork allocation error!") (a 500
+    over HTTP). Now every backend's data is checked before its solver's call: an answer, or an error of the
+    library's tree."""
+    robot = load_robot("paper-4pcw")
+    lo, up = (np.array(v, dtype=float) for v in robot.torque_limits())
+    lo[joint], up[joint] = 0.3, 0.3 + 1.5e-7
+    for wrench in ([20.0, -10.0, 3.0], [0.0, 0.0, 0.0], [50.0, 30.0, 5.0]):
+        try:
+            r = allocate(robot, [0.8] * 4, wrench, criterion="energy_zone", backend="qpsolvers:scs", limits=(lo, up))
+        except AllocatorError:
+            continue
+        assert np.all(r.torques >= lo) and np.all(r.torques <= up)
+
+
+def test_ci_sample_of_every_fuzz_class_against_the_reference():
+    """A seeded sample of each class of studies/fuzz_classes.py through the quick backends, judged against
+    the outside reference: no false optimal, no torque outside the limits, nothing escaping the error tree,
+    no BackendFailure where the reference decides."""
+    bad = []
+    for seed in range(36, 48):  # two cases of each class, every configuration over the sample
+        case = make_case(seed)
+        ref = reference_line(case)
+        step = step_of(case)
+        for backend in ("osqp", "clarabel", "daqp", "newton"):
+            line = _allocate_line(case, backend, time_limit=None)
+            verdicts = [v for v in judge(case, step, ref, line) if v not in ("unsupported", "unconverged",
+                                                                               "false_saturated")]
+            if verdicts:
+                bad.append((seed, case.kind, backend, verdicts, line.get("detail") or line.get("message")))
+    assert {make_case(s).kind for s in range(36, 48)} == set(CLASSES)
+    assert bad == []
