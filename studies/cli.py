@@ -20,6 +20,8 @@ SUBCOMMANDS = {
     "traction-study": ("studies.traction_study", "box traction (Eq. 33) vs friction circles with load transfer: "
                        "energy, contact-force utilisation, slip, lift-off"),
     "robot": ("studies.robot_cli", "robot descriptions: import a URDF as an inline description"),
+    "simulate": ("studies.simulate", "the physics twin: the robot in MuJoCo, a task-space controller and the "
+                 "allocator in closed loop (needs the [twin] extra)"),
     "replay": ("studies.replay", "allocate every step of a recorded run (MCAP) and write the results as MCAP"),
 }
 

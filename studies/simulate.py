@@ -1,0 +1,260 @@
+"""`pcw-allocator simulate`: the robot in MuJoCo, a task-space controller, an allocator, in closed loop
+(issue 25, docs/twin.md; needs the `[twin]` extra).
+
+    pcw-allocator simulate [--mission paper|dash|FILE] [--backend B] [--criterion C]
+                           [--feedforward rigid|paper] [--stream URL] [--out DIR] [--compare] [--update-docs]
+
+Reports tracking error (RMS and max, position and heading), the energy measured from the simulator's joint
+torques and velocities through SPEC section 3's motor model beside the energy the model predicts, saturation
+and slip; writes OUT/simulate.json, figures and a top-view animation. --compare runs the side-by-side study
+(paper against rigid feed-forward; Scheme 1, Scheme 2, the paper's GPM and the exact energy optimum).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGETS = {"twin_tracking_rms_mm": 1.0, "twin_energy_prediction_error": 0.01}  # paper mission, rigid feed-forward
+ALLOCATORS = {  # the side-by-side study: name -> (label, criterion or scheme, backend, options)
+    "scheme1": ("Scheme 1 (Eq. 28)", "scheme1", None, {}),
+    "scheme2": ("Scheme 2 (Eq. 29)", "scheme2", None, {}),
+    "paper_gpm": ("GPM, paper criterion (Eq. 38)", "paper", "gpm", {"preconditioner": "none", "delta": 0.01}),
+    "energy_optimum": ("exact energy optimum", "energy", "clarabel", {"delta": 0.0}),
+}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mission", default="paper", help="paper (Eq. 41), dash (the traction study's) or a "
+                        "mission file (TOML/JSON, docs/twin.md) (default paper)")
+    parser.add_argument("--speed", type=float, default=1.0, help="the paper mission's speed factor k (default 1)")
+    parser.add_argument("--robot", default=None, help="the simulated robot: a preset, a URDF or an inline "
+                        "description (*.json) (default: the mission's)")
+    parser.add_argument("--backend", default="osqp", help="allocator backend (default osqp)")
+    parser.add_argument("--criterion", default="energy", help="allocator criterion (default energy)")
+    parser.add_argument("--options", default=None, help="allocator options as a JSON object")
+    parser.add_argument("--feedforward", choices=("rigid", "paper"), default=None,
+                        help="the controller's model (default: the robot's own dynamics)")
+    parser.add_argument("--stream", default=None, metavar="URL",
+                        help="allocate over a running service's /v1/stream (e.g. http://127.0.0.1:8000)")
+    parser.add_argument("--rate", type=float, default=1000.0, help="physics rate (Hz, >= 1000; default 1000)")
+    parser.add_argument("--control-rate", type=float, default=100.0, help="control rate (Hz, default 100)")
+    parser.add_argument("--gain", type=float, default=20.0, help="PD natural frequency (rad/s, default 20)")
+    parser.add_argument("--duration", type=float, default=None, help="cut the mission to this many seconds")
+    parser.add_argument("--mu", type=float, default=None, help="the floor's friction coefficient (default: "
+                        "the robot's traction mu, else its rolling Coulomb coefficient)")
+    parser.add_argument("--out", default=None, help="output folder (default: a new ./simulate-<time> folder)")
+    parser.add_argument("--mcap", default=None, help="also record the run as MCAP (docs/mcap.md) to this file")
+    parser.add_argument("--compare", action="store_true", help="the side-by-side study (docs/twin.md)")
+    parser.add_argument("--no-animation", action="store_true", help="no GIF/MP4")
+    parser.add_argument("--update-docs", action="store_true",
+                        help="write the figures to docs/figures and the study's numbers to docs/results/twin.json")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+# --- building the pieces ------------------------------------------------------------------------------------
+def feedforward_model(robot, kind: str | None):
+    """The controller's model: the robot with `kind` dynamics (SPEC section 9), or the robot itself."""
+    from allocator import load_robot
+    from allocator.errors import RobotDescriptionError
+
+    if kind is None or getattr(robot, "dynamics", "paper") == kind:
+        return robot
+    desc = robot.to_description()
+    desc["dynamics"] = kind
+    try:
+        return load_robot(desc)
+    except RobotDescriptionError as e:
+        raise ValueError(f"--feedforward {kind}: the robot cannot have {kind} dynamics: {e}") from None
+
+
+def plant_robot(mission, ref: str | None):
+    from allocator import load_robot
+
+    from .replay import robot_ref
+
+    return load_robot(robot_ref(ref) if ref is not None else mission.robot)
+
+
+def in_process(robot, criterion: str, backend: str | None, options: dict):
+    """An allocate callable for the loop: an Allocator in this process, or one of the paper's schemes."""
+    from allocator import Allocator
+    from twin.control import InProcess, Scheme
+
+    if criterion in ("scheme1", "scheme2"):
+        return Scheme(robot, int(criterion[-1]))
+    return InProcess(Allocator(robot, criterion, backend, **options))
+
+
+def settings_for(args):
+    from twin.mjcf import ContactSettings
+
+    if args.rate < 1000:
+        raise ValueError(f"--rate: the physics runs at >= 1000 Hz, got {args.rate:g}")
+    if not args.control_rate > 0 or args.control_rate > args.rate:
+        raise ValueError("--control-rate: must be > 0 and at most --rate")
+    return ContactSettings(timestep=1.0 / args.rate, friction=args.mu)
+
+
+# --- one run ------------------------------------------------------------------------------------------------
+def run_one(robot, mission, make_allocate, ff_kind, settings, *, control_rate=100.0, gain=20.0, duration=None,
+            progress=True, label="simulate", on_tick=None, predict=True) -> dict:
+    """One closed-loop run and its summary (dict), with the Run under "_run"."""
+    from tqdm import tqdm
+
+    from twin.control import Gains, TaskSpaceController
+    from twin.simulation import predicted_energy, simulate
+
+    model = feedforward_model(robot, ff_kind)
+    tr = mission.trajectory
+    total = tr.duration if duration is None else min(float(duration), tr.duration)
+    steps = int(round(total / settings.timestep))
+    bar = tqdm(total=steps, desc=label, unit="step", unit_scale=True, disable=not progress, leave=False)
+    done = [0]
+
+    def advance(k):
+        bar.update(k - done[0])
+        done[0] = k
+
+    t0 = time.perf_counter()
+    run = simulate(robot, tr, make_allocate(), TaskSpaceController(model, Gains(gain)), settings=settings,
+                   control_period=1.0 / control_rate, duration=total, on_tick=on_tick, progress=advance)
+    wall = time.perf_counter() - t0
+    bar.close()
+    predicted = predicted_energy(model, tr, make_allocate(), step=min(0.01, 1.0 / control_rate),
+                                 duration=total) if predict else None
+    out = summary(run, predicted)
+    out.update(feedforward=getattr(model, "dynamics", "paper"), wall_s=wall, _run=run)
+    return out
+
+
+def summary(run, predicted: float | None) -> dict:
+    """Tracking, energy, saturation and slip of a run (docs/twin.md)."""
+    d = run.data
+    pos, head = run.position_error, run.heading_error
+    util = run.utilisation()
+    static = run.robot.normal_force
+    loaded = d["contact_force"][..., 2] > 0.05 * static  # wheels carrying at least 5 % of their static load
+    sliding = (util >= 0.99) & loaded
+    sat = np.asarray(d["status"]) == "saturated"
+    out = {
+        "duration_s": float(d["time"][-1] + run.control_period), "ticks": int(len(d["time"])),
+        "physics_rate_hz": 1.0 / run.timestep, "control_rate_hz": 1.0 / run.control_period,
+        "tracking": {"position_rms_mm": 1e3 * float(np.sqrt(np.mean(pos ** 2))),
+                     "position_max_mm": 1e3 * float(pos.max()),
+                     "heading_rms_mrad": 1e3 * float(np.sqrt(np.mean(head ** 2))),
+                     "heading_max_mrad": 1e3 * float(head.max())},
+        "energy": {"measured_j": run.energy, "measured_loss_j": run.energy_loss,
+                   "measured_output_j": run.energy_output, "predicted_j": predicted,
+                   "prediction_error": None if predicted is None else (predicted - run.energy) / run.energy},
+        "saturation": {"ticks_saturated": int(sat.sum()), "fraction": float(sat.mean()),
+                       "joint_fraction_at_limit": np.mean(np.asarray(d["joint_saturation"]) != 0, axis=0).tolist()},
+        "slip": {"max_slip_speed_mm_s": 1e3 * float(d["slip"].max()),
+                 "max_slip_speed_loaded_mm_s": 1e3 * float(np.where(loaded, d["slip"], 0.0).max()),
+                 "max_utilisation_loaded": float(np.where(loaded, util, 0.0).max()),
+                 "ticks_a_loaded_wheel_slides": int(sliding.any(axis=1).sum()),
+                 "min_normal_force_n": float(d["contact_force"][..., 2].min()),
+                 "mu": run.mu},
+        "solve_time_ms_median": float(np.median(d["solve_time_ms"])),
+    }
+    return out
+
+
+def public(result: dict) -> dict:
+    return {k: v for k, v in result.items() if not k.startswith("_")}
+
+
+def print_summary(label: str, r: dict) -> None:
+    t, e, s, sl = r["tracking"], r["energy"], r["saturation"], r["slip"]
+    pred = "" if e["predicted_j"] is None else (f", predicted {e['predicted_j']:.4g} J "
+                                                 f"({100 * e['prediction_error']:+.2f} %)")
+    print(f"{label}: {r['duration_s']:.1f} s at {r['physics_rate_hz']:.0f} Hz physics / "
+          f"{r['control_rate_hz']:.0f} Hz control, feed-forward {r['feedforward']}\n"
+          f"  tracking: position RMS {t['position_rms_mm']:.4g} mm, max {t['position_max_mm']:.4g} mm; "
+          f"heading RMS {t['heading_rms_mrad']:.4g} mrad, max {t['heading_max_mrad']:.4g} mrad\n"
+          f"  energy: measured {e['measured_j']:.4g} J{pred}\n"
+          f"  saturated ticks: {s['ticks_saturated']} ({100 * s['fraction']:.1f} %); slip: max "
+          f"{sl['max_slip_speed_loaded_mm_s']:.3g} mm/s on a loaded wheel, friction use up to "
+          f"{sl['max_utilisation_loaded']:.3f} of mu N, {sl['ticks_a_loaded_wheel_slides']} ticks with a loaded "
+          f"wheel sliding; wall {r['wall_s']:.1f} s")
+
+
+# --- the command ----------------------------------------------------------------------------------------------
+def out_dir(args) -> Path:
+    out = Path(args.out) if args.out else Path.cwd() / f"simulate-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"simulate: writing to {out}", file=sys.stderr)
+    return out
+
+
+def run(args) -> int:
+    try:
+        import twin  # noqa: F401
+    except ModuleNotFoundError as e:
+        print(f"pcw-allocator simulate: {e}", file=sys.stderr)
+        return 2
+    from .simulate_missions import mission as make_mission
+
+    options = json.loads(args.options) if args.options else {}
+    if not isinstance(options, dict):
+        raise ValueError("--options must be a JSON object")
+    m = make_mission(args.mission, args.speed)
+    robot = plant_robot(m, args.robot)
+    settings = settings_for(args)
+    out = out_dir(args)
+    if args.compare:
+        from .simulate_compare import compare
+
+        return compare(args, m, robot, settings, out)
+    ff = args.feedforward
+    on_tick, writer = None, None
+    if args.mcap:
+        from .simulate_record import recorder
+
+        writer, on_tick = recorder(args.mcap, robot, args)
+    try:
+        if args.stream:
+            from api.client import StreamClient
+            from twin.control import OverStream
+
+            with StreamClient(args.stream, robot=robot.to_description(), criterion=args.criterion,
+                              backend=args.backend, options=options or None) as client:
+                result = run_one(robot, m, lambda: OverStream(client, robot.traction_model == "circle"), ff,
+                                 settings, control_rate=args.control_rate, gain=args.gain, duration=args.duration,
+                                 progress=not args.no_progress, on_tick=on_tick, predict=False)
+            result["energy"]["predicted_j"] = None
+        else:
+            result = run_one(robot, m, lambda: in_process(robot, args.criterion, args.backend, options), ff,
+                             settings, control_rate=args.control_rate, gain=args.gain, duration=args.duration,
+                             progress=not args.no_progress, on_tick=on_tick)
+    finally:
+        if writer is not None:
+            writer.close()
+    result.update(mission=m.name, mission_title=m.title, robot=robot.name, backend=args.backend,
+                  criterion=args.criterion, allocation="stream" if args.stream else "in process")
+    print_summary(f"{m.name} ({args.backend}/{args.criterion})", result)
+    from .simulate_figures import animation, run_figure
+
+    figures = Path("docs/figures") if args.update_docs else out
+    paths = [run_figure(result["_run"], m.title, figures / f"twin_{m.name}.png")]
+    if not args.no_animation:
+        paths.append(animation(result["_run"], m.title, out / f"twin_{m.name}"))
+    report = public(result)
+    if m.name == "paper" and report["feedforward"] == "rigid" and report["energy"]["prediction_error"] is not None:
+        report["targets"] = {
+            "twin_tracking_rms_mm": {"value": report["tracking"]["position_rms_mm"],
+                                     "target": TARGETS["twin_tracking_rms_mm"]},
+            "twin_energy_prediction_error": {"value": abs(report["energy"]["prediction_error"]),
+                                             "target": TARGETS["twin_energy_prediction_error"]}}
+        for k, v in report["targets"].items():
+            v["met"] = bool(v["value"] < v["target"])
+            print(f"  target {k}: {v['value']:.4g} (< {v['target']:g}: {'met' if v['met'] else 'missed'})")
+    (out / "simulate.json").write_text(json.dumps(report, indent=2))
+    for p in paths:
+        print(f"wrote {p}", file=sys.stderr)
+    return 0
