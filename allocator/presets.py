@@ -6,10 +6,11 @@ Parameters the paper does not give are marked and justified in docs/model.md.
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 _HALF = 0.25  # half the side L = 0.5 m of the square platform
 
-PAPER_4PCW = {
+PAPER_4PCW: dict[str, Any] = {
     "name": "paper-4pcw",
     "description": "The paper's simulation robot (Sec. 5): square 0.5 m platform, one PCW at each corner.",
     "wheels": [
@@ -40,7 +41,24 @@ PAPER_4PCW = {
     "traction": {"rolling_coulomb": 0.600, "steering_coulomb": 0.5663, "viscous": 0.0},
 }
 
-PRESETS = {"paper-4pcw": PAPER_4PCW}
+# The same robot with rigid-body dynamics (SPEC section 9): each PCW's 5 kg as the bodies of
+# docs/paper-4pcw.urdf, a 3.4 kg caster link on its steering axis and a 1.6 kg wheel at its centre (not in the
+# paper: docs/model.md). Its lumped parameters are the preset's: I_r = 0.002, I_s = 0.0056144 + 0.001
+# + 1.6 * 0.046^2 = 0.01 kg m^2.
+PCW_BODIES = {"caster": {"mass": 3.4, "com": [0.0, 0.0], "yaw_inertia": 0.0056144},
+              "wheel": {"mass": 1.6, "axle_inertia": 0.002, "yaw_inertia": 0.001},
+              "rotor": {"rolling": 0.0, "steering": 0.0}}
+PAPER_4PCW_RIGID = {
+    **PAPER_4PCW,
+    "name": "paper-4pcw-rigid",
+    "description": "paper-4pcw with rigid-body dynamics: each PCW a 3.4 kg caster link on its steering axis and "
+                   "a 1.6 kg wheel (the bodies of docs/paper-4pcw.urdf).",
+    "wheels": [{"x": w["x"], "y": w["y"], "radius": w["radius"], "offset": w["offset"],
+                "bodies": copy.deepcopy(PCW_BODIES)} for w in PAPER_4PCW["wheels"]],
+    "dynamics": "rigid",
+}
+
+PRESETS = {"paper-4pcw": PAPER_4PCW, "paper-4pcw-rigid": PAPER_4PCW_RIGID}
 
 
 def preset(name: str) -> dict:

@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from . import dynamics, kinematics, traction
+from . import dynamics, kinematics, rigid, traction
+from .bodies import DYNAMICS_MODELS, MASS_TOL, Bodies, bodies_of, lumped_parameters, parse_wheel_bodies
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .errors import RobotDescriptionError
 from .presets import PRESETS, preset
@@ -113,6 +114,8 @@ class Robot:
     traction_model: str = "box"  # "box" (Eq. 33) | "circle" (friction circles with load transfer, issue 15)
     mu: float = 0.0  # the circle's friction coefficient
     com_height: float = 0.0  # height of the mass centre above the ground (m): load transfer
+    dynamics: str = "paper"  # "paper" (SPEC section 2) | "rigid" (the bodies' multibody dynamics, section 9)
+    bodies: Bodies | None = None  # every PCW's bodies (allocator.bodies), or None when the wheels have none
     n: int = field(init=False)  # number of PCWs (fields, not properties: every control step reads them)
     m: int = field(init=False)  # number of joints, 2n
     joint_mass: np.ndarray = field(init=False)
@@ -200,25 +203,21 @@ class Robot:
 
     # --- dynamics --------------------------------------------------------------------------------
     def mass_matrix(self, steering) -> np.ndarray:
-        """Augmented operational-space mass matrix Lambda (Eq. 11)."""
-        C = self.constraint_matrix(steering)
-        return dynamics.wheels_mass_matrix(C, self.joint_mass) + self.platform_mass_matrix()
+        """Operational-space mass matrix Lambda(phi) of the robot's dynamics model: the paper's augmented
+        object model (Eq. 11) or the rigid bodies' (allocator.rigid)."""
+        return DYNAMICS[self.dynamics][0](self, self._steering(steering))
 
     def platform_mass_matrix(self) -> np.ndarray:
         return dynamics.platform_mass_matrix(self.platform_mass, self.platform_inertia, self.com)
 
     def bias_wrench(self, steering, twist) -> np.ndarray:
-        """Augmented Coriolis and centrifugal wrench mu (Eq. 12); steering rates follow from the twist."""
-        phi = self._steering(steering)
-        t = _vec3(twist, "twist")
-        C = kinematics.constraint_matrix(self.x, self.y, self.radius, self.offset, phi)
-        Cdot = kinematics.constraint_matrix_dot(self.x, self.y, self.radius, self.offset, phi,
-                                                (C @ t)[1::2])
-        return (dynamics.wheels_bias_wrench(C, Cdot, self.joint_mass, t)
-                + dynamics.platform_bias_wrench(self.platform_mass, self.com, t))
+        """Coriolis and centrifugal wrench mu(phi, xdot) (Eq. 12, or the rigid bodies'); the steering rates
+        follow from the twist."""
+        return DYNAMICS[self.dynamics][1](self, self._steering(steering), _vec3(twist, "twist"))
 
     def required_wrench(self, steering, twist, acceleration) -> np.ndarray:
-        """F = Lambda xddot + mu (Eq. 13): the wrench the PCWs must apply for this motion."""
+        """F = Lambda xddot + mu (Eq. 13): the wrench the PCWs must apply for this motion (xddot: the time
+        derivative of the body-frame twist)."""
         return self.mass_matrix(steering) @ _vec3(acceleration, "acceleration") + self.bias_wrench(steering, twist)
 
     def joint_friction(self, joint_velocity) -> np.ndarray:
@@ -321,6 +320,34 @@ class Robot:
         return copy.deepcopy(self.description)
 
 
+def _paper_mass_matrix(robot: Robot, phi: np.ndarray) -> np.ndarray:
+    """SPEC section 2: sum of Lambda_i = C_i^T M_i C_i (Eqs. 10-11) plus the platform's (Eq. 9)."""
+    return dynamics.wheels_mass_matrix(robot.constraint_matrix_of(phi), robot.joint_mass) + robot.platform_mass_matrix()
+
+
+def _paper_bias_wrench(robot: Robot, phi: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """SPEC section 2: sum of mu_i = C_i^T M_i Cdot_i xdot (Eq. 12) plus the platform's (Eq. 9)."""
+    C = kinematics.constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, phi)
+    Cdot = kinematics.constraint_matrix_dot(robot.x, robot.y, robot.radius, robot.offset, phi, (C @ t)[1::2])
+    return (dynamics.wheels_bias_wrench(C, Cdot, robot.joint_mass, t)
+            + dynamics.platform_bias_wrench(robot.platform_mass, robot.com, t))
+
+
+def _rigid_terms(robot: Robot, phi: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return rigid.rigid_terms(robot.x, robot.y, robot.radius, robot.offset, robot.bodies,  # type: ignore[arg-type]
+                             (robot.platform_mass, robot.platform_inertia, robot.com), phi, t)
+
+
+_ZERO_TWIST = np.zeros(3)
+_ZERO_TWIST.flags.writeable = False
+# each dynamics model's (mass_matrix, bias_wrench) of (robot, checked steering[, checked twist])
+DYNAMICS = {
+    "paper": (_paper_mass_matrix, _paper_bias_wrench),
+    "rigid": (lambda robot, phi: _rigid_terms(robot, phi, _ZERO_TWIST)[0],
+              lambda robot, phi, t: _rigid_terms(robot, phi, t)[1]),
+}
+
+
 def default_joint_names(n: int) -> tuple[str, ...]:
     """rolling_1, steering_1, ..., rolling_n, steering_n (SPEC section 1's joint order, 1-based wheels)."""
     return tuple(f"{kind}_{i + 1}" for i in range(n) for kind in ("rolling", "steering"))
@@ -404,7 +431,7 @@ def preset_robot(name: str) -> Robot:
 def build_robot(desc: Mapping) -> Robot:
     """Validate a robot description and lay it out in joint order. Errors name the field."""
     known = {"name", "description", "wheels", "platform", "motor", "traction", "energy", "friction", "limits",
-             "joint_names"}
+             "joint_names", "dynamics"}
     unknown = set(desc) - known
     if unknown:
         raise RobotDescriptionError(sorted(unknown)[0], f"unknown field; expected one of {sorted(known)}")
@@ -413,7 +440,7 @@ def build_robot(desc: Mapping) -> Robot:
         raise RobotDescriptionError("wheels", "must be a list of wheel objects")
     if len(wheels) < 2:
         raise RobotDescriptionError("wheels", f"at least 2 PCWs are needed, got {len(wheels)}")
-    wheel_keys = {"x", "y", "radius", "offset", *WHEEL_DEFAULTS}
+    wheel_keys = {"x", "y", "radius", "offset", "bodies", *WHEEL_DEFAULTS}
     rows = []
     for i, w in enumerate(wheels):
         f = f"wheels[{i}]"
@@ -427,13 +454,21 @@ def build_robot(desc: Mapping) -> Robot:
                 raise RobotDescriptionError(f"{f}.{key}", "is required")
         r = _length(w["radius"], f"{f}.radius")
         b = _length(w["offset"], f"{f}.offset")
-        mass = _number(w.get("mass", 0.0), f"{f}.mass", nonnegative=True)
-        ir = w.get("rolling_inertia")
+        bodies = None if w.get("bodies") is None else parse_wheel_bodies(w["bodies"], r, f"{f}.bodies")
+        lumped = {} if bodies is None else lumped_parameters(bodies, b)  # the paper's parameters of the bodies
+        mass = _number(w.get("mass", lumped.get("mass", 0.0)), f"{f}.mass", nonnegative=True)
+        if bodies is not None and abs(mass - lumped["mass"]) > MASS_TOL * max(1.0, mass):
+            raise RobotDescriptionError(f"{f}.mass", f"is {mass:g} kg but the bodies weigh {lumped['mass']:g} kg "
+                                        f"(caster + wheel): leave it out or make them agree")
+        ir = w.get("rolling_inertia", lumped.get("rolling_inertia"))
         ir = 0.4 * mass * r * r if ir is None else _number(ir, f"{f}.rolling_inertia", nonnegative=True)
-        is_ = w.get("steering_inertia")
+        is_ = w.get("steering_inertia", lumped.get("steering_inertia"))
         is_ = mass * b * b if is_ is None else _number(is_, f"{f}.steering_inertia", nonnegative=True)
-        rows.append({"x": _number(w["x"], f"{f}.x"), "y": _number(w["y"], f"{f}.y"), "radius": r,
-                     "offset": b, "mass": mass, "rolling_inertia": ir, "steering_inertia": is_})
+        row = {"x": _number(w["x"], f"{f}.x"), "y": _number(w["y"], f"{f}.y"), "radius": r,
+               "offset": b, "mass": mass, "rolling_inertia": ir, "steering_inertia": is_}
+        if bodies is not None:
+            row["bodies"] = bodies
+        rows.append(row)
     n = len(rows)
     x = np.array([w["x"] for w in rows])
     y = np.array([w["y"] for w in rows])
@@ -498,6 +533,17 @@ def build_robot(desc: Mapping) -> Robot:
             raise RobotDescriptionError(f"limits.lower[{k}]", "limits must contain zero torque")
 
     joint_names = None if desc.get("joint_names") is None else _joint_names(desc["joint_names"], m)
+    with_bodies = [w for w in rows if "bodies" in w]
+    dyn = desc.get("dynamics")
+    if dyn is None:  # SPEC section 9: rigid when every wheel has its bodies
+        dyn = "rigid" if len(with_bodies) == n else "paper"
+    if dyn not in DYNAMICS_MODELS:
+        raise RobotDescriptionError("dynamics", f"unknown model {dyn!r}; models: {list(DYNAMICS_MODELS)}")
+    if dyn == "rigid" and len(with_bodies) < n:
+        k = next(i for i, w in enumerate(rows) if "bodies" not in w)
+        raise RobotDescriptionError(f"wheels[{k}].bodies", "is required with dynamics = 'rigid' (every PCW's "
+                                    "caster, wheel and rotor; docs/model.md)")
+    bodies_arrays = bodies_of([w["bodies"] for w in rows]) if len(with_bodies) == n else None
     full = {
         "name": str(desc.get("name", "inline")),
         "description": str(desc.get("description", "")),
@@ -508,6 +554,7 @@ def build_robot(desc: Mapping) -> Robot:
         "energy": ek,
         "friction": fk,
         "limits": None if lower is None else {"lower": lower.tolist(), "upper": upper.tolist()},
+        "dynamics": dyn,
     }
     if joint_names is not None:
         full["joint_names"] = list(joint_names)
@@ -524,7 +571,8 @@ def build_robot(desc: Mapping) -> Robot:
         friction_coulomb=interleave(fk["rolling_coulomb"], fk["steering_coulomb"]),
         friction_viscous=interleave(fk["rolling_viscous"], fk["steering_viscous"]),
         explicit_lower=lower, explicit_upper=upper, description=full, joint_names=joint_names,
-        traction_model=model, mu=0.0 if mu is None else mu, com_height=com_height,
+        traction_model=model, mu=0.0 if mu is None else mu, com_height=com_height, dynamics=dyn,
+        bodies=bodies_arrays,
     )
     if np.any(robot.normal_force <= 0):
         k = int(np.flatnonzero(robot.normal_force <= 0)[0])

@@ -15,7 +15,10 @@ the file come:
   caster's subtree about the steering axis (each link's own inertia plus m d^2);
 - the platform: mass, mass centre (x, y) and yaw inertia about that mass centre of the root link and the
   links fixed to it;
-- the joint names, in joint order (rolling_1, steering_1, ...) as `joint_names`.
+- the joint names, in joint order (rolling_1, steering_1, ...) as `joint_names`;
+- each PCW's `bodies` (SPEC section 9): the caster link (the links that steer but do not roll: mass, mass
+  centre, yaw inertia), the wheel (mass, axle and yaw inertias), no rotors; so a URDF robot has rigid-body
+  dynamics unless the side file (or `options`) says `dynamics = "paper"`.
 
 What a URDF does not hold, the motor limits (`motor`) and the energy coefficients (`energy`), and what it
 may not (`traction`, `friction`, `limits`, `name`, `description`) come from a side file next to the URDF,
@@ -43,7 +46,8 @@ if TYPE_CHECKING:
 
 AXIS_TOL = 1e-6  # |sin| of the angle by which an axis may miss vertical, horizontal or parallel
 SIDE_SUFFIXES = (".toml", ".json")
-SIDE_KEYS = ("name", "description", "motor", "traction", "energy", "friction", "limits")
+SIDE_KEYS = ("name", "description", "motor", "traction", "energy", "friction", "limits", "dynamics")
+WHEEL_COM_TOL = 1e-4  # m: how far (horizontally) a wheel's mass centre may sit from the wheel centre
 REQUIRED_SIDE = {"motor": "the motor torque limits (rolling_torque, steering_torque, N m)",
                  "energy": "the energy coefficients (rolling_kappa_a, rolling_kappa_b, steering_kappa_a, "
                            "steering_kappa_b; Table 1)"}
@@ -110,7 +114,7 @@ def urdf_description(path: str | os.PathLike, options: Mapping | None = None) ->
     model = _parse(path)
     desc = _geometry(model, path)
     desc["name"] = str(extra.get("name", desc["name"]))
-    for key in ("description", "motor", "traction", "energy", "friction", "limits"):
+    for key in ("description", "motor", "traction", "energy", "friction", "limits", "dynamics"):
         if key in extra:
             desc[key] = extra[key]
     return desc
@@ -232,6 +236,31 @@ def _cylinder(tree: _Tree, link_name: str):
     return None
 
 
+def _bodies(link: list, wheel: list, Rs: np.ndarray, centre: np.ndarray, wheel_axis: np.ndarray,
+            steering_axis: np.ndarray, wheel_field: str) -> dict:
+    """A PCW's `bodies` (allocator.bodies) from its links' inertials, all in the steering joint's frame: the
+    caster link (the links that steer but do not roll) with its mass centre as (along, across) at zero
+    steering and its yaw inertia about it; the wheel (the wheel joint's subtree), whose mass centre must be
+    on the wheel centre (within WHEEL_COM_TOL horizontally), with its axle and yaw inertias. No rotors: a URDF
+    has no rotor inertia."""
+    mc = sum(m for m, _, _ in link)
+    com = np.sum([m * c for m, c, _ in link], axis=0) / mc if mc > 0 else np.zeros(3)
+    along, across = (Rs @ com)[:2]  # at zero steering the caster frame's axes are the platform's x and y
+    mw = sum(m for m, _, _ in wheel)
+    if mw > 0:
+        off = np.sum([m * c for m, c, _ in wheel], axis=0) / mw - centre
+        horizontal = Rs @ (off - (off @ steering_axis) * steering_axis)
+        if float(np.hypot(horizontal[0], horizontal[1])) > WHEEL_COM_TOL:
+            raise AllocationInputError(f"{wheel_field}.inertial", f"the wheel's mass centre is "
+                                       f"{np.round(horizontal[:2], 6).tolist()} m (horizontally) from the wheel "
+                                       f"centre; the rigid model needs it there (within {WHEEL_COM_TOL:g} m)")
+    return {"caster": {"mass": float(mc), "com": [float(along), float(across)],
+                       "yaw_inertia": _about_axis(link, com, steering_axis)},
+            "wheel": {"mass": float(mw), "axle_inertia": _about_axis(wheel, centre, wheel_axis),
+                      "yaw_inertia": _about_axis(wheel, centre, steering_axis)},
+            "rotor": {"rolling": 0.0, "steering": 0.0}}
+
+
 def _angle_deg(v: np.ndarray) -> float:
     return math.degrees(math.atan2(v[1], v[0]))
 
@@ -321,11 +350,14 @@ def _geometry(model, path: Path) -> dict:
         wheel = _parts(tree, wheel_links)
         axis_s_local = _unit(js.axis, f"{f}.axis")
         wheel_axis_local = Tw[:3, :3] @ _unit(jw.axis, f"{fw}.axis")
+        wheel_names = {name for name, _ in wheel_links}
+        link = _parts(tree, [(name, T) for name, T in caster_links if name not in wheel_names])
         wheels.append({
             "x": float(Ts[0, 3]), "y": float(Ts[1, 3]), "radius": radius, "offset": float(b),
             "mass": float(sum(m for m, _, _ in caster)),
             "rolling_inertia": _about_axis(wheel, Tw[:3, 3], wheel_axis_local),
             "steering_inertia": _about_axis(caster, np.zeros(3), axis_s_local),
+            "bodies": _bodies(link, wheel, Rs, Tw[:3, 3], wheel_axis_local, axis_s_local, f"links.{jw.child}"),
         })
         names += [jw.name, js.name]
 

@@ -69,6 +69,46 @@ class _Strict(BaseModel):
 # --- robots -----------------------------------------------------------------------------------------
 
 
+Mass = Annotated[float, _bounds(ge=0, le=1e4)]  # kg
+Inertia = Annotated[float, _bounds(ge=0, le=1e4)]  # kg m^2
+
+
+class CasterBody(_Strict):
+    """The caster link: everything that steers but does not roll."""
+
+    mass: Mass | None = Field(None, description="caster link mass (kg); default 0")
+    com: Annotated[list[Length], Field(min_length=2, max_length=2)] | None = Field(
+        None, description="its mass centre [along, across] (m) in the caster frame from the steering axis: along "
+        "the rolling direction e_i, across its left; default [0, 0] (on the axis)")
+    yaw_inertia: Inertia | None = Field(None, description="its yaw inertia about a vertical axis through its own "
+                                        "mass centre (kg m^2); default 0")
+
+
+class WheelBody(_Strict):
+    """The wheel, its mass centre at the wheel centre (offset b behind the steering axis)."""
+
+    mass: Mass | None = Field(None, description="wheel mass (kg); default 0")
+    axle_inertia: Inertia | None = Field(None, description="inertia about its axle (kg m^2); default 1/2 m r^2 "
+                                         "(a uniform disc)")
+    yaw_inertia: Inertia | None = Field(None, description="inertia about a vertical axis through its centre "
+                                        "(kg m^2); default 1/4 m r^2 (a uniform disc)")
+
+
+class Rotor(_Strict):
+    """Motor rotor (and gear) inertias reflected to the joints."""
+
+    rolling: Inertia | None = Field(None, description="on the rolling joint rate rho_dot (kg m^2); default 0")
+    steering: Inertia | None = Field(None, description="on the steering joint rate phi_dot (kg m^2); default 0")
+
+
+class Bodies(_Strict):
+    """A PCW's bodies for the rigid-body dynamics (SPEC section 9, docs/model.md)."""
+
+    caster: CasterBody | None = Field(None, description="the caster link")
+    wheel: WheelBody | None = Field(None, description="the wheel")
+    rotor: Rotor | None = Field(None, description="rotor inertias on the joint rates")
+
+
 class Wheel(_Strict):
     """One PCW: steering axis position, wheel radius, caster offset (the wheel trails its axis)."""
 
@@ -76,9 +116,14 @@ class Wheel(_Strict):
     y: Length = Field(description="steering axis y in the platform frame (m)")
     radius: WheelSize = Field(description="wheel radius r (m), > 0 (at least 0.1 mm)")
     offset: WheelSize = Field(description="caster offset b (m), > 0 (at least 0.1 mm)")
-    mass: NonNegative | None = Field(None, description="PCW mass (kg); default 0")
-    rolling_inertia: NonNegative | None = Field(None, description="I_r (kg m^2); default 0.4 m r^2")
-    steering_inertia: NonNegative | None = Field(None, description="I_s (kg m^2); default m b^2")
+    mass: NonNegative | None = Field(None, description="PCW mass (kg); default: the bodies' caster + wheel "
+                                     "mass, else 0")
+    rolling_inertia: NonNegative | None = Field(None, description="I_r of the paper's model (kg m^2); default: "
+                                                "the bodies' axle + rolling rotor, else 0.4 m r^2")
+    steering_inertia: NonNegative | None = Field(None, description="I_s of the paper's model (kg m^2); default: "
+                                                 "the bodies about the steering axis + steering rotor, else m b^2")
+    bodies: Bodies | None = Field(None, description="the PCW's bodies (caster link, wheel, rotors) for "
+                                  "dynamics = rigid")
 
 
 class Platform(_Strict):
@@ -144,6 +189,10 @@ class InlineRobot(_Strict):
     energy: Energy | None = None
     friction: Friction | None = None
     limits: Limits | None = None
+    dynamics: Literal["paper", "rigid"] | None = Field(
+        None, description="paper: SPEC section 2's augmented object model (the PCW lumped on its joint rates, "
+        "loads at the steering axes); rigid: the multibody dynamics of the platform and every PCW's bodies, loads "
+        "at the contact points; default rigid when every wheel has bodies, else paper")
     joint_names: Annotated[list[Annotated[str, Field(strict=True, min_length=1, max_length=200)]],
                            Field(max_length=2 * MAX_WHEELS)] | None = Field(
         None, description="2n joint names in joint order (e.g. from a URDF, `pcw-allocator robot import`)")
@@ -438,7 +487,7 @@ class RobotDetail(BaseModel):
 
     name: str
     description: str
-    wheels: list[dict[str, float]]
+    wheels: list[dict[str, Any]] = Field(description="the wheels' parameters, and `bodies` where they have them")
     platform: dict[str, Any]
     motor: dict[str, float]
     traction: dict[str, Any] = Field(description="Eq. 33's coefficients, the model (box | circle) and mu")
@@ -446,6 +495,7 @@ class RobotDetail(BaseModel):
     friction: dict[str, float]
     limits: LimitsOut | None = Field(None, description="explicit limits, or null for the Eq. 33 rule")
     joint_names: list[str] | None = Field(None, description="joint names in joint order, when the robot has them")
+    dynamics: Literal["paper", "rigid"] = Field(description="the dynamics model (paper | rigid)")
     rest_limits: LimitsOut = Field(description="the torque limits at rest (zero joint velocity)")
     total_mass: float
 

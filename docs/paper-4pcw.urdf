@@ -1,5 +1,6 @@
 <?xml version="1.0"?>
-<!-- The paper robot (Jia et al. 2019, Sec. 5) as a URDF: pcw-allocator reads it into exactly the preset
+<!-- The paper robot (Jia et al. 2019, Sec. 5) as a URDF: pcw-allocator reads it into the preset
+     paper-4pcw-rigid (rigid-body dynamics of these links), and with dynamics = "paper" into exactly the preset
      paper-4pcw (docs/urdf.md; tests/allocator/test_urdf.py checks every matrix). Square 0.5 m platform of
      52 kg, a PCW at each corner counter-clockwise from front-left: steering joint (continuous, +z) ->
      caster link (3.4 kg) -> wheel joint (continuous, +y) -> wheel link (1.6 kg, radius 0.05 m), caster

@@ -59,9 +59,14 @@ def expected_description(wheels, platform, platform_extra=()) -> dict:
     for w in wheels:
         mc, com, dc = w["caster"]["mass"], w["caster"].get("com", (0, 0, 0)), w["caster"].get("diag", (0, 0, 0))
         mw, dw = w["wheel"]["mass"], w["wheel"].get("diag", (0, 0, 0))
+        a = w.get("yaw", 0.0)  # the caster link's frame is the steering joint's, turned by the yaw a
+        along, across = math.cos(a) * com[0] - math.sin(a) * com[1], math.sin(a) * com[0] + math.cos(a) * com[1]
+        bodies = {"caster": {"mass": mc, "com": [along, across], "yaw_inertia": dc[2]},
+                  "wheel": {"mass": mw, "axle_inertia": dw[1], "yaw_inertia": dw[2]}}
         rows.append({"x": w["x"], "y": w["y"], "radius": w["radius"], "offset": w["offset"], "mass": mc + mw,
                      "rolling_inertia": dw[1],
-                     "steering_inertia": dc[2] + mc * (com[0] ** 2 + com[1] ** 2) + dw[2] + mw * w["offset"] ** 2})
+                     "steering_inertia": dc[2] + mc * (com[0] ** 2 + com[1] ** 2) + dw[2] + mw * w["offset"] ** 2,
+                     "bodies": bodies})
     pm, pcom, pd = platform["mass"], platform.get("com", (0, 0, 0)), platform.get("diag", (0, 0, 0))
     masses = [(pm, np.array(pcom[:2], float), pd[2])]
     masses += [(m, np.array(c[:2], float), izz) for m, c, izz in platform_extra]
@@ -106,15 +111,42 @@ def assert_same_model(a, b, rng, rtol=1e-12, atol=1e-12):
 
 
 # --- the paper robot -------------------------------------------------------------------------------------
-def test_paper_urdf_is_the_preset_exactly():
-    urdf, preset = load_robot(str(PAPER_URDF)), load_robot("paper-4pcw")
+def test_paper_urdf_with_paper_dynamics_is_the_preset_exactly():
+    from allocator.urdf import load_urdf
+
+    urdf, preset = load_urdf(PAPER_URDF, {"dynamics": "paper"}), load_robot("paper-4pcw")
     rng = np.random.default_rng(17)
     assert_same_model(urdf, preset, rng, rtol=0, atol=0)  # bit for bit
     d = urdf.to_description()
     d.pop("joint_names")
+    for w in d["wheels"]:
+        w.pop("bodies")
     assert d == preset.to_description()
     lo, up = urdf.torque_limits()
     assert up[0] == pytest.approx(5.2974) and up[1] == pytest.approx(4.5999, abs=1e-4)  # the paper's 5.3 / 4.6
+
+
+def test_paper_urdf_has_rigid_bodies_by_default():
+    """The file's own links (comments in docs/paper-4pcw.urdf): caster 3.4 kg on the steering axis, izz
+    0.0056144; wheel 1.6 kg at its centre, iyy 0.002 (axle), izz 0.001 (yaw); no rotors."""
+    robot = load_robot(PAPER_URDF)
+    assert robot.dynamics == "rigid"
+    for i in range(4):
+        assert robot.bodies.wheel(i) == {
+            "caster": {"mass": 3.4, "com": [0.0, 0.0], "yaw_inertia": pytest.approx(0.0056144)},
+            "wheel": {"mass": 1.6, "axle_inertia": pytest.approx(0.002), "yaw_inertia": pytest.approx(0.001)},
+            "rotor": {"rolling": 0.0, "steering": 0.0}}
+    # the paper's lumped parameters of the same bodies are the preset's
+    np.testing.assert_allclose(robot.joint_mass, load_robot("paper-4pcw").joint_mass, rtol=1e-12)
+
+
+def test_wheel_mass_centre_off_the_wheel_centre(tmp_path):
+    wheels = three_wheels()
+    wheels[1]["wheel"]["com"] = (0.01, 0.0, 0.0)
+    wheels[1]["wheel"]["diag"] = (0.0004, 0.001, 0.0004)
+    text = caster_urdf(wheels, {"mass": 30.0})
+    e = _error(tmp_path, text)
+    assert e.field == "links.wheel1.inertial" and "mass centre" in str(e)
 
 
 def test_paper_urdf_joint_names_key_results():
@@ -133,7 +165,9 @@ def test_robot_import_prints_a_loadable_description(capsys):
     assert cli_main(["robot", "import", str(PAPER_URDF)]) == 0
     desc = json.loads(capsys.readouterr().out)
     assert desc["joint_names"][0] == "fl_rolling"
-    assert_same_model(build_robot(desc), load_robot("paper-4pcw"), np.random.default_rng(1), rtol=0, atol=0)
+    assert_same_model(build_robot(desc), load_robot(PAPER_URDF), np.random.default_rng(1), rtol=0, atol=0)
+    assert_same_model(build_robot({**desc, "dynamics": "paper"}), load_robot("paper-4pcw"),
+                      np.random.default_rng(1), rtol=0, atol=0)
 
 
 def test_import_reaches_the_service_model():

@@ -15,6 +15,10 @@ GOOD = {"robot": ROBOT, "state": {"steering": [0.1, 0.2, 0.3, 0.4], "joint_veloc
 WHEEL = {"x": 0.3, "y": 0.2, "radius": 0.05, "offset": 0.04, "mass": 4.0}
 INLINE = {"wheels": [WHEEL, {**WHEEL, "x": -0.3}, {**WHEEL, "x": -0.3, "y": -0.2}, {**WHEEL, "y": -0.2}],
           "platform": {"mass": 40.0}}
+BODIES = {"caster": {"mass": 2.5, "com": [-0.01, 0.0], "yaw_inertia": 0.004}, "wheel": {"mass": 1.5},
+          "rotor": {"rolling": 0.001}}
+RIGID = {**INLINE, "wheels": [{k: v for k, v in w.items() if k != "mass"} | {"bodies": BODIES}
+                              for w in INLINE["wheels"]]}
 
 
 def patch(body: dict, path: str, value):
@@ -78,6 +82,16 @@ INVALID = [
     ("inline no load", "robot", {**INLINE, "platform": {"mass": 40.0, "com": [5.0, 0.0]}}, "robot.wheels"),
     ("inline limits", "robot", {**INLINE, "limits": {"lower": [1.0] * 8, "upper": [2.0] * 8}},
      "robot.limits.lower"),
+    ("caster mass < 0", "robot", patch(RIGID, "wheels[2].bodies.caster.mass", -1.0),
+     "robot.wheels[2].bodies.caster.mass"),
+    ("caster com length", "robot", patch(RIGID, "wheels[1].bodies.caster.com", [0.1]),
+     "robot.wheels[1].bodies.caster.com"),
+    ("unknown body", "robot", patch(RIGID, "wheels[0].bodies.motor", {}), "robot.wheels[0].bodies.motor"),
+    ("wheel axle inertia string", "robot", patch(RIGID, "wheels[3].bodies.wheel.axle_inertia", "0.1"),
+     "robot.wheels[3].bodies.wheel.axle_inertia"),
+    ("mass against bodies", "robot", patch(RIGID, "wheels[1].mass", 9.0), "robot.wheels[1].mass"),
+    ("unknown dynamics", "robot", {**RIGID, "dynamics": "newton"}, "robot.dynamics"),
+    ("rigid without bodies", "robot", {**INLINE, "dynamics": "rigid"}, "robot.wheels[0].bodies"),
 ]
 
 
