@@ -1,7 +1,9 @@
 """The bodies of a robot as the physics twin builds them (SPEC section 9's per-wheel `bodies`).
 
-A robot with `rigid` dynamics carries its bodies (the caster link, the wheel, the rotors); a robot with
-`paper` dynamics (SPEC section 2) is the multibody system on which the paper's model is exact: each PCW's
+A robot that has its bodies (Robot.bodies: the caster link, the wheel, the rotors) is simulated with them,
+whichever dynamics model it uses (the twin is the physics; the model may be the paper's approximation of
+it). A robot without bodies is simulated as the multibody system on which the paper's model (SPEC
+section 2) is exact: each PCW's
 whole mass at its wheel centre (which moves only along the rolling direction, so its kinetic energy is
 1/2 m_w (r rhodot)^2), the rolling inertia I_r on the wheel's axle and the steering inertia I_s as a rotor
 on the relative steering rate. Either way the twin simulates exactly the system the model describes.
@@ -63,21 +65,7 @@ def _from_mapping(d: Mapping[str, Any]) -> PcwBodies:
 
 
 def robot_bodies(robot: Robot) -> tuple[PcwBodies, ...]:
-    """Every PCW's bodies: the robot's own (`rigid` dynamics), else the paper model's (module docstring)."""
-    if getattr(robot, "dynamics", "paper") == "rigid":
-        bodies = getattr(robot, "bodies", None)
-        if bodies is None:
-            raise ValueError(f"robot {robot.name!r}: rigid dynamics without per-wheel bodies")
-        return tuple(b if isinstance(b, PcwBodies) else _from_mapping(_as_mapping(b)) for b in bodies)
+    """Every PCW's bodies: the robot's own, else the paper model's (module docstring)."""
+    if robot.bodies is not None:
+        return tuple(_from_mapping(robot.bodies.wheel(i)) for i in range(robot.n))
     return tuple(paper_bodies(robot, i) for i in range(robot.n))
-
-
-def _as_mapping(b: Any) -> Mapping[str, Any]:
-    """A wheel's bodies as a mapping, whether the robot holds dicts or dataclasses."""
-    if isinstance(b, Mapping):
-        return b
-    from dataclasses import asdict, is_dataclass
-
-    if is_dataclass(b) and not isinstance(b, type):
-        return asdict(b)
-    raise TypeError(f"unexpected bodies entry {type(b).__name__}")

@@ -160,7 +160,7 @@ def predicted_energy(model: Robot, trajectory: Trajectory, allocate: Allocate, s
 
     from allocator.trajectory import trajectory_states
 
-    states = trajectory_states(model, trajectory, step=step, duration=duration)  # type: ignore[arg-type]
+    states = trajectory_states(model, trajectory, step=step, duration=duration)
     power = np.empty(len(states))
     for k in range(len(states)):
         power[k] = allocate(states.steering[k], states.wrench[k], states.joint_velocity[k],

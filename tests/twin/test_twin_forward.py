@@ -44,9 +44,9 @@ def delivered_error(robot, dt, phi, xd, xdd) -> float:
     return float(np.linalg.norm(twin.acceleration() - xdd) / np.linalg.norm(xdd))
 
 
-@pytest.mark.parametrize("n", (3, 4, 6))
-def test_allocated_torques_deliver_the_acceleration_within_the_contact_softness(n):
-    robot = random_robot(n, seed=30 + n)
+@pytest.mark.parametrize("n, dynamics", [(3, "rigid"), (4, "paper"), (4, "rigid"), (6, "rigid")])
+def test_allocated_torques_deliver_the_acceleration_within_the_contact_softness(n, dynamics):
+    robot = random_robot(n, seed=30 + n, dynamics=dynamics)
     rng = np.random.default_rng(200 + n)
     phi, xd, xdd = random_drive(rng, robot)
     e1, e2, e4 = (delivered_error(robot, dt, phi, xd, xdd) for dt in (1e-3, 5e-4, 2.5e-4))

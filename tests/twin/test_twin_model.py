@@ -15,6 +15,7 @@ from allocator import load_robot  # noqa: E402
 from twin.engine import Twin  # noqa: E402
 
 SIZES = (3, 4, 6)
+MODELS = ("paper", "rigid")  # the paper's lumped PCWs (SPEC section 2), the bodies of SPEC section 9
 
 
 def contact_jacobian_joint_velocity(twin) -> np.ndarray:
@@ -41,7 +42,7 @@ def contact_jacobian_joint_velocity(twin) -> np.ndarray:
 
 @pytest.mark.parametrize("n", SIZES)
 def test_joint_velocities_are_those_of_mujocos_contact_jacobians(n):
-    robot = random_robot(n, seed=10 + n)
+    robot = random_robot(n, seed=10 + n, dynamics="rigid")
     twin = Twin(robot)
     rng = np.random.default_rng(n)
     worst = 0.0
@@ -69,9 +70,10 @@ def test_a_wrong_caster_offset_is_caught_by_the_contact_jacobians():
     assert np.abs(qd_mj - wrong.joint_velocity(phi, xd)).max() > 1e-4 * np.abs(qd_mj).max()
 
 
+@pytest.mark.parametrize("dynamics", MODELS)
 @pytest.mark.parametrize("n", SIZES)
-def test_required_wrench_is_mujocos_inverse_dynamics_under_the_no_slip_constraints(n):
-    robot = random_robot(n, seed=20 + n)
+def test_required_wrench_is_mujocos_inverse_dynamics_under_the_no_slip_constraints(n, dynamics):
+    robot = random_robot(n, seed=20 + n, dynamics=dynamics)
     twin = Twin(robot)
     rng = np.random.default_rng(100 + n)
     worst = 0.0
@@ -98,3 +100,18 @@ def test_platform_acceleration_needs_the_omega_cross_v_term():
     F_wrong = projected_wrench(twin, inverse_dynamics(twin, qacc))
     F = robot.required_wrench(phi, xd, xdd)
     assert np.linalg.norm(F_wrong - F) > 1e-4 * np.linalg.norm(F)  # 100 times the tolerance above
+
+
+def test_the_paper_model_of_a_robot_with_bodies_misses_mujocos_inverse_dynamics():
+    """The check has teeth for the dynamics too: the paper's lumped model of a robot with real bodies (caster
+    mass off the wheel centre, yaw inertias) is off against MuJoCo by far more than 1e-6 (issue 25: ~14 %)."""
+    robot = random_robot(4, seed=24, dynamics="rigid")
+    desc = robot.to_description()
+    desc["dynamics"] = "paper"
+    paper = load_robot(desc)
+    twin = Twin(robot)
+    rng = np.random.default_rng(3)
+    phi, xd, xdd = random_motion(rng, 4)
+    twin.set_state([0, 0, 0.3], phi, xd)
+    F_mj = projected_wrench(twin, inverse_dynamics(twin, no_slip_qacc(twin, xdd)))
+    assert np.linalg.norm(paper.required_wrench(phi, xd, xdd) - F_mj) > 1e-2 * np.linalg.norm(F_mj)

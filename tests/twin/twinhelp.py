@@ -9,18 +9,36 @@ from allocator import load_robot
 from robotgen import random_description
 
 
-def random_robot(n: int, seed: int):
+def random_bodies(rng, radius: float) -> dict:
+    """Random bodies of one PCW (SPEC section 9): a caster link with its mass centre off the steering axis, an
+    axisymmetric wheel (axle inertia at most twice its yaw inertia, as for any rigid wheel), rotors."""
+    wheel_mass = float(rng.uniform(0.5, 2.0))
+    yaw = float(0.25 * wheel_mass * radius ** 2 * rng.uniform(1.0, 1.5))
+    return {"caster": {"mass": float(rng.uniform(1.0, 4.0)), "com": [float(v) for v in rng.uniform(-0.03, 0.03, 2)],
+                       "yaw_inertia": float(rng.uniform(1e-3, 5e-3))},
+            "wheel": {"mass": wheel_mass, "axle_inertia": float(rng.uniform(1.0, 2.0) * yaw), "yaw_inertia": yaw},
+            "rotor": {"rolling": float(rng.uniform(0, 2e-3)), "steering": float(rng.uniform(0, 5e-3))}}
+
+
+def random_robot(n: int, seed: int, dynamics: str = "paper"):
     """A random n-PCW robot that stands on all its wheels: the PCWs at evenly spread angles (jittered) around
     the reference point, so that the mass centre, off the reference point (mu_p's terms all act), lies well
-    inside the tyres' support polygon; limits wide enough that a random acceleration never saturates."""
+    inside the tyres' support polygon; limits wide enough that a random acceleration never saturates.
+    dynamics "rigid": every PCW with random bodies (random_bodies) instead of the paper's lumped masses."""
     rng = np.random.default_rng(seed)
     desc = random_description(rng, n, com=(0.03, -0.02))
+    if dynamics == "rigid":
+        for w in desc["wheels"]:
+            for key in ("mass", "rolling_inertia", "steering_inertia"):
+                w.pop(key)
+            w["bodies"] = random_bodies(rng, w["radius"])
     angles = 2 * np.pi * np.arange(n) / n + rng.uniform(-0.1, 0.1, n) * (2 * np.pi / n)
     for w, a in zip(desc["wheels"], angles):
         rad = rng.uniform(0.25, 0.4)
         w["x"], w["y"] = float(rad * np.cos(a)), float(rad * np.sin(a))
     desc["limits"] = {"lower": [-1e3] * 2 * n, "upper": [1e3] * 2 * n}
     robot = load_robot(desc)
+    assert robot.dynamics == dynamics
     assert robot.normal_force.min() > 0.3 * robot.normal_force.mean()  # every wheel well loaded
     return robot
 
