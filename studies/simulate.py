@@ -153,6 +153,7 @@ def summary(run, predicted: float | None) -> dict:
                    "measured_output_j": run.energy_output, "predicted_j": predicted,
                    "prediction_error": None if predicted is None else (predicted - run.energy) / run.energy},
         "saturation": {"ticks_saturated": int(sat.sum()), "fraction": float(sat.mean()),
+                       "ticks_backend_failed": int((np.asarray(d["status"]) == "failed").sum()),
                        "joint_fraction_at_limit": np.mean(np.asarray(d["joint_saturation"]) != 0, axis=0).tolist()},
         "slip": {"max_slip_speed_mm_s": 1e3 * float(d["slip"].max()),
                  "max_slip_speed_loaded_mm_s": 1e3 * float(np.where(loaded, d["slip"], 0.0).max()),
@@ -178,7 +179,8 @@ def print_summary(label: str, r: dict) -> None:
           f"  tracking: position RMS {t['position_rms_mm']:.4g} mm, max {t['position_max_mm']:.4g} mm; "
           f"heading RMS {t['heading_rms_mrad']:.4g} mrad, max {t['heading_max_mrad']:.4g} mrad\n"
           f"  energy: measured {e['measured_j']:.4g} J{pred}\n"
-          f"  saturated ticks: {s['ticks_saturated']} ({100 * s['fraction']:.1f} %); slip: max "
+          f"  saturated ticks: {s['ticks_saturated']} ({100 * s['fraction']:.1f} %), backend failures "
+          f"{s['ticks_backend_failed']}; slip: max "
           f"{sl['max_slip_speed_loaded_mm_s']:.3g} mm/s on a loaded wheel, friction use up to "
           f"{sl['max_utilisation_loaded']:.3f} of mu N, {sl['ticks_a_loaded_wheel_slides']} ticks with a loaded "
           f"wheel sliding; wall {r['wall_s']:.1f} s")

@@ -4,7 +4,7 @@ A mission is a trajectory (world pose, velocity and acceleration, analytic, over
 that drives it. A mission file (TOML or JSON) is one of:
 
     name = "my mission"            # optional
-    robot = "paper-4pcw"           # optional: a preset, a URDF path or an inline description (table)
+    robot = "paper-4pcw-rigid"     # optional: a preset, a URDF path or an inline description (table)
     [trajectory]
     kind = "paper"                 # Eq. 41;  speed = 13 (the speed factor k, default 1)
     kind = "dash"                  # the traction study's dash: distance (m), time (s), turn (rad)
@@ -31,6 +31,9 @@ import numpy as np
 
 MISSIONS = ("paper", "dash")
 DASH_COM_HEIGHT = 0.5  # m: the traction study's dash (docs/traction.md)
+# the paper's robot with the mass split of docs/paper-4pcw.urdf (caster 3.4 kg on the steering axis, wheel
+# 1.6 kg at its centre): the robot whose physics the twin simulates by default
+DEFAULT_ROBOT = "paper-4pcw-rigid"
 
 
 @dataclass(frozen=True)
@@ -72,7 +75,7 @@ class Mission:
     robot: Any  # a preset name, a URDF path, an inline description or a Robot
 
 
-def paper_mission(speed: float = 1.0, robot: Any = "paper-4pcw") -> Mission:
+def paper_mission(speed: float = 1.0, robot: Any = DEFAULT_ROBOT) -> Mission:
     from allocator.trajectory import PaperTrajectory
 
     if not speed > 0:
@@ -82,15 +85,15 @@ def paper_mission(speed: float = 1.0, robot: Any = "paper-4pcw") -> Mission:
 
 def dash_mission(robot: Any = None, distance: float | None = None, time: float | None = None,
                  turn: float | None = None) -> Mission:
-    """The traction study's dash, on its robot (circle traction, mu 0.6, mass centre 0.5 m high) unless a
-    robot is given."""
+    """The traction study's dash, on its robot (circle traction, mu 0.6, mass centre 0.5 m high; the bodies of
+    DEFAULT_ROBOT) unless a robot is given."""
     from .traction_study import DASH, DashTrajectory, study_robot
 
     tr = DashTrajectory(DASH["distance_m"] if distance is None else float(distance),
                         DASH["time_s"] if time is None else float(time),
                         DASH["turn_rad"] if turn is None else float(turn))
     if robot is None:
-        robot = study_robot("circle", DASH_COM_HEIGHT)
+        robot = study_robot("circle", DASH_COM_HEIGHT, base=DEFAULT_ROBOT)
     return Mission("dash", f"diagonal dash {tr.distance:g} m in {tr.time:g} s, turning {tr.turn:g} rad",
                    tr, robot)
 
@@ -139,12 +142,12 @@ def load_mission(path: str | Path) -> Mission:
     robot = raw.get("robot")
     name = str(raw.get("name", path.stem))
     if kind == "paper":
-        m = paper_mission(float(tr.get("speed", 1.0)), robot or "paper-4pcw")
+        m = paper_mission(float(tr.get("speed", 1.0)), robot or DEFAULT_ROBOT)
     elif kind == "dash":
         m = dash_mission(robot, tr.get("distance"), tr.get("time"), tr.get("turn"))
     elif kind == "waypoints":
         w = waypoints(tr)
-        m = Mission(name, f"{name}: {len(w.time)} waypoints over {w.duration:g} s", w, robot or "paper-4pcw")
+        m = Mission(name, f"{name}: {len(w.time)} waypoints over {w.duration:g} s", w, robot or DEFAULT_ROBOT)
     else:
         raise ValueError(f"{path}: trajectory.kind: must be one of paper, dash, waypoints; got {kind!r}")
     return Mission(name, m.title, m.trajectory, m.robot)

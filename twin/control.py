@@ -93,15 +93,34 @@ class Allocate(Protocol):
 
 
 class InProcess:
-    """An Allocator in this process; the body-frame acceleration goes to the circle model's load transfer."""
+    """An Allocator in this process; the body-frame acceleration goes to the circle model's load transfer.
+    A commanded acceleration that would tip the robot (no N >= 0 balances it) is not one the floor can give:
+    that tick's normal forces are then the wrench's, capped at the verge of tipping (Robot.normal_forces
+    without an acceleration), and the tick is counted in `tipping_ticks`. A tick whose backend fails
+    (BackendFailure) holds the previous torques, as a motor controller holds its last command, with status
+    "failed"."""
 
     def __init__(self, allocator: Allocator) -> None:
         self.allocator = allocator
         self.circle = allocator.robot.traction_model == "circle"
+        self.tipping_ticks = 0
+        self.previous = np.zeros(allocator.robot.m)
 
     def __call__(self, steering, wrench, joint_velocity, acceleration) -> Allocation:
-        r = self.allocator.step(steering, wrench, joint_velocity,
-                                acceleration=acceleration if self.circle else None)
+        from allocator import AllocationInputError, BackendFailure
+
+        try:
+            try:
+                r = self.allocator.step(steering, wrench, joint_velocity,
+                                        acceleration=acceleration if self.circle else None)
+            except AllocationInputError as e:
+                if not self.circle or e.field != "acceleration":
+                    raise
+                self.tipping_ticks += 1
+                r = self.allocator.step(steering, wrench, joint_velocity)
+        except BackendFailure:
+            return Allocation(self.previous.copy(), "failed", np.zeros(len(self.previous), dtype=int), 0.0, 0.0)
+        self.previous = np.asarray(r.torques, dtype=float)
         power = 0.0 if r.power is None else float(r.power.total)
         return Allocation(np.asarray(r.torques, dtype=float), str(r.status), np.asarray(r.joint_saturation),
                           power, float(r.solve_time_ms), r)
