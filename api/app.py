@@ -9,6 +9,7 @@ import time
 
 import anyio
 from fastapi import Depends, FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import allocator
@@ -18,7 +19,8 @@ from .admission import Admission
 from .errors import error_body
 from .metrics import Metrics, MetricsMiddleware
 from .models import BatchRequest, validate_json
-from .routers import allocate, backends, health, robots, stream
+from .origin import OriginGate
+from .routers import allocate, backends, explain, health, robots, stream, ui
 from .routers import metrics as metrics_router
 from .routers.common import require_token
 from .service import AllocatorPool, RobotCache, installed_backends
@@ -177,14 +179,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     v1 = [Depends(require_token)] if settings.token else []
     templates = [getattr(r, "path", "") for r in app.routes if isinstance(getattr(r, "path", None), str)]  # /docs
     templates += [getattr(r, "path", "") for r in health.router.routes]
-    for r in (allocate.router, backends.router, robots.router):
+    for r in (allocate.router, backends.router, robots.router, explain.router):
         app.include_router(r, prefix="/v1", dependencies=v1)
         templates += ["/v1" + getattr(route, "path", "") for route in r.routes]
     if settings.metrics:
         app.include_router(metrics_router.router, dependencies=v1)
         templates += [getattr(r, "path", "") for r in metrics_router.router.routes]
     app.include_router(stream.router)  # WebSocket /v1/stream: checks the token on its handshake itself
+    app.include_router(ui.router)  # GET /ui: the page's files (no data: open, like /docs)
+    templates += [getattr(r, "path", "") for r in ui.router.routes]
     app.add_middleware(Gate, settings=settings)
+    allowed = settings.allowed_origin_set
+    if allowed:  # pages of the listed origins may read /v1's answers too (CORS; the preflight never needs the token)
+        app.add_middleware(CORSMiddleware, allow_origins=sorted(allowed - {"null"}) if "*" not in allowed else ["*"],
+                           allow_methods=["GET", "POST"], allow_headers=["Authorization", "Content-Type"],
+                           max_age=600)
+    app.add_middleware(OriginGate, allowed=allowed)  # outside the gate: a foreign page's request does nothing
     if settings.metrics:  # added last, so outermost: it sees the gate's 401s, 408s and 413s too
         app.add_middleware(MetricsMiddleware, metrics=app.state.metrics, routes=templates)
     _document_names(app)

@@ -17,6 +17,7 @@ through the `get_settings` dependency.
 | PCW_METRICS | 1 | serve Prometheus metrics at GET /metrics (behind the token when one is set); 0 turns them off |
 | PCW_STREAM_MAX_FRAME_BYTES | 65536 | larger /v1/stream frames close the stream (1009) |
 | PCW_STREAM_MAX_IN_FLIGHT | 32 | most steps of a /v1/stream connection received, unanswered (more: error frames) |
+| PCW_ALLOWED_ORIGINS | (unset) | origins (scheme://host[:port], comma-separated) besides its own that may use it |
 """
 
 from __future__ import annotations
@@ -57,6 +58,25 @@ class Settings(BaseSettings):
     stream_max_in_flight: int = Field(32, gt=0, le=100_000, description="most steps of one /v1/stream "
                                       "connection received and not yet answered; a step beyond gets a "
                                       "too_many_in_flight error frame")
+
+    allowed_origins: str = Field("", description="comma-separated origins (scheme://host[:port]) whose web "
+                                 "pages may call /v1 and open /v1/stream, besides the server's own origin; '*' "
+                                 "allows every origin (api/origin.py)")
+
+    @property
+    def allowed_origin_set(self) -> frozenset[str]:
+        """PCW_ALLOWED_ORIGINS normalised (api.origin.normal_origin)."""
+        from .origin import parse_allowed
+
+        return parse_allowed(self.allowed_origins.split(","))
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _origins(cls, v: str) -> str:
+        from .origin import parse_allowed
+
+        parse_allowed(v.split(","))  # a ValueError names the entry that is not an origin
+        return v
 
     @field_validator("default_criterion")
     @classmethod

@@ -41,6 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from allocator.missions import DASH, DashTrajectory
+
 MU = 0.6  # the preset's rolling Coulomb coefficient: Eq. 33 with N = 176.6 N gives the paper's 5.3 N m
 SLIP_TOL = 1e-9  # relative: ||f|| > (1 + SLIP_TOL) mu N counts as slipping
 MODELS = ("box", "circle", "polygon")
@@ -49,44 +51,7 @@ COLORS = {"box": "tab:red", "circle": "tab:blue", "polygon": "tab:green"}
 WHEELS = ("front-left", "rear-left", "rear-right", "front-right")  # paper-4pcw's order (counter-clockwise)
 
 
-# --- the scenario of our own ----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class DashTrajectory:
-    """From rest to rest: x and y each cover distance / sqrt(2) (a diagonal dash of `distance` m) and the heading
-    turns by `turn` rad, all on half a period of Eq. 41's profile a (1 - cos(pi t / T)), t in [0, T]."""
-
-    distance: float = 1.6
-    time: float = 1.4
-    turn: float = math.pi / 2
-
-    @property
-    def duration(self) -> float:
-        return self.time
-
-    @property
-    def _amplitude(self) -> np.ndarray:
-        half = self.distance / (2.0 * math.sqrt(2.0))
-        return np.array([half, half, self.turn / 2.0])
-
-    def pose(self, t):
-        return self._amplitude * (1.0 - np.cos(math.pi * np.asarray(t, dtype=float)[..., None] / self.time))
-
-    def velocity(self, t):
-        w = math.pi / self.time
-        return self._amplitude * w * np.sin(w * np.asarray(t, dtype=float)[..., None])
-
-    def acceleration(self, t):
-        w = math.pi / self.time
-        return self._amplitude * w * w * np.cos(w * np.asarray(t, dtype=float)[..., None])
-
-    @property
-    def peak_acceleration(self) -> float:
-        """|a| of the reference point at launch (m/s^2)."""
-        w = math.pi / self.time
-        return float(np.hypot(*self._amplitude[:2]) * w * w)
-
-
-DASH = {"distance_m": 1.6, "time_s": 1.4, "turn_rad": math.pi / 2, "com_height_m": 0.5, "step_s": 0.02}
+# the scenario of our own, DashTrajectory and DASH, is in allocator/missions.py (a mission of the service's page)
 
 
 @dataclass(frozen=True)
@@ -201,12 +166,10 @@ class Run:
 
 
 def body_acceleration(states, trajectory) -> np.ndarray:
-    """The reference point's acceleration in the body frame, R^T a_world, and omega_dot (the circle model's
-    state `acceleration`; the states' own `acceleration` is d/dt of the body-frame twist, which lacks the
-    omega x v term)."""
-    from allocator.trajectory import platform_twist
+    """The reference point's body-frame acceleration along the states (allocator.missions.body_acceleration)."""
+    from allocator.missions import body_acceleration as along
 
-    return platform_twist(states.pose, trajectory.acceleration(states.time))
+    return along(states.pose, trajectory.acceleration(states.time))
 
 
 def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend: str = "osqp",

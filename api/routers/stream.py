@@ -12,9 +12,12 @@ Protocol (docs/api.md):
 - A frame that is not JSON, or not a JSON object, closes the stream with 1007; a configuration that cannot
   be used sends `{"error": <body>}` and closes with 1008; a frame over PCW_STREAM_MAX_FRAME_BYTES closes
   with 1009. Each close carries a reason.
-- When PCW_TOKEN is set the handshake needs `Authorization: Bearer <token>`; without it the handshake is
+- When PCW_TOKEN is set the handshake needs `Authorization: Bearer <token>`, or, from a browser (which
+  cannot set that header on a WebSocket), the subprotocols `pcw.v1` and `pcw.bearer.<base64url(token)>`
+  (api/subprotocols.py; the server answers `pcw.v1`, never the token); without either the handshake is
   refused with an HTTP 401 (a JSON error body), or, where the server cannot send one, closed with 1008
-  before it is accepted. A token is never read from the URL.
+  before it is accepted. A token is never read from the URL. The handshake's Origin is checked before
+  (api/origin.py).
 
 Each connection owns one Allocator, built for it (not from the pool), so the warm start is carried from
 step to step. Steps are solved one after the other in a worker thread (threads of their own,
@@ -43,7 +46,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from allocator import Allocator
 
-from .. import service
+from .. import service, subprotocols
 from ..errors import InputError, ServiceError, error_body, validation_body
 from ..models import StreamConfig, StreamReady, StreamStep, validate_json
 from ..settings import Settings
@@ -71,11 +74,17 @@ def _reason(text: str) -> str:
 
 
 def _authorised(ws: WebSocket, settings: Settings) -> bool:
+    """The handshake carries the token: `Authorization: Bearer <token>`, or (a browser, which cannot set
+    that header on a WebSocket) the subprotocol `pcw.bearer.<base64url(token)>` offered beside `pcw.v1`."""
     if settings.token is None:
         return True
     scheme, _, credentials = ws.headers.get("authorization", "").partition(" ")
-    return scheme.lower() == "bearer" and secrets.compare_digest(credentials.strip().encode(),
-                                                                 settings.token.encode())
+    if scheme.lower() == "bearer" and secrets.compare_digest(credentials.strip().encode(), settings.token.encode()):
+        return True
+    offered = subprotocols.offered(ws.scope)
+    given = subprotocols.bearer_token(offered)
+    return given is not None and subprotocols.PROTOCOL in offered and secrets.compare_digest(
+        given, settings.token.encode())
 
 
 def _threads(app) -> Workers:
@@ -313,14 +322,14 @@ async def stream(ws: WebSocket) -> None:
     settings: Settings = ws.app.state.settings
     if not _authorised(ws, settings):
         body = error_body("unauthorized", "missing or wrong bearer token (Authorization: Bearer <token> on "
-                          "the handshake)")
+                          "the handshake, or the subprotocols pcw.v1 and pcw.bearer.<base64url token>)")
         if "websocket.http.response" in ws.scope.get("extensions", {}):
             await ws.send_denial_response(JSONResponse(body, status_code=401,
                                                        headers={"WWW-Authenticate": "Bearer"}))
         else:
             await ws.close(code=CLOSE_POLICY, reason=_reason(body["message"]))
         return
-    await ws.accept()
+    await ws.accept(subprotocol=subprotocols.chosen(subprotocols.offered(ws.scope)))
     metrics = getattr(ws.app.state, "metrics", None)
     if metrics is not None:
         metrics.streams.inc()

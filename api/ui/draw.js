@@ -1,0 +1,184 @@
+// Drawing: the top view (platform, casters, contact forces, grip limits, the wrench arrow and m_z dial), the
+// torque bars against their limits, the mission's time line. SVG built by hand, no library.
+// Conventions (SPEC section 1): x forward, y left; e_i = (cos phi, sin phi); the wheel trails its axis, its
+// contact at p_i - b_i e_i; the contact force is f_i = (tau_roll / r) e_i + (tau_steer / b) n_i with
+// n_i = (-sin phi, cos phi) (the force rows of C_i^T).
+
+const NS = "http://www.w3.org/2000/svg";
+export const SIZE = 560;
+
+export function el(name, attrs = {}, parent = null) {
+  const e = document.createElementNS(NS, name);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  if (parent) parent.appendChild(e);
+  return e;
+}
+
+/** Contact forces (n x 2, platform frame, N) of the torques at the steering angles. */
+export function contactForces(robot, steering, tau) {
+  return robot.wheels.map((w, i) => {
+    const c = Math.cos(steering[i]), s = Math.sin(steering[i]);
+    const along = tau[2 * i] / w.radius, across = tau[2 * i + 1] / w.offset;
+    return [along * c - across * s, along * s + across * c];
+  });
+}
+
+/** Per wheel: how much of its grip the torques use: the circle's ||f|| / (mu N) (from the answer), or the
+ * Eq. 33 box's largest |tau_j| / limit_j of its two joints. */
+export function utilisation(answer) {
+  if (answer.contact_utilisation) return answer.contact_utilisation;
+  const { lower, upper } = answer.limits;
+  const out = [];
+  for (let j = 0; j < answer.torques.length; j += 2) {
+    const u = (k) => { const t = answer.torques[k], lim = t >= 0 ? upper[k] : -lower[k]; return lim > 0 ? Math.abs(t) / lim : (t === 0 ? 0 : Infinity); };
+    out.push(Math.max(u(j), u(j + 1)));
+  }
+  return out;
+}
+
+/** The scales of the top view: metres to pixels, and newtons to metres for the forces (so that the largest
+ * grip limit spans a third of the smallest wheel spacing) and for the wrench (the robot's force capacity
+ * to the platform's half-size). */
+export function scales(robot, limits) {
+  const ws = robot.wheels;
+  const reach = Math.max(...ws.map((w) => Math.hypot(w.x, w.y) + w.offset + w.radius)) + 0.12;
+  const px = (SIZE / 2 - 20) / reach;
+  let spacing = Infinity;
+  for (let i = 0; i < ws.length; i++) for (let j = i + 1; j < ws.length; j++) spacing = Math.min(spacing, Math.hypot(ws[i].x - ws[j].x, ws[i].y - ws[j].y));
+  if (!isFinite(spacing)) spacing = 0.3;
+  const grip = Math.max(...ws.map((w, i) => Math.max(limits.upper[2 * i] / w.radius, limits.upper[2 * i + 1] / w.offset)));
+  const capacity = ws.reduce((a, w, i) => a + limits.upper[2 * i] / w.radius, 0);
+  const moment = ws.reduce((a, w, i) => a + Math.hypot(w.x, w.y) * limits.upper[2 * i] / w.radius, 0);
+  return { px, force: (0.33 * spacing) / grip, wrench: (0.85 * reach) / capacity, capacity, moment, reach };
+}
+
+const toPx = (sc, x, y) => [SIZE / 2 + x * sc.px, SIZE / 2 - y * sc.px];
+
+function arrow(g, x0, y0, x1, y1, cls) {
+  const dx = x1 - x0, dy = y1 - y0, len = Math.hypot(dx, dy);
+  if (len < 1) return;
+  const ux = dx / len, uy = dy / len, h = Math.min(10, len * 0.5);
+  el("line", { x1: x0, y1: y0, x2: x1 - ux * h * 0.8, y2: y1 - uy * h * 0.8, class: cls }, g);
+  el("polygon", { points: `${x1},${y1} ${x1 - ux * h - uy * h * 0.5},${y1 - uy * h + ux * h * 0.5} ${x1 - ux * h + uy * h * 0.5},${y1 - uy * h - ux * h * 0.5}`, class: cls + "-head" }, g);
+}
+
+/**
+ * The top view. `view` = {robot, steering, wrench, answer, mu, scales}; `answer` may be null (no answer
+ * yet). Handles carry data-drag = "wrench" | "dial" | "wheel" (with data-wheel) for the pointer code.
+ */
+export function drawTop(svg, view) {
+  const { robot, steering, wrench, answer } = view;
+  const sc = view.scales;
+  svg.replaceChildren();
+  const ws = robot.wheels;
+  const xs = ws.map((w) => w.x), ys = ws.map((w) => w.y);
+  const m = 0.06;
+  const [x0, y0] = toPx(sc, Math.min(...xs) - m, Math.max(...ys) + m);
+  const [x1, y1] = toPx(sc, Math.max(...xs) + m, Math.min(...ys) - m);
+  el("rect", { x: x0, y: y0, width: x1 - x0, height: y1 - y0, rx: 8, class: "platform" }, svg);
+  const [cx, cy] = toPx(sc, 0, 0);
+  // m_z dial: a ring; the arc from the top (0) to the handle is m_z (a full half-turn = the moment scale)
+  const R = Math.min(x1 - x0, y1 - y0) * 0.32;
+  el("circle", { cx, cy, r: R, class: "dial" }, svg);
+  const frac = Math.max(-0.999, Math.min(0.999, wrench[2] / sc.moment));
+  const a = frac * Math.PI;  // counter-clockwise positive, from +y (up on the screen)
+  const hx = cx - R * Math.sin(a), hy = cy - R * Math.cos(a);
+  if (Math.abs(frac) > 1e-3) el("path", { d: `M ${cx} ${cy - R} A ${R} ${R} 0 ${Math.abs(a) > Math.PI ? 1 : 0} ${a > 0 ? 0 : 1} ${hx} ${hy}`, class: "dial-arc" }, svg);
+  el("circle", { cx: hx, cy: hy, r: 8, class: "dial-handle", "data-drag": "dial" }, svg);
+  el("text", { x: cx + 6, y: cy - R - 6 }, svg).textContent = `m_z ${wrench[2].toFixed(2)} N·m`;
+  // casters
+  const util = answer ? utilisation(answer) : null;
+  const forces = answer ? contactForces(robot, steering, answer.torques) : null;
+  ws.forEach((w, i) => {
+    const c = Math.cos(steering[i]), s = Math.sin(steering[i]);
+    const [px, py] = toPx(sc, w.x, w.y);
+    const [qx, qy] = toPx(sc, w.x - w.offset * c, w.y - w.offset * s);
+    const deg = (-steering[i] * 180) / Math.PI;
+    if (answer) {  // the grip limit around the contact point: mu N circle, or the Eq. 33 box in the caster frame
+      const g = el("g", { transform: `translate(${qx} ${qy}) rotate(${deg})` }, svg);
+      const hot = util[i] >= 1 - 1e-6 ? " hot" : "";
+      if (answer.normal_forces) {
+        el("circle", { cx: 0, cy: 0, r: view.mu * answer.normal_forces[i] * sc.force * sc.px, class: "grip" + hot }, g);
+      } else {
+        const { lower, upper } = answer.limits;
+        const ax0 = (lower[2 * i] / w.radius) * sc.force * sc.px, ax1 = (upper[2 * i] / w.radius) * sc.force * sc.px;
+        const ay0 = (lower[2 * i + 1] / w.offset) * sc.force * sc.px, ay1 = (upper[2 * i + 1] / w.offset) * sc.force * sc.px;
+        el("rect", { x: ax0, y: -ay1, width: ax1 - ax0, height: ay1 - ay0, class: "grip" + hot }, g);
+      }
+    }
+    el("line", { x1: px, y1: py, x2: qx, y2: qy, class: "arm" }, svg);
+    const wheel = el("g", { transform: `translate(${qx} ${qy}) rotate(${deg})` }, svg);
+    el("rect", { x: -w.radius * sc.px, y: -Math.max(4, 0.35 * w.radius * sc.px), width: 2 * w.radius * sc.px, height: 2 * Math.max(4, 0.35 * w.radius * sc.px), rx: 2, class: "wheel", "data-drag": "wheel", "data-wheel": i }, wheel);
+    el("circle", { cx: px, cy: py, r: 3.5, class: "axis" }, svg);
+    if (answer) {
+      const [fx, fy] = forces[i];
+      arrow(svg, qx, qy, qx + fx * sc.force * sc.px, qy - fy * sc.force * sc.px, "force");
+      const t = el("text", { x: px + (w.x >= 0 ? 8 : -70), y: py + (w.y >= 0 ? -10 : 20), class: "util", "data-util": i }, svg);
+      t.textContent = isFinite(util[i]) ? `${(100 * util[i]).toFixed(0)} % grip` : "∞ (lifted)";
+    }
+  });
+  // the wrench arrow (f_x, f_y) from the reference point, its tip a handle
+  const [tx, ty] = toPx(sc, wrench[0] * sc.wrench, wrench[1] * sc.wrench);
+  arrow(svg, cx, cy, tx, ty, "wrench");
+  el("circle", { cx: tx, cy: ty, r: 10, class: "handle", "data-drag": "wrench" }, svg);
+  el("text", { x: tx + 12, y: ty - 6 }, svg).textContent = `(${wrench[0].toFixed(1)}, ${wrench[1].toFixed(1)}) N`;
+  el("text", { x: 8, y: SIZE - 24, class: "scale" }, svg).textContent = `contact forces: ${(50 / (sc.force * sc.px)).toFixed(0)} N per 50 px`;
+  el("text", { x: 8, y: SIZE - 8, class: "scale" }, svg).textContent = `wrench: ${(50 / (sc.wrench * sc.px)).toFixed(0)} N per 50 px; dial half-turn = ${sc.moment.toFixed(0)} N·m`;
+}
+
+/** The pointer position in the top view's metres. */
+export function fromPx(svg, sc, ev) {
+  const r = svg.getBoundingClientRect();
+  const X = ((ev.clientX - r.left) / r.width) * SIZE, Y = ((ev.clientY - r.top) / r.height) * SIZE;
+  return [(X - SIZE / 2) / sc.px, (SIZE / 2 - Y) / sc.px];
+}
+
+/** The m_z of a pointer on the dial (the inverse of drawTop's mapping). */
+export function dialMoment(sc, x, y) {
+  return (Math.atan2(-x, y) / Math.PI) * sc.moment;
+}
+
+/**
+ * The torque bars: one row per joint, the track spanning [lower, upper] (the widest limit of the joints
+ * sets the scale), the primary answer's bar, ticks for the compared answer and Scheme 1.
+ */
+export function drawBars(box, names, primary, compare, scheme) {
+  box.replaceChildren();
+  if (!primary) return;
+  const { lower, upper } = primary.limits;
+  const span = Math.max(...upper.map(Math.abs), ...lower.map(Math.abs), ...(scheme ? scheme.torques.map(Math.abs) : [0]));
+  const W = 300, X = (t) => W / 2 + (t / span) * (W / 2 - 4);
+  primary.torques.forEach((t, j) => {
+    const name = document.createElement("div");
+    name.className = "name";
+    name.textContent = names[j];
+    name.title = names[j];
+    const svg = el("svg", { viewBox: `0 0 ${W} 22`, preserveAspectRatio: "none" });
+    el("rect", { x: X(lower[j]), y: 3, width: X(upper[j]) - X(lower[j]), height: 16, class: "track" }, svg);
+    const flag = primary.joint_saturation ? primary.joint_saturation[j] : 0;
+    el("rect", { x: Math.min(X(0), X(t)), y: 6, width: Math.abs(X(t) - X(0)), height: 10, class: "bar" + (flag ? " at-limit" : "") }, svg);
+    el("line", { x1: X(0), y1: 1, x2: X(0), y2: 21, class: "zero" }, svg);
+    if (compare && compare.torques) el("line", { x1: X(compare.torques[j]), y1: 2, x2: X(compare.torques[j]), y2: 20, class: "tick-compare" }, svg);
+    if (scheme) el("line", { x1: X(scheme.torques[j]), y1: 2, x2: X(scheme.torques[j]), y2: 20, class: "tick-scheme" }, svg);
+    const val = document.createElement("div");
+    val.className = "val";
+    val.dataset.joint = j;
+    val.dataset.torque = String(t);
+    val.dataset.saturation = String(flag);
+    val.innerHTML = `${t.toFixed(3)} ${flag > 0 ? '<span class="flag" title="at its upper limit">▲</span>' : flag < 0 ? '<span class="flag" title="at its lower limit">▼</span>' : ""}`;
+    box.append(name, svg, val);
+  });
+}
+
+/** The mission's time line: the computed part shaded, per lane (primary, compared, Scheme 1) a mark at
+ * each step where something saturates, sits at a limit or slips, and the play head. */
+export function drawTimeline(svg, steps, lanes, done, head) {
+  svg.replaceChildren();
+  const W = 1000, H = 70, lh = H / 3, X = (k) => (steps > 1 ? (k / (steps - 1)) * W : 0);
+  if (done > 0) el("rect", { x: 0, y: 0, width: X(done - 1), height: H, class: "done" }, svg);
+  for (let l = 1; l < 3; l++) el("line", { x1: 0, y1: l * lh, x2: W, y2: l * lh, class: "lane" }, svg);
+  lanes.forEach((marks, l) => {
+    for (const [k, kind] of marks) el("line", { x1: X(k), y1: l * lh + 2, x2: X(k), y2: (l + 1) * lh - 2, class: kind }, svg);
+  });
+  el("line", { x1: X(head), y1: 0, x2: X(head), y2: H, class: "head" }, svg);
+}

@@ -1,0 +1,257 @@
+"""The service's page (GET /ui, issue 31) in a real browser: Debian's Chromium, headless, driven by
+playwright against real uvicorn servers. What a user sees is checked against the service's own answers
+(/v1/allocate for the same input) and against computations made here (Scheme 1's normal equations, the
+mission's energy by the library's trapezoidal integral of chained in-process steps).
+
+Screenshots go to a temporary folder, or to $PCW_UI_SCREENSHOTS (docs/ui.md's are made with
+PCW_UI_SCREENSHOTS=docs/figures/ui)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from apihelp import TOKEN
+
+from allocator import Allocator, load_robot
+from allocator.energy import trajectory_energy
+
+playwright = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.fail("chromium is not installed (.ci/run installs Debian's chromium package)")
+    with playwright.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def shots(tmp_path_factory):
+    out = Path(os.environ.get("PCW_UI_SCREENSHOTS") or tmp_path_factory.mktemp("ui-shots"))
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+class Page:
+    """A tab on the page with its console's errors collected."""
+
+    def __init__(self, browser, url: str) -> None:
+        self.url = url
+        self.page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        self.page.on("pageerror", lambda e: self.errors.append(f"page error: {e}"))
+
+    def js(self, expr: str):
+        return self.page.evaluate(expr)
+
+    def wait(self, expr: str, timeout: float = 30.0):
+        """Polls a JavaScript expression until it is truthy (the page's CSP forbids playwright's own
+        wait_for_function, which evaluates a string)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            value = self.page.evaluate(expr)
+            if value:
+                return value
+            time.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {expr}; console errors: {self.errors}")
+
+    def settled(self):
+        """Waits until the answer shown is the answer to the current input, and returns the input."""
+        self.wait("!window.pcwUi.configuring && window.pcwUi.primary.answer && !window.pcwUi.busy && "
+                  "!window.pcwUi.dirty && window.pcwUi.since === null")
+        return self.js("({wrench: window.pcwUi.wrench, steering: window.pcwUi.steering, twist: window.pcwUi.twist})")
+
+    def torques(self) -> list[float]:
+        return self.js("[...document.querySelectorAll('#bars .val')].map(e => Number(e.dataset.torque))")
+
+    def flags(self) -> list[int]:
+        return self.js("[...document.querySelectorAll('#bars .val')].map(e => Number(e.dataset.saturation))")
+
+    def choose(self, select: str, value: str) -> None:
+        self.page.select_option(select, value)
+
+    def shot(self, folder: Path, name: str) -> None:
+        self.page.screenshot(path=str(folder / name), full_page=True)
+
+    def close(self) -> None:
+        self.page.close()
+
+
+@pytest.fixture
+def tab(browser, server):
+    t = Page(browser, server.url)
+    t.page.goto(server.url + "/ui")
+    t.wait("document.querySelectorAll('#bars .val').length === 8")
+    yield t
+    t.close()
+
+
+def allocate_like_the_page(server, inp: dict, backend: str, criterion: str = "energy") -> dict:
+    body = {"robot": "paper-4pcw", "state": {"steering": inp["steering"], "twist": inp["twist"]},
+            "wrench": inp["wrench"], "backend": backend, "criterion": criterion}
+    r = httpx.post(server.url + "/v1/allocate", json=body, timeout=60)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_page_loads_and_dragging_the_wrench_changes_torques_equal_to_allocate(tab, server, shots):
+    tab.choose("#backend", "clarabel")  # an interior-point answer: the same with or without a warm start
+    before = tab.settled()
+    shown = tab.torques()
+    ref = allocate_like_the_page(server, before, "clarabel")
+    np.testing.assert_allclose(shown, ref["torques"], atol=1e-7)
+    tab.shot(shots, "ui-interactive.png")
+    handle = tab.page.locator("circle[data-drag=wrench]").bounding_box()
+    x, y = handle["x"] + handle["width"] / 2, handle["y"] + handle["height"] / 2
+    tab.page.mouse.move(x, y)
+    tab.page.mouse.down()
+    tab.page.mouse.move(x + 90, y - 60, steps=12)
+    tab.page.mouse.up()
+    after = tab.settled()
+    assert after["wrench"][:2] != before["wrench"][:2]
+    assert after["wrench"][0] > before["wrench"][0] and after["wrench"][1] > before["wrench"][1]  # right and up
+    moved = tab.torques()
+    assert np.abs(np.array(moved) - shown).max() > 1e-3
+    np.testing.assert_allclose(moved, allocate_like_the_page(server, after, "clarabel")["torques"], atol=1e-7)
+    # the compared allocator (feasible_zone / clarabel) and Scheme 1 on the same input
+    cmp_shown = tab.js("window.pcwUi.compare.answer.torques")
+    np.testing.assert_allclose(cmp_shown, allocate_like_the_page(server, after, "clarabel", "feasible_zone")["torques"],
+                               atol=1e-6)
+    robot = load_robot("paper-4pcw")
+    C = robot.constraint_matrix(after["steering"])
+    np.testing.assert_allclose(tab.js("window.pcwUi.scheme.torques"),
+                               C @ np.linalg.solve(C.T @ C, after["wrench"]), atol=1e-9)
+    # the m_z dial and a wheel's steering angle
+    dial = tab.page.locator("circle[data-drag=dial]").bounding_box()
+    tab.page.mouse.move(dial["x"] + dial["width"] / 2, dial["y"] + dial["height"] / 2)
+    tab.page.mouse.down()
+    tab.page.mouse.move(dial["x"] - 60, dial["y"] + 40, steps=8)
+    tab.page.mouse.up()
+    dialled = tab.settled()
+    assert dialled["wrench"][2] != after["wrench"][2]
+    wheel = tab.page.locator("rect[data-wheel='0']").bounding_box()
+    tab.page.mouse.move(wheel["x"] + wheel["width"] / 2, wheel["y"] + wheel["height"] / 2)
+    tab.page.mouse.down()
+    tab.page.mouse.move(wheel["x"] + 40, wheel["y"] + 60, steps=8)
+    tab.page.mouse.up()
+    steered = tab.settled()
+    assert steered["steering"][0] != dialled["steering"][0] and steered["steering"][1:] == dialled["steering"][1:]
+    np.testing.assert_allclose(tab.torques(), allocate_like_the_page(server, steered, "clarabel")["torques"],
+                               atol=1e-7)
+    assert tab.js("window.pcwUi.latencies.length") >= 3
+    assert tab.errors == []
+
+
+def test_a_saturating_wrench_shows_the_flags(tab, server, shots):
+    tab.page.fill("#fx", "1500")
+    inp = tab.settled()
+    assert inp["wrench"][0] == 1500
+    ref = allocate_like_the_page(server, inp, tab.js("document.getElementById('backend').value"))
+    assert ref["status"] == "saturated"
+    assert tab.page.inner_text("[data-card=primary] .status") == "saturated"
+    assert tab.flags() == ref["joint_saturation"] and any(ref["joint_saturation"])
+    assert tab.page.locator("#bars .flag").count() == sum(1 for f in ref["joint_saturation"] if f)
+    assert "unallocated" in tab.page.inner_text("[data-card=primary]")
+    assert tab.page.inner_text("[data-card=scheme] .status") == "beyond limits"
+    tab.shot(shots, "ui-saturated.png")
+    assert tab.errors == []
+
+
+def test_a_bad_robot_description_shows_the_fields_error_and_the_page_goes_on(tab, shots):
+    tab.choose("#robot-select", "inline")
+    desc = json.loads(tab.page.input_value("#robot-json"))
+    desc["wheels"][1]["offset"] = 0.0
+    tab.page.fill("#robot-json", json.dumps(desc))
+    tab.page.click("#robot-apply")
+    tab.wait("document.getElementById('robot-error').textContent.length > 0")
+    assert tab.page.inner_text("#robot-error").startswith("robot.wheels[1].offset:")
+    tab.shot(shots, "ui-bad-robot.png")
+    tab.page.fill("#robot-json", "{not json")
+    tab.page.click("#robot-apply")
+    tab.wait("document.getElementById('robot-error').textContent.startsWith('robot: not JSON')")
+    tab.choose("#robot-select", "urdf")
+    tab.page.fill("#urdf-text", "<robot name='x'><link name='a'></robot>")
+    tab.page.click("#urdf-convert")
+    tab.wait("document.getElementById('robot-error').dataset.field === 'urdf'")
+    desc["wheels"][1]["offset"] = 0.03  # a valid inline robot: the page allocates for it
+    tab.choose("#robot-select", "inline")
+    tab.page.fill("#robot-json", json.dumps(desc))
+    tab.page.click("#robot-apply")
+    tab.settled()
+    assert tab.page.inner_text("#robot-error") == ""
+    tab.choose("#robot-select", "paper-4pcw")
+    tab.settled()
+    assert len(tab.torques()) == 8
+
+
+def test_the_dash_mission_plays_to_its_end_with_the_energy_of_chained_steps(tab, server, shots):
+    tab.choose("#backend", "clarabel")
+    tab.choose("#traction", "circle")
+    tab.settled()
+    tab.choose("#mission-select", "dash")
+    tab.page.click("#mission-load")
+    tab.wait("document.getElementById('mission-info').dataset.state === 'ready'", timeout=60)
+    tab.choose("#mission-speed", "16")
+    tab.page.click("#mission-play")
+    tab.wait("document.getElementById('mission-info').dataset.state === 'ended'", timeout=60)
+    steps = tab.js("window.pcwUi.mission.data.steps")
+    assert tab.js("document.getElementById('mission-info').dataset.step") == str(steps - 1)
+    shown = float(tab.js("document.querySelector('[data-track=primary]').dataset.energy"))
+    d = httpx.get(server.url + "/v1/missions/dash", timeout=60).json()
+    desc = dict(d["robot"], traction=dict(d["robot"]["traction"], model="circle", mu=0.6))
+    alloc = Allocator(load_robot(desc), "energy", "clarabel")
+    tau = [alloc.step(d["steering"][k], d["wrench"][k], joint_velocity=d["joint_velocity"][k],
+                      acceleration=d["acceleration"][k]).torques for k in range(steps)]
+    robot = load_robot(desc)
+    e = trajectory_energy(np.array(d["time"]), np.array(tau), np.array(d["joint_velocity"]), robot.kappa_a,
+                          robot.kappa_b).total
+    assert shown == pytest.approx(e, rel=1e-6)
+    # where Scheme 1 stays within the motors' limits and grips (so it was a candidate), it costs no less
+    cheaper = tab.js("""(() => { const t = window.pcwUi.mission.tracks, bad = new Set(t.scheme.marks.map(m => m[0]));
+        let n = 0, worse = 0; for (let k = 0; k < t.primary.done; k++) { if (bad.has(k)) continue; n++;
+        if (t.primary.power[k] > t.scheme.power[k] + 1e-6) worse++; } return [n, worse]; })()""")
+    assert cheaper[0] > 0 and cheaper[1] == 0, cheaper
+    marks = tab.js("document.querySelectorAll('#timeline line.slip, #timeline line.limit, #timeline line.sat').length")
+    assert marks > 0  # the dash's launch and stop load the casters to their grip (docs/traction.md)
+    tab.shot(shots, "ui-mission-dash.png")
+    tab.page.fill("#scrub", "10")
+    tab.wait("document.getElementById('mission-info').dataset.step === '10'")
+    tab.page.click("#mission-exit")
+    tab.settled()
+
+
+def test_with_a_token_the_page_asks_for_it_and_works_with_it(browser, auth_server, shots):
+    t = Page(browser, auth_server.url)
+    try:
+        t.page.goto(auth_server.url + "/ui")
+        t.wait("document.getElementById('token-dialog').open")
+        t.page.fill("#token-input", "wrong")
+        t.page.click("#token-submit")
+        t.wait("document.getElementById('token-error').textContent.includes('refused')")
+        t.shot(shots, "ui-token.png")
+        t.page.fill("#token-input", TOKEN)
+        t.page.click("#token-submit")
+        t.wait("document.querySelectorAll('#bars .val').length === 8")
+        t.settled()
+        assert t.js("window.pcwUi.primary.ready") is True  # the stream opened with the token as its subprotocol
+        assert t.js("sessionStorage.getItem('pcw-token')") == TOKEN
+        assert TOKEN not in t.page.url
+        t.page.fill("#fx", "60")
+        assert t.settled()["wrench"][0] == 60
+    finally:
+        t.close()
