@@ -111,6 +111,11 @@ def _static_specs() -> tuple:
                     "DAQP (dual active-set QP solver) through its own API; one daqp.Model per structure, updated "
                     "in place with the data that changed and warm-started from its working set (barrier "
                     "criteria by SQP).", circle="polygon"),
+        _spec("dual", "dual", CONVEX_CRITERIA, True, ("numpy",),
+                    "The three-unknown dual method for the separable criteria: per-joint closed forms (or 1-D "
+                    "roots for the barriers) of the multiplier lambda of C^T tau = F, a semismooth Newton ascent "
+                    "in R^3 warm-started from the previous step's lambda, a Farkas certificate when the wrench is "
+                    "out of reach; compiled by numba. Box traction only."),
         _spec("clarabel", "clarabel", CONVEX_CRITERIA, True, ("clarabel",),
                     "Clarabel (interior-point conic solver) through its own API.", circle="cone"),
         _spec("cvxpy", "cvxpy", CONVEX_CRITERIA, True, ("cvxpy",),

@@ -1,0 +1,105 @@
+"""The `dual` backend: the three-unknown dual method for the separable convex criteria (min_norm, energy,
+feasible_zone, energy_zone; smoothed, and exact at delta = 0) under C^T tau = F and per-joint boxes.
+
+Whatever the number of casters, the unknown is the multiplier lambda in R^3 of C^T tau = F; each joint's torque
+is a closed-form or one-dimensional function of (C lambda)_j (solvers.dual_kernel). The kernel is compiled by
+numba (solvers.compiled). Each step starts from the previous step's multiplier of the same structure; a wrench
+beyond reach ends with a Farkas certificate (Solution.info["certificate"]), and the interface's saturation
+step follows. Derivation and convergence: docs/solvers.md, "The dual method".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from allocator.criteria import Criterion
+from allocator.problem import AllocationProblem, Solution
+from solvers import dual_kernel as K
+from solvers.qp import accept, check_convex, classify_failure, energy_coefficients
+
+MAX_ITERATIONS = 100  # Newton steps (a warm step takes 0-2, a cold one 3-10 on the agreement corpus)
+STALL_RTOL = 1e-9  # a stalled line search is accepted when max |F - C^T tau| <= STALL_RTOL (1 + max |F|)
+
+
+def joint_terms(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(q, c, lin, zw) of h_j(tau) = q_j tau^2 + c_j A_delta(tau) + lin_j tau + zw / g_j(tau) (+ a constant),
+    the kernel's form of the criterion, from its parts (CriterionInfo: quadratic, energy, barrier)."""
+    info = crit.info
+    m = crit.lower.shape[0]
+    q, c, lin = np.zeros(m), np.zeros(m), np.zeros(m)
+    if info.quadratic:
+        q = q + crit.weights
+    if info.energy:
+        kb, ce, le = energy_coefficients(crit)
+        q, c, lin = q + kb, c + ce, lin + le
+    zw = crit.barrier_weight if info.barrier else 0.0
+    return q, c, lin, float(zw)
+
+
+def degenerate_joints(q: np.ndarray, c: np.ndarray, zw: float, delta: float) -> np.ndarray:
+    """Joints whose term is not strictly convex (no kappa_b and, at delta = 0 or without c, no curvature
+    anywhere): their tau(y) is set-valued and the dual gives no torque there."""
+    if zw > 0.0:
+        return np.zeros(q.shape[0], dtype=bool)
+    return (q <= 0.0) & ((delta <= 0.0) | (c <= 0.0))
+
+
+class DualBackend:
+    circle = ""  # friction circles: not solved (docs/solvers.md)
+
+    def __init__(self, name: str = "dual") -> None:
+        self.name = name
+        self._multipliers: dict = {}  # structure -> the last optimal step's lambda
+
+    def reset(self) -> None:
+        """Forget the multipliers: the next solve starts cold, as a new backend's."""
+        self._multipliers.clear()
+
+    def solve(self, problem: AllocationProblem) -> Solution:
+        refused = check_convex(problem, self.name)
+        if refused is not None:
+            return refused
+        crit = problem.criterion
+        q, c, lin, zw = joint_terms(crit)
+        delta = float(crit.delta) if crit.info.energy else 0.0
+        bad = np.flatnonzero(degenerate_joints(q, c, zw, delta))
+        if bad.size:
+            return Solution(None, "failed", message=f"{self.name}: joint {int(bad[0])}'s criterion term is not "
+                            "strictly convex (kappa_b = 0 and, at delta = 0 or with kappa_a = qd = 0, no "
+                            "curvature): the dual method needs one; use daqp, osqp or clarabel")
+        key = (problem.structure_key, crit.name)
+        previous = self._multipliers.get(key)
+        lam = np.zeros(3) if previous is None else previous.copy()
+        lo, up = problem.lower, problem.upper
+        tau = np.minimum(np.maximum(problem.warm_start, lo), up) if problem.warm_start is not None \
+            else 0.5 * (lo + up)
+        certificate = np.zeros(3)
+        cap = min(MAX_ITERATIONS, problem.options.max_iterations)
+        C = np.ascontiguousarray(problem.C)
+        start = tau.copy()
+        outcome, its, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, lam,
+                                              previous is not None, tau, cap, certificate)
+        if previous is not None and outcome in (K.NOT_CONVERGED, K.STALLED):
+            # a multiplier far from this step's (after a saturated step's boundary target, say) can leave the
+            # barrier joints pinned at their limits, where the Newton matrix is tiny: start again cold
+            tau = start
+            outcome, more, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, lam, False,
+                                                   tau, cap, certificate)
+            its += more
+        info = {"outcome": K.OUTCOMES[outcome], "multiplier": lam}
+        if outcome == K.INFEASIBLE:
+            self._multipliers.pop(key, None)
+            return Solution(None, "infeasible", its, message=f"{self.name}: Farkas certificate "
+                            f"{certificate.tolist()}", info=dict(info, certificate=certificate))
+        if outcome == K.OPTIMAL or (outcome == K.STALLED and residual <= STALL_RTOL * (1.0 + problem.wrench_magnitude)):
+            sol = accept(problem, tau, self.name, iterations=its, info=info)
+            if sol.status == "optimal":
+                self._multipliers[key] = lam
+            return sol
+        self._multipliers.pop(key, None)
+        return classify_failure(problem, self.name, f"{K.OUTCOMES[outcome]} after {its} Newton steps "
+                                f"(max |F - C^T tau| = {residual:.3g})")
+
+
+def create(name: str = "dual") -> DualBackend:
+    return DualBackend(name)

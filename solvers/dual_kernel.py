@@ -1,0 +1,311 @@
+"""The dual method's kernels: every separable criterion under C^T tau = F and per-joint boxes, through its
+three-unknown dual (docs/solvers.md, "The dual method", has the derivation and the convergence argument).
+
+Each joint's term is h_j(tau) = q_j tau^2 + c_j A_delta(tau) + lin_j tau + zw / ((u_j - tau)(tau - l_j)) (the
+last term only when zw > 0), which covers min_norm (q = w), the energy (q = kappa_b, c = kappa_a + |qd|/2,
+lin = qd/2: solvers.qp.energy_coefficients' split), feasible_zone (zw = 1) and energy_zone. For a multiplier
+lambda in R^3 with y = C lambda, tau_j(y_j) = argmin over [l_j, u_j] of h_j(tau) - y_j tau: closed form for the
+box criteria, a safeguarded one-dimensional Newton root of h_j'(tau) = y_j for the barriers. The dual function
+g(lambda) = sum_j [h_j(tau_j) - y_j tau_j] + lambda^T F is concave with gradient F - C^T tau(lambda); it is
+maximised by a regularised semismooth Newton method with an Armijo line search.
+
+Written in the subset of Python that numba compiles (solvers.compiled.kernel): scalars, loops and arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from solvers.compiled import kernel
+
+# the outcome of dual_solve, defined once
+OPTIMAL = 0  # max |F - C^T tau| within the tolerance
+INFEASIBLE = 1  # a Farkas certificate v: F^T v > max over the box of (C v)^T tau
+NOT_CONVERGED = 2  # the iteration cap
+STALLED = 3  # the line search found no ascent (floating-point resolution): the caller checks the residual
+OUTCOMES = ("optimal", "infeasible", "iteration cap reached", "stalled")
+
+RESIDUAL_RTOL = 1e-13  # converged: max |F - C^T tau| <= RESIDUAL_RTOL (1 + max|F| + capacity)
+CERTIFICATE_RTOL = 1e-9  # F^T v - sigma(C v) > CERTIFICATE_RTOL (|F^T v| + sum_j |(C v)_j| max(|l_j|, |u_j|))
+ARMIJO = 1e-4  # sufficient ascent of the line search
+ROOT_ITERATIONS = 200  # cap of a barrier joint's safeguarded Newton (bisection alone needs ~1100 at most)
+
+
+@kernel
+def envelope(t: float, delta: float) -> tuple[float, float, float]:
+    """A_delta(t) (the Moreau envelope of |.|, |.| at delta = 0) and its first and second derivatives."""
+    a = abs(t)
+    sign = 1.0 if t > 0.0 else (-1.0 if t < 0.0 else 0.0)
+    if delta <= 0.0:
+        return a, sign, 0.0
+    if a <= delta:
+        return t * t / (2.0 * delta), t / delta, 1.0 / delta
+    return a - 0.5 * delta, sign, 0.0
+
+
+@kernel
+def zone(t: float, lo: float, up: float) -> tuple[float, float, float]:
+    """1/g (Eq. 37's term) with g = (u - t)(t - l), and its first and second derivatives (inside the box)."""
+    g = (up - t) * (t - lo)
+    g1 = up + lo - 2.0 * t
+    return 1.0 / g, -g1 / (g * g), (2.0 * g1 * g1 + 2.0 * g) / (g * g * g)
+
+
+@kernel
+def joint_value(t: float, q: float, c: float, lin: float, lo: float, up: float, zw: float, delta: float) -> float:
+    """h_j(t)."""
+    h = q * t * t + lin * t
+    if c != 0.0:
+        h += c * envelope(t, delta)[0]
+    if zw > 0.0:
+        h += zw * zone(t, lo, up)[0]
+    return h
+
+
+@kernel
+def joint_slope(t: float, q: float, c: float, lin: float, lo: float, up: float, zw: float,
+                delta: float) -> tuple[float, float]:
+    """h_j'(t) and h_j''(t) of a barrier joint, strictly inside its box (away from the kink at delta = 0)."""
+    _, a1, a2 = envelope(t, delta)
+    _, z1, z2 = zone(t, lo, up)
+    return 2.0 * q * t + c * a1 + lin + zw * z1, 2.0 * q + c * a2 + zw * z2
+
+
+@kernel
+def joint_response(y: float, q: float, c: float, lin: float, lo: float, up: float, zw: float, delta: float,
+                   guess: float) -> tuple[float, float]:
+    """(tau_j, d tau_j / d y_j): the minimiser of h_j(tau) - y tau over the box and its derivative (0 where
+    tau_j sits on a limit or at the kink of the exact energy). guess: a barrier joint's Newton start."""
+    s = y - lin
+    if zw <= 0.0:  # a box criterion: closed form, then clipped
+        sign = 1.0 if s > 0.0 else -1.0
+        if delta > 0.0 and (2.0 * q + c / delta) * delta >= abs(s):  # inside the smoothing zone
+            a = 2.0 * q + c / delta
+            t, d = (s / a, 1.0 / a) if a > 0.0 else (0.0, 0.0)
+        elif delta <= 0.0 and abs(s) <= c:  # the kink of |.|: tau = 0 for a whole interval of prices
+            t, d = 0.0, 0.0
+        elif q > 0.0:
+            t, d = (s - c * sign) / (2.0 * q), 0.5 / q
+        else:  # no curvature beyond the smoothing zone: the limit in the price's direction
+            t, d = sign * math.inf, 0.0
+        if t < lo:
+            return lo, 0.0
+        if t > up:
+            return up, 0.0
+        return t, d
+    a, b = lo, up  # the root of h'(t) = y in the open box, bracketed
+    if delta <= 0.0 and c > 0.0 and lo < 0.0 < up:  # the exact energy's kink at 0 lies inside
+        base = lin + zw * zone(0.0, lo, up)[1]
+        if base - c <= y <= base + c:
+            return 0.0, 0.0
+        if y < base - c:
+            b = 0.0
+        else:
+            a = 0.0
+    t = guess if a < guess < b else 0.5 * (a + b)
+    for _ in range(ROOT_ITERATIONS):
+        h1, h2 = joint_slope(t, q, c, lin, lo, up, zw, delta)
+        r = h1 - y
+        if r > 0.0:
+            b = t
+        elif r < 0.0:
+            a = t
+        else:
+            break
+        step = t - r / h2
+        if not a < step < b:
+            step = 0.5 * (a + b)
+        if step == t or not a < step < b:
+            break
+        t = step
+    return t, 1.0 / joint_slope(t, q, c, lin, lo, up, zw, delta)[1]
+
+
+@kernel
+def respond(C: np.ndarray, lam: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
+            up: np.ndarray, zw: float, delta: float, tau: np.ndarray, D: np.ndarray) -> float:
+    """tau(lambda) and D = d tau / d y into tau (read first as the barrier joints' guesses) and D; returns
+    sum_j [h_j(tau_j) - y_j tau_j], the dual function without lambda^T F."""
+    value = 0.0
+    for j in range(C.shape[0]):
+        y = C[j, 0] * lam[0] + C[j, 1] * lam[1] + C[j, 2] * lam[2]
+        t, d = joint_response(y, q[j], c[j], lin[j], lo[j], up[j], zw, delta, tau[j])
+        tau[j] = t
+        D[j] = d
+        value += joint_value(t, q[j], c[j], lin[j], lo[j], up[j], zw, delta) - y * t
+    return value
+
+
+@kernel
+def wrench_gap(C: np.ndarray, F: np.ndarray, tau: np.ndarray, out: np.ndarray) -> float:
+    """out = F - C^T tau (the dual gradient); returns max |out|."""
+    worst = 0.0
+    for k in range(3):
+        s = F[k]
+        for j in range(C.shape[0]):
+            s -= C[j, k] * tau[j]
+        out[k] = s
+        worst = max(worst, abs(s))
+    return worst
+
+
+@kernel
+def farkas_excess(C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray,
+                  v: np.ndarray) -> tuple[float, float]:
+    """(F^T v - sigma(C v), scale): sigma(y) = max over the box of y^T tau; an excess above
+    CERTIFICATE_RTOL * scale proves that no tau in the box meets F (Farkas' lemma)."""
+    fv = F[0] * v[0] + F[1] * v[1] + F[2] * v[2]
+    support = 0.0
+    scale = abs(fv)
+    for j in range(C.shape[0]):
+        y = C[j, 0] * v[0] + C[j, 1] * v[1] + C[j, 2] * v[2]
+        support += up[j] * y if y > 0.0 else lo[j] * y
+        scale += abs(y) * max(abs(lo[j]), abs(up[j]))
+    return fv - support, scale
+
+
+@kernel
+def newton_direction(C: np.ndarray, D: np.ndarray, grad: np.ndarray, rho: float, floor: float,
+                     d: np.ndarray) -> None:
+    """d = (M + mu I)^-1 grad with M = C^T diag(D) C and mu = rho max(trace(M) / 3, floor) (the regularisation
+    relative to M's own scale), by the Cholesky factors of the 3x3 matrix (positive definite)."""
+    M = np.zeros((3, 3))
+    for j in range(C.shape[0]):
+        w = D[j]
+        if w != 0.0:
+            for a in range(3):
+                for b in range(a + 1):
+                    M[a, b] += w * C[j, a] * C[j, b]
+    mu = rho * max((M[0, 0] + M[1, 1] + M[2, 2]) / 3.0, floor)
+    for a in range(3):
+        M[a, a] += mu
+    L = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(a + 1):
+            s = M[a, b]
+            for k in range(b):
+                s -= L[a, k] * L[b, k]
+            L[a, b] = math.sqrt(max(s, 1e-300)) if a == b else s / L[b, b]
+    z = np.zeros(3)
+    for a in range(3):
+        s = grad[a]
+        for k in range(a):
+            s -= L[a, k] * z[k]
+        z[a] = s / L[a, a]
+    for a in range(2, -1, -1):
+        s = z[a]
+        for k in range(a + 1, 3):
+            s -= L[k, a] * d[k]
+        d[a] = s / L[a, a]
+
+
+@kernel
+def reference_curvature(C: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
+                        up: np.ndarray, zw: float, delta: float, D: np.ndarray) -> float:
+    """D_j = 1 / h_j'' at the box's centre as if no limit and no kink were active (the scale of the Newton
+    matrix when every joint is free); returns trace(C^T diag(D) C) / 3 (the regularisation's scale)."""
+    total = 0.0
+    for j in range(C.shape[0]):
+        mid = 0.5 * (lo[j] + up[j])
+        h2 = 2.0 * q[j]
+        if delta > 0.0:
+            h2 += c[j] / delta
+        if zw > 0.0:
+            h2 += zw * zone(mid, lo[j], up[j])[2]
+        D[j] = 1.0 / h2 if h2 > 0.0 else 0.0
+        total += D[j] * (C[j, 0] ** 2 + C[j, 1] ** 2 + C[j, 2] ** 2)
+    return total / 3.0
+
+
+@kernel
+def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
+               up: np.ndarray, zw: float, delta: float, lam: np.ndarray, warm: bool, tau: np.ndarray,
+               max_iterations: int, certificate: np.ndarray) -> tuple[int, int, float]:
+    """Maximise the dual g(lambda) from lam (warm) or from one Newton step of the all-free model (cold).
+
+    lam (3) and tau (m; read as the barrier joints' guesses) are overwritten with the last iterate; certificate
+    (3) receives the Farkas direction when the outcome is INFEASIBLE. Returns (outcome, iterations,
+    max |F - C^T tau|)."""
+    m = C.shape[0]
+    D = np.empty(m)
+    tau_t = np.empty(m)
+    D_t = np.empty(m)
+    lam_t = np.empty(3)
+    grad = np.empty(3)
+    grad_t = np.empty(3)
+    d = np.empty(3)
+    f_max = max(abs(F[0]), abs(F[1]), abs(F[2]))
+    capacity = 0.0
+    for k in range(3):
+        s = 0.0
+        for j in range(m):
+            s += abs(C[j, k]) * max(abs(lo[j]), abs(up[j]))
+        capacity = max(capacity, s)
+    scale = 1.0 + f_max + capacity
+    tol = RESIDUAL_RTOL * scale
+    m_ref = reference_curvature(C, q, c, lin, lo, up, zw, delta, D)
+    if m_ref <= 0.0:
+        m_ref = 1.0
+    if not warm:  # lambda_0: the Newton step from 0 of the model in which every joint is free
+        lam[:] = 0.0
+        respond(C, lam, q, c, lin, lo, up, zw, delta, tau, D_t)
+        wrench_gap(C, F, tau, grad)
+        newton_direction(C, D, grad, 1e-12, m_ref, lam)
+    value = respond(C, lam, q, c, lin, lo, up, zw, delta, tau, D) + lam[0] * F[0] + lam[1] * F[1] + lam[2] * F[2]
+    residual = wrench_gap(C, F, tau, grad)
+    for it in range(max_iterations):
+        if residual <= tol:
+            return OPTIMAL, it, residual
+        newton_direction(C, D, grad, 1e-12 + min(1e-3, residual / scale), 1e-10 * m_ref, d)
+        for v in (d, lam):
+            excess, size = farkas_excess(C, F, lo, up, v)
+            if size > 0.0 and excess > CERTIFICATE_RTOL * size:
+                certificate[:] = v
+                return INFEASIBLE, it, residual
+        slope = grad[0] * d[0] + grad[1] * d[1] + grad[2] * d[2]
+        step = 1.0
+        accepted = False
+        for _ in range(64):
+            for k in range(3):
+                lam_t[k] = lam[k] + step * d[k]
+            tau_t[:] = tau
+            value_t = respond(C, lam_t, q, c, lin, lo, up, zw, delta, tau_t, D_t)
+            value_t += lam_t[0] * F[0] + lam_t[1] * F[1] + lam_t[2] * F[2]
+            residual_t = wrench_gap(C, F, tau_t, grad_t)
+            if value_t >= value + ARMIJO * step * slope:
+                accepted = True
+            elif residual_t <= 0.5 * residual and value_t >= value - 1e-14 * (1.0 + abs(value)):
+                accepted = True  # at floating-point resolution of g, the gradient still falls
+            if accepted:
+                break
+            step *= 0.5
+        if not accepted:
+            return STALLED, it, residual
+        lam[:] = lam_t
+        tau[:] = tau_t
+        D[:] = D_t
+        grad[:] = grad_t
+        value, residual = value_t, residual_t
+    if residual <= tol:
+        return OPTIMAL, max_iterations, residual
+    return NOT_CONVERGED, max_iterations, residual
+
+
+@kernel
+def dual_solve_batch(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray,
+                     lo: np.ndarray, up: np.ndarray, zw: float, delta: float, max_iterations: int,
+                     tau: np.ndarray, lam: np.ndarray, outcome: np.ndarray, iterations: np.ndarray,
+                     residual: np.ndarray) -> None:
+    """dual_solve for N independent problems (C: N x m x 3; F: N x 3; q, c, lin, lo, up: N x m), each from a
+    cold start, on one core; results into tau (N x m), lam (N x 3), outcome, iterations and residual (N)."""
+    certificate = np.empty(3)
+    for k in range(C.shape[0]):
+        for j in range(C.shape[1]):
+            tau[k, j] = 0.5 * (lo[k, j] + up[k, j])
+        o, its, r = dual_solve(C[k], F[k], q[k], c[k], lin[k], lo[k], up[k], zw, delta, lam[k], False, tau[k],
+                               max_iterations, certificate)
+        outcome[k] = o
+        iterations[k] = its
+        residual[k] = r
