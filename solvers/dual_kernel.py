@@ -30,6 +30,8 @@ OUTCOMES = ("optimal", "infeasible", "iteration cap reached", "stalled")
 RESIDUAL_RTOL = 1e-13  # converged: max |F - C^T tau| <= RESIDUAL_RTOL (1 + max|F| + capacity)
 CERTIFICATE_RTOL = 1e-9  # F^T v - sigma(C v) > CERTIFICATE_RTOL (|F^T v| + sum_j |(C v)_j| max(|l_j|, |u_j|))
 ARMIJO = 1e-4  # sufficient ascent of the line search
+LINE_SEARCH_HALVINGS = 80
+STEP_GROWTH = 10.0  # a Newton step moves lambda by at most this times max(|lambda|, (1 + |F|) / the Newton scale)
 ROOT_ITERATIONS = 200  # cap of a barrier joint's safeguarded Newton (bisection alone needs ~1100 at most)
 
 
@@ -226,7 +228,7 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     """Maximise the dual g(lambda) from lam (warm) or from one Newton step of the all-free model (cold).
 
     lam (3) and tau (m; read as the barrier joints' guesses) are overwritten with the last iterate; certificate
-    (3) receives the Farkas direction when the outcome is INFEASIBLE. Returns (outcome, iterations,
+    (3) receives the Farkas direction (max |v_k| = 1) when the outcome is INFEASIBLE. Returns (outcome, iterations,
     max |F - C^T tau|)."""
     m = C.shape[0]
     D = np.empty(m)
@@ -248,6 +250,7 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     m_ref = reference_curvature(C, q, c, lin, lo, up, zw, delta, D)
     if m_ref <= 0.0:
         m_ref = 1.0
+    first = 0 if warm else 1  # the cold start's step counts as an iteration
     if not warm:  # lambda_0: the Newton step from 0 of the model in which every joint is free
         lam[:] = 0.0
         respond(C, lam, q, c, lin, lo, up, zw, delta, tau, D_t)
@@ -257,17 +260,21 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     residual = wrench_gap(C, F, tau, grad)
     for it in range(max_iterations):
         if residual <= tol:
-            return OPTIMAL, it, residual
-        newton_direction(C, D, grad, 1e-12 + min(1e-3, residual / scale), 1e-10 * m_ref, d)
+            return OPTIMAL, it + first, residual
+        newton_direction(C, D, grad, 1e-12 + min(1e-10, residual / scale), 1e-10 * m_ref, d)
         for v in (d, lam):
             excess, size = farkas_excess(C, F, lo, up, v)
             if size > 0.0 and excess > CERTIFICATE_RTOL * size:
-                certificate[:] = v
-                return INFEASIBLE, it, residual
+                certificate[:] = v / max(abs(v[0]), abs(v[1]), abs(v[2]))
+                return INFEASIBLE, it + first, residual
         slope = grad[0] * d[0] + grad[1] * d[1] + grad[2] * d[2]
-        step = 1.0
+        # a step at most STEP_GROWTH times the multiplier's size (or its natural scale F / M): where the Newton
+        # matrix is (nearly) singular, every joint at a limit or at a kink, d is long along the flat directions
+        length = max(abs(d[0]), abs(d[1]), abs(d[2]))
+        reach = STEP_GROWTH * max(abs(lam[0]), abs(lam[1]), abs(lam[2]), (1.0 + f_max) / m_ref)
+        step = 1.0 if length <= reach else reach / length
         accepted = False
-        for _ in range(64):
+        for _ in range(LINE_SEARCH_HALVINGS):
             for k in range(3):
                 lam_t[k] = lam[k] + step * d[k]
             tau_t[:] = tau
@@ -282,15 +289,15 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
                 break
             step *= 0.5
         if not accepted:
-            return STALLED, it, residual
+            return STALLED, it + first, residual
         lam[:] = lam_t
         tau[:] = tau_t
         D[:] = D_t
         grad[:] = grad_t
         value, residual = value_t, residual_t
     if residual <= tol:
-        return OPTIMAL, max_iterations, residual
-    return NOT_CONVERGED, max_iterations, residual
+        return OPTIMAL, max_iterations + first, residual
+    return NOT_CONVERGED, max_iterations + first, residual
 
 
 @kernel
