@@ -5,6 +5,7 @@ once, step every control tick), `allocate()` (one shot), the problem and result 
 """
 
 from .backends import backend_specs, installed_backends
+from .batch import BatchResult
 from .criteria import CRITERIA, Criterion, CriterionInfo
 from .errors import (
     AllocationInputError,
@@ -21,7 +22,7 @@ from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solut
 from .robot import Robot, load_robot
 
 __all__ = [
-    "Allocator", "allocate", "load_robot", "build_problem", "make_options", "solve_with",
+    "Allocator", "BatchResult", "allocate", "load_robot", "build_problem", "make_options", "solve_with",
     "Robot", "AllocationProblem", "AllocationResult", "Options", "Solution", "Criterion", "CriterionInfo",
     "CRITERIA", "STARTS", "PRESETS", "backend_specs", "installed_backends",
     "AllocatorError", "AllocationInputError", "BackendFailure", "TimeLimitReached",

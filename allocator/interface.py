@@ -21,6 +21,7 @@ from typing import TypeVar
 import numpy as np
 
 from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_supports, installed_backends
+from .batch import BatchResult, assemble_batch, batch_states, residuals, wrench_tolerances
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure
 from .feasibility import wrench_tolerance
@@ -383,6 +384,41 @@ class Allocator:
             if after_each is not None:
                 after_each(k, results[-1])
         return results
+
+    def step_batch(self, steering: np.ndarray | Sequence[VectorLike], wrench: np.ndarray | Sequence[VectorLike],
+                   joint_velocity: np.ndarray | Sequence[VectorLike] | None = None, *,
+                   twist: np.ndarray | Sequence[VectorLike] | None = None) -> BatchResult:
+        """N independent states at once (SPEC section 9): steering (N, n), wrench (N, 3), joint_velocity (N, m)
+        or twist (N, 3). No state is warm-started from another (nor from the previous step); each answer is the
+        one `step` gives that state. A backend with a batch solver (dual) solves the states it can take whole in
+        one compiled loop (allocator/batch.py); the others go through `step`'s path one by one."""
+        t0 = time.perf_counter()
+        robot = self.robot
+        C, F, phi, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
+        N, m = F.shape[0], robot.m
+        lower, upper = robot.static_limits
+        whole = getattr(self._backend, "solve_batch", None)
+        if whole is None or robot.traction_model != "box" or self.failed_joints or not self._static_free \
+                or (qd is not None and (robot.limits_depend_on_velocity or robot.has_friction)):
+            whole = None
+        crit = self._criterion.on(lower, upper, np.zeros((N, m)) if qd is None else qd)
+        if whole is not None and N:
+            tau, solved, iterations = whole(C, F, lower, upper, crit)
+            solved &= np.abs(residuals(C, F, tau)).max(axis=1) <= wrench_tolerances(C, F, lower, upper)
+        else:
+            tau, solved, iterations = np.zeros((N, m)), np.zeros(N, dtype=bool), np.full(N, -1)
+
+        def step(k: int) -> AllocationResult:
+            try:
+                return run(self._backend, self.spec.name, _problem(
+                    robot, self._criterion, self.options, phi[k], F[k], None if qd is None else qd[k], None, None,
+                    None, self.failed_joints))
+            except BackendFailure as e:
+                e.item = k
+                raise
+
+        return assemble_batch(C, F, tau, solved, iterations, crit, lower, upper, step, self.spec.name,
+                              lambda: (time.perf_counter() - t0) * 1e3)
 
     def reset(self) -> None:
         """Forget the warm start and whatever the backend carried over: the next step answers as a fresh

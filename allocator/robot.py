@@ -178,6 +178,13 @@ class Robot:
         K, k0 = self._C_map
         return (K @ np.concatenate((np.cos(phi), np.sin(phi))) + k0).reshape(-1, 3)
 
+    def constraint_matrices_of(self, phi: np.ndarray) -> np.ndarray:
+        """C of N states at once, shape (N, 2n, 3), from steering angles already checked, shape (N, n): the same
+        linear map of Eq. 4 as constraint_matrix_of, one product for the whole batch."""
+        K, k0 = self._C_map
+        trig = np.concatenate((np.cos(phi), np.sin(phi)), axis=1)
+        return (trig @ K.T + k0).reshape(phi.shape[0], self.m, 3)
+
     def constraint_matrix_dot(self, steering, steering_rate) -> np.ndarray:
         """Cdot given steering rates, shape (2n, 3)."""
         return kinematics.constraint_matrix_dot(self.x, self.y, self.radius, self.offset,

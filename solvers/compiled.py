@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 _F = TypeVar("_F", bound=Callable)
 
@@ -18,6 +18,7 @@ FALLBACK_MESSAGE = ("numba is not installed: the dual backend's kernels run as p
                     "per step (install it with `pip install -c constraints.txt numba`, a dependency of "
                     "pcw-allocator)")
 
+numba: Any
 try:  # pragma: no branch - which one depends on the environment
     import numba
 except ImportError:  # the fallback: the kernels as written
@@ -35,4 +36,5 @@ def kernel(function: _F) -> _F:
     if not COMPILED:
         function.py_func = function  # type: ignore[attr-defined]
         return function
-    return numba.njit(cache=True, nogil=True)(function)  # type: ignore[union-attr]
+    compiled: _F = numba.njit(cache=True, nogil=True)(function)
+    return compiled

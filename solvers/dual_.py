@@ -27,7 +27,7 @@ def joint_terms(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray, fl
     info = crit.info
     m = crit.lower.shape[0]
     q, c, lin = np.zeros(m), np.zeros(m), np.zeros(m)
-    if info.quadratic:
+    if info.quadratic and crit.weights is not None:
         q = q + crit.weights
     if info.energy:
         kb, ce, le = energy_coefficients(crit)
@@ -40,7 +40,7 @@ def degenerate_joints(q: np.ndarray, c: np.ndarray, zw: float, delta: float) -> 
     """Joints whose term is not strictly convex (no kappa_b and, at delta = 0 or without c, no curvature
     anywhere): their tau(y) is set-valued and the dual gives no torque there."""
     if zw > 0.0:
-        return np.zeros(q.shape[0], dtype=bool)
+        return np.zeros(np.shape(q), dtype=bool)
     return (q <= 0.0) & ((delta <= 0.0) | (c <= 0.0))
 
 
@@ -99,6 +99,32 @@ class DualBackend:
         self._multipliers.pop(key, None)
         return classify_failure(problem, self.name, f"{K.OUTCOMES[outcome]} after {its} Newton steps "
                                 f"(max |F - C^T tau| = {residual:.3g})")
+
+
+    def solve_batch(self, C: np.ndarray, F: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                    crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """N independent problems (C: N x m x 3, F: N x 3) on one box (lower, upper: m) under crit (its joint
+        velocities N x m), each from a cold start, in one compiled loop (Allocator.step_batch): (torques N x m,
+        which states the dual method solved (the others, beyond reach or not converged, go through solve),
+        Newton steps N)."""
+        N, m = C.shape[0], C.shape[1]
+        if check_convex_criterion(crit) is not None:
+            return np.zeros((N, m)), np.zeros(N, dtype=bool), np.full(N, -1)
+        q, c, lin, zw = joint_terms(crit)
+        delta = float(crit.delta) if crit.info.energy else 0.0
+        qs, cs, lins, los, ups = (np.ascontiguousarray(np.broadcast_to(v, (N, m))) for v in (q, c, lin, lower, upper))
+        tau, lam = np.empty((N, m)), np.empty((N, 3))
+        outcome, iterations, residual = np.empty(N, dtype=np.int64), np.empty(N, dtype=np.int64), np.empty(N)
+        K.dual_solve_batch(np.ascontiguousarray(C), np.ascontiguousarray(F), qs, cs, lins, los, ups, zw, delta,
+                           MAX_ITERATIONS, tau, lam, outcome, iterations, residual)
+        solved = outcome == K.OPTIMAL
+        degenerate = degenerate_joints(qs, cs, zw, delta).any(axis=1)
+        return tau, solved & ~degenerate, iterations
+
+
+def check_convex_criterion(crit: Criterion) -> str | None:
+    """A reason the dual method cannot take this criterion (non-convex), or None."""
+    return None if crit.convex else f"{crit.name!r} is non-convex"
 
 
 def create(name: str = "dual") -> DualBackend:

@@ -9,7 +9,7 @@ import pytest
 
 from fuzzgen import FAMILIES, Report, make_case, run_case
 
-QUICK = ["osqp", "clarabel", "newton", "daqp", "qpsolvers:daqp"]
+QUICK = ["osqp", "clarabel", "newton", "daqp", "dual", "qpsolvers:daqp"]
 
 
 def _run(seeds, backends) -> Report:

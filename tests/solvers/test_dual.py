@@ -10,12 +10,12 @@ from __future__ import annotations
 import cvxpy as cp
 import numpy as np
 import pytest
-from robotgen import random_case, random_description
 from scipy.optimize import linprog, lsq_linear, minimize_scalar
 
-from allocator import Allocator, AllocationInputError, BackendFailure, build_problem, load_robot
+from allocator import AllocationInputError, Allocator, BackendFailure, build_problem, load_robot
 from allocator.interface import make_options
 from allocator.trajectory import trajectory_states
+from robotgen import random_case, random_description
 from solvers import dual_kernel as K
 from solvers.dual_ import DualBackend, joint_terms
 
@@ -60,7 +60,8 @@ CASES = [("energy", 0.01), ("energy", 0.0), ("min_norm", 0.01), ("feasible_zone"
 @pytest.mark.parametrize("criterion,delta", CASES)
 def test_dual_meets_the_spec_reference_on_random_robots(criterion, delta):
     """On random robots (2-8 casters), states and a failed motor now and then, the dual backend's torques are
-    the SPEC reference's optimum (1e-6 N m, 1e-4 for the barriers; objective 1e-7 relative and never above it), whenever the reference finds one."""
+    the SPEC reference's optimum (1e-6 N m, 1e-4 for the barriers; objective 1e-7 relative and never above
+    it), whenever the reference finds one."""
     rng = np.random.default_rng(29)
     worst = 0.0
     for seed in range(8):

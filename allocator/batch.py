@@ -1,0 +1,124 @@
+"""Batches of independent states (SPEC section 9): `Allocator.step_batch` takes arrays of N states and returns a
+`BatchResult` of arrays, for sweeps, datasets and learning.
+
+A backend that solves many problems in one call (`solve_batch`, the dual backend's compiled loop) gets every
+state it can take whole: box traction, no fixed joint, the robot's static limits, no joint friction. Its answers
+pass the same acceptance as one step's (within the limits by construction, the wrench met within
+feasibility.wrench_tolerance); every other state, and any that fails the check (a wrench beyond reach first of
+all: the saturation step needs the certified closest wrench), goes through the one control step path
+(`interface.run`) on its own, so a state's answer is the one `step` gives it from a fresh start.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .criteria import Criterion
+from .errors import AllocationInputError
+from .feasibility import WRENCH_FLOOR, WRENCH_RTOL
+from .problem import AllocationResult, joint_saturation
+from .robot import Robot
+from .validation import MAX_MAGNITUDE
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """N independent allocations as arrays (row k: state k)."""
+
+    torques: np.ndarray  # (N, m) N m, joint order of SPEC section 1, always within the limits
+    status: np.ndarray  # (N,) "optimal" | "saturated"
+    objective: np.ndarray  # (N,) the criterion's value at the torques (on the free joints)
+    wrench_residual: np.ndarray  # (N,) ||C^T tau - F||_inf
+    joint_saturation: np.ndarray  # (N, m) int8: -1 at the lower limit, +1 at the upper, 0 inside
+    unallocated_wrench: np.ndarray  # (N, 3) F - C^T tau where saturated, 0 where optimal
+    iterations: np.ndarray  # (N,) the backend's iterations, -1 where it does not say
+    criterion: str
+    backend: str
+    solve_time_ms: float  # the whole batch
+
+    def __len__(self) -> int:
+        return int(self.torques.shape[0])
+
+
+def state_array(values: object, columns: int, field: str, rows: int | None = None) -> np.ndarray:
+    """values as a float array (rows, columns), finite and at most MAX_MAGNITUDE, or AllocationInputError naming
+    the first bad entry (`steering[k]`, `wrench[k][i]`)."""
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise AllocationInputError(field, f"must be an array of states with {columns} numbers each") from None
+    if arr.ndim != 2 or arr.shape[1] != columns or (rows is not None and arr.shape[0] != rows):
+        want = f"({'N' if rows is None else rows}, {columns})"
+        raise AllocationInputError(field, f"must have shape {want}, got {arr.shape}")
+    bad = ~np.isfinite(arr) | (np.abs(arr) > MAX_MAGNITUDE)
+    if bad.any():
+        k, i = (int(v) for v in np.argwhere(bad)[0])
+        raise AllocationInputError(f"{field}[{k}][{i}]", f"must be finite and at most {MAX_MAGNITUDE:g} in "
+                                   f"magnitude, got {arr[k, i]!r}")
+    return arr
+
+
+def batch_states(robot: Robot, steering: object, wrench: object, joint_velocity: object = None,
+                 twist: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """(C (N, m, 3), F (N, 3), steering (N, n), joint velocities (N, m) or None), checked."""
+    if joint_velocity is not None and twist is not None:
+        raise AllocationInputError("twist", "give joint_velocity or twist, not both")
+    phi = state_array(steering, robot.n, "steering")
+    F = state_array(wrench, 3, "wrench", phi.shape[0])
+    C = robot.constraint_matrices_of(phi)
+    qd = None
+    if joint_velocity is not None:
+        qd = state_array(joint_velocity, robot.m, "joint_velocity", phi.shape[0])
+    elif twist is not None:
+        qd = np.einsum("kjc,kc->kj", C, state_array(twist, 3, "twist", phi.shape[0]))
+    return C, F, phi, qd
+
+
+def residuals(C: np.ndarray, F: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """F - C^T tau per state, (N, 3)."""
+    return F - np.einsum("kjc,kj->kc", C, tau)
+
+
+def wrench_tolerances(C: np.ndarray, F: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """feasibility.wrench_tolerance per state: WRENCH_RTOL max|F| + WRENCH_FLOOR (1 + capacity)."""
+    reach = np.maximum(np.abs(lower), np.abs(upper))
+    capacity = np.einsum("kjc,j->kc", np.abs(C), reach).max(axis=1)
+    return WRENCH_RTOL * np.abs(F).max(axis=1) + WRENCH_FLOOR * (1.0 + capacity)
+
+
+def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.ndarray, iterations: np.ndarray,
+                   crit: Criterion, lower: np.ndarray, upper: np.ndarray,
+                   step: Callable[[int], AllocationResult], name: str, elapsed: Callable[[], float]) -> BatchResult:
+    """The BatchResult of a batch solve: the states in `solved` as the batch solver left them, every other one
+    by step(k) (the control step path)."""
+    N, m = tau.shape
+    status = np.full(N, "optimal", dtype=object)
+    objective = np.empty(N)
+    unallocated = np.zeros((N, 3))
+    lo = np.broadcast_to(lower, (N, m)).copy()
+    up = np.broadcast_to(upper, (N, m)).copy()
+    if solved.any():
+        objective[solved] = crit.values(tau[solved]).sum(axis=1) if solved.all() else \
+            _on_rows(crit, solved).values(tau[solved]).sum(axis=1)
+    for k in np.flatnonzero(~solved):
+        r = step(int(k))
+        tau[k] = r.torques
+        status[k] = r.status
+        objective[k] = r.objective
+        iterations[k] = -1 if r.iterations is None else r.iterations
+        if r.unallocated_wrench is not None:
+            unallocated[k] = r.unallocated_wrench
+        if r.lower is not None and r.upper is not None:
+            lo[k], up[k] = r.lower, r.upper
+    residual = np.abs(residuals(C, F, tau)).max(axis=1)
+    return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lo, up), unallocated,
+                       iterations, crit.name, name, elapsed())
+
+
+def _on_rows(crit: Criterion, rows: np.ndarray) -> Criterion:
+    """The criterion of some of the batch's states (its joint velocities are per state)."""
+    qd = crit.joint_velocity
+    return crit.on(crit.lower, crit.upper, qd[rows] if qd.ndim == 2 else qd)
