@@ -15,6 +15,8 @@ import numpy as np
 from allocator.criteria import Criterion
 from allocator.problem import AllocationProblem, Solution
 from solvers import dual_kernel as K
+from solvers.newton import newton_direction
+from solvers.nullspace import descend
 from solvers.qp import accept, check_convex, classify_failure, energy_coefficients
 
 MAX_ITERATIONS = 100  # Newton steps (a warm step takes 0-2, a cold one 3-10 on the agreement corpus)
@@ -91,14 +93,23 @@ class DualBackend:
             self._multipliers.pop(key, None)
             return Solution(None, "infeasible", its, message=f"{self.name}: Farkas certificate "
                             f"{certificate.tolist()}", info=dict(info, certificate=certificate))
-        if outcome == K.OPTIMAL or (outcome == K.STALLED and residual <= STALL_RTOL * (1.0 + problem.wrench_magnitude)):
+        if outcome == K.OPTIMAL or residual <= STALL_RTOL * (1.0 + problem.wrench_magnitude):
+            # (a stalled or capped ascent at floating-point resolution of the wrench: the shared polish ends it)
             sol = accept(problem, tau, self.name, iterations=its, info=info)
             if sol.status == "optimal":
                 self._multipliers[key] = lam
             return sol
         self._multipliers.pop(key, None)
-        return classify_failure(problem, self.name, f"{K.OUTCOMES[outcome]} after {its} Newton steps "
-                                f"(max |F - C^T tau| = {residual:.3g})")
+        message = f"{K.OUTCOMES[outcome]} after {its} Newton steps (max |F - C^T tau| = {residual:.3g})"
+        if crit.barrier and crit.smooth:
+            # a barrier optimum in a sliver of the box (wrenches at 0.999 of reach): tau_j - l_j ~ y_j^(-1/2) makes
+            # the dual's Newton steps undershoot, by a constant amount of lambda each; the primal Newton method
+            # in the null space (solvers.newton) converges there (docs/solvers.md)
+            sol = descend(problem, newton_direction, self.name)
+            if sol.status == "optimal":
+                sol.message = f"{message}; finished by Newton's method in the null space"
+                return sol
+        return classify_failure(problem, self.name, message)
 
 
     def solve_batch(self, C: np.ndarray, F: np.ndarray, lower: np.ndarray, upper: np.ndarray,

@@ -288,7 +288,7 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
             if accepted:
                 break
             step *= 0.5
-        if not accepted:
+        if not accepted or (lam_t[0] == lam[0] and lam_t[1] == lam[1] and lam_t[2] == lam[2]):
             return STALLED, it + first, residual
         lam[:] = lam_t
         tau[:] = tau_t

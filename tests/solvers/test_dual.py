@@ -22,7 +22,8 @@ from solvers.dual_ import DualBackend, joint_terms
 KAPPA_ZONE = 1.0  # energy_zone's default w (SPEC section 4: a documented default)
 
 
-def spec_reference(robot, steering, wrench, qd, criterion: str, delta: float, failed=()) -> tuple[np.ndarray, float]:
+def spec_reference(robot, steering, wrench, qd, criterion: str, delta: float, failed=(),
+                   accurate=True) -> tuple[np.ndarray, float]:
     """(tau, H) of SPEC section 4's problem, by cvxpy + Clarabel, each term written from the SPEC's table."""
     C = robot.constraint_matrix(steering)
     lo, up = (np.array(v, dtype=float) for v in robot.torque_limits(qd))
@@ -49,7 +50,7 @@ def spec_reference(robot, steering, wrench, qd, criterion: str, delta: float, fa
     cons = [C.T @ tau == wrench, tau >= lo, tau <= up] + [tau[j] == 0 for j in failed]
     prob = cp.Problem(cp.Minimize(objective), cons)
     prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
-    assert prob.status == cp.OPTIMAL, prob.status
+    assert prob.status in ((cp.OPTIMAL,) if accurate else (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)), prob.status
     return np.asarray(tau.value), float(prob.value)
 
 
@@ -200,3 +201,20 @@ def test_paper_and_circle_traction_are_refused_by_name():
     desc["traction"] = {"model": "circle", "mu": 0.8}
     with pytest.raises(AllocationInputError, match="circle"):
         Allocator(desc, "energy", "dual")
+
+
+def test_a_barrier_optimum_in_a_sliver_of_the_box_is_found():
+    """feasible_zone at 0.999 of the reach on a 2-caster robot (the agreement corpus' random#0): the dual ascent
+    crawls there (tau_j - l_j ~ y_j^(-1/2)) and the primal null-space Newton finishes; the answer is the SPEC
+    reference's optimum (regression: this was a BackendFailure at the iteration cap)."""
+    from studies.agreement import corpus
+
+    case = next(c for c in corpus() if c.label == "random#0 n=2 frac=0.999")
+    r = Allocator(case.robot, "feasible_zone", "dual").step(case.steering, case.wrench, case.joint_velocity)
+    qd = np.zeros(case.robot.m) if case.joint_velocity is None else np.asarray(case.joint_velocity)
+    # (Clarabel reports its answer in this sliver as inaccurate: its objective bounds ours, its torques ~1e-3)
+    tau_ref, h_ref = spec_reference(case.robot, case.steering, case.wrench, qd, "feasible_zone", 0.01,
+                                    accurate=False)
+    assert r.status == "optimal" and r.wrench_residual <= 1e-9
+    assert r.objective <= h_ref * (1 + 1e-7)
+    np.testing.assert_allclose(r.torques, tau_ref, atol=1e-3)
