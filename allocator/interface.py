@@ -43,10 +43,12 @@ _T = TypeVar("_T")
 
 
 # --- the per-step problem ----------------------------------------------------------------------------------
-def step_limits(robot: Robot, limits: object, qd: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """The box of one step: the override (lower, upper) if given, else the robot's (Eq. 33)."""
+def step_limits(robot: Robot, limits: object, qd: np.ndarray | None,
+                phi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The box of one step: the override (lower, upper) if given, else the robot's (Eq. 33, at the steering
+    phi for a robot whose loads move with it)."""
     if limits is None:
-        return robot.torque_limits(qd)
+        return robot.torque_limits(qd, phi)
     if isinstance(limits, Mapping):
         limits = (limits.get("lower"), limits.get("upper"))
     if not isinstance(limits, (Sequence, np.ndarray)) or len(limits) != 2:
@@ -138,13 +140,13 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
     qdz = np.zeros(robot.m) if qd is None else qd
     contact = None
     if robot.traction_model == "circle":
-        lower, upper, contact = circle_limits(robot, limits, qd, F, acceleration)
-    elif limits is None and (qd is None or not robot.limits_depend_on_velocity):
+        lower, upper, contact = circle_limits(robot, limits, qd, F, acceleration, phi)
+    elif limits is None and (qd is None or not robot.limits_depend_on_velocity) and not robot.limits_depend_on_steering:
         lower, upper = robot.static_limits
         if acceleration is not None:  # only circle traction uses it; still checked
             bounded_vector(acceleration, 3, "acceleration")
     else:
-        lower, upper = step_limits(robot, limits, qd)
+        lower, upper = step_limits(robot, limits, qd, phi)
         if acceleration is not None:
             bounded_vector(acceleration, 3, "acceleration")
     if failed:  # SPEC section 8: a failed motor gives exactly zero torque
@@ -166,14 +168,14 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
 
 
 def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: np.ndarray,
-                  acceleration: object) -> tuple[np.ndarray, np.ndarray, Contact]:
+                  acceleration: object, phi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, Contact]:
     """Circle traction (docs/model.md, Eqs. T1-T7): the normal forces with load transfer, the limits (the
     override or the robot's base limits, within the circles' box |tau_j| <= mu N_i lever_j) and the circles
     of the wheels that carry load (a lifted wheel's joints get lower = upper = 0: fixed, carrying nothing)."""
     base = robot.base_limits() if limits is None else step_limits(robot, limits, qd)
     acc = None if acceleration is None else bounded_vector(acceleration, 3, "acceleration")
     try:
-        N, lifted = robot.normal_forces(acc, wrench)
+        N, lifted = robot.normal_forces(acc, wrench, phi)
     except TippingError as e:
         field = "acceleration" if acc is not None else "wrench"
         what = "this acceleration" if acc is not None else "the wrench's acceleration (force / total mass)"

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from . import dynamics, kinematics, rigid, traction
+from . import dynamics, kinematics, loads, rigid, traction
 from .bodies import DYNAMICS_MODELS, MASS_TOL, Bodies, bodies_of, lumped_parameters, parse_wheel_bodies
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .errors import RobotDescriptionError
@@ -124,10 +124,11 @@ class Robot:
     has_friction: bool = field(init=False)  # joint friction of Eq. 8 configured
     _joint_normal_force: np.ndarray = field(init=False, repr=False)  # normal_force per joint (Eq. 33)
     limits_depend_on_velocity: bool = field(init=False)  # Eq. 33's viscous traction term is non-zero
+    limits_depend_on_steering: bool = field(init=False)  # rigid: the loads of Eq. 33 move with the contact points
     static_limits: tuple = field(init=False, repr=False)  # the limits at zero joint velocity (Eq. 33)
     _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
-    # circle traction only (None for box): A = [1; x; y], its least-norm split A^+, rank(A) == 3
-    _balance: tuple | None = field(init=False, repr=False)
+    # the paper's load split (at the steering axes): A = [1; x; y], its least-norm split A^+, rank(A) == 3
+    _balance: tuple = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -138,17 +139,22 @@ class Robot:
         lever = np.empty(2 * self.n)
         lever[0::2], lever[1::2] = self.radius, self.offset
         set_(self, "lever", lever)
-        set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
+        A = traction.balance_matrix(self.x, self.y)
+        set_(self, "_balance", (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3)))
+        set_(self, "limits_depend_on_steering", self.dynamics == "rigid" and self.explicit_lower is None)
+        if self.dynamics == "rigid":  # at zero steering; rigid robots' loads move with the steering
+            try:
+                normal = self.static_normal_forces(np.zeros(self.n))
+            except traction.TippingError:
+                normal = np.zeros(self.n)  # build_robot says which wheel carries nothing
+        else:
+            normal = static_normal_forces(self.x, self.y, self.total_mass, self.total_com)
+        set_(self, "normal_force", normal)
         set_(self, "_joint_normal_force", np.repeat(self.normal_force, 2))
         set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
         set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_viscous != 0
              and self.traction_model == "box")
         set_(self, "_C_map", kinematics.constraint_matrix_linear_map(self.x, self.y, self.radius, self.offset))
-        balance = None
-        if self.traction_model == "circle":
-            A = traction.balance_matrix(self.x, self.y)
-            balance = (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3))
-        set_(self, "_balance", balance)
         lower, upper = self.torque_limits(None)
         set_(self, "static_limits", (lower, upper))
         for f in fields(self):  # immutable: a Robot is shared by every Allocator and thread that uses it
@@ -226,21 +232,35 @@ class Robot:
                                        self.friction_coulomb, self.friction_viscous)
 
     # --- limits (Eq. 33) ----------------------------------------------------------------------------
-    def torque_limits(self, joint_velocity=None) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction)."""
+    def torque_limits(self, joint_velocity=None, steering=None) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction) with the
+        static loads (at this steering for a rigid robot, whose loads move with the contact points; zero
+        steering when not given)."""
         if self.traction_model == "circle":  # at rest: the base limits within the static circles' box
             if joint_velocity is not None:
                 self._per_joint(joint_velocity, "joint_velocity")
             lower, upper = self.base_limits()
-            return circle_box(lower, upper, self.mu * self._joint_normal_force, self.lever)
+            return circle_box(lower, upper, self.mu * self._joint_normal_force_at(steering), self.lever)
         if self.explicit_lower is not None:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
         if joint_velocity is not None and not self.limits_depend_on_velocity:
             self._per_joint(joint_velocity, "joint_velocity")  # still checked
             joint_velocity = None
         qd = np.zeros(self.m) if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
-        return traction_limits(self.motor_limit, self._joint_normal_force, self.traction_coulomb,
+        return traction_limits(self.motor_limit, self._joint_normal_force_at(steering), self.traction_coulomb,
                                self.traction_viscous, self.lever, qd)
+
+    def _joint_normal_force_at(self, steering) -> np.ndarray:
+        """The static N per joint (Eq. 33): the robot's own, or a rigid robot's at this steering."""
+        if steering is None or not self.limits_depend_on_steering:
+            if steering is not None:
+                self._steering(steering)  # still checked
+            return self._joint_normal_force
+        try:
+            return np.repeat(self.static_normal_forces(self._steering(steering)), 2)
+        except traction.TippingError as e:
+            raise RobotDescriptionError("steering", f"at this steering the mass centre is outside the contact "
+                                        f"points' support: the robot tips ({e})") from None
 
     def base_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """Under circle traction, the limits before traction: explicit limits if given, else the motors'."""
@@ -248,27 +268,45 @@ class Robot:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
         return -self.motor_limit, self.motor_limit.copy()
 
-    # --- traction (circle model, issue 15) ----------------------------------------------------------
-    def normal_forces(self, acceleration=None, wrench=None) -> tuple[np.ndarray, tuple]:
+    # --- traction: the load split (docs/model.md, Eqs. T1-T5; allocator.loads) ---------------------------
+    def support(self, steering=None) -> tuple[tuple, tuple[float, float]]:
+        """The load split's inputs at this steering: ((A, A^+, rank(A) == 3), mass centre (x, y)). paper: the
+        supports at the steering axes, the PCW masses there (steering-independent); rigid: the supports at the
+        contact points p_i - b_i e_i(phi_i), every body's mass where it is (zero steering when not given)."""
+        if self.dynamics != "rigid":
+            return self._balance, self.total_com
+        phi = np.zeros(self.n) if steering is None else self._steering(steering)
+        A = traction.balance_matrix(*loads.contact_points(self.x, self.y, self.offset, phi))
+        masses, points = loads.body_masses(self.x, self.y, self.offset, self.bodies,  # type: ignore[arg-type]
+                                           self.platform_mass, self.com, phi)
+        return (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3)), loads.mass_centre(masses,
+                                                                                                          points)
+
+    def static_normal_forces(self, steering=None) -> np.ndarray:
+        """N per wheel at rest at this steering: the least-norm N >= 0 balancing the weight (Eq. T5 with no
+        acceleration); raises traction.TippingError when none does."""
+        balance, com = self.support(steering)
+        b = traction.load_balance_rhs(self.total_mass, com, self.com_height, np.zeros(2))
+        return traction.normal_forces(balance[0], balance[1], b, balance[2])[0]
+
+    def normal_forces(self, acceleration=None, wrench=None, steering=None) -> tuple[np.ndarray, tuple]:
         """(N per wheel, lifted wheels) with load transfer (docs/model.md, Eqs. T1-T5): the platform's
         body-frame acceleration (a_x, a_y, omega_dot), or without it the wrench's force over the total mass
-        (capped at mu g, see _wrench_normal_forces), or neither: at rest. Raises traction.TippingError when
-        no N >= 0 balances a given acceleration (the robot tips)."""
-        if self._balance is None:
-            A = traction.balance_matrix(self.x, self.y)
-            balance = (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3))
-        else:
-            balance = self._balance
+        (capped at mu g, see _wrench_normal_forces), or neither: at rest; at this steering for a rigid robot
+        (see `support`). Raises traction.TippingError when no N >= 0 balances a given acceleration (the robot
+        tips)."""
+        balance, com = self.support(steering)
         if acceleration is not None:
-            a = traction.com_acceleration(_vec3(acceleration, "acceleration"), self.total_com)
+            a = traction.com_acceleration(_vec3(acceleration, "acceleration"), com)
         elif wrench is not None:
-            return self._wrench_normal_forces(balance, np.asarray(wrench, dtype=float)[:2] / self.total_mass)
+            return self._wrench_normal_forces(balance, np.asarray(wrench, dtype=float)[:2] / self.total_mass, com)
         else:
             a = np.zeros(2)
-        b = traction.load_balance_rhs(self.total_mass, self.total_com, self.com_height, a)
+        b = traction.load_balance_rhs(self.total_mass, com, self.com_height, a)
         return traction.normal_forces(balance[0], balance[1], b, balance[2])
 
-    def _wrench_normal_forces(self, balance: tuple, a: np.ndarray) -> tuple[np.ndarray, tuple]:
+    def _wrench_normal_forces(self, balance: tuple, a: np.ndarray,
+                              com: tuple[float, float]) -> tuple[np.ndarray, tuple]:
         """N for the acceleration a wrench asks for, F / M, capped at what the floor can give: the total
         traction is at most mu M g, so |a| <= mu g (a wrench beyond it saturates; it does not accelerate the
         robot harder). If that still tips the robot (com_height > support half-width / mu), the largest
@@ -279,7 +317,7 @@ class Robot:
             a = a * (cap / size)
 
         def at(scale):
-            b = traction.load_balance_rhs(self.total_mass, self.total_com, self.com_height, scale * a)
+            b = traction.load_balance_rhs(self.total_mass, com, self.com_height, scale * a)
             return traction.normal_forces(balance[0], balance[1], b, balance[2])
         try:
             return at(1.0)

@@ -496,7 +496,8 @@ class RobotDetail(BaseModel):
     limits: LimitsOut | None = Field(None, description="explicit limits, or null for the Eq. 33 rule")
     joint_names: list[str] | None = Field(None, description="joint names in joint order, when the robot has them")
     dynamics: Literal["paper", "rigid"] = Field(description="the dynamics model (paper | rigid)")
-    rest_limits: LimitsOut = Field(description="the torque limits at rest (zero joint velocity)")
+    rest_limits: LimitsOut = Field(description="the torque limits at rest (zero joint velocity; for a rigid robot, "
+                                   "whose loads move with the steering, at zero steering)")
     total_mass: float
 
 
