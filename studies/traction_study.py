@@ -3,9 +3,10 @@
 Scenarios (docs/traction.md states and justifies every parameter):
 
 - ``paper_k1``, ``paper_k13``: the paper's scenario (SPEC section 5, the trajectory `reproduce` runs: Eq. 41
-  sampled every 0.1 s) at speed factors 1 and 13, on `paper-4pcw` with its mass centre at the reference point
-  and no height (the paper gives none, the preset has none): the normal forces are the static ones, so the
-  only difference between the two models is the circle against the box;
+  sampled every 0.1 s) at speed factors 1 and 13, on `paper-4pcw-rigid` (the paper robot with the bodies of
+  docs/paper-4pcw.urdf: rigid-body dynamics, loads at the tyres' contact points) with its mass centre at the
+  reference point and no height (the paper gives none): the normal forces are the static ones at each step's
+  steering, the same for both models, so the only difference between them is the circle against the box;
 - ``dash``: a scenario of our own where load transfer matters: the same robot with its mass centre
   `com_height` = 0.5 m above the floor (one wheelbase: a mobile manipulator with its arm up, or a tall service
   robot), dashing 1.6 m diagonally across an aisle from rest to rest in 1.4 s while turning 90 degrees
@@ -14,7 +15,8 @@ Scenarios (docs/traction.md states and justifies every parameter):
 
 Traction models, all with the same mu (MU, the preset's rolling coefficient):
 
-- ``box``: Eq. 33 with mu_c = mu for both joints, |tau_j| <= mu N_static lever_j, within the motor limits
+- ``box``: Eq. 33 with mu_c = mu for both joints, |tau_j| <= mu N_static lever_j (the static load split at
+  the step's steering, docs/model.md "Normal forces"), within the motor limits
   (the preset's own steering coefficient 0.5663 would give the box a tighter steering limit than the circle
   has: not a like-for-like comparison);
 - ``circle``: ||(tau_roll / r, tau_steer / b)|| <= mu N_i, N_i with load transfer from the platform's true
@@ -42,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 MU = 0.6  # the preset's rolling Coulomb coefficient: Eq. 33 with N = 176.6 N gives the paper's 5.3 N m
+ROBOT = "paper-4pcw-rigid"  # the paper robot with its URDF's bodies: loads at the contact points
 SLIP_TOL = 1e-9  # relative: ||f|| > (1 + SLIP_TOL) mu N counts as slipping
 MODELS = ("box", "circle", "polygon")
 LABELS = {"box": "box (Eq. 33)", "circle": "circle (exact cones)", "polygon": "polygon (inscribed k-gon)"}
@@ -140,7 +143,7 @@ class _Cut:
 
 
 # --- robots ------------------------------------------------------------------------------------------------
-def study_robot(model: str, com_height: float = 0.0, mu: float = MU, base: str = "paper-4pcw"):
+def study_robot(model: str, com_height: float = 0.0, mu: float = MU, base: str = ROBOT):
     """The preset with `model` traction at friction coefficient mu: box = Eq. 33 with mu_c = mu on both joints
     (no viscous term), circle = friction circles at mu; the mass centre at com_height."""
     from allocator.presets import preset
@@ -178,11 +181,12 @@ class Run:
     objective: dict  # model -> (T,)
     unallocated: dict  # model -> (T,) max |unallocated wrench|
     normal_forces: np.ndarray  # (T, n), the circle model's
-    static_forces: np.ndarray  # (n,), the box's
+    static_forces: np.ndarray  # (T, n), the box's: the static split at each step's steering
     radius: np.ndarray
     offset: np.ndarray
     kappa: tuple
     polygon_sides: int | None
+    failures: list  # steps where a backend gave no answer (BackendFailure): zero torques, status "failed"
 
     def power(self, model: str) -> np.ndarray:
         """(T,) exact total power (W)."""
@@ -210,11 +214,13 @@ def body_acceleration(states, trajectory) -> np.ndarray:
 
 
 def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend: str = "osqp",
-                 bar=None) -> Run:
+                 bar=None, base: str = ROBOT) -> Run:
     from allocator import Allocator
+    from allocator.errors import BackendFailure
     from allocator.trajectory import trajectory_states
 
-    robots = {"box": study_robot("box", sc.com_height), "circle": study_robot("circle", sc.com_height)}
+    robots = {"box": study_robot("box", sc.com_height, base=base),
+              "circle": study_robot("circle", sc.com_height, base=base)}
     robots["polygon"] = robots["circle"]
     backends = {"box": exact_backend, "circle": exact_backend, "polygon": polygon_backend}
     allocs = {m: Allocator(robots[m], "energy", backends[m], delta=0.0) for m in MODELS}
@@ -226,11 +232,19 @@ def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend:
     objective = {m: np.empty(T) for m in MODELS}
     unallocated = {m: np.zeros(T) for m in MODELS}
     N = np.empty((T, robot.n))
+    failures: list[dict] = []
     sides = None
     for k in range(T):
         for m in MODELS:
             extra = {"acceleration": acc[k]} if m != "box" else {}
-            r = allocs[m].step(states.steering[k], states.wrench[k], states.joint_velocity[k], **extra)
+            try:
+                r = allocs[m].step(states.steering[k], states.wrench[k], states.joint_velocity[k], **extra)
+            except BackendFailure as e:  # a solver that gives no answer: no torques, the wrench unallocated
+                torques[m][k], status[m][k], objective[m][k] = 0.0, "failed", np.nan
+                unallocated[m][k] = float(np.abs(states.wrench[k]).max())
+                failures.append({"model": m, "step": k, "time_s": float(states.time[k]), "error": str(e)})
+                allocs[m].reset()
+                continue
             torques[m][k], status[m][k], objective[m][k] = r.torques, r.status, r.objective
             if r.unallocated_wrench is not None:
                 unallocated[m][k] = float(np.abs(r.unallocated_wrench).max())
@@ -240,8 +254,9 @@ def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend:
                 sides = r.polygon_sides
         if bar is not None:
             bar.update(1)
-    return Run(sc, states, acc, torques, status, objective, unallocated, N, robots["box"].normal_force.copy(),
-               robot.radius.copy(), robot.offset.copy(), (robot.kappa_a, robot.kappa_b), sides)
+    static = np.array([robots["box"].static_normal_forces(phi) for phi in states.steering])
+    return Run(sc, states, acc, torques, status, objective, unallocated, N, static,
+               robot.radius.copy(), robot.offset.copy(), (robot.kappa_a, robot.kappa_b), sides, failures)
 
 
 # --- summaries -------------------------------------------------------------------------------------------
@@ -261,6 +276,7 @@ def model_summary(run: Run, model: str) -> dict:
         "slip_steps_per_wheel": [int(x) for x in over.sum(axis=0)],
         "slip_steps_on_lifted_wheels": int(np.count_nonzero((over & (run.normal_forces == 0)).any(axis=1))),
         "max_unallocated_wrench": float(run.unallocated[model].max()),
+        "failures": [f for f in run.failures if f["model"] == model],
     }
 
 
@@ -312,8 +328,11 @@ def summary(run: Run) -> dict:
                                                         / models["box"]["energy_common_optimal_J"] - 1.0)
                                                if common.any() else None,
         "polygon_vs_exact": polygon_vs_exact(run),
-        "normal_forces": {"static_N": run.static_forces.tolist(), "min_N": run.normal_forces.min(axis=0).tolist(),
+        "normal_forces": {"static_min_N": run.static_forces.min(axis=0).tolist(),
+                          "static_max_N": run.static_forces.max(axis=0).tolist(),
+                          "min_N": run.normal_forces.min(axis=0).tolist(),
                           "max_N": run.normal_forces.max(axis=0).tolist(),
+                          "max_transfer_N": float(np.abs(run.normal_forces - run.static_forces).max()),
                           "lift_off_steps": int(lifted.any(axis=1).sum()),
                           "lift_off_steps_per_wheel": [int(x) for x in lifted.sum(axis=0)]},
         "peak_acceleration_m_s2": float(np.hypot(run.acceleration[:, 0], run.acceleration[:, 1]).max()),
@@ -416,21 +435,25 @@ def figure_energy(runs: list[Run], path: str) -> None:
 
 
 def figure_normal_forces(run: Run, path: str) -> None:
-    """The circle model's N_i over time against the static share, lift-off shaded; acceleration below."""
+    """The circle model's N_i over time against the static split at the same steering (dotted, the box's),
+    lift-off shaded; acceleration below."""
     plt = _plt()
     t = run.states.time
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8.5, 6.4), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     for i in range(run.normal_forces.shape[1]):
         name = WHEELS[i] if run.normal_forces.shape[1] == 4 else f"{i + 1}"
-        ax.plot(t, run.normal_forces[:, i], lw=1.4, label=f"N{i + 1} ({name})")
-    ax.axhline(run.static_forces[0], color="k", ls=":", lw=1.0, label=f"static {run.static_forces[0]:.1f} N")
+        line, = ax.plot(t, run.normal_forces[:, i], lw=1.4, label=f"N{i + 1} ({name})")
+        ax.plot(t, run.static_forces[:, i], ls=":", lw=1.1, color=line.get_color())
+    ax.plot([], [], color="k", ls=":", lw=1.1, label="static split at that steering (box)")
     lifted = (run.normal_forces == 0).any(axis=1)
     if lifted.any():
         top = float(run.normal_forces.max()) * 1.05
         ax.fill_between(t, 0, top, where=lifted, color="0.88", step="mid", label="a wheel lifted")
         ax.set_ylim(0, top)
     ax.set_ylabel("normal force [N]")
-    ax.set_title(f"Normal forces with load transfer, {run.scenario.title}", fontsize=10)
+    what = "with load transfer" if run.scenario.com_height > 0 else "(com_height = 0: no load transfer, the " \
+        "static split at each steering)"
+    ax.set_title(f"Normal forces at the contact points {what}, {run.scenario.title}", fontsize=10)
     ax.legend(fontsize=8, ncol=3, loc="upper center")
     ax.grid(alpha=0.3)
     ax2.plot(t, run.acceleration[:, 0], label="a_x (body)")
@@ -448,9 +471,12 @@ def figure_normal_forces(run: Run, path: str) -> None:
 def write_outputs(runs: list[Run], out: str, figures: str | None, options: dict) -> dict:
     os.makedirs(out, exist_ok=True)
     res = {"mu": MU, "slip_tolerance": SLIP_TOL, "options": options,
-           "box": "Eq. 33 with mu_c = mu on both joints, static N (paper-4pcw: 176.6 N per wheel)",
-           "circle_normal_forces": "least-norm split with load transfer and lift-off (docs/model.md T1-T5), from "
-                                   "the body-frame acceleration R^T a_world and omega_dot",
+           "robot": options.get("robot", ROBOT),
+           "box": "Eq. 33 with mu_c = mu on both joints, the static N at each step's steering (docs/model.md, "
+                  "Normal forces)",
+           "circle_normal_forces": "least-norm split at the contact points with load transfer and lift-off "
+                                   "(docs/model.md T1-T5), from the body-frame acceleration R^T a_world and "
+                                   "omega_dot",
            "utilisation": "||f_i|| / (mu N_i) with the circle model's N_i, for every model",
            "energies": "exact (delta = 0), trapezoidal rule over the steps",
            "scenarios": {r.scenario.name: summary_cache(r) for r in runs}}
@@ -466,8 +492,8 @@ def write_outputs(runs: list[Run], out: str, figures: str | None, options: dict)
         p = os.path.join(figures, "traction_energy.png")
         figure_energy(runs, p)
         written.append(p)
-        for r in runs:
-            if r.scenario.com_height > 0:
+        for r in runs:  # with a rigid robot's contact points the loads move with the steering even at h = 0
+            if r.scenario.com_height > 0 or np.ptp(r.static_forces, axis=0).max() > 1e-9:
                 p = os.path.join(figures, f"traction_normal_forces_{r.scenario.name}.png")
                 figure_normal_forces(r, p)
                 written.append(p)
@@ -486,6 +512,9 @@ def format_table(res: dict) -> str:
             rel = 100 * (v["energy_total_J"] - box) / box
             lines.append(f"{name:<12}{m:<10}{v['energy_total_J']:12.5g}{rel:+10.4f}%"
                          f"{peaks:>34}{v['slip_steps']:>7d}/{s['steps']:<4d}{v['status'].get('saturated', 0):>11d}")
+        for m, v in s["models"].items():
+            for f in v["failures"]:
+                lines.append(f"{'':<12}{m} failed at step {f['step']} (t = {f['time_s']:.2f} s): {f['error']}")
         pv = s["polygon_vs_exact"]
         lines.append(f"{'':<12}polygon k={pv['polygon_sides']}: max step gap {pv['max_step_gap']:.2e} (bound: "
                      f"inside the circle of radius cos(pi/k) = {pv['cos_pi_over_k']:.4f}), max utilisation "
@@ -503,6 +532,8 @@ def format_table(res: dict) -> str:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="docs/results/traction", help="directory of traction_study.json")
     parser.add_argument("--figures", default="docs/figures", help="directory of the figures ('' to skip)")
+    parser.add_argument("--robot", default=ROBOT, help="the preset to study (its traction is replaced by "
+                        "the study's box and circle at mu = 0.6)")
     parser.add_argument("--scenarios", default="paper_k1,paper_k13,dash",
                         help="comma-separated: paper_k<speed> (the paper's trajectory at that k) and dash")
     parser.add_argument("--exact-backend", default="clarabel", help="backend for the box and the exact circles")
@@ -524,10 +555,10 @@ def run(args) -> int:
     runs = []
     with tqdm(total=total, desc="traction-study", unit="step", disable=args.no_progress, leave=False) as bar:
         for sc in scs:
-            runs.append(run_scenario(sc, args.exact_backend, args.polygon_backend, bar=bar))
+            runs.append(run_scenario(sc, args.exact_backend, args.polygon_backend, bar=bar, base=args.robot))
     res = write_outputs(runs, args.out, args.figures or None,
-                        {"exact_backend": args.exact_backend, "polygon_backend": args.polygon_backend,
-                         "quick": bool(args.quick)})
+                        {"robot": args.robot, "exact_backend": args.exact_backend,
+                         "polygon_backend": args.polygon_backend, "quick": bool(args.quick)})
     print(format_table(res))
     print(f"wrote {os.path.join(args.out, 'traction_study.json')}" +
           (f" and {', '.join(res['figures'])}" if res["figures"] else ""))

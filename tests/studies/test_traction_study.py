@@ -29,8 +29,8 @@ def test_study_robots_share_mu_and_the_static_load():
     box, circle = S.study_robot("box", 0.5), S.study_robot("circle", 0.5)
     assert box.traction_model == "box" and circle.traction_model == "circle" and circle.mu == S.MU
     np.testing.assert_allclose(box.normal_force, circle.normal_force)
-    lo, up = box.torque_limits()  # Eq. 33 with mu on both joints: mu N r and mu N b (below the motors)
-    np.testing.assert_allclose(up, S.MU * np.repeat(box.normal_force, 2) * box.lever)
+    lo, up = box.torque_limits()  # Eq. 33 with mu on both joints: mu N r and mu N b, within the motors
+    np.testing.assert_allclose(up, np.minimum(box.motor_limit, S.MU * np.repeat(box.normal_force, 2) * box.lever))
     assert S.circle_kind("clarabel") == "exact" and S.circle_kind("osqp") == "polygon"
     if not _circles("gpm"):  # until gpm solves circles (the registry says which backends do)
         with pytest.raises(ValueError):
@@ -57,8 +57,20 @@ def test_dash_lifts_a_wheel_and_the_box_would_slip(dash_run):
     assert circle["slip_steps"] == 0 and poly["slip_steps"] == 0  # every returned solution in its circles
     assert float(dash_run.utilisation("circle").max()) <= 1 + S.SLIP_TOL
     assert s["polygon_vs_exact"]["max_polygon_utilisation"] <= 1 + S.SLIP_TOL
-    # the circle model's N balances the weight at every step
-    np.testing.assert_allclose(dash_run.normal_forces.sum(axis=1), dash_run.static_forces.sum(), rtol=1e-9)
+    # the circle model's N balances the weight at every step, as the box's static split does
+    np.testing.assert_allclose(dash_run.normal_forces.sum(axis=1), dash_run.static_forces.sum(axis=1), rtol=1e-9)
+    np.testing.assert_allclose(dash_run.static_forces.sum(axis=1), 72.0 * 9.81, rtol=1e-12)
+
+
+def test_study_loads_are_at_the_contact_points(dash_run):
+    """The study's robot is rigid: the box's static N at each step is the split at that step's steering
+    (regression: it used to be one steering-independent 176.6 N per wheel)."""
+    robot = S.study_robot("box", 0.5)
+    assert robot.dynamics == "rigid"
+    for k in (0, 20, 40, 70):
+        np.testing.assert_array_equal(dash_run.static_forces[k],
+                                      robot.static_normal_forces(dash_run.states.steering[k]))
+    assert np.ptp(dash_run.static_forces, axis=0).max() > 10.0  # the casters turn, the loads follow
 
 
 def test_cli_writes_json_and_figures(tmp_path):
