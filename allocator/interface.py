@@ -21,6 +21,7 @@ from typing import TypeVar
 import numpy as np
 
 from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_supports, installed_backends
+from .batch import BatchResult, assemble_batch, batch_states, residuals, wrench_tolerances
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure
 from .feasibility import wrench_tolerance
@@ -43,10 +44,12 @@ _T = TypeVar("_T")
 
 
 # --- the per-step problem ----------------------------------------------------------------------------------
-def step_limits(robot: Robot, limits: object, qd: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """The box of one step: the override (lower, upper) if given, else the robot's (Eq. 33)."""
+def step_limits(robot: Robot, limits: object, qd: np.ndarray | None,
+                phi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The box of one step: the override (lower, upper) if given, else the robot's (Eq. 33, at the steering
+    phi for a robot whose loads move with it)."""
     if limits is None:
-        return robot.torque_limits(qd)
+        return robot.torque_limits(qd, phi)
     if isinstance(limits, Mapping):
         limits = (limits.get("lower"), limits.get("upper"))
     if not isinstance(limits, (Sequence, np.ndarray)) or len(limits) != 2:
@@ -138,13 +141,13 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
     qdz = np.zeros(robot.m) if qd is None else qd
     contact = None
     if robot.traction_model == "circle":
-        lower, upper, contact = circle_limits(robot, limits, qd, F, acceleration)
-    elif limits is None and (qd is None or not robot.limits_depend_on_velocity):
+        lower, upper, contact = circle_limits(robot, limits, qd, F, acceleration, phi)
+    elif limits is None and (qd is None or not robot.limits_depend_on_velocity) and not robot.limits_depend_on_steering:
         lower, upper = robot.static_limits
         if acceleration is not None:  # only circle traction uses it; still checked
             bounded_vector(acceleration, 3, "acceleration")
     else:
-        lower, upper = step_limits(robot, limits, qd)
+        lower, upper = step_limits(robot, limits, qd, phi)
         if acceleration is not None:
             bounded_vector(acceleration, 3, "acceleration")
     if failed:  # SPEC section 8: a failed motor gives exactly zero torque
@@ -166,14 +169,14 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
 
 
 def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: np.ndarray,
-                  acceleration: object) -> tuple[np.ndarray, np.ndarray, Contact]:
+                  acceleration: object, phi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, Contact]:
     """Circle traction (docs/model.md, Eqs. T1-T7): the normal forces with load transfer, the limits (the
     override or the robot's base limits, within the circles' box |tau_j| <= mu N_i lever_j) and the circles
     of the wheels that carry load (a lifted wheel's joints get lower = upper = 0: fixed, carrying nothing)."""
     base = robot.base_limits() if limits is None else step_limits(robot, limits, qd)
     acc = None if acceleration is None else bounded_vector(acceleration, 3, "acceleration")
     try:
-        N, lifted = robot.normal_forces(acc, wrench)
+        N, lifted = robot.normal_forces(acc, wrench, phi)
     except TippingError as e:
         field = "acceleration" if acc is not None else "wrench"
         what = "this acceleration" if acc is not None else "the wrench's acceleration (force / total mass)"
@@ -383,6 +386,41 @@ class Allocator:
             if after_each is not None:
                 after_each(k, results[-1])
         return results
+
+    def step_batch(self, steering: np.ndarray | Sequence[VectorLike], wrench: np.ndarray | Sequence[VectorLike],
+                   joint_velocity: np.ndarray | Sequence[VectorLike] | None = None, *,
+                   twist: np.ndarray | Sequence[VectorLike] | None = None) -> BatchResult:
+        """N independent states at once (SPEC section 9): steering (N, n), wrench (N, 3), joint_velocity (N, m)
+        or twist (N, 3). No state is warm-started from another (nor from the previous step); each answer is the
+        one `step` gives that state. A backend with a batch solver (dual) solves the states it can take whole in
+        one compiled loop (allocator/batch.py); the others go through `step`'s path one by one."""
+        t0 = time.perf_counter()
+        robot = self.robot
+        C, F, phi, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
+        N, m = F.shape[0], robot.m
+        lower, upper = robot.static_limits
+        whole = getattr(self._backend, "solve_batch", None)
+        if whole is None or robot.traction_model != "box" or self.failed_joints or not self._static_free \
+                or (qd is not None and (robot.limits_depend_on_velocity or robot.has_friction)):
+            whole = None
+        crit = self._criterion.on(lower, upper, np.zeros((N, m)) if qd is None else qd)
+        if whole is not None and N:
+            tau, solved, iterations = whole(C, F, lower, upper, crit)
+            solved &= np.abs(residuals(C, F, tau)).max(axis=1) <= wrench_tolerances(C, F, lower, upper)
+        else:
+            tau, solved, iterations = np.zeros((N, m)), np.zeros(N, dtype=bool), np.full(N, -1)
+
+        def step(k: int) -> AllocationResult:
+            try:
+                return run(self._backend, self.spec.name, _problem(
+                    robot, self._criterion, self.options, phi[k], F[k], None if qd is None else qd[k], None, None,
+                    None, self.failed_joints))
+            except BackendFailure as e:
+                e.item = k
+                raise
+
+        return assemble_batch(C, F, tau, solved, iterations, crit, lower, upper, step, self.spec.name,
+                              lambda: (time.perf_counter() - t0) * 1e3)
 
     def reset(self) -> None:
         """Forget the warm start and whatever the backend carried over: the next step answers as a fresh
