@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from studies import outputs
+
 TORQUE_TOL = 1e-4
 OBJECTIVE_TOL = 1e-6
 WRENCH_TOL = 1e-6
@@ -763,16 +765,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--subset", type=int, default=1, help="use every Nth corpus case (default 1: all)")
     parser.add_argument("--backends", default=None, help="comma-separated backend names (default: all installed)")
     parser.add_argument("--no-paper", action="store_true", help="skip the local-backend comparison on 'paper'")
-    parser.add_argument("--docs", default="docs/solvers.md",
-                        help="write the report into this file's agreement block ('' to skip)")
     parser.add_argument("--brief", action="store_true", help="only pairs with deviations >= 1e-6 or failures")
     g = parser.add_mutually_exclusive_group()
     g.add_argument("--no-circle", action="store_true", help="skip the friction-circle corpus")
     g.add_argument("--circle-only", action="store_true", help="only the friction-circle corpus")
+    outputs.add_arguments(parser, "agree", "the agreement blocks of docs/solvers.md (full corpus, all backends)")
 
 
 def _cli(args) -> int:
     backends = None if not args.backends else [b.strip() for b in args.backends.split(",")]
+    outputs.refuse_partial(args, (f"--subset {args.subset}" if args.subset > 1 else None)
+                           or ("--backends" if backends else None) or ("--no-paper" if args.no_paper else None))
+    out = outputs.out_dir(args, "agree")
+    docs = str(outputs.docs_path("solvers.md")) if outputs.updating_docs(args) else None
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     ok = True
     if not args.circle_only:
@@ -781,13 +786,15 @@ def _cli(args) -> int:
         text = format_report(rep, full=not args.brief)
         print(text)
         ok = rep.ok
-        if args.docs and write_into_docs(text, args.docs):
-            print(f"(report written into {args.docs})", file=sys.stderr)
+        (out / "agreement.md").write_text(text + "\n")
+        if docs and write_into_docs(text, docs):
+            print(f"(report written into {docs})", file=sys.stderr)
     if not args.no_circle:
         crep = run_circle_suite(cases=circle_corpus()[:: max(args.subset, 1)], backends=backends, log=log)
         text = format_circle_report(crep)
         print(text)
         ok = ok and crep.ok
-        if args.docs and write_into_docs(text, args.docs, CIRCLE_BEGIN, CIRCLE_END):
-            print(f"(circle report written into {args.docs})", file=sys.stderr)
+        (out / "circle_agreement.md").write_text(text + "\n")
+        if docs and write_into_docs(text, docs, CIRCLE_BEGIN, CIRCLE_END):
+            print(f"(circle report written into {docs})", file=sys.stderr)
     return 0 if ok else 1

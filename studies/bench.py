@@ -30,7 +30,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from . import bench_report
+from . import bench_report, outputs
 from .benchtools import OPS, jsonable, loadavg, machine_info, met, not_measured, perf
 
 BUILTIN = ("inprocess", "http", "scaling")
@@ -58,10 +58,13 @@ DEFAULT_WHEELS = (2, 4, 8, 16, 32)
 def configure(parser: argparse.ArgumentParser) -> None:
     all_sections = ",".join((*BUILTIN, *SECTIONS))
     parser.add_argument("--quick", action="store_true", help="a short run (about a minute)")
-    parser.add_argument("--json", metavar="PATH", help="write the results as JSON to PATH")
+    outputs.add_arguments(parser, "bench", "docs/benchmarks.json, the generated block of docs/benchmarks.md and "
+                          "docs/figures/scaling.png (a full run)")
+    parser.add_argument("--json", metavar="PATH", help="the results as JSON (default: OUT/benchmarks.json)")
     parser.add_argument("--markdown", metavar="PATH",
-                        help="write the report into PATH's generated block (a new page if it has none)")
-    parser.add_argument("--plot", metavar="PATH", help="write the scaling plot (PNG) to PATH")
+                        help="the report, into PATH's generated block (a new page if it has none; default: "
+                             "OUT/benchmarks.md)")
+    parser.add_argument("--plot", metavar="PATH", help="the scaling plot (PNG; default: OUT/scaling.png)")
     parser.add_argument("--section", default=all_sections, help=f"comma-separated sections (default: {all_sections})")
     parser.add_argument("--backends", help="comma-separated backends of the latency table and the scaling section "
                                            "(default: every installed backend; the targets always run theirs)")
@@ -235,6 +238,11 @@ def _cpu_latency(microseconds: int | None):
 
 def run(args: argparse.Namespace) -> int:
     cfg = Config(args)
+    if not args.render:
+        full = set(cfg.sections) == {*BUILTIN, *SECTIONS}
+        outputs.refuse_partial(args, ("--quick" if cfg.quick else None) or (None if full else "--section"))
+    out = outputs.out_dir(args, "bench")
+    cfg.plot = cfg.plot or str(out / "scaling.png")
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
@@ -251,15 +259,33 @@ def run(args: argparse.Namespace) -> int:
         report["meta"]["cpu_latency"] = (None if args.cpu_latency_us is None
                                          else {"requested_us": args.cpu_latency_us, "held": held})
     print(bench_report.text(report))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
-    if args.markdown:
-        md = Path(args.markdown)
-        md.parent.mkdir(parents=True, exist_ok=True)
-        md.write_text(bench_report.markdown_page(report, str(md)))
+    write_report(report, Path(args.json or out / "benchmarks.json"), Path(args.markdown or out / "benchmarks.md"))
+    if outputs.updating_docs(args):
+        publish(report, rendered=bool(args.render))
     failed = [n for n, e in (report.get("registered") or {}).items() if e["status"] == "error"]
     return 1 if failed else 0
+
+
+def write_report(report: dict, json_path: Path, md: Path) -> None:
+    """The report as JSON at json_path and into md's generated block (a new page if it has none)."""
+    for p in (json_path, md):
+        p.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    md.write_text(bench_report.markdown_page(report, str(md)))
+
+
+def publish(report: dict, rendered: bool) -> None:
+    """--update-docs: the scaling plot, docs/benchmarks.md's generated block and (for a run that measured,
+    not --render) the record docs/benchmarks.json."""
+    plot = report["meta"].get("plot")
+    if plot and Path(plot).exists():
+        outputs.publish(Path(plot), "figures", "scaling.png")
+        report["meta"]["plot"] = str(outputs.docs_path("figures", "scaling.png"))
+    md = outputs.docs_path("benchmarks.md")
+    md.write_text(bench_report.markdown_page(report, str(md)))
+    if not rendered:
+        outputs.docs_path("benchmarks.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    print("  updated docs/benchmarks.md" + ("" if rendered else ", docs/benchmarks.json"), file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -26,6 +26,8 @@ import time
 
 import numpy as np
 
+from studies import outputs
+
 PAPER_TABLE3 = {"all_ones": 79.24, "pseudo_inverse": 19.57, "warm_start": 4.86}
 STARTS = ("all_ones", "pseudo_inverse", "warm_start")
 DEFAULT_TOLERANCES = (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
@@ -341,7 +343,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tolerance", type=float, default=1e-8, help="tolerance of the start comparison")
     parser.add_argument("--deltas", default=",".join(f"{d:g}" for d in WIDTHS),
                         help="smoothing widths of the side-by-side table (default 0.1,0.01)")
-    parser.add_argument("--figure", default=None, help="write the side-by-side bar chart (PNG) to this file")
     parser.add_argument("--detail", action="store_true",
                         help="also the detailed study of plain gpm at --delta (tolerance sweep, timing, "
                              "conditioning; about 15 min of one core on the whole trajectory)")
@@ -351,20 +352,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-iterations", type=int, default=5000)
     parser.add_argument("--delta", type=float, default=None, help="--detail: smoothing width (default 0.01; paper 0.1)")
     parser.add_argument("--timing-repeats", type=int, default=3, help="--detail: solves per step for the timing runs")
-    parser.add_argument("--json", default=None, help="also write the full result to this file")
+    outputs.add_arguments(parser, "gpm-study", "docs/figures/gpm_plain_vs_scaled.png")
 
 
 def run(args) -> int:
     import sys
 
     say = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    out = outputs.out_dir(args, "gpm-study")
     criteria = tuple(c for c in args.criteria.split(",") if c)
     res = {"side_by_side": side_by_side(criteria=criteria, deltas=tuple(float(d) for d in args.deltas.split(",") if d),
                                         steps=args.steps, tolerance=args.tolerance, speed=args.speed,
                                         max_iterations=args.max_iterations, progress=say)}
     print(side_by_side_summary(res["side_by_side"]))
-    if args.figure:
-        print(f"(figure written to {plot_side_by_side(res['side_by_side'], args.figure)})", file=sys.stderr)
+    figure = out / "gpm_plain_vs_scaled.png"
+    print(f"(figure written to {plot_side_by_side(res['side_by_side'], str(figure))})", file=sys.stderr)
+    if outputs.updating_docs(args):
+        outputs.publish(figure, "figures", figure.name)
     if args.detail:
         res["detail"] = study(criteria=criteria, steps=args.steps, tolerance=args.tolerance,
                               tolerances=tuple(float(t) for t in args.tolerances.split(",") if t),
@@ -372,9 +376,8 @@ def run(args) -> int:
                               timing_repeats=args.timing_repeats, progress=say)
         print()
         print(_summary(res["detail"]))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(res, fh, indent=1)
+    with open(out / "gpm_study.json", "w") as fh:
+        json.dump(res, fh, indent=1)
     return 0
 
 

@@ -18,7 +18,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--criterion", default="energy", help="criterion (default energy)")
     parser.add_argument("--options", default=None, help="backend options as a JSON object, e.g. '{\"delta\": 0}'")
     parser.add_argument("--topic", default="/pcw/input", help="input topic (default /pcw/input)")
-    parser.add_argument("--out", required=True, help="the MCAP file to write")
+    parser.add_argument("--out", default=None, metavar="FILE.mcap|DIR",
+                        help="the MCAP file to write, or a directory for RUN-BACKEND.mcap (default: a new folder "
+                             "./replay-out under the current directory)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -43,6 +45,11 @@ def run(args) -> int:
     robot = load_robot(robot_ref(args.robot))
     alloc = Allocator(robot, args.criterion, args.backend, **options)
     inputs = read_inputs(args.run, args.topic)
+    if not (args.out or "").endswith(".mcap"):
+        from studies import outputs
+
+        name = f"{Path(args.run).stem}-{args.backend.replace(':', '_')}.mcap"
+        args.out = str(outputs.out_dir(args, "replay") / name)
     if Path(args.out).resolve() == Path(args.run).resolve():
         raise ValueError("--out must not be the input file")
     meta = {"robot": robot.name, "backend": args.backend, "criterion": args.criterion,

@@ -12,9 +12,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", default="paper-4pcw", help="preset name (default: paper-4pcw)")
     parser.add_argument("--speed", type=float, default=1.0, help="trajectory speed factor k (default 1)")
     parser.add_argument("--every", type=int, default=50, help="print every Nth step (default 50)")
-    parser.add_argument("--mcap", metavar="FILE", help="also write the scenario as MCAP (docs/mcap.md): the input "
-                        "topic /pcw/input (states and wanted wrenches) and /pcw/pose, ready for "
-                        "`pcw-allocator replay`")
+    parser.add_argument("--mcap", metavar="FILE", nargs="?", const="",
+                        help="also write the scenario as MCAP (docs/mcap.md): the input topic /pcw/input (states "
+                        "and wanted wrenches) and /pcw/pose, ready for `pcw-allocator replay`; into FILE, or "
+                        "without one OUT/paper.mcap")
+    from studies import outputs
+
+    outputs.add_arguments(parser, "scenario", note="with a bare --mcap")
     parser.add_argument("--backend", help="with --mcap: also allocate every step with this backend and write the "
                         "results (the channels of `replay`)")
     parser.add_argument("--criterion", default="energy", help="with --mcap --backend: criterion (default energy)")
@@ -44,7 +48,11 @@ def run(args) -> int:
                       f"{tw[2]:7.3f} {F[0]:8.3f} {F[1]:8.3f} {F[2]:8.3f} {np.max(np.abs(tau)):9.4f}\n")
     e = trajectory_energy(states.time, np.array(taus), states.joint_velocity, robot.kappa_a, robot.kappa_b)
     out.write(f"# Scheme 1 energy: output {e.output:.2f} J, loss {e.loss:.2f} J, total {e.total:.2f} J\n")
-    if args.mcap:
+    if args.mcap is not None:
+        if not args.mcap:
+            from studies import outputs
+
+            args.mcap = str(outputs.out_dir(args, "scenario") / "paper.mcap")
         write_mcap(args.mcap, robot, states, args)
     return 0
 

@@ -20,7 +20,9 @@ from dataclasses import dataclass, field
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", help="the sweep file (.toml, .yaml or .yml); see docs/sweeps.md")
-    parser.add_argument("--out", required=True, help="result directory (re-run with the same one to resume)")
+    from studies import outputs
+
+    outputs.add_arguments(parser, "sweep", note="re-run with the same --out to resume")
     parser.add_argument("--scheduler", default=None,
                         help="address of a running Dask scheduler (tcp://host:port); default: a LocalCluster")
     parser.add_argument("--workers", type=int, default=None,
@@ -204,7 +206,10 @@ def run(args) -> int:
             print(t.task_id, {k: v for k, v in t.columns.items()})
         print(f"{len(tasks)} tasks")
         return 0
+    from studies import outputs
+
     heat = args.heatmap.split(",") if args.heatmap else None
+    args.out = str(outputs.out_dir(args, "sweep"))
     o = run_sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, batch_size=args.batch_size,
                   serial=args.serial, progress=not args.no_progress, dashboard=args.dashboard,
                   retry_failed=args.retry_failed, plots=not args.no_plots, heatmap=heat, metric=args.metric)

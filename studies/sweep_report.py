@@ -159,6 +159,10 @@ def configure(parser) -> None:
     parser.add_argument("--heatmap", default=None, metavar="A,B", help="the heat map's two parameters")
     parser.add_argument("--metric", default=None, help="the heat map's metric (default energy_total_J)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    parser.add_argument("--update-docs", action="store_true",
+                        help="the sensitivity sweep's record into the source checkout's docs: "
+                             "docs/results/sensitivity.{md,json} and docs/figures/reproduction_sensitivity.png "
+                             "(as --to and --figure)")
 
 
 def load_sweep(out: str, spec_path: str | None = None):
@@ -189,6 +193,12 @@ def run(args) -> int:
     if not len(df):
         raise ValueError(f"{args.out}: no rows yet")
     missing = len({t.task_id for t in tasks} - set(df["task_id"]))
+    if args.update_docs:
+        from studies import outputs
+
+        outputs.refuse_partial(args, f"{missing} tasks without a row" if missing else None)
+        args.to, args.figure = (str(outputs.docs_path("results")),
+                                str(outputs.docs_path("figures", "reproduction_sensitivity.png")))
     Store(args.out).write_results(df)
     text = write_report(args.out, spec, tasks, df, plots=not args.no_plots,
                         heatmap=args.heatmap.split(",") if args.heatmap else None, metric=args.metric,

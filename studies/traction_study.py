@@ -27,7 +27,8 @@ Utilisation ||f_i|| / (mu N_i) is computed for every model with the circle model
 actually carries); a step where the box solution has ||f_i|| > mu N_i on some wheel (1e-9 relative) is a step
 where it would slip; a lifted wheel (N_i = 0) asked for any force counts as slipping (utilisation inf).
 
-Writes OUT/traction_study.json and figures into --figures (docs/figures by default).
+Writes OUT/traction_study.json and the figures into --out (studies/outputs.py); with --update-docs also
+docs/results/traction/traction_study.json and the figures in docs/figures/.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+
+from studies import outputs
 
 MU = 0.6  # the preset's rolling Coulomb coefficient: Eq. 33 with N = 176.6 N gives the paper's 5.3 N m
 SLIP_TOL = 1e-9  # relative: ||f|| > (1 + SLIP_TOL) mu N counts as slipping
@@ -501,8 +504,9 @@ def format_table(res: dict) -> str:
 
 # --- CLI -------------------------------------------------------------------------------------------------
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="docs/results/traction", help="directory of traction_study.json")
-    parser.add_argument("--figures", default="docs/figures", help="directory of the figures ('' to skip)")
+    outputs.add_arguments(parser, "traction-study",
+                          "docs/results/traction/traction_study.json and the traction_*.png in docs/figures/")
+    parser.add_argument("--figures", default=None, help="directory of the figures (default: --out; '' to skip)")
     parser.add_argument("--scenarios", default="paper_k1,paper_k13,dash",
                         help="comma-separated: paper_k<speed> (the paper's trajectory at that k) and dash")
     parser.add_argument("--exact-backend", default="clarabel", help="backend for the box and the exact circles")
@@ -518,6 +522,9 @@ def run(args) -> int:
         raise ValueError(f"--exact-backend {args.exact_backend!r} solves circles by polygons, not exactly")
     if circle_kind(args.polygon_backend) != "polygon":
         raise ValueError(f"--polygon-backend {args.polygon_backend!r} does not solve circles by polygons")
+    outputs.refuse_partial(args, "--quick" if args.quick else None)
+    out = outputs.out_dir(args, "traction-study")
+    figures = str(out) if args.figures is None else args.figures
     scs = scenarios(tuple(s.strip() for s in args.scenarios.split(",") if s.strip()),
                     duration=10.0 if args.quick else None)
     total = sum(int(math.floor(s.trajectory.duration / s.step + 1e-9)) + 1 for s in scs)  # type: ignore[attr-defined]
@@ -525,12 +532,17 @@ def run(args) -> int:
     with tqdm(total=total, desc="traction-study", unit="step", disable=args.no_progress, leave=False) as bar:
         for sc in scs:
             runs.append(run_scenario(sc, args.exact_backend, args.polygon_backend, bar=bar))
-    res = write_outputs(runs, args.out, args.figures or None,
+    res = write_outputs(runs, str(out), figures or None,
                         {"exact_backend": args.exact_backend, "polygon_backend": args.polygon_backend,
                          "quick": bool(args.quick)})
     print(format_table(res))
-    print(f"wrote {os.path.join(args.out, 'traction_study.json')}" +
-          (f" and {', '.join(res['figures'])}" if res["figures"] else ""))
+    print(f"wrote {out / 'traction_study.json'}" + (f" and {', '.join(res['figures'])}" if res["figures"] else ""))
+    if outputs.updating_docs(args):
+        from pathlib import Path
+
+        outputs.publish(out / "traction_study.json", "results", "traction", "traction_study.json")
+        for f in res["figures"]:
+            outputs.publish(Path(f), "figures", Path(f).name)
     return 0
 
 

@@ -10,3 +10,30 @@ from allocator import load_robot
 @pytest.fixture(scope="session")
 def paper_robot():
     return load_robot("paper-4pcw")
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """A real headless chromium (tests/browserhelp.py), shared by the session's browser tests; skipped only
+    outside CI when chromium or playwright is missing (in CI, CI=true, that is a failure)."""
+    import os
+
+    import browserhelp
+
+    why = browserhelp.missing()
+    if why:
+        if os.environ.get("CI"):
+            pytest.fail(f"browser tests: {why}")
+        pytest.skip(why)
+    with browserhelp.launch() as b:
+        yield b
+
+
+@pytest.fixture
+def page(browser):
+    """A fresh page (own context: no cookies or storage shared between tests)."""
+    context = browser.new_context()
+    try:
+        yield context.new_page()
+    finally:
+        context.close()

@@ -34,7 +34,8 @@ def _run(tmp_path, *args):
     path, md = tmp_path / "bench.json", tmp_path / "bench.md"
     md.write_text("# Benchmarks\n\nhand-written\n\n" + bench.bench_report.BEGIN + "\nold\n" + bench.bench_report.END
                   + "\n\ntail\n")
-    rc = main(["bench", "--quick", "--steps", "6", "--json", str(path), "--markdown", str(md), *args])
+    rc = main(["bench", "--quick", "--steps", "6", "--out", str(tmp_path / "out"), "--json", str(path),
+               "--markdown", str(md), *args])
     return rc, json.loads(path.read_text()), md.read_text()
 
 
@@ -236,5 +237,5 @@ def test_render(full, tmp_path):
     path = tmp_path / "in.json"
     path.write_text(json.dumps(full[1]))
     md = tmp_path / "out.md"
-    assert main(["bench", "--render", str(path), "--markdown", str(md)]) == 0
+    assert main(["bench", "--render", str(path), "--out", str(tmp_path / "out"), "--markdown", str(md)]) == 0
     assert "| step_vs_bare_osqp |" in md.read_text()
