@@ -1,4 +1,4 @@
-"""Batches of independent states (SPEC section 9): `Allocator.step_batch` takes arrays of N states and returns a
+"""Batches of independent states (docs/spec.md section 9): `Allocator.step_batch` takes arrays of N states and returns a
 `BatchResult` of arrays, for sweeps, datasets and learning.
 
 A backend that solves many problems in one call (`solve_batch`, the dual backend's compiled loop) gets every
@@ -28,7 +28,7 @@ from .validation import MAX_MAGNITUDE
 class BatchResult:
     """N independent allocations as arrays (row k: state k)."""
 
-    torques: np.ndarray  # (N, m) N m, joint order of SPEC section 1, always within the limits
+    torques: np.ndarray  # (N, m) N m, joint order of docs/spec.md section 1, always within the limits
     status: np.ndarray  # (N,) "optimal" | "saturated"
     objective: np.ndarray  # (N,) the criterion's value at the torques (on the free joints)
     wrench_residual: np.ndarray  # (N,) ||C^T tau - F||_inf

@@ -1,4 +1,4 @@
-"""The bodies of each PCW (SPEC section 9): what the rigid-body dynamics (allocator.rigid) and the load split at
+"""The bodies of each PCW (docs/spec.md section 9): what the rigid-body dynamics (allocator.rigid) and the load split at
 the contact points (allocator.loads) are computed from.
 
 Per wheel, the description's `"bodies"` holds
@@ -14,7 +14,7 @@ Per wheel, the description's `"bodies"` holds
 Omitted entries default to 0, except the wheel's inertias, which default to a uniform disc of the wheel's
 radius: axle 1/2 m r^2, yaw 1/4 m r^2 (docs/model.md, "Rigid-body dynamics").
 
-The paper's lumped parameters of SPEC section 2 follow from the bodies (`lumped_parameters`): the PCW mass
+The paper's lumped parameters of docs/spec.md section 2 follow from the bodies (`lumped_parameters`): the PCW mass
 m_c + m_w, I_r = axle + rolling rotor, and I_s = the caster and wheel about the steering axis + steering
 rotor, so that `dynamics = "paper"` of a robot with bodies is the paper's model of the same robot.
 """
@@ -30,7 +30,7 @@ import numpy as np
 from .errors import RobotDescriptionError
 from .validation import MAX_MAGNITUDE, number
 
-DYNAMICS_MODELS = ("paper", "rigid")  # SPEC section 9; the model each name selects: allocator.robot.DYNAMICS
+DYNAMICS_MODELS = ("paper", "rigid")  # docs/spec.md section 9; the model each name selects: allocator.robot.DYNAMICS
 BODY_KEYS = {"caster": ("mass", "com", "yaw_inertia"), "wheel": ("mass", "axle_inertia", "yaw_inertia"),
              "rotor": ("rolling", "steering")}
 MASS_TOL = 1e-9  # relative: a wheel's `mass` given beside its bodies must be their sum to this
@@ -118,7 +118,7 @@ def parse_wheel_bodies(raw: Any, radius: float, field: str) -> dict:
 
 
 def lumped_parameters(bodies: Mapping, offset: float) -> dict:
-    """The paper's per-PCW parameters of SPEC section 2 from a wheel's (parsed) bodies: `mass` = m_c + m_w,
+    """The paper's per-PCW parameters of docs/spec.md section 2 from a wheel's (parsed) bodies: `mass` = m_c + m_w,
     `rolling_inertia` I_r = axle + rolling rotor, `steering_inertia` I_s = I_c + m_c |com|^2 + I_w,yaw
     + m_w b^2 + steering rotor (the caster and wheel about the steering axis)."""
     c, w, r = bodies["caster"], bodies["wheel"], bodies["rotor"]

@@ -1,7 +1,7 @@
-"""Allocation criteria H(tau) of SPEC section 4, each separable: H = sum_j h_j(tau_j).
+"""Allocation criteria H(tau) of docs/spec.md section 4, each separable: H = sum_j h_j(tau_j).
 
-Every criterion gives its value, gradient and (diagonal) Hessian on the whole torque vector tau (SPEC's
-correction of Eq. 38). Energy terms use SPEC's smoothing of width delta; delta = 0 is the exact,
+Every criterion gives its value, gradient and (diagonal) Hessian on the whole torque vector tau (the spec's
+correction of Eq. 38). Energy terms use the spec's smoothing of width delta; delta = 0 is the exact,
 nonsmooth criterion. Barrier terms are +inf outside the open box l < tau < u.
 """
 
@@ -20,7 +20,7 @@ DEFAULT_ZONE_WEIGHT = 1.0  # w of energy_zone, W (N m)^2: see docs/model.md
 
 @dataclass(frozen=True)
 class CriterionInfo:
-    """What is known of a criterion before any data (SPEC section 4's table), as data: H is the sum of the
+    """What is known of a criterion before any data (docs/spec.md section 4's table), as data: H is the sum of the
     parts it has (quadratic, energy, zone), or the product energy x zone when `product` (the paper's Eq. 38)."""
 
     name: str

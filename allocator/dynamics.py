@@ -1,4 +1,4 @@
-"""Joint-space and operational-space dynamics (paper Sec. 2.2-2.3, Eqs. 6-13, SPEC section 2)."""
+"""Joint-space and operational-space dynamics (paper Sec. 2.2-2.3, Eqs. 6-13, docs/spec.md section 2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Energy model of the motion system (paper Sec. 3, Eqs. 14-23) and SPEC's smoothing of |x| and [y]+."""
+"""Energy model of the motion system (paper Sec. 3, Eqs. 14-23) and the spec's smoothing of |x| and [y]+."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ from scipy.integrate import trapezoid
 # Table 1 of the paper: electrical power loss coefficients (W/(N m), W/(N m)^2).
 ROLLING_KAPPA_A, ROLLING_KAPPA_B = 3.39, 2.31
 STEERING_KAPPA_A, STEERING_KAPPA_B = 2.98, 1.40
-DEFAULT_SMOOTHING = 0.01  # N m, SPEC section 4
+DEFAULT_SMOOTHING = 0.01  # N m, docs/spec.md section 4
 
 
 def smooth_abs(x: np.ndarray, delta: float) -> np.ndarray:
-    """|x| smoothed on [-delta, delta]: x^2/(2 delta) + delta/2 inside, |x| outside (SPEC section 4)."""
+    """|x| smoothed on [-delta, delta]: x^2/(2 delta) + delta/2 inside, |x| outside (docs/spec.md section 4)."""
     x = np.asarray(x, dtype=float)
     ax = np.abs(x)
     if delta <= 0:
@@ -39,7 +39,7 @@ def smooth_abs_d2(x: np.ndarray, delta: float) -> np.ndarray:
 
 
 def smooth_pos(y: np.ndarray, delta: float) -> np.ndarray:
-    """[y]+ smoothed on [-delta, delta]: (y + delta)^2 / (4 delta) inside, 0 below, y above (SPEC section 4)."""
+    """[y]+ smoothed on [-delta, delta]: (y + delta)^2 / (4 delta) inside, 0 below, y above (docs/spec.md section 4)."""
     y = np.asarray(y, dtype=float)
     if delta <= 0:
         return np.maximum(y, 0.0)

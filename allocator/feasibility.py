@@ -1,7 +1,7 @@
 """What every backend shares around the optimisation: feasibility, saturation, polishing, optimality.
 
 - strictly_feasible_point: a tau with C^T tau = F and the largest margin to the limits (an LP, HiGHS);
-- closest_wrench: SPEC section 4's saturated result, the in-limit tau closest to the wrench (bounded least
+- closest_wrench: docs/spec.md section 4's saturated result, the in-limit tau closest to the wrench (bounded least
   squares); the unallocated wrench F - C^T tau is unique even where tau is not;
 - polish: pull a solver's answer exactly into the box and back onto C^T tau = F;
 - kkt_residual: the optimality measure reported for every backend.
@@ -83,7 +83,7 @@ def lost_directions(C: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 def closest_wrench(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                    weights: tuple | np.ndarray | None = None,
                    contact: Contact | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """SPEC section 4's saturated result: the in-limit tau minimising ||W (C^T tau - F)|| (W = diag(weights),
+    """docs/spec.md section 4's saturated result: the in-limit tau minimising ||W (C^T tau - F)|| (W = diag(weights),
     default I), and the unallocated wrench F - C^T tau (unique even where tau is not).
 
     A bounded least-squares problem (a convex QP) solved by BVLS, then certified by its KKT conditions

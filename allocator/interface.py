@@ -1,4 +1,4 @@
-"""`Allocator` and `allocate()`: the one allocation interface (SPEC sections 7 and 8).
+"""`Allocator` and `allocate()`: the one allocation interface (docs/spec.md sections 7 and 8).
 
 Shaped after PX4's ControlAllocation: an `Allocator` is built once for a robot, a criterion, a backend and
 options (everything that does not change from one control tick to the next is validated and prepared
@@ -150,7 +150,7 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
         lower, upper = step_limits(robot, limits, qd, phi)
         if acceleration is not None:
             bounded_vector(acceleration, 3, "acceleration")
-    if failed:  # SPEC section 8: a failed motor gives exactly zero torque
+    if failed:  # docs/spec.md section 8: a failed motor gives exactly zero torque
         lower, upper = lower.copy(), upper.copy()
         lower[list(failed)] = upper[list(failed)] = 0.0
     if qd is not None and robot.has_friction:
@@ -259,7 +259,7 @@ def solve_with(solver: Backend, name: str, problem: AllocationProblem,
 
 # --- Allocator ---------------------------------------------------------------------------------------------
 class Allocator:
-    """Build once, step every control tick (SPEC section 8).
+    """Build once, step every control tick (docs/spec.md section 8).
 
     `Allocator(robot, criterion="energy", backend="osqp", **options)` resolves the robot (a Robot, a preset
     name or an inline description), validates the criterion, the backend and the options (errors name the
@@ -390,7 +390,7 @@ class Allocator:
     def step_batch(self, steering: np.ndarray | Sequence[VectorLike], wrench: np.ndarray | Sequence[VectorLike],
                    joint_velocity: np.ndarray | Sequence[VectorLike] | None = None, *,
                    twist: np.ndarray | Sequence[VectorLike] | None = None) -> BatchResult:
-        """N independent states at once (SPEC section 9): steering (N, n), wrench (N, 3), joint_velocity (N, m)
+        """N independent states at once (docs/spec.md section 9): steering (N, n), wrench (N, 3), joint_velocity (N, m)
         or twist (N, 3). No state is warm-started from another (nor from the previous step); each answer is the
         one `step` gives that state. A backend with a batch solver (dual) solves the states it can take whole in
         one compiled loop (allocator/batch.py); the others go through `step`'s path one by one."""
@@ -443,7 +443,7 @@ def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, w
              twist: VectorLike | None = None, limits: object = None, warm_start: VectorLike | None = None,
              failed_joints: Sequence[int] | None = None, acceleration: VectorLike | None = None,
              **options: object) -> AllocationResult:
-    """Joint torques meeting the wrench within the limits at least criterion cost (SPEC sections 4 and 7).
+    """Joint torques meeting the wrench within the limits at least criterion cost (docs/spec.md sections 4 and 7).
 
     The one-shot convenience: exactly `Allocator(robot, criterion, backend, **options).step(...)`, so it
     builds the backend's workspace on every call; a control loop keeps an `Allocator` instead.

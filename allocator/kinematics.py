@@ -1,6 +1,6 @@
 """Kinematics of a robot with n powered caster wheels (paper Sec. 2.1, Eqs. 3-5).
 
-Convention (SPEC section 1): platform frame x forward, y left, z up; the steering axis of wheel i is at
+Convention (docs/spec.md section 1): platform frame x forward, y left, z up; the steering axis of wheel i is at
 p_i = (x_i, y_i); the steering angle phi_i runs counter-clockwise from +x to the rolling direction
 e_i = (cos phi_i, sin phi_i); the wheel trails its axis, its centre (and contact point) is at p_i - b_i e_i.
 Joints per wheel: rolling rho_i, then steering phi_i.

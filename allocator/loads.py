@@ -1,7 +1,7 @@
 """Where the robot's weight is and where the floor holds it up: the inputs of the load split (docs/model.md,
 "Normal forces", Eqs. T1-T5 of allocator.traction).
 
-The split belongs to the dynamics model (SPEC section 9):
+The split belongs to the dynamics model (docs/spec.md section 9):
 
 - `paper`: the paper's own loads, one static N per wheel (Eq. 33's): each PCW's mass and its support at its
   steering axis p_i, whatever the steering;

@@ -1,7 +1,7 @@
 """Missions: named trajectories a robot is driven along (the paper's, Eq. 41, and the traction study's dash),
 with the states a mission's steps are allocated at.
 
-- ``paper``: SPEC section 5's scenario, Eq. 41 sampled every 0.1 s (what `reproduce` runs), mass centre at
+- ``paper``: docs/spec.md section 5's scenario, Eq. 41 sampled every 0.1 s (what `reproduce` runs), mass centre at
   the floor (the paper gives no height);
 - ``dash``: docs/traction.md's scenario of our own: a diagonal dash of 1.6 m from rest to rest in 1.4 s while
   turning 90 degrees, sampled every 0.02 s, with the mass centre 0.5 m above the floor, where load transfer

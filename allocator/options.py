@@ -1,4 +1,4 @@
-"""The options of an allocation (SPEC section 7: keyword arguments in Python, `options` in a request): each
+"""The options of an allocation (docs/spec.md section 7: keyword arguments in Python, `options` in a request): each
 option's check, defined once, and `make_options`, which turns keyword arguments into a checked `Options`.
 Errors name the option (`options.delta`)."""
 

@@ -162,7 +162,7 @@ def _circle_kkt(crit: Criterion, C: np.ndarray, lo: np.ndarray, up: np.ndarray, 
 
 def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution,
              deadline: float | None = None) -> tuple[Solution, tuple | None]:
-    """After a backend found no torques meeting the wrench: what the result is (SPEC sections 4 and 8).
+    """After a backend found no torques meeting the wrench: what the result is (docs/spec.md sections 4 and 8).
 
     The reachable target is computed independently of the backend and certified: the closest wrench (a
     bounded least squares, options.wrench_weights) or, with options.saturation = "preserve_direction", alpha F

@@ -1,4 +1,4 @@
-"""Built-in robot descriptions (SPEC section 5). Each is the inline robot object of SPEC section 6.
+"""Built-in robot descriptions (docs/spec.md section 5). Each is the inline robot object of docs/spec.md section 6.
 
 Parameters the paper does not give are marked and justified in docs/model.md.
 """
@@ -41,7 +41,7 @@ PAPER_4PCW: dict[str, Any] = {
     "traction": {"rolling_coulomb": 0.600, "steering_coulomb": 0.5663, "viscous": 0.0},
 }
 
-# The same robot with rigid-body dynamics (SPEC section 9): each PCW's 5 kg as the bodies of
+# The same robot with rigid-body dynamics (docs/spec.md section 9): each PCW's 5 kg as the bodies of
 # docs/paper-4pcw.urdf, a 3.4 kg caster link on its steering axis and a 1.6 kg wheel at its centre (not in the
 # paper: docs/model.md). Its lumped parameters are the preset's: I_r = 0.002, I_s = 0.0056144 + 0.001
 # + 1.6 * 0.046^2 = 0.01 kg m^2.

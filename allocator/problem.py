@@ -24,7 +24,7 @@ SATURATION_TOL = 1e-9  # joint_saturation: a torque within SATURATION_TOL * (1 +
 DEFAULT_POLYGON_SIDES = 16  # the QP backends' inscribed polygon for friction circles (docs/solvers.md)
 DEFAULT_MAX_ITERATIONS = 20000  # a safety net: gpm needs up to ~8e3 steepest-descent steps on ill-conditioned robots
 
-# what an allocation returns when no in-limit torques meet the wrench (SPEC section 8), defined once
+# what an allocation returns when no in-limit torques meet the wrench (docs/spec.md section 8), defined once
 SATURATION_MODES: dict[str, str] = {
     "least_squares": "the in-limit torques closest to the wrench (weighted by options.wrench_weights)",
     "preserve_direction": "the largest alpha in [0, 1] such that alpha F can be met (PX4's scaling); "
@@ -67,7 +67,7 @@ class Options:
 
 @dataclass(frozen=True, eq=False)
 class AllocationProblem:
-    """Find tau with C^T tau = wrench, lower <= tau <= upper, minimising criterion (SPEC section 4)."""
+    """Find tau with C^T tau = wrench, lower <= tau <= upper, minimising criterion (docs/spec.md section 4)."""
 
     C: np.ndarray  # (m, 3)
     wrench: np.ndarray  # (3,)
@@ -121,7 +121,7 @@ class Solution:
 
 
 def joint_saturation(torques, lower, upper) -> np.ndarray:
-    """Per joint: -1 where the torque is at its lower limit, +1 at its upper limit, 0 inside (SPEC section 8;
+    """Per joint: -1 where the torque is at its lower limit, +1 at its upper limit, 0 inside (docs/spec.md section 8;
     tolerance SATURATION_TOL * (1 + |limit|)). A joint with lower == upper (a motor fixed at a torque) is at
     both and reports -1 when its torque is the limit. Integers (int8), one per joint."""
     tau = np.asarray(torques, dtype=float)
@@ -139,7 +139,7 @@ def joint_saturation(torques, lower, upper) -> np.ndarray:
 
 @dataclass(frozen=True)
 class AllocationResult:
-    """The result of allocate(): SPEC section 7's fields plus diagnostics."""
+    """The result of allocate(): docs/spec.md section 7's fields plus diagnostics."""
 
     torques: np.ndarray
     status: str  # "optimal" | "saturated"
@@ -196,7 +196,7 @@ class AllocationResult:
 
     @cached_property
     def joint_saturation(self) -> np.ndarray:
-        """m integers: -1 at the lower limit, +1 at the upper limit, 0 inside (SPEC section 8), for an
+        """m integers: -1 at the lower limit, +1 at the upper limit, 0 inside (docs/spec.md section 8), for an
         upstream controller's anti-windup. All 0 when the result carries no limits."""
         if self.lower is None or self.upper is None:
             return np.zeros(np.shape(self.torques), dtype=np.int8)

@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of the platform and every PCW's bodies under the no-slip constraints (SPEC section 9,
+"""Rigid-body dynamics of the platform and every PCW's bodies under the no-slip constraints (docs/spec.md section 9,
 `dynamics = "rigid"`; derivation in docs/model.md, "Rigid-body dynamics").
 
 Kane's method with the platform twist u = (v_x, v_y, omega) (body frame, at the reference point) as the

@@ -114,7 +114,7 @@ class Robot:
     traction_model: str = "box"  # "box" (Eq. 33) | "circle" (friction circles with load transfer, issue 15)
     mu: float = 0.0  # the circle's friction coefficient
     com_height: float = 0.0  # height of the mass centre above the ground (m): load transfer
-    dynamics: str = "paper"  # "paper" (SPEC section 2) | "rigid" (the bodies' multibody dynamics, section 9)
+    dynamics: str = "paper"  # "paper" (docs/spec.md section 2) | "rigid" (the bodies' multibody dynamics, section 9)
     bodies: Bodies | None = None  # every PCW's bodies (allocator.bodies), or None when the wheels have none
     n: int = field(init=False)  # number of PCWs (fields, not properties: every control step reads them)
     m: int = field(init=False)  # number of joints, 2n
@@ -178,7 +178,7 @@ class Robot:
 
     # --- kinematics ------------------------------------------------------------------------------
     def constraint_matrix(self, steering) -> np.ndarray:
-        """C (Eqs. 4-5), shape (2n, 3), SPEC section 1's convention."""
+        """C (Eqs. 4-5), shape (2n, 3), docs/spec.md section 1's convention."""
         return self.constraint_matrix_of(self._steering(steering))
 
     def constraint_matrix_of(self, phi: np.ndarray) -> np.ndarray:
@@ -366,12 +366,12 @@ class Robot:
 
 
 def _paper_mass_matrix(robot: Robot, phi: np.ndarray) -> np.ndarray:
-    """SPEC section 2: sum of Lambda_i = C_i^T M_i C_i (Eqs. 10-11) plus the platform's (Eq. 9)."""
+    """docs/spec.md section 2: sum of Lambda_i = C_i^T M_i C_i (Eqs. 10-11) plus the platform's (Eq. 9)."""
     return dynamics.wheels_mass_matrix(robot.constraint_matrix_of(phi), robot.joint_mass) + robot.platform_mass_matrix()
 
 
 def _paper_bias_wrench(robot: Robot, phi: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """SPEC section 2: sum of mu_i = C_i^T M_i Cdot_i xdot (Eq. 12) plus the platform's (Eq. 9)."""
+    """docs/spec.md section 2: sum of mu_i = C_i^T M_i Cdot_i xdot (Eq. 12) plus the platform's (Eq. 9)."""
     C = kinematics.constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, phi)
     Cdot = kinematics.constraint_matrix_dot(robot.x, robot.y, robot.radius, robot.offset, phi, (C @ t)[1::2])
     return (dynamics.wheels_bias_wrench(C, Cdot, robot.joint_mass, t)
@@ -394,7 +394,7 @@ DYNAMICS = {
 
 
 def default_joint_names(n: int) -> tuple[str, ...]:
-    """rolling_1, steering_1, ..., rolling_n, steering_n (SPEC section 1's joint order, 1-based wheels)."""
+    """rolling_1, steering_1, ..., rolling_n, steering_n (docs/spec.md section 1's joint order, 1-based wheels)."""
     return tuple(f"{kind}_{i + 1}" for i in range(n) for kind in ("rolling", "steering"))
 
 
@@ -449,7 +449,7 @@ def circle_box(lower: np.ndarray, upper: np.ndarray, joint_bound: np.ndarray,
 
 
 def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
-    """A Robot from a preset name (SPEC section 5), an inline description (SPEC section 6), or the path of a
+    """A Robot from a preset name (docs/spec.md section 5), an inline description (docs/spec.md section 6), or the path of a
     URDF file (`*.urdf`, read by allocator.urdf with its side file; docs/urdf.md)."""
     if isinstance(name_or_dict, Robot):
         return name_or_dict
@@ -580,7 +580,7 @@ def build_robot(desc: Mapping) -> Robot:
     joint_names = None if desc.get("joint_names") is None else _joint_names(desc["joint_names"], m)
     with_bodies = [w for w in rows if "bodies" in w]
     dyn = desc.get("dynamics")
-    if dyn is None:  # SPEC section 9: rigid when every wheel has its bodies
+    if dyn is None:  # docs/spec.md section 9: rigid when every wheel has its bodies
         dyn = "rigid" if len(with_bodies) == n else "paper"
     if dyn not in DYNAMICS_MODELS:
         raise RobotDescriptionError("dynamics", f"unknown model {dyn!r}; models: {list(DYNAMICS_MODELS)}")

@@ -1,4 +1,4 @@
-"""The paper's baseline torque distributions (Eqs. 27-29, SPEC section 4). They ignore the limits.
+"""The paper's baseline torque distributions (Eqs. 27-29, docs/spec.md section 4). They ignore the limits.
 
 Each is the minimum (weighted) norm solution of C^T tau = F, computed by least squares so that it is also
 defined where C^T is rank-deficient (coincident casters, failed motors): there it is the pseudo-inverse

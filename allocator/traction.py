@@ -1,4 +1,4 @@
-"""Traction under the friction-circle model (issue 15, SPEC section 8): load transfer, lift-off, contact forces.
+"""Traction under the friction-circle model (issue 15, docs/spec.md section 8): load transfer, lift-off, contact forces.
 
 One function per equation of docs/model.md ("Traction: friction circles and load transfer"):
 
@@ -155,7 +155,7 @@ def normal_forces(A: np.ndarray, split: np.ndarray, b: np.ndarray, full_rank: bo
 
 # --- Eq. T6: contact forces and their utilisation -----------------------------------------------------------
 def contact_forces(tau: np.ndarray, radius: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """(n, 2) contact forces f_i = (tau_roll,i / r_i, tau_steer,i / b_i) (joint order of SPEC section 1)."""
+    """(n, 2) contact forces f_i = (tau_roll,i / r_i, tau_steer,i / b_i) (joint order of docs/spec.md section 1)."""
     t = np.asarray(tau, dtype=float).reshape(-1, 2)
     return t / np.column_stack([radius, offset])
 

@@ -1,4 +1,4 @@
-"""The paper's trajectory (Eq. 41) and the robot's states along it (SPEC section 5)."""
+"""The paper's trajectory (Eq. 41) and the robot's states along it (docs/spec.md section 5)."""
 
 from __future__ import annotations
 

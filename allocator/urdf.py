@@ -2,7 +2,7 @@
 
 A PCW robot's URDF is a platform (the root link and every link fixed to it) carrying n casters; each caster
 is a `continuous` steering joint about the platform's +z axis whose subtree holds exactly one `continuous`
-wheel joint about a horizontal axis. At zero joint angles (SPEC section 1) each wheel trails its steering
+wheel joint about a horizontal axis. At zero joint angles (docs/spec.md section 1) each wheel trails its steering
 axis along -x, so that phi = 0 rolls along +x, and the wheel axis is +y (positive rho rolls forward). From
 the file come:
 
@@ -16,7 +16,7 @@ the file come:
 - the platform: mass, mass centre (x, y) and yaw inertia about that mass centre of the root link and the
   links fixed to it;
 - the joint names, in joint order (rolling_1, steering_1, ...) as `joint_names`;
-- each PCW's `bodies` (SPEC section 9): the caster link (the links that steer but do not roll: mass, mass
+- each PCW's `bodies` (docs/spec.md section 9): the caster link (the links that steer but do not roll: mass, mass
   centre, yaw inertia), the wheel (mass, axle and yaw inertias), no rotors; so a URDF robot has rigid-body
   dynamics unless the side file (or `options`) says `dynamics = "paper"`.
 
@@ -89,7 +89,7 @@ def read_side(path: str | os.PathLike) -> dict:
 
 
 def urdf_description(path: str | os.PathLike, options: Mapping | None = None) -> dict:
-    """The inline robot description (SPEC section 6, plus `joint_names`) of a URDF and its side file."""
+    """The inline robot description (docs/spec.md section 6, plus `joint_names`) of a URDF and its side file."""
     path = Path(path)
     if not path.is_file():
         raise AllocationInputError("robot", f"URDF file {str(path)!r} not found")
@@ -299,7 +299,7 @@ def _geometry(model, path: Path) -> dict:
                                        f"in the platform frame of {tree.root!r}, must be +z (0, 0, 1)")
         if axis_s[2] < 0:
             raise AllocationInputError(f"{f}.axis", "steering axis points down (-z): positive steering angles "
-                                       "must turn counter-clockwise about the platform's +z (SPEC section 1)")
+                                       "must turn counter-clockwise about the platform's +z (docs/spec.md section 1)")
         below = tree.joints_below(js)
         moving = [(j, T) for j, T in below if j.type != "fixed"]
         if len(moving) != 1 or moving[0][0].type != "continuous":
@@ -325,13 +325,13 @@ def _geometry(model, path: Path) -> dict:
                                        f"steering axis)")
         if np.linalg.norm(e - np.array([1.0, 0.0, 0.0])) > AXIS_TOL:
             raise AllocationInputError(f"{f}.origin", f"at zero steering angle the wheel must trail the steering "
-                                       f"axis along -x (SPEC section 1: phi = 0 rolls along +x); it rolls at "
+                                       f"axis along -x (docs/spec.md section 1: phi = 0 rolls along +x); it rolls at "
                                        f"{_angle_deg(e):.6g} deg: turn the steering joint's origin by "
                                        f"{-_angle_deg(e):.6g} deg of yaw")
         if np.linalg.norm(np.cross(axis_w, _Z) - e) > AXIS_TOL:
             raise AllocationInputError(f"{fw}.axis", f"wheel axis is {np.round(axis_w, 6).tolist()}: it must be "
                                        f"+y at zero steering angle, so that a positive wheel angle rolls along "
-                                       f"+x (SPEC section 1)")
+                                       f"+x (docs/spec.md section 1)")
         found = _cylinder(tree, jw.child)
         if found is None:
             raise AllocationInputError(f"links.{jw.child}", "no cylinder geometry (collision or visual) to take "

@@ -28,12 +28,12 @@ from .settings import Settings
 
 log = logging.getLogger("api")
 
-DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (SPEC section 6).
+DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (docs/spec.md section 6).
 
 POST a wrench and the robot's state, get the joint torques. Choose the criterion and the backend per
 request; `GET /v1/backends` lists them. Every error is JSON naming the field or the backend at fault.
 The HTTP endpoints keep no per-client state: the warm start travels with the request. The WebSocket
-`/v1/stream` (SPEC section 8, see docs/api.md) is the stateful exception: each connection owns one
+`/v1/stream` (docs/spec.md section 8, see docs/api.md) is the stateful exception: each connection owns one
 Allocator and carries its warm start from step to step.
 """
 

@@ -1,4 +1,4 @@
-"""A small client of the WebSocket `/v1/stream` (SPEC section 8), on the `websockets` library.
+"""A small client of the WebSocket `/v1/stream` (docs/spec.md section 8), on the `websockets` library.
 
 ```python
 from api.client import StreamClient
@@ -9,7 +9,7 @@ with StreamClient("http://127.0.0.1:8000", robot="paper-4pcw", backend="osqp") a
     s.configure(robot="paper-4pcw", criterion="min_norm", backend="clarabel")  # a new Allocator
 ```
 
-An error frame raises `StreamError` (its `body` is the error body of SPEC section 6, `kind` its `error`);
+An error frame raises `StreamError` (its `body` is the error body of docs/spec.md section 6, `kind` its `error`);
 a stream the server closed raises `StreamClosed` with the close `code` and `reason` (1007 malformed frame,
 1008 configuration error or refused token, 1009 frame too big). `submit()` and `receive()` pipeline steps
 (the server answers in order). The client imports nothing of the service or the library: a controller can

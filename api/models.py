@@ -1,4 +1,4 @@
-"""Pydantic models of every request and response of the HTTP contract (SPEC section 6).
+"""Pydantic models of every request and response of the HTTP contract (docs/spec.md section 6).
 
 Numbers are strict and finite: NaN, inf, booleans and numeric strings are refused with a 422 naming the
 field. Lengths that depend on the robot (n steering angles, m = 2n joint values) are checked by the
@@ -102,7 +102,7 @@ class Rotor(_Strict):
 
 
 class Bodies(_Strict):
-    """A PCW's bodies for the rigid-body dynamics (SPEC section 9, docs/model.md)."""
+    """A PCW's bodies for the rigid-body dynamics (docs/spec.md section 9, docs/model.md)."""
 
     caster: CasterBody | None = Field(None, description="the caster link")
     wheel: WheelBody | None = Field(None, description="the wheel")
@@ -143,28 +143,43 @@ class Motor(_Strict):
 
 
 class Traction(_Strict):
-    rolling_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, rolling; default 0.6")
-    steering_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, steering; default 0.5663")
+    rolling_coulomb: Positive | None = Field(None, description="Eq. 33 friction coefficient, rolling "
+                                                               "(dimensionless); default 0.6")
+    steering_coulomb: Positive | None = Field(None, description="Eq. 33 friction coefficient, steering "
+                                                                "(dimensionless); default 0.5663")
     viscous: NonNegative | None = Field(None, description="Eq. 33 viscous coefficient (s/m); default 0")
     model: Literal["box", "circle"] | None = Field(
         None, description="box: Eq. 33, each joint alone (default); circle: each wheel's contact force in its "
         "friction circle ||(tau_roll / r, tau_steer / b)|| <= mu N, N with load transfer")
-    mu: Positive | None = Field(None, description="friction coefficient of the circle (required with model = "
+    mu: Positive | None = Field(None, description="friction coefficient of the circle (dimensionless; "
+                                                  "required with model = "
                                 "circle)")
 
 
 class Energy(_Strict):
-    rolling_kappa_a: NonNegative | None = None
-    rolling_kappa_b: NonNegative | None = None
-    steering_kappa_a: NonNegative | None = None
-    steering_kappa_b: NonNegative | None = None
+    """Motor loss coefficients of P_j = kappa_b tau_j^2 + kappa_a |tau_j| + [tau_j qdot_j]+ (Eqs. 14-23)."""
+
+    rolling_kappa_a: NonNegative | None = Field(None, description="kappa_a of the rolling motors (W/(N m)); "
+                                                "default 3.39 (Table 1)")
+    rolling_kappa_b: NonNegative | None = Field(None, description="kappa_b of the rolling motors (W/(N m)^2); "
+                                                "default 2.31 (Table 1)")
+    steering_kappa_a: NonNegative | None = Field(None, description="kappa_a of the steering motors (W/(N m)); "
+                                                 "default 2.98 (Table 1)")
+    steering_kappa_b: NonNegative | None = Field(None, description="kappa_b of the steering motors (W/(N m)^2); "
+                                                 "default 1.40 (Table 1)")
 
 
 class Friction(_Strict):
-    rolling_coulomb: NonNegative | None = None
-    rolling_viscous: NonNegative | None = None
-    steering_coulomb: NonNegative | None = None
-    steering_viscous: NonNegative | None = None
+    """Joint friction of Eq. 8 (Coulomb plus viscous), added to the distributed torques; default none."""
+
+    rolling_coulomb: NonNegative | None = Field(None, description="Coulomb friction of the rolling joints (N m); "
+                                                "default 0")
+    rolling_viscous: NonNegative | None = Field(None, description="viscous friction of the rolling joints "
+                                                "(N m s/rad); default 0")
+    steering_coulomb: NonNegative | None = Field(None, description="Coulomb friction of the steering joints "
+                                                 "(N m); default 0")
+    steering_viscous: NonNegative | None = Field(None, description="viscous friction of the steering joints "
+                                                 "(N m s/rad); default 0")
 
 
 class Limits(_Strict):
@@ -175,22 +190,26 @@ class Limits(_Strict):
 
 
 class InlineRobot(_Strict):
-    """A robot described in the request (SPEC section 6). Unknown inertias take documented defaults; without
+    """A robot described in the request (docs/spec.md section 6). Unknown inertias take documented defaults; without
     `limits` the torque limits follow the motor/traction rule (Eq. 33)."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_INLINE_ROBOT]})
 
-    name: Name | None = None
-    description: Annotated[str, Field(strict=True, max_length=2000)] | None = None
-    wheels: Annotated[list[Wheel], Field(min_length=2, max_length=MAX_WHEELS)]
-    platform: Platform
-    motor: Motor | None = None
-    traction: Traction | None = None
-    energy: Energy | None = None
-    friction: Friction | None = None
-    limits: Limits | None = None
+    name: Name | None = Field(None, description="the robot's name (reported back); default 'inline'")
+    description: Annotated[str, Field(strict=True, max_length=2000)] | None = Field(
+        None, description="free text, kept with the robot")
+    wheels: Annotated[list[Wheel], Field(min_length=2, max_length=MAX_WHEELS)] = Field(
+        description="the n PCWs, in joint order (wheel i has joints rho_i, phi_i)")
+    platform: Platform = Field(description="the platform without its PCWs")
+    motor: Motor | None = Field(None, description="motor torque limits (Eq. 33 takes the tighter of these and "
+                                "the traction's)")
+    traction: Traction | None = Field(None, description="ground traction: Eq. 33's box, or friction circles")
+    energy: Energy | None = Field(None, description="motor loss coefficients (Table 1 by default)")
+    friction: Friction | None = Field(None, description="joint friction of Eq. 8 (default none)")
+    limits: Limits | None = Field(None, description="explicit torque limits (N m), replacing the motor/traction "
+                                  "rule")
     dynamics: Literal["paper", "rigid"] | None = Field(
-        None, description="paper: SPEC section 2's augmented object model (the PCW lumped on its joint rates, "
+        None, description="paper: docs/spec.md section 2's augmented object model (the PCW lumped on its joint rates, "
         "loads at the steering axes); rigid: the multibody dynamics of the platform and every PCW's bodies, loads "
         "at the contact points; default rigid when every wheel has bodies, else paper")
     joint_names: Annotated[list[Annotated[str, Field(strict=True, min_length=1, max_length=200)]],
@@ -222,9 +241,11 @@ class State(_Strict):
         description="n steering angles phi_i (rad)")
     joint_velocity: Vector | None = Field(None, description="m joint velocities qdot (rad/s); feeds the "
                                           "[tau qdot]+ term and the reported power")
-    twist: Vector3 | None = Field(None, description="(v_x, v_y, omega) at the reference point; qdot = C xdot. "
+    twist: Vector3 | None = Field(None, description="(v_x, v_y, omega) (m/s, m/s, rad/s) at the reference "
+                                                    "point; qdot = C xdot. "
                                   "Give joint_velocity or twist, not both")
-    acceleration: Vector3 | None = Field(None, description="(a_x, a_y, omega_dot), body frame, for circle "
+    acceleration: Vector3 | None = Field(None, description="(a_x, a_y, omega_dot) (m/s^2, m/s^2, rad/s^2), "
+                                                           "body frame, for circle "
                                          "traction's load transfer; default: the wrench's force over the total "
                                          "mass (capped at mu g)")
 
@@ -233,12 +254,13 @@ class AllocationOptions(_Strict):
     """Solver options (every backend ignores what does not apply to it)."""
 
     delta: NonNegative | None = Field(None, description="smoothing width (N m); 0 = exact (default 0.01)")
-    tolerance: Positive | None = Field(None, description="optimality tolerance (default 1e-8)")
+    tolerance: Positive | None = Field(None, description="optimality tolerance (N m-scaled gradient units; "
+                                                         "default 1e-8)")
     max_iterations: Annotated[int, Field(strict=True, ge=1, le=MAX_ITERATION_CAP)] | None = Field(
         None, description="iteration cap (default 1000)")
     time_limit: Positive | None = Field(None, description="solve time limit (s); capped by the server")
     weights: Vector | None = Field(None, description="min_norm weights w_j > 0 (m values)")
-    zone_weight: Positive | None = Field(None, description="energy_zone's w (default 1)")
+    zone_weight: Positive | None = Field(None, description="energy_zone's w (W (N m)^2; default 1)")
     start: Literal[tuple(STARTS)] | None = Field(  # type: ignore[valid-type]
         None, description="gpm starting point")
     preconditioner: Literal[tuple(PRECONDITIONERS)] | None = Field(  # type: ignore[valid-type]
@@ -249,7 +271,8 @@ class AllocationOptions(_Strict):
         None, description="a wrench beyond reach: least_squares (default, the closest wrench) or "
         "preserve_direction (the largest alpha F that can be met, unallocated = (1 - alpha) F)")
     wrench_weights: Annotated[list[Positive], Field(min_length=3, max_length=3)] | None = Field(
-        None, description="(w_x, w_y, w_z) weighting the least-squares misfit of a saturated wrench")
+        None, description="(w_x, w_y, w_z) (dimensionless) weighting the least-squares misfit of a "
+        "saturated wrench")
     polygon_sides: Annotated[int, Field(strict=True, ge=3, le=1024)] | None = Field(
         None, description="circle traction on QP backends: sides of the polygon inscribed in each friction "
         "circle (default 16; it holds cos(pi / k) of the circle)")
@@ -257,7 +280,7 @@ class AllocationOptions(_Strict):
 
 class _Common(_Strict):
     robot: RobotRef = Field(description="a preset name (GET /v1/robots) or an inline robot object")
-    criterion: CriterionName | None = Field(None, description="criterion (SPEC section 4); default: the "
+    criterion: CriterionName | None = Field(None, description="criterion (docs/spec.md section 4); default: the "
                                             "server's (PCW_DEFAULT_CRITERION, energy)")
     backend: Name | None = Field(None, description="backend (GET /v1/backends); default: the server's "
                                  "(PCW_DEFAULT_BACKEND, osqp)")
@@ -265,7 +288,8 @@ class _Common(_Strict):
     limits: Limits | None = Field(None, description="torque limits overriding the robot's (lower == upper: a "
                                   "motor stuck at that torque)")
     failed_joints: Annotated[list[Annotated[int, Field(strict=True, ge=0)]], Field(max_length=MAX_JOINTS)] | None = \
-        Field(None, description="0-based joints (SPEC section 1's order) whose motors give no torque: exactly 0")
+        Field(None, description="0-based joints (docs/spec.md section 1's order) whose motors give no torque: "
+                                "exactly 0")
 
 
 class AllocateRequest(_Common):
@@ -282,7 +306,7 @@ class BatchItem(_Strict):
     """One step of a batch."""
 
     state: State
-    wrench: Vector3
+    wrench: Vector3 = Field(description="(f_x, f_y, m_z) at the reference point, platform frame (N, N, N m)")
 
 
 class BatchRequest(_Common):
@@ -305,7 +329,7 @@ class BatchRequest(_Common):
     warm_start: Vector | None = Field(None, description="warm start of the first item (m values)")
 
 
-# --- the stream (WebSocket /v1/stream, SPEC section 8) ----------------------------------------------
+# --- the stream (WebSocket /v1/stream, docs/spec.md section 8) ----------------------------------------------
 
 
 class StreamConfig(_Common):
@@ -358,8 +382,8 @@ class Power(BaseModel):
 
 
 class LimitsOut(BaseModel):
-    lower: list[float]
-    upper: list[float]
+    lower: list[float] = Field(description="m lower torque limits (N m)")
+    upper: list[float] = Field(description="m upper torque limits (N m)")
 
 
 class AllocateResponse(BaseModel):
@@ -378,25 +402,29 @@ class AllocateResponse(BaseModel):
         "power": {"output": 2.1, "loss": 17.1, "total": 19.2},
     }]})
 
-    torques: list[float] = Field(description="m joint torques (N m), joint order of SPEC section 1; always "
+    torques: list[float] = Field(description="m joint torques (N m), joint order of docs/spec.md section 1; always "
                                  "within the limits")
     status: Literal["optimal", "saturated"] = Field(description="saturated: no torques within the limits "
                                                     "meet the wrench; these come closest")
-    unallocated_wrench: list[float] | None = Field(None, description="F - C^T tau, present when saturated")
-    objective: float | None = Field(description="the criterion at the torques (smoothing included); null "
+    unallocated_wrench: list[float] | None = Field(None, description="F - C^T tau (N, N, N m), present when saturated")
+    objective: float | None = Field(description="the criterion at the torques, smoothing included (W for energy; the "
+                                    "criterion's own unit otherwise, docs/spec.md section 4); null "
                                     "when not finite (a barrier criterion with torques on a limit)")
     criterion: str
     backend: str
     iterations: int | None = Field(description="null where a backend does not say")
-    solve_time_ms: float
-    wrench_residual: float = Field(description="||C^T tau - F||_inf")
+    solve_time_ms: float = Field(description="the backend's solve time (ms)")
+    wrench_residual: float = Field(description="||C^T tau - F||_inf (N or N m)")
     power: Power | None = Field(None, description="present when joint velocities are known (exact, W)")
-    optimality: float | None = Field(None, description="KKT residual; null when saturated")
+    optimality: float | None = Field(None, description="KKT residual (N m-scaled gradient units, as "
+                                                       "`tolerance`); null when "
+                                        "saturated")
     limits: LimitsOut | None = Field(None, description="the torque limits the torques respect")
     fixed_joints: list[int] | None = Field(None, description="joints whose torque was fixed (failed motors, "
                                            "limits with lower == upper)")
-    lost_directions: list[list[float]] | None = Field(None, description="unit wrench directions no remaining "
-                                                      "joint can produce (rank-deficient statics), when saturated")
+    lost_directions: list[list[float]] | None = Field(None, description="unit wrench directions (dimensionless) no "
+                                                      "remaining joint can produce (rank-deficient statics), "
+                                                      "when saturated")
     joint_saturation: list[Literal[-1, 0, 1]] | None = Field(
         None, description="m flags, joint order: -1 at the lower limit, +1 at the upper limit, 0 inside "
         "(tolerance 1e-9 (1 + |limit|)); for an upstream controller's anti-windup")
@@ -409,13 +437,13 @@ class AllocateResponse(BaseModel):
                                               "transfer (N)")
     lifted_wheels: list[int] | None = Field(None, description="circle traction: wheels that lift off (0-based)")
     contact_utilisation: list[float] | None = Field(None, description="circle traction: ||f_i|| / (mu N_i) "
-                                                    "per wheel")
+                                                    "per wheel (dimensionless)")
     message: str | None = Field(None, description="notes from the backend or the service")
 
 
 class BatchResponse(BaseModel):
     results: list[AllocateResponse] = Field(description="one result per item, in order")
-    solve_time_ms: float = Field(description="total solve time of the batch")
+    solve_time_ms: float = Field(description="total solve time of the batch (ms)")
 
 
 # --- errors -----------------------------------------------------------------------------------------
@@ -489,16 +517,16 @@ class RobotDetail(BaseModel):
     description: str
     wheels: list[dict[str, Any]] = Field(description="the wheels' parameters, and `bodies` where they have them")
     platform: dict[str, Any]
-    motor: dict[str, float]
+    motor: dict[str, float] = Field(description="motor torque limits (N m)")
     traction: dict[str, Any] = Field(description="Eq. 33's coefficients, the model (box | circle) and mu")
-    energy: dict[str, float]
-    friction: dict[str, float]
+    energy: dict[str, float] = Field(description="loss coefficients kappa_a (W/(N m)) and kappa_b (W/(N m)^2)")
+    friction: dict[str, float] = Field(description="joint friction: Coulomb (N m) and viscous (N m s/rad)")
     limits: LimitsOut | None = Field(None, description="explicit limits, or null for the Eq. 33 rule")
     joint_names: list[str] | None = Field(None, description="joint names in joint order, when the robot has them")
     dynamics: Literal["paper", "rigid"] = Field(description="the dynamics model (paper | rigid)")
     rest_limits: LimitsOut = Field(description="the torque limits at rest (zero joint velocity; for a rigid robot, "
                                    "whose loads move with the steering, at zero steering)")
-    total_mass: float
+    total_mass: float = Field(description="platform and PCWs (kg)")
 
 
 class Health(BaseModel):

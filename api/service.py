@@ -2,7 +2,7 @@
 
 Allocators are built once per (robot, criterion, backend, options) and kept in a bounded pool
 (`AllocatorPool`); a request borrows one, resets it (so that nothing of an earlier client's request is
-carried over: SPEC's "the service keeps no per-client state"), steps it, and gives it back. Every check is
+carried over: the spec's "the service keeps no per-client state"), steps it, and gives it back. Every check is
 the library's: its `AllocationInputError` names the field, and is mapped by class to a 422 naming the field
 of the request; `BackendFailure` to 502; `TimeLimitReached` to 503.
 """

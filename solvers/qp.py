@@ -1,4 +1,4 @@
-"""The convex criteria as QPs and conic programs, formulated once for every convex backend (SPEC section 4).
+"""The convex criteria as QPs and conic programs, formulated once for every convex backend (docs/spec.md section 4).
 
 Canonical form (OSQP's):  minimise 1/2 x^T P x + q^T x + const  subject to  l <= A x <= u,
 with x = [tau, (w), (t)] and P diagonal. The sparsity pattern of P and A depends only on the *structure*
@@ -6,7 +6,7 @@ with x = [tau, (w), (t)] and P diagonal. The sparsity pattern of P and A depends
 (OSQP update(Px=, Ax=, q=, l=, u=); Clarabel update(P=, A=, q=, b=)).
 
 Energy. Write A_delta(x) = min_w |x - w| + w^2 / (2 delta), the Moreau envelope of |.| (A_0 = |.|):
-A_delta(x) = x^2 / (2 delta) for |x| <= delta, |x| - delta/2 outside. Then SPEC's smoothings are
+A_delta(x) = x^2 / (2 delta) for |x| <= delta, |x| - delta/2 outside. Then the spec's smoothings are
 
     |x|_delta = A_delta(x) + delta/2,
     s_delta(y) = min_z [z]+ + (y + delta - z)^2 / (4 delta)      (the envelope of [.]+ of width 2 delta,

@@ -66,7 +66,7 @@ class Case:
     steering: np.ndarray
     wrench: np.ndarray
     joint_velocity: np.ndarray
-    failed_joints: tuple = ()  # motors that give no torque (SPEC section 8)
+    failed_joints: tuple = ()  # motors that give no torque (docs/spec.md section 8)
     acceleration: np.ndarray | None = None  # circle traction's load transfer (None: the wrench's force / mass)
 
 

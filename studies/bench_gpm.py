@@ -1,9 +1,9 @@
 """Scaled GPM along the paper trajectory (issue 18): iterations and per-step time against newton and osqp.
 
-`measure(quick)` runs, for each smoothing width (0.1, the paper's, and 0.01, SPEC's) and each criterion
+`measure(quick)` runs, for each smoothing width (0.1, the paper's, and 0.01, the spec's) and each criterion
 (`energy`, `energy_zone`), one warm-started `Allocator` per backend variant over the paper trajectory
 (`trajectory_states(load_robot("paper-4pcw"))`, stepped in order, so every step warm-starts from the one
-before, SPEC section 8):
+before, docs/spec.md section 8):
 
 - `gpm` scaled (options.preconditioner = "diagonal", the default), `gpm` plain ("none", the paper's),
   `newton` and `osqp`, all at their default options (tolerance 1e-8);

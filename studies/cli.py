@@ -22,6 +22,8 @@ SUBCOMMANDS = {
     "robot": ("studies.robot_cli", "robot descriptions: import a URDF as an inline description"),
     "simulate": ("studies.simulate", "the physics twin: the robot in MuJoCo, a task-space controller and the "
                  "allocator in closed loop (needs the [twin] extra)"),
+    "spec": ("studies.spec_doc", "the field tables of docs/spec.md, from the HTTP contract's models "
+             "(--update-docs rewrites them)"),
     "replay": ("studies.replay", "allocate every step of a recorded run (MCAP) and write the results as MCAP"),
 }
 

@@ -203,7 +203,7 @@ def study(criteria=("paper", "energy_zone"), steps: int | None = None, tolerance
     return out
 
 
-WIDTHS = (0.1, 0.01)  # the paper's smoothing width and SPEC's
+WIDTHS = (0.1, 0.01)  # the paper's smoothing width and the spec's
 VARIANTS = {"gpm_plain": ("gpm", "none"), "gpm_scaled": ("gpm", "diagonal"), "newton": ("newton", None)}
 
 

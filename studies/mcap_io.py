@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 INPUT_TOPIC = "/pcw/input"
-SATURATION_TOL = 1e-9  # SPEC section 8: at a limit within 1e-9 (1 + |limit|)
+SATURATION_TOL = 1e-9  # docs/spec.md section 8: at a limit within 1e-9 (1 + |limit|)
 
 _NUM = {"type": "number"}
 _INT = {"type": "integer"}
@@ -52,7 +52,7 @@ def _object(title: str, props: dict, required: Iterable[str]) -> dict:
 SCHEMAS: dict[str, tuple[str, dict]] = {  # topic -> (schema name, JSON Schema)
     INPUT_TOPIC: ("pcw_allocator.Input", _object("pcw_allocator.Input", {
         "time": _TIME,
-        "steering": _array("steering angles phi_i (rad), SPEC section 1"),
+        "steering": _array("steering angles phi_i (rad), docs/spec.md section 1"),
         "joint_velocity": _array("joint velocities qdot (rad/s), order rho_1, phi_1, ..., rho_n, phi_n"),
         "twist": _array("platform twist (vx, vy, omega), platform frame", n=3),
         "wrench": _array("wanted wrench (fx, fy, mz) at the reference point (N, N, N m)", n=3),
@@ -85,7 +85,7 @@ SCHEMAS: dict[str, tuple[str, dict]] = {  # topic -> (schema name, JSON Schema)
 
 def joint_saturation(torques, lower, upper) -> list[int]:
     """-1 where a torque is at its lower limit, +1 at its upper, 0 inside, within 1e-9 (1 + |limit|)
-    (SPEC section 8). A joint with lower == upper (a motor stuck) counts by the sign of its torque."""
+    (docs/spec.md section 8). A joint with lower == upper (a motor stuck) counts by the sign of its torque."""
     t, lo, up = (np.asarray(a, dtype=float) for a in (torques, lower, upper))
     at_lo = t <= lo + SATURATION_TOL * (1 + np.abs(lo))
     at_up = t >= up - SATURATION_TOL * (1 + np.abs(up))

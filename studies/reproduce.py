@@ -1,4 +1,4 @@
-"""`pcw-allocator reproduce`: the paper's Section 5 scenario (SPEC section 5), Tables 2-3 and Figures 9-11.
+"""`pcw-allocator reproduce`: the paper's Section 5 scenario (docs/spec.md section 5), Tables 2-3 and Figures 9-11.
 
 Runs, along the trajectory of Eq. 41 sampled every 0.1 s:
 
@@ -56,7 +56,7 @@ PAPER = {
     "duration_s": 40 * math.pi,
 }
 
-# Robot parameters the command line can override (the unknowns of SPEC section 5).
+# Robot parameters the command line can override (the unknowns of docs/spec.md section 5).
 ROBOT_OPTIONS = {
     "rolling_inertia": "wheel rolling inertia I_r (kg m^2), every wheel",
     "steering_inertia": "caster steering inertia I_s (kg m^2), every wheel",

@@ -1,4 +1,4 @@
-"""`pcw-allocator robot import ROBOT.urdf`: print a URDF's inline robot description (SPEC section 6, with
+"""`pcw-allocator robot import ROBOT.urdf`: print a URDF's inline robot description (docs/spec.md section 6, with
 `joint_names`) as JSON, ready for a request's `robot` field or `load_robot(dict)` (docs/urdf.md)."""
 
 from __future__ import annotations

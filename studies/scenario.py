@@ -1,4 +1,4 @@
-"""`pcw-allocator scenario`: the paper scenario's states and per-step summary (SPEC section 5)."""
+"""`pcw-allocator scenario`: the paper scenario's states and per-step summary (docs/spec.md section 5)."""
 
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def write_mcap(path, robot, states, args) -> None:
         inputs.append((int(round(t * 1e9)), input_message(t, states.steering[k], states.wrench[k],
                                                           joint_velocity=states.joint_velocity[k],
                                                           twist=states.twist[k])))
-    meta = {"robot": robot.name, "scenario": "paper (SPEC section 5)", "speed": args.speed}
+    meta = {"robot": robot.name, "scenario": "paper (docs/spec.md section 5)", "speed": args.speed}
     if args.backend:
         meta.update(backend=args.backend, criterion=args.criterion)
     with RunWriter(path, meta) as w:

@@ -32,7 +32,7 @@ SWEEPS = {
               "k = 1 is the paper's; the required torques grow ~k^2, so k ~ 13 brings Scheme 1's peak torque "
               "to the traction limit the paper's Fig. 10 shows"),
     "delta": ([0.001, 0.003, 0.01, 0.03, 0.1], "N m",
-              "SPEC's default 0.01; the paper's 0.1 at the top; affects only the GPM criteria (energies exact)"),
+              "the spec's default 0.01; the paper's 0.1 at the top; affects only the GPM criteria (energies exact)"),
     "rolling_inertia": ([0.0005, 0.002, 0.005, 0.01], "kg m^2",
                         "a 0.05 m wheel of 0.4-4 kg (disc 1/2 m r^2) plus a hub-motor rotor"),
     "steering_inertia": ([0.002, 0.005, 0.01, 0.02, 0.05], "kg m^2",

@@ -5,7 +5,7 @@
                            [--feedforward rigid|paper] [--stream URL] [--out DIR] [--compare] [--update-docs]
 
 Reports tracking error (RMS and max, position and heading), the energy measured from the simulator's joint
-torques and velocities through SPEC section 3's motor model beside the energy the model predicts, saturation
+torques and velocities through docs/spec.md section 3's motor model beside the energy the model predicts, saturation
 and slip; writes OUT/simulate.json, figures and a top-view animation. --compare runs the side-by-side study
 (paper against rigid feed-forward; Scheme 1, Scheme 2, the paper's GPM and the exact energy optimum).
 """
@@ -59,7 +59,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 # --- building the pieces ------------------------------------------------------------------------------------
 def feedforward_model(robot, kind: str | None):
-    """The controller's model: the robot with `kind` dynamics (SPEC section 9), or the robot itself."""
+    """The controller's model: the robot with `kind` dynamics (docs/spec.md section 9), or the robot itself."""
     from allocator import load_robot
     from allocator.errors import RobotDescriptionError
 

@@ -44,7 +44,7 @@ def run_figure(run, title: str, path: Path) -> Path:
     a.axhline(run.energy, color="k", ls=":", label=f"measured in MuJoCo: {run.energy:.4g} J")
     a.set_xlabel("time (s)")
     a.set_ylabel("energy (J)")
-    a.set_title("electrical energy (SPEC section 3)")
+    a.set_title("electrical energy (docs/spec.md section 3)")
     a.legend(loc="upper left", fontsize=8)
     a = ax[1, 1]
     u = run.utilisation()

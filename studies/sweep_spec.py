@@ -11,7 +11,7 @@ wins.
 Keys (any of them may be in base, grid, cases or random):
 
 - `robot`: a preset name, a path to a JSON/TOML/YAML description (relative to the sweep file) or an inline
-  table; `robot.<path>`: any field of the robot description (SPEC section 6), e.g. `robot.platform.mass`,
+  table; `robot.<path>`: any field of the robot description (docs/spec.md section 6), e.g. `robot.platform.mass`,
   `robot.wheels[0].x`, `robot.wheels[*].offset` (every wheel), `robot.traction.model`; the field is set
   generically, so a field the model does not know fails in that task's row, not in the sweep.
 - `speed`: the speed factor k; `scenario`: `paper` (Eq. 41); `trajectory`: a CSV (t, x, y, theta) or NPZ

@@ -2,7 +2,7 @@
 
 Scenarios (docs/traction.md states and justifies every parameter):
 
-- ``paper_k1``, ``paper_k13``: the paper's scenario (SPEC section 5, the trajectory `reproduce` runs: Eq. 41
+- ``paper_k1``, ``paper_k13``: the paper's scenario (docs/spec.md section 5, the trajectory `reproduce` runs: Eq. 41
   sampled every 0.1 s) at speed factors 1 and 13, on `paper-4pcw-rigid` (the paper robot with the bodies of
   docs/paper-4pcw.urdf: rigid-body dynamics, loads at the tyres' contact points) with its mass centre at the
   reference point and no height (the paper gives none): the normal forces are the static ones at each step's

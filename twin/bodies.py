@@ -1,8 +1,8 @@
-"""The bodies of a robot as the physics twin builds them (SPEC section 9's per-wheel `bodies`).
+"""The bodies of a robot as the physics twin builds them (docs/spec.md section 9's per-wheel `bodies`).
 
 A robot that has its bodies (Robot.bodies: the caster link, the wheel, the rotors) is simulated with them,
 whichever dynamics model it uses (the twin is the physics; the model may be the paper's approximation of
-it). A robot without bodies is simulated as the multibody system on which the paper's model (SPEC
+it). A robot without bodies is simulated as the multibody system on which the paper's model (docs/spec.md
 section 2) is exact: each PCW's
 whole mass at its wheel centre (which moves only along the rolling direction, so its kinetic energy is
 1/2 m_w (r rhodot)^2), the rolling inertia I_r on the wheel's axle and the steering inertia I_s as a rotor
@@ -48,7 +48,7 @@ class PcwBodies:
 
 
 def paper_bodies(robot: Robot, i: int) -> PcwBodies:
-    """The bodies on which SPEC section 2's M_i = diag(I_r + m_w r^2, I_s) is exact (module docstring)."""
+    """The bodies on which docs/spec.md section 2's M_i = diag(I_r + m_w r^2, I_s) is exact (module docstring)."""
     return PcwBodies(CasterBody(0.0, (0.0, 0.0), 0.0),
                      WheelBody(float(robot.wheel_mass[i]), float(robot.rolling_inertia[i]), 0.0),
                      (0.0, float(robot.steering_inertia[i])))

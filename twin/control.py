@@ -147,7 +147,7 @@ class OverStream:
 
 class Scheme:
     """The paper's Scheme 1 (Eq. 28) or Scheme 2 (Eq. 29): closed forms that ignore the limits, as the paper
-    runs them (allocator.schemes); the power is SPEC section 3's, exact."""
+    runs them (allocator.schemes); the power is docs/spec.md section 3's, exact."""
 
     def __init__(self, robot: Robot, which: int) -> None:
         if which not in (1, 2):

@@ -1,4 +1,4 @@
-"""The robot in MuJoCo: the model and its data, read and written in the allocator's terms (SPEC section 1).
+"""The robot in MuJoCo: the model and its data, read and written in the allocator's terms (docs/spec.md section 1).
 
 MuJoCo's free joint holds the platform's linear velocity in the world frame and its angular velocity in the
 body frame; the allocator's twist (v_x, v_y, omega) is the body-frame velocity of the reference point. The
@@ -44,7 +44,7 @@ class Twin:
         self.height = layout(robot, robot_bodies(robot)).platform_height
         m, names = self.model, robot.joint_labels()
         joints = [m.joint(name) for name in names]
-        self.qpos_index = np.array([int(j.qposadr[0]) for j in joints])  # joint order of SPEC section 1
+        self.qpos_index = np.array([int(j.qposadr[0]) for j in joints])  # joint order of docs/spec.md section 1
         self.dof_index = np.array([int(j.dofadr[0]) for j in joints])
         self.wheel_body = np.array([m.body(f"wheel_{i + 1}").id for i in range(robot.n)])
         self.tyre_geom = {m.geom(f"tyre_{i + 1}").id: i for i in range(robot.n)}
@@ -99,7 +99,7 @@ class Twin:
 
     # --- acting -----------------------------------------------------------------------------------------
     def apply(self, torques) -> None:
-        """Motor torques in joint order (the actuators follow SPEC section 1's joint order)."""
+        """Motor torques in joint order (the actuators follow docs/spec.md section 1's joint order)."""
         self.data.ctrl[:] = torques
 
     def step(self, n: int = 1) -> None:

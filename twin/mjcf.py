@@ -1,12 +1,12 @@
 """MJCF (MuJoCo's model format) of a Robot: the platform as a free body, per PCW a caster body on a vertical
 steering hinge and a wheel body on a horizontal rolling hinge, point contacts with a floor plane.
 
-The model is the one the allocator's dynamics describe (twin/bodies.py), in SPEC section 1's geometry: the
+The model is the one the allocator's dynamics describe (twin/bodies.py), in docs/spec.md section 1's geometry: the
 caster frame's x axis is the rolling direction e_i (steering angle 0 rolls along the platform's +x), the
 wheel centre trails the steering axis by b_i and sits r_i above the floor, the rolling hinge is the caster's
 +y axis (a positive rolling rate moves the wheel centre along +e_i). Each joint has a motor actuator (gear 1,
 unbounded: the allocator keeps the torques within the limits and the twin records what it applied), in
-SPEC section 1's joint order. Why each contact setting is what it is: docs/twin.md.
+docs/spec.md section 1's joint order. Why each contact setting is what it is: docs/twin.md.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Every physics step (the MJCF's timestep, >= 1 kHz) MuJoCo integrates with the mo
 last control tick; every control tick (a whole number of physics steps) the controller reads the twin's
 state (pose, twist, steering, joint velocities), commands an acceleration, asks the model for its wrench
 and the allocator for the torques. The energy is measured from what the simulator applied: each physics
-step's actuator torques and the joint velocities it integrated with, through SPEC section 3's motor model
+step's actuator torques and the joint velocities it integrated with, through docs/spec.md section 3's motor model
 (allocator.energy.joint_power, exact), summed over the steps.
 """
 
@@ -59,7 +59,7 @@ class Run:
     timestep: float
     control_period: float
     data: dict[str, np.ndarray]
-    energy: float  # measured: actuator torques and joint velocities of every physics step, SPEC section 3
+    energy: float  # measured: actuator torques and joint velocities of every physics step, docs/spec.md section 3
     energy_loss: float  # its kappa terms
     energy_output: float  # its [tau qdot]+ term
 

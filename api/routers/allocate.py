@@ -1,4 +1,4 @@
-"""POST /v1/allocate and POST /v1/allocate/batch (SPEC section 6)."""
+"""POST /v1/allocate and POST /v1/allocate/batch (docs/spec.md section 6)."""
 
 from __future__ import annotations
 

@@ -87,8 +87,8 @@ class MissionDetail(BaseModel):
     steps: int
     robot: dict[str, Any] = Field(description="the robot description it is driven with (paper-4pcw, the "
                                   "mission's mass-centre height)")
-    mu: float = Field(description="the friction coefficient its slips are judged at")
-    time: list[float] = Field(description="s")
+    mu: float = Field(description="the friction coefficient its slips are judged at (dimensionless)")
+    time: list[float] = Field(description="sample times (s)")
     pose: list[list[float]] = Field(description="world (x, y, theta) (m, m, rad)")
     twist: list[list[float]] = Field(description="platform-frame (v_x, v_y, omega) (m/s, m/s, rad/s)")
     acceleration: list[list[float]] = Field(description="body-frame (a_x, a_y, omega_dot): circle traction's "

@@ -1,4 +1,4 @@
-"""WebSocket /v1/stream (SPEC section 8): a control loop's allocations over one connection, in order.
+"""WebSocket /v1/stream (docs/spec.md section 8): a control loop's allocations over one connection, in order.
 
 Protocol (docs/api.md):
 
@@ -8,7 +8,7 @@ Protocol (docs/api.md):
   starts afresh).
 - Each later message `{"id": k, "state": {...}, "wrench": [...]}` (`api.models.StreamStep`) is answered, in
   the order received, by `{"id": k, <the /v1/allocate response>}` or `{"id": k, "error": <error body of
-  SPEC section 6>}`; the stream goes on after an error frame.
+  docs/spec.md section 6>}`; the stream goes on after an error frame.
 - A frame that is not JSON, or not a JSON object, closes the stream with 1007; a configuration that cannot
   be used sends `{"error": <body>}` and closes with 1008; a frame over PCW_STREAM_MAX_FRAME_BYTES closes
   with 1009. Each close carries a reason.

@@ -1,6 +1,6 @@
 // Drawing: the top view (platform, casters, contact forces, grip limits, the wrench arrow and m_z dial), the
 // torque bars against their limits, the mission's time line. SVG built by hand, no library.
-// Conventions (SPEC section 1): x forward, y left; e_i = (cos phi, sin phi); the wheel trails its axis, its
+// Conventions (docs/spec.md section 1): x forward, y left; e_i = (cos phi, sin phi); the wheel trails its axis, its
 // contact at p_i - b_i e_i; the contact force is f_i = (tau_roll / r) e_i + (tau_steer / b) n_i with
 // n_i = (-sin phi, cos phi) (the force rows of C_i^T).
 

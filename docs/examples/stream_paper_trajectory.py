@@ -1,4 +1,4 @@
-"""Drive the paper trajectory (SPEC section 5) through /v1/stream, as a controller beside the robot would.
+"""Drive the paper trajectory (docs/spec.md section 5) through /v1/stream, as a controller beside the robot would.
 
 Start a server (`pcw-allocator serve`), then:
 

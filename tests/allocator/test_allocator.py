@@ -1,4 +1,4 @@
-"""`Allocator` (SPEC section 8): built once, stepped every tick, the same answers as `allocate()`.
+"""`Allocator` (docs/spec.md section 8): built once, stepped every tick, the same answers as `allocate()`.
 
 Independent facts used: a fresh Allocator per step (no carried state), `allocate()`, the serial answers of
 the same steps (for threads), the paper trajectory's own wrench (each result meets it), and the fact that

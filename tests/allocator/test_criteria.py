@@ -1,4 +1,4 @@
-"""Criteria of SPEC section 4: values against the formulas written out, gradients and Hessians against
+"""Criteria of docs/spec.md section 4: values against the formulas written out, gradients and Hessians against
 finite differences (hypothesis property tests), subgradients against one-sided differences, convexity."""
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def test_hessian_diagonal_matches_finite_differences(tau, qd, delta, name, w):
 @settings(max_examples=40, deadline=None)
 @given(tau=torques, qd=velocities, delta=deltas, w=weights, zw=st.floats(0.1, 10.0))
 def test_values_are_the_formulas(tau, qd, delta, w, zw):
-    """Each criterion's value from SPEC section 4's table, written out independently here."""
+    """Each criterion's value from docs/spec.md section 4's table, written out independently here."""
     d = delta
     sabs = np.where(np.abs(tau) <= d, tau**2 / (2 * d) + d / 2, np.abs(tau))
     y = np.sign(qd) * tau
@@ -119,7 +119,7 @@ def test_convex_criteria_have_nonnegative_curvature(tau, qd, delta, name):
 
 
 def test_paper_criterion_is_not_convex():
-    """SPEC: P / g is not convex in general. Exhibit negative curvature by second differences of the value
+    """docs/spec.md: P / g is not convex in general. Exhibit negative curvature by second differences of the value
     (not the Hessian formula): it appears where P increases while 1/g still decreases, i.e. between P's
     minimiser (near 0) and the box centre, so with asymmetric limits (here [-1, 5] N m)."""
     lo, up = np.full(M, -1.0), np.full(M, 5.0)

@@ -1,4 +1,4 @@
-"""Energy model (Eqs. 14-23) and SPEC's smoothing; the paper trajectory's states."""
+"""Energy model (Eqs. 14-23) and the spec's smoothing; the paper trajectory's states."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`joint_saturation` (SPEC section 8): -1 / 0 / +1 per joint, against hand-derived cases.
+"""`joint_saturation` (docs/spec.md section 8): -1 / 0 / +1 per joint, against hand-derived cases.
 
 Hand derivation for paper-4pcw with every steering angle 0: every wheel rolls along +x, so only the rolling
 joints produce f_x, each at most u_roll / r = 5.2974 / 0.05 = 105.9 N (rest limits, Eq. 33), 423.8 N in all.

@@ -76,7 +76,7 @@ def test_constraint_matrix_hand_derived_case(paper_robot):
 
 
 def test_statics_is_dual_of_kinematics(paper_robot):
-    """tau^T qdot = F^T xdot for every twist when C^T tau = F (SPEC section 1)."""
+    """tau^T qdot = F^T xdot for every twist when C^T tau = F (docs/spec.md section 1)."""
     rng = np.random.default_rng(7)
     for _ in range(20):
         phi = rng.uniform(-np.pi, np.pi, 4)

@@ -1,4 +1,4 @@
-"""Rigid-body dynamics (allocator.rigid, SPEC section 9) against routes that share no code with it: the bodies'
+"""Rigid-body dynamics (allocator.rigid, docs/spec.md section 9) against routes that share no code with it: the bodies'
 kinetic energies computed one by one in the world frame from the full configuration (X, Y, theta, rho, phi),
 the no-slip joint rates solved numerically from the wheel centres' world velocities (not through C), and the
 Lagrange-d'Alembert equations with numerical derivatives of that kinetic energy; and the paper's model where

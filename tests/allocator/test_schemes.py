@@ -88,7 +88,7 @@ def test_scheme2_with_uniform_contact_scaling_is_scheme1(seed, c):
 
 
 def test_schemes_ignore_the_limits(robot):
-    """SPEC: neither scheme respects the limits: a large wrench gives torques beyond them."""
+    """docs/spec.md: neither scheme respects the limits: a large wrench gives torques beyond them."""
     C = robot.constraint_matrix(np.zeros(robot.n))
     lo, up = robot.torque_limits(None)
     tau = scheme1(C, np.array([1000.0, 0.0, 0.0]))

@@ -1,4 +1,4 @@
-"""Allocator.step_batch (SPEC section 9, issue 29): N independent states in, arrays out."""
+"""Allocator.step_batch (docs/spec.md section 9, issue 29): N independent states in, arrays out."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def test_constraint_matrices_of_a_batch_are_eq_4_state_by_state():
                                                ("dual", "min_norm")])
 def test_each_state_gets_the_answer_step_gives_it_alone(backend, criterion):
     """Every row equals a fresh Allocator's step on that state (torques 1e-8 N m, same status, objective,
-    unallocated wrench), whatever came before it in the batch; the arrays have SPEC's shapes, and the residual
+    unallocated wrench), whatever came before it in the batch; the arrays have the spec's shapes, and the residual
     and the unallocated wrench are F - C^T tau computed here from Eq. 4's C."""
     robot = load_robot("paper-4pcw")
     phi, F, qd = _states(robot, 40)

@@ -8,7 +8,7 @@ from apihelp import ROBOT, assert_matches, assert_within_limits, criteria_of, ex
 
 STEER = [0.1, 0.2, 0.3, 0.4]
 CASES = {
-    # SPEC section 6's example: joint velocities known (power reported)
+    # docs/spec.md section 6's example: joint velocities known (power reported)
     "joint_velocity": {"state": {"steering": STEER, "joint_velocity": [1, 0, 1, 0, 1, 0, 1, 0]},
                        "wrench": [20.0, -10.0, 3.0]},
     "twist": {"state": {"steering": [0.0, -0.5, 1.0, 2.5], "twist": [0.4, -0.2, 0.3]},
@@ -150,7 +150,7 @@ def test_warm_start_outside_the_limits_is_harmless(client, robot):
 
 @pytest.mark.parametrize("backend", ["osqp", "clarabel", "newton"])
 def test_failed_motors_and_saturation_modes_over_http(client, robot, backend):
-    """SPEC section 8 through the service: failed_joints (exact zeros), a stuck motor (lower == upper), lost
+    """docs/spec.md section 8 through the service: failed_joints (exact zeros), a stuck motor (lower == upper), lost
     directions when too few joints remain, preserve_direction (unallocated along F), as in process."""
     from allocator import allocate
 

@@ -1,4 +1,4 @@
-"""`joint_saturation` in the JSON of /v1/allocate and /v1/allocate/batch (SPEC section 8), against the
+"""`joint_saturation` in the JSON of /v1/allocate and /v1/allocate/batch (docs/spec.md section 8), against the
 hand-derived cases of tests/allocator/test_joint_saturation.py: paper-4pcw with every steering angle 0
 produces f_x with its rolling joints alone, at most 423.8 N in all; f_x = +-1000 N holds every rolling joint
 at its upper (lower) limit, f_x = 300 N leaves every joint inside."""

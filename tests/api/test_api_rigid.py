@@ -1,4 +1,4 @@
-"""Rigid-body dynamics over HTTP (SPEC section 9): the robot description's `dynamics` and `bodies`, inline and
+"""Rigid-body dynamics over HTTP (docs/spec.md section 9): the robot description's `dynamics` and `bodies`, inline and
 in GET /v1/robots/{name}; errors in tests/api/test_api_errors.py."""
 
 from __future__ import annotations

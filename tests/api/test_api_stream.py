@@ -1,4 +1,4 @@
-"""WebSocket /v1/stream (SPEC section 8) on real uvicorn servers, with a real WebSocket client (`websockets`,
+"""WebSocket /v1/stream (docs/spec.md section 8) on real uvicorn servers, with a real WebSocket client (`websockets`,
 raw for the protocol's edges, and the project's `api.client.StreamClient`).
 
 Independent facts used: the same steps chained through an in-process `Allocator` (the stream's answers

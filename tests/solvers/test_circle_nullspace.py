@@ -34,7 +34,7 @@ def circle_robot(mu=0.6, h=0.3, desc=None):
 
 
 def excess(res, robot):
-    """max over wheels of (||f_i|| - mu N_i) / (mu N_static), <= 1e-9 required (SPEC: inside to 1e-9 rel)."""
+    """max over wheels of (||f_i|| - mu N_i) / (mu N_static), <= 1e-9 required (docs/spec.md: inside to 1e-9 rel)."""
     f = np.linalg.norm(res.torques.reshape(-1, 2) / np.column_stack([robot.radius, robot.offset]), axis=1)
     return float(np.max((f - robot.mu * res.normal_forces) / (robot.mu * robot.normal_force)))
 

@@ -1,6 +1,6 @@
 """The `dual` backend (issue 29): the three-unknown dual method against references that share no code with it.
 
-The reference is cvxpy + Clarabel written here straight from SPEC section 4 (the criteria's formulas, not
+The reference is cvxpy + Clarabel written here straight from docs/spec.md section 4 (the criteria's formulas, not
 solvers/qp.py's lifting or its coefficient split); the rest are hand-derived facts (Scheme 1 is the min_norm
 optimum when no limit is active; a one-joint minimiser found by a bounded scalar search; Farkas' lemma checked
 by an LP; the closest wrench by scipy's bounded least squares)."""
@@ -19,12 +19,12 @@ from robotgen import random_case, random_description
 from solvers import dual_kernel as K
 from solvers.dual_ import DualBackend, joint_terms
 
-KAPPA_ZONE = 1.0  # energy_zone's default w (SPEC section 4: a documented default)
+KAPPA_ZONE = 1.0  # energy_zone's default w (docs/spec.md section 4: a documented default)
 
 
 def spec_reference(robot, steering, wrench, qd, criterion: str, delta: float, failed=(),
                    accurate=True) -> tuple[np.ndarray, float]:
-    """(tau, H) of SPEC section 4's problem, by cvxpy + Clarabel, each term written from the SPEC's table."""
+    """(tau, H) of docs/spec.md section 4's problem, by cvxpy + Clarabel, each term written from the spec's table."""
     C = robot.constraint_matrix(steering)
     lo, up = (np.array(v, dtype=float) for v in robot.torque_limits(qd))
     for j in failed:
@@ -61,7 +61,7 @@ CASES = [("energy", 0.01), ("energy", 0.0), ("min_norm", 0.01), ("feasible_zone"
 @pytest.mark.parametrize("criterion,delta", CASES)
 def test_dual_meets_the_spec_reference_on_random_robots(criterion, delta):
     """On random robots (2-8 casters), states and a failed motor now and then, the dual backend's torques are
-    the SPEC reference's optimum (1e-6 N m, 1e-4 for the barriers; objective 1e-7 relative and never above
+    the spec's reference optimum (1e-6 N m, 1e-4 for the barriers; objective 1e-7 relative and never above
     it), whenever the reference finds one."""
     rng = np.random.default_rng(29)
     worst = 0.0
@@ -98,7 +98,7 @@ def test_min_norm_without_active_limits_is_scheme_1():
 @pytest.mark.parametrize("zw,delta", [(0.0, 0.0), (0.0, 0.05), (1.0, 0.0), (1.0, 0.05), (0.3, 0.01)])
 def test_joint_response_is_the_one_joint_minimiser(zw, delta):
     """tau_j(y) minimises h_j(tau) - y tau over the box: checked against a bounded scalar search of the same
-    function written from SPEC section 4 (|.|_delta and [.]+ smoothed), across prices through the kinks."""
+    function written from docs/spec.md section 4 (|.|_delta and [.]+ smoothed), across prices through the kinks."""
     kb, ka, qd, lo, up = 2.31, 3.39, -1.7, -4.0, 3.0
 
     def h(t):
@@ -205,8 +205,8 @@ def test_paper_and_circle_traction_are_refused_by_name():
 
 def test_a_barrier_optimum_in_a_sliver_of_the_box_is_found():
     """feasible_zone at 0.999 of the reach on a 2-caster robot (the agreement corpus' random#0): the dual ascent
-    crawls there (tau_j - l_j ~ y_j^(-1/2)) and the primal null-space Newton finishes; the answer is the SPEC
-    reference's optimum (regression: this was a BackendFailure at the iteration cap)."""
+    crawls there (tau_j - l_j ~ y_j^(-1/2)) and the primal null-space Newton finishes; the answer is the spec's
+    reference optimum (regression: this was a BackendFailure at the iteration cap)."""
     from studies.agreement import corpus
 
     case = next(c for c in corpus() if c.label == "random#0 n=2 frac=0.999")

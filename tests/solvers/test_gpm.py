@@ -77,7 +77,7 @@ def bfgs_reference(problem):
 
 def cvxpy_energy_reference(problem):
     """The smoothed energy / weighted min-norm optimum by cvxpy + Clarabel (smooth_abs = huber/(2 delta) +
-    delta/2, smooth_pos(y) = (y + smooth_abs(y))/2, as SPEC section 4 defines them)."""
+    delta/2, smooth_pos(y) = (y + smooth_abs(y))/2, as docs/spec.md section 4 defines them)."""
     import cvxpy as cp
 
     crit = problem.criterion

@@ -156,7 +156,7 @@ def test_scenario_exports_the_paper_run(tmp_path):
     inputs = topics["/pcw/input"]
     assert len(inputs) == 1257 and len(topics["/pcw/pose"]) == 1257 and len(topics["/pcw/torques"]) == 1257
     times = np.array([m["time"] for _, m, *_ in inputs])
-    np.testing.assert_allclose(np.diff(times), 0.1, atol=1e-9)  # SPEC section 5: every 0.1 s over 40 pi s
+    np.testing.assert_allclose(np.diff(times), 0.1, atol=1e-9)  # docs/spec.md section 5: every 0.1 s over 40 pi s
     assert times[-1] == pytest.approx(125.6)
     for k in (0, 400, 1256):  # the trajectory starts and ends at rest at the origin (Eq. 41)
         msg, tau = inputs[k][1], np.array(topics["/pcw/torques"][k][1]["torques"])

@@ -15,7 +15,7 @@ from allocator import load_robot  # noqa: E402
 from twin.engine import Twin  # noqa: E402
 
 SIZES = (3, 4, 6)
-MODELS = ("paper", "rigid")  # the paper's lumped PCWs (SPEC section 2), the bodies of SPEC section 9
+MODELS = ("paper", "rigid")  # the paper's lumped PCWs (docs/spec.md section 2), the bodies of docs/spec.md section 9
 
 
 def contact_jacobian_joint_velocity(twin) -> np.ndarray:

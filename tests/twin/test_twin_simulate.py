@@ -58,7 +58,7 @@ def test_rigid_model_predicts_the_energy_mujoco_measures_and_the_paper_model_doe
 
 
 def test_energy_is_measured_from_what_mujoco_applied():
-    """The measured energy is SPEC section 3's motor model over MuJoCo's actuator torques and joint velocities:
+    """The measured energy is docs/spec.md section 3's motor model over MuJoCo's actuator torques and joint velocities:
     with the same torques held, it equals the allocator's exact power times the time to 1e-9, and it is not
     the allocator's power integrated along the run where the feedback changes the torques."""
     from allocator.energy import power_split

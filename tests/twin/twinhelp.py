@@ -10,7 +10,7 @@ from robotgen import random_description
 
 
 def random_bodies(rng, radius: float) -> dict:
-    """Random bodies of one PCW (SPEC section 9): a caster link with its mass centre off the steering axis, an
+    """Random bodies of one PCW (docs/spec.md section 9): a caster link with its mass centre off the steering axis, an
     axisymmetric wheel (axle inertia at most twice its yaw inertia, as for any rigid wheel), rotors."""
     wheel_mass = float(rng.uniform(0.5, 2.0))
     yaw = float(0.25 * wheel_mass * radius ** 2 * rng.uniform(1.0, 1.5))
