@@ -449,8 +449,8 @@ def circle_box(lower: np.ndarray, upper: np.ndarray, joint_bound: np.ndarray,
 
 
 def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
-    """A Robot from a preset name (docs/spec.md section 5), an inline description (docs/spec.md section 6), or the path of a
-    URDF file (`*.urdf`, read by allocator.urdf with its side file; docs/urdf.md)."""
+    """A Robot from a preset name (docs/spec.md section 5), an inline description (docs/spec.md section 6), or
+    the path of a URDF file (`*.urdf`, read by allocator.urdf with its side file; docs/urdf.md)."""
     if isinstance(name_or_dict, Robot):
         return name_or_dict
     if isinstance(name_or_dict, os.PathLike) or (isinstance(name_or_dict, str)

@@ -30,7 +30,7 @@ def _tracked_text_files() -> list[Path]:
 
 def test_generated_tables_are_current():
     text = SPEC.read_text()
-    assert spec_doc.render(text) == text, "docs/spec.md's field tables are stale: run `pcw-allocator spec --update-docs`"
+    assert spec_doc.render(text) == text, "docs/spec.md's tables are stale: run `pcw-allocator spec --update-docs`"
 
 
 def test_tables_list_every_robot_field():
