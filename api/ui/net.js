@@ -74,9 +74,14 @@ export class Stream {
       ws.onopen = () => resolve(ws);
       ws.onerror = () => reject(new Error("the stream could not be opened"));
     });
+    const waiting = (this.waiting = []);  // this connection's own: a closing one rejects only its own
     ws.onmessage = (ev) => {
       const frame = JSON.parse(ev.data);
-      const w = this.waiting.shift();
+      const w = waiting.shift();
+      if (frame.error && !("id" in frame) && this.ws === ws) {
+        this.ws = null;  // a refused configuration: the server closes this connection next; the next opens anew
+        this.opening = null;
+      }
       if (!w) return;
       if (frame.error) w.reject(new ServiceError(frame.error, 0));
       else w.resolve(frame);
@@ -85,7 +90,7 @@ export class Stream {
       if (this.ws === ws) { this.ws = null; this.opening = null; }
       const err = ev.code === 1008 && !ev.reason.startsWith("configuration")
         ? new Unauthorized(ev.reason) : new Error(`stream closed (${ev.code} ${ev.reason})`);
-      for (const w of this.waiting.splice(0)) w.reject(err);
+      for (const w of waiting.splice(0)) w.reject(err);
     };
     return this.opening;
   }

@@ -9,14 +9,14 @@ const SCHEME_CHUNK = 200;  // mission states per POST /v1/schemes
 
 const S = {
   backends: [], criteria: [], robots: [],
-  robotName: "paper-4pcw",  // the preset chosen, or "inline" / "urdf"
+  preset: "paper-4pcw",  // the preset chosen last (the robot unless an inline one is in use)
   desc: null,  // the full description of the robot in use (drawing, traction variants)
   inline: null,  // an inline description given by the user (or read from a URDF)
   steering: [], wrench: [120, -40, 10], twist: [0.5, 0, 0.1],
   primary: { stream: new Stream(), answer: null, error: null, ready: false, roundTrip: null },
   compare: { stream: new Stream(), answer: null, error: null, ready: false, roundTrip: null },
   scheme: null, schemeError: null,
-  busy: false, dirty: false, since: null, latencies: [], configGen: 0, configuring: true,
+  busy: false, dirty: false, since: null, latencies: [], parts: [], configGen: 0, configuring: true,
   mission: null,
 };
 window.pcwUi = S;  // for the browser tests and the bench: the state and the measured latencies
@@ -94,7 +94,6 @@ function fillBackends(id, criterion, preferred) {
 // --- the robot -----------------------------------------------------------------------------------------
 async function chooseRobot(name) {
   S.configuring = true;
-  S.robotName = name;
   $("robot-select").value = name;
   $("robot-inline").classList.toggle("hidden", name !== "inline");
   $("robot-urdf").classList.toggle("hidden", name !== "urdf");
@@ -107,6 +106,7 @@ async function chooseRobot(name) {
     return;  // applied by their buttons
   }
   const detail = await api.get("/v1/robots/" + encodeURIComponent(name));
+  S.preset = name;
   const { rest_limits, total_mass, ...desc } = detail;
   S.inline = null;
   useRobot(desc);
@@ -125,7 +125,7 @@ function useRobot(desc) {
 function robotRef() {
   const traction = $("traction").value;
   const base = S.inline || (S.mission ? S.desc : null);
-  if (!traction) return base || S.robotName;
+  if (!traction) return base || S.preset;
   const desc = structuredClone(S.desc);
   desc.traction = { ...(desc.traction || {}), model: traction };
   if (traction === "circle") desc.traction.mu = Number($("mu").value);
@@ -245,9 +245,13 @@ async function kick() {
   const wrench = [...S.wrench];
   const robot = robotRef();
   const t0 = performance.now();
-  const timed = (side) => side.ready ? side.stream.step(state, wrench).then((a) => { side.roundTrip = performance.now() - t0; return a; }) : Promise.resolve(null);
-  const [p, c, s] = await Promise.allSettled([timed(S.primary), timed(S.compare),
-    api.post("/v1/schemes", { robot, items: [{ state, wrench }] })]);
+  const parts = { queued: t0 - (since === null ? t0 : since) };  // where an interaction's time goes (ms)
+  const timed = (name, promise) => promise.then((a) => { parts[name] = performance.now() - t0; return a; });
+  const [p, c, s] = await Promise.allSettled([
+    S.primary.ready ? timed("primary", S.primary.stream.step(state, wrench)) : Promise.resolve(null),
+    S.compare.ready ? timed("compare", S.compare.stream.step(state, wrench)) : Promise.resolve(null),
+    timed("schemes", api.post("/v1/schemes", { robot, items: [{ state, wrench }] }))]);
+  const t1 = performance.now();
   for (const [side, r] of [[S.primary, p], [S.compare, c]]) {
     side.answer = r.status === "fulfilled" ? r.value : null;
     side.error = r.status === "rejected" ? r.reason : null;
@@ -255,6 +259,8 @@ async function kick() {
   S.scheme = s.status === "fulfilled" ? s.value.results[0].scheme1 : null;
   S.schemeError = s.status === "rejected" ? s.reason : null;
   render();
+  parts.render = performance.now() - t1;
+  S.parts.push(parts);
   if (since !== null) {
     S.latencies.push(performance.now() - since);
     const sorted = [...S.latencies].sort((a, b) => a - b);
@@ -369,7 +375,10 @@ function card(cls, title, a, err, ref) {
   if (a.unallocated_wrench) rows.push(["unallocated", a.unallocated_wrench.map((v) => fmt(v, 1)).join(", ")]);
   if (a.power) {
     rows.push(["output", fmt(a.power.output, 2) + " W"], ["loss", fmt(a.power.loss, 2) + " W"], ["total", `<b data-power="${a.power.total}">${fmt(a.power.total, 2)} W</b>`]);
-    if (ref && ref.power && a !== ref) rows.push(["Δ total", `${a.power.total - ref.power.total >= 0 ? "+" : ""}${fmt(a.power.total - ref.power.total, 2)} W`]);
+    if (ref && ref.power && a !== ref) {
+      const d = a.power.total - ref.power.total;
+      rows.push(["Δ total", `<span data-delta="${d}">${d >= 0 ? "+" : "−"}${Math.abs(d) >= 0.01 ? Math.abs(d).toFixed(2) : Math.abs(d).toPrecision(2)} W</span>`]);
+    }
   }
   if (a.solve_time_ms !== undefined) rows.push(["solve", fmt(a.solve_time_ms, 2) + " ms"]);
   if (a.iterations !== undefined && a.iterations !== null) rows.push(["iterations", String(a.iterations)]);
@@ -551,7 +560,7 @@ $("mission-exit").addEventListener("click", async () => {
   $("mission-info").textContent = "Load a mission to play it step by step through the stream.";
   drawTimeline($("timeline"), 1, [[], [], []], 0, 0);
   if (S.inline) useRobot(S.inline);
-  else await chooseRobot(S.robotName);
+  else await chooseRobot(S.preset);
 });
 
 function showStep() {

@@ -180,6 +180,8 @@ def test_a_bad_robot_description_shows_the_fields_error_and_the_page_goes_on(tab
     tab.page.click("#robot-apply")
     tab.wait("document.getElementById('robot-error').textContent.length > 0")
     assert tab.page.inner_text("#robot-error").startswith("robot.wheels[1].offset:")
+    tab.settled()  # the page goes on with the last robot that worked
+    assert len(tab.torques()) == 8 and tab.js("window.pcwUi.desc.wheels[1].offset") == 0.046
     tab.shot(shots, "ui-bad-robot.png")
     tab.page.fill("#robot-json", "{not json")
     tab.page.click("#robot-apply")
