@@ -1,6 +1,6 @@
 """docs/spec.md is the contract in the repository (issue 28, item 1): its field tables are what
 `pcw-allocator spec --update-docs` makes from api/models.py now; no file cites a document the repository
-does not have (the old out-of-tree "SPEC section N"); every "docs/spec.md section N" exists; every path a
+does not have (the old out-of-tree specification's "section N"); every "docs/spec.md section N" exists; every path a
 page names exists; every physical (floating-point) field of the OpenAPI schema says its unit."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 from studies import spec_doc
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = ROOT / "docs" / "spec.md"
+SPEC_PAGE = ROOT / "docs" / "spec.md"
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
@@ -29,7 +29,7 @@ def _tracked_text_files() -> list[Path]:
 
 
 def test_generated_tables_are_current():
-    text = SPEC.read_text()
+    text = SPEC_PAGE.read_text()
     assert spec_doc.render(text) == text, "docs/spec.md's tables are stale: run `pcw-allocator spec --update-docs`"
 
 
@@ -47,16 +47,16 @@ def test_tables_list_every_robot_field():
 
 
 def test_no_file_cites_a_document_the_repository_lacks():
-    """The old out-of-tree specification ("SPEC section 6") is gone: sections are docs/spec.md's, and every
+    """The old out-of-tree specification (cited by its bare name) is gone: sections are docs/spec.md's, and every
     section number cited exists there."""
-    sections = {int(m) for m in re.findall(r"^## (\d+)\.", SPEC.read_text(), re.M)}
+    sections = {int(m) for m in re.findall(r"^## (\d+)\.", SPEC_PAGE.read_text(), re.M)}
     bare = re.compile(r"\bSPEC\b(?!\.toml|\.yaml| --out| \[)")
     cited = re.compile(r"docs/spec\.md sections? (\d+)(?:[–-](\d+))?")
     for path in _tracked_text_files():
         text = path.read_text(errors="replace")
         for n, line in enumerate(text.splitlines(), 1):
             if bare.search(line) and "sweep SPEC" not in line:
-                raise AssertionError(f"{path.relative_to(ROOT)}:{n} cites SPEC (use docs/spec.md section N): {line}")
+                raise AssertionError(f"{path.relative_to(ROOT)}:{n} cites no docs/spec.md section: {line}")
             for m in cited.finditer(line):
                 for s in filter(None, m.groups()):
                     assert int(s) in sections, f"{path.relative_to(ROOT)}:{n}: docs/spec.md has no section {s}"
