@@ -21,6 +21,16 @@ from .presets import PRESETS
 from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, load_robot
 
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pcw-allocator")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "0+unknown"
+
+
 __all__ = [
     "Allocator", "BatchResult", "allocate", "load_robot", "build_problem", "make_options", "solve_with",
     "Robot", "AllocationProblem", "AllocationResult", "Options", "Solution", "Criterion", "CriterionInfo",
@@ -28,4 +38,4 @@ __all__ = [
     "AllocatorError", "AllocationInputError", "BackendFailure", "TimeLimitReached",
     "RobotDescriptionError", "UnknownBackendError", "UnsupportedCriterionError",
 ]
-__version__ = "0.2.0"
+__version__ = _version()  # one place: the package metadata (pyproject.toml's version), for /healthz and OpenAPI

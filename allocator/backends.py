@@ -16,6 +16,7 @@ from typing import Protocol, runtime_checkable
 
 from .criteria import CRITERIA, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached  # noqa: F401 - re-exported
+from .extras import QPSOLVERS_PACKAGES, missing_message
 from .problem import AllocationProblem, Solution
 
 ALL_CRITERIA = frozenset(CRITERIA)
@@ -173,9 +174,17 @@ def backend_spec(name: str) -> BackendSpec:
     if spec is None:
         raise AllocationInputError("backend", f"unknown {name!r}; available backends: {installed_backends()}")
     if not backend_installed(spec):
-        raise AllocationInputError("backend", f"{name!r} is not installed here; available backends: "
-                                   f"{installed_backends()}")
+        raise AllocationInputError("backend", f"{missing_message(_missing_package(spec), f'backend {name!r}')}; "
+                                   f"installed backends: {installed_backends()}")
     return spec
+
+
+def _missing_package(spec: BackendSpec) -> str:
+    """The package a backend lacks here (its own, or for qpsolvers:<solver> that solver's)."""
+    if spec.name.startswith("qpsolvers:") and importlib.util.find_spec("qpsolvers") is not None:
+        solver = spec.name.split(":", 1)[1]
+        return QPSOLVERS_PACKAGES.get(solver, solver)
+    return next((p for p in spec.requires if importlib.util.find_spec(p) is None), spec.requires[0])
 
 
 @functools.cache

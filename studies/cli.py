@@ -29,7 +29,14 @@ SUBCOMMANDS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pcw-allocator", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="pcw-allocator", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Energy-optimal torque allocation for omnidirectional robots with powered caster wheels: "
+                    "the HTTP service,\nthe paper's reproduction, the studies and the benchmarks.",
+        epilog="Commands that write files write them into --out DIR (default: a new folder ./<command>-out, "
+               "printed at the start)\nand never into the repository; --update-docs regenerates the committed "
+               "docs. `pcw-allocator COMMAND --help`\nfor each command. The contract: docs/spec.md; the "
+               "service: docs/api.md; the optional extras: README.md, \"Extras\".")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module, help_) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
@@ -48,11 +55,19 @@ def main(argv=None) -> int:
     if getattr(args, "_missing", None):
         print(f"pcw-allocator {args.command}: not available: {args._missing}", file=sys.stderr)
         return 2
-    module = importlib.import_module(args._module)
     try:
+        module = importlib.import_module(args._module)
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as exc:  # an optional dependency: name its extra, no traceback
+        from allocator.extras import extra_of, missing_message
+
+        if not exc.name or extra_of(exc.name) is None:
+            raise
+        print(f"pcw-allocator {args.command}: error: {missing_message(exc.name.split('.')[0], args.command)}",
+              file=sys.stderr)
+        return 2
     except (ValueError, FileNotFoundError) as exc:
         print(f"pcw-allocator {args.command}: error: {exc}", file=sys.stderr)
         return 2
