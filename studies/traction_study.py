@@ -402,7 +402,7 @@ def figure_normal_forces(run: Run, path: str) -> None:
     lift-off shaded; acceleration below."""
     plt = _plt()
     t = run.states.time
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8.5, 6.4), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8.5, 7.0), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     for i in range(run.normal_forces.shape[1]):
         name = WHEELS[i] if run.normal_forces.shape[1] == 4 else f"{i + 1}"
         line, = ax.plot(t, run.normal_forces[:, i], lw=1.4, label=f"N{i + 1} ({name})")
@@ -414,10 +414,10 @@ def figure_normal_forces(run: Run, path: str) -> None:
         ax.fill_between(t, 0, top, where=lifted, color="0.88", step="mid", label="a wheel lifted")
         ax.set_ylim(0, top)
     ax.set_ylabel("normal force [N]")
-    what = "with load transfer" if run.scenario.com_height > 0 else "(com_height = 0: no load transfer, the " \
+    what = "with load transfer" if run.scenario.com_height > 0 else "(com_height = 0: no load transfer; the " \
         "static split at each steering)"
-    ax.set_title(f"Normal forces at the contact points {what}, {run.scenario.title}", fontsize=10)
-    ax.legend(fontsize=8, ncol=3, loc="upper center")
+    ax.set_title(f"Normal forces at the contact points {what}\n{run.scenario.title}", fontsize=10, pad=36)
+    ax.legend(fontsize=8, ncol=4, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     ax.grid(alpha=0.3)
     ax2.plot(t, run.acceleration[:, 0], label="a_x (body)")
     ax2.plot(t, run.acceleration[:, 1], label="a_y (body)")
