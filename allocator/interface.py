@@ -401,6 +401,7 @@ class Allocator:
         lower, upper = robot.static_limits
         whole = getattr(self._backend, "solve_batch", None)
         if whole is None or robot.traction_model != "box" or self.failed_joints or not self._static_free \
+                or robot.limits_depend_on_steering \
                 or (qd is not None and (robot.limits_depend_on_velocity or robot.has_friction)):
             whole = None
         crit = self._criterion.on(lower, upper, np.zeros((N, m)) if qd is None else qd)

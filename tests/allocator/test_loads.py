@@ -166,3 +166,24 @@ def test_tipping_at_a_steering_names_it():
     with pytest.raises(AllocationInputError) as e:
         build_robot(rigid_4pcw((0.32, 0.0)))  # at zero steering already: the front tyres are behind the axes
     assert e.value.field.startswith("wheels[")
+
+
+def test_step_batch_of_a_rigid_robot_uses_each_states_limits():
+    """The batch path must not take a rigid robot's zero-steering limits for every state (its loads, and so its
+    Eq. 33 box, move with the steering): each state's answer is the one `step` gives it."""
+    from allocator.backends import installed_backends
+
+    robot = load_robot("paper-4pcw-rigid")
+    rng = np.random.default_rng(9)
+    # casters turned round (tyres ahead of their axes: the rear wheels carry the load, the front ones' Eq. 33
+    # limit is 4.4 N m instead of zero steering's 6) and a wrench that needs more than 4.4 N m per wheel
+    phi = np.pi + rng.uniform(-0.05, 0.05, (6, 4))
+    F = np.column_stack([rng.uniform(-390, -370, 6), rng.uniform(-5, 5, 6), rng.uniform(-1, 1, 6)])
+    for backend in [b for b in ("dual", "clarabel") if b in installed_backends()]:
+        a = Allocator(robot, "energy", backend)
+        batch = a.step_batch(phi, F)
+        for k in range(6):
+            one = Allocator(robot, "energy", backend).step(phi[k], F[k])
+            np.testing.assert_allclose(batch.torques[k], one.torques, atol=1e-6)
+            upper = build_problem(robot, phi[k], F[k]).upper
+            assert np.all(np.abs(batch.torques[k]) <= upper * (1 + 1e-9))
