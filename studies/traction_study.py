@@ -29,7 +29,8 @@ Utilisation ||f_i|| / (mu N_i) is computed for every model with the circle model
 actually carries); a step where the box solution has ||f_i|| > mu N_i on some wheel (1e-9 relative) is a step
 where it would slip; a lifted wheel (N_i = 0) asked for any force counts as slipping (utilisation inf).
 
-Writes OUT/traction_study.json and figures into --figures (docs/figures by default).
+Writes OUT/traction_study.json and the figures into --out (studies/outputs.py); with --update-docs also
+docs/results/traction/traction_study.json and the figures in docs/figures/.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from allocator.missions import DASH, DashTrajectory
+from studies import outputs
 
 MU = 0.6  # the preset's rolling Coulomb coefficient: Eq. 33 with N = 176.6 N gives the paper's 5.3 N m
 ROBOT = "paper-4pcw-rigid"  # the paper robot with its URDF's bodies: loads at the contact points
@@ -493,8 +495,9 @@ def format_table(res: dict) -> str:
 
 # --- CLI -------------------------------------------------------------------------------------------------
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="docs/results/traction", help="directory of traction_study.json")
-    parser.add_argument("--figures", default="docs/figures", help="directory of the figures ('' to skip)")
+    outputs.add_arguments(parser, "traction-study",
+                          "docs/results/traction/traction_study.json and the traction_*.png in docs/figures/")
+    parser.add_argument("--figures", default=None, help="directory of the figures (default: --out; '' to skip)")
     parser.add_argument("--robot", default=ROBOT, help="the preset to study (its traction is replaced by "
                         "the study's box and circle at mu = 0.6)")
     parser.add_argument("--scenarios", default="paper_k1,paper_k13,dash",
@@ -512,6 +515,11 @@ def run(args) -> int:
         raise ValueError(f"--exact-backend {args.exact_backend!r} solves circles by polygons, not exactly")
     if circle_kind(args.polygon_backend) != "polygon":
         raise ValueError(f"--polygon-backend {args.polygon_backend!r} does not solve circles by polygons")
+    partial = [flag for flag, on in (("--quick", args.quick), (f"--robot {args.robot}", args.robot != ROBOT),
+                                     ("--scenarios", args.scenarios != "paper_k1,paper_k13,dash")) if on]
+    outputs.refuse_partial(args, ", ".join(partial) or None)
+    out = outputs.out_dir(args, "traction-study")
+    figures = str(out) if args.figures is None else args.figures
     scs = scenarios(tuple(s.strip() for s in args.scenarios.split(",") if s.strip()),
                     duration=10.0 if args.quick else None)
     total = sum(int(math.floor(s.trajectory.duration / s.step + 1e-9)) + 1 for s in scs)  # type: ignore[attr-defined]
@@ -519,12 +527,17 @@ def run(args) -> int:
     with tqdm(total=total, desc="traction-study", unit="step", disable=args.no_progress, leave=False) as bar:
         for sc in scs:
             runs.append(run_scenario(sc, args.exact_backend, args.polygon_backend, bar=bar, base=args.robot))
-    res = write_outputs(runs, args.out, args.figures or None,
+    res = write_outputs(runs, str(out), figures or None,
                         {"robot": args.robot, "exact_backend": args.exact_backend,
                          "polygon_backend": args.polygon_backend, "quick": bool(args.quick)})
     print(format_table(res))
-    print(f"wrote {os.path.join(args.out, 'traction_study.json')}" +
-          (f" and {', '.join(res['figures'])}" if res["figures"] else ""))
+    print(f"wrote {out / 'traction_study.json'}" + (f" and {', '.join(res['figures'])}" if res["figures"] else ""))
+    if outputs.updating_docs(args):
+        from pathlib import Path
+
+        outputs.publish(out / "traction_study.json", "results", "traction", "traction_study.json")
+        for f in res["figures"]:
+            outputs.publish(Path(f), "figures", Path(f).name)
     return 0
 
 
