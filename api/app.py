@@ -20,7 +20,7 @@ from .errors import error_body
 from .metrics import Metrics, MetricsMiddleware
 from .models import BatchRequest, validate_json
 from .origin import OriginGate
-from .routers import allocate, backends, explain, health, robots, stream, ui
+from .routers import allocate, backends, docs, explain, health, robots, stream, ui
 from .routers import metrics as metrics_router
 from .routers.common import require_token
 from .service import AllocatorPool, RobotCache, installed_backends
@@ -165,7 +165,9 @@ def _document_names(app: FastAPI) -> None:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new application with these settings (default: read from the environment)."""
     settings = settings or Settings()
-    app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION)
+    # /docs and /redoc from the package's own files (api/routers/docs.py), not FastAPI's CDN pages
+    app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION, docs_url=None,
+                  redoc_url=None)
     app.state.settings = settings
     app.state.robots = RobotCache()
     app.state.pool = AllocatorPool(settings.allocator_cache)
@@ -175,6 +177,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.metrics = Metrics(app.state.pool)
     errors.install(app)
     app.include_router(health.router)
+    app.include_router(docs.router)
+    app.mount(docs.PREFIX, docs.static_files(), name="docs-static")
     # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set
     v1 = [Depends(require_token)] if settings.token else []
     templates = [getattr(r, "path", "") for r in app.routes if isinstance(getattr(r, "path", None), str)]  # /docs
