@@ -289,6 +289,8 @@ class Allocator:
         self._previous: np.ndarray | None = None
         # the robot's own limits (most steps use them as they are) fix no joint: checked here, not per step
         self._static_free = not fixed_mask(*self.robot.static_limits).any()
+        labels = {"joint_names": self.robot.joint_names, "warnings": self.robot.warnings}
+        self._labels = {k: v for k, v in labels.items() if v}
 
     @property
     def criterion(self) -> str:
@@ -320,6 +322,8 @@ class Allocator:
         none_fixed = self._static_free and problem.lower is static[0] and problem.upper is static[1]
         result = run(self._backend, self.spec.name, problem, none_fixed)
         self._previous = result.torques
+        if self._labels:  # the robot's joint names and warnings (most robots have neither: nothing to do)
+            result.__dict__.update(self._labels)
         return result
 
     def step(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,

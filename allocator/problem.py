@@ -161,6 +161,8 @@ class AllocationResult:
     normal_forces: np.ndarray | None = None  # circle traction: N per wheel with load transfer (N)
     lifted_wheels: tuple = ()  # circle traction: wheels that lift off (0-based)
     contact_utilisation: np.ndarray | None = None  # circle traction: ||f_i|| / (mu N_i) per wheel
+    joint_names: tuple[str, ...] | None = None  # the robot's joint names, when it has them (joint order)
+    warnings: tuple[str, ...] = ()  # valid but implausible input (the robot's plausibility warnings)
     # the objective and the power are evaluated on first access (a control loop that reads only the torques
     # does not pay for them); either may be given as a value instead
     objective_measure: Callable[[], float] | float = field(default=float("nan"), repr=False, compare=False)

@@ -129,6 +129,8 @@ class Robot:
     _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
     # the paper's load split (at the steering axes): A = [1; x; y], its least-norm split A^+, rank(A) == 3
     _balance: tuple = field(init=False, repr=False)
+    # valid but implausible parameters (plausibility_warnings), reported with every result
+    warnings: tuple[str, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -157,6 +159,8 @@ class Robot:
         set_(self, "_C_map", kinematics.constraint_matrix_linear_map(self.x, self.y, self.radius, self.offset))
         lower, upper = self.torque_limits(None)
         set_(self, "static_limits", (lower, upper))
+        set_(self, "warnings", plausibility_warnings(self.x, self.y, self.radius, self.offset, self.wheel_mass,
+                                                     self.platform_mass))
         for f in fields(self):  # immutable: a Robot is shared by every Allocator and thread that uses it
             value = getattr(self, f.name)
             for arr in (value if isinstance(value, tuple) else (value,)):
@@ -391,6 +395,35 @@ DYNAMICS = {
     "rigid": (lambda robot, phi: _rigid_terms(robot, phi, _ZERO_TWIST)[0],
               lambda robot, phi, t: _rigid_terms(robot, phi, t)[1]),
 }
+
+
+GRAM = 1e-3  # kg: masses below it are implausible for a PCW robot (a unit slip: g for kg)
+HUGE = 10.0  # m: a length beyond it makes a robot tens of metres across (a unit slip: mm or cm for m)
+
+
+def plausibility_warnings(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,
+                          wheel_mass: np.ndarray, platform_mass: float) -> tuple[str, ...]:
+    """Warnings about a valid but implausible robot (docs/spec.md section 9, "Warnings"): a wheel radius or
+    caster offset larger than the platform (half the largest distance between two steering axes), masses
+    below a gram, lengths beyond 10 m. Each names the field and the value; none changes an answer."""
+    out = []
+    pts = np.column_stack([x, y])
+    half_span = 0.5 * float(np.max(np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)))
+    for i in range(len(x)):
+        for name, v in (("radius", radius[i]), ("offset", offset[i])):
+            if v > half_span:
+                out.append(f"wheels[{i}].{name}: {v:g} m is larger than the platform (half the largest distance "
+                           f"between two steering axes, {half_span:g} m); is it in m?")
+            if v > HUGE:
+                out.append(f"wheels[{i}].{name}: {v:g} m makes a robot tens of metres across; is it in m?")
+        if max(abs(x[i]), abs(y[i])) > HUGE:
+            out.append(f"wheels[{i}]: its steering axis at ({x[i]:g}, {y[i]:g}) m is more than {HUGE:g} m from "
+                       "the reference point; are x and y in m?")
+        if 0 < wheel_mass[i] < GRAM:
+            out.append(f"wheels[{i}].mass: {wheel_mass[i]:g} kg is below a gram; is it in kg?")
+    if platform_mass < GRAM:
+        out.append(f"platform.mass: {platform_mass:g} kg is below a gram; is it in kg?")
+    return tuple(out)
 
 
 def default_joint_names(n: int) -> tuple[str, ...]:

@@ -438,6 +438,11 @@ class AllocateResponse(BaseModel):
     lifted_wheels: list[int] | None = Field(None, description="circle traction: wheels that lift off (0-based)")
     contact_utilisation: list[float] | None = Field(None, description="circle traction: ||f_i|| / (mu N_i) "
                                                     "per wheel (dimensionless)")
+    joint_names: list[str] | None = Field(None, description="the robot's joint names in joint order (those of "
+                                          "`torques`), when it has them (a URDF robot, `joint_names`)")
+    warnings: list[str] | None = Field(None, description="valid but implausible input (a wheel radius larger than "
+                                       "the platform, masses below a gram, lengths beyond 10 m), each naming the "
+                                       "field and the value; never changes the answer")
     message: str | None = Field(None, description="notes from the backend or the service")
 
 

@@ -240,6 +240,10 @@ def to_response(result: AllocationResult, lower: list[float], upper: list[float]
         d["lifted_wheels"] = [int(i) for i in result.lifted_wheels]
         if result.contact_utilisation is not None:
             d["contact_utilisation"] = [float(v) for v in result.contact_utilisation]
+    if result.joint_names:
+        d["joint_names"] = list(result.joint_names)
+    if result.warnings:
+        d["warnings"] = list(result.warnings)
     notes = [result.message] if result.message else []
     if objective is None:
         notes.append(f"objective is {result.objective} (not finite): the torques touch a limit, where the "
