@@ -18,7 +18,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .bodies import Bodies, caster_com_offset, wheel_centre_offset
+from . import traction
+from .bodies import Bodies
+
+SPLIT_CONDITION = 1e-6  # the Cholesky factor's smallest to largest diagonal: below it, the pseudo-inverse
 
 
 def contact_points(x: np.ndarray, y: np.ndarray, offset: np.ndarray, steering: np.ndarray) -> tuple[np.ndarray,
@@ -27,18 +30,32 @@ def contact_points(x: np.ndarray, y: np.ndarray, offset: np.ndarray, steering: n
     return x - offset * np.cos(steering), y - offset * np.sin(steering)
 
 
-def mass_centre(masses: np.ndarray, points: np.ndarray) -> tuple[float, float]:
-    """The mass centre of point masses (k,) at points (k, 2)."""
-    c = masses @ points / masses.sum()
-    return float(c[0]), float(c[1])
+def load_split(A: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(A^+, rank(A) == 3) of the support A = [1; x_c; y_c]: A^T (A A^T)^-1 through a Cholesky factorisation
+    when A A^T is well conditioned (a rigid robot's per-step path: two 3 x 3 factorisations instead of two
+    SVDs), else the pseudo-inverse and its rank (contact points on a line)."""
+    G = A @ A.T
+    try:
+        d = np.diag(np.linalg.cholesky(G))
+    except np.linalg.LinAlgError:
+        d = None
+    if d is not None and d.min() > SPLIT_CONDITION * d.max():
+        return np.linalg.solve(G, A).T, True
+    return traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3)
 
 
-def body_masses(x: np.ndarray, y: np.ndarray, offset: np.ndarray, bodies: Bodies, platform_mass: float,
-                platform_com: tuple[float, float], steering: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Every body's mass (2n + 1,) and horizontal position (2n + 1, 2) at this steering: the platform, the
-    caster links at p_i + d_c,i(phi_i), the wheels at p_i - b_i e_i(phi_i)."""
-    p = np.column_stack([x, y])
-    masses = np.concatenate([[platform_mass], bodies.caster_mass, bodies.wheel_mass])
-    points = np.vstack([np.asarray(platform_com, dtype=float)[None, :], p + caster_com_offset(bodies, steering),
-                        p + wheel_centre_offset(offset, steering)])
-    return masses, points
+def rigid_support(x: np.ndarray, y: np.ndarray, offset: np.ndarray, bodies: Bodies, platform_mass: float,
+                  platform_com: tuple[float, float], steering: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
+    """A rigid robot's support at this steering: A = [1; x_c; y_c] (3, n) of the contact points, and the mass
+    centre of every body where it is (the platform's at its mass centre, each caster link's at
+    p_i + along e_i + across n_i, each wheel's at its centre above the contact point)."""
+    c, s = np.cos(steering), np.sin(steering)
+    A = np.empty((3, len(x)))
+    A[0] = 1.0
+    A[1], A[2] = contact_points(x, y, offset, steering)
+    along, across = bodies.caster_com[:, 0], bodies.caster_com[:, 1]
+    mc, mw = bodies.caster_mass, bodies.wheel_mass
+    total = platform_mass + mc.sum() + mw.sum()
+    cx = platform_mass * platform_com[0] + mc @ (x + along * c - across * s) + mw @ A[1]
+    cy = platform_mass * platform_com[1] + mc @ (y + along * s + across * c) + mw @ A[2]
+    return A, (float(cx / total), float(cy / total))

@@ -283,11 +283,9 @@ class Robot:
         if self.dynamics != "rigid":
             return self._balance, self.total_com
         phi = np.zeros(self.n) if steering is None else self._steering(steering)
-        A = traction.balance_matrix(*loads.contact_points(self.x, self.y, self.offset, phi))
-        masses, points = loads.body_masses(self.x, self.y, self.offset, self.bodies,  # type: ignore[arg-type]
-                                           self.platform_mass, self.com, phi)
-        return (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3)), loads.mass_centre(masses,
-                                                                                                          points)
+        A, com = loads.rigid_support(self.x, self.y, self.offset, self.bodies,  # type: ignore[arg-type]
+                                     self.platform_mass, self.com, phi)
+        return (A, *loads.load_split(A)), com
 
     def static_normal_forces(self, steering=None) -> np.ndarray:
         """N per wheel at rest at this steering: the least-norm N >= 0 balancing the weight (Eq. T5 with no

@@ -187,3 +187,20 @@ def test_step_batch_of_a_rigid_robot_uses_each_states_limits():
             np.testing.assert_allclose(batch.torques[k], one.torques, atol=1e-6)
             upper = build_problem(robot, phi[k], F[k]).upper
             assert np.all(np.abs(batch.torques[k]) <= upper * (1 + 1e-9))
+
+
+def test_load_split_is_the_pseudo_inverse():
+    """The per-step split (Cholesky of A A^T) against numpy's pseudo-inverse and rank, for contact points in
+    general position and on a line (two wheels: the pseudo-inverse path)."""
+    from allocator.loads import load_split
+
+    rng = np.random.default_rng(2)
+    for n in (3, 4, 7):
+        A = np.vstack([np.ones(n), rng.normal(size=(2, n))])
+        split, full = load_split(A)
+        np.testing.assert_allclose(split, np.linalg.pinv(A), rtol=1e-10, atol=1e-12)
+        assert full
+    line = np.vstack([np.ones(2), [0.3, -0.3], [0.1, -0.1]])
+    split, full = load_split(line)
+    np.testing.assert_allclose(split, np.linalg.pinv(line), rtol=1e-12)
+    assert not full
