@@ -198,7 +198,8 @@ def test_load_split_is_the_pseudo_inverse():
     for n in (3, 4, 7):
         A = np.vstack([np.ones(n), rng.normal(size=(2, n))])
         split, full = load_split(A)
-        np.testing.assert_allclose(split, np.linalg.pinv(A), rtol=1e-10, atol=1e-12)
+        ref = np.linalg.pinv(A)  # both are exact to rounding times the conditioning of A A^T
+        np.testing.assert_allclose(split, ref, atol=1e-14 * np.linalg.cond(A @ A.T) * np.abs(ref).max())
         assert full
     line = np.vstack([np.ones(2), [0.3, -0.3], [0.1, -0.1]])
     split, full = load_split(line)
