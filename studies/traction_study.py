@@ -21,7 +21,7 @@ Traction models, all with the same mu (MU, the preset's rolling coefficient):
   has: not a like-for-like comparison);
 - ``circle``: ||(tau_roll / r, tau_steer / b)|| <= mu N_i, N_i with load transfer from the platform's true
   body-frame acceleration (R^T a_world, omega_dot) at com_height, exact cones (--exact-backend, clarabel);
-- ``polygon``: the same circles as the inscribed k-gon of a QP backend (--polygon-backend, osqp, default
+- ``polygon``: the same circles as the inscribed k-gon of a QP backend (--polygon-backend, daqp, default
   sides).
 
 Every solve is the exact (delta = 0) energy criterion, chained (warm-started) with an Allocator per model.
@@ -178,7 +178,7 @@ def body_acceleration(states, trajectory) -> np.ndarray:
     return along(states.pose, trajectory.acceleration(states.time))
 
 
-def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend: str = "osqp",
+def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend: str = "daqp",
                  bar=None, base: str = ROBOT) -> Run:
     from allocator import Allocator
     from allocator.errors import BackendFailure
@@ -503,7 +503,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenarios", default="paper_k1,paper_k13,dash",
                         help="comma-separated: paper_k<speed> (the paper's trajectory at that k) and dash")
     parser.add_argument("--exact-backend", default="clarabel", help="backend for the box and the exact circles")
-    parser.add_argument("--polygon-backend", default="osqp", help="QP backend for the inscribed polygons")
+    parser.add_argument("--polygon-backend", default="daqp", help="QP backend for the inscribed polygons "
+                        "(daqp: osqp does not converge on some exact-energy steps, docs/traction.md)")
     parser.add_argument("--quick", action="store_true", help="the paper scenarios cut to their first 10 s")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
