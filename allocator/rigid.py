@@ -85,9 +85,9 @@ def caster_point_bias(motion: CasterMotion, d: np.ndarray) -> np.ndarray:
 
 def point_masses_terms(motion: CasterMotion, mass: np.ndarray, d: np.ndarray) -> Terms:
     """Point masses m_i on the casters at d_i: Lambda = sum m J^T J, mu = sum m J^T beta."""
-    J = caster_point_jacobian(motion, d)
-    mJ = mass[:, None, None] * J
-    return (np.einsum("nki,nkj->ij", mJ, J), np.einsum("nki,nk->i", mJ, caster_point_bias(motion, d)))
+    J = caster_point_jacobian(motion, d).reshape(-1, 3)  # the 2n rows of every point's J
+    mJ = np.repeat(mass, 2)[:, None] * J
+    return mJ.T @ J, mJ.T @ caster_point_bias(motion, d).reshape(-1)
 
 
 def yaw_terms(motion: CasterMotion, inertia: np.ndarray) -> Terms:
