@@ -20,6 +20,7 @@ from .problem import AllocationProblem, Solution
 
 ALL_CRITERIA = frozenset(CRITERIA)
 CONVEX_CRITERIA = frozenset(n for n, c in CRITERIA.items() if c.convex)
+BARRIER_CRITERIA = frozenset(n for n, c in CRITERIA.items() if c.barrier and c.convex)  # solved by SQP on QP solvers
 
 
 @runtime_checkable
@@ -69,6 +70,15 @@ class BackendSpec:
     # friction circles (traction.model = "circle"): "cone" exact (second-order cones), "interior" exact (the
     # null-space interior path, solvers.circles), "polygon" inscribed polygons, "" not solved
     circle: str = ""
+    # the criteria whose solve is an iterative method written in Python, holding the interpreter (the GIL) for
+    # its whole run rather than for a call into a solver's compiled code: gpm and newton, the SQP of the barrier
+    # criteria on the QP solvers, cvxpy's per-solve canonicalisation. The service runs these solves in worker
+    # processes, apart from the event loop and the fast solves (docs/api.md, "CPU-heavy solves")
+    python_loop: frozenset = frozenset()
+
+    def runs_python_loop(self, criterion: str) -> bool:
+        """Whether solving `criterion` on this backend is a Python loop (python_loop)."""
+        return criterion in self.python_loop
 
     @property
     def installed(self) -> bool:
@@ -80,11 +90,13 @@ class BackendSpec:
 
 
 def _spec(entry: str, name: str, criteria: frozenset, exact: bool, requires: tuple, description: str,
-          circle: str = "") -> BackendSpec:
-    """A spec whose module and factory come from the entry point `entry` of BACKEND_GROUP."""
+          circle: str = "", python_loop: frozenset = BARRIER_CRITERIA) -> BackendSpec:
+    """A spec whose module and factory come from the entry point `entry` of BACKEND_GROUP (python_loop: by
+    default the barrier criteria, which a QP solver solves by SQP)."""
     ep = _entry_points(BACKEND_GROUP).get(entry)
     module, _, factory = (ep.value if ep is not None else "").partition(":")
-    return BackendSpec(name, module, factory or "create", criteria, exact, requires, description, circle)
+    return BackendSpec(name, module, factory or "create", criteria, exact, requires, description, circle,
+                       python_loop & criteria)
 
 
 # qpsolvers solvers we know of and whether they take the QP as sparse or dense; solvers installed at run
@@ -99,11 +111,11 @@ def _static_specs() -> tuple:
                     "space of C^T with a line search that stays strictly inside the limits; scaled by a diagonal "
                     "curvature metric by default (options.preconditioner = 'diagonal'; 'none' = the paper's plain "
                     "steepest descent). Friction circles exactly: an interior (log-barrier) path in the null "
-                    "space, then the active circles as equalities.", circle="interior"),
+                    "space, then the active circles as equalities.", circle="interior", python_loop=ALL_CRITERIA),
         _spec("newton", "newton", ALL_CRITERIA, False, ("numpy",),
                     "Newton's method in the null space of C^T on the smooth criteria, same barrier-safe line "
                     "search as gpm. Friction circles exactly: an interior (log-barrier) path in the null space, "
-                    "then the active circles as equalities.", circle="interior"),
+                    "then the active circles as equalities.", circle="interior", python_loop=ALL_CRITERIA),
         _spec("osqp", "osqp", CONVEX_CRITERIA, True, ("osqp",),
                     "OSQP (ADMM QP solver) through its own API; set up once per structure, updated in place.",
                     circle="polygon"),
@@ -112,10 +124,11 @@ def _static_specs() -> tuple:
                     "in place with the data that changed and warm-started from its working set (barrier "
                     "criteria by SQP).", circle="polygon"),
         _spec("clarabel", "clarabel", CONVEX_CRITERIA, True, ("clarabel",),
-                    "Clarabel (interior-point conic solver) through its own API.", circle="cone"),
+                    "Clarabel (interior-point conic solver) through its own API.", circle="cone",
+                    python_loop=frozenset()),  # the barrier criteria as cones, in Clarabel's compiled code
         _spec("cvxpy", "cvxpy", CONVEX_CRITERIA, True, ("cvxpy",),
                     "cvxpy parameterised (DPP) problems cached per structure; underlying solver selectable.",
-                    circle="cone"),
+                    circle="cone", python_loop=ALL_CRITERIA),
     )
 
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import secrets
 import time
+from collections.abc import AsyncIterator
 
 import anyio
 from fastapi import Depends, FastAPI
@@ -160,10 +162,24 @@ def _document_names(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema
 
 
+@contextlib.asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """The solve processes start with the server (so that the first CPU-heavy request does not wait for a
+    process's imports) and stop with it."""
+    processes = app.state.admission.processes
+    if processes is not None:
+        processes.start()
+    try:
+        yield
+    finally:
+        if processes is not None:
+            processes.close()
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new application with these settings (default: read from the environment)."""
     settings = settings or Settings()
-    app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION)
+    app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION, lifespan=_lifespan)
     app.state.settings = settings
     app.state.robots = RobotCache()
     app.state.pool = AllocatorPool(settings.allocator_cache)

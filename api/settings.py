@@ -11,6 +11,8 @@ through the `get_settings` dependency.
 | PCW_SOLVE_TIME_LIMIT | 10.0 | seconds of solving one request may use (a batch: all its items together) |
 | PCW_ALLOCATOR_CACHE | 64 | most built Allocators (robot, criterion, backend, options) kept between requests |
 | PCW_SOLVE_THREADS | 2 | solve threads per backend |
+| PCW_SOLVE_PROCESSES | cores | worker processes for the CPU-heavy solves (api/processes.py); 0: they run in threads |
+| PCW_SOLVE_PROCESS_NICE | 10 | scheduling priority the solve processes lower themselves by (0-19) |
 | PCW_MAX_QUEUED | 16 | requests that may wait for one backend's threads; more get 503 + Retry-After at once |
 | PCW_BODY_TIMEOUT | 10 | seconds a request body may take to arrive (else 408) |
 | PCW_DEADLINE_GRACE | 0.25 | seconds past the cap before a still-running solve is abandoned (503) |
@@ -20,6 +22,8 @@ through the `get_settings` dependency.
 """
 
 from __future__ import annotations
+
+import os
 
 from fastapi import Request
 from pydantic import Field, field_validator
@@ -41,6 +45,13 @@ class Settings(BaseSettings):
     allocator_cache: int = Field(64, gt=0, le=100_000, description="most built Allocators kept between "
                                  "requests (per worker process)")
     solve_threads: int = Field(2, gt=0, le=64, description="solve threads per backend (api/admission.py)")
+    solve_processes: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=0, le=256, description="worker "
+                                 "processes for the CPU-heavy solves (a Python loop: gpm, newton, the SQP of the "
+                                 "barrier criteria, cvxpy; api/processes.py), one solve each at a time; 0 runs "
+                                 "them in the backends' threads. Default: the number of cores")
+    solve_process_nice: int = Field(10, ge=0, le=19, description="how much the solve processes lower their "
+                                    "scheduling priority (nice), so that the event loop and the fast solves "
+                                    "get the CPU first")
     max_queued: int = Field(16, ge=0, le=10_000, description="requests that may wait for a backend's solve "
                             "threads; more are shed with 503 and Retry-After")
     body_timeout: float = Field(10.0, gt=0, description="seconds a request body may take to arrive (else 408)")

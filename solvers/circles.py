@@ -45,6 +45,7 @@ from scipy.optimize import linprog
 from allocator.feasibility import wrench_tolerance
 from allocator.problem import AllocationProblem, Solution
 from allocator.traction import Contact, gauge, polygon_normals
+from solvers.deadlines import loop_deadline
 from solvers.nullspace import (
     FRACTION_TO_BOUNDARY,
     NullSpace,
@@ -430,7 +431,7 @@ def solve(problem: AllocationProblem, name: str, box_solve: Callable[[Allocation
     t, t_final = T_START * scale, T_FINAL * scale
     direction = ScaledDirection(circles) if kind == "gpm-diagonal" else None
     tol = opts.tolerance
-    deadline = None if opts.time_limit is None else time.perf_counter() + opts.time_limit
+    deadline = loop_deadline(problem)  # options.time_limit, or the default budget (solvers.deadlines)
     it, stages, status, message, stage_it, centred_all = 0, 1, "optimal", "", 0, True
     model = BarrierModel(problem, circles, t)
     while True:
@@ -464,7 +465,7 @@ def solve(problem: AllocationProblem, name: str, box_solve: Callable[[Allocation
         if it >= opts.max_iterations:
             status, message = "max_iterations", f"projected gradient {pg:.3g} > tolerance {tol:g} (barrier {t:.3g})"
             break
-        if deadline is not None and time.perf_counter() > deadline:
+        if time.perf_counter() > deadline:
             status, message = "max_iterations", f"time limit reached (projected gradient {pg:.3g})"
             break
         if kind == "newton":

@@ -36,6 +36,18 @@ UNBOUNDED_SOLVERS = frozenset({"osqp", "scs", "proxqp", "highs"})
 DEFAULT_SOLVE_BUDGET = 0.9  # s (a call that needs both solves at their budget ends after 1 s)
 
 
+# the iterative methods written in Python (gpm and newton's null-space descent and its interior path under friction
+# circles, the SQP of the barrier criteria on every QP backend) get the same budget when the call has no time limit:
+# measured before, default options, one call ran up to 20 s (gpm's or newton's 20,000 iterations, a joint's limits
+# 5e-7 N m wide on energy_zone; 26-72 s on the fuzz corpus's saturated 31-caster robots). At the budget each returns
+# its iterate, inside the limits and on C^T tau = F, with converged = False ("time limit reached").
+def loop_deadline(problem: AllocationProblem) -> float:
+    """perf_counter() time by which a Python iterative method must stop: options.time_limit from now, or
+    DEFAULT_SOLVE_BUDGET when the call has none."""
+    limit = problem.options.time_limit
+    return time.perf_counter() + (DEFAULT_SOLVE_BUDGET if limit is None else limit)
+
+
 def time_limit_of(problem: AllocationProblem, solver: str) -> float | None:
     """options.time_limit, or DEFAULT_SOLVE_BUDGET when it has none and the solver is unbounded."""
     limit = problem.options.time_limit

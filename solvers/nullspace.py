@@ -37,6 +37,7 @@ from allocator.errors import AllocationInputError
 from allocator.feasibility import optimality_tolerance, strictly_feasible_point
 from allocator.problem import STARTS, AllocationProblem, Solution
 from allocator.schemes import scheme2
+from solvers.deadlines import loop_deadline
 
 FRACTION_TO_BOUNDARY = 0.99  # barrier criteria: step at most this fraction of the way to the first limit
 LINE_SEARCH_ETA = 1e-3  # "exact" line search: stop when |phi'(k)| <= ETA |phi'(0)|
@@ -301,7 +302,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
     width = 1.0 + (up - lo)  # the scale of BOUND_TOL, per joint
     tau, fixed = onto_bounds(tau, lo, up, barrier)
     Z = ns.face_basis(~fixed)
-    deadline = None if opts.time_limit is None else time.perf_counter() + opts.time_limit
+    deadline = loop_deadline(problem)  # options.time_limit, or the default budget (solvers.deadlines)
     terms = crit.terms(tau)
     it, releases, stalls, status, message = 0, 0, 0, "optimal", ""
     while True:
@@ -320,7 +321,7 @@ def descend(problem: AllocationProblem, direction, name: str) -> Solution:
         if it >= opts.max_iterations:
             status, message = "max_iterations", f"projected gradient {pg:.3g} > tolerance {tol:.3g}"
             break
-        if deadline is not None and time.perf_counter() > deadline:
+        if time.perf_counter() > deadline:
             status, message = "max_iterations", f"time limit reached (projected gradient {pg:.3g})"
             break
         d, k0 = direction(Z, g, h, r)

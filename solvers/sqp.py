@@ -24,7 +24,7 @@ import numpy as np
 from allocator.feasibility import kkt_residual, optimality_tolerance, strictly_feasible_point
 from allocator.problem import AllocationProblem, Solution
 
-from .deadlines import deadline_of, remaining
+from .deadlines import loop_deadline, remaining
 from .qp import Layout, layout_for, zone_weight
 
 MAX_SQP_ITERATIONS = 60
@@ -123,7 +123,7 @@ def solve_sqp(problem: AllocationProblem, qp_solve, backend: str, scaled_first: 
     prefer it). At options.time_limit the loop stops with its current iterate (strictly inside the limits,
     on C^T tau = F) as "max_iterations", "time limit reached": the result says converged = False."""
     crit = problem.criterion
-    deadline = deadline_of(problem)
+    deadline = loop_deadline(problem)  # options.time_limit, or the default budget (solvers.deadlines)
     lay: Layout = layout_for(problem, conic=False)
     tau, margin = strict_start(problem)
     if tau is None:

@@ -60,35 +60,42 @@ _EXAMPLES = {
 # would answer.
 
 
-async def _answer(state: Any, req: AllocateRequest | BatchRequest, arrived: float, path: str,
-                  solve_with: Callable[..., dict], results: Callable[[dict], Any]) -> bytes:
-    """The answer's JSON text: solve_with(req, robots, pool, settings, seconds left) in the backend's pool,
-    written once in the solve thread; results(response) are the results the metrics count."""
+async def _answer(state: Any, req: AllocateRequest | BatchRequest, arrived: float, path: str, kind: str,
+                  results: Callable[[dict], Any]) -> bytes:
+    """The answer's JSON text: SOLVES[kind](req, robots, pool, settings, seconds left) in the backend's pool (or,
+    CPU-heavy, in a solve process: api/processes.py), written once where it was solved; results(response) are
+    the results the metrics count. A single step's own time_limit bounds its whole latency (api/admission.py)."""
     settings: Settings = state.settings
     robots: RobotCache = state.robots
     pool: AllocatorPool = state.pool
     admission: Admission = state.admission
     metrics: Metrics | None = state.metrics
     backend = service.backend_of(req, settings)
+    criterion = req.criterion or settings.default_criterion
+    solve_with = SOLVES[kind]
 
     def solve(left: float) -> tuple[dict, bytes]:
         resp = solve_with(req, robots, pool, settings, left)
         return resp, service.dumps(resp)
 
-    with observing(metrics, backend, req.criterion or settings.default_criterion, path):
-        resp, text = await admission.run(backend, arrived, solve)
+    time_limit = req.options.time_limit if kind == "one" and req.options is not None else None
+    job = (kind, req) if admission.heavy(backend, criterion) else None
+    with observing(metrics, backend, criterion, path):
+        resp, text = await admission.run(backend, arrived, solve, time_limit=time_limit, job=job)
     if metrics is not None:
         metrics.results(results(resp))
     return text
 
 
+SOLVES: dict[str, Callable[..., dict]] = {"one": service.allocate_one, "batch": service.allocate_batch}
+
+
 async def _allocate(state: Any, req: AllocateRequest, arrived: float) -> bytes:
-    return await _answer(state, req, arrived, "/v1/allocate", service.allocate_one, lambda resp: (resp,))
+    return await _answer(state, req, arrived, "/v1/allocate", "one", lambda resp: (resp,))
 
 
 async def _allocate_batch(state: Any, req: BatchRequest, arrived: float) -> bytes:
-    return await _answer(state, req, arrived, "/v1/allocate/batch", service.allocate_batch,
-                         lambda resp: resp["results"])
+    return await _answer(state, req, arrived, "/v1/allocate/batch", "batch", lambda resp: resp["results"])
 
 
 def _json(text: bytes) -> Response:
