@@ -131,7 +131,7 @@ class Admission:
             assert job is not None and self.processes is not None
             try:  # an abandoned job's process is killed and replaced: its token goes back at once
                 with anyio.move_on_after(left + self.settings.deadline_grace):
-                    return await self.processes.run(job[0], job[1], lambda: deadline - time.monotonic())  # type: ignore[return-value]
+                    return await self.processes.run(job[0], job[1], deadline)  # type: ignore[return-value]
             finally:
                 ended()
         else:

@@ -27,6 +27,7 @@ from .service import AllocatorPool, RobotCache, installed_backends
 from .settings import Settings
 
 log = logging.getLogger("api")
+PROCESS_START_TIMEOUT = 120.0  # s the server waits at start-up for its solve processes (their imports)
 
 DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (SPEC section 6).
 
@@ -164,11 +165,12 @@ def _document_names(app: FastAPI) -> None:
 
 @contextlib.asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
-    """The solve processes start with the server (so that the first CPU-heavy request does not wait for a
-    process's imports) and stop with it."""
+    """The solve processes start with the server, which answers once they are ready (so that the first
+    CPU-heavy request does not wait for their imports), and stop with it."""
     processes = app.state.admission.processes
-    if processes is not None:
-        processes.start()
+    if processes is not None and not await processes.wait_ready(PROCESS_START_TIMEOUT):
+        log.warning("the solve processes were not ready within %s s; serving anyway (CPU-heavy requests wait "
+                    "for them)", PROCESS_START_TIMEOUT)
     try:
         yield
     finally:

@@ -24,11 +24,13 @@ request gets a 500 (logged).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import multiprocessing
 import os
 import pickle
 import signal
+import time
 import traceback
 from collections.abc import Callable
 from multiprocessing.connection import Connection
@@ -61,8 +63,8 @@ def _unpack_error(cls: type[ServiceError], state: dict) -> ServiceError:
 
 
 def _serve(conn: Connection, settings: Any, nice: int) -> None:
-    """A worker's loop: (kind, request, seconds left) in, ("ok", response, text) or ("error", class, fields) or
-    ("bug", traceback) out, until the server closes its end of the pipe."""
+    """A worker's loop: (kind, request, deadline as time.monotonic()) in, ("ok", response, text) or ("error",
+    class, fields) or ("bug", traceback) out, until the server closes its end of the pipe."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the server, which stops us
     if nice:
         os.nice(nice)
@@ -74,12 +76,12 @@ def _serve(conn: Connection, settings: Any, nice: int) -> None:
     conn.send_bytes(READY)
     while True:
         try:
-            kind, req, left = pickle.loads(conn.recv_bytes())
+            kind, req, deadline = pickle.loads(conn.recv_bytes())
         except (EOFError, OSError):
             return
         out: tuple
-        try:
-            resp = solves[kind](req, robots, pool, settings, left)
+        try:  # time.monotonic() is the system's CLOCK_MONOTONIC: the server's deadline holds here as it is
+            resp = solves[kind](req, robots, pool, settings, max(deadline - time.monotonic(), 1e-6))
             out = ("ok", resp, service.dumps(resp))
         except ServiceError as e:
             out = ("error", *_pack_error(e))
@@ -201,6 +203,15 @@ class SolveProcesses:
             self._ctx.set_forkserver_preload(preload())
             self._idle.extend(self._spawn() for _ in range(self.size))
 
+    async def wait_ready(self, timeout: float) -> bool:
+        """Start the workers and wait until every one is ready (False when `timeout` passed first)."""
+        self.start()
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(asyncio.gather(*(asyncio.shield(w.ready) for w in list(self._idle)),
+                                                  return_exceptions=True), timeout)
+            return True
+        return False
+
     def _spawn(self) -> _Worker:
         self._started += 1
         worker = _Worker(self._ctx, self.settings, self.nice, self._started)
@@ -213,11 +224,11 @@ class SolveProcesses:
         self.replaced += 1
         return self._spawn()
 
-    async def run(self, kind: str, req: Any, deadline_left: Callable[[], float]) -> tuple[dict, bytes]:
+    async def run(self, kind: str, req: Any, deadline: float) -> tuple[dict, bytes]:
         """The response (dict, JSON text) of allocate_one ("one") or allocate_batch ("batch") for req, solved in
-        a worker with the seconds deadline_left() gives when the worker takes it. Raises the service's error as
-        the worker raised it; WorkerDied for a worker that ended; cancelled (the deadline) during the solve, the
-        worker is killed and replaced (cancelled while the worker was still starting, it is kept)."""
+        a worker with what is left of the deadline (time.monotonic()) when the worker takes it up. Raises the
+        service's error as the worker raised it; WorkerDied for a worker that ended; cancelled (the deadline)
+        during the solve, the worker is killed and replaced (cancelled while it was still starting, it is kept)."""
         self.start()
         worker = self._idle.pop()
         busy = False
@@ -226,7 +237,7 @@ class SolveProcesses:
                 worker = self._replace(worker)
             await asyncio.shield(worker.ready)
             busy = True
-            answer = await worker.send((kind, req, max(deadline_left(), 1e-6)))
+            answer = await worker.send((kind, req, deadline))
             busy = False
         finally:
             # abandoned during its job, or dead: a fresh worker takes its place

@@ -11,8 +11,8 @@ The load (`contended`):
 - one client polling `GET /healthz` every 20 ms;
 - one client sending the ordinary request `FAST` (osqp, `energy`) every 20 ms.
 
-Each client runs in a thread of its own (the slow ones share one asyncio loop), so that no client's wait
-delays another's measurement. Targets for `pcw-allocator bench`:
+Each client runs in a thread of its own with its own connection, so that no client's wait delays another's
+measurement. Targets for `pcw-allocator bench`:
 
 - `healthz_p99_contended_ms`: /healthz p99 (goal <= 50 ms);
 - `fast_p99_contended_ms`: the ordinary request's p99 (goal <= 100 ms);
@@ -26,8 +26,8 @@ already running, e.g. another checkout's, for a side-by-side run).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
+import multiprocessing
 import threading
 import time
 
@@ -48,6 +48,8 @@ SLOW = {**FAST, "criterion": "energy_zone", "backend": "gpm", "options": {"time_
 SLOW_CLIENTS = 30
 PROBE_PERIOD = 0.02  # s between two probes of one prober
 RETRY_PAUSE = 0.1  # s a slow client waits after a 503
+LOADER_START_S = 60.0  # s at most for the slow clients' process to start (its imports)
+WARM_UP_S = 60.0  # s at most until a first slow request is answered 200 (a new server's processes start)
 GOALS = {  # name -> (description, op, goal)
     "healthz_p99_contended_ms": ("GET /healthz p99 with 30 slow gpm requests in flight (ms)", "<=", 50.0),
     "fast_p99_contended_ms": ("an ordinary osqp POST /v1/allocate p99 with 30 slow gpm requests in flight (ms)",
@@ -81,49 +83,58 @@ def _prober(url: str, method: str, path: str, body: dict | None, stop: threading
             stop.wait(PROBE_PERIOD)
 
 
-def _slow_load(url: str, clients: int, stop: threading.Event, started: threading.Event, out: dict) -> None:
+def _slow_load(url: str, clients: int, started, finish, results) -> None:
+    """In a process of its own (so that its threads never hold the probers' interpreter): `clients` slow clients
+    until `finish` is set; puts {"latency_s", "codes"} on the results queue."""
+    stop, lock = threading.Event(), threading.Lock()
+    out: dict = {"latency_s": [], "codes": []}
+    threads = [threading.Thread(target=_slow_client, args=(url, stop, out, lock), daemon=True) for _ in range(clients)]
+    for t in threads:
+        t.start()
+    started.set()
+    finish.wait()
+    stop.set()
+    for t in threads:
+        t.join(60 + SLOW_TIME_LIMIT)
+    results.put(out)
+
+
+def _slow_client(url: str, stop: threading.Event, out: dict, lock: threading.Lock) -> None:
+    """One slow client: SLOW back to back, RETRY_PAUSE after an answer other than 200."""
     import httpx
 
-    lat, codes = out.setdefault("latency_s", []), out.setdefault("codes", [])
-
-    async def client(c: httpx.AsyncClient) -> None:
+    with httpx.Client(base_url=url, timeout=120) as c:
         while not stop.is_set():
             t0 = time.perf_counter()
             try:
-                r = await c.post("/v1/allocate", json=SLOW)
-                code: object = r.status_code
+                code: object = c.post("/v1/allocate", json=SLOW).status_code
             except httpx.HTTPError as e:
                 code = type(e).__name__
-            lat.append(time.perf_counter() - t0)
-            codes.append(code)
+            with lock:
+                out.setdefault("latency_s", []).append(time.perf_counter() - t0)
+                out.setdefault("codes", []).append(code)
             if code != 200:
-                await asyncio.sleep(RETRY_PAUSE)
-
-    async def main() -> None:
-        async with httpx.AsyncClient(base_url=url, timeout=120,
-                                     limits=httpx.Limits(max_connections=clients + 4)) as c:
-            tasks = [asyncio.create_task(client(c)) for _ in range(clients)]
-            started.set()
-            await asyncio.gather(*tasks)
-
-    asyncio.run(main())
+                stop.wait(RETRY_PAUSE)
 
 
 def contended(url: str, seconds: float, slow_clients: int = SLOW_CLIENTS) -> dict:
     """Run the load for `seconds` (after 0.5 s of slow load alone) and summarise what each client saw."""
     import httpx
 
-    with httpx.Client(base_url=url, timeout=60) as c:  # warm: the Allocators built, the workers up
-        for body in (FAST, SLOW):
-            c.post("/v1/allocate", json=body)
-    stop, started, probes_stop = threading.Event(), threading.Event(), threading.Event()
-    slow: dict = {}
+    with httpx.Client(base_url=url, timeout=60) as c:  # warm: the Allocators built, the solve processes up
+        c.post("/v1/allocate", json=FAST)
+        until = time.monotonic() + WARM_UP_S
+        while c.post("/v1/allocate", json=SLOW).status_code != 200 and time.monotonic() < until:
+            time.sleep(0.2)
+    ctx = multiprocessing.get_context("spawn")
+    results, started, finish = ctx.Queue(), ctx.Event(), ctx.Event()
+    loader = ctx.Process(target=_slow_load, args=(url, slow_clients, started, finish, results), daemon=True)
+    loader.start()
+    started.wait(LOADER_START_S)
+    time.sleep(0.5)
+    probes_stop = threading.Event()
     health: dict = {}
     fast: dict = {}
-    loader = threading.Thread(target=_slow_load, args=(url, slow_clients, stop, started, slow), daemon=True)
-    loader.start()
-    started.wait(30)
-    time.sleep(0.5)
     probers = [threading.Thread(target=_prober, args=(url, "GET", "/healthz", None, probes_stop, health), daemon=True),
                threading.Thread(target=_prober, args=(url, "POST", "/v1/allocate", FAST, probes_stop, fast),
                                 daemon=True)]
@@ -133,8 +144,9 @@ def contended(url: str, seconds: float, slow_clients: int = SLOW_CLIENTS) -> dic
     probes_stop.set()
     for t in probers:
         t.join(60)
-    stop.set()
-    loader.join(60 + SLOW_TIME_LIMIT)
+    finish.set()
+    slow = results.get(timeout=120 + SLOW_TIME_LIMIT)
+    loader.join(10)
 
     def side(d: dict) -> dict:
         ms = [x * 1e3 for x in d.get("latency_s", [])]
