@@ -24,14 +24,15 @@ def run(args) -> int:
         raise ValueError("--workers must be >= 1")
     from .settings import Settings
 
-    # the WebSocket layer refuses frames far over the stream's cap before buffering them; frames just over
-    # it reach the application, which closes with 1009 and a reason
+    # the WebSocket layer refuses frames far over the stream's cap before buffering them (with a close frame
+    # that reaches the client: api.wsprotocol); frames just over it reach the application, which closes with
+    # 1009 and a reason
     settings = Settings()
     ws_max_size = 2 * settings.stream_max_frame_bytes + 1024
     latency = settings.cpu_latency_us if args.cpu_latency_us is None else args.cpu_latency_us
     with _held_latency(latency):  # system-wide: it covers every worker process
         uvicorn.run("api.app:app", host=args.host, port=args.port, workers=args.workers, log_level=args.log_level,
-                    ws_max_size=ws_max_size)
+                    ws_max_size=ws_max_size, ws="api.wsprotocol:DrainingWebSocketProtocol")
     return 0
 
 

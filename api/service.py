@@ -29,6 +29,7 @@ from allocator import (
     installed_backends,
     load_robot,
 )
+from allocator.interface import step_limits
 
 from .errors import BackendError, InputError, ServiceError, TimeLimitError
 from .models import AllocateRequest, BatchRequest, State, StreamConfig
@@ -178,9 +179,12 @@ def build_allocator(req: StreamConfig, cache: RobotCache, settings: Settings) ->
     budget = backend_budget(settings.solve_time_limit)
     opts["time_limit"] = min(opts.get("time_limit", budget), budget)
     try:
-        return Allocator(robot, criterion, backend, failed_joints=failed, **opts)
+        alloc = Allocator(robot, criterion, backend, failed_joints=failed, **opts)
+        if req.limits is not None:  # every step would use them: checked now (lengths, lower <= upper), once
+            step_limits(alloc.robot, _limits(req), None)
     except (AllocationInputError, BackendFailure) as e:
         raise service_error(e, backend=backend) from None
+    return alloc
 
 
 @contextmanager

@@ -61,10 +61,11 @@ _EXAMPLES = {
 
 
 async def _answer(state: Any, req: AllocateRequest | BatchRequest, arrived: float, path: str, kind: str,
-                  results: Callable[[dict], Any]) -> bytes:
-    """The answer's JSON text: SOLVES[kind](req, robots, pool, settings, seconds left) in the backend's pool (or,
-    CPU-heavy, in a solve process: api/processes.py), written once where it was solved; results(response) are
-    the results the metrics count. A single step's own time_limit bounds its whole latency (api/admission.py)."""
+                  solve_with: Callable[..., dict], results: Callable[[dict], Any]) -> bytes:
+    """The answer's JSON text: solve_with(req, robots, pool, settings, seconds left) in the backend's pool (or,
+    CPU-heavy, the same in a solve process, api/processes.py: `kind` "one" or "batch" names it there), written
+    once where it was solved; results(response) are the results the metrics count. A single step's own
+    time_limit bounds its whole latency (api/admission.py)."""
     settings: Settings = state.settings
     robots: RobotCache = state.robots
     pool: AllocatorPool = state.pool
@@ -72,7 +73,6 @@ async def _answer(state: Any, req: AllocateRequest | BatchRequest, arrived: floa
     metrics: Metrics | None = state.metrics
     backend = service.backend_of(req, settings)
     criterion = req.criterion or settings.default_criterion
-    solve_with = SOLVES[kind]
 
     def solve(left: float) -> tuple[dict, bytes]:
         resp = solve_with(req, robots, pool, settings, left)
@@ -87,15 +87,13 @@ async def _answer(state: Any, req: AllocateRequest | BatchRequest, arrived: floa
     return text
 
 
-SOLVES: dict[str, Callable[..., dict]] = {"one": service.allocate_one, "batch": service.allocate_batch}
-
-
 async def _allocate(state: Any, req: AllocateRequest, arrived: float) -> bytes:
-    return await _answer(state, req, arrived, "/v1/allocate", "one", lambda resp: (resp,))
+    return await _answer(state, req, arrived, "/v1/allocate", "one", service.allocate_one, lambda resp: (resp,))
 
 
 async def _allocate_batch(state: Any, req: BatchRequest, arrived: float) -> bytes:
-    return await _answer(state, req, arrived, "/v1/allocate/batch", "batch", lambda resp: resp["results"])
+    return await _answer(state, req, arrived, "/v1/allocate/batch", "batch", service.allocate_batch,
+                         lambda resp: resp["results"])
 
 
 def _json(text: bytes) -> Response:

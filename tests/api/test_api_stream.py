@@ -203,6 +203,11 @@ def test_binary_frame_of_json_is_read_and_of_bad_utf8_closes(server):
     ({"backend": "osqp"}, "robot"),
     ({"robot": ROBOT, "state": STATE}, "state"),
     ({"robot": ROBOT, "failed_joints": [8]}, "failed_joints[0]"),
+    # limits every step would use: refused with the configuration, not by every step (issue 27)
+    ({"robot": ROBOT, "limits": {"lower": [-1.0] * 3, "upper": [1.0] * 8}}, "limits.lower"),
+    ({"robot": ROBOT, "limits": {"lower": [-1.0] * 8, "upper": [1.0] * 9}}, "limits.upper"),
+    ({"robot": ROBOT, "limits": {"lower": [-1.0] * 4 + [2.0] + [-1.0] * 3, "upper": [1.0] * 8}}, "limits.lower[4]"),
+    ({"robot": ROBOT, "criterion": "min_norm", "options": {"weights": [1.0, 2.0]}}, "options.weights"),
 ])
 def test_configuration_error_closes_with_1008_after_an_error_frame(server, config, field):
     with connect(ws_url(server)) as ws:
@@ -245,6 +250,19 @@ def test_frame_over_the_cap_closes_with_1009(stream_server):
         ws.send(json.dumps({"id": 2, "state": STATE, "wrench": WRENCH, "pad": "x" * STREAM_MAX_FRAME}))
         code, reason = closed_with(ws)
     assert code == 1009 and "PCW_STREAM_MAX_FRAME_BYTES" in reason
+
+
+@pytest.mark.parametrize("size,compression", [(10_000_000, None), (17_000_000, None), (10_000_000, "deflate")])
+def test_a_huge_first_frame_gets_a_close_frame_not_a_dropped_connection(auth_server, size, compression):
+    """`pcw-allocator serve` refuses a frame far over the cap in uvicorn's WebSocket layer, before buffering it:
+    the close frame (1009) reaches the client, which before api.wsprotocol saw a reset (1006) for 10 MB."""
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    with connect(ws_url(auth_server), additional_headers=headers, max_size=None, compression=compression) as ws:
+        pad = np.random.default_rng(size).bytes(size // 2).hex()  # incompressible
+        with pytest.raises(ConnectionClosed) as err:
+            ws.send(json.dumps({"robot": ROBOT, "pad": pad}))
+            ws.recv(timeout=60)
+    assert err.value.rcvd is not None and err.value.rcvd.code == 1009, err.value
 
 
 # --- steps in flight -------------------------------------------------------------------------------------
