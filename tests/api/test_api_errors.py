@@ -289,8 +289,9 @@ def test_unexpected_error_is_a_json_500_that_leaks_nothing(monkeypatch):
 
     from api.settings import Settings
 
-    monkeypatch.setattr(service, "allocate_one", boom)  # in this process: gpm's solves too (the solve processes'
-    with TestClient(create_app(Settings(solve_processes=0)), raise_server_exceptions=False) as c:  # in test_api_processes)
+    # without solve processes gpm is solved in this process too (a bug in a solve process: test_api_processes)
+    monkeypatch.setattr(service, "allocate_one", boom)
+    with TestClient(create_app(Settings(solve_processes=0)), raise_server_exceptions=False) as c:
         r = c.post("/v1/allocate", json=GOOD)
     assert r.status_code == 500 and r.json()["error"] == "internal_error" and "a bug" not in r.text
 
