@@ -97,6 +97,13 @@ class Motor(_Strict):
     steering_torque: Positive | None = Field(None, description="steering motor limit (N m); default 8")
 
 
+# the lengths a robot fixes (n wheels, m = 2n joints) are not in the schema, which holds for every robot: stated
+# in each such field's description; tests/api/test_api_schemathesis.py accepts a 422 naming one of these fields
+# for schema-valid data (docs/api.md, "What the schema cannot say")
+ROBOT_LENGTH = (" The schema cannot check this length (it depends on the robot): another length is a 422 naming "
+                "the field.")
+
+
 class Traction(_Strict):
     rolling_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, rolling; default 0.6")
     steering_coulomb: Positive | None = Field(None, description="Eq. 33 coefficient, steering; default 0.5663")
@@ -125,8 +132,9 @@ class Friction(_Strict):
 class Limits(_Strict):
     """Torque limits per joint (joint order rho_1, phi_1, ..., rho_n, phi_n), lower <= upper (equal: a stuck motor)."""
 
-    lower: Vector = Field(description="m lower limits (N m)")
-    upper: Vector = Field(description="m upper limits (N m)")
+    lower: Vector = Field(description="m = 2n lower limits (N m), two per wheel of the robot, each at most the "
+                          "upper limit." + ROBOT_LENGTH)
+    upper: Vector = Field(description="m = 2n upper limits (N m), two per wheel of the robot." + ROBOT_LENGTH)
 
 
 class InlineRobot(_Strict):
@@ -170,9 +178,10 @@ class State(_Strict):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [EXAMPLE_STATE]})
 
     steering: Annotated[list[FiniteFloat], Field(min_length=2, max_length=MAX_WHEELS)] = Field(
-        description="n steering angles phi_i (rad)")
-    joint_velocity: Vector | None = Field(None, description="m joint velocities qdot (rad/s); feeds the "
-                                          "[tau qdot]+ term and the reported power")
+        description="n steering angles phi_i (rad), one per wheel of the robot." + ROBOT_LENGTH)
+    joint_velocity: Vector | None = Field(None, description="m = 2n joint velocities qdot (rad/s), "
+                                          "two per wheel; feed the [tau qdot]+ term and the reported power." +
+                                          ROBOT_LENGTH)
     twist: Vector3 | None = Field(None, description="(v_x, v_y, omega) at the reference point; qdot = C xdot. "
                                   "Give joint_velocity or twist, not both")
     acceleration: Vector3 | None = Field(None, description="(a_x, a_y, omega_dot), body frame, for circle "
@@ -188,7 +197,8 @@ class AllocationOptions(_Strict):
     max_iterations: Annotated[int, Field(strict=True, ge=1, le=MAX_ITERATION_CAP)] | None = Field(
         None, description="iteration cap (default 1000)")
     time_limit: Positive | None = Field(None, description="solve time limit (s); capped by the server")
-    weights: Vector | None = Field(None, description="min_norm weights w_j > 0 (m values)")
+    weights: Vector | None = Field(None, description="min_norm weights w_j > 0: m = 2n values, two per wheel of "
+                                   "the robot." + ROBOT_LENGTH)
     zone_weight: Positive | None = Field(None, description="energy_zone's w (default 1)")
     start: Literal[tuple(STARTS)] | None = Field(  # type: ignore[valid-type]
         None, description="gpm starting point")
@@ -216,7 +226,9 @@ class _Common(_Strict):
     limits: Limits | None = Field(None, description="torque limits overriding the robot's (lower == upper: a "
                                   "motor stuck at that torque)")
     failed_joints: Annotated[list[Annotated[int, Field(strict=True, ge=0)]], Field(max_length=MAX_JOINTS)] | None = \
-        Field(None, description="0-based joints (SPEC section 1's order) whose motors give no torque: exactly 0")
+        Field(None, description="0-based joints (SPEC section 1's order) whose motors give no torque: exactly 0; "
+              "each below m = 2n, the robot's joint count. The schema cannot check this bound (it depends on the "
+              "robot): a joint beyond it is a 422 naming the field.")
 
 
 class AllocateRequest(_Common):
@@ -226,7 +238,8 @@ class AllocateRequest(_Common):
 
     state: State
     wrench: Vector3 = Field(description="(f_x, f_y, m_z) at the reference point, platform frame (N, N, N m)")
-    warm_start: Vector | None = Field(None, description="a previous torque vector (m values)")
+    warm_start: Vector | None = Field(None, description="a previous torque vector (N m): m = 2n values, two per "
+                                      "wheel of the robot." + ROBOT_LENGTH)
 
 
 class BatchItem(_Strict):
@@ -253,7 +266,8 @@ class BatchRequest(_Common):
 
     items: Annotated[list[BatchItem], Field(min_length=1)] = Field(
         description="the steps, in order (at most PCW_MAX_BATCH)")
-    warm_start: Vector | None = Field(None, description="warm start of the first item (m values)")
+    warm_start: Vector | None = Field(None, description="warm start of the first item (N m): m = 2n values, two "
+                                      "per wheel of the robot." + ROBOT_LENGTH)
 
 
 # --- the stream (WebSocket /v1/stream, SPEC section 8) ----------------------------------------------
