@@ -127,7 +127,8 @@ def _static_specs() -> tuple:
                     "The three-unknown dual method for the separable criteria: per-joint closed forms (or 1-D "
                     "roots for the barriers) of the multiplier lambda of C^T tau = F, a semismooth Newton ascent "
                     "in R^3 warm-started from the previous step's lambda, a Farkas certificate when the wrench is "
-                    "out of reach; compiled by numba. Box traction only."),
+                    "out of reach; compiled by numba. Box traction only.",
+                    python_loop=frozenset()),  # numba's compiled kernel, not the interpreter
         _spec("clarabel", "clarabel", CONVEX_CRITERIA, True, ("clarabel",),
                     "Clarabel (interior-point conic solver) through its own API.", circle="cone",
                     python_loop=frozenset()),  # the barrier criteria as cones, in Clarabel's compiled code

@@ -41,6 +41,7 @@ SECTIONS = {
     "sweep": "studies.bench_sweep",
     "stream": "studies.bench_stream",
     "service": "studies.bench_service",
+    "contention": "studies.bench_contention",
 }
 # the built-in targets by the section that measures them (a section not run lists them as not measured)
 BUILTIN_TARGETS = {
