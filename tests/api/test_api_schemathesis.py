@@ -42,14 +42,16 @@ def no_internal_error(ctx, response, case) -> bool | None:
 @schemathesis.check
 def valid_data_accepted_but_for_the_documented_exceptions(ctx, response, case) -> bool | None:
     """schemathesis' positive_data_acceptance with the exception list above: a 4xx for schema-valid data is a 422
-    naming one of NOT_IN_THE_SCHEMA's fields, or the 404 of a name that is no preset or mission; 502 and 503 (a
-    backend's failure, the deadline) are answers."""
+    naming one of NOT_IN_THE_SCHEMA's fields, the 404 of a name that is no preset or mission, or a 422 of
+    POST /v1/robots/urdf (the URDF's own content); 502 and 503 (a backend's failure, the deadline) are answers."""
     meta = case.meta
     if meta is None or not meta.generation.mode.is_positive or response.status_code < 400:
         return None
     if response.status_code in (502, 503):
         return None
     if response.status_code == 404 and "{name}" in case.path:  # any string is a name; few are presets, missions
+        return None
+    if response.status_code == 422 and case.path == "/v1/robots/urdf":  # a URDF document is a string to the schema
         return None
     body = response.json() if "json" in response.headers.get("content-type", [""])[0] else {}
     if response.status_code == 422 and NOT_IN_THE_SCHEMA.fullmatch(str(body.get("field"))):
