@@ -268,8 +268,8 @@ class AllocationOptions(_Strict):
     max_iterations: Annotated[int, Field(strict=True, ge=1, le=MAX_ITERATION_CAP)] | None = Field(
         None, description="iteration cap (default 1000)")
     time_limit: Positive | None = Field(None, description="solve time limit (s); capped by the server")
-    weights: Vector | None = Field(None, description="min_norm weights w_j > 0: m = 2n values, two per wheel of "
-                                   "the robot." + ROBOT_LENGTH)
+    weights: Vector | None = Field(None, description="min_norm weights w_j > 0 (dimensionless): m = 2n values, two per "
+                                   "wheel of the robot." + ROBOT_LENGTH)
     zone_weight: Positive | None = Field(None, description="energy_zone's w (W (N m)^2; default 1)")
     start: Literal[tuple(STARTS)] | None = Field(  # type: ignore[valid-type]
         None, description="gpm starting point")
