@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import secrets
 import time
+from collections.abc import AsyncIterator
 
 import anyio
 from fastapi import Depends, FastAPI
@@ -27,6 +29,7 @@ from .service import AllocatorPool, RobotCache, installed_backends
 from .settings import Settings
 
 log = logging.getLogger("api")
+PROCESS_START_TIMEOUT = 120.0  # s the server waits at start-up for its solve processes (their imports)
 
 DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (docs/spec.md section 6).
 
@@ -162,12 +165,27 @@ def _document_names(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema
 
 
+@contextlib.asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """The solve processes start with the server, which answers once they are ready (so that the first
+    CPU-heavy request does not wait for their imports), and stop with it."""
+    processes = app.state.admission.processes
+    if processes is not None and not await processes.wait_ready(PROCESS_START_TIMEOUT):
+        log.warning("the solve processes were not ready within %s s; serving anyway (CPU-heavy requests wait "
+                    "for them)", PROCESS_START_TIMEOUT)
+    try:
+        yield
+    finally:
+        if processes is not None:
+            processes.close()
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new application with these settings (default: read from the environment)."""
     settings = settings or Settings()
     # /docs and /redoc from the package's own files (api/routers/docs.py), not FastAPI's CDN pages
     app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION, docs_url=None,
-                  redoc_url=None)
+                  redoc_url=None, lifespan=_lifespan)
     app.state.settings = settings
     app.state.robots = RobotCache()
     app.state.pool = AllocatorPool(settings.allocator_cache)
