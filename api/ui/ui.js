@@ -18,6 +18,7 @@ const S = {
   scheme: null, schemeError: null,
   busy: false, dirty: false, since: null, latencies: [], parts: [], configGen: 0, configuring: true,
   mission: null,
+  twin: null,  // a loaded simulate.json of the physics twin
 };
 window.pcwUi = S;  // for the browser tests and the bench: the state and the measured latencies
 
@@ -504,6 +505,7 @@ async function computeMission(M) {
   if (S.mission === M) {
     M.computed = true;
     showStep();
+    showTwin();
   }
 }
 
@@ -587,7 +589,7 @@ function showStep() {
   info.dataset.state = state;
   info.dataset.step = String(k);
   info.innerHTML = `<div>${d.title}: step ${k + 1} of ${d.steps}, t = ${d.time[k].toFixed(2)} s (${state}; computed ${playable(M)} of ${d.steps});
-    physics twin: not served (docs/ui.md)</div>
+    ${S.twin ? "" : "a simulated run of the physics twin: load its simulate.json (below the buttons)"}</div>
     <table><tr><th>allocator</th><th>energy so far (J)</th><th>vs primary (J)</th><th>saturated</th><th>at a limit</th><th>slips</th></tr>
     ${rows.map(([cls, name, tr]) => {
       const e = tr.done > k ? tr.energy[k] : null;
@@ -597,6 +599,54 @@ function showStep() {
         <td>${e === null || ref === null || cls === "primary" ? "" : (e - ref >= 0 ? "+" : "") + (e - ref).toFixed(3)}</td>
         <td>${count("sat")}</td><td>${count("limit")}</td><td>${count("slip")}</td></tr>`;
     }).join("")}</table>`;
+}
+
+// --- a simulated run of the physics twin, beside the model's ------------------------------------------
+// `pcw-allocator simulate --mission M --backend B --criterion C --out DIR` (docs/twin.md) writes DIR/simulate.json:
+// the closed loop in MuJoCo, its energy measured from the simulator's torques and joint velocities. The page
+// reads that file here, in the browser (the service does not run the twin: it sits above the service's layer).
+$("twin-file").addEventListener("change", async () => {
+  const file = $("twin-file").files[0];
+  const box = $("twin-info");
+  box.dataset.state = "";
+  if (!file) { box.textContent = ""; return; }
+  let run;
+  try {
+    run = JSON.parse(await file.text());
+    if (!run.energy || typeof run.energy.measured_j !== "number") throw new Error("no energy.measured_j: not a simulate.json");
+  } catch (e) {
+    box.dataset.state = "error";
+    box.textContent = `${file.name}: ${e.message}`;
+    return;
+  }
+  S.twin = run;
+  showTwin();
+});
+
+function showTwin() {
+  const run = S.twin, box = $("twin-info");
+  if (!run) return;
+  const M = S.mission;
+  const same = M && run.mission === M.data.name;
+  let model = null, upto = null;  // the page's energy over the run's duration (a run may be cut short)
+  if (same && M.tracks && M.tracks.primary.done === M.data.steps) {
+    const T = typeof run.duration_s === "number" ? run.duration_s : Infinity;
+    let k = 0;
+    while (k + 1 < M.data.steps && M.data.time[k + 1] <= T + 1e-9) k++;
+    model = M.tracks.primary.energy[k];
+    upto = M.data.time[k];
+  }
+  const num = (v, d = 3) => (typeof v === "number" ? v.toFixed(d) : "–");
+  box.dataset.state = "loaded";
+  box.dataset.measured = String(run.energy.measured_j);
+  box.innerHTML = `<table><tr><th>physics twin (MuJoCo, closed loop)</th><th>energy (J)</th><th>model's (J)</th>
+    <th>saturated ticks</th><th>sliding ticks</th><th>tracking RMS (mm)</th></tr>
+    <tr data-track="twin"><th>${run.mission || "?"}: ${run.backend || "?"} / ${run.criterion || "?"}, ${run.ticks || "?"} ticks</th>
+    <td>${num(run.energy.measured_j)}</td>
+    <td data-model="${model === null ? "" : model}">${model !== null ? `${num(model)} (this page, open loop, to t = ${upto.toFixed(2)} s)` : num(run.energy.predicted_j) + " (the twin's prediction)"}</td>
+    <td>${run.saturation ? run.saturation.ticks_saturated : "–"}</td><td>${run.slip ? run.slip.ticks_a_loaded_wheel_slides : "–"}</td>
+    <td>${run.tracking ? num(run.tracking.position_rms_mm, 2) : "–"}</td></tr></table>
+    ${M && !same ? `<div>(a run of mission ${run.mission}, not of the one loaded here)</div>` : ""}`;
 }
 
 // contact forces are exported for the tests' use of the page's own drawing functions

@@ -243,3 +243,42 @@ def test_with_a_token_the_page_asks_for_it_and_works_with_it(browser, auth_serve
         assert t.settled()["wrench"][0] == 60
     finally:
         t.close()
+
+
+def test_a_file_that_is_not_a_simulated_run_is_refused_by_name(tab, tmp_path):
+    bad = tmp_path / "notes.json"
+    bad.write_text(json.dumps({"hello": 1}))
+    tab.page.set_input_files("#twin-file", str(bad))
+    tab.wait("document.getElementById('twin-info').dataset.state === 'error'")
+    assert tab.page.inner_text("#twin-info").startswith("notes.json: no energy.measured_j")
+    assert tab.errors == []
+
+
+@pytest.mark.slow
+def test_the_physics_twins_run_is_shown_beside_the_models(tab, tmp_path, shots):
+    """A real closed-loop run of the twin (MuJoCo, `pcw-allocator simulate`, cut to 0.4 s) loaded into the page."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("mujoco")
+    out = tmp_path / "sim"
+    subprocess.run([sys.executable, "-m", "studies.cli", "simulate", "--mission", "dash", "--backend", "clarabel",
+                    "--duration", "0.4", "--no-animation", "--no-progress", "--out", str(out)], check=True,
+                   cwd=Path(__file__).resolve().parents[2], capture_output=True, timeout=600)
+    run = json.loads((out / "simulate.json").read_text())
+    tab.choose("#backend", "clarabel")
+    tab.settled()
+    tab.choose("#mission-select", "dash")
+    tab.page.click("#mission-load")
+    tab.wait("document.getElementById('mission-info').dataset.state === 'ready'", timeout=60)
+    tab.page.set_input_files("#twin-file", str(out / "simulate.json"))
+    tab.wait("document.getElementById('twin-info').dataset.state === 'loaded'")
+    assert float(tab.js("document.getElementById('twin-info').dataset.measured")) == run["energy"]["measured_j"]
+    row = tab.page.inner_text("[data-track=twin]")
+    assert f"{run['energy']['measured_j']:.3f}" in row and "dash: clarabel / energy" in row
+    # the page's energy beside it covers the run's duration only (the run is cut to 0.4 s)
+    model = float(tab.js("document.querySelector('[data-track=twin] [data-model]').dataset.model"))
+    k = int(tab.js(f"window.pcwUi.mission.data.time.filter(t => t <= {run['duration_s']} + 1e-9).length")) - 1
+    assert model == pytest.approx(tab.js(f"window.pcwUi.mission.tracks.primary.energy[{k}]"))
+    assert 0 < model < tab.js("window.pcwUi.mission.tracks.primary.energy.at(-1)")  # not the whole dash's
+    tab.shot(shots, "ui-mission-twin.png")
