@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from . import dynamics, kinematics, traction
+from . import dynamics, kinematics, loads, rigid, traction
+from .bodies import DYNAMICS_MODELS, MASS_TOL, Bodies, bodies_of, lumped_parameters, parse_wheel_bodies
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .errors import RobotDescriptionError
 from .presets import PRESETS, preset
@@ -113,6 +114,8 @@ class Robot:
     traction_model: str = "box"  # "box" (Eq. 33) | "circle" (friction circles with load transfer, issue 15)
     mu: float = 0.0  # the circle's friction coefficient
     com_height: float = 0.0  # height of the mass centre above the ground (m): load transfer
+    dynamics: str = "paper"  # "paper" (docs/spec.md section 2) | "rigid" (the bodies' multibody dynamics, section 9)
+    bodies: Bodies | None = None  # every PCW's bodies (allocator.bodies), or None when the wheels have none
     n: int = field(init=False)  # number of PCWs (fields, not properties: every control step reads them)
     m: int = field(init=False)  # number of joints, 2n
     joint_mass: np.ndarray = field(init=False)
@@ -121,10 +124,13 @@ class Robot:
     has_friction: bool = field(init=False)  # joint friction of Eq. 8 configured
     _joint_normal_force: np.ndarray = field(init=False, repr=False)  # normal_force per joint (Eq. 33)
     limits_depend_on_velocity: bool = field(init=False)  # Eq. 33's viscous traction term is non-zero
+    limits_depend_on_steering: bool = field(init=False)  # rigid: the loads of Eq. 33 move with the contact points
     static_limits: tuple = field(init=False, repr=False)  # the limits at zero joint velocity (Eq. 33)
     _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
-    # circle traction only (None for box): A = [1; x; y], its least-norm split A^+, rank(A) == 3
-    _balance: tuple | None = field(init=False, repr=False)
+    # the paper's load split (at the steering axes): A = [1; x; y], its least-norm split A^+, rank(A) == 3
+    _balance: tuple = field(init=False, repr=False)
+    # valid but implausible parameters (plausibility_warnings), reported with every result
+    warnings: tuple[str, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -135,19 +141,26 @@ class Robot:
         lever = np.empty(2 * self.n)
         lever[0::2], lever[1::2] = self.radius, self.offset
         set_(self, "lever", lever)
-        set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
+        A = traction.balance_matrix(self.x, self.y)
+        set_(self, "_balance", (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3)))
+        set_(self, "limits_depend_on_steering", self.dynamics == "rigid" and self.explicit_lower is None)
+        if self.dynamics == "rigid":  # at zero steering; rigid robots' loads move with the steering
+            try:
+                normal = self.static_normal_forces(np.zeros(self.n))
+            except traction.TippingError:
+                normal = np.zeros(self.n)  # build_robot says which wheel carries nothing
+        else:
+            normal = static_normal_forces(self.x, self.y, self.total_mass, self.total_com)
+        set_(self, "normal_force", normal)
         set_(self, "_joint_normal_force", np.repeat(self.normal_force, 2))
         set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
         set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_viscous != 0
              and self.traction_model == "box")
         set_(self, "_C_map", kinematics.constraint_matrix_linear_map(self.x, self.y, self.radius, self.offset))
-        balance = None
-        if self.traction_model == "circle":
-            A = traction.balance_matrix(self.x, self.y)
-            balance = (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3))
-        set_(self, "_balance", balance)
         lower, upper = self.torque_limits(None)
         set_(self, "static_limits", (lower, upper))
+        set_(self, "warnings", plausibility_warnings(self.x, self.y, self.radius, self.offset, self.wheel_mass,
+                                                     self.platform_mass))
         for f in fields(self):  # immutable: a Robot is shared by every Allocator and thread that uses it
             value = getattr(self, f.name)
             for arr in (value if isinstance(value, tuple) else (value,)):
@@ -169,7 +182,7 @@ class Robot:
 
     # --- kinematics ------------------------------------------------------------------------------
     def constraint_matrix(self, steering) -> np.ndarray:
-        """C (Eqs. 4-5), shape (2n, 3), SPEC section 1's convention."""
+        """C (Eqs. 4-5), shape (2n, 3), docs/spec.md section 1's convention."""
         return self.constraint_matrix_of(self._steering(steering))
 
     def constraint_matrix_of(self, phi: np.ndarray) -> np.ndarray:
@@ -177,6 +190,13 @@ class Robot:
         map of Eq. 4 (kinematics.constraint_matrix_linear_map), equal to kinematics.constraint_matrix."""
         K, k0 = self._C_map
         return (K @ np.concatenate((np.cos(phi), np.sin(phi))) + k0).reshape(-1, 3)
+
+    def constraint_matrices_of(self, phi: np.ndarray) -> np.ndarray:
+        """C of N states at once, shape (N, 2n, 3), from steering angles already checked, shape (N, n): the same
+        linear map of Eq. 4 as constraint_matrix_of, one product for the whole batch."""
+        K, k0 = self._C_map
+        trig = np.concatenate((np.cos(phi), np.sin(phi)), axis=1)
+        return (trig @ K.T + k0).reshape(phi.shape[0], self.m, 3)
 
     def constraint_matrix_dot(self, steering, steering_rate) -> np.ndarray:
         """Cdot given steering rates, shape (2n, 3)."""
@@ -200,25 +220,21 @@ class Robot:
 
     # --- dynamics --------------------------------------------------------------------------------
     def mass_matrix(self, steering) -> np.ndarray:
-        """Augmented operational-space mass matrix Lambda (Eq. 11)."""
-        C = self.constraint_matrix(steering)
-        return dynamics.wheels_mass_matrix(C, self.joint_mass) + self.platform_mass_matrix()
+        """Operational-space mass matrix Lambda(phi) of the robot's dynamics model: the paper's augmented
+        object model (Eq. 11) or the rigid bodies' (allocator.rigid)."""
+        return DYNAMICS[self.dynamics][0](self, self._steering(steering))
 
     def platform_mass_matrix(self) -> np.ndarray:
         return dynamics.platform_mass_matrix(self.platform_mass, self.platform_inertia, self.com)
 
     def bias_wrench(self, steering, twist) -> np.ndarray:
-        """Augmented Coriolis and centrifugal wrench mu (Eq. 12); steering rates follow from the twist."""
-        phi = self._steering(steering)
-        t = _vec3(twist, "twist")
-        C = kinematics.constraint_matrix(self.x, self.y, self.radius, self.offset, phi)
-        Cdot = kinematics.constraint_matrix_dot(self.x, self.y, self.radius, self.offset, phi,
-                                                (C @ t)[1::2])
-        return (dynamics.wheels_bias_wrench(C, Cdot, self.joint_mass, t)
-                + dynamics.platform_bias_wrench(self.platform_mass, self.com, t))
+        """Coriolis and centrifugal wrench mu(phi, xdot) (Eq. 12, or the rigid bodies'); the steering rates
+        follow from the twist."""
+        return DYNAMICS[self.dynamics][1](self, self._steering(steering), _vec3(twist, "twist"))
 
     def required_wrench(self, steering, twist, acceleration) -> np.ndarray:
-        """F = Lambda xddot + mu (Eq. 13): the wrench the PCWs must apply for this motion."""
+        """F = Lambda xddot + mu (Eq. 13): the wrench the PCWs must apply for this motion (xddot: the time
+        derivative of the body-frame twist)."""
         return self.mass_matrix(steering) @ _vec3(acceleration, "acceleration") + self.bias_wrench(steering, twist)
 
     def joint_friction(self, joint_velocity) -> np.ndarray:
@@ -227,21 +243,35 @@ class Robot:
                                        self.friction_coulomb, self.friction_viscous)
 
     # --- limits (Eq. 33) ----------------------------------------------------------------------------
-    def torque_limits(self, joint_velocity=None) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction)."""
+    def torque_limits(self, joint_velocity=None, steering=None) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction) with the
+        static loads (at this steering for a rigid robot, whose loads move with the contact points; zero
+        steering when not given)."""
         if self.traction_model == "circle":  # at rest: the base limits within the static circles' box
             if joint_velocity is not None:
                 self._per_joint(joint_velocity, "joint_velocity")
             lower, upper = self.base_limits()
-            return circle_box(lower, upper, self.mu * self._joint_normal_force, self.lever)
+            return circle_box(lower, upper, self.mu * self._joint_normal_force_at(steering), self.lever)
         if self.explicit_lower is not None:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
         if joint_velocity is not None and not self.limits_depend_on_velocity:
             self._per_joint(joint_velocity, "joint_velocity")  # still checked
             joint_velocity = None
         qd = np.zeros(self.m) if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
-        return traction_limits(self.motor_limit, self._joint_normal_force, self.traction_coulomb,
+        return traction_limits(self.motor_limit, self._joint_normal_force_at(steering), self.traction_coulomb,
                                self.traction_viscous, self.lever, qd)
+
+    def _joint_normal_force_at(self, steering) -> np.ndarray:
+        """The static N per joint (Eq. 33): the robot's own, or a rigid robot's at this steering."""
+        if steering is None or not self.limits_depend_on_steering:
+            if steering is not None:
+                self._steering(steering)  # still checked
+            return self._joint_normal_force
+        try:
+            return np.repeat(self.static_normal_forces(self._steering(steering)), 2)
+        except traction.TippingError as e:
+            raise RobotDescriptionError("steering", f"at this steering the mass centre is outside the contact "
+                                        f"points' support: the robot tips ({e})") from None
 
     def base_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """Under circle traction, the limits before traction: explicit limits if given, else the motors'."""
@@ -249,27 +279,43 @@ class Robot:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
         return -self.motor_limit, self.motor_limit.copy()
 
-    # --- traction (circle model, issue 15) ----------------------------------------------------------
-    def normal_forces(self, acceleration=None, wrench=None) -> tuple[np.ndarray, tuple]:
+    # --- traction: the load split (docs/model.md, Eqs. T1-T5; allocator.loads) ---------------------------
+    def support(self, steering=None) -> tuple[tuple, tuple[float, float]]:
+        """The load split's inputs at this steering: ((A, A^+, rank(A) == 3), mass centre (x, y)). paper: the
+        supports at the steering axes, the PCW masses there (steering-independent); rigid: the supports at the
+        contact points p_i - b_i e_i(phi_i), every body's mass where it is (zero steering when not given)."""
+        if self.dynamics != "rigid":
+            return self._balance, self.total_com
+        phi = np.zeros(self.n) if steering is None else self._steering(steering)
+        A, com = loads.rigid_support(self.x, self.y, self.offset, self.bodies,  # type: ignore[arg-type]
+                                     self.platform_mass, self.com, phi)
+        return (A, *loads.load_split(A)), com
+
+    def static_normal_forces(self, steering=None) -> np.ndarray:
+        """N per wheel at rest at this steering: the least-norm N >= 0 balancing the weight (Eq. T5 with no
+        acceleration); raises traction.TippingError when none does."""
+        balance, com = self.support(steering)
+        b = traction.load_balance_rhs(self.total_mass, com, self.com_height, np.zeros(2))
+        return traction.normal_forces(balance[0], balance[1], b, balance[2])[0]
+
+    def normal_forces(self, acceleration=None, wrench=None, steering=None) -> tuple[np.ndarray, tuple]:
         """(N per wheel, lifted wheels) with load transfer (docs/model.md, Eqs. T1-T5): the platform's
         body-frame acceleration (a_x, a_y, omega_dot), or without it the wrench's force over the total mass
-        (capped at mu g, see _wrench_normal_forces), or neither: at rest. Raises traction.TippingError when
-        no N >= 0 balances a given acceleration (the robot tips)."""
-        if self._balance is None:
-            A = traction.balance_matrix(self.x, self.y)
-            balance = (A, traction.load_split_matrix(A), bool(np.linalg.matrix_rank(A) == 3))
-        else:
-            balance = self._balance
+        (capped at mu g, see _wrench_normal_forces), or neither: at rest; at this steering for a rigid robot
+        (see `support`). Raises traction.TippingError when no N >= 0 balances a given acceleration (the robot
+        tips)."""
+        balance, com = self.support(steering)
         if acceleration is not None:
-            a = traction.com_acceleration(_vec3(acceleration, "acceleration"), self.total_com)
+            a = traction.com_acceleration(_vec3(acceleration, "acceleration"), com)
         elif wrench is not None:
-            return self._wrench_normal_forces(balance, np.asarray(wrench, dtype=float)[:2] / self.total_mass)
+            return self._wrench_normal_forces(balance, np.asarray(wrench, dtype=float)[:2] / self.total_mass, com)
         else:
             a = np.zeros(2)
-        b = traction.load_balance_rhs(self.total_mass, self.total_com, self.com_height, a)
+        b = traction.load_balance_rhs(self.total_mass, com, self.com_height, a)
         return traction.normal_forces(balance[0], balance[1], b, balance[2])
 
-    def _wrench_normal_forces(self, balance: tuple, a: np.ndarray) -> tuple[np.ndarray, tuple]:
+    def _wrench_normal_forces(self, balance: tuple, a: np.ndarray,
+                              com: tuple[float, float]) -> tuple[np.ndarray, tuple]:
         """N for the acceleration a wrench asks for, F / M, capped at what the floor can give: the total
         traction is at most mu M g, so |a| <= mu g (a wrench beyond it saturates; it does not accelerate the
         robot harder). If that still tips the robot (com_height > support half-width / mu), the largest
@@ -280,7 +326,7 @@ class Robot:
             a = a * (cap / size)
 
         def at(scale):
-            b = traction.load_balance_rhs(self.total_mass, self.total_com, self.com_height, scale * a)
+            b = traction.load_balance_rhs(self.total_mass, com, self.com_height, scale * a)
             return traction.normal_forces(balance[0], balance[1], b, balance[2])
         try:
             return at(1.0)
@@ -321,8 +367,65 @@ class Robot:
         return copy.deepcopy(self.description)
 
 
+def _paper_mass_matrix(robot: Robot, phi: np.ndarray) -> np.ndarray:
+    """docs/spec.md section 2: sum of Lambda_i = C_i^T M_i C_i (Eqs. 10-11) plus the platform's (Eq. 9)."""
+    return dynamics.wheels_mass_matrix(robot.constraint_matrix_of(phi), robot.joint_mass) + robot.platform_mass_matrix()
+
+
+def _paper_bias_wrench(robot: Robot, phi: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """docs/spec.md section 2: sum of mu_i = C_i^T M_i Cdot_i xdot (Eq. 12) plus the platform's (Eq. 9)."""
+    C = kinematics.constraint_matrix(robot.x, robot.y, robot.radius, robot.offset, phi)
+    Cdot = kinematics.constraint_matrix_dot(robot.x, robot.y, robot.radius, robot.offset, phi, (C @ t)[1::2])
+    return (dynamics.wheels_bias_wrench(C, Cdot, robot.joint_mass, t)
+            + dynamics.platform_bias_wrench(robot.platform_mass, robot.com, t))
+
+
+def _rigid_terms(robot: Robot, phi: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return rigid.rigid_terms(robot.x, robot.y, robot.radius, robot.offset, robot.bodies,  # type: ignore[arg-type]
+                             (robot.platform_mass, robot.platform_inertia, robot.com), phi, t)
+
+
+_ZERO_TWIST = np.zeros(3)
+_ZERO_TWIST.flags.writeable = False
+# each dynamics model's (mass_matrix, bias_wrench) of (robot, checked steering[, checked twist])
+DYNAMICS = {
+    "paper": (_paper_mass_matrix, _paper_bias_wrench),
+    "rigid": (lambda robot, phi: _rigid_terms(robot, phi, _ZERO_TWIST)[0],
+              lambda robot, phi, t: _rigid_terms(robot, phi, t)[1]),
+}
+
+
+GRAM = 1e-3  # kg: masses below it are implausible for a PCW robot (a unit slip: g for kg)
+HUGE = 10.0  # m: a length beyond it makes a robot tens of metres across (a unit slip: mm or cm for m)
+
+
+def plausibility_warnings(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,
+                          wheel_mass: np.ndarray, platform_mass: float) -> tuple[str, ...]:
+    """Warnings about a valid but implausible robot (docs/spec.md section 9, "Warnings"): a wheel radius or
+    caster offset larger than the platform (half the largest distance between two steering axes), masses
+    below a gram, lengths beyond 10 m. Each names the field and the value; none changes an answer."""
+    out = []
+    pts = np.column_stack([x, y])
+    half_span = 0.5 * float(np.max(np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)))
+    for i in range(len(x)):
+        for name, v in (("radius", radius[i]), ("offset", offset[i])):
+            if v > half_span:
+                out.append(f"wheels[{i}].{name}: {v:g} m is larger than the platform (half the largest distance "
+                           f"between two steering axes, {half_span:g} m); is it in m?")
+            if v > HUGE:
+                out.append(f"wheels[{i}].{name}: {v:g} m makes a robot tens of metres across; is it in m?")
+        if max(abs(x[i]), abs(y[i])) > HUGE:
+            out.append(f"wheels[{i}]: its steering axis at ({x[i]:g}, {y[i]:g}) m is more than {HUGE:g} m from "
+                       "the reference point; are x and y in m?")
+        if 0 < wheel_mass[i] < GRAM:
+            out.append(f"wheels[{i}].mass: {wheel_mass[i]:g} kg is below a gram; is it in kg?")
+    if platform_mass < GRAM:
+        out.append(f"platform.mass: {platform_mass:g} kg is below a gram; is it in kg?")
+    return tuple(out)
+
+
 def default_joint_names(n: int) -> tuple[str, ...]:
-    """rolling_1, steering_1, ..., rolling_n, steering_n (SPEC section 1's joint order, 1-based wheels)."""
+    """rolling_1, steering_1, ..., rolling_n, steering_n (docs/spec.md section 1's joint order, 1-based wheels)."""
     return tuple(f"{kind}_{i + 1}" for i in range(n) for kind in ("rolling", "steering"))
 
 
@@ -377,8 +480,8 @@ def circle_box(lower: np.ndarray, upper: np.ndarray, joint_bound: np.ndarray,
 
 
 def load_robot(name_or_dict: Robot | str | Mapping) -> Robot:
-    """A Robot from a preset name (SPEC section 5), an inline description (SPEC section 6), or the path of a
-    URDF file (`*.urdf`, read by allocator.urdf with its side file; docs/urdf.md)."""
+    """A Robot from a preset name (docs/spec.md section 5), an inline description (docs/spec.md section 6), or
+    the path of a URDF file (`*.urdf`, read by allocator.urdf with its side file; docs/urdf.md)."""
     if isinstance(name_or_dict, Robot):
         return name_or_dict
     if isinstance(name_or_dict, os.PathLike) or (isinstance(name_or_dict, str)
@@ -404,7 +507,7 @@ def preset_robot(name: str) -> Robot:
 def build_robot(desc: Mapping) -> Robot:
     """Validate a robot description and lay it out in joint order. Errors name the field."""
     known = {"name", "description", "wheels", "platform", "motor", "traction", "energy", "friction", "limits",
-             "joint_names"}
+             "joint_names", "dynamics"}
     unknown = set(desc) - known
     if unknown:
         raise RobotDescriptionError(sorted(unknown)[0], f"unknown field; expected one of {sorted(known)}")
@@ -413,7 +516,7 @@ def build_robot(desc: Mapping) -> Robot:
         raise RobotDescriptionError("wheels", "must be a list of wheel objects")
     if len(wheels) < 2:
         raise RobotDescriptionError("wheels", f"at least 2 PCWs are needed, got {len(wheels)}")
-    wheel_keys = {"x", "y", "radius", "offset", *WHEEL_DEFAULTS}
+    wheel_keys = {"x", "y", "radius", "offset", "bodies", *WHEEL_DEFAULTS}
     rows = []
     for i, w in enumerate(wheels):
         f = f"wheels[{i}]"
@@ -427,13 +530,21 @@ def build_robot(desc: Mapping) -> Robot:
                 raise RobotDescriptionError(f"{f}.{key}", "is required")
         r = _length(w["radius"], f"{f}.radius")
         b = _length(w["offset"], f"{f}.offset")
-        mass = _number(w.get("mass", 0.0), f"{f}.mass", nonnegative=True)
-        ir = w.get("rolling_inertia")
+        bodies = None if w.get("bodies") is None else parse_wheel_bodies(w["bodies"], r, f"{f}.bodies")
+        lumped = {} if bodies is None else lumped_parameters(bodies, b)  # the paper's parameters of the bodies
+        mass = _number(w.get("mass", lumped.get("mass", 0.0)), f"{f}.mass", nonnegative=True)
+        if bodies is not None and abs(mass - lumped["mass"]) > MASS_TOL * max(1.0, mass):
+            raise RobotDescriptionError(f"{f}.mass", f"is {mass:g} kg but the bodies weigh {lumped['mass']:g} kg "
+                                        f"(caster + wheel): leave it out or make them agree")
+        ir = w.get("rolling_inertia", lumped.get("rolling_inertia"))
         ir = 0.4 * mass * r * r if ir is None else _number(ir, f"{f}.rolling_inertia", nonnegative=True)
-        is_ = w.get("steering_inertia")
+        is_ = w.get("steering_inertia", lumped.get("steering_inertia"))
         is_ = mass * b * b if is_ is None else _number(is_, f"{f}.steering_inertia", nonnegative=True)
-        rows.append({"x": _number(w["x"], f"{f}.x"), "y": _number(w["y"], f"{f}.y"), "radius": r,
-                     "offset": b, "mass": mass, "rolling_inertia": ir, "steering_inertia": is_})
+        row = {"x": _number(w["x"], f"{f}.x"), "y": _number(w["y"], f"{f}.y"), "radius": r,
+               "offset": b, "mass": mass, "rolling_inertia": ir, "steering_inertia": is_}
+        if bodies is not None:
+            row["bodies"] = bodies
+        rows.append(row)
     n = len(rows)
     x = np.array([w["x"] for w in rows])
     y = np.array([w["y"] for w in rows])
@@ -498,6 +609,17 @@ def build_robot(desc: Mapping) -> Robot:
             raise RobotDescriptionError(f"limits.lower[{k}]", "limits must contain zero torque")
 
     joint_names = None if desc.get("joint_names") is None else _joint_names(desc["joint_names"], m)
+    with_bodies = [w for w in rows if "bodies" in w]
+    dyn = desc.get("dynamics")
+    if dyn is None:  # docs/spec.md section 9: rigid when every wheel has its bodies
+        dyn = "rigid" if len(with_bodies) == n else "paper"
+    if dyn not in DYNAMICS_MODELS:
+        raise RobotDescriptionError("dynamics", f"unknown model {dyn!r}; models: {list(DYNAMICS_MODELS)}")
+    if dyn == "rigid" and len(with_bodies) < n:
+        k = next(i for i, w in enumerate(rows) if "bodies" not in w)
+        raise RobotDescriptionError(f"wheels[{k}].bodies", "is required with dynamics = 'rigid' (every PCW's "
+                                    "caster, wheel and rotor; docs/model.md)")
+    bodies_arrays = bodies_of([w["bodies"] for w in rows]) if len(with_bodies) == n else None
     full = {
         "name": str(desc.get("name", "inline")),
         "description": str(desc.get("description", "")),
@@ -508,6 +630,7 @@ def build_robot(desc: Mapping) -> Robot:
         "energy": ek,
         "friction": fk,
         "limits": None if lower is None else {"lower": lower.tolist(), "upper": upper.tolist()},
+        "dynamics": dyn,
     }
     if joint_names is not None:
         full["joint_names"] = list(joint_names)
@@ -524,7 +647,8 @@ def build_robot(desc: Mapping) -> Robot:
         friction_coulomb=interleave(fk["rolling_coulomb"], fk["steering_coulomb"]),
         friction_viscous=interleave(fk["rolling_viscous"], fk["steering_viscous"]),
         explicit_lower=lower, explicit_upper=upper, description=full, joint_names=joint_names,
-        traction_model=model, mu=0.0 if mu is None else mu, com_height=com_height,
+        traction_model=model, mu=0.0 if mu is None else mu, com_height=com_height, dynamics=dyn,
+        bodies=bodies_arrays,
     )
     if np.any(robot.normal_force <= 0):
         k = int(np.flatnonzero(robot.normal_force <= 0)[0])
