@@ -273,6 +273,9 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
     if qd is not None and robot.has_friction:
         # Eq. 8: the motors also supply joint friction; C^T (tau - tau_f) = F  <=>  C^T tau = F + C^T tau_f
         F = F + C.T @ robot.joint_friction(qd)
+    gear = robot.transmission
+    if gear is not None:  # the motors' problem (Eq. G3): C_m = G C, q_dot_m = G q_dot; limits are the motors'
+        C, qdz = gear.motor_matrix(C), gear.motor_velocity(qdz)
     crit = base.on(lower, upper, qdz)
     if options.start == "warm_start" and ws is None:
         raise AllocationInputError("warm_start", "is required with options.start = 'warm_start'")
@@ -281,8 +284,8 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
         key += (contact.signature,)
     return assemble(AllocationProblem, dict(
         C=C, wrench=F, lower=lower, upper=upper, joint_velocity=qdz, criterion=crit, options=options, warm_start=ws,
-        scaling=robot.lever, structure_key=key, velocity_known=qd is not None, contact=contact,
-        wrench_magnitude=max_abs(F)))
+        scaling=robot.motor_lever, structure_key=key, velocity_known=qd is not None, contact=contact,
+        wrench_magnitude=max_abs(F), transmission=gear))
 
 
 def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: np.ndarray,
@@ -290,7 +293,7 @@ def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: n
     """Circle traction (docs/model.md, Eqs. T1-T7): the normal forces with load transfer, the limits (the
     override or the robot's base limits, within the circles' box |tau_j| <= mu N_i lever_j) and the circles
     of the wheels that carry load (a lifted wheel's joints get lower = upper = 0: fixed, carrying nothing)."""
-    base = robot.base_limits() if limits is None else step_limits(robot, limits, qd)
+    base = robot.base_limits(qd) if limits is None else step_limits(robot, limits, qd)
     acc = None if acceleration is None else bounded_vector(acceleration, 3, "acceleration")
     try:
         N, lifted = robot.normal_forces(acc, wrench)
@@ -300,9 +303,12 @@ def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: n
         raise AllocationInputError(field, f"{what} tips the robot over at com_height = {robot.com_height:g} m "
                                    f"({e}): no traction can be allocated") from None
     bound = robot.mu * N
-    lower, upper = circle_box(base[0], base[1], np.repeat(bound, 2), robot.lever)
+    lower, upper = circle_box(base[0], base[1], np.repeat(bound, 2), robot.motor_lever)
     wheels = np.flatnonzero(N > 0)
-    inv = np.column_stack([1.0 / robot.radius, 1.0 / robot.offset])
+    if robot.transmission is None:
+        inv = np.column_stack([1.0 / robot.radius, 1.0 / robot.offset])
+    else:  # a geared wheel's contact force per motor torque, |n| / lever (Eq. G5; only diagonal G with circles)
+        inv = (1.0 / robot.motor_lever).reshape(-1, 2)
     contact = Contact(np.column_stack([2 * wheels, 2 * wheels + 1]), inv[wheels], bound[wheels], N, inv,
                       robot.mu, lifted)
     return lower, upper, contact
@@ -583,7 +589,10 @@ def run(backend: Backend, name: str, problem: AllocationProblem, none_fixed: boo
             saturated = (np.zeros(0), np.eye(3))
         else:
             sol = Solution(np.zeros(0), "optimal", 0)
-    return finish(sol, name, sub, (time.perf_counter() - t0) * 1e3, saturated, full, traction)
+    result = finish(sol, name, sub, (time.perf_counter() - t0) * 1e3, saturated, full, traction)
+    if problem.transmission is not None:  # the joints' torques tau = G^T tau_m (Eq. G2) beside the motors'
+        result = _replace(result, joint_torques=problem.transmission.joint_torques(result.torques))
+    return result
 
 
 def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> tuple[AllocationProblem, str]:

@@ -81,6 +81,8 @@ class AllocationProblem:
     structure_key: tuple = ()  # identifies problems with the same sparsity/sizes (for solver caches)
     velocity_known: bool = False  # joint velocities (or a twist) were given: the result reports the power
     contact: Contact | None = None  # friction circles (traction.model = "circle"); None: the box alone
+    # the robot's transmissions (allocator.transmission): C, the limits and joint_velocity are then the motors'
+    transmission: Any = None
     # max_k |F_k|, which the shared checks of every step read: computed with the problem (max_abs)
     wrench_magnitude: float = field(init=False, repr=False)
 
@@ -165,6 +167,8 @@ class AllocationResult:
     # does not pay for them); either may be given as a value instead
     objective_measure: Callable[[], float] | float = field(default=float("nan"), repr=False, compare=False)
     power_measure: Callable[[], Power | None] | Power | None = field(default=None, repr=False, compare=False)
+    # with a transmission (SPEC section 9): `torques` are the motors' and these the joints', G^T tau_m (N m)
+    joint_torques: np.ndarray | None = None
 
     def __repr__(self) -> str:
         return (f"AllocationResult(status={self.status!r}, torques={self.torques!r}, objective={self.objective!r}, "
@@ -232,6 +236,8 @@ class AllocationResult:
             d["lifted_wheels"] = list(self.lifted_wheels)
             if self.contact_utilisation is not None:
                 d["contact_utilisation"] = self.contact_utilisation.tolist()
+        if self.joint_torques is not None:
+            d["joint_torques"] = self.joint_torques.tolist()
         if self.message:
             d["message"] = self.message
         d["converged"] = self.converged

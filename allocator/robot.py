@@ -16,9 +16,12 @@ from typing import Any
 import numpy as np
 
 from . import dynamics, kinematics, traction
+from . import transmission as transmission_module
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .errors import RobotDescriptionError
+from .motors import MotorCurves, motor_curves, parse_curve
 from .presets import PRESETS, preset
+from .transmission import Transmission, build_transmission, parse_transmission
 from .validation import MAX_MAGNITUDE, MIN_LENGTH, number
 from .validation import finite_vector as _vector_of
 
@@ -31,6 +34,7 @@ MIN_WHEEL_SEPARATION = 1e-3  # m: steering axes closer than this are "on top of 
 WHEEL_DEFAULTS = {"mass": 0.0, "rolling_inertia": None, "steering_inertia": None}
 PLATFORM_DEFAULTS = {"inertia": None, "com": (0.0, 0.0), "com_height": 0.0}
 MOTOR_DEFAULTS = {"rolling_torque": 6.0, "steering_torque": 8.0}
+MOTOR_CURVES = ("rolling_curve", "steering_curve")  # optional torque-speed lines (allocator.motors)
 TRACTION_DEFAULTS = {"rolling_coulomb": 0.6, "steering_coulomb": 0.5663, "viscous": 0.0, "model": "box",
                      "mu": None}
 ENERGY_DEFAULTS = {
@@ -113,10 +117,15 @@ class Robot:
     traction_model: str = "box"  # "box" (Eq. 33) | "circle" (friction circles with load transfer, issue 15)
     mu: float = 0.0  # the circle's friction coefficient
     com_height: float = 0.0  # height of the mass centre above the ground (m): load transfer
+    # issue 30: per wheel G (q_dot_m = G q_dot; None: every wheel direct) and the motors' torque-speed lines;
+    # with either, the limits, energy coefficients and power are the motors' (allocator.transmission)
+    transmission: Transmission | None = None
+    motor_curves: MotorCurves | None = None
     n: int = field(init=False)  # number of PCWs (fields, not properties: every control step reads them)
     m: int = field(init=False)  # number of joints, 2n
     joint_mass: np.ndarray = field(init=False)
     lever: np.ndarray = field(init=False)  # per joint: r_i for rolling, b_i for steering
+    motor_lever: np.ndarray = field(init=False)  # per motor: torque per unit contact force (Eq. G5; lever if direct)
     normal_force: np.ndarray = field(init=False)  # per wheel (N)
     has_friction: bool = field(init=False)  # joint friction of Eq. 8 configured
     _joint_normal_force: np.ndarray = field(init=False, repr=False)  # normal_force per joint (Eq. 33)
@@ -135,11 +144,12 @@ class Robot:
         lever = np.empty(2 * self.n)
         lever[0::2], lever[1::2] = self.radius, self.offset
         set_(self, "lever", lever)
+        set_(self, "motor_lever", lever if self.transmission is None else self.transmission.motor_lever)
         set_(self, "normal_force", static_normal_forces(self.x, self.y, self.total_mass, self.total_com))
         set_(self, "_joint_normal_force", np.repeat(self.normal_force, 2))
         set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
-        set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_viscous != 0
-             and self.traction_model == "box")
+        set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_model == "box"
+             and (self.traction_viscous != 0 or self.motor_curves is not None))
         set_(self, "_C_map", kinematics.constraint_matrix_linear_map(self.x, self.y, self.radius, self.offset))
         balance = None
         if self.traction_model == "circle":
@@ -228,25 +238,34 @@ class Robot:
 
     # --- limits (Eq. 33) ----------------------------------------------------------------------------
     def torque_limits(self, joint_velocity=None) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction)."""
+        """Lower and upper torque limits: explicit limits if given, else Eq. 33 (motor vs traction). With a
+        transmission or torque-speed curves, the motors' limits (Eqs. G4 and M1) at these joint velocities."""
         if self.traction_model == "circle":  # at rest: the base limits within the static circles' box
-            if joint_velocity is not None:
-                self._per_joint(joint_velocity, "joint_velocity")
-            lower, upper = self.base_limits()
-            return circle_box(lower, upper, self.mu * self._joint_normal_force, self.lever)
+            qd = None if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
+            lower, upper = self.base_limits(qd)
+            return circle_box(lower, upper, self.mu * self._joint_normal_force, self.motor_lever)
         if self.explicit_lower is not None:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
         if joint_velocity is not None and not self.limits_depend_on_velocity:
             self._per_joint(joint_velocity, "joint_velocity")  # still checked
             joint_velocity = None
         qd = np.zeros(self.m) if joint_velocity is None else self._per_joint(joint_velocity, "joint_velocity")
-        return traction_limits(self.motor_limit, self._joint_normal_force, self.traction_coulomb,
-                               self.traction_viscous, self.lever, qd)
+        if self.transmission is None and self.motor_curves is None:
+            return traction_limits(self.motor_limit, self._joint_normal_force, self.traction_coulomb,
+                                   self.traction_viscous, self.lever, qd)
+        _, joint_bound = traction_limits(np.full(self.m, np.inf), self._joint_normal_force, self.traction_coulomb,
+                                         self.traction_viscous, self.lever, qd)
+        return transmission_module.motor_limits(self.motor_limit, joint_bound, self.transmission,
+                                                self.motor_curves, qd)
 
-    def base_limits(self) -> tuple[np.ndarray, np.ndarray]:
-        """Under circle traction, the limits before traction: explicit limits if given, else the motors'."""
+    def base_limits(self, joint_velocity: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Under circle traction, the limits before traction: explicit limits if given, else the motors' (at
+        these joint velocities when the motors have torque-speed curves)."""
         if self.explicit_lower is not None:
             return self.explicit_lower.copy(), self.explicit_upper.copy()
+        if self.motor_curves is not None:
+            qd = np.zeros(self.m) if joint_velocity is None else joint_velocity
+            return transmission_module.motor_limits(self.motor_limit, None, self.transmission, self.motor_curves, qd)
         return -self.motor_limit, self.motor_limit.copy()
 
     # --- traction (circle model, issue 15) ----------------------------------------------------------
@@ -413,8 +432,9 @@ def build_robot(desc: Mapping) -> Robot:
         raise RobotDescriptionError("wheels", "must be a list of wheel objects")
     if len(wheels) < 2:
         raise RobotDescriptionError("wheels", f"at least 2 PCWs are needed, got {len(wheels)}")
-    wheel_keys = {"x", "y", "radius", "offset", *WHEEL_DEFAULTS}
+    wheel_keys = {"x", "y", "radius", "offset", "transmission", *WHEEL_DEFAULTS}
     rows = []
+    gears = []
     for i, w in enumerate(wheels):
         f = f"wheels[{i}]"
         if not isinstance(w, Mapping):
@@ -434,6 +454,10 @@ def build_robot(desc: Mapping) -> Robot:
         is_ = mass * b * b if is_ is None else _number(is_, f"{f}.steering_inertia", nonnegative=True)
         rows.append({"x": _number(w["x"], f"{f}.x"), "y": _number(w["y"], f"{f}.y"), "radius": r,
                      "offset": b, "mass": mass, "rolling_inertia": ir, "steering_inertia": is_})
+        gear = parse_transmission(w.get("transmission"), f"{f}.transmission")
+        gears.append(None if gear is None else gear[0])
+        if gear is not None:
+            rows[-1]["transmission"] = gear[1]
     n = len(rows)
     x = np.array([w["x"] for w in rows])
     y = np.array([w["y"] for w in rows])
@@ -455,9 +479,10 @@ def build_robot(desc: Mapping) -> Robot:
         platform["inertia"] = pm * (lx * lx + ly * ly) / 12.0
     pi = _number(platform["inertia"], "platform.inertia", nonnegative=True)
 
-    motor = _section(desc, "motor", MOTOR_DEFAULTS, "motor")
+    motor = _section(desc, "motor", {**MOTOR_DEFAULTS, **dict.fromkeys(MOTOR_CURVES)}, "motor")
     mr = _number(motor["rolling_torque"], "motor.rolling_torque", positive=True)
     ms = _number(motor["steering_torque"], "motor.steering_torque", positive=True)
+    curves = {key: parse_curve(motor[key], f"motor.{key}") for key in MOTOR_CURVES}
     traction = _section(desc, "traction", TRACTION_DEFAULTS, "traction")
     tr = _number(traction["rolling_coulomb"], "traction.rolling_coulomb", positive=True)
     ts = _number(traction["steering_coulomb"], "traction.steering_coulomb", positive=True)
@@ -472,6 +497,14 @@ def build_robot(desc: Mapping) -> Robot:
     elif model == "circle":
         raise RobotDescriptionError("traction.mu", "is required with traction.model = 'circle'")
     energy = _section(desc, "energy", ENERGY_DEFAULTS, "energy")
+    for side in ("rolling", "steering"):  # kappa_b = "motor": the copper loss of the motor's data (Eq. M2)
+        key = f"{side}_kappa_b"
+        if isinstance(energy[key], str) and energy[key] == "motor":
+            curve = curves[f"{side}_curve"]
+            if curve is None:
+                raise RobotDescriptionError(f"energy.{key}", f"'motor' derives kappa_b from motor.{side}_curve, "
+                                            f"which is not given")
+            energy[key] = curve.copper_loss_coefficient
     ek = {k: _number(v, f"energy.{k}", nonnegative=True) for k, v in energy.items()}
     friction = _section(desc, "friction", FRICTION_DEFAULTS, "friction")
     fk = {k: _number(v, f"friction.{k}", nonnegative=True) for k, v in friction.items()}
@@ -498,12 +531,22 @@ def build_robot(desc: Mapping) -> Robot:
             raise RobotDescriptionError(f"limits.lower[{k}]", "limits must contain zero torque")
 
     joint_names = None if desc.get("joint_names") is None else _joint_names(desc["joint_names"], m)
+    radius = np.array([w["radius"] for w in rows])
+    offset = np.array([w["offset"] for w in rows])
+    transmission = build_transmission(gears, radius, offset)
+    if transmission is not None and not transmission.diagonal and model == "circle":
+        k = next(i for i, g in enumerate(gears) if g is not None and (g[0, 1] != 0 or g[1, 0] != 0))
+        raise RobotDescriptionError(f"wheels[{k}].transmission", "traction.model = 'circle' needs a diagonal "
+                                    "transmission (direct or geared) on every wheel: a coupled G turns each friction "
+                                    "circle into an ellipse in the motor torques, which the backends do not solve; "
+                                    "use traction.model = 'box'")
     full = {
         "name": str(desc.get("name", "inline")),
         "description": str(desc.get("description", "")),
         "wheels": rows,
         "platform": {"mass": pm, "inertia": pi, "com": com.tolist(), "com_height": com_height},
-        "motor": {"rolling_torque": mr, "steering_torque": ms},
+        "motor": {"rolling_torque": mr, "steering_torque": ms,
+                  **{k: dict(c.given) for k, c in curves.items() if c is not None}},
         "traction": {"rolling_coulomb": tr, "steering_coulomb": ts, "viscous": tv, "model": model, "mu": mu},
         "energy": ek,
         "friction": fk,
@@ -513,7 +556,7 @@ def build_robot(desc: Mapping) -> Robot:
         full["joint_names"] = list(joint_names)
     robot = Robot(
         name=full["name"], x=x, y=y,
-        radius=np.array([w["radius"] for w in rows]), offset=np.array([w["offset"] for w in rows]),
+        radius=radius, offset=offset,
         wheel_mass=np.array([w["mass"] for w in rows]),
         rolling_inertia=np.array([w["rolling_inertia"] for w in rows]),
         steering_inertia=np.array([w["steering_inertia"] for w in rows]),
@@ -525,6 +568,7 @@ def build_robot(desc: Mapping) -> Robot:
         friction_viscous=interleave(fk["rolling_viscous"], fk["steering_viscous"]),
         explicit_lower=lower, explicit_upper=upper, description=full, joint_names=joint_names,
         traction_model=model, mu=0.0 if mu is None else mu, com_height=com_height,
+        transmission=transmission, motor_curves=motor_curves([curves[key] for _ in rows for key in MOTOR_CURVES]),
     )
     if np.any(robot.normal_force <= 0):
         k = int(np.flatnonzero(robot.normal_force <= 0)[0])
