@@ -40,7 +40,45 @@ PAPER_4PCW = {
     "traction": {"rolling_coulomb": 0.600, "steering_coulomb": 0.5663, "viscous": 0.0},
 }
 
-PRESETS = {"paper-4pcw": PAPER_4PCW}
+
+def _with_transmission(name: str, description: str, transmission: dict, motor: dict, energy: dict) -> dict:
+    """The paper robot's geometry and masses with geared motors behind `transmission` on every wheel."""
+    d = copy.deepcopy(PAPER_4PCW)
+    d.update(name=name, description=description, motor=motor, energy=energy)
+    for w in d["wheels"]:
+        w["transmission"] = dict(transmission)
+    return d
+
+
+# Illustrative, not measured (docs/model.md, "Transmissions"): 24 V motors of k_t = k_e = 0.035 (N m/A, V s/rad)
+# and R = 0.3 Ohm (stall 2.8 N m, no load 686 rad/s), rated 0.5 N m, behind 12:1 (rolling) and 16:1 (steering)
+# gears, so that the rated torques give the paper's 6 and 8 N m at the joints; kappa_b = R / k_t^2 (Eq. M2) and
+# kappa_a the paper's Table 1 value carried to the motor (kappa_a n: the same watts per joint torque).
+_MOTOR_24V = {"voltage": 24.0, "torque_constant": 0.035, "back_emf_constant": 0.035, "resistance": 0.3}
+_GEARED_MOTORS = {"rolling_torque": 0.5, "steering_torque": 0.5, "rolling_curve": dict(_MOTOR_24V),
+                  "steering_curve": dict(_MOTOR_24V)}
+_MOTOR_ENERGY = {"rolling_kappa_a": 3.39 * 12, "rolling_kappa_b": "motor", "steering_kappa_a": 2.98 * 16,
+                 "steering_kappa_b": "motor"}
+
+COUPLED_4PCW = _with_transmission(
+    "coupled-4pcw", "The paper robot with XR4000-style coupled casters: the wheel is driven through the steering "
+    "axis (coupling 1: with the rolling motor held, a radian of steering rolls the wheel back a radian), 12:1 "
+    "and 16:1 gears, 24 V motors with torque-speed limits.",
+    {"kind": "coupled", "coupling": 1.0, "rolling_ratio": 12.0, "steering_ratio": 16.0}, _GEARED_MOTORS,
+    _MOTOR_ENERGY)
+
+# a differential gear: motor 1 at 12 (rho_dot + 0.75 phi_dot), motor 2 at 12 (rho_dot - 0.75 phi_dot); both motors
+# roll and steer (the steering reduction 12 * 0.75 * 2 = 18 when they turn against each other)
+DIFFERENTIAL_4PCW = _with_transmission(
+    "differential-4pcw", "The paper robot with differential casters: two motors per caster through a differential "
+    "gear (ros2_control's DifferentialTransmission), both rolling and steering; 24 V motors with torque-speed "
+    "limits.",
+    {"kind": "differential", "actuator_reduction": [12.0, 12.0], "joint_reduction": [1.0, 0.75]},
+    {**_GEARED_MOTORS, "steering_torque": 0.5},
+    {"rolling_kappa_a": 3.39 * 12, "rolling_kappa_b": "motor", "steering_kappa_a": 3.39 * 12,
+     "steering_kappa_b": "motor"})
+
+PRESETS = {"paper-4pcw": PAPER_4PCW, "coupled-4pcw": COUPLED_4PCW, "differential-4pcw": DIFFERENTIAL_4PCW}
 
 
 def preset(name: str) -> dict:

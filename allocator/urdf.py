@@ -15,7 +15,8 @@ the file come:
   caster's subtree about the steering axis (each link's own inertia plus m d^2);
 - the platform: mass, mass centre (x, y) and yaw inertia about that mass centre of the root link and the
   links fixed to it;
-- the joint names, in joint order (rolling_1, steering_1, ...) as `joint_names`.
+- the joint names, in joint order (rolling_1, steering_1, ...) as `joint_names`;
+- each caster's transmission G from the `<transmission>` elements (allocator.urdf_transmissions).
 
 What a URDF does not hold, the motor limits (`motor`) and the energy coefficients (`energy`), and what it
 may not (`traction`, `friction`, `limits`, `name`, `description`) come from a side file next to the URDF,
@@ -109,6 +110,11 @@ def urdf_description(path: str | os.PathLike, options: Mapping | None = None) ->
 
     model = _parse(path)
     desc = _geometry(model, path)
+    from .urdf_transmissions import read_transmissions  # the <transmission> elements (issue 30)
+
+    for wheel, transmission in zip(desc["wheels"], read_transmissions(path, desc["joint_names"])):
+        if transmission is not None:
+            wheel["transmission"] = transmission
     desc["name"] = str(extra.get("name", desc["name"]))
     for key in ("description", "motor", "traction", "energy", "friction", "limits"):
         if key in extra:

@@ -69,6 +69,32 @@ class _Strict(BaseModel):
 # --- robots -----------------------------------------------------------------------------------------
 
 
+Ratio = Annotated[float, _bounds()]  # a reduction ratio: any real except 0 (the library checks the 0)
+RatioPair = Annotated[list[Ratio], Field(min_length=2, max_length=2)]
+
+
+class Transmission(_Strict):
+    """The 2x2 G of one wheel, motor speeds q_dot_m = G q_dot (joint order [rolling, steering], motor order the
+    same); joint torques are G^T tau_m (docs/model.md, "Transmissions"). Either `matrix` alone or a `kind`
+    with its parameters."""
+
+    kind: Literal["direct", "geared", "coupled", "differential"] | None = Field(
+        None, description="direct: G = I; geared: diag(n_r, n_s); coupled (the XR4000's drive through the "
+        "steering axis): [[n_r, n_r c], [0, n_s]]; differential (ros2_control's DifferentialTransmission): "
+        "[[a_1 j_1, a_1 j_2], [a_2 j_1, -a_2 j_2]]")
+    matrix: Annotated[list[RatioPair], Field(min_length=2, max_length=2)] | None = Field(
+        None, description="G itself, [[a, b], [c, d]] (motor speed per joint rate; invertible)")
+    rolling_ratio: Ratio | None = Field(None, description="geared, coupled: n_r, rolling motor speed per "
+                                        "joint rate (dimensionless, != 0); default 1")
+    steering_ratio: Ratio | None = Field(None, description="geared, coupled: n_s (dimensionless, != 0); default 1")
+    coupling: Ratio | None = Field(None, description="coupled (required): c, with the rolling motor held the "
+                                   "wheel rolls -c rad per rad of steering (dimensionless)")
+    actuator_reduction: RatioPair | None = Field(None, description="differential: [a_1, a_2] (dimensionless, "
+                                                 "!= 0); default [1, 1]")
+    joint_reduction: RatioPair | None = Field(None, description="differential: [j_rolling, j_steering] "
+                                              "(dimensionless, != 0); default [1, 1]")
+
+
 class Wheel(_Strict):
     """One PCW: steering axis position, wheel radius, caster offset (the wheel trails its axis)."""
 
@@ -79,6 +105,9 @@ class Wheel(_Strict):
     mass: NonNegative | None = Field(None, description="PCW mass (kg); default 0")
     rolling_inertia: NonNegative | None = Field(None, description="I_r (kg m^2); default 0.4 m r^2")
     steering_inertia: NonNegative | None = Field(None, description="I_s (kg m^2); default m b^2")
+    transmission: Transmission | None = Field(None, description="the wheel's transmission G (q_dot_m = G "
+                                              "q_dot); default direct (G = I). With one, limits, energy and "
+                                              "power are the motors' and `torques` are the motor torques")
 
 
 class Platform(_Strict):
@@ -92,9 +121,25 @@ class Platform(_Strict):
         "default 0")
 
 
+class MotorCurve(_Strict):
+    """A motor's torque-speed line (docs/model.md, "Motors", Eq. M1): {stall_torque, no_load_speed} or
+    {voltage, torque_constant, back_emf_constant, resistance}."""
+
+    stall_torque: Positive | None = Field(None, description="tau_s, torque at zero speed (N m, at the motor)")
+    no_load_speed: Positive | None = Field(None, description="w_0, speed at zero torque (rad/s, at the motor)")
+    voltage: Positive | None = Field(None, description="supply voltage V (V)")
+    torque_constant: Positive | None = Field(None, description="k_t (N m/A)")
+    back_emf_constant: Positive | None = Field(None, description="k_e (V s/rad)")
+    resistance: Positive | None = Field(None, description="winding resistance R (Ohm)")
+
+
 class Motor(_Strict):
     rolling_torque: Positive | None = Field(None, description="rolling motor limit (N m); default 6")
     steering_torque: Positive | None = Field(None, description="steering motor limit (N m); default 8")
+    rolling_curve: MotorCurve | None = Field(None, description="the rolling motors' torque-speed line (limits "
+                                             "that fall with the motor's speed); default none")
+    steering_curve: MotorCurve | None = Field(None, description="the steering motors' torque-speed line; "
+                                              "default none")
 
 
 class Traction(_Strict):
@@ -109,10 +154,13 @@ class Traction(_Strict):
 
 
 class Energy(_Strict):
-    rolling_kappa_a: NonNegative | None = None
-    rolling_kappa_b: NonNegative | None = None
-    steering_kappa_a: NonNegative | None = None
-    steering_kappa_b: NonNegative | None = None
+    rolling_kappa_a: NonNegative | None = Field(None, description="kappa_a, rolling motors (W/(N m)); default 3.39")
+    rolling_kappa_b: NonNegative | Literal["motor"] | None = Field(
+        None, description="kappa_b, rolling motors (W/(N m)^2); 'motor': R / k_t^2 of motor.rolling_curve "
+        "(Eq. M2); default 2.31")
+    steering_kappa_a: NonNegative | None = Field(None, description="kappa_a, steering motors (W/(N m)); default 2.98")
+    steering_kappa_b: NonNegative | Literal["motor"] | None = Field(
+        None, description="kappa_b, steering motors (W/(N m)^2); 'motor': from motor.steering_curve; default 1.40")
 
 
 class Friction(_Strict):
@@ -330,7 +378,10 @@ class AllocateResponse(BaseModel):
     }]})
 
     torques: list[float] = Field(description="m joint torques (N m), joint order of SPEC section 1; always "
-                                 "within the limits")
+                                 "within the limits. With a transmission: the motor torques tau_m (N m, at the "
+                                 "motors, what the drivers receive; motor order = joint order per wheel)")
+    joint_torques: list[float] | None = Field(None, description="with a transmission: the joint torques G^T tau_m "
+                                              "(N m, joint order); absent without one")
     status: Literal["optimal", "saturated"] = Field(description="saturated: no torques within the limits "
                                                     "meet the wrench; these come closest")
     unallocated_wrench: list[float] | None = Field(None, description="F - C^T tau, present when saturated")
@@ -438,9 +489,9 @@ class RobotDetail(BaseModel):
 
     name: str
     description: str
-    wheels: list[dict[str, float]]
+    wheels: list[dict[str, Any]] = Field(description="the wheels; `transmission` where a wheel has one")
     platform: dict[str, Any]
-    motor: dict[str, float]
+    motor: dict[str, Any] = Field(description="rated torques (N m) and torque-speed curves where given")
     traction: dict[str, Any] = Field(description="Eq. 33's coefficients, the model (box | circle) and mu")
     energy: dict[str, float]
     friction: dict[str, float]

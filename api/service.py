@@ -213,7 +213,10 @@ def to_response(result: AllocationResult, lower: list[float], upper: list[float]
     them (tests/api/test_api_serialise.py checks it against the model), without building the model: the
     result is ours, so the model's validation of it would only cost time."""
     objective = _finite(result.objective)
-    d: dict = {"torques": result.torques.tolist(), "status": result.status}
+    d: dict = {"torques": result.torques.tolist()}
+    if result.joint_torques is not None:
+        d["joint_torques"] = result.joint_torques.tolist()
+    d["status"] = result.status
     if result.status == "saturated" and result.unallocated_wrench is not None:
         d["unallocated_wrench"] = [float(v) for v in result.unallocated_wrench]
     d["objective"] = objective
