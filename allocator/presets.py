@@ -43,7 +43,7 @@ PAPER_4PCW = {
 
 def _with_transmission(name: str, description: str, transmission: dict, motor: dict, energy: dict) -> dict:
     """The paper robot's geometry and masses with geared motors behind `transmission` on every wheel."""
-    d = copy.deepcopy(PAPER_4PCW)
+    d: dict = copy.deepcopy(PAPER_4PCW)
     d.update(name=name, description=description, motor=motor, energy=energy)
     for w in d["wheels"]:
         w["transmission"] = dict(transmission)

@@ -125,7 +125,8 @@ def parse_transmission(value: object, field: str) -> tuple[np.ndarray, dict] | N
     for name, default in kind.parameters.items():
         raw = value.get(name, default)
         if raw is None:
-            raise RobotDescriptionError(f"{field}.{name}", f"is required with kind {kind_name!r} ({kind.meaning[name]})")
+            raise RobotDescriptionError(f"{field}.{name}",
+                                        f"is required with kind {kind_name!r} ({kind.meaning[name]})")
         f = f"{field}.{name}"
         params[name] = _pair(raw, f) if isinstance(default, tuple) else (
             number(raw, f, low=-MAX_MAGNITUDE, high=MAX_MAGNITUDE) if name == "coupling" else _ratio(raw, f))

@@ -131,7 +131,8 @@ def read_transmissions(path: Path, joint_names: list[str]) -> list[dict | None]:
             raise AllocationInputError(field, f"couples joints {names} of different casters; a transmission "
                                        f"couples one caster's wheel and steering joints")
         wheel = wheels.pop()
-        G = np.eye(2) if gears[wheel] is None else gears[wheel]
+        previous = gears[wheel]
+        G: np.ndarray = np.eye(2) if previous is None else previous
         slots = [index[jn] % 2 for jn in names]  # 0: rolling, 1: steering
         if len(slots) == 2 and slots[0] == slots[1]:
             raise AllocationInputError(field, f"names joint {names[0]!r} twice")
