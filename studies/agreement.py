@@ -141,6 +141,29 @@ def corpus(seed: int = 20190101, n_random_robots: int = 42) -> list[Case]:
             smax = max_wrench_scale(C, d, lower, upper)
             cases.append(Case(f"random#{i} n={n} frac={frac:g}", robot, phi, frac * smax * d, qd))
     cases += failed_motor_cases(np.random.default_rng(seed + 1))
+    cases += transmission_cases(np.random.default_rng(seed + 2))
+    return cases
+
+
+def transmission_cases(rng: np.random.Generator) -> list[Case]:
+    """The coupled (XR4000-style) and the differential caster robots (presets coupled-4pcw, differential-4pcw:
+    motor torques through G, torque-speed limits), at the fractions of the largest wrench the motors reach in a
+    random direction (C_m = G C and the motors' limits at the step's speeds), two states per fraction."""
+    from allocator.robot import load_robot
+
+    cases = []
+    for name in ("coupled-4pcw", "differential-4pcw"):
+        robot = load_robot(name)
+        for frac in FRACTIONS:
+            for _ in range(2):
+                phi = rng.uniform(-np.pi, np.pi, robot.n)
+                C = robot.constraint_matrix(phi)
+                qd = C @ rng.normal(0, [0.8, 0.8, 1.0])
+                lower, upper = robot.torque_limits(qd)
+                d = rng.normal(size=3)
+                d /= np.linalg.norm(d)
+                smax = max_wrench_scale(robot.transmission.motor_matrix(C), d, lower, upper)
+                cases.append(Case(f"{name} frac={frac:g}", robot, phi, frac * smax * d, qd))
     return cases
 
 
