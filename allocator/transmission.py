@@ -185,6 +185,13 @@ class Transmission:
         return motor_limit * np.minimum(scale, 1.0)
 
 
+def motor_rates(transmission: Transmission | None, joint_velocity: np.ndarray) -> np.ndarray:
+    """Eq. G1 for rows of joint velocities (T x m, or one m-vector): the motors' speeds, the joint
+    velocities themselves without a transmission."""
+    qd = np.asarray(joint_velocity, dtype=float)
+    return qd if transmission is None else qd @ transmission.block.T
+
+
 def motor_lever(gears: np.ndarray, radius: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Eq. G5: the torque motor k needs per newton of contact force, 1 / ||(G_k,rolling / r, G_k,steering / b)||
     (the contact force of tau_m = e_k is D G^T e_k, D = diag(1/r, 1/b)): r / |n_r| and b / |n_s| for a

@@ -183,8 +183,10 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
             if res.unallocated_wrench is not None:
                 unalloc[k] = float(np.linalg.norm(res.unallocated_wrench))
     from allocator.energy import trajectory_energy
+    from allocator.transmission import motor_rates
 
-    e = trajectory_energy(st.time, tau, st.joint_velocity, robot.kappa_a, robot.kappa_b, 0.0)
+    qd_m = motor_rates(robot.transmission, st.joint_velocity)  # the motors' speeds (Eq. G1): energy is the motors'
+    e = trajectory_energy(st.time, tau, qd_m, robot.kappa_a, robot.kappa_b, 0.0)
     limit = np.where(tau >= 0, upper, -lower)
     util = np.abs(tau) / limit
     row = {
@@ -202,7 +204,9 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
         "iterations_mean": iters / T if have_iters else float("nan"),
         "duration_s": float(st.time[-1]),
     }
-    refs = {"scheme1": lambda C, F: scheme1(C, F), "scheme2": lambda C, F: scheme2(C, F, robot.lever)}
+    # the schemes on the motors' statics C_m = G C (Eq. G3): minimum-norm motor torques, and scheme 2 with each
+    # motor's lever (Eq. G5); robot.motor_lever is robot.lever without a transmission
+    refs = {"scheme1": lambda C, F: scheme1(C, F), "scheme2": lambda C, F: scheme2(C, F, robot.motor_lever)}
     for name in params.get("references") or []:
         if name not in refs:
             raise ValueError(f"references: unknown scheme {name!r}; expected scheme1, scheme2")
@@ -212,8 +216,8 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
             Fd = st.wrench[k]
             if robot.has_friction:
                 Fd = Fd + C.T @ robot.joint_friction(st.joint_velocity[k])
-            rt[k] = refs[name](C, Fd)
-        re_ = trajectory_energy(st.time, rt, st.joint_velocity, robot.kappa_a, robot.kappa_b, 0.0)
+            rt[k] = refs[name](C if robot.transmission is None else robot.transmission.motor_matrix(C), Fd)
+        re_ = trajectory_energy(st.time, rt, qd_m, robot.kappa_a, robot.kappa_b, 0.0)
         over = (rt > upper + LIMIT_TOL) | (rt < lower - LIMIT_TOL)
         row.update({f"{name}_energy_total_J": re_.total, f"{name}_energy_loss_J": re_.loss,
                     f"{name}_peak_positive_torque": float(rt.max()), f"{name}_peak_negative_torque": float(rt.min()),
