@@ -99,7 +99,8 @@ class Twin:
 
     # --- acting -----------------------------------------------------------------------------------------
     def apply(self, torques) -> None:
-        """Motor torques in joint order (the actuators follow SPEC section 1's joint order)."""
+        """Motor torques in joint order (the actuators follow SPEC section 1's joint order; with a
+        transmission, the motors' order, as an allocation's `torques`)."""
         self.data.ctrl[:] = torques
 
     def step(self, n: int = 1) -> None:
@@ -109,8 +110,19 @@ class Twin:
         mujoco.mj_forward(self.model, self.data)
 
     def joint_torques(self) -> np.ndarray:
-        """The torques the actuators apply now, joint order (N m)."""
+        """The torques the actuators apply now at the joints, joint order (N m): the motors' own without a
+        transmission, G^T tau_m (MuJoCo's actuator forces on the joints) with one."""
+        if self.robot.transmission is None:
+            return self.data.actuator_force.copy()
+        return self.data.qfrc_actuator[self.dof_index].copy()
+
+    def motor_torques(self) -> np.ndarray:
+        """The motors' torques now, motor order (N m): what `apply` set."""
         return self.data.actuator_force.copy()
+
+    def motor_velocity(self) -> np.ndarray:
+        """The motors' speeds now, motor order (rad/s): MuJoCo's actuator velocities (the tendons' rates)."""
+        return self.data.actuator_velocity.copy()
 
     # --- contacts ---------------------------------------------------------------------------------------
     def contact_point(self, i: int) -> np.ndarray:

@@ -6,7 +6,9 @@ caster frame's x axis is the rolling direction e_i (steering angle 0 rolls along
 wheel centre trails the steering axis by b_i and sits r_i above the floor, the rolling hinge is the caster's
 +y axis (a positive rolling rate moves the wheel centre along +e_i). Each joint has a motor actuator (gear 1,
 unbounded: the allocator keeps the torques within the limits and the twin records what it applied), in
-SPEC section 1's joint order. Why each contact setting is what it is: docs/twin.md.
+SPEC section 1's joint order; with a transmission each motor drives a fixed tendon of the wheel's two joints
+whose coefficients are its row of G (the motors' torques reach the joints as G^T tau_m). Why each contact
+setting is what it is: docs/twin.md.
 """
 
 from __future__ import annotations
@@ -124,6 +126,26 @@ def _pcw(robot: Robot, i: int, b: PcwBodies, H: float, names: tuple[str, ...]) -
       </body>"""
 
 
+def _drives(robot: Robot, names: tuple[str, ...]) -> tuple[str, str]:
+    """(tendon block, motors) of the actuators, in joint (motor) order. Without a transmission a motor on each
+    joint (gear 1); with one (allocator.transmission), motor k of wheel i on a fixed tendon of length
+    G_k,rolling rho_i + G_k,steering phi_i, so that its speed is row k of q_dot_m = G q_dot (Eq. G1) and MuJoCo
+    applies its torque tau_m,k to the joints as G_k^T tau_m,k (Eq. G2)."""
+    if robot.transmission is None:
+        return "", "\n    ".join(f'<motor name={quoteattr("motor_" + j)} joint={quoteattr(j)} gear="1"/>'
+                                  for j in names)
+    fixed, motors = [], []
+    for i, G in enumerate(robot.transmission.gears):
+        for k in range(2):
+            tendon = f"drive_{i + 1}_{k + 1}"
+            joints = "".join(f'<joint joint={quoteattr(names[2 * i + c])} coef="{float(G[k, c])!r}"/>'
+                             for c in range(2) if G[k, c] != 0)
+            fixed.append(f"<fixed name={quoteattr(tendon)}>{joints}</fixed>")
+            motors.append(f'<motor name={quoteattr("motor_" + names[2 * i + k])} tendon={quoteattr(tendon)} '
+                          f'gear="1"/>')
+    return "  <tendon>\n    " + "\n    ".join(fixed) + "\n  </tendon>\n", "\n    ".join(motors)
+
+
 def build_mjcf(robot: Robot, settings: ContactSettings | None = None) -> str:
     """The MJCF text of the robot on a floor (module docstring)."""
     settings = settings or ContactSettings()
@@ -137,7 +159,7 @@ def build_mjcf(robot: Robot, settings: ContactSettings | None = None) -> str:
     izz = robot.platform_inertia
     half = 0.5 * max(float(np.ptp(robot.x)), float(np.ptp(robot.y)), 0.1)
     pcws = "".join(_pcw(robot, i, b, H, names) for i, b in enumerate(bodies))
-    motors = "\n    ".join(f'<motor name={quoteattr("motor_" + j)} joint={quoteattr(j)} gear="1"/>' for j in names)
+    tendons, motors = _drives(robot, names)
     return f"""<mujoco model={quoteattr(robot.name)}>
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
   <option timestep="{settings.timestep!r}" gravity="0 0 {-GRAVITY!r}" integrator="{settings.integrator}"
@@ -164,7 +186,7 @@ def build_mjcf(robot: Robot, settings: ContactSettings | None = None) -> str:
       <geom class="visual" type="box" size="{_v(half, half, 0.01)}"/>{pcws}
     </body>
   </worldbody>
-  <actuator>
+{tendons}  <actuator>
     {motors}
   </actuator>
 </mujoco>
