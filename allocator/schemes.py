@@ -15,8 +15,9 @@ if TYPE_CHECKING:
 
 
 def contact_scaling(robot: Robot) -> np.ndarray:
-    """Diagonal of B in A xdot = B qdot (Eq. 27), B_i = diag(r_i, b_i), shape (2n,)."""
-    return robot.lever.copy()
+    """Diagonal of B in A xdot = B qdot (Eq. 27), B_i = diag(r_i, b_i), shape (2n,); with a transmission each
+    motor's torque per unit contact force (docs/model.md, Eq. G5), for scheme 2 on the motors' statics."""
+    return robot.motor_lever.copy()
 
 
 def weighted_min_norm(C: np.ndarray, wrench: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -55,6 +55,9 @@ def scheme_item(robot: Robot, item: BatchItem, k: int) -> dict:
         qd = _checked(lambda: robot._per_joint(st.joint_velocity, "joint_velocity"), f"{where}.joint_velocity")
     F = np.asarray(item.wrench, dtype=float)
     lower, upper = robot.torque_limits(qd)
+    gear = robot.transmission
+    if gear is not None:  # the baselines on the motors (Eq. G3): C_m = G C, q_dot_m = G q_dot, motor limits
+        C, qd = gear.motor_matrix(C), None if qd is None else gear.motor_velocity(qd)
     out = {}
     for name, (equation, torques) in SCHEMES.items():
         tau = np.asarray(torques(robot, C, F), dtype=float)
@@ -62,6 +65,8 @@ def scheme_item(robot: Robot, item: BatchItem, k: int) -> dict:
         d: dict = {"equation": equation, "torques": tau.tolist(),
                    "wrench_residual": float(np.abs(C.T @ tau - F).max()), "beyond_limits": flags,
                    "within_limits": not any(flags), "limits": {"lower": lower.tolist(), "upper": upper.tolist()}}
+        if gear is not None:
+            d["joint_torques"] = gear.joint_torques(tau).tolist()
         if qd is not None:
             p = power_split(tau, qd, robot.kappa_a, robot.kappa_b, 0.0)
             d["power"] = {"output": float(p.output), "loss": float(p.loss), "total": float(p.total)}

@@ -33,7 +33,9 @@ class SchemesRequest(_Strict):
 
 class SchemeResult(BaseModel):
     equation: str = Field(description="the paper's equation")
-    torques: list[float] = Field(description="m joint torques (N m), joint order; limits ignored")
+    torques: list[float] = Field(description="m joint torques (N m), joint order; limits ignored. With a "
+                                 "transmission the motor torques on the motors' statics C_m = G C (N m)")
+    joint_torques: list[float] | None = Field(None, description="with a transmission: G^T tau_m (N m), joint order")
     wrench_residual: float = Field(description="||C^T tau - F||_inf (N, N m)")
     beyond_limits: list[int] = Field(description="per joint: -1 below the lower limit, +1 above the upper, 0 within")
     within_limits: bool

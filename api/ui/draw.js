@@ -14,6 +14,37 @@ export function el(name, attrs = {}, parent = null) {
   return e;
 }
 
+/** The joints' torques of an answer: `joint_torques` (G^T tau_m) with a transmission, else its torques. */
+export function jointTorques(answer) {
+  return answer.joint_torques || answer.torques;
+}
+
+/** A wheel's transmission G (q_dot_m = G q_dot) from its description: the kinds of allocator/transmission.py
+ * (TRANSMISSION_KINDS, docs/model.md "Transmissions"), or the identity without one. */
+export function gearOf(t) {
+  if (!t) return [[1, 0], [0, 1]];
+  if (t.matrix) return t.matrix;
+  const nr = t.rolling_ratio ?? 1, ns = t.steering_ratio ?? 1;
+  if (t.kind === "geared") return [[nr, 0], [0, ns]];
+  if (t.kind === "coupled") return [[nr, nr * t.coupling], [0, ns]];
+  if (t.kind === "differential") {
+    const [a1, a2] = t.actuator_reduction ?? [1, 1], [j1, j2] = t.joint_reduction ?? [1, 1];
+    return [[a1 * j1, a1 * j2], [a2 * j1, -a2 * j2]];
+  }
+  return [[1, 0], [0, 1]];
+}
+
+/** The largest joint torques the motors' limits reach, |G^T| u per wheel (the joints' limits without a
+ * transmission): what the top view's force scale is sized by. */
+export function jointReach(robot, limits) {
+  const upper = [];
+  robot.wheels.forEach((w, i) => {
+    const G = gearOf(w.transmission), u = [limits.upper[2 * i], limits.upper[2 * i + 1]];
+    for (let j = 0; j < 2; j++) upper.push(Math.abs(G[0][j]) * u[0] + Math.abs(G[1][j]) * u[1]);
+  });
+  return { lower: upper.map((v) => -v), upper };
+}
+
 /** Contact forces (n x 2, platform frame, N) of the torques at the steering angles. */
 export function contactForces(robot, steering, tau) {
   return robot.wheels.map((w, i) => {
@@ -39,8 +70,9 @@ export function utilisation(answer) {
 /** The scales of the top view: metres to pixels, and newtons to metres for the forces (so that the largest
  * grip limit spans a third of the smallest wheel spacing) and for the wrench (the robot's force capacity
  * to the platform's half-size). */
-export function scales(robot, limits) {
+export function scales(robot, motorLimits) {
   const ws = robot.wheels;
+  const limits = ws.some((w) => w.transmission) ? jointReach(robot, motorLimits) : motorLimits;
   const reach = Math.max(...ws.map((w) => Math.hypot(w.x, w.y) + w.offset + w.radius)) + 0.12;
   const px = (SIZE / 2 - 20) / reach;
   let spacing = Infinity;
@@ -88,7 +120,7 @@ export function drawTop(svg, view) {
   el("text", { x: cx + 6, y: cy - R - 6 }, svg).textContent = `m_z ${wrench[2].toFixed(2)} N·m`;
   // casters
   const util = answer ? utilisation(answer) : null;
-  const forces = answer ? contactForces(robot, steering, answer.torques) : null;
+  const forces = answer ? contactForces(robot, steering, jointTorques(answer)) : null;
   ws.forEach((w, i) => {
     const c = Math.cos(steering[i]), s = Math.sin(steering[i]);
     const [px, py] = toPx(sc, w.x, w.y);
@@ -99,7 +131,7 @@ export function drawTop(svg, view) {
       const hot = util[i] >= 1 - 1e-6 ? " hot" : "";
       if (answer.normal_forces) {
         el("circle", { cx: 0, cy: 0, r: view.mu * answer.normal_forces[i] * sc.force * sc.px, class: "grip" + hot }, g);
-      } else {
+      } else if (!answer.joint_torques) {  // with a transmission the motors' box is not a box of contact forces
         const { lower, upper } = answer.limits;
         const ax0 = (lower[2 * i] / w.radius) * sc.force * sc.px, ax1 = (upper[2 * i] / w.radius) * sc.force * sc.px;
         const ay0 = (lower[2 * i + 1] / w.offset) * sc.force * sc.px, ay1 = (upper[2 * i + 1] / w.offset) * sc.force * sc.px;

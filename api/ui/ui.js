@@ -1,6 +1,6 @@
 // The page's controller: the set-up, the interaction loop over /v1/stream, the missions. docs/ui.md.
 import { api, Stream, ServiceError, Unauthorized, token } from "./net.js";
-import { drawBars, drawTimeline, drawTop, dialMoment, fromPx, scales, contactForces } from "./draw.js";
+import { drawBars, drawTimeline, drawTop, dialMoment, fromPx, scales, contactForces, jointTorques } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
 const SLIP_TOL = 1e-9;  // relative, as the traction study: ||f|| > (1 + tol) mu N slips
@@ -396,6 +396,8 @@ function render() {
     card("primary", `${$("criterion").value} / ${$("backend").value}`, primary, S.primary.error, primary),
     card("compare", cmpTitle, S.compare.answer, S.compare.error, primary),
     card("scheme", "Scheme 1 (Eq. 28)", S.scheme, S.schemeError, primary));
+  // with a transmission the bars are the motors' torques against the motors' limits (docs/model.md)
+  $("bars-title").textContent = S.desc && S.desc.wheels.some((w) => w.transmission) ? "Motor torques" : "Joint torques";
   drawBars($("bars"), jointNames(), primary, S.compare.answer, S.scheme);
 }
 
@@ -429,7 +431,7 @@ function record(M, track, k, answer, power, kind) {
     if (!answer.within_limits) mark("limit");
   } else if (answer.status === "saturated") mark("sat");
   else if (answer.joint_saturation && answer.joint_saturation.some((f) => f !== 0)) mark("limit");
-  if (slips(S.desc, answer.torques, d.normal_forces[k], d.mu)) mark("slip");
+  if (slips(S.desc, jointTorques(answer), d.normal_forces[k], d.mu)) mark("slip");
 }
 
 $("mission-load").addEventListener("click", loadMission);
