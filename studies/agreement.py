@@ -141,14 +141,20 @@ def corpus(seed: int = 20190101, n_random_robots: int = 42) -> list[Case]:
             smax = max_wrench_scale(C, d, lower, upper)
             cases.append(Case(f"random#{i} n={n} frac={frac:g}", robot, phi, frac * smax * d, qd))
     cases += failed_motor_cases(np.random.default_rng(seed + 1))
-    cases += transmission_cases(np.random.default_rng(seed + 2))
     return cases
 
 
+def transmission_corpus(seed: int = 20190103) -> list[Case]:
+    """The transmission corpus (issue 30), run beside the main one (`pcw-allocator agree` reports it in its own
+    section): the coupled (XR4000-style) and the differential caster robots (presets coupled-4pcw,
+    differential-4pcw: motor torques through G, torque-speed limits), at the fractions of the largest wrench
+    the motors reach in a random direction (C_m = G C and the motors' limits at the step's speeds), two states
+    per fraction."""
+    return transmission_cases(np.random.default_rng(seed))
+
+
 def transmission_cases(rng: np.random.Generator) -> list[Case]:
-    """The coupled (XR4000-style) and the differential caster robots (presets coupled-4pcw, differential-4pcw:
-    motor torques through G, torque-speed limits), at the fractions of the largest wrench the motors reach in a
-    random direction (C_m = G C and the motors' limits at the step's speeds), two states per fraction."""
+    """transmission_corpus's cases from a generator."""
     from allocator.robot import load_robot
 
     cases = []
@@ -806,6 +812,12 @@ def _cli(args) -> int:
         ok = rep.ok
         if args.docs and write_into_docs(text, args.docs):
             print(f"(report written into {args.docs})", file=sys.stderr)
+    if not args.circle_only:  # the transmission corpus (issue 30): the same suite, its own report
+        trep = run_suite(cases=transmission_corpus()[:: max(args.subset, 1)], backends=backends,
+                         include_paper=not args.no_paper, log=log)
+        print("Transmission corpus (coupled-4pcw, differential-4pcw):\n")
+        print(format_report(trep, full=not args.brief))
+        ok = ok and trep.ok
     if not args.no_circle:
         crep = run_circle_suite(cases=circle_corpus()[:: max(args.subset, 1)], backends=backends, log=log)
         text = format_circle_report(crep)

@@ -268,6 +268,11 @@ def test_circle_traction_needs_a_diagonal_transmission_and_works_with_gears():
     f = np.hypot(tau[0::2] / 0.05, tau[1::2] / 0.046)
     assert np.all(f <= 0.5 * r.normal_forces * (1 + 1e-6))
     assert r.status == "saturated" and np.allclose(tau, np.tile([10.0, -12.0], 4) * r.torques)
+    for backend in ("osqp", "gpm"):  # the polygons (QP backends) and the interior method on the same circles
+        r = allocate(robot, PHI, [300.0, 100.0, 20.0], backend=backend)
+        f = np.hypot(r.joint_torques[0::2] / 0.05, r.joint_torques[1::2] / 0.046)
+        assert r.status == "optimal" and np.all(f <= 0.5 * r.normal_forces * (1 + 1e-6)), backend
+        assert np.max(f / (0.5 * r.normal_forces)) > 0.99  # a circle binds: the test reaches the traction
 
 
 def test_failed_joints_and_saturation_flags_are_the_motors():

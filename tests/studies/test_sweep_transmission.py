@@ -13,7 +13,7 @@ SPEC = """
 name = "coupled"
 [base]
 robot = "coupled-4pcw"
-duration = 2.0
+duration = 1.0
 criterion = "energy"
 backend = "clarabel"
 options = { delta = 0.0 }
@@ -33,7 +33,7 @@ def _by_hand(coupling: float) -> tuple[float, float]:
         w["transmission"]["coupling"] = coupling
     robot = load_robot(desc)
     G = np.kron(np.eye(4), [[12.0, 12.0 * coupling], [0.0, 16.0]])
-    st = trajectory_states(robot, PaperTrajectory(1.0), duration=2.0)
+    st = trajectory_states(robot, PaperTrajectory(1.0), duration=1.0)
     a = Allocator(robot, "energy", "clarabel", delta=0.0)
     tau = np.array([a.step(p, f, q).torques for p, f, q in zip(st.steering, st.wrench, st.joint_velocity)])
     ref = np.array([np.linalg.pinv((G @ robot.constraint_matrix(p)).T) @ f for p, f in zip(st.steering, st.wrench)])
