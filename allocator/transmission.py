@@ -1,9 +1,9 @@
-"""Transmissions between a PCW's two motors and its two joints (SPEC section 9, docs/model.md
+"""Transmissions between a PCW's two motors and its two joints (docs/spec.md section 9, docs/model.md
 "Transmissions"; issue 30).
 
 Per wheel a 2x2 matrix G maps the joint rates [rho_dot, phi_dot] to the motor speeds (Eq. G1),
 q_dot_m = G q_dot, and by the principle of virtual power tau_m^T q_dot_m = tau^T q_dot the joint torques
-are tau = G^T tau_m (Eq. G2). The allocation in motor torques is then SPEC section 4's problem with
+are tau = G^T tau_m (Eq. G2). The allocation in motor torques is then docs/spec.md section 4's problem with
 C_m = G C in place of C (Eq. G3): C_m^T tau_m = C^T G^T tau_m = F, and [tau_m q_dot_m]+ with the motor
 speeds q_dot_m = G C x_dot. Limits, energy coefficients and power belong to the motors.
 

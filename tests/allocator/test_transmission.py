@@ -1,4 +1,4 @@
-"""Transmissions (SPEC section 9, issue 30): the allocation on the motors, checked by routes that share no
+"""Transmissions (docs/spec.md section 9, issue 30): the allocation on the motors, checked by routes that share no
 code with allocator/transmission.py: the power balance, an independent convex program on the hand-built
 motor problem, the joint-side traction box, ros2_control's published formulas, and today's results."""
 

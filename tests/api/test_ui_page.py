@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import time
 from pathlib import Path
 
@@ -22,21 +21,8 @@ from apihelp import TOKEN
 from allocator import Allocator, load_robot
 from allocator.energy import trajectory_energy
 
-playwright = pytest.importorskip("playwright.sync_api")
-
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not Path(CHROMIUM).exists():
-        pytest.fail("chromium is not installed (.ci/run installs Debian's chromium package)")
-    with playwright.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=FLAGS)
-        yield b
-        b.close()
+# the browser: the shared `browser` fixture (tests/conftest.py, tests/browserhelp.py: Debian's chromium through
+# playwright's executable_path, headless; a failure in CI when it is missing)
 
 
 @pytest.fixture(scope="module")
@@ -180,6 +166,8 @@ def test_a_bad_robot_description_shows_the_fields_error_and_the_page_goes_on(tab
     tab.page.click("#robot-apply")
     tab.wait("document.getElementById('robot-error').textContent.length > 0")
     assert tab.page.inner_text("#robot-error").startswith("robot.wheels[1].offset:")
+    tab.settled()  # the page goes on with the last robot that worked
+    assert len(tab.torques()) == 8 and tab.js("window.pcwUi.desc.wheels[1].offset") == 0.046
     tab.shot(shots, "ui-bad-robot.png")
     tab.page.fill("#robot-json", "{not json")
     tab.page.click("#robot-apply")
