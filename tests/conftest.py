@@ -12,10 +12,12 @@ def paper_robot():
     return load_robot("paper-4pcw")
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
-    """A real headless chromium (tests/browserhelp.py), shared by the session's browser tests; skipped only
-    outside CI when chromium or playwright is missing (in CI, CI=true, that is a failure)."""
+    """A real headless chromium (tests/browserhelp.py), shared by a module's browser tests; skipped only
+    outside CI when chromium or playwright is missing (in CI, CI=true, that is a failure). Module scope, not
+    session: playwright's sync API keeps an asyncio event loop running in the main thread while it is open,
+    and every later test that calls asyncio.run() (the bench's, the HTTP tests' clients) would then fail."""
     import os
 
     import browserhelp
