@@ -41,6 +41,7 @@ SECTIONS = {
     "sweep": "studies.bench_sweep",
     "stream": "studies.bench_stream",
     "service": "studies.bench_service",
+    "twin": "studies.bench_twin",  # the physics twin's targets (MuJoCo; reported not measured without it)
 }
 # the built-in targets by the section that measures them (a section not run lists them as not measured)
 BUILTIN_TARGETS = {

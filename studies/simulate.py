@@ -16,7 +16,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -48,13 +47,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="cut the mission to this many seconds")
     parser.add_argument("--mu", type=float, default=None, help="the floor's friction coefficient (default: "
                         "the robot's traction mu, else its rolling Coulomb coefficient)")
-    parser.add_argument("--out", default=None, help="output folder (default: a new ./simulate-<time> folder)")
     parser.add_argument("--mcap", default=None, help="also record the run as MCAP (docs/mcap.md) to this file")
     parser.add_argument("--compare", action="store_true", help="the side-by-side study (docs/twin.md)")
     parser.add_argument("--no-animation", action="store_true", help="no GIF/MP4")
-    parser.add_argument("--update-docs", action="store_true",
-                        help="write the figures to docs/figures and the study's numbers to docs/results/twin.json")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from .outputs import add_arguments
+
+    add_arguments(parser, "simulate", docs="docs/figures/twin_*.png and, with --compare, "
+                  "docs/results/twin_compare_<mission>.json")
 
 
 # --- building the pieces ------------------------------------------------------------------------------------
@@ -187,13 +187,6 @@ def print_summary(label: str, r: dict) -> None:
 
 
 # --- the command ----------------------------------------------------------------------------------------------
-def out_dir(args) -> Path:
-    out = Path(args.out) if args.out else Path.cwd() / f"simulate-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"simulate: writing to {out}", file=sys.stderr)
-    return out
-
-
 def run(args) -> int:
     try:
         import twin  # noqa: F401
@@ -208,7 +201,10 @@ def run(args) -> int:
     m = make_mission(args.mission, args.speed)
     robot = plant_robot(m, args.robot)
     settings = settings_for(args)
-    out = out_dir(args)
+    from .outputs import out_dir, refuse_partial
+
+    refuse_partial(args, "--duration cuts the mission" if args.duration is not None else None)
+    out = out_dir(args, "simulate")
     if args.compare:
         from .simulate_compare import compare
 
@@ -240,14 +236,17 @@ def run(args) -> int:
     result.update(mission=m.name, mission_title=m.title, robot=robot.name, backend=args.backend,
                   criterion=args.criterion, allocation="stream" if args.stream else "in process")
     print_summary(f"{m.name} ({args.backend}/{args.criterion})", result)
+    from .outputs import publish, updating_docs
     from .simulate_figures import animation, run_figure
 
-    figures = Path("docs/figures") if args.update_docs else out
-    paths = [run_figure(result["_run"], m.title, figures / f"twin_{m.name}.png")]
+    paths = [run_figure(result["_run"], m.title, out / f"twin_{m.name}.png")]
+    if updating_docs(args):
+        paths.append(publish(paths[0], "figures", f"twin_{m.name}.png"))
     if not args.no_animation:
         paths.append(animation(result["_run"], m.title, out / f"twin_{m.name}"))
     report = public(result)
-    if m.name == "paper" and report["feedforward"] == "rigid" and report["energy"]["prediction_error"] is not None:
+    measured = report["energy"]["prediction_error"] is not None
+    if m.name.startswith("paper") and report["feedforward"] == "rigid" and measured:
         report["targets"] = {
             "twin_tracking_rms_mm": {"value": report["tracking"]["position_rms_mm"],
                                      "target": TARGETS["twin_tracking_rms_mm"]},

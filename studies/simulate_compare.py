@@ -53,11 +53,12 @@ def compare(args, mission, robot, settings, out: Path) -> int:
     (out / "compare.json").write_text(json.dumps(report, indent=2))
     from .simulate_figures import compare_figure
 
-    figures = Path("docs/figures") if args.update_docs else out
-    path = compare_figure(rows, mission.title, figures / f"twin_compare_{mission.name}.png")
-    if args.update_docs:
-        Path("docs/results").mkdir(parents=True, exist_ok=True)
-        Path(f"docs/results/twin_compare_{mission.name}.json").write_text(json.dumps(report, indent=2))
+    path = compare_figure(rows, mission.title, out / f"twin_compare_{mission.name}.png")
+    from .outputs import publish, updating_docs
+
+    if updating_docs(args):
+        publish(path, "figures", f"twin_compare_{mission.name}.png")
+        publish(out / "compare.json", "results", f"twin_compare_{mission.name}.json")
     print(f"wrote {out / 'compare.json'}, {path}", file=sys.stderr)
     return 0
 

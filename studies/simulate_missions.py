@@ -80,7 +80,8 @@ def paper_mission(speed: float = 1.0, robot: Any = DEFAULT_ROBOT) -> Mission:
 
     if not speed > 0:
         raise ValueError(f"trajectory.speed: must be > 0, got {speed}")
-    return Mission("paper", f"the paper's trajectory (Eq. 41), k = {speed:g}", PaperTrajectory(speed), robot)
+    name = "paper" if speed == 1.0 else f"paper_k{speed:g}"
+    return Mission(name, f"the paper's trajectory (Eq. 41), k = {speed:g}", PaperTrajectory(speed), robot)
 
 
 def dash_mission(robot: Any = None, distance: float | None = None, time: float | None = None,

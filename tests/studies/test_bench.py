@@ -159,7 +159,7 @@ def test_scaling(full):
 
 
 def test_registry():
-    assert set(bench.SECTIONS) == {"gpm", "metrics", "sweep", "stream", "service"}
+    assert set(bench.SECTIONS) == {"gpm", "metrics", "sweep", "stream", "service", "twin"}
     assert all(m.startswith("studies.bench_") for m in bench.SECTIONS.values())
     p = argparse.ArgumentParser()
     bench.configure(p)

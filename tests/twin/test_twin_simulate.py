@@ -34,7 +34,7 @@ def test_simulate_command_reports_tracking_and_measured_energy(tmp_path):
     assert r["feedforward"] == "rigid" and r["physics_rate_hz"] >= 1000
     assert r["tracking"]["position_rms_mm"] < 1.0
     assert abs(r["energy"]["prediction_error"]) < 0.01
-    assert r["energy"]["measured_j"] > 0 and (tmp_path / "twin_paper.png").is_file()
+    assert r["energy"]["measured_j"] > 0 and (tmp_path / "twin_paper_k8.png").is_file()
     assert set(r["targets"]) == {"twin_tracking_rms_mm", "twin_energy_prediction_error"}
 
 
@@ -114,3 +114,23 @@ def test_the_loop_runs_over_a_real_service_stream():
         remote = simulate(robot, FAST, OverStream(client), ctrl, control_period=0.01, duration=0.3)
     assert np.abs(remote.data["torques"] - local.data["torques"]).max() < 1e-5
     assert remote.energy == pytest.approx(local.energy, rel=1e-5)
+
+
+def test_bench_twin_targets_are_named_and_skipped_without_mujoco(monkeypatch):
+    """The bench's twin section: both targets by name; without MuJoCo, not measured with the reason."""
+    import builtins
+
+    from studies import bench_twin
+
+    real_import = builtins.__import__
+
+    def no_mujoco(name, *args, **kwargs):
+        if name == "mujoco":
+            raise ModuleNotFoundError("No module named 'mujoco'", name="mujoco")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_mujoco)
+    r = bench_twin.measure(quick=True)
+    assert "MuJoCo is not installed" in r["skipped"]
+    assert {t["name"] for t in r["targets"]} == {"twin_tracking_rms_mm", "twin_energy_prediction_error"}
+    assert all(t["value"] is None and t["met"] is None for t in r["targets"])
