@@ -126,7 +126,7 @@ def run_one(robot, mission, make_allocate, ff_kind, settings, *, control_rate=10
                    control_period=1.0 / control_rate, duration=total, on_tick=on_tick, progress=advance)
     wall = time.perf_counter() - t0
     bar.close()
-    predicted = predicted_energy(model, tr, make_allocate(), step=min(0.01, 1.0 / control_rate),
+    predicted = predicted_energy(model, tr, make_allocate(), step=1.0 / control_rate,
                                  duration=total) if predict else None
     out = summary(run, predicted)
     out.update(feedforward=getattr(model, "dynamics", "paper"), wall_s=wall, _run=run)

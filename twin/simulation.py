@@ -37,6 +37,7 @@ class Record:
     steering: list = field(default_factory=list)
     joint_velocity: list = field(default_factory=list)
     acceleration: list = field(default_factory=list)  # commanded, body frame
+    measured_acceleration: list = field(default_factory=list)  # MuJoCo's, body frame, with this tick's torques
     wrench: list = field(default_factory=list)
     torques: list = field(default_factory=list)
     status: list = field(default_factory=list)
@@ -138,6 +139,7 @@ def _tick(twin: Twin, trajectory: Trajectory, controller: TaskSpaceController, a
     rec.steering.append(phi)
     rec.joint_velocity.append(qd)
     rec.acceleration.append(xdd)
+    rec.measured_acceleration.append(twin.acceleration())
     rec.wrench.append(F)
     rec.torques.append(a.torques)
     rec.status.append(a.status)
