@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+MAX_GAIN_PERIOD = 0.25  # the PD's natural frequency times the control period (measured: 1.0 diverges)
 TARGETS = {"twin_tracking_rms_mm": 1.0, "twin_energy_prediction_error": 0.01}  # paper mission, rigid feed-forward
 ALLOCATORS = {  # the side-by-side study: name -> (label, criterion or scheme, backend, options)
     "scheme1": ("Scheme 1 (Eq. 28)", "scheme1", None, {}),
@@ -98,6 +99,11 @@ def settings_for(args):
         raise ValueError(f"--rate: the physics runs at >= 1000 Hz, got {args.rate:g}")
     if not args.control_rate > 0 or args.control_rate > args.rate:
         raise ValueError("--control-rate: must be > 0 and at most --rate")
+    if not args.gain > 0 or args.gain / args.control_rate > MAX_GAIN_PERIOD:
+        # a sampled PD with its torques held over the period: stable with margin only well below omega T = 1
+        raise ValueError(f"--gain: must be > 0 and at most {MAX_GAIN_PERIOD:g} x --control-rate "
+                         f"({MAX_GAIN_PERIOD * args.control_rate:g} rad/s at {args.control_rate:g} Hz), "
+                         f"got {args.gain:g}")
     return ContactSettings(timestep=1.0 / args.rate, friction=args.mu)
 
 
@@ -244,6 +250,8 @@ def run(args) -> int:
         paths.append(publish(paths[0], "figures", f"twin_{m.name}.png"))
     if not args.no_animation:
         paths.append(animation(result["_run"], m.title, out / f"twin_{m.name}"))
+        if updating_docs(args):
+            paths.append(publish(paths[-1], "figures", paths[-1].name))
     report = public(result)
     measured = report["energy"]["prediction_error"] is not None
     if m.name.startswith("paper") and report["feedforward"] == "rigid" and measured:

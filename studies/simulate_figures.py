@@ -128,10 +128,10 @@ def animation(run, title: str, stem: Path, frames: int = 120, fps: int = 15) -> 
     anim = FuncAnimation(fig, draw, frames=idx, blit=False)
     if shutil.which("ffmpeg"):
         path = stem.with_suffix(".mp4")
-        anim.save(path, writer=FFMpegWriter(fps=fps))
+        anim.save(path, writer=FFMpegWriter(fps=fps), dpi=80)
     else:
         path = stem.with_suffix(".gif")
-        anim.save(path, writer=PillowWriter(fps=fps))
+        anim.save(path, writer=PillowWriter(fps=fps), dpi=80)
     plt.close(fig)
     return path
 

@@ -134,3 +134,27 @@ def test_bench_twin_targets_are_named_and_skipped_without_mujoco(monkeypatch):
     assert "MuJoCo is not installed" in r["skipped"]
     assert {t["name"] for t in r["targets"]} == {"twin_tracking_rms_mm", "twin_energy_prediction_error"}
     assert all(t["value"] is None and t["met"] is None for t in r["targets"])
+
+
+def test_bad_simulate_arguments_are_refused_naming_the_option(tmp_path, capsys):
+    """A PD too fast for its control rate (measured: omega T = 1 diverges, energy x 500), a physics rate
+    below 1 kHz and a mission file with a bad entry are refused before anything runs, naming what is wrong."""
+    base = ["simulate", "--out", str(tmp_path), "--no-progress", "--no-animation"]
+    assert main([*base, "--control-rate", "20", "--gain", "20"]) == 2
+    assert "--gain" in capsys.readouterr().err
+    assert main([*base, "--rate", "500"]) == 2
+    assert "--rate" in capsys.readouterr().err
+    bad = tmp_path / "m.toml"
+    bad.write_text('[trajectory]\nkind = "waypoints"\ntime = [0, 1]\nx = [0, 1, 2]\ny = [0, 0]\ntheta = [0, 0]\n')
+    assert main([*base, "--mission", str(bad)]) == 2
+    assert "trajectory.x" in capsys.readouterr().err
+
+
+def test_a_waypoint_mission_file_is_tracked(tmp_path):
+    good = tmp_path / "aisle.toml"
+    good.write_text('name = "aisle"\n[trajectory]\nkind = "waypoints"\ntime = [0.0, 1.5, 3.0]\n'
+                    'x = [0.0, 0.6, 0.6]\ny = [0.0, 0.0, 0.4]\ntheta = [0.0, 0.0, 0.8]\n')
+    assert main(["simulate", "--mission", str(good), "--out", str(tmp_path), "--no-progress",
+                 "--no-animation"]) == 0
+    r = json.loads((tmp_path / "simulate.json").read_text())
+    assert r["mission"] == "aisle" and r["tracking"]["position_rms_mm"] < 1.0
