@@ -2,7 +2,7 @@
 
 Scenarios (docs/traction.md states and justifies every parameter):
 
-- ``paper_k1``, ``paper_k13``: the paper's scenario (SPEC section 5, the trajectory `reproduce` runs: Eq. 41
+- ``paper_k1``, ``paper_k13``: the paper's scenario (docs/spec.md section 5, the trajectory `reproduce` runs: Eq. 41
   sampled every 0.1 s) at speed factors 1 and 13, on `paper-4pcw-rigid` (the paper robot with the bodies of
   docs/paper-4pcw.urdf: rigid-body dynamics, loads at the tyres' contact points) with its mass centre at the
   reference point and no height (the paper gives none): the normal forces are the static ones at each step's
@@ -21,7 +21,7 @@ Traction models, all with the same mu (MU, the preset's rolling coefficient):
   has: not a like-for-like comparison);
 - ``circle``: ||(tau_roll / r, tau_steer / b)|| <= mu N_i, N_i with load transfer from the platform's true
   body-frame acceleration (R^T a_world, omega_dot) at com_height, exact cones (--exact-backend, clarabel);
-- ``polygon``: the same circles as the inscribed k-gon of a QP backend (--polygon-backend, osqp, default
+- ``polygon``: the same circles as the inscribed k-gon of a QP backend (--polygon-backend, daqp, default
   sides).
 
 Every solve is the exact (delta = 0) energy criterion, chained (warm-started) with an Allocator per model.
@@ -178,7 +178,7 @@ def body_acceleration(states, trajectory) -> np.ndarray:
     return along(states.pose, trajectory.acceleration(states.time))
 
 
-def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend: str = "osqp",
+def run_scenario(sc: Scenario, exact_backend: str = "clarabel", polygon_backend: str = "daqp",
                  bar=None, base: str = ROBOT) -> Run:
     from allocator import Allocator
     from allocator.errors import BackendFailure
@@ -404,7 +404,7 @@ def figure_normal_forces(run: Run, path: str) -> None:
     lift-off shaded; acceleration below."""
     plt = _plt()
     t = run.states.time
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8.5, 6.4), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8.5, 7.0), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     for i in range(run.normal_forces.shape[1]):
         name = WHEELS[i] if run.normal_forces.shape[1] == 4 else f"{i + 1}"
         line, = ax.plot(t, run.normal_forces[:, i], lw=1.4, label=f"N{i + 1} ({name})")
@@ -416,10 +416,10 @@ def figure_normal_forces(run: Run, path: str) -> None:
         ax.fill_between(t, 0, top, where=lifted, color="0.88", step="mid", label="a wheel lifted")
         ax.set_ylim(0, top)
     ax.set_ylabel("normal force [N]")
-    what = "with load transfer" if run.scenario.com_height > 0 else "(com_height = 0: no load transfer, the " \
+    what = "with load transfer" if run.scenario.com_height > 0 else "(com_height = 0: no load transfer; the " \
         "static split at each steering)"
-    ax.set_title(f"Normal forces at the contact points {what}, {run.scenario.title}", fontsize=10)
-    ax.legend(fontsize=8, ncol=3, loc="upper center")
+    ax.set_title(f"Normal forces at the contact points {what}\n{run.scenario.title}", fontsize=10, pad=36)
+    ax.legend(fontsize=8, ncol=4, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     ax.grid(alpha=0.3)
     ax2.plot(t, run.acceleration[:, 0], label="a_x (body)")
     ax2.plot(t, run.acceleration[:, 1], label="a_y (body)")
@@ -503,7 +503,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenarios", default="paper_k1,paper_k13,dash",
                         help="comma-separated: paper_k<speed> (the paper's trajectory at that k) and dash")
     parser.add_argument("--exact-backend", default="clarabel", help="backend for the box and the exact circles")
-    parser.add_argument("--polygon-backend", default="osqp", help="QP backend for the inscribed polygons")
+    parser.add_argument("--polygon-backend", default="daqp", help="QP backend for the inscribed polygons "
+                        "(daqp: osqp does not converge on some exact-energy steps, docs/traction.md)")
     parser.add_argument("--quick", action="store_true", help="the paper scenarios cut to their first 10 s")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -515,7 +516,9 @@ def run(args) -> int:
         raise ValueError(f"--exact-backend {args.exact_backend!r} solves circles by polygons, not exactly")
     if circle_kind(args.polygon_backend) != "polygon":
         raise ValueError(f"--polygon-backend {args.polygon_backend!r} does not solve circles by polygons")
-    outputs.refuse_partial(args, "--quick" if args.quick else None)
+    partial = [flag for flag, on in (("--quick", args.quick), (f"--robot {args.robot}", args.robot != ROBOT),
+                                     ("--scenarios", args.scenarios != "paper_k1,paper_k13,dash")) if on]
+    outputs.refuse_partial(args, ", ".join(partial) or None)
     out = outputs.out_dir(args, "traction-study")
     figures = str(out) if args.figures is None else args.figures
     scs = scenarios(tuple(s.strip() for s in args.scenarios.split(",") if s.strip()),

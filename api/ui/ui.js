@@ -9,15 +9,16 @@ const SCHEME_CHUNK = 200;  // mission states per POST /v1/schemes
 
 const S = {
   backends: [], criteria: [], robots: [],
-  robotName: "paper-4pcw",  // the preset chosen, or "inline" / "urdf"
+  preset: "paper-4pcw",  // the preset chosen last (the robot unless an inline one is in use)
   desc: null,  // the full description of the robot in use (drawing, traction variants)
   inline: null,  // an inline description given by the user (or read from a URDF)
   steering: [], wrench: [120, -40, 10], twist: [0.5, 0, 0.1],
   primary: { stream: new Stream(), answer: null, error: null, ready: false, roundTrip: null },
   compare: { stream: new Stream(), answer: null, error: null, ready: false, roundTrip: null },
   scheme: null, schemeError: null,
-  busy: false, dirty: false, since: null, latencies: [], configGen: 0, configuring: true,
+  busy: false, dirty: false, since: null, latencies: [], parts: [], configGen: 0, configuring: true,
   mission: null,
+  twin: null,  // a loaded simulate.json of the physics twin
 };
 window.pcwUi = S;  // for the browser tests and the bench: the state and the measured latencies
 
@@ -94,7 +95,6 @@ function fillBackends(id, criterion, preferred) {
 // --- the robot -----------------------------------------------------------------------------------------
 async function chooseRobot(name) {
   S.configuring = true;
-  S.robotName = name;
   $("robot-select").value = name;
   $("robot-inline").classList.toggle("hidden", name !== "inline");
   $("robot-urdf").classList.toggle("hidden", name !== "urdf");
@@ -107,6 +107,7 @@ async function chooseRobot(name) {
     return;  // applied by their buttons
   }
   const detail = await api.get("/v1/robots/" + encodeURIComponent(name));
+  S.preset = name;
   const { rest_limits, total_mass, ...desc } = detail;
   S.inline = null;
   useRobot(desc);
@@ -125,7 +126,7 @@ function useRobot(desc) {
 function robotRef() {
   const traction = $("traction").value;
   const base = S.inline || (S.mission ? S.desc : null);
-  if (!traction) return base || S.robotName;
+  if (!traction) return base || S.preset;
   const desc = structuredClone(S.desc);
   desc.traction = { ...(desc.traction || {}), model: traction };
   if (traction === "circle") desc.traction.mu = Number($("mu").value);
@@ -245,9 +246,13 @@ async function kick() {
   const wrench = [...S.wrench];
   const robot = robotRef();
   const t0 = performance.now();
-  const timed = (side) => side.ready ? side.stream.step(state, wrench).then((a) => { side.roundTrip = performance.now() - t0; return a; }) : Promise.resolve(null);
-  const [p, c, s] = await Promise.allSettled([timed(S.primary), timed(S.compare),
-    api.post("/v1/schemes", { robot, items: [{ state, wrench }] })]);
+  const parts = { queued: t0 - (since === null ? t0 : since) };  // where an interaction's time goes (ms)
+  const timed = (name, promise) => promise.then((a) => { parts[name] = performance.now() - t0; return a; });
+  const [p, c, s] = await Promise.allSettled([
+    S.primary.ready ? timed("primary", S.primary.stream.step(state, wrench)) : Promise.resolve(null),
+    S.compare.ready ? timed("compare", S.compare.stream.step(state, wrench)) : Promise.resolve(null),
+    timed("schemes", api.post("/v1/schemes", { robot, items: [{ state, wrench }] }))]);
+  const t1 = performance.now();
   for (const [side, r] of [[S.primary, p], [S.compare, c]]) {
     side.answer = r.status === "fulfilled" ? r.value : null;
     side.error = r.status === "rejected" ? r.reason : null;
@@ -255,6 +260,8 @@ async function kick() {
   S.scheme = s.status === "fulfilled" ? s.value.results[0].scheme1 : null;
   S.schemeError = s.status === "rejected" ? s.reason : null;
   render();
+  parts.render = performance.now() - t1;
+  S.parts.push(parts);
   if (since !== null) {
     S.latencies.push(performance.now() - since);
     const sorted = [...S.latencies].sort((a, b) => a - b);
@@ -369,7 +376,10 @@ function card(cls, title, a, err, ref) {
   if (a.unallocated_wrench) rows.push(["unallocated", a.unallocated_wrench.map((v) => fmt(v, 1)).join(", ")]);
   if (a.power) {
     rows.push(["output", fmt(a.power.output, 2) + " W"], ["loss", fmt(a.power.loss, 2) + " W"], ["total", `<b data-power="${a.power.total}">${fmt(a.power.total, 2)} W</b>`]);
-    if (ref && ref.power && a !== ref) rows.push(["Δ total", `${a.power.total - ref.power.total >= 0 ? "+" : ""}${fmt(a.power.total - ref.power.total, 2)} W`]);
+    if (ref && ref.power && a !== ref) {
+      const d = a.power.total - ref.power.total;
+      rows.push(["Δ total", `<span data-delta="${d}">${d >= 0 ? "+" : "−"}${Math.abs(d) >= 0.01 ? Math.abs(d).toFixed(2) : Math.abs(d).toPrecision(2)} W</span>`]);
+    }
   }
   if (a.solve_time_ms !== undefined) rows.push(["solve", fmt(a.solve_time_ms, 2) + " ms"]);
   if (a.iterations !== undefined && a.iterations !== null) rows.push(["iterations", String(a.iterations)]);
@@ -495,6 +505,7 @@ async function computeMission(M) {
   if (S.mission === M) {
     M.computed = true;
     showStep();
+    showTwin();
   }
 }
 
@@ -551,7 +562,7 @@ $("mission-exit").addEventListener("click", async () => {
   $("mission-info").textContent = "Load a mission to play it step by step through the stream.";
   drawTimeline($("timeline"), 1, [[], [], []], 0, 0);
   if (S.inline) useRobot(S.inline);
-  else await chooseRobot(S.robotName);
+  else await chooseRobot(S.preset);
 });
 
 function showStep() {
@@ -578,7 +589,7 @@ function showStep() {
   info.dataset.state = state;
   info.dataset.step = String(k);
   info.innerHTML = `<div>${d.title}: step ${k + 1} of ${d.steps}, t = ${d.time[k].toFixed(2)} s (${state}; computed ${playable(M)} of ${d.steps});
-    physics twin: not served (docs/ui.md)</div>
+    ${S.twin ? "" : "a simulated run of the physics twin: load its simulate.json (below the buttons)"}</div>
     <table><tr><th>allocator</th><th>energy so far (J)</th><th>vs primary (J)</th><th>saturated</th><th>at a limit</th><th>slips</th></tr>
     ${rows.map(([cls, name, tr]) => {
       const e = tr.done > k ? tr.energy[k] : null;
@@ -588,6 +599,54 @@ function showStep() {
         <td>${e === null || ref === null || cls === "primary" ? "" : (e - ref >= 0 ? "+" : "") + (e - ref).toFixed(3)}</td>
         <td>${count("sat")}</td><td>${count("limit")}</td><td>${count("slip")}</td></tr>`;
     }).join("")}</table>`;
+}
+
+// --- a simulated run of the physics twin, beside the model's ------------------------------------------
+// `pcw-allocator simulate --mission M --backend B --criterion C --out DIR` (docs/twin.md) writes DIR/simulate.json:
+// the closed loop in MuJoCo, its energy measured from the simulator's torques and joint velocities. The page
+// reads that file here, in the browser (the service does not run the twin: it sits above the service's layer).
+$("twin-file").addEventListener("change", async () => {
+  const file = $("twin-file").files[0];
+  const box = $("twin-info");
+  box.dataset.state = "";
+  if (!file) { box.textContent = ""; return; }
+  let run;
+  try {
+    run = JSON.parse(await file.text());
+    if (!run.energy || typeof run.energy.measured_j !== "number") throw new Error("no energy.measured_j: not a simulate.json");
+  } catch (e) {
+    box.dataset.state = "error";
+    box.textContent = `${file.name}: ${e.message}`;
+    return;
+  }
+  S.twin = run;
+  showTwin();
+});
+
+function showTwin() {
+  const run = S.twin, box = $("twin-info");
+  if (!run) return;
+  const M = S.mission;
+  const same = M && run.mission === M.data.name;
+  let model = null, upto = null;  // the page's energy over the run's duration (a run may be cut short)
+  if (same && M.tracks && M.tracks.primary.done === M.data.steps) {
+    const T = typeof run.duration_s === "number" ? run.duration_s : Infinity;
+    let k = 0;
+    while (k + 1 < M.data.steps && M.data.time[k + 1] <= T + 1e-9) k++;
+    model = M.tracks.primary.energy[k];
+    upto = M.data.time[k];
+  }
+  const num = (v, d = 3) => (typeof v === "number" ? v.toFixed(d) : "–");
+  box.dataset.state = "loaded";
+  box.dataset.measured = String(run.energy.measured_j);
+  box.innerHTML = `<table><tr><th>physics twin (MuJoCo, closed loop)</th><th>energy (J)</th><th>model's (J)</th>
+    <th>saturated ticks</th><th>sliding ticks</th><th>tracking RMS (mm)</th></tr>
+    <tr data-track="twin"><th>${run.mission || "?"}: ${run.backend || "?"} / ${run.criterion || "?"}, ${run.ticks || "?"} ticks</th>
+    <td>${num(run.energy.measured_j)}</td>
+    <td data-model="${model === null ? "" : model}">${model !== null ? `${num(model)} (this page, open loop, to t = ${upto.toFixed(2)} s)` : num(run.energy.predicted_j) + " (the twin's prediction)"}</td>
+    <td>${run.saturation ? run.saturation.ticks_saturated : "–"}</td><td>${run.slip ? run.slip.ticks_a_loaded_wheel_slides : "–"}</td>
+    <td>${run.tracking ? num(run.tracking.position_rms_mm, 2) : "–"}</td></tr></table>
+    ${M && !same ? `<div>(a run of mission ${run.mission}, not of the one loaded here)</div>` : ""}`;
 }
 
 // contact forces are exported for the tests' use of the page's own drawing functions
