@@ -301,8 +301,11 @@ def test_unexpected_error_is_a_json_500_that_leaks_nothing(monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("a bug")
 
+    from api.settings import Settings
+
+    # without solve processes gpm is solved in this process too (a bug in a solve process: test_api_processes)
     monkeypatch.setattr(service, "allocate_one", boom)
-    with TestClient(create_app(), raise_server_exceptions=False) as c:
+    with TestClient(create_app(Settings(solve_processes=0)), raise_server_exceptions=False) as c:
         r = c.post("/v1/allocate", json=GOOD)
     assert r.status_code == 500 and r.json()["error"] == "internal_error" and "a bug" not in r.text
 
