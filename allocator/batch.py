@@ -35,6 +35,8 @@ class BatchResult:
     joint_saturation: np.ndarray  # (N, m) int8: -1 at the lower limit, +1 at the upper, 0 inside
     unallocated_wrench: np.ndarray  # (N, 3) F - C^T tau where saturated, 0 where optimal
     iterations: np.ndarray  # (N,) the backend's iterations, -1 where it does not say
+    lower: np.ndarray  # (N, m) the limits each state was solved in (N m)
+    upper: np.ndarray
     criterion: str
     backend: str
     solve_time_ms: float  # the whole batch
@@ -115,7 +117,7 @@ def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.nda
             lo[k], up[k] = r.lower, r.upper
     residual = np.abs(residuals(C, F, tau)).max(axis=1)
     return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lo, up), unallocated,
-                       iterations, crit.name, name, elapsed())
+                       iterations, lo, up, crit.name, name, elapsed())
 
 
 def _on_rows(crit: Criterion, rows: np.ndarray) -> Criterion:

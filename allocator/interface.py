@@ -387,6 +387,12 @@ class Allocator:
                 after_each(k, results[-1])
         return results
 
+    @property
+    def solves_batches(self) -> bool:
+        """Whether step_batch hands the states to a batch solver of the backend (the dual's compiled loop)
+        rather than stepping them one by one."""
+        return hasattr(self._backend, "solve_batch")
+
     def step_batch(self, steering: np.ndarray | Sequence[VectorLike], wrench: np.ndarray | Sequence[VectorLike],
                    joint_velocity: np.ndarray | Sequence[VectorLike] | None = None, *,
                    twist: np.ndarray | Sequence[VectorLike] | None = None) -> BatchResult:

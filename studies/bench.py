@@ -1,14 +1,15 @@
 """`pcw-allocator bench`: allocation latency, the service's latency and throughput, and scaling, measured
-side by side in one run, with issue 11's speed targets in the JSON's top-level `targets` list.
+side by side in one run, with the speed targets (issues 11 and 29) in the JSON's top-level `targets` list.
 
 Built-in sections (``--section``, comma-separated; default all):
 
 - ``inprocess`` (studies.bench_inprocess): `Allocator.step` of every backend x criterion along the paper
-  trajectory, and the in-process targets, each side by side with its reference: `step_vs_bare_osqp`,
-  `naive_cvxpy_speedup`, `osqp_overhead`, `step_p99_newton_ms`, `step_p99_osqp_ms`.
-- ``http`` (studies.bench_http): a real uvicorn server; `http_vs_healthz_p50`, `batch_vs_inprocess`,
+  trajectory, and the in-process targets, each side by side with its reference: `step_vs_bare_daqp`,
+  `step_vs_cvxpygen` (where cvxpygen builds), `batch_allocations_per_s`, `naive_cvxpy_speedup`,
+  `osqp_overhead`, `step_p99_newton_ms`, `step_p99_dual_ms`.
+- ``http`` (studies.bench_http): real uvicorn servers; `http_vs_naive_fastapi`, `batch_vs_inprocess`,
   throughput and p99 at concurrency 16.
-- ``scaling`` (studies.bench_scaling): `Allocator.step` against the number of wheels.
+- ``scaling`` (studies.bench_scaling): `Allocator.step` against the number of wheels; `dual_scaling_factor`.
 
 Registered sections (SECTIONS): a module of studies/ providing ``measure(quick: bool) -> dict`` whose
 ``"targets"`` list (see studies.benchtools) joins the run's. A registered module that is not there is
@@ -44,13 +45,14 @@ SECTIONS = {
 }
 # the built-in targets by the section that measures them (a section not run lists them as not measured)
 BUILTIN_TARGETS = {
-    "inprocess": ("step_vs_bare_osqp", "naive_cvxpy_speedup", "osqp_overhead", "step_p99_newton_ms",
-                  "step_p99_osqp_ms"),
-    "http": ("http_vs_healthz_p50", "batch_vs_inprocess"),
+    "inprocess": ("step_vs_bare_daqp", "step_vs_cvxpygen", "batch_allocations_per_s", "naive_cvxpy_speedup",
+                  "osqp_overhead", "step_p99_newton_ms", "step_p99_dual_ms"),
+    "http": ("http_vs_naive_fastapi", "batch_vs_inprocess"),
+    "scaling": ("dual_scaling_factor",),
 }
 # the code path profiled behind a missed built-in target (several targets share one; see run_profiles)
-PROFILED = {"step_vs_bare_osqp": "step:osqp", "step_p99_osqp_ms": "step:osqp", "step_p99_newton_ms": "step:newton",
-            "osqp_overhead": "allocate:osqp", "http_vs_healthz_p50": "server", "batch_vs_inprocess": "server"}
+PROFILED = {"step_vs_bare_daqp": "step:dual", "step_p99_dual_ms": "step:dual", "step_p99_newton_ms": "step:newton",
+            "osqp_overhead": "allocate:osqp", "http_vs_naive_fastapi": "server", "batch_vs_inprocess": "server"}
 DEFAULT_WHEELS = (2, 4, 8, 16, 32)
 
 
@@ -70,7 +72,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                                                   "(default 1257; quick 120)")
     parser.add_argument("--budget", type=float, help="seconds per backend x criterion (default 20; quick 1.5)")
     parser.add_argument("--requests", type=int, help="HTTP requests per measurement (default 2000; quick 200)")
-    parser.add_argument("--http-backend", default="osqp", help="backend used over HTTP (default osqp)")
+    parser.add_argument("--http-backend", default="dual", help="backend used over HTTP (default dual)")
     parser.add_argument("--wheels", default=",".join(map(str, DEFAULT_WHEELS)),
                         help="wheel counts of the scaling section (default 2,4,8,16,32)")
     parser.add_argument("--profile", choices=("auto", "always", "never"), default="auto",
@@ -111,7 +113,7 @@ class Config:
         self.profile = args.profile
         self.profile_dir = args.profile_dir
         # loop sizes of the target measurements
-        self.compare_steps = self.steps  # step_vs_bare_osqp
+        self.compare_steps = self.steps  # step_vs_bare_daqp, step_vs_cvxpygen
         self.one_shot_steps = min(self.steps, 100 if self.quick else 400)  # osqp_overhead
         self.naive_steps = min(self.steps, 30 if self.quick else 150)  # cvxpy rebuilt per step is slow
         self.scaling_steps = min(self.steps, 30 if self.quick else 200)

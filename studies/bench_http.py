@@ -5,7 +5,8 @@ settings), started and stopped by its pid through `studies.servers.Server`.
 The client is httpx on the same machine: its cost is in every latency, for both
 endpoints alike. Request bodies follow the HTTP contract (docs/api.md).
 
-- `http_vs_healthz_p50`: concurrency 1, /healthz and /v1/allocate requests alternating, p50 against p50.
+- `http_vs_naive_fastapi`: concurrency 1, our /v1/allocate against a plain FastAPI app whose endpoint calls
+  allocate() (studies/naive_app.py, same backend, same uvicorn settings), requests alternating, p50 against p50.
 - concurrency 16 (asyncio, 16 keep-alive connections): throughput and p99 of both endpoints.
 - server CPU per request (from /proc), which depends much less on the machine's load than wall time does.
 - `batch_vs_inprocess`: one /v1/allocate/batch request per allocation against `Allocator.step_many` on
@@ -101,6 +102,21 @@ def concurrent(base: str, n: int, bodies: list[dict]) -> dict:
             "allocate": asyncio.run(_concurrent(base, "/v1/allocate", n, CONCURRENCY, bodies))}
 
 
+def versus_naive(ours, naive, n: int, bodies: list[dict]) -> dict:
+    """Concurrency 1: our /v1/allocate and the naive FastAPI app's (studies.naive_app), requests alternating
+    between the two servers (which goes first alternates too), the same bodies."""
+    times: dict[str, list[float]] = {"ours": [], "naive": []}
+    failures = 0
+    for i in range(n):
+        for name in (("ours", "naive") if i % 2 == 0 else ("naive", "ours")):
+            client = ours if name == "ours" else naive
+            t0 = perf()
+            r = client.post("/v1/allocate", json=bodies[i % len(bodies)])
+            times[name].append(perf() - t0)
+            failures += r.status_code != 200
+    return {name: summarize(t) for name, t in times.items()} | {"failures": failures}
+
+
 def server_cpu(server: Server, client, n: int, bodies: list[dict]) -> dict:
     """Server CPU ms per request, each endpoint in a block of its own."""
     out = {}
@@ -181,12 +197,23 @@ def run(cfg, paper: Paper, log) -> dict:
             f"{c16['allocate']['p99_ms']:.1f} ms; /healthz {c16['healthz']['throughput_rps']:.0f} req/s")
         batch = batch_vs_inprocess(server, client, paper, backend, cfg.batch_size, cfg.batch_repeats)
         log(f"  batch: {batch['ours_median_ms']:.3f} vs {batch['reference_median_ms']:.3f} ms per allocation")
+        with Server(app="studies.naive_app:app") as naive_server, \
+                httpx.Client(base_url=naive_server.url, timeout=60.0) as naive:
+            for i in range(30):  # warm-up of both
+                _ok(naive.post("/v1/allocate", json=bodies[i % len(bodies)]), "naive /v1/allocate")
+                client.post("/v1/allocate", json=bodies[i % len(bodies)])
+            vs = out["versus_naive"] = versus_naive(client, naive, n, bodies)
+        log(f"  vs naive FastAPI: ours p50 {vs['ours']['median_ms']:.3f} ms, naive p50 "
+            f"{vs['naive']['median_ms']:.3f} ms")
     http = ratio_target(
-        "http_vs_healthz_p50", "/v1/allocate p50 / /healthz p50, concurrency 1",
-        ours=("/v1/allocate", a), reference=("/healthz", h),
-        method=f"One uvicorn worker on 127.0.0.1, httpx client on the same machine, {n} requests of each, "
-               f"alternating /healthz and /v1/allocate ({backend}, energy, paper trajectory states)",
-        requests=n, failures=c1["failures"])
+        "http_vs_naive_fastapi", "/v1/allocate p50 / a plain FastAPI app calling allocate() p50, concurrency 1",
+        ours=("/v1/allocate", vs["ours"]), reference=("naive FastAPI + allocate()", vs["naive"]),
+        method=f"Two uvicorn servers (one worker each, 127.0.0.1, --no-access-log): the service and "
+               f"studies/naive_app.py (a FastAPI endpoint that calls allocate() with the same backend, "
+               f"{backend}); httpx clients on the same machine, {n} requests to each, alternating between the "
+               f"two servers, paper trajectory states (energy); /healthz of the service beside it: p50 "
+               f"{h['median_ms']:.3f} ms", requests=n, failures=vs["failures"],
+        healthz_p50_ms=h["median_ms"], allocate_c1_p50_ms=a["median_ms"])
     out["targets"] = [http, batch]
     return out
 

@@ -2,8 +2,9 @@
 
 - latency: every selected backend x criterion, one `Allocator` each, stepped along the trajectory (each
   step warm-started from the previous one, as a control loop runs it); median and p99 per step.
-- the targets of issue 11 measured in process, each side by side with its reference in one loop:
-  `step_vs_bare_osqp`, `naive_cvxpy_speedup`, `osqp_overhead`, `step_p99_newton_ms`, `step_p99_osqp_ms`.
+- the targets of issues 11 and 29 measured in process, each side by side with its reference in one loop:
+  `step_vs_bare_daqp`, `step_vs_cvxpygen`, `batch_allocations_per_s`, `naive_cvxpy_speedup`, `osqp_overhead`,
+  `step_p99_newton_ms`, `step_p99_dual_ms`.
 - `newton` against `gpm`: time, iterations, and how far apart the two optima are.
 """
 
@@ -102,6 +103,7 @@ def step_latency(robot, states, backend: str, criterion: str, items: Sequence[in
         dt = perf() - t0
         if j == 0:
             row["first_step_ms"] = dt * 1e3
+            start = perf()  # the budget counts the timed steps (a first step that compiles or loads is apart)
             continue
         times.append(dt)
         solve_ms.append(res.solve_time_ms)
@@ -147,51 +149,149 @@ def newton_vs_gpm(rows: list[dict]) -> dict:
     return out
 
 
-# --- step_vs_bare_osqp ------------------------------------------------------------------------------------
-def step_vs_bare_osqp(paper: Paper, steps: int) -> dict:
-    """`Allocator.step` (osqp, energy) against a bare OSQP workspace doing update(q, l, u, Px, Ax) + solve()
-    on the same matrices, side by side, step by step, alternating which runs first.
+# --- step_vs_bare_daqp -------------------------------------------------------------------------------------
+def step_vs_bare_daqp(paper: Paper, steps: int) -> dict:
+    """`Allocator.step` (dual, energy) against a bare daqp.Model doing update(H, f, A, bounds) + solve() on the
+    lifted QP of the same problems (solvers.daqp_'s form of solvers.qp's layout), side by side, step by step,
+    alternating which runs first. The bare side's data is built for every step before the timing; it is set
+    up once (on step 0) with solvers.daqp_'s SETTINGS and warm-starts from its own working set."""
+    import daqp
 
-    The bare side gets the matrices solvers.qp's layout fills for exactly the problems our steps solve,
-    filled for every step before the timing; it is set up once (on step 0, like ours) with solvers.osqp_'s
-    SETTINGS, and warm-starts the way ours does (OSQP's warm_starting from the previous solution)."""
-    import osqp
-
-    from solvers.osqp_ import SETTINGS
+    from solvers.daqp_ import SETTINGS, _Form
     from solvers.qp import layout_for
 
     robot, items = paper.robot, list(range(min(steps, len(paper))))
-    builder = Allocator(robot, "energy", "osqp")  # builds the problems; never solves
+    builder = Allocator(robot, "energy", "daqp")  # builds the problems; never solves
     problems = [builder.problem(**paper.state(k)) for k in items]
-    layout = layout_for(problems[0])
-    data = [layout.fill(p) for p in problems]  # (Px, q, Ax, l, u), outside the timing
-    Px, q, Ax, lo, up = data[0]
-    bare = osqp.OSQP()
-    bare.setup(layout.P_matrix(Px), q, layout.A_matrix(Ax), lo, up, **SETTINGS)
-    ours = Allocator(robot, "energy", "osqp")
+    form = _Form(layout_for(problems[0]))
+    data = [form.data(p) for p in problems]  # (Px, f, A, bupper, blower), outside the timing
+    Px, f, A, bu, bl = data[0]
+    bare = daqp.Model()
+    bare.settings = dict(SETTINGS)
+    bare.setup(form.H(Px), f, A, bu, bl, form.sense.copy())
+    H = [form.H(d[0]) for d in data]
+    ours = Allocator(robot, "energy", "dual")
     tau_ours, tau_bare = {}, {}
 
     def step_ours(k):
         tau_ours[k] = ours.step(**paper.state(k)).torques
 
     def step_bare(k):
-        Px, q, Ax, lo, up = data[k]
-        bare.update(q=q, l=lo, u=up, Px=Px, Ax=Ax)
-        tau_bare[k] = bare.solve(raise_error=False).x[:robot.m]
+        _, f, A, bu, bl = data[k]
+        bare.update(H=H[k], f=f, A=A, bupper=bu, blower=bl)
+        tau_bare[k] = bare.solve()[0][:robot.m]
 
-    step_ours(0)  # set-up of both: not timed
-    bare.solve(raise_error=False)
+    step_ours(0)  # first use of both: not timed
+    bare.solve()
     t = side_by_side({"ours": step_ours, "bare": step_bare}, items[1:])
     o, b = summarize(t["ours"]), summarize(t["bare"])
     dev = max(float(np.abs(tau_ours[k] - tau_bare[k]).max()) for k in items[1:])
     return ratio_target(
-        "step_vs_bare_osqp", "Allocator.step (osqp, energy) / bare OSQP update + solve, median",
-        ours=("Allocator.step", o), reference=("bare osqp update+solve", b),
-        method="Paper trajectory; one Allocator(robot, 'energy', 'osqp') stepped warm against one bare "
-               "osqp.OSQP workspace (solvers.osqp_.SETTINGS) set up once and warm-started by OSQP from its "
-               "previous solution; the bare side's Px, q, Ax, l, u are solvers.qp's layout filled for the same "
-               "problems before the timing; the two alternate which runs first at every step",
+        "step_vs_bare_daqp", "Allocator.step (dual, energy) / bare DAQP update + solve on the lifted QP, median",
+        ours=("Allocator.step (dual)", o), reference=("bare daqp update+solve", b),
+        method="Paper trajectory; one Allocator(robot, 'energy', 'dual') stepped warm against one bare daqp.Model "
+               "(solvers.daqp_.SETTINGS) set up once and warm-started from its working set; the bare side's H, "
+               "f, A and bounds are solvers.daqp_'s form of solvers.qp's lifted layout for the same problems, "
+               "built before the timing and all handed to update() at every step; the two alternate which "
+               "runs first at every step",
         steps=len(items) - 1, max_torque_deviation=dev)
+
+
+# --- step_vs_cvxpygen --------------------------------------------------------------------------------------
+def step_vs_cvxpygen(paper: Paper, steps: int, build: bool = True) -> dict:
+    """`Allocator.step` (dual, energy) against cvxpygen's generated solver for the same energy QP, its module
+    called directly (parameters set, solve), side by side; reported as not measured where cvxpygen is not
+    installed or its code does not build here (or, build False, in a --quick run: generating and compiling
+    the code takes minutes)."""
+    desc = "Allocator.step (dual, energy) / cvxpygen's generated solver called directly, median"
+    if not build:
+        return not_measured("step_vs_cvxpygen", "not built in a --quick run (code generation and compilation "
+                            "take minutes)", desc)
+    try:
+        solve = cvxpygen_solver(paper.robot)
+    except Exception as exc:  # noqa: BLE001 - optional: any failure to generate or build is reported
+        return not_measured("step_vs_cvxpygen", f"cvxpygen could not be built here: {type(exc).__name__}: "
+                            f"{str(exc)[:300]}", desc)
+    robot, items = paper.robot, list(range(min(steps, len(paper))))
+    ours = Allocator(robot, "energy", "dual", delta=0.0)
+    tau_ours, tau_gen = {}, {}
+
+    def step_ours(k):
+        tau_ours[k] = ours.step(**paper.state(k)).torques
+
+    def step_gen(k):
+        tau_gen[k] = solve(**paper.state(k))
+
+    step_ours(0)
+    step_gen(0)
+    t = side_by_side({"ours": step_ours, "gen": step_gen}, items[1:])
+    o, g = summarize(t["ours"]), summarize(t["gen"])
+    dev = max(float(np.abs(tau_ours[k] - tau_gen[k]).max()) for k in items[1:] if tau_gen[k] is not None)
+    return ratio_target(
+        "step_vs_cvxpygen", desc, ours=("Allocator.step (dual)", o), reference=("cvxpygen generated solver", g),
+        method="Paper trajectory; the exact energy QP (delta = 0; tau and t >= |tau|, C^T tau = F, the box) "
+               "written in cvxpy with C^T, F, the bounds and the per-joint coefficients as Parameters, "
+               "generated by cvxpygen (OSQP, eps_abs = eps_rel = 1e-6) into a temporary folder and compiled; its "
+               "Python module called directly (parameter values set, solve) against Allocator.step of the dual "
+               "backend at delta = 0, alternating",
+        steps=len(items) - 1, max_torque_deviation=dev)
+
+
+CVXPYGEN_SETTINGS = {"eps_abs": 1e-6, "eps_rel": 1e-6}  # (the generated OSQP has no polishing setting)
+
+
+def cvxpygen_solver(robot):
+    """A function (steering, wrench, joint_velocity) -> torques of cvxpygen's generated OSQP code for the exact
+    energy QP (delta = 0), whose C and data it computes per step as a user would."""
+    import contextlib
+    import importlib
+    import io
+    import os
+    import sys
+    import tempfile
+
+    import cvxpy as cp
+    from cvxpygen import cpg
+
+    m = robot.m
+    CT = cp.Parameter((3, m), name="CT")
+    F = cp.Parameter(3, name="F")
+    lo, up = cp.Parameter(m, name="lo"), cp.Parameter(m, name="up")
+    cc = cp.Parameter(m, name="c", nonneg=True)
+    lin = cp.Parameter(m, name="lin")
+    tau, t = cp.Variable(m, name="tau"), cp.Variable(m, name="t")
+    # the exact energy (delta = 0), SPEC section 4: kappa_b tau^2 + c |tau| + (qd / 2) tau, c = kappa_a + |qd| / 2,
+    # with t >= |tau| (the lifting of solvers.qp); DPP: the parameters multiply variables linearly
+    objective = cp.sum(cp.multiply(robot.kappa_b, cp.square(tau))) + cc @ t + lin @ tau
+    cons = [CT @ tau == F, tau >= lo, tau <= up, t >= tau, t >= -tau]
+    problem = cp.Problem(cp.Minimize(objective), cons)
+    parent = tempfile.mkdtemp(prefix="bench-cvxpygen-")
+    cwd = os.getcwd()
+    sys.path.insert(0, parent)  # cvxpygen imports the generated package by its (relative) folder name
+    try:
+        os.chdir(parent)
+        with contextlib.redirect_stdout(io.StringIO()):
+            cpg.generate_code(problem, code_dir="pcw_cpg", solver="OSQP", wrapper=True, prefix="pcw")
+    finally:
+        os.chdir(cwd)
+    module = importlib.import_module("pcw_cpg.cpg_module")  # (imported once by cvxpygen's registration)
+    for name, value in CVXPYGEN_SETTINGS.items():
+        getattr(module, f"set_solver_{name}")(value)
+    names = ("CT", "F", "lo", "up", "c", "lin")
+
+    def solve(steering, wrench, joint_velocity):  # the generated module called directly, as cpg_solve does
+        C = robot.constraint_matrix(steering)
+        lower, upper = robot.torque_limits(joint_velocity)
+        values = (C.T, wrench, lower, upper, robot.kappa_a + np.abs(joint_velocity) / 2, joint_velocity / 2)
+        updated, params = module.pcw_cpg_updated(), module.pcw_cpg_params()
+        for name, value in zip(names, values):
+            setattr(updated, name, True)
+            setattr(params, name, list(np.asarray(value, dtype=float).flatten(order="F")))
+        result = module.solve(updated, params)
+        return np.array(result.cpg_prim.tau)
+
+    solve.module = module
+    return solve
 
 
 # --- osqp_overhead ----------------------------------------------------------------------------------------
@@ -258,7 +358,7 @@ def naive_cvxpy_step(robot, steering, wrench, joint_velocity):
 NAIVE_BLOCK = 10
 
 
-NAIVE_CONTENDERS = ("newton", "osqp", "daqp")  # our fastest energy backends (daqp where it is installed)
+NAIVE_CONTENDERS = ("dual", "daqp", "osqp")  # our fastest energy backends (daqp where it is installed)
 
 
 def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] | None = None) -> dict:
@@ -302,6 +402,48 @@ def naive_cvxpy(paper: Paper, steps: int, backends: Sequence[str] | None = None)
                f"Allocator.step of {', '.join(backends)} (smoothed energy, delta = 0.01 N m) on the same steps, "
                f"in blocks of {NAIVE_BLOCK} steps per contender, the order rotating from block to block",
         steps=len(items) - 1, fastest=fastest, backends=per_backend)
+
+
+# --- batch_allocations_per_s ------------------------------------------------------------------------------
+BATCH_REPEATS = 7
+
+
+def batch_allocations(paper: Paper, steps: int) -> dict:
+    """Allocator.step_batch (dual, energy) on the trajectory's states as one batch, on one core: allocations
+    per second (median and the slowest of BATCH_REPEATS batches), beside one Allocator.step per state after a
+    reset (the same independent states one by one), alternating."""
+    import os
+
+    robot, items = paper.robot, list(range(min(steps, len(paper))))
+    s = paper.states
+    phi, F, qd = s.steering[items], s.wrench[items], s.joint_velocity[items]
+    alloc = Allocator(robot, "energy", "dual")
+    single = Allocator(robot, "energy", "dual")
+    alloc.step_batch(phi[:5], F[:5], qd[:5])  # first use: not timed
+    batch_t, single_t = [], []
+    last = None
+    for rep in range(BATCH_REPEATS):
+        for name in (("batch", "single") if rep % 2 == 0 else ("single", "batch")):
+            t0 = perf()
+            if name == "batch":
+                last = alloc.step_batch(phi, F, qd)
+                batch_t.append((perf() - t0) / len(items))
+            else:
+                for k in items[: max(len(items) // 10, 1)]:
+                    single.reset()
+                    single.step(phi[k], F[k], qd[k])
+                single_t.append((perf() - t0) / max(len(items) // 10, 1))
+    per_s = 1.0 / float(np.median(batch_t))
+    slowest = 1.0 / float(np.max(batch_t))
+    return target("batch_allocations_per_s", per_s, "Allocator.step_batch (dual, energy) allocations per second, "
+                  "one core, paper robot", ours=("step_batch", summarize(batch_t)),
+                  reference=("Allocator.step per state", summarize(single_t)),
+                  method=f"The paper trajectory's {len(items)} states as one step_batch call (independent states, "
+                         f"each from a cold start), {BATCH_REPEATS} repeats alternating with one Allocator.step "
+                         f"per state (reset before each) on a tenth of them; one process, the kernel single-threaded "
+                         f"(affinity {len(os.sched_getaffinity(0))} CPUs)",
+                  states=len(items), slowest_batch_per_s=slowest, one_by_one_per_s=1.0 / float(np.median(single_t)),
+                  statuses={str(k): int(v) for k, v in zip(*np.unique(last.status, return_counts=True))})
 
 
 # --- what every backend's step shares ----------------------------------------------------------------------
@@ -381,9 +523,9 @@ def idle_gap(paper: Paper, steps: int, backend: str = "osqp") -> dict:
 
 # --- the section ------------------------------------------------------------------------------------------
 def step_p99_targets(rows: list[dict]) -> list[dict]:
-    """p99 of Allocator.step for newton and osqp (energy), from the latency table."""
+    """p99 of Allocator.step for newton and dual (energy), from the latency table."""
     out = []
-    for backend in ("newton", "osqp"):
+    for backend in ("newton", "dual"):
         name = f"step_p99_{backend}_ms"
         desc = f"p99 of Allocator.step ({backend}, energy) in ms, paper robot"
         row = next((r for r in rows if r["backend"] == backend and r["criterion"] == "energy"), None)
@@ -415,12 +557,21 @@ def run(cfg, paper: Paper, log) -> dict:
     for r in rows:
         r.pop("_kept", None)
     targets = []
-    for label, fn, steps in (("step_vs_bare_osqp", step_vs_bare_osqp, cfg.compare_steps),
+    for label, fn, steps in (("step_vs_bare_daqp", step_vs_bare_daqp, cfg.compare_steps),
+                             ("step_vs_cvxpygen", step_vs_cvxpygen, cfg.compare_steps),
+                             ("batch_allocations_per_s", batch_allocations, cfg.steps),
                              ("osqp_overhead", osqp_overhead, cfg.one_shot_steps),
                              ("naive_cvxpy_speedup", naive_cvxpy, cfg.naive_steps)):
         log(f"target {label}: {steps} steps side by side")
-        t = fn(paper, steps)
+        t = fn(paper, steps, not cfg.quick) if fn is step_vs_cvxpygen else fn(paper, steps)
         targets.append(t)
+        if t["value"] is None:
+            log(f"  not measured: {t.get('not_measured')}")
+            continue
+        if label == "batch_allocations_per_s":
+            log(f"  {t['value']:.0f} allocations/s (goal {t['op']} {t['goal']:g}); one by one "
+                f"{t['one_by_one_per_s']:.0f}/s")
+            continue
         log(f"  {t['ours']} {_ms(t['ours_median_ms'])} ms [p99 {_ms(t['ours_p99_ms'])}] vs {t['reference']} "
             f"{_ms(t['reference_median_ms'])} ms [p99 {_ms(t['reference_p99_ms'])}]: {t['value']:.3g} "
             f"(goal {t['op']} {t['goal']:g})")

@@ -15,6 +15,7 @@ from allocator.robot import build_robot
 from allocator.trajectory import trajectory_states
 
 from .bench_inprocess import step_latency
+from .benchtools import not_measured, target
 
 DEFAULT_WHEELS = (2, 4, 8, 16, 32)
 
@@ -72,7 +73,25 @@ def run(cfg, log) -> dict:
         pts = [(r["wheels"], r["median_ms"]) for r in out["results"]
                if r["backend"] == backend and r["median_ms"] and r["errors"] == 0]
         out["growth"][backend] = growth(pts)
+    out["targets"] = [dual_scaling_target(out)]
     return out
+
+
+def dual_scaling_target(section: dict) -> dict:
+    """`dual_scaling_factor`: the largest over the smallest median of the dual backend's step across the wheel
+    counts measured (issue 29: flat to within 2x from 2 to 32 casters)."""
+    desc = "dual's Allocator.step median, largest / smallest over the scaling section's wheel counts"
+    rows = sorted((r for r in section["results"] if r["backend"] == "dual" and r["median_ms"] and not r["errors"]),
+                  key=lambda r: r["wheels"])
+    if len(rows) < 2:
+        return not_measured("dual_scaling_factor", "dual not measured at two wheel counts or more (--backends, "
+                            "--wheels)", desc)
+    top = max(rows, key=lambda r: r["median_ms"])
+    low = min(rows, key=lambda r: r["median_ms"])
+    return target("dual_scaling_factor", top["median_ms"] / low["median_ms"], desc,
+                  ours=(f"dual at n={top['wheels']}", top), reference=(f"dual at n={low['wheels']}", low),
+                  method=f"The scaling section's dual rows (energy, warm, paper trajectory on regular polygons), "
+                         f"n = {[r['wheels'] for r in rows]}", medians_ms={r["wheels"]: r["median_ms"] for r in rows})
 
 
 def plot(section: dict, path: str) -> str:

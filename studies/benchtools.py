@@ -61,12 +61,15 @@ def side_by_side(calls: dict[str, Callable[[int], object]], items: Sequence[int]
 # --- targets ---------------------------------------------------------------------------------------------
 # issue 11's speed targets measured by the built-in sections: name -> (op, goal)
 GOALS = {
-    "step_vs_bare_osqp": ("<=", 1.2),
-    "naive_cvxpy_speedup": (">=", 100.0),
+    "step_vs_bare_daqp": ("<=", 1.0),  # issue 29 (replaces issue 11's step_vs_bare_osqp)
+    "step_vs_cvxpygen": ("<=", 0.5),
+    "naive_cvxpy_speedup": (">=", 300.0),  # issue 29 (issue 11: 100)
     "osqp_overhead": ("<=", 1.5),
     "step_p99_newton_ms": ("<=", 1.0),  # a 1 kHz control loop
-    "step_p99_osqp_ms": ("<=", 1.0),
-    "http_vs_healthz_p50": ("<=", 1.3),
+    "step_p99_dual_ms": ("<=", 0.1),  # issue 29 (replaces step_p99_osqp_ms)
+    "batch_allocations_per_s": (">=", 200_000.0),
+    "dual_scaling_factor": ("<=", 2.0),  # max / min median of the dual's step from 2 to 32 casters
+    "http_vs_naive_fastapi": ("<=", 1.0),  # issue 29 (replaces http_vs_healthz_p50)
     "batch_vs_inprocess": ("<=", 1.5),
 }
 

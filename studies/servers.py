@@ -41,7 +41,9 @@ class Server:
     """A uvicorn server of api.app:app as a subprocess; `url`, `pid`, `cpu_seconds`; stopped by its PID on
     exit (SIGINT: uvicorn shuts down gracefully, pyinstrument writes its report)."""
 
-    def __init__(self, env: dict | None = None, workers: int = 1, profile_path: str | None = None) -> None:
+    def __init__(self, env: dict | None = None, workers: int = 1, profile_path: str | None = None,
+                 app: str = "api.app:app") -> None:
+        self.app = app  # the ASGI application uvicorn serves (a benchmark's reference app: studies.naive_app)
         self.env = dict(env or {})
         self.workers = workers
         self.profile_path = profile_path
@@ -59,7 +61,7 @@ class Server:
         if self.profile_path:
             cmd += ["-m", "pyinstrument", "-r", "json", "-o", self.profile_path, "--interval", "0.0002",
                     "--use-timing-thread"]
-        cmd += ["-m", "uvicorn", "api.app:app", "--host", "127.0.0.1", "--port", str(port), "--workers",
+        cmd += ["-m", "uvicorn", self.app, "--host", "127.0.0.1", "--port", str(port), "--workers",
                 str(self.workers), "--log-level", "warning", "--no-access-log"]
         return cmd
 

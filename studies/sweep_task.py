@@ -137,9 +137,11 @@ def _trapezoid(y, t):
 
 
 def run_trajectory(params: dict, resources: dict | None = None) -> dict:
-    """Step one Allocator over the task's trajectory; the row's metrics (and the per-step series under
-    '_series' for in-process checks)."""
+    """Step one Allocator over the task's trajectory (all at once by Allocator.step_batch where the backend
+    solves batches: the dual backend); the row's metrics (and the per-step series under '_series' for
+    in-process checks)."""
     from allocator import Allocator, BackendFailure
+    from allocator.energy import power_split
     from allocator.schemes import scheme1, scheme2
 
     robot = robot_for(params["robot"])
@@ -153,7 +155,22 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
     unalloc = np.zeros(T)
     saturated = fallback_steps = unconverged = 0
     solve_ms, iters, have_iters = 0.0, 0, False
-    for k in range(T):
+    batch = None
+    if alloc.solves_batches:  # the trajectory's states at once (their optima do not depend on the order)
+        try:
+            batch = alloc.step_batch(st.steering, st.wrench, st.joint_velocity)
+        except BackendFailure:
+            if not fallbacks:
+                raise
+    if batch is not None:
+        tau[:], lower[:], upper[:] = batch.torques, batch.lower, batch.upper
+        power[:] = [power_split(t, q, robot.kappa_a, robot.kappa_b).total for t, q in zip(tau, st.joint_velocity)]
+        solve_ms = batch.solve_time_ms
+        iters, have_iters = int(batch.iterations[batch.iterations >= 0].sum()), bool((batch.iterations >= 0).any())
+        hit = batch.status == "saturated"
+        saturated = int(hit.sum())
+        unalloc[hit] = np.linalg.norm(batch.unallocated_wrench[hit], axis=1)
+    for k in range(T if batch is None else 0):
         phi, F, qd = st.steering[k], st.wrench[k], st.joint_velocity[k]
         try:
             res = alloc.step(phi, F, qd)

@@ -13,8 +13,11 @@ import pytest
 from studies import bench
 from studies.cli import main
 
-NAMED_TARGETS = {"step_vs_bare_osqp", "naive_cvxpy_speedup", "osqp_overhead", "http_vs_healthz_p50",
-                 "batch_vs_inprocess", "step_p99_newton_ms", "step_p99_osqp_ms"}
+NAMED_TARGETS = {"step_vs_bare_daqp", "naive_cvxpy_speedup", "osqp_overhead", "http_vs_naive_fastapi",
+                 "batch_vs_inprocess", "step_p99_newton_ms", "step_p99_dual_ms", "batch_allocations_per_s",
+                 "dual_scaling_factor"}
+NOT_RATIOS = {"step_p99_newton_ms", "step_p99_dual_ms", "batch_allocations_per_s", "dual_scaling_factor"}
+OPTIONAL_TARGETS = {"step_vs_cvxpygen"}  # measured where cvxpygen builds (never in --quick): else "not measured"
 TARGET_KEYS = {"name", "description", "value", "goal", "op", "met", "ours", "ours_median_ms", "ours_p99_ms",
                "reference", "reference_median_ms", "reference_p99_ms", "method", "section"}
 
@@ -43,7 +46,7 @@ def full(tmp_path_factory):
     """Every built-in section, tiny (the registered sections are other modules' to test: here, fakes)."""
     out = tmp_path_factory.mktemp("bench")
     png = out / "scaling.png"
-    rc, report, md = _run(out, "--section", ",".join(bench.BUILTIN), "--backends", "newton,osqp",
+    rc, report, md = _run(out, "--section", ",".join(bench.BUILTIN), "--backends", "newton,dual",
                           "--criteria", "energy,min_norm", "--requests", "8",
                           "--wheels", "2,4", "--profile", "never", "--plot", str(png))
     assert png.stat().st_size > 1000
@@ -55,7 +58,7 @@ def test_exit_code_and_markdown(full):
     assert rc == 0
     assert md.startswith("# Benchmarks\n\nhand-written") and md.rstrip().endswith("tail")  # outside kept
     assert "\nold\n" not in md and "### Targets" in md
-    for name in NAMED_TARGETS:
+    for name in NAMED_TARGETS | OPTIONAL_TARGETS:
         assert f"| {name} |" in md
 
 
@@ -86,25 +89,27 @@ def test_every_named_target(full):
         _positive(t["ours_p99_ms"], f"{name}.ours_p99_ms")
         assert isinstance(t["description"], str) and t["description"]
         assert isinstance(t["method"], str) and t["method"]
-        if not name.startswith("step_p99"):  # ratios: both sides
+        if name not in NOT_RATIOS:  # ratios: both sides
             assert t["reference"]
             _positive(t["reference_median_ms"], f"{name}.reference_median_ms")
             _positive(t["reference_p99_ms"], f"{name}.reference_p99_ms")
             _positive(t["value_p99"], f"{name}.value_p99")
-    assert by["step_p99_osqp_ms"]["value"] == by["step_p99_osqp_ms"]["ours_p99_ms"]
+    assert by["step_p99_dual_ms"]["value"] == by["step_p99_dual_ms"]["ours_p99_ms"]
+    assert by["step_vs_cvxpygen"]["value"] is None and "quick" in by["step_vs_cvxpygen"]["not_measured"]
     assert "setup" in by["osqp_overhead"]["method"] and "Bare = " in by["osqp_overhead"]["method"]
     naive = by["naive_cvxpy_speedup"]
-    assert naive["fastest"] in ("newton", "osqp", "daqp") and set(naive["backends"]) == {"newton", "osqp", "daqp"}
+    assert naive["fastest"] in ("dual", "osqp", "daqp") and set(naive["backends"]) == {"dual", "osqp", "daqp"}
     for b in naive["backends"].values():
         assert b["max_torque_deviation"] < 0.5  # exact against smoothed energy: close, not equal
-    assert by["step_vs_bare_osqp"]["max_torque_deviation"] < 1e-3  # the same problems
+    assert by["step_vs_bare_daqp"]["max_torque_deviation"] < 1e-6  # the same problems, both exact
+    assert by["batch_allocations_per_s"]["statuses"]
     assert by["batch_vs_inprocess"]["max_torque_deviation"] < 1e-9  # the same allocations, reset alike
 
 
 def test_inprocess(full):
     ip = full[1]["inprocess"]
     assert {(r["backend"], r["criterion"]) for r in ip["latency"]} == {
-        (b, c) for b in ("newton", "osqp") for c in ("energy", "min_norm")}
+        (b, c) for b in ("newton", "dual") for c in ("energy", "min_norm")}
     for r in ip["latency"]:
         _timing(r, f"{r['backend']}/{r['criterion']}")
         assert r["errors"] == 0, r["first_error"]
@@ -126,7 +131,7 @@ def test_inprocess(full):
 
 
 def test_cpu_latency_flag_is_recorded(tmp_path):
-    rc, report, md = _run(tmp_path, "--section", "inprocess", "--backends", "osqp", "--criteria", "energy",
+    rc, report, md = _run(tmp_path, "--section", "inprocess", "--backends", "dual", "--criteria", "energy",
                           "--profile", "never", "--cpu-latency-us", "50")
     assert rc == 0
     c = report["meta"]["cpu_latency"]
@@ -144,13 +149,14 @@ def test_http(full):
     for ep in ("allocate", "healthz"):
         assert http["concurrency_16"][ep]["failures"] == 0
         _positive(http["concurrency_16"][ep]["throughput_rps"], "throughput")
-    assert {t["name"] for t in http["targets"]} == {"http_vs_healthz_p50", "batch_vs_inprocess"}
+    assert {t["name"] for t in http["targets"]} == {"http_vs_naive_fastapi", "batch_vs_inprocess"}
+    assert http["versus_naive"]["failures"] == 0
 
 
 def test_scaling(full):
     sc = full[1]["scaling"]
     assert sc["wheels"] == [2, 4]
-    assert {(r["backend"], r["wheels"]) for r in sc["results"]} == {(b, n) for b in ("newton", "osqp") for n in (2, 4)}
+    assert {(r["backend"], r["wheels"]) for r in sc["results"]} == {(b, n) for b in ("newton", "dual") for n in (2, 4)}
     for r in sc["results"]:
         _timing(r, f"scaling {r['backend']} n={r['wheels']}")
     for g in sc["growth"].values():
@@ -189,7 +195,7 @@ def test_registered_mechanism(tmp_path, monkeypatch):
     by = {t["name"]: t for t in report["targets"]}
     assert by["fake_ratio"]["met"] is False and by["fake_ratio"]["section"] == "fake"  # 2.0 > 1.5
     assert by["fake_speedup"]["met"] is True
-    for name in NAMED_TARGETS:  # inprocess and http not run: listed, not measured
+    for name in NAMED_TARGETS | OPTIONAL_TARGETS:  # inprocess, http and scaling not run: listed, not measured
         assert by[name]["met"] is None and by[name]["value"] is None and by[name]["not_measured"]
     prof = report["profiles"]["section:fake"]
     assert set(prof["targets"]) == {"fake_ratio", "fake_speedup"}
@@ -210,12 +216,12 @@ def test_registered_error(tmp_path, monkeypatch):
 
 def test_profiles(tmp_path):
     """--profile always: one profile per code path, each naming the targets behind it."""
-    rc, report, _ = _run(tmp_path, "--section", "inprocess", "--backends", "newton,osqp", "--criteria", "energy",
+    rc, report, _ = _run(tmp_path, "--section", "inprocess", "--backends", "newton,dual", "--criteria", "energy",
                          "--profile", "always", "--profile-dir", str(tmp_path / "prof"))
     assert rc == 0
     profiles = report["profiles"]
-    assert {"step:osqp", "step:newton", "allocate:osqp"} <= set(profiles)
-    assert {"step_vs_bare_osqp", "step_p99_osqp_ms"} <= set(profiles["step:osqp"]["targets"])
+    assert {"step:dual", "step:newton", "allocate:osqp"} <= set(profiles)
+    assert {"step_vs_bare_daqp", "step_p99_dual_ms"} <= set(profiles["step:dual"]["targets"])
     fastest = next(t["fastest"] for t in report["targets"] if t["name"] == "naive_cvxpy_speedup")
     assert "naive_cvxpy_speedup" in profiles[f"step:{fastest}"]["targets"]
     for key, prof in profiles.items():
@@ -237,4 +243,4 @@ def test_render(full, tmp_path):
     path.write_text(json.dumps(full[1]))
     md = tmp_path / "out.md"
     assert main(["bench", "--render", str(path), "--markdown", str(md)]) == 0
-    assert "| step_vs_bare_osqp |" in md.read_text()
+    assert "| step_vs_bare_daqp |" in md.read_text()

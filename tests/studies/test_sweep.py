@@ -132,6 +132,23 @@ def test_serial_rows_equal_direct_allocator(tmp_path):
         assert r["steps_unconverged"] == d["steps_unconverged"]
 
 
+def test_a_dual_sweep_runs_each_trajectory_as_one_batch_with_the_stepped_answers(tmp_path):
+    """backend dual: each task's trajectory goes through Allocator.step_batch (one compiled loop); its rows equal
+    an Allocator stepped over the same states one by one here (energy 1e-9 relative, the same saturations)."""
+    from allocator import Allocator
+
+    assert Allocator("paper-4pcw", "energy", "dual").solves_batches
+    o = run_sweep(write(tmp_path, SMALL.replace('backend = "clarabel"', 'backend = "dual"')), str(tmp_path / "out"),
+                  serial=True, progress=False, quiet=True)
+    df = o.results
+    assert len(df) == 4 and df["error"].isna().all()
+    for _, r in df.iterrows():
+        d = direct(r["robot.wheels[*].offset"], r["speed"], backend="dual")
+        assert r["energy_total_J"] == pytest.approx(d["energy_total_J"], rel=1e-9)
+        assert r["util_peak_rolling"] == pytest.approx(d["util_peak_rolling"], rel=1e-9)
+        assert r["steps_saturated"] == d["steps_saturated"]
+
+
 def test_failing_task_records_error_and_the_sweep_goes_on(tmp_path):
     text = SMALL.replace('speed = [1.0, 6.0]', 'speed = [1.0]\n"robot.platform.mass" = [52.0, -1.0]')
     o = run_sweep(write(tmp_path, text), str(tmp_path / "out"), serial=True, progress=False, quiet=True)
