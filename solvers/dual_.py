@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from allocator.criteria import Criterion
+from allocator.feasibility import POLISHED
 from allocator.problem import AllocationProblem, Solution
 from solvers import dual_kernel as K
 from solvers.newton import newton_direction
@@ -21,6 +22,9 @@ from solvers.qp import accept, check_convex, classify_failure, energy_coefficien
 
 MAX_ITERATIONS = 100  # Newton steps (a warm step takes 0-2, a cold one 3-10 on the agreement corpus)
 STALL_RTOL = 1e-9  # a stalled line search is accepted when max |F - C^T tau| <= STALL_RTOL (1 + max |F|)
+# converged: max |F - C^T tau| within half the residual the shared polish leaves alone (feasibility.POLISHED), so
+# that a converged answer is handed over as it is
+RESIDUAL_RTOL = 0.5 * POLISHED
 
 
 def joint_terms(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -80,13 +84,13 @@ class DualBackend:
         C = np.ascontiguousarray(problem.C)
         start = tau.copy()
         outcome, its, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, lam,
-                                              previous is not None, tau, cap, certificate)
+                                              previous is not None, tau, cap, RESIDUAL_RTOL, certificate)
         if previous is not None and outcome in (K.NOT_CONVERGED, K.STALLED):
             # a multiplier far from this step's (after a saturated step's boundary target, say) can leave the
             # barrier joints pinned at their limits, where the Newton matrix is tiny: start again cold
             tau = start
             outcome, more, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, lam, False,
-                                                   tau, cap, certificate)
+                                                   tau, cap, RESIDUAL_RTOL, certificate)
             its += more
         info = {"outcome": K.OUTCOMES[outcome], "multiplier": lam}
         if outcome == K.INFEASIBLE:
@@ -127,7 +131,7 @@ class DualBackend:
         tau, lam = np.empty((N, m)), np.empty((N, 3))
         outcome, iterations, residual = np.empty(N, dtype=np.int64), np.empty(N, dtype=np.int64), np.empty(N)
         K.dual_solve_batch(np.ascontiguousarray(C), np.ascontiguousarray(F), qs, cs, lins, los, ups, zw, delta,
-                           MAX_ITERATIONS, tau, lam, outcome, iterations, residual)
+                           MAX_ITERATIONS, RESIDUAL_RTOL, tau, lam, outcome, iterations, residual)
         solved = outcome == K.OPTIMAL
         degenerate = degenerate_joints(qs, cs, zw, delta).any(axis=1)
         return tau, solved & ~degenerate, iterations

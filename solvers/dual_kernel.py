@@ -27,7 +27,6 @@ NOT_CONVERGED = 2  # the iteration cap
 STALLED = 3  # the line search found no ascent (floating-point resolution): the caller checks the residual
 OUTCOMES = ("optimal", "infeasible", "iteration cap reached", "stalled")
 
-RESIDUAL_RTOL = 1e-13  # converged: max |F - C^T tau| <= RESIDUAL_RTOL (1 + max|F| + capacity)
 CERTIFICATE_RTOL = 1e-9  # F^T v - sigma(C v) > CERTIFICATE_RTOL (|F^T v| + sum_j |(C v)_j| max(|l_j|, |u_j|))
 ARMIJO = 1e-4  # sufficient ascent of the line search
 LINE_SEARCH_HALVINGS = 80
@@ -224,8 +223,9 @@ def reference_curvature(C: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.nda
 @kernel
 def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
                up: np.ndarray, zw: float, delta: float, lam: np.ndarray, warm: bool, tau: np.ndarray,
-               max_iterations: int, certificate: np.ndarray) -> tuple[int, int, float]:
-    """Maximise the dual g(lambda) from lam (warm) or from one Newton step of the all-free model (cold).
+               max_iterations: int, rtol: float, certificate: np.ndarray) -> tuple[int, int, float]:
+    """Maximise the dual g(lambda) from lam (warm) or from one Newton step of the all-free model (cold), until
+    max |F - C^T tau| <= rtol (1 + max |F|).
 
     lam (3) and tau (m; read as the barrier joints' guesses) are overwritten with the last iterate; certificate
     (3) receives the Farkas direction (max |v_k| = 1) when the outcome is INFEASIBLE. Returns (outcome, iterations,
@@ -246,7 +246,7 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
             s += abs(C[j, k]) * max(abs(lo[j]), abs(up[j]))
         capacity = max(capacity, s)
     scale = 1.0 + f_max + capacity
-    tol = RESIDUAL_RTOL * scale
+    tol = rtol * (1.0 + f_max)
     m_ref = reference_curvature(C, q, c, lin, lo, up, zw, delta, D)
     if m_ref <= 0.0:
         m_ref = 1.0
@@ -302,7 +302,7 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
 
 @kernel
 def dual_solve_batch(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray,
-                     lo: np.ndarray, up: np.ndarray, zw: float, delta: float, max_iterations: int,
+                     lo: np.ndarray, up: np.ndarray, zw: float, delta: float, max_iterations: int, rtol: float,
                      tau: np.ndarray, lam: np.ndarray, outcome: np.ndarray, iterations: np.ndarray,
                      residual: np.ndarray) -> None:
     """dual_solve for N independent problems (C: N x m x 3; F: N x 3; q, c, lin, lo, up: N x m), each from a
@@ -312,7 +312,7 @@ def dual_solve_batch(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray,
         for j in range(C.shape[1]):
             tau[k, j] = 0.5 * (lo[k, j] + up[k, j])
         o, its, r = dual_solve(C[k], F[k], q[k], c[k], lin[k], lo[k], up[k], zw, delta, lam[k], False, tau[k],
-                               max_iterations, certificate)
+                               max_iterations, rtol, certificate)
         outcome[k] = o
         iterations[k] = its
         residual[k] = r

@@ -52,7 +52,9 @@ BUILTIN_TARGETS = {
 }
 # the code path profiled behind a missed built-in target (several targets share one; see run_profiles)
 PROFILED = {"step_vs_bare_daqp": "step:dual", "step_p99_dual_ms": "step:dual", "step_p99_newton_ms": "step:newton",
-            "osqp_overhead": "allocate:osqp", "http_vs_naive_fastapi": "server", "batch_vs_inprocess": "server"}
+            "osqp_overhead": "allocate:osqp", "http_vs_naive_fastapi": "server", "batch_vs_inprocess": "server",
+            # not profiled: a batch is one compiled call, the scaling factor a comparison of latency rows
+            "batch_allocations_per_s": None, "dual_scaling_factor": None, "step_vs_cvxpygen": "step:dual"}
 DEFAULT_WHEELS = (2, 4, 8, 16, 32)
 
 
@@ -205,6 +207,8 @@ def run_profiles(cfg: Config, report: dict, paper, log) -> dict:
             path = f"step:{t['fastest']}"
         elif t["name"] in PROFILED:
             path = PROFILED[t["name"]]
+            if path is None:
+                continue
         else:
             path = f"section:{t['section']}"
         wanted.setdefault(path, []).append(t["name"])

@@ -178,7 +178,7 @@ def test_the_compiled_kernel_is_the_python_one():
         out = []
         for fn in (K.dual_solve, K.dual_solve.py_func):
             lam, tau, cert = np.zeros(3), 0.5 * (p.lower + p.upper), np.zeros(3)
-            o, _, _ = fn(p.C, p.wrench, q, c, lin, p.lower, p.upper, zw, delta, lam, False, tau, 100, cert)
+            o, _, _ = fn(p.C, p.wrench, q, c, lin, p.lower, p.upper, zw, delta, lam, False, tau, 100, 5e-13, cert)
             out.append((o, tau))
         assert out[0][0] == out[1][0]
         np.testing.assert_allclose(out[0][1], out[1][1], atol=1e-10)
