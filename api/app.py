@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import secrets
 import time
+from collections.abc import AsyncIterator
 
 import anyio
 from fastapi import Depends, FastAPI
@@ -20,20 +22,21 @@ from .errors import error_body
 from .metrics import Metrics, MetricsMiddleware
 from .models import BatchRequest, validate_json
 from .origin import OriginGate
-from .routers import allocate, backends, explain, health, robots, stream, ui
+from .routers import allocate, backends, docs, explain, health, robots, stream, ui
 from .routers import metrics as metrics_router
 from .routers.common import require_token
 from .service import AllocatorPool, RobotCache, installed_backends
 from .settings import Settings
 
 log = logging.getLogger("api")
+PROCESS_START_TIMEOUT = 120.0  # s the server waits at start-up for its solve processes (their imports)
 
-DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (SPEC section 6).
+DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (docs/spec.md section 6).
 
 POST a wrench and the robot's state, get the joint torques. Choose the criterion and the backend per
 request; `GET /v1/backends` lists them. Every error is JSON naming the field or the backend at fault.
 The HTTP endpoints keep no per-client state: the warm start travels with the request. The WebSocket
-`/v1/stream` (SPEC section 8, see docs/api.md) is the stateful exception: each connection owns one
+`/v1/stream` (docs/spec.md section 8, see docs/api.md) is the stateful exception: each connection owns one
 Allocator and carries its warm start from step to step.
 """
 
@@ -162,10 +165,27 @@ def _document_names(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema
 
 
+@contextlib.asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """The solve processes start with the server, which answers once they are ready (so that the first
+    CPU-heavy request does not wait for their imports), and stop with it."""
+    processes = app.state.admission.processes
+    if processes is not None and not await processes.wait_ready(PROCESS_START_TIMEOUT):
+        log.warning("the solve processes were not ready within %s s; serving anyway (CPU-heavy requests wait "
+                    "for them)", PROCESS_START_TIMEOUT)
+    try:
+        yield
+    finally:
+        if processes is not None:
+            processes.close()
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new application with these settings (default: read from the environment)."""
     settings = settings or Settings()
-    app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION)
+    # /docs and /redoc from the package's own files (api/routers/docs.py), not FastAPI's CDN pages
+    app = FastAPI(title="pcw-allocator", version=allocator.__version__, description=DESCRIPTION, docs_url=None,
+                  redoc_url=None, lifespan=_lifespan)
     app.state.settings = settings
     app.state.robots = RobotCache()
     app.state.pool = AllocatorPool(settings.allocator_cache)
@@ -175,6 +195,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.metrics = Metrics(app.state.pool)
     errors.install(app)
     app.include_router(health.router)
+    app.include_router(docs.router)
+    app.mount(docs.PREFIX, docs.static_files(), name="docs-static")
     # the bearer scheme appears in the OpenAPI schema (and is enforced) only when a token is set
     v1 = [Depends(require_token)] if settings.token else []
     templates = [getattr(r, "path", "") for r in app.routes if isinstance(getattr(r, "path", None), str)]  # /docs

@@ -2,7 +2,7 @@
 
 Allocators are built once per (robot, criterion, backend, options) and kept in a bounded pool
 (`AllocatorPool`); a request borrows one, resets it (so that nothing of an earlier client's request is
-carried over: SPEC's "the service keeps no per-client state"), steps it, and gives it back. Every check is
+carried over: the spec's "the service keeps no per-client state"), steps it, and gives it back. Every check is
 the library's: its `AllocationInputError` names the field, and is mapped by class to a 422 naming the field
 of the request; `BackendFailure` to 502; `TimeLimitReached` to 503.
 """
@@ -29,6 +29,7 @@ from allocator import (
     installed_backends,
     load_robot,
 )
+from allocator.interface import step_limits
 
 from .errors import BackendError, InputError, ServiceError, TimeLimitError
 from .models import AllocateRequest, BatchRequest, State, StreamConfig
@@ -178,9 +179,12 @@ def build_allocator(req: StreamConfig, cache: RobotCache, settings: Settings) ->
     budget = backend_budget(settings.solve_time_limit)
     opts["time_limit"] = min(opts.get("time_limit", budget), budget)
     try:
-        return Allocator(robot, criterion, backend, failed_joints=failed, **opts)
+        alloc = Allocator(robot, criterion, backend, failed_joints=failed, **opts)
+        if req.limits is not None:  # every step would use them: checked now (lengths, lower <= upper), once
+            step_limits(alloc.robot, _limits(req), None)
     except (AllocationInputError, BackendFailure) as e:
         raise service_error(e, backend=backend) from None
+    return alloc
 
 
 @contextmanager

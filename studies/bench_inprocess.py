@@ -207,6 +207,11 @@ def step_vs_cvxpygen(paper: Paper, steps: int, build: bool = True) -> dict:
     if not build:
         return not_measured("step_vs_cvxpygen", "not built in a --quick run (code generation and compilation "
                             "take minutes)", desc)
+    import importlib.util
+
+    from allocator.extras import missing_message
+    if importlib.util.find_spec("cvxpygen") is None:
+        return not_measured("step_vs_cvxpygen", missing_message("cvxpygen", "step_vs_cvxpygen"), desc)
     try:
         solve = cvxpygen_solver(paper.robot)
     except Exception as exc:  # noqa: BLE001 - optional: any failure to generate or build is reported
