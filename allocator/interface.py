@@ -417,6 +417,11 @@ class Allocator:
         robot = self.robot
         C, F, phi, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
         N, m = F.shape[0], robot.m
+        joint_qd = qd  # what each state's own step takes
+        gear = robot.transmission
+        if gear is not None:  # every state's motor problem (Eq. G3): C_m = G C, q_dot_m = G q_dot
+            C = gear.block @ C
+            qd = None if qd is None else qd @ gear.block.T
         lower, upper = robot.static_limits
         whole = getattr(self._backend, "solve_batch", None)
         if whole is None or robot.traction_model != "box" or self.failed_joints or not self._static_free \
@@ -433,8 +438,8 @@ class Allocator:
         def step(k: int) -> AllocationResult:
             try:
                 return run(self._backend, self.spec.name, _problem(
-                    robot, self._criterion, self.options, phi[k], F[k], None if qd is None else qd[k], None, None,
-                    None, self.failed_joints))
+                    robot, self._criterion, self.options, phi[k], F[k], None if joint_qd is None else joint_qd[k], None,
+                    None, None, self.failed_joints))
             except BackendFailure as e:
                 e.item = k
                 raise

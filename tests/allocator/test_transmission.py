@@ -284,3 +284,27 @@ def test_failed_joints_and_saturation_flags_are_the_motors():
     big = allocate(robot, PHI, [500.0, 0.0, 0.0], backend="clarabel")
     flags = big.joint_saturation
     assert np.array_equal(flags != 0, (np.isclose(big.torques, big.lower) | np.isclose(big.torques, big.upper)))
+
+
+@pytest.mark.parametrize("backend", ["dual", "osqp"])
+def test_step_batch_on_the_motors_equals_step(backend):
+    """Allocator.step_batch (the dual backend's compiled loop, or each state's step) on a coupled robot: the
+    same motor torques as `step` state by state, and residuals of the motors' statics C_m^T tau_m = F."""
+    from allocator import installed_backends
+    if backend not in installed_backends():
+        pytest.skip(f"{backend} not installed")
+    robot = _robot([COUPLED] * 4, motor=MOTOR)
+    rng = np.random.default_rng(9)
+    N = 12
+    phi = rng.uniform(-np.pi, np.pi, (N, 4))
+    F = rng.normal(size=(N, 3)) * [10, 10, 3]
+    twist = rng.normal(size=(N, 3)) * 0.4
+    alloc = Allocator(robot, "energy", backend)
+    batch = alloc.step_batch(phi, F, twist=twist)
+    G = _gears([COUPLED_G] * 4)
+    for k in range(N):
+        one = Allocator(robot, "energy", backend).step(phi[k], F[k], twist=twist[k])
+        assert batch.status[k] == one.status
+        np.testing.assert_allclose(batch.torques[k], one.torques, atol=1e-7)
+        assert batch.wrench_residual[k] == pytest.approx(
+            np.abs((G @ robot.constraint_matrix(phi[k])).T @ batch.torques[k] - F[k]).max(), abs=1e-12)
