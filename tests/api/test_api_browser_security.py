@@ -62,6 +62,7 @@ def test_a_hostile_origin_cannot_post_and_gets_no_cors_headers(server):
     assert same.status_code == 200 and "access-control-allow-origin" not in same.headers  # same origin: no CORS
 
 
+@pytest.mark.slow  # a server of its own (PCW_ALLOWED_ORIGINS)
 def test_the_allow_list_admits_its_origins_and_only_them(start_server):
     good = "http://good.example:8080"
     s = start_server({"PCW_ALLOWED_ORIGINS": f" {good}, https://other.example "})

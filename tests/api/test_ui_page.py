@@ -187,6 +187,7 @@ def test_a_bad_robot_description_shows_the_fields_error_and_the_page_goes_on(tab
     assert len(tab.torques()) == 8
 
 
+@pytest.mark.slow  # ~10 s: the whole dash through two streams, then 71 chained steps solved again here
 def test_the_dash_mission_plays_to_its_end_with_the_energy_of_chained_steps(tab, server, shots):
     tab.choose("#backend", "clarabel")
     tab.choose("#traction", "circle")
