@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import httpx
 import numpy as np
-from test_ui_page import Page, browser, shots  # noqa: F401  (the page's fixtures: one browser, the screenshots)
+from test_ui_page import Page, shots  # noqa: F401  (the page's tab helper and screenshots; `browser`: tests/conftest.py)
 
 
-def test_a_coupled_robot_shows_motor_torques_equal_to_allocate(browser, server, shots):  # noqa: F811
+def test_a_coupled_robot_shows_motor_torques_equal_to_allocate(browser, server, shots):  # noqa: F811  (shots: the imported fixture)
     tab = Page(browser, server.url)
     try:
         tab.page.goto(server.url + "/ui")
