@@ -509,8 +509,29 @@ def format_table(res: dict) -> str:
         lines.append(f"{key:<36} total {c['energy_total_percent']:+7.2f} %  loss {c['energy_loss_percent']:+7.2f} %"
                      f"  peak+ {c['peak_positive_percent']:+7.2f} %  peak- {c['peak_negative_percent']:+7.2f} %")
     lines.append("paper: total -9.3 %, peak+ -11 %, peak- -6 %")
+    lines.append(WHY["table2"])
+    lines.append(WHY["comparison"])
+    lines.append(WHY["fig10"] if not any(v["steps_over_limit"] for v in res["schemes"].values()) else WHY["fig10_k"])
     if res["iterations"]:
         ours = ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} n/a" for k, v in res["iterations"].items())
         lines.append(f"GPM iterations per step (ours): {ours}; paper: all_ones 79.24, pseudo_inverse 19.57, "
                      f"warm_start 4.86")
+        lines.append(WHY["table3"])
     return "\n".join(lines)
+
+
+# beside each of the paper's results that this run cannot reach: one line on why, and where to read more
+WHY = {
+    "table2": "  why ours are ~290x smaller (J): the paper's trajectory at k = 1 needs at most ~2.3 N of a 72 kg "
+              "robot, a mean of 0.38 W, not the paper's 110 W; docs/reproduction.md, \"Why our energies are 290 times "
+              "smaller\"",
+    "comparison": "  why the savings differ from -9.3 %: at torques of a few hundredths of a N m the loss "
+                  "kappa_a |tau| dominates and the schemes are near the optimum; docs/reproduction.md, \"Which of "
+                  "the paper's claims hold in our model\" and the sensitivity study",
+    "fig10": "  why no scheme exceeds the limits here (the paper's Fig. 10): the peak torque at k = 1 is ~166x below "
+             "5.3 N m; run --speed 13 for Fig. 10's situation (docs/reproduction.md, \"k = 13\")",
+    "fig10_k": "  the schemes exceed the limits on the steps counted above, the optimised torques do not "
+               "(Fig. 10's claim; docs/reproduction.md, \"k = 13\")",
+    "table3": "  why the iteration counts differ from Table 3: the paper gives no stopping rule; ours are at the "
+              "tolerance used (docs/reproduction.md, \"Table 3: mean GPM iterations per step\")",
+}
