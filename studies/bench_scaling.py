@@ -82,13 +82,21 @@ def plot(section: dict, path: str) -> str:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(9.0, 5.0), dpi=120)
     backends = sorted({r["backend"] for r in section["results"]}, key=lambda b: (b.startswith("qpsolvers:"), b))
-    colors = plt.get_cmap("tab20").colors
-    for i, b in enumerate(backends):
+    # one hue and marker per solver (osqp and qpsolvers:osqp share them); the qpsolvers route dashed, with
+    # open markers: 14 lines told apart by hue, marker and line style, and labelled at their right end too
+    solvers = sorted({b.split(":", 1)[-1] for b in backends})
+    colors, markers = plt.get_cmap("tab10").colors, "os^Dv<>pPX*h"
+    style = {name: (colors[i % len(colors)], markers[i % len(markers)]) for i, name in enumerate(solvers)}
+    for b in backends:
         rows = sorted((r for r in section["results"] if r["backend"] == b and r["median_ms"]),
                       key=lambda r: r["wheels"])
         if rows:
-            ax.plot([r["wheels"] for r in rows], [r["median_ms"] for r in rows], marker="o", ms=4, lw=1.6,
-                    ls="--" if b.startswith("qpsolvers:") else "-", color=colors[i % len(colors)], label=b)
+            color, marker = style[b.split(":", 1)[-1]]
+            via = b.startswith("qpsolvers:")
+            ax.plot([r["wheels"] for r in rows], [r["median_ms"] for r in rows], marker=marker, ms=5, lw=1.6,
+                    ls="--" if via else "-", color=color, mfc="white" if via else color, label=b)
+            ax.annotate(b, (rows[-1]["wheels"], rows[-1]["median_ms"]), xytext=(4, 0), textcoords="offset points",
+                        fontsize=6.5, color=color, va="center")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xticks(section["wheels"])
@@ -97,7 +105,9 @@ def plot(section: dict, path: str) -> str:
     ax.set_ylabel("median time per Allocator.step [ms]")
     ax.set_title("Allocation cost against robot size (energy criterion, warm-started, paper trajectory)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_xlim(min(section["wheels"]) / 1.15, max(section["wheels"]) * 2.0)  # room for the end labels
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="backend (dashed: via qpsolvers)",
+              title_fontsize=8)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -77,24 +77,56 @@ def _plt():
     return plt
 
 
+# readable axis labels of the usual sweep keys and metrics (unit in brackets); others: label()
+LABELS = {"speed": "speed factor k (t -> k t)", "energy_total_J": "total exact energy [J]",
+          "energy_loss_J": "motor loss [J]", "energy_output_J": "mechanical output [J]",
+          "util_peak": "peak torque-limit utilisation |tau| / limit", "delta": "smoothing width delta [N m]"}
+UNITS = {"x": "m", "y": "m", "radius": "m", "offset": "m", "mass": "kg", "inertia": "kg m^2", "com_height": "m",
+         "rolling_torque": "N m", "steering_torque": "N m", "mu": "-"}
+NAMES = {"offset": "caster offset b", "radius": "wheel radius r"}
+
+
+def label(key: str) -> str:
+    """An axis label for a sweep key or metric: 'robot.wheels[*].offset' -> 'caster offset b, every wheel [m]'."""
+    if key in LABELS:
+        return LABELS[key]
+    last = key.rsplit(".", 1)[-1]
+    where = key[:-len(last)].rstrip(".").removeprefix("robot.").replace("wheels[*]", "every wheel")
+    name = NAMES.get(last, last.replace("_", " "))
+    unit = UNITS.get(last) or next((u for s, u in (("_J", "J"), ("_W", "W"), ("_ms", "ms"), ("_s", "s"))
+                                    if key.endswith(s)), None)
+    return f"{name}{', ' + where if where else ''}" + (f" [{unit}]" if unit else "")
+
+
+GROUP_KEYS = ("mission", "scenario", "trajectory", "speed")  # what a Pareto plot must tell apart
+
+
 def pareto_figure(df, path: str, title: str = "") -> None:
     plt = _plt()
     ok = df[df["error"].isna()] if "error" in df else df
-    x, y = ok["util_peak"].to_numpy(float), ok["energy_total_J"].to_numpy(float)
-    front = pareto_mask(y, x)
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    ax.scatter(x[~front], y[~front], s=14, color="tab:blue", alpha=0.7, label="design")
-    order = np.argsort(x[front])
-    ax.plot(x[front][order], y[front][order], "o-", color="tab:red", ms=5, lw=1.2, label="Pareto front")
-    if len(y) and np.nanmin(y) > 0 and np.nanmax(y) / np.nanmin(y) > 20:
+    group = next((k for k in GROUP_KEYS if k in ok and ok[k].nunique() > 1), None)
+    groups = [(None, ok)] if group is None else [(v, ok[ok[group] == v]) for v in sorted(ok[group].unique())]
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    colors = plt.get_cmap("tab10").colors
+    ally = ok["energy_total_J"].to_numpy(float)
+    for k, (value, part) in enumerate(groups):
+        x, y = part["util_peak"].to_numpy(float), part["energy_total_J"].to_numpy(float)
+        front = pareto_mask(y, x)  # each mission's own front: designs are compared within a mission
+        c = colors[k % len(colors)]
+        name = "" if group is None else f"{'k' if group == 'speed' else group} = {_fmt(value)}: "
+        ax.scatter(x[~front], y[~front], s=14, color=c, alpha=0.5, label=f"{name}design")
+        order = np.argsort(x[front])
+        ax.plot(x[front][order], y[front][order], "o-", color=c if group else "tab:red", ms=5, lw=1.2,
+                label=f"{name}Pareto front")
+    if len(ally) and np.nanmin(ally) > 0 and np.nanmax(ally) / np.nanmin(ally) > 20:
         ax.set_yscale("log")
-    ax.set_xlabel("peak torque-limit utilisation |tau| / limit")
-    ax.set_ylabel("total exact energy [J]")
+    ax.set_xlabel(label("util_peak") + " [-]")
+    ax.set_ylabel(label("energy_total_J"))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title or "energy against peak utilisation", fontsize=10)
+    ax.legend(fontsize=7)
+    ax.set_title(title or "energy against peak utilisation" + (f", per {group}" if group else ""), fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
@@ -104,7 +136,7 @@ def heatmap_figure(df, a: str, b: str, metric: str, path: str) -> None:
     plt = _plt()
     ok = df[df["error"].isna()] if "error" in df else df
     table = pd.pivot_table(ok, values=metric, index=b, columns=a, aggfunc="mean")
-    fig, ax = plt.subplots(figsize=(1.2 * max(4, table.shape[1]) + 1.5, 0.6 * max(4, table.shape[0]) + 1.2))
+    fig, ax = plt.subplots(figsize=(1.2 * max(4, table.shape[1]) + 2.5, 0.6 * max(4, table.shape[0]) + 1.6))
     im = ax.imshow(table.to_numpy(float), origin="lower", aspect="auto", cmap="viridis")
     ax.set_xticks(range(table.shape[1]), [_fmt(v) for v in table.columns], fontsize=8, rotation=30)
     ax.set_yticks(range(table.shape[0]), [_fmt(v) for v in table.index], fontsize=8)
@@ -113,11 +145,14 @@ def heatmap_figure(df, a: str, b: str, metric: str, path: str) -> None:
             v = table.iat[i, j]
             if np.isfinite(v):
                 ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=7, color="w")
-    ax.set_xlabel(a)
-    ax.set_ylabel(b)
-    fig.colorbar(im, ax=ax, label=metric + (" (mean over the other parameters)" if len(ok) > table.size else ""))
+    ax.set_xlabel(label(a))
+    ax.set_ylabel(label(b))
+    mean = "\n(mean over the other parameters)" if len(ok) > table.size else ""
+    fig.colorbar(im, ax=ax).set_label(label(metric) + mean, fontsize=8)
+    ax.set_title(f"{label(metric).split(' [')[0]} by {NAMES.get(a.rsplit('.', 1)[-1], a)} and "
+                 f"{NAMES.get(b.rsplit('.', 1)[-1], b)}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
