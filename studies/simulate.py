@@ -16,10 +16,10 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
+MAX_GAIN_PERIOD = 0.25  # the PD's natural frequency times the control period (measured: 1.0 diverges)
 TARGETS = {"twin_tracking_rms_mm": 1.0, "twin_energy_prediction_error": 0.01}  # paper mission, rigid feed-forward
 ALLOCATORS = {  # the side-by-side study: name -> (label, criterion or scheme, backend, options)
     "scheme1": ("Scheme 1 (Eq. 28)", "scheme1", None, {}),
@@ -48,13 +48,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="cut the mission to this many seconds")
     parser.add_argument("--mu", type=float, default=None, help="the floor's friction coefficient (default: "
                         "the robot's traction mu, else its rolling Coulomb coefficient)")
-    parser.add_argument("--out", default=None, help="output folder (default: a new ./simulate-<time> folder)")
     parser.add_argument("--mcap", default=None, help="also record the run as MCAP (docs/mcap.md) to this file")
     parser.add_argument("--compare", action="store_true", help="the side-by-side study (docs/twin.md)")
     parser.add_argument("--no-animation", action="store_true", help="no GIF/MP4")
-    parser.add_argument("--update-docs", action="store_true",
-                        help="write the figures to docs/figures and the study's numbers to docs/results/twin.json")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from .outputs import add_arguments
+
+    add_arguments(parser, "simulate", docs="docs/figures/twin_*.png and, with --compare, "
+                  "docs/results/twin_compare_<mission>.json")
 
 
 # --- building the pieces ------------------------------------------------------------------------------------
@@ -98,6 +99,11 @@ def settings_for(args):
         raise ValueError(f"--rate: the physics runs at >= 1000 Hz, got {args.rate:g}")
     if not args.control_rate > 0 or args.control_rate > args.rate:
         raise ValueError("--control-rate: must be > 0 and at most --rate")
+    if not args.gain > 0 or args.gain / args.control_rate > MAX_GAIN_PERIOD:
+        # a sampled PD with its torques held over the period: stable with margin only well below omega T = 1
+        raise ValueError(f"--gain: must be > 0 and at most {MAX_GAIN_PERIOD:g} x --control-rate "
+                         f"({MAX_GAIN_PERIOD * args.control_rate:g} rad/s at {args.control_rate:g} Hz), "
+                         f"got {args.gain:g}")
     return ContactSettings(timestep=1.0 / args.rate, friction=args.mu)
 
 
@@ -126,7 +132,7 @@ def run_one(robot, mission, make_allocate, ff_kind, settings, *, control_rate=10
                    control_period=1.0 / control_rate, duration=total, on_tick=on_tick, progress=advance)
     wall = time.perf_counter() - t0
     bar.close()
-    predicted = predicted_energy(model, tr, make_allocate(), step=min(0.01, 1.0 / control_rate),
+    predicted = predicted_energy(model, tr, make_allocate(), step=1.0 / control_rate,
                                  duration=total) if predict else None
     out = summary(run, predicted)
     out.update(feedforward=getattr(model, "dynamics", "paper"), wall_s=wall, _run=run)
@@ -187,13 +193,6 @@ def print_summary(label: str, r: dict) -> None:
 
 
 # --- the command ----------------------------------------------------------------------------------------------
-def out_dir(args) -> Path:
-    out = Path(args.out) if args.out else Path.cwd() / f"simulate-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"simulate: writing to {out}", file=sys.stderr)
-    return out
-
-
 def run(args) -> int:
     try:
         import twin  # noqa: F401
@@ -208,7 +207,10 @@ def run(args) -> int:
     m = make_mission(args.mission, args.speed)
     robot = plant_robot(m, args.robot)
     settings = settings_for(args)
-    out = out_dir(args)
+    from .outputs import out_dir, refuse_partial
+
+    refuse_partial(args, "--duration cuts the mission" if args.duration is not None else None)
+    out = out_dir(args, "simulate")
     if args.compare:
         from .simulate_compare import compare
 
@@ -240,14 +242,19 @@ def run(args) -> int:
     result.update(mission=m.name, mission_title=m.title, robot=robot.name, backend=args.backend,
                   criterion=args.criterion, allocation="stream" if args.stream else "in process")
     print_summary(f"{m.name} ({args.backend}/{args.criterion})", result)
+    from .outputs import publish, updating_docs
     from .simulate_figures import animation, run_figure
 
-    figures = Path("docs/figures") if args.update_docs else out
-    paths = [run_figure(result["_run"], m.title, figures / f"twin_{m.name}.png")]
+    paths = [run_figure(result["_run"], m.title, out / f"twin_{m.name}.png")]
+    if updating_docs(args):
+        paths.append(publish(paths[0], "figures", f"twin_{m.name}.png"))
     if not args.no_animation:
         paths.append(animation(result["_run"], m.title, out / f"twin_{m.name}"))
+        if updating_docs(args):
+            paths.append(publish(paths[-1], "figures", paths[-1].name))
     report = public(result)
-    if m.name == "paper" and report["feedforward"] == "rigid" and report["energy"]["prediction_error"] is not None:
+    measured = report["energy"]["prediction_error"] is not None
+    if m.name.startswith("paper") and report["feedforward"] == "rigid" and measured:
         report["targets"] = {
             "twin_tracking_rms_mm": {"value": report["tracking"]["position_rms_mm"],
                                      "target": TARGETS["twin_tracking_rms_mm"]},
