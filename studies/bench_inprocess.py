@@ -265,8 +265,9 @@ def cvxpygen_solver(robot):
     cc = cp.Parameter(m, name="c", nonneg=True)
     lin = cp.Parameter(m, name="lin")
     tau, t = cp.Variable(m, name="tau"), cp.Variable(m, name="t")
-    # the exact energy (delta = 0), SPEC section 4: kappa_b tau^2 + c |tau| + (qd / 2) tau, c = kappa_a + |qd| / 2,
-    # with t >= |tau| (the lifting of solvers.qp); DPP: the parameters multiply variables linearly
+    # the exact energy (delta = 0), docs/spec.md section 4: kappa_b tau^2 + c |tau| + (qd / 2) tau,
+    # c = kappa_a + |qd| / 2, with t >= |tau| (the lifting of solvers.qp); DPP: the parameters multiply
+    # variables linearly
     objective = cp.sum(cp.multiply(robot.kappa_b, cp.square(tau))) + cc @ t + lin @ tau
     cons = [CT @ tau == F, tau >= lo, tau <= up, t >= tau, t >= -tau]
     problem = cp.Problem(cp.Minimize(objective), cons)

@@ -7,7 +7,7 @@ reports:
 - `twin_tracking_rms_mm`: the position tracking error's RMS over the run (mm), target < 1;
 - `twin_energy_prediction_error`: |E_predicted - E_measured| / E_measured, the energy the rigid model
   predicts along the reference against the energy measured from MuJoCo's actuator torques and joint
-  velocities (SPEC section 3), target < 0.01.
+  velocities (docs/spec.md section 3), target < 0.01.
 
 `quick` cuts the mission to its first QUICK_SECONDS s. Without MuJoCo (the `[twin]` extra) both targets are
 reported as not measured, with the reason.
