@@ -18,7 +18,8 @@ the file come:
 - the joint names, in joint order (rolling_1, steering_1, ...) as `joint_names`;
 - each PCW's `bodies` (docs/spec.md section 9): the caster link (the links that steer but do not roll: mass, mass
   centre, yaw inertia), the wheel (mass, axle and yaw inertias), no rotors; so a URDF robot has rigid-body
-  dynamics unless the side file (or `options`) says `dynamics = "paper"`.
+  dynamics unless the side file (or `options`) says `dynamics = "paper"`;
+- each caster's transmission G from the `<transmission>` elements (allocator.urdf_transmissions).
 
 What a URDF does not hold, the motor limits (`motor`) and the energy coefficients (`energy`), and what it
 may not (`traction`, `friction`, `limits`, `name`, `description`) come from a side file next to the URDF,
@@ -113,6 +114,11 @@ def urdf_description(path: str | os.PathLike, options: Mapping | None = None) ->
 
     model = _parse(path)
     desc = _geometry(model, path)
+    from .urdf_transmissions import read_transmissions  # the <transmission> elements (issue 30)
+
+    for wheel, transmission in zip(desc["wheels"], read_transmissions(path, desc["joint_names"])):
+        if transmission is not None:
+            wheel["transmission"] = transmission
     desc["name"] = str(extra.get("name", desc["name"]))
     for key in ("description", "motor", "traction", "energy", "friction", "limits", "dynamics"):
         if key in extra:

@@ -146,6 +146,35 @@ def corpus(seed: int = 20190101, n_random_robots: int = 42) -> list[Case]:
     return cases
 
 
+def transmission_corpus(seed: int = 20190103) -> list[Case]:
+    """The transmission corpus (issue 30), run beside the main one (`pcw-allocator agree` reports it in its own
+    section): the coupled (XR4000-style) and the differential caster robots (presets coupled-4pcw,
+    differential-4pcw: motor torques through G, torque-speed limits), at the fractions of the largest wrench
+    the motors reach in a random direction (C_m = G C and the motors' limits at the step's speeds), two states
+    per fraction."""
+    return transmission_cases(np.random.default_rng(seed))
+
+
+def transmission_cases(rng: np.random.Generator) -> list[Case]:
+    """transmission_corpus's cases from a generator."""
+    from allocator.robot import load_robot
+
+    cases = []
+    for name in ("coupled-4pcw", "differential-4pcw"):
+        robot = load_robot(name)
+        for frac in FRACTIONS:
+            for _ in range(2):
+                phi = rng.uniform(-np.pi, np.pi, robot.n)
+                C = robot.constraint_matrix(phi)
+                qd = C @ rng.normal(0, [0.8, 0.8, 1.0])
+                lower, upper = robot.torque_limits(qd)
+                d = rng.normal(size=3)
+                d /= np.linalg.norm(d)
+                smax = max_wrench_scale(robot.transmission.motor_matrix(C), d, lower, upper)
+                cases.append(Case(f"{name} frac={frac:g}", robot, phi, frac * smax * d, qd))
+    return cases
+
+
 def failed_motor_cases(rng: np.random.Generator) -> list[Case]:
     """Robots of 3, 4 (the paper's) and 6 casters with each single motor failed and with pairs of motors
     failed (six pairs per robot), at 0.5 of the largest wrench the remaining motors reach in a random
@@ -789,6 +818,13 @@ def _cli(args) -> int:
         (out / "agreement.md").write_text(text + "\n")
         if docs and write_into_docs(text, docs):
             print(f"(report written into {docs})", file=sys.stderr)
+    if not args.circle_only:  # the transmission corpus (issue 30): the same suite, its own report
+        trep = run_suite(cases=transmission_corpus()[:: max(args.subset, 1)], backends=backends,
+                         include_paper=not args.no_paper, log=log)
+        text = "Transmission corpus (coupled-4pcw, differential-4pcw):\n\n" + format_report(trep, full=not args.brief)
+        print(text)
+        ok = ok and trep.ok
+        (out / "transmission_agreement.md").write_text(text + "\n")
     if not args.no_circle:
         crep = run_circle_suite(cases=circle_corpus()[:: max(args.subset, 1)], backends=backends, log=log)
         text = format_circle_report(crep)
