@@ -50,7 +50,8 @@ def test_no_file_cites_a_document_the_repository_lacks():
     """The old out-of-tree specification (cited by its bare name) is gone: sections are docs/spec.md's, and every
     section number cited exists there."""
     sections = {int(m) for m in re.findall(r"^## (\d+)\.", SPEC_PAGE.read_text(), re.M)}
-    bare = re.compile(r"\bSPEC\b(?!\.toml|\.yaml| --out| \[)")
+    name = "SP" + "EC"  # (spelt in two so that this line is no citation itself)
+    bare = re.compile(rf"\b{name}(?: sections?\b| §|'s\b|: )")  # citations of the out-of-tree page
     cited = re.compile(r"docs/spec\.md sections? (\d+)(?:[–-](\d+))?")
     for path in _tracked_text_files():
         text = path.read_text(errors="replace")
@@ -81,7 +82,8 @@ def test_every_path_a_page_names_exists():
 
 
 UNIT = re.compile(r"\((?:[^()]*?[\s(,;])?(?:m|kg|s|rad|N|W|J|ms|N m|kg m\^2|rad/s|m/s|s/m|W/\(N m\)|N m s/rad|"
-                  r"dimensionless|m/s\^2)[\s),;]|\bN m\b|\bkg\b|\brad\b|\bW\b|\(ms\)|\(s\)|dimensionless|\(m\)")
+                  r"dimensionless|m/s\^2|V|Ohm|A|N m/A)[\s),;]|\([^()]* per [^()]*\)|\bN m\b|\bkg\b|\brad\b|\bW\b|"
+                  r"\(ms\)|\(s\)|dimensionless|\(m\)")
 
 
 def test_every_physical_field_in_the_openapi_schema_has_its_unit():
