@@ -10,6 +10,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "sweep": ("dask", "distributed", "pandas", "pyarrow", "yaml"),
     "bench": ("pyinstrument",),
     "twin": ("mujoco",),
+    "codegen": ("cvxpygen",),
 }
 # qpsolvers' solver names -> the package that provides them
 QPSOLVERS_PACKAGES = {"proxqp": "proxsuite", "highs": "highspy", "quadprog": "quadprog", "piqp": "piqp",

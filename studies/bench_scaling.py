@@ -15,6 +15,7 @@ from allocator.robot import build_robot
 from allocator.trajectory import trajectory_states
 
 from .bench_inprocess import step_latency
+from .benchtools import not_measured, target
 
 DEFAULT_WHEELS = (2, 4, 8, 16, 32)
 
@@ -72,7 +73,25 @@ def run(cfg, log) -> dict:
         pts = [(r["wheels"], r["median_ms"]) for r in out["results"]
                if r["backend"] == backend and r["median_ms"] and r["errors"] == 0]
         out["growth"][backend] = growth(pts)
+    out["targets"] = [dual_scaling_target(out)]
     return out
+
+
+def dual_scaling_target(section: dict) -> dict:
+    """`dual_scaling_factor`: the largest over the smallest median of the dual backend's step across the wheel
+    counts measured (issue 29: flat to within 2x from 2 to 32 casters)."""
+    desc = "dual's Allocator.step median, largest / smallest over the scaling section's wheel counts"
+    rows = sorted((r for r in section["results"] if r["backend"] == "dual" and r["median_ms"] and not r["errors"]),
+                  key=lambda r: r["wheels"])
+    if len(rows) < 2:
+        return not_measured("dual_scaling_factor", "dual not measured at two wheel counts or more (--backends, "
+                            "--wheels)", desc)
+    top = max(rows, key=lambda r: r["median_ms"])
+    low = min(rows, key=lambda r: r["median_ms"])
+    return target("dual_scaling_factor", top["median_ms"] / low["median_ms"], desc,
+                  ours=(f"dual at n={top['wheels']}", top), reference=(f"dual at n={low['wheels']}", low),
+                  method=f"The scaling section's dual rows (energy, warm, paper trajectory on regular polygons), "
+                         f"n = {[r['wheels'] for r in rows]}", medians_ms={r["wheels"]: r["median_ms"] for r in rows})
 
 
 def plot(section: dict, path: str) -> str:
@@ -82,13 +101,21 @@ def plot(section: dict, path: str) -> str:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(9.0, 5.0), dpi=120)
     backends = sorted({r["backend"] for r in section["results"]}, key=lambda b: (b.startswith("qpsolvers:"), b))
-    colors = plt.get_cmap("tab20").colors
-    for i, b in enumerate(backends):
+    # one hue and marker per solver (osqp and qpsolvers:osqp share them); the qpsolvers route dashed, with
+    # open markers: 14 lines told apart by hue, marker and line style, and labelled at their right end too
+    solvers = sorted({b.split(":", 1)[-1] for b in backends})
+    colors, markers = plt.get_cmap("tab10").colors, "os^Dv<>pPX*h"
+    style = {name: (colors[i % len(colors)], markers[i % len(markers)]) for i, name in enumerate(solvers)}
+    for b in backends:
         rows = sorted((r for r in section["results"] if r["backend"] == b and r["median_ms"]),
                       key=lambda r: r["wheels"])
         if rows:
-            ax.plot([r["wheels"] for r in rows], [r["median_ms"] for r in rows], marker="o", ms=4, lw=1.6,
-                    ls="--" if b.startswith("qpsolvers:") else "-", color=colors[i % len(colors)], label=b)
+            color, marker = style[b.split(":", 1)[-1]]
+            via = b.startswith("qpsolvers:")
+            ax.plot([r["wheels"] for r in rows], [r["median_ms"] for r in rows], marker=marker, ms=5, lw=1.6,
+                    ls="--" if via else "-", color=color, mfc="white" if via else color, label=b)
+            ax.annotate(b, (rows[-1]["wheels"], rows[-1]["median_ms"]), xytext=(4, 0), textcoords="offset points",
+                        fontsize=6.5, color=color, va="center")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xticks(section["wheels"])
@@ -97,7 +124,9 @@ def plot(section: dict, path: str) -> str:
     ax.set_ylabel("median time per Allocator.step [ms]")
     ax.set_title("Allocation cost against robot size (energy criterion, warm-started, paper trajectory)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_xlim(min(section["wheels"]) / 1.15, max(section["wheels"]) * 2.0)  # room for the end labels
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="backend (dashed: via qpsolvers)",
+              title_fontsize=8)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

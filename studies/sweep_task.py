@@ -137,9 +137,11 @@ def _trapezoid(y, t):
 
 
 def run_trajectory(params: dict, resources: dict | None = None) -> dict:
-    """Step one Allocator over the task's trajectory; the row's metrics (and the per-step series under
-    '_series' for in-process checks)."""
+    """Step one Allocator over the task's trajectory (all at once by Allocator.step_batch where the backend
+    solves batches: the dual backend); the row's metrics (and the per-step series under '_series' for
+    in-process checks)."""
     from allocator import Allocator, BackendFailure
+    from allocator.energy import power_split
     from allocator.schemes import scheme1, scheme2
 
     robot = robot_for(params["robot"])
@@ -153,7 +155,22 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
     unalloc = np.zeros(T)
     saturated = fallback_steps = unconverged = 0
     solve_ms, iters, have_iters = 0.0, 0, False
-    for k in range(T):
+    batch = None
+    if alloc.solves_batches:  # the trajectory's states at once (their optima do not depend on the order)
+        try:
+            batch = alloc.step_batch(st.steering, st.wrench, st.joint_velocity)
+        except BackendFailure:
+            if not fallbacks:
+                raise
+    if batch is not None:
+        tau[:], lower[:], upper[:] = batch.torques, batch.lower, batch.upper
+        power[:] = [power_split(t, q, robot.kappa_a, robot.kappa_b).total for t, q in zip(tau, st.joint_velocity)]
+        solve_ms = batch.solve_time_ms
+        iters, have_iters = int(batch.iterations[batch.iterations >= 0].sum()), bool((batch.iterations >= 0).any())
+        hit = batch.status == "saturated"
+        saturated = int(hit.sum())
+        unalloc[hit] = np.linalg.norm(batch.unallocated_wrench[hit], axis=1)
+    for k in range(T if batch is None else 0):
         phi, F, qd = st.steering[k], st.wrench[k], st.joint_velocity[k]
         try:
             res = alloc.step(phi, F, qd)
@@ -183,8 +200,10 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
             if res.unallocated_wrench is not None:
                 unalloc[k] = float(np.linalg.norm(res.unallocated_wrench))
     from allocator.energy import trajectory_energy
+    from allocator.transmission import motor_rates
 
-    e = trajectory_energy(st.time, tau, st.joint_velocity, robot.kappa_a, robot.kappa_b, 0.0)
+    qd_m = motor_rates(robot.transmission, st.joint_velocity)  # the motors' speeds (Eq. G1): energy is the motors'
+    e = trajectory_energy(st.time, tau, qd_m, robot.kappa_a, robot.kappa_b, 0.0)
     limit = np.where(tau >= 0, upper, -lower)
     util = np.abs(tau) / limit
     row = {
@@ -202,7 +221,9 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
         "iterations_mean": iters / T if have_iters else float("nan"),
         "duration_s": float(st.time[-1]),
     }
-    refs = {"scheme1": lambda C, F: scheme1(C, F), "scheme2": lambda C, F: scheme2(C, F, robot.lever)}
+    # the schemes on the motors' statics C_m = G C (Eq. G3): minimum-norm motor torques, and scheme 2 with each
+    # motor's lever (Eq. G5); robot.motor_lever is robot.lever without a transmission
+    refs = {"scheme1": lambda C, F: scheme1(C, F), "scheme2": lambda C, F: scheme2(C, F, robot.motor_lever)}
     for name in params.get("references") or []:
         if name not in refs:
             raise ValueError(f"references: unknown scheme {name!r}; expected scheme1, scheme2")
@@ -212,8 +233,8 @@ def run_trajectory(params: dict, resources: dict | None = None) -> dict:
             Fd = st.wrench[k]
             if robot.has_friction:
                 Fd = Fd + C.T @ robot.joint_friction(st.joint_velocity[k])
-            rt[k] = refs[name](C, Fd)
-        re_ = trajectory_energy(st.time, rt, st.joint_velocity, robot.kappa_a, robot.kappa_b, 0.0)
+            rt[k] = refs[name](C if robot.transmission is None else robot.transmission.motor_matrix(C), Fd)
+        re_ = trajectory_energy(st.time, rt, qd_m, robot.kappa_a, robot.kappa_b, 0.0)
         over = (rt > upper + LIMIT_TOL) | (rt < lower - LIMIT_TOL)
         row.update({f"{name}_energy_total_J": re_.total, f"{name}_energy_loss_J": re_.loss,
                     f"{name}_peak_positive_torque": float(rt.max()), f"{name}_peak_negative_torque": float(rt.min()),
