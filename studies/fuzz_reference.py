@@ -219,10 +219,13 @@ def main(argv: list[str] | None = None) -> int:
     text.append(f"Reference: {len(refs)} cases, {undecided} undecided (both solvers failed: left out of the "
                 f"failure counts).")
     bad_all = {}
-    for label, paths in (("before", args.runs_before), ("after", args.runs)):
-        if not paths:
-            continue
-        table, bad = tally(cases, refs, _read(paths))
+    runs = {label: _read(paths) for label, paths in (("before", args.runs_before), ("after", args.runs)) if paths}
+    common = set(refs)
+    for lines in runs.values():  # the same cases before and after: those every run (and the reference) has
+        common &= {line["seed"] for line in lines}
+    text.append(f"Cases compared: {len(common)} (seeds run by every run given and by the reference).")
+    for label, lines in runs.items():
+        table, bad = tally(cases, {s: refs[s] for s in common}, lines)
         allocations = sum(row["allocations"] for row in table.values())
         text += ["", format_table(table, f"{label}: {allocations} allocations")]
         bad_all[label] = bad
