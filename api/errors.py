@@ -5,6 +5,7 @@ error body has the same shape and names the field or the backend at fault."""
 from __future__ import annotations
 
 import logging
+import re
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -120,13 +121,35 @@ def field_path(loc) -> str:
     return out or "body"
 
 
+# pydantic's bound errors -> the Python API's wording ("must be > 0 m, got -0.06"), with the field's unit
+BOUNDS = {"greater_than": ("gt", ">"), "greater_than_equal": ("ge", ">="), "less_than": ("lt", "<"),
+          "less_than_equal": ("le", "<=")}
+# the unit of a field, by its last name (docs/spec.md section 10 has every field's)
+UNITS = {"x": "m", "y": "m", "radius": "m", "offset": "m", "com": "m", "com_height": "m", "mass": "kg",
+         "inertia": "kg m^2", "rolling_inertia": "kg m^2", "steering_inertia": "kg m^2", "axle_inertia": "kg m^2",
+         "yaw_inertia": "kg m^2", "steering": "rad", "joint_velocity": "rad/s",
+         "rolling_torque": "N m", "steering_torque": "N m", "lower": "N m", "upper": "N m", "wrench": "N, N, N m",
+         "delta": "N m", "time_limit": "s", "warm_start": "N m", "viscous": "s/m"}
+
+
+def bound_message(e: dict, field: str) -> str | None:
+    """'must be >= 0.0001 m, got -0.06' for a bound error of pydantic (None for other errors)."""
+    kind = BOUNDS.get(str(e.get("type")))
+    if kind is None or kind[0] not in (e.get("ctx") or {}):
+        return None
+    name = re.sub(r"\[\d+\]$", "", field).rsplit(".", 1)[-1]
+    unit = "kg m^2" if ".rotor." in field else UNITS.get(name)  # rotor.rolling / rotor.steering: inertias
+    unit = f" {unit}" if unit and "," not in unit else ""
+    return f"must be {kind[1]} {e['ctx'][kind[0]]:g}{unit}, got {e.get('input')!r}"
+
+
 def validation_body(errs) -> dict:
     """The invalid_input body of pydantic's validation errors (FastAPI's request validation and the
     stream's messages): every error with the dotted field path, the first one as the message."""
     errors = []
     for e in errs:
         f = field_path(e.get("loc", ()))
-        msg = str(e.get("msg", "invalid"))
+        msg = bound_message(e, f) or str(e.get("msg", "invalid"))
         if e.get("type") == "json_invalid":
             f, msg = "body", "is not valid JSON: " + str(e.get("ctx", {}).get("error", msg))
         errors.append({"field": f, "message": msg})

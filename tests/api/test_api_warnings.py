@@ -58,3 +58,20 @@ def test_joint_names_come_back_in_joint_order(client):
     urdf = load_robot("docs/paper-4pcw.urdf")
     res = allocate(urdf, steering=BODY["state"]["steering"], wrench=BODY["wrench"], backend="clarabel")
     assert res.joint_names == urdf.joint_names and len(res.joint_names) == 8
+
+
+@pytest.mark.parametrize("path,value,unit", [("wheels.0.offset", -0.06, "m"), ("platform.mass", -3.0, "kg"),
+                                             ("wheels.1.radius", 0.0, "m")])
+def test_validation_message_says_what_the_python_api_says(client, path, value, unit):
+    """HTTP's 422 names the field, the bound with its unit and the value sent, as the Python API's error does."""
+    from allocator.errors import AllocationInputError
+
+    robot = _robot(**{path: value})
+    r = client.post("/v1/allocate", json={**BODY, "robot": robot})
+    assert r.status_code == 422, r.text
+    field = path.replace(".0.", "[0].").replace(".1.", "[1].").replace("wheels.", "wheels")
+    msg = r.json()["message"]
+    assert msg.startswith(f"robot.{field}: must be ") and f" {unit}, got {value!r}" in msg, msg
+    with pytest.raises(AllocationInputError) as exc:
+        load_robot(robot)
+    assert exc.value.field == field and "must be" in str(exc.value) and f"got {value:g}" in str(exc.value)
