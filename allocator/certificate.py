@@ -1,6 +1,6 @@
 """The optimality certificate of a result (issue 26): a bound on H(tau) - H* from the KKT conditions.
 
-For a convex separable criterion H = sum_j h_j and any multiplier lam, weak duality gives (SPEC section 4's
+For a convex separable criterion H = sum_j h_j and any multiplier lam, weak duality gives (docs/spec.md section 4's
 problem: C^T tau = F, l <= tau <= u)
 
     H* >= lam^T F + sum_j min_{l_j <= x <= u_j} (h_j(x) - (C lam)_j x),

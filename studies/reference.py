@@ -1,11 +1,11 @@
-"""A reference outside the pipeline (issue 26): SPEC sections 3-4 typed into cvxpy, nothing else shared.
+"""A reference outside the pipeline (issue 26): docs/spec.md sections 3-4 typed into cvxpy, nothing else shared.
 
 It imports nothing from `allocator/` or `solvers/`: it takes the data of one control step (C, F, the limits,
 the joint velocities, the energy coefficients kappa_a, kappa_b of the robot) and the criterion's name, writes
-the criterion from SPEC's formulas, and solves it with two conic solvers at tight tolerances: Clarabel (an
+the criterion from the spec's formulas, and solves it with two conic solvers at tight tolerances: Clarabel (an
 interior-point method) and SCS (a first-order splitting method) as the tie-breaker.
 
-- energy: sum_j kappa_b tau^2 + kappa_a s(tau) + |qd| p(sign(qd) tau) (Eq. 22), with SPEC's smoothing of
+- energy: sum_j kappa_b tau^2 + kappa_a s(tau) + |qd| p(sign(qd) tau) (Eq. 22), with the spec's smoothing of
   width delta: s(x) = x^2/(2 delta) + delta/2 on |x| <= delta, else |x| (= huber(x, delta)/(2 delta) +
   delta/2 in cvxpy's huber), p(y) = (y + delta)^2/(4 delta) on |y| <= delta, 0 below, y above
   (= (s(y) + y)/2); delta = 0: |x| and max(y, 0);
@@ -71,7 +71,7 @@ def smooth_pos(y: np.ndarray, delta: float) -> np.ndarray:
 
 
 def objective(step: Step, tau: np.ndarray) -> float:
-    """H(tau) of SPEC section 4 (numpy), on the joints whose limits are apart (+inf outside a barrier's box)."""
+    """H(tau) of docs/spec.md section 4 (numpy), on the joints whose limits are apart (+inf outside a barrier's box)."""
     tau = np.asarray(tau, dtype=float)
     l, u, qd, d = step.lower, step.upper, step.joint_velocity, step.delta
     free = u > l

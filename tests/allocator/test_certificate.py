@@ -1,5 +1,5 @@
 """The optimality certificate (allocator/certificate.py) and the defects of issue 26, each against the outside
-reference (studies/reference.py: SPEC's criteria typed into cvxpy, solved by Clarabel; no code shared with
+reference (studies/reference.py: the spec's criteria typed into cvxpy, solved by Clarabel; no code shared with
 allocator/ or solvers/ but the robot's C and limits)."""
 
 from __future__ import annotations
