@@ -24,11 +24,12 @@ CERTIFICATE_RTOL |H(tau)| + CERTIFICATE_ATOL.
 
 from __future__ import annotations
 
-from math import isfinite, sqrt
+from math import isfinite
 
 import numpy as np
 
 from .criteria import Criterion
+from .feasibility import three_column_least_squares
 
 CERTIFICATE_RTOL = 1e-6
 CERTIFICATE_ATOL = 1e-9
@@ -165,45 +166,10 @@ def _gap_small(crit: Criterion, lo: list, hi: list, C: list, lower: list, upper:
         rows = off if len(off) >= 3 else []
     if not rows:
         return None
-    n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
-    for j in rows:
-        c0, c1, c2 = C[j]
-        y = 0.5 * (lo[j] + hi[j])
-        n00 += c0 * c0
-        n01 += c0 * c1
-        n02 += c0 * c2
-        n11 += c1 * c1
-        n12 += c1 * c2
-        n22 += c2 * c2
-        b0 += c0 * y
-        b1 += c1 * y
-        b2 += c2 * y
-    if not n00 > 0.0:
+    lam = three_column_least_squares(C, rows, [0.5 * (lo[j] + hi[j]) for j in rows], SMALL_COND)
+    if lam is None:
         return None
-    r00 = sqrt(n00)
-    r01, r02 = n01 / r00, n02 / r00
-    d1 = n11 - r01 * r01
-    if not d1 > 0.0:
-        return None
-    r11 = sqrt(d1)
-    r12 = (n12 - r01 * r02) / r11
-    d2 = n22 - r02 * r02 - r12 * r12
-    if not d2 > 0.0:
-        return None
-    r22 = sqrt(d2)
-    i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
-    i01 = -r01 * i00 * i11
-    i12 = -r12 * i11 * i22
-    i02 = (r01 * r12 - r02 * r11) * i00 * i11 * i22
-    inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
-    if not (n00 + n11 + n22) * inv_f2 <= SMALL_COND * SMALL_COND:
-        return None
-    y0 = i00 * b0
-    y1 = i01 * b0 + i11 * b1
-    y2 = i02 * b0 + i12 * b1 + i22 * b2
-    l0 = i00 * y0 + i01 * y1 + i02 * y2
-    l1 = i11 * y1 + i12 * y2
-    l2 = i22 * y2
+    l0, l1, l2 = lam
     total = abs(l0 * residual[0] + l1 * residual[1] + l2 * residual[2])
     ka = crit.kappa_a.tolist() if info.energy else []
     h_low = 0.0

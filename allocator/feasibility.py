@@ -20,6 +20,53 @@ from .criteria import Criterion
 from .traction import Contact, gauge, into_contact, polygon_normals
 
 
+def three_column_least_squares(C: list, rows: list, target: list, max_cond: float
+                               ) -> tuple[float, float, float] | None:
+    """The least-squares lam of C[rows] lam = target for a C of three columns, in Python floats (on a few
+    joints, numpy's calls cost more than this loop): the 3 x 3 normal equations N = R^T R by Cholesky.
+    None when N is singular or ||A||_F ||A^+||_F (an upper bound on cond_2(A)) exceeds max_cond."""
+    n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
+    for j, y in zip(rows, target):
+        c0, c1, c2 = C[j]
+        n00 += c0 * c0
+        n01 += c0 * c1
+        n02 += c0 * c2
+        n11 += c1 * c1
+        n12 += c1 * c2
+        n22 += c2 * c2
+        b0 += c0 * y
+        b1 += c1 * y
+        b2 += c2 * y
+    # R upper triangular [[r00, r01, r02], [0, r11, r12], [0, 0, r22]]; R^-1 = [[i00, i01, i02], ...]
+    if not n00 > 0.0:
+        return None
+    r00 = sqrt(n00)
+    r01, r02 = n01 / r00, n02 / r00
+    d1 = n11 - r01 * r01
+    if not d1 > 0.0:
+        return None
+    r11 = sqrt(d1)
+    r12 = (n12 - r01 * r02) / r11
+    d2 = n22 - r02 * r02 - r12 * r12
+    if not d2 > 0.0:
+        return None
+    r22 = sqrt(d2)
+    i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
+    i01 = -r01 * i00 * i11
+    i12 = -r12 * i11 * i22
+    i02 = (r01 * r12 - r02 * r11) * i00 * i11 * i22
+    # ||A||_F^2 = trace N = ||R||_F^2 and ||A^+||_F = ||R^-1||_F
+    inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
+    if not (n00 + n11 + n22) * inv_f2 <= max_cond * max_cond:
+        return None
+    # lam = R^-1 R^-T b
+    y0 = i00 * b0
+    y1 = i01 * b0 + i11 * b1
+    y2 = i02 * b0 + i12 * b1 + i22 * b2
+    return i00 * y0 + i01 * y1 + i02 * y2, i11 * y1 + i12 * y2, i22 * y2
+
+
+
 def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
                             upper: np.ndarray) -> tuple[np.ndarray | None, float]:
     """The tau with C^T tau = F maximising the margin s = min_j min(tau_j - l_j, u_j - tau_j).
@@ -385,48 +432,10 @@ def _kkt_small(lo: list, hi: list | None, C: list, lower: list, upper: list, tau
     if len(rows) < 3:
         return None  # fewer rows than columns: rank-deficient, lstsq's minimum-norm multiplier
     # normal equations N lam = b of C[rows] lam = -mid[rows]
-    n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
-    for j in rows:
-        c0, c1, c2 = C[j]
-        y = -0.5 * (lo[j] + hi[j])
-        n00 += c0 * c0
-        n01 += c0 * c1
-        n02 += c0 * c2
-        n11 += c1 * c1
-        n12 += c1 * c2
-        n22 += c2 * c2
-        b0 += c0 * y
-        b1 += c1 * y
-        b2 += c2 * y
-    # N = R^T R, R upper triangular [[r00, r01, r02], [0, r11, r12], [0, 0, r22]]; R^-1 = [[i00, i01, i02], ...]
-    if not n00 > 0.0:
+    lam = three_column_least_squares(C, rows, [-0.5 * (lo[j] + hi[j]) for j in rows], KKT_SMALL_COND)
+    if lam is None:
         return None
-    r00 = sqrt(n00)
-    r01, r02 = n01 / r00, n02 / r00
-    d1 = n11 - r01 * r01
-    if not d1 > 0.0:
-        return None
-    r11 = sqrt(d1)
-    r12 = (n12 - r01 * r02) / r11
-    d2 = n22 - r02 * r02 - r12 * r12
-    if not d2 > 0.0:
-        return None
-    r22 = sqrt(d2)
-    i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
-    i01 = -r01 * i00 * i11
-    i12 = -r12 * i11 * i22
-    i02 = (r01 * r12 - r02 * r11) * i00 * i11 * i22
-    # ||A||_F^2 = trace N = ||R||_F^2 and ||A^+||_F = ||R^-1||_F: their product bounds cond_2(A) from above
-    inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
-    if not (n00 + n11 + n22) * inv_f2 <= KKT_SMALL_COND * KKT_SMALL_COND:
-        return None
-    # lam = R^-1 R^-T b
-    y0 = i00 * b0
-    y1 = i01 * b0 + i11 * b1
-    y2 = i02 * b0 + i12 * b1 + i22 * b2
-    l0 = i00 * y0 + i01 * y1 + i02 * y2
-    l1 = i11 * y1 + i12 * y2
-    l2 = i22 * y2
+    l0, l1, l2 = lam
     if not isfinite(l0 + l1 + l2):
         return None
     # dist(g_j, I_j) for g = -C lam, open below at a lower bound and above at an upper bound (as _kkt_lstsq)
