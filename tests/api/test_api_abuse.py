@@ -142,10 +142,11 @@ def test_non_ascii_token_is_refused_at_start_up():
         Settings(token="schlüssel")
 
 
-@pytest.mark.parametrize("kind,status", [("nan", 502), ("shape", 502), ("fail", 502), ("hang", 503)])
+@pytest.mark.parametrize("kind,status", [("nan", 200), ("shape", 200), ("fail", 200), ("hang", 503)])
 def test_injected_faults_are_bounded_and_recovered(fake_backend_client, kind, status):
-    """A backend that returns NaN, the wrong shape, fails, or hangs past its deadline: a bounded error, and
-    the next ordinary request is answered."""
+    """A backend that returns NaN, the wrong shape, fails, or hangs past its deadline: answered in bounded time
+    (by a certified fallback where one can answer, issue 26; a 503 at the deadline for the hang), and the next
+    ordinary request is answered."""
     with fake_backend_client(solve_time_limit=0.5, deadline_grace=0.1) as c:
         t0 = time.perf_counter()
         r = c.post("/v1/allocate", json={**GOOD, "backend": f"fake:{kind}"})

@@ -224,9 +224,30 @@ def fake_app(fake_backend_client):
         yield c
 
 
+@pytest.mark.parametrize("kind", ["fail", "nan", "outside"])
+def test_a_failing_backend_is_answered_by_a_certified_fallback(fake_app, robot, kind):
+    """A backend that fails, answers NaN or answers outside the limits: the allocator recovers through its
+    fallbacks (allocator/postprocess.py, issue 26) and says so; the answer meets the wrench (C^T tau = F, with C
+    from the robot) and the limits, and is labelled with the backend asked for."""
+    name = f"fake:{kind}"
+    r = fake_app.post("/v1/allocate", json={**GOOD, "backend": name})
+    assert r.status_code == 200, r.text
+    res = r.json()
+    assert res["backend"] == name and res["certified"] and res["status"] == "optimal"
+    assert name in res["message"] and "answered by clarabel" in res["message"]
+    C = robot.constraint_matrix(GOOD["state"]["steering"])
+    assert np.allclose(C.T @ np.asarray(res["torques"]), GOOD["wrench"], atol=1e-6)
+    assert_within_limits(robot, GOOD, res)
+
+
 @pytest.mark.parametrize("kind,status,error", [("fail", 502, "backend_failure"), ("nan", 502, "backend_failure"),
                                                ("outside", 502, "backend_failure")])
-def test_backend_failure_is_structured(fake_app, kind, status, error):
+def test_backend_failure_is_structured(fake_app, monkeypatch, kind, status, error):
+    """When no fallback can answer either (here: none configured), the backend's failure is the structured
+    502 of docs/api.md, for a single allocation and for a batch item."""
+    from allocator import postprocess
+
+    monkeypatch.setattr(postprocess, "FALLBACKS", ())
     name = f"fake:{kind}"
     r = fake_app.post("/v1/allocate", json={**GOOD, "backend": name})
     assert r.status_code == status, r.text
