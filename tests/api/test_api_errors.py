@@ -362,3 +362,14 @@ def test_request_time_limit_reached_is_503_naming_the_backend(client, backend):
     assert body["error"] == "time_limit" and body["backend"] == backend
     r = client.post("/v1/allocate", json={**GOOD, "backend": backend})
     assert r.status_code == 200 and r.json()["status"] == "optimal"
+
+
+def test_a_whole_number_written_as_a_float_is_an_integer(client):
+    """JSON Schema's integer includes 2.0 (schemathesis sends it as valid data): accepted as 2; 2.5, true and
+    "3" are still refused, naming the field."""
+    for value in (2.0, 1e3):
+        r = client.post("/v1/allocate", json={**GOOD, "options": {"max_iterations": value}})
+        assert r.status_code == 200, r.text
+    for value in (2.5, True, "3"):
+        r = client.post("/v1/allocate", json={**GOOD, "options": {"max_iterations": value}})
+        _assert_error(r, 422, "options.max_iterations")

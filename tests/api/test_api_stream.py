@@ -285,9 +285,14 @@ def test_a_client_that_does_not_read_is_closed(stream_server):
     with connect(ws_url(stream_server)) as ws:
         ws.send(json.dumps(SLOW))
         assert json.loads(ws.recv(timeout=30))["ready"] is True
-        for k in range(8 * STREAM_MAX_IN_FLIGHT):
-            ws.send(json.dumps({"id": k, "state": STATE, "wrench": WRENCH}))
-        code, reason = closed_with(ws)
+        try:
+            for k in range(8 * STREAM_MAX_IN_FLIGHT):
+                ws.send(json.dumps({"id": k, "state": STATE, "wrench": WRENCH}))
+        except ConnectionClosed as closed:  # the server may close before the client has sent them all
+            assert closed.rcvd is not None, closed
+            code, reason = closed.rcvd.code, closed.rcvd.reason
+        else:
+            code, reason = closed_with(ws)
     assert code == 1008 and "read the answers" in reason
 
 

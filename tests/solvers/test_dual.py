@@ -13,7 +13,7 @@ import pytest
 from scipy.optimize import linprog, lsq_linear, minimize_scalar
 
 from allocator import AllocationInputError, Allocator, BackendFailure, build_problem, load_robot
-from allocator.interface import make_options
+from allocator.interface import make_options, solve_with
 from allocator.trajectory import trajectory_states
 from robotgen import random_case, random_description
 from solvers import dual_kernel as K
@@ -190,8 +190,12 @@ def test_a_joint_without_curvature_is_refused_with_a_clear_message():
     desc["energy"] = {"rolling_kappa_b": 0.0}
     robot = load_robot(desc)
     steering, wrench, qd = random_case(0, robot, scale=0.2)
-    with pytest.raises(BackendFailure, match="strictly convex"):
-        Allocator(robot, "energy", "dual", delta=0).step(steering, wrench, qd)
+    problem = build_problem(robot, steering, wrench, qd, "energy", options=make_options(delta=0))
+    with pytest.raises(BackendFailure, match="strictly convex"):  # the backend itself, without the recovery
+        solve_with(DualBackend(), "dual", problem)
+    # through the Allocator, the recovery of issue 26 answers it by a fallback and says so
+    r = Allocator(robot, "energy", "dual", delta=0).step(steering, wrench, qd)
+    assert "strictly convex" in r.message and "answered by" in r.message
 
 
 def test_paper_and_circle_traction_are_refused_by_name():
