@@ -319,7 +319,7 @@ class AllocationOptions(_Strict):
     delta: NonNegative | None = Field(None, description="smoothing width (N m); 0 = exact (default 0.01)")
     tolerance: Positive | None = Field(None, description="optimality tolerance (N m-scaled gradient units; "
                                                          "default 1e-8)")
-    max_iterations: Annotated[int, WholeNumber, Field(strict=True, ge=1, le=MAX_ITERATION_CAP)] | None = Field(
+    max_iterations: Annotated[int, Field(strict=True, ge=1, le=MAX_ITERATION_CAP), WholeNumber] | None = Field(
         None, description="iteration cap (default 1000)")
     time_limit: Positive | None = Field(None, description="solve time limit (s); capped by the server")
     weights: Vector | None = Field(None, description="min_norm weights w_j > 0 (dimensionless): m = 2n values, two per "
@@ -337,7 +337,7 @@ class AllocationOptions(_Strict):
     wrench_weights: Annotated[list[Positive], Field(min_length=3, max_length=3)] | None = Field(
         None, description="(w_x, w_y, w_z) (dimensionless) weighting the least-squares misfit of a "
         "saturated wrench")
-    polygon_sides: Annotated[int, WholeNumber, Field(strict=True, ge=3, le=1024)] | None = Field(
+    polygon_sides: Annotated[int, Field(strict=True, ge=3, le=1024), WholeNumber] | None = Field(
         None, description="circle traction on QP backends: sides of the polygon inscribed in each friction "
         "circle (default 16; it holds cos(pi / k) of the circle)")
 
@@ -351,7 +351,7 @@ class _Common(_Strict):
     options: AllocationOptions | None = None
     limits: Limits | None = Field(None, description="torque limits overriding the robot's (lower == upper: a "
                                   "motor stuck at that torque)")
-    failed_joints: Annotated[list[Annotated[int, WholeNumber, Field(strict=True, ge=0)]],
+    failed_joints: Annotated[list[Annotated[int, Field(strict=True, ge=0), WholeNumber]],
                              Field(max_length=MAX_JOINTS)] | None = \
         Field(None, description="0-based joints (docs/spec.md section 1's order) whose motors give no torque: "
                                 "exactly 0; each below m = 2n, the robot's joint count. The schema cannot check "
