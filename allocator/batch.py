@@ -1,12 +1,11 @@
 """Batches of independent states (docs/spec.md section 9): `Allocator.step_batch` takes arrays of N states and returns a
 `BatchResult` of arrays, for sweeps, datasets and learning.
 
-A backend that solves many problems in one call (`solve_batch`, the dual backend's compiled loop) gets every
-state it can take whole: box traction, no fixed joint, the robot's static limits, no joint friction. Its answers
-pass the same acceptance as one step's (within the limits by construction, the wrench met within
-feasibility.wrench_tolerance); every other state, and any that fails the check (a wrench beyond reach first of
-all: the saturation step needs the certified closest wrench), goes through the one control step path
-(`interface.run`) on its own, so a state's answer is the one `step` gives it from a fresh start.
+A backend with a compiled control step (the dual's, solvers/dual_step.py) runs every state through it in one
+compiled loop: the same step, checks and certificate as one `Allocator.step`. Every state it does not certify
+(a wrench beyond reach first of all: the saturation step needs the certified closest wrench), and every state of
+the other backends, goes through the Python control step path (`interface.run`) on its own, so a state's answer
+is the one `step` gives it from a fresh start.
 """
 
 from __future__ import annotations
@@ -16,9 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .criteria import Criterion
 from .errors import AllocationInputError
-from .feasibility import WRENCH_FLOOR, WRENCH_RTOL
 from .problem import AllocationResult, joint_saturation
 from .robot import Robot
 from .validation import MAX_MAGNITUDE
@@ -84,27 +81,15 @@ def residuals(C: np.ndarray, F: np.ndarray, tau: np.ndarray) -> np.ndarray:
     return F - np.einsum("kjc,kj->kc", C, tau)
 
 
-def wrench_tolerances(C: np.ndarray, F: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """feasibility.wrench_tolerance per state: WRENCH_RTOL max|F| + WRENCH_FLOOR (1 + capacity)."""
-    reach = np.maximum(np.abs(lower), np.abs(upper))
-    capacity = np.einsum("kjc,j->kc", np.abs(C), reach).max(axis=1)
-    return WRENCH_RTOL * np.abs(F).max(axis=1) + WRENCH_FLOOR * (1.0 + capacity)
-
-
-def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.ndarray, iterations: np.ndarray,
-                   crit: Criterion, lower: np.ndarray, upper: np.ndarray,
-                   step: Callable[[int], AllocationResult], name: str, elapsed: Callable[[], float]) -> BatchResult:
-    """The BatchResult of a batch solve: the states in `solved` as the batch solver left them, every other one
-    by step(k) (the control step path)."""
-    N, m = tau.shape
+def assemble_batch(C: np.ndarray, F: np.ndarray, solved: np.ndarray, tau: np.ndarray, lower: np.ndarray,
+                   upper: np.ndarray, objective: np.ndarray, iterations: np.ndarray,
+                   step: Callable[[int], AllocationResult], criterion: str, name: str,
+                   elapsed: Callable[[], float]) -> BatchResult:
+    """The BatchResult of a batch: the states in `solved` as the compiled control step left them (tau, lower,
+    upper, objective, iterations), every other one by step(k) (the Python control step path)."""
+    N = tau.shape[0]
     status = np.full(N, "optimal", dtype=object)
-    objective = np.empty(N)
     unallocated = np.zeros((N, 3))
-    lo = np.broadcast_to(lower, (N, m)).copy()
-    up = np.broadcast_to(upper, (N, m)).copy()
-    if solved.any():
-        objective[solved] = crit.values(tau[solved]).sum(axis=1) if solved.all() else \
-            _on_rows(crit, solved).values(tau[solved]).sum(axis=1)
     for k in np.flatnonzero(~solved):
         r = step(int(k))
         tau[k] = r.torques
@@ -114,13 +99,7 @@ def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.nda
         if r.unallocated_wrench is not None:
             unallocated[k] = r.unallocated_wrench
         if r.lower is not None and r.upper is not None:
-            lo[k], up[k] = r.lower, r.upper
+            lower[k], upper[k] = r.lower, r.upper
     residual = np.abs(residuals(C, F, tau)).max(axis=1)
-    return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lo, up), unallocated,
-                       iterations, lo, up, crit.name, name, elapsed())
-
-
-def _on_rows(crit: Criterion, rows: np.ndarray) -> Criterion:
-    """The criterion of some of the batch's states (its joint velocities are per state)."""
-    qd = crit.joint_velocity
-    return crit.on(crit.lower, crit.upper, qd[rows] if qd.ndim == 2 else qd)
+    return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lower, upper), unallocated,
+                       iterations, lower, upper, criterion, name, elapsed())

@@ -24,16 +24,17 @@ CERTIFICATE_RTOL |H(tau)| + CERTIFICATE_ATOL.
 
 from __future__ import annotations
 
-from math import isfinite
+import math
 
 import numpy as np
 
+from .compiled import kernel, kernel_arrays
 from .criteria import Criterion
-from .feasibility import three_column_least_squares
+from .feasibility import three_column_fit
+from .separable import joint_curvature_floor, joint_subgradient, separable_form
 
 CERTIFICATE_RTOL = 1e-6
 CERTIFICATE_ATOL = 1e-9
-KINK_BAND = 1e-7  # Criterion.subgradient_interval's default kink_tol
 
 
 def certificate_tolerance(objective: float) -> float:
@@ -72,19 +73,21 @@ def gap_bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarr
               residual: np.ndarray, exact_fit: bool = False) -> float:
     """The bound on H(tau) - H* of the module docstring (+inf where it cannot be formed: non-finite data);
     residual: F - C^T tau. For `paper`, the stationarity measure max_j |d_j| instead."""
-    return _bound(crit, C, lower, upper, tau, residual, exact_fit)[0]
+    return _bound(crit, C, lower, upper, tau, residual, exact_fit)
 
 
 def _bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
-           residual: np.ndarray, exact_fit: bool = False) -> tuple[float, float | None]:
-    """(gap_bound, a lower bound on H(tau) when the fast path computed one, else None)."""
-    lo, hi = crit.subgradient_interval(tau)
-    if crit.convex and not exact_fit and C.shape[1] == 3 and C.shape[0] <= SMALL_ROWS:
-        fast = _gap_small(crit, lo.tolist(), hi.tolist(), C.tolist(), lower.tolist(), upper.tolist(), tau.tolist(),
-                          residual.tolist())
-        if fast is not None:
+           residual: np.ndarray, exact_fit: bool = False) -> float:
+    """gap_bound: the compiled fit of separable_gap first (the convex criteria on three columns), numpy's
+    route where it cannot decide (and with exact_fit)."""
+    if crit.convex and not exact_fit and C.shape[1] == 3:
+        q, c, lin, zw, delta = separable_form(crit)
+        a = kernel_arrays(C, lower, upper, tau, residual, q, c, lin)
+        fast = separable_gap(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], zw, delta, SMALL_COND)
+        if fast >= 0.0:
             return fast
-    return _gap_numpy(crit, C, lower, upper, tau, residual, exact_fit, lo, hi), None
+    lo, hi = crit.subgradient_interval(tau)
+    return _gap_numpy(crit, C, lower, upper, tau, residual, exact_fit, lo, hi)
 
 
 def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
@@ -119,12 +122,11 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
 
 def certified(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
               residual: np.ndarray, objective: float | None = None) -> tuple[bool, float]:
-    """(whether tau is certified optimal, the bound): the fast fit first, numpy's lstsq when it fails.
-    objective: H(tau) if known; else the tolerance is taken on a lower bound of it (stricter), which the fast
-    path computes on the way (the energy's sum of kappa_b tau^2 + kappa_a |tau|, min_norm's exactly)."""
-    bound, h_low = _bound(crit, C, lower, upper, tau, residual)
+    """(whether tau is certified optimal, the bound): the compiled fit first, numpy's lstsq when it fails.
+    objective: H(tau) if known (else computed)."""
+    bound = _bound(crit, C, lower, upper, tau, residual)
     if objective is None:
-        objective = h_low if h_low is not None else float(crit.values(tau).sum())
+        objective = float(crit.values(tau).sum())
     tol = _tolerance(crit, tau, objective)
     if bound <= tol:
         return True, bound
@@ -138,63 +140,58 @@ def _tolerance(crit: Criterion, tau: np.ndarray, objective: float) -> float:
     return CERTIFICATE_RTOL * (1.0 + float(np.abs(crit.gradient(tau)).max()))
 
 
-SMALL_ROWS = 64  # _gap_small's loops in Python floats beat numpy's calls up to about this many joints
-SMALL_COND = 1e4  # ... for normal equations with ||A||_F ||A^+||_F up to this (else numpy's route decides)
+SMALL_COND = 1e4  # separable_gap's normal equations with ||A||_F ||A^+||_F up to this (else numpy's route decides)
 
 
-def _gap_small(crit: Criterion, lo: list, hi: list, C: list, lower: list, upper: list, tau: list,
-               residual: list) -> tuple[float, float | None] | None:
-    """gap_bound for three columns in Python floats (the control step's path: a numpy call costs more than
-    this whole loop on a few joints), the multiplier from the 3 x 3 normal equations by Cholesky; None when
-    those are singular or worse conditioned than SMALL_COND, or a value is not finite (numpy's route then).
-    Returns (the bound, a lower bound on H(tau) for the non-barrier criteria, else None)."""
-    info = crit.info
-    kb = crit.kappa_b.tolist() if info.energy else None
-    w = np.asarray(crit.weights).tolist() if info.quadratic else None
-    zw = 32.0 * crit.barrier_weight if info.barrier else 0.0
-    m = len(tau)
-    rows = []
-    off = []
+@kernel
+def separable_gap(C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, residual: np.ndarray,
+                  q: np.ndarray, c: np.ndarray, lin: np.ndarray, zw: float, delta: float, max_cond: float) -> float:
+    """gap_bound of a convex criterion in its separable form (allocator/separable.py) on three columns, the
+    multiplier fitted on the joints off their limits (and off a kink) by the 3 x 3 normal equations
+    (feasibility.three_column_fit). -1 where this fit cannot decide: fewer than three joints off their limits,
+    a singular fit or one worse conditioned than max_cond, a torque on a barrier's limit, a value not finite."""
+    m = tau.shape[0]
+    rows = np.empty(m, dtype=np.int64)
+    off = np.empty(m, dtype=np.int64)
+    mids = np.empty(m)
+    n_rows = n_off = 0
     for j in range(m):
         t, lj, uj = tau[j], lower[j], upper[j]
+        if zw > 0.0 and not lj < t < uj:
+            return -1.0
         band = 1e-9 * (1.0 + uj - lj)
         if lj + band < t < uj - band:
-            off.append(j)
-            if lo[j] == hi[j]:
-                rows.append(j)
-    if len(rows) < 3:
-        rows = off if len(off) >= 3 else []
-    if not rows:
-        return None
-    lam = three_column_least_squares(C, rows, [0.5 * (lo[j] + hi[j]) for j in rows], SMALL_COND)
-    if lam is None:
-        return None
-    l0, l1, l2 = lam
-    total = abs(l0 * residual[0] + l1 * residual[1] + l2 * residual[2])
-    ka = crit.kappa_a.tolist() if info.energy else []
-    h_low = 0.0
+            off[n_off] = j
+            n_off += 1
+            glo, ghi = joint_subgradient(t, q[j], c[j], lin[j], lj, uj, zw, delta)
+            if glo == ghi:
+                rows[n_rows] = j
+                n_rows += 1
+    if n_rows < 3:
+        if n_off < 3:
+            return -1.0
+        rows, n_rows = off, n_off
+    for k in range(n_rows):
+        j = rows[k]
+        glo, ghi = joint_subgradient(tau[j], q[j], c[j], lin[j], lower[j], upper[j], zw, delta)
+        mids[k] = 0.5 * (glo + ghi)
+    lam = np.empty(3)
+    if not three_column_fit(C, rows, mids, n_rows, max_cond, lam):
+        return -1.0
+    total = abs(lam[0] * residual[0] + lam[1] * residual[1] + lam[2] * residual[2])
     for j in range(m):
         t = tau[j]
-        if kb is not None:
-            h_low += kb[j] * t * t + ka[j] * abs(t)
-        if w is not None:
-            h_low += w[j] * t * t
-        c0, c1, c2 = C[j]
-        g = c0 * l0 + c1 * l1 + c2 * l2
-        a, b = lo[j] - g, hi[j] - g
-        d = a if a > 0.0 else b if b < 0.0 else 0.0  # the subgradient nearest to 0
+        g = C[j, 0] * lam[0] + C[j, 1] * lam[1] + C[j, 2] * lam[2]
+        glo, ghi = joint_subgradient(t, q[j], c[j], lin[j], lower[j], upper[j], zw, delta)
+        a, b = glo - g, ghi - g
+        d = a if a > 0.0 else (b if b < 0.0 else 0.0)  # the subgradient nearest to 0
         if d != 0.0:
-            room = tau[j] - lower[j] if d > 0.0 else upper[j] - tau[j]
-            mu = 0.0
-            if kb is not None:
-                mu += 2.0 * kb[j]
-            if w is not None:
-                mu += 2.0 * w[j]
-            if zw:
-                width = upper[j] - lower[j]
-                mu += zw / (width * width * width * width)
+            room = t - lower[j] if d > 0.0 else upper[j] - t
+            mu = joint_curvature_floor(q[j], lower[j], upper[j], zw)
             linear = abs(d) * room
             total += min(d * d / (2.0 * mu), linear) if mu > 0.0 else linear
-        if lo[j] != hi[j]:  # the kink band: the subdifferential at 0, so the slack of |tau_j| off it
-            total += (max(abs(lo[j]), abs(hi[j])) + abs(g)) * abs(tau[j])
-    return (total, None if info.barrier else h_low) if isfinite(total) else None
+        if glo != ghi:  # the kink band: the subdifferential at 0, so the slack of |tau_j| off it
+            total += (max(abs(glo), abs(ghi)) + abs(g)) * abs(t)
+    if not math.isfinite(total):
+        return -1.0
+    return total

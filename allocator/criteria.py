@@ -228,7 +228,11 @@ class Criterion:
 
     def exact_power(self, tau: np.ndarray) -> E.Power | None:
         """Exact (delta = 0) power split of Eq. 14 at tau (W)."""
-        return E.power_split(tau, self.joint_velocity, self.kappa_a, self.kappa_b, 0.0)
+        arrays = [np.ascontiguousarray(v, dtype=float) for v in (tau, self.joint_velocity, self.kappa_a, self.kappa_b)]
+        if arrays[0].ndim != 1:
+            return E.power_split(tau, self.joint_velocity, self.kappa_a, self.kappa_b, 0.0)
+        out, loss = E.exact_power(*arrays)
+        return E.Power(out, loss, out + loss)
 
 
 # what Criterion.on carries over: every field (those set in __init__ and those __post_init__ derives from them)

@@ -7,6 +7,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.integrate import trapezoid
 
+from .compiled import kernel
+
 # Table 1 of the paper: electrical power loss coefficients (W/(N m), W/(N m)^2).
 ROLLING_KAPPA_A, ROLLING_KAPPA_B = 3.39, 2.31
 STEERING_KAPPA_A, STEERING_KAPPA_B = 2.98, 1.40
@@ -89,6 +91,19 @@ class Power(NamedTuple):
     output: float
     loss: float
     total: float
+
+
+@kernel
+def exact_power(tau: np.ndarray, joint_velocity: np.ndarray, kappa_a: np.ndarray,
+                kappa_b: np.ndarray) -> tuple[float, float]:
+    """(output, loss) of Eq. 14 at delta = 0, summed over the joints (W): sum_j [tau_j qdot_j]+ (Eq. 15) and
+    sum_j kappa_a,j |tau_j| + kappa_b,j tau_j^2 (Eq. 21)."""
+    out = loss = 0.0
+    for j in range(tau.shape[0]):
+        t = tau[j]
+        out += max(t * joint_velocity[j], 0.0)
+        loss += kappa_a[j] * abs(t) + kappa_b[j] * t * t
+    return out, loss
 
 
 def power_split(torques, joint_velocity, kappa_a, kappa_b, delta=0.0) -> Power:

@@ -16,18 +16,33 @@ import numpy as np
 from scipy.linalg import lstsq
 from scipy.optimize import linprog, lsq_linear, minimize
 
+from .compiled import kernel
 from .criteria import Criterion
 from .traction import Contact, gauge, into_contact, polygon_normals
 
 
 def three_column_least_squares(C: list, rows: list, target: list, max_cond: float
                                ) -> tuple[float, float, float] | None:
-    """The least-squares lam of C[rows] lam = target for a C of three columns, in Python floats (on a few
-    joints, numpy's calls cost more than this loop): the 3 x 3 normal equations N = R^T R by Cholesky.
-    None when N is singular or ||A||_F ||A^+||_F (an upper bound on cond_2(A)) exceeds max_cond."""
+    """The least-squares lam of C[rows] lam = target for a C of three columns (three_column_fit), or None when
+    the normal equations are singular or worse conditioned than max_cond."""
+    lam = np.empty(3)
+    A = np.asarray(C, dtype=float).reshape(-1, 3)
+    if not three_column_fit(A, np.asarray(rows, dtype=np.int64), np.asarray(target, dtype=float), len(rows),
+                            float(max_cond), lam):
+        return None
+    return float(lam[0]), float(lam[1]), float(lam[2])
+
+
+@kernel
+def three_column_fit(C: np.ndarray, rows: np.ndarray, target: np.ndarray, count: int, max_cond: float,
+                     lam: np.ndarray) -> bool:
+    """lam (3) = the least-squares solution of C[rows[:count]] lam = target[:count] for a C of three columns, by
+    Cholesky of the 3 x 3 normal equations N = R^T R. False when N is singular or ||A||_F ||A^+||_F (an upper
+    bound on cond_2(A)) exceeds max_cond (numpy's lstsq decides then)."""
     n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
-    for j, y in zip(rows, target):
-        c0, c1, c2 = C[j]
+    for k in range(count):
+        j, y = rows[k], target[k]
+        c0, c1, c2 = C[j, 0], C[j, 1], C[j, 2]
         n00 += c0 * c0
         n01 += c0 * c1
         n02 += c0 * c2
@@ -39,17 +54,17 @@ def three_column_least_squares(C: list, rows: list, target: list, max_cond: floa
         b2 += c2 * y
     # R upper triangular [[r00, r01, r02], [0, r11, r12], [0, 0, r22]]; R^-1 = [[i00, i01, i02], ...]
     if not n00 > 0.0:
-        return None
+        return False
     r00 = sqrt(n00)
     r01, r02 = n01 / r00, n02 / r00
     d1 = n11 - r01 * r01
     if not d1 > 0.0:
-        return None
+        return False
     r11 = sqrt(d1)
     r12 = (n12 - r01 * r02) / r11
     d2 = n22 - r02 * r02 - r12 * r12
     if not d2 > 0.0:
-        return None
+        return False
     r22 = sqrt(d2)
     i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
     i01 = -r01 * i00 * i11
@@ -58,13 +73,15 @@ def three_column_least_squares(C: list, rows: list, target: list, max_cond: floa
     # ||A||_F^2 = trace N = ||R||_F^2 and ||A^+||_F = ||R^-1||_F
     inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
     if not (n00 + n11 + n22) * inv_f2 <= max_cond * max_cond:
-        return None
+        return False
     # lam = R^-1 R^-T b
     y0 = i00 * b0
     y1 = i01 * b0 + i11 * b1
     y2 = i02 * b0 + i12 * b1 + i22 * b2
-    return i00 * y0 + i01 * y1 + i02 * y2, i11 * y1 + i12 * y2, i22 * y2
-
+    lam[0] = i00 * y0 + i01 * y1 + i02 * y2
+    lam[1] = i11 * y1 + i12 * y2
+    lam[2] = i22 * y2
+    return True
 
 
 def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,

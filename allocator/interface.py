@@ -22,7 +22,7 @@ from typing import TypeVar
 import numpy as np
 
 from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_supports, installed_backends
-from .batch import BatchResult, assemble_batch, batch_states, residuals, wrench_tolerances
+from .batch import BatchResult, assemble_batch, batch_states
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import wrench_tolerance
@@ -32,7 +32,7 @@ from .postprocess import finish, recovered, saturate
 from .problem import AllocationProblem, AllocationResult, Options, Solution, assemble, max_abs
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError
-from .validation import bounded_vector, bounded_vectors, finite_vector
+from .validation import bounded_vector, bounded_vectors, finite_vector, state_vector
 
 # re-exported: the names callers have imported from here (the options, the fixed-joint reduction, finish)
 __all__ = ["Allocator", "allocate", "build_problem", "solve_with", "run", "make_options", "finish", "saturate",
@@ -316,6 +316,10 @@ class Allocator:
         if check is not None:
             check(self.info, self.options)
         self._previous: np.ndarray | None = None
+        # the backend's compiled control step (the dual's, solvers/dual_step.py), where it takes this robot
+        make = getattr(self._backend, "compiled_step", None)
+        self._compiled = None if make is None or self.options.start == "warm_start" else \
+            make(self.robot, self._criterion, self.options, self.failed_joints)
         # the robot's own limits (most steps use them as they are) fix no joint: checked here, not per step
         self._static_free = not fixed_mask(*self.robot.static_limits).any()
         labels = {"joint_names": self.robot.joint_names, "warnings": self.robot.warnings}
@@ -369,6 +373,19 @@ class Allocator:
         the platform's (a_x, a_y, omega_dot) in the body frame, for circle traction's load transfer (default:
         the wrench's force over the total mass).
         """
+        compiled = self._compiled
+        if compiled is not None and twist is None and limits is None and warm_start is None \
+                and failed_joints is None and acceleration is None:
+            t0 = time.perf_counter()
+            phi, F = state_vector(steering, self.robot.n), state_vector(wrench, 3)
+            qd = None if joint_velocity is None else state_vector(joint_velocity, self.robot.m)
+            if time_limit is not None:
+                _positive(time_limit, "time_limit")
+            if phi is not None and F is not None and (qd is not None or joint_velocity is None):
+                result = compiled.step(phi, F, qd, t0)
+                if result is not None:
+                    self._previous = result.torques
+                    return result
         return self.solve(self.problem(steering, wrench, joint_velocity, twist=twist, limits=limits,
                                        warm_start=warm_start, failed_joints=failed_joints, time_limit=time_limit,
                                        acceleration=acceleration))
@@ -422,9 +439,9 @@ class Allocator:
 
     @property
     def solves_batches(self) -> bool:
-        """Whether step_batch hands the states to a batch solver of the backend (the dual's compiled loop)
-        rather than stepping them one by one."""
-        return hasattr(self._backend, "solve_batch")
+        """Whether step_batch runs the states through the backend's compiled control step in one compiled loop
+        (the dual's) rather than stepping them one by one."""
+        return self._compiled is not None
 
     def step_batch(self, steering: np.ndarray | Sequence[VectorLike], wrench: np.ndarray | Sequence[VectorLike],
                    joint_velocity: np.ndarray | Sequence[VectorLike] | None = None, *,
@@ -436,36 +453,27 @@ class Allocator:
         t0 = time.perf_counter()
         robot = self.robot
         C, F, phi, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
-        N, m = F.shape[0], robot.m
-        joint_qd = qd  # what each state's own step takes
-        gear = robot.transmission
-        if gear is not None:  # every state's motor problem (Eq. G3): C_m = G C, q_dot_m = G q_dot
-            C = gear.block @ C
-            qd = None if qd is None else qd @ gear.block.T
-        lower, upper = robot.static_limits
-        whole = getattr(self._backend, "solve_batch", None)
-        if whole is None or robot.traction_model != "box" or self.failed_joints or not self._static_free \
-                or robot.limits_depend_on_steering \
-                or (qd is not None and (robot.limits_depend_on_velocity or robot.has_friction)):
-            whole = None
-        crit = self._criterion.on(lower, upper, np.zeros((N, m)) if qd is None else qd)
-        if whole is not None and N:
-            tau, solved, iterations = whole(C, F, lower, upper, crit)
-            solved &= np.abs(residuals(C, F, tau)).max(axis=1) <= wrench_tolerances(C, F, lower, upper)
+        if robot.transmission is not None:  # the residuals of the motors' problem (Eq. G3): C_m = G C
+            C = robot.transmission.block @ C
+        compiled = self._compiled
+        if compiled is not None:
+            solved, tau, lower, upper, objective, iterations = compiled.steps(phi, F, qd)
         else:
-            tau, solved, iterations = np.zeros((N, m)), np.zeros(N, dtype=bool), np.full(N, -1)
+            N, m = F.shape[0], robot.m
+            solved, tau, objective = np.zeros(N, dtype=bool), np.zeros((N, m)), np.zeros(N)
+            lower, upper, iterations = np.zeros((N, m)), np.zeros((N, m)), np.full(N, -1)
 
         def step(k: int) -> AllocationResult:
             try:
                 return run(self._backend, self.spec.name, _problem(
-                    robot, self._criterion, self.options, phi[k], F[k], None if joint_qd is None else joint_qd[k], None,
+                    robot, self._criterion, self.options, phi[k], F[k], None if qd is None else qd[k], None,
                     None, None, self.failed_joints))
             except BackendFailure as e:
                 e.item = k
                 raise
 
-        return assemble_batch(C, F, tau, solved, iterations, crit, lower, upper, step, self.spec.name,
-                              lambda: (time.perf_counter() - t0) * 1e3)
+        return assemble_batch(C, F, solved, tau, lower, upper, objective, iterations, step, self.info.name,
+                              self.spec.name, lambda: (time.perf_counter() - t0) * 1e3)
 
     def reset(self) -> None:
         """Forget the warm start and whatever the backend carried over: the next step answers as a fresh

@@ -15,7 +15,11 @@ n = (-sin phi, cos phi). Rolling without slip, e . v_c = r rhodot, and no latera
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from .compiled import kernel
 
 
 def steering_axis_velocity(x: np.ndarray, y: np.ndarray, twist: np.ndarray) -> np.ndarray:
@@ -27,43 +31,42 @@ def steering_axis_velocity(x: np.ndarray, y: np.ndarray, twist: np.ndarray) -> n
 def wheel_constraint_blocks(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,
                             steering: np.ndarray) -> np.ndarray:
     """The 2x3 wheel constraint matrices C_i of Eq. 4, stacked as an array of shape (n, 2, 3)."""
-    c, s = np.cos(steering), np.sin(steering)
-    blocks = np.empty((c.shape[0], 2, 3))
-    blocks[:, 0, 0] = c / radius
-    blocks[:, 0, 1] = s / radius
-    blocks[:, 0, 2] = (x * s - y * c) / radius
-    blocks[:, 1, 0] = -s / offset
-    blocks[:, 1, 1] = c / offset
-    blocks[:, 1, 2] = (x * c + y * s) / offset - 1.0
-    return blocks
+    return constraint_matrix(x, y, radius, offset, steering).reshape(-1, 2, 3)
 
 
 def constraint_matrix(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,
                       steering: np.ndarray) -> np.ndarray:
     """Constraint matrix C (Eq. 5), shape (2n, 3): joint velocities qdot = C xdot."""
-    return wheel_constraint_blocks(x, y, radius, offset, steering).reshape(-1, 3)
+    C = np.empty((2 * len(steering), 3))
+    constraint_matrix_into(wheel_geometry(x, y, radius, offset), np.array(steering, dtype=float), C)
+    return C
 
 
-def constraint_matrix_linear_map(x: np.ndarray, y: np.ndarray, radius: np.ndarray,
-                                 offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 4 written as linear in (cos phi, sin phi): vec(C) = K @ [cos phi; sin phi] + k0, shape (6n, 2n) and
-    (6n,), for a robot built once and a C evaluated every control step with one product.
+def wheel_geometry(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The rows (x, y, r, b) of every wheel, shape (4, n): what constraint_matrix_into reads."""
+    return np.array([x, y, radius, offset], dtype=float).reshape(4, -1)
 
-    Row 0 of C_i: (c, s, x s - y c) / r; row 1: (-s, c, x c + y s) / b - (0, 0, 1)."""
-    x, y, r, b = (np.asarray(v, dtype=float) for v in (x, y, radius, offset))
-    n = x.shape[0]
-    K = np.zeros((n, 2, 3, 2 * n))
-    k0 = np.zeros((n, 2, 3))
-    i = np.arange(n)
-    c, s = i, n + i  # columns of cos phi_i and sin phi_i
-    K[i, 0, 0, c] = 1 / r
-    K[i, 0, 1, s] = 1 / r
-    K[i, 0, 2, s], K[i, 0, 2, c] = x / r, -y / r
-    K[i, 1, 0, s] = -1 / b
-    K[i, 1, 1, c] = 1 / b
-    K[i, 1, 2, c], K[i, 1, 2, s] = x / b, y / b
-    k0[:, 1, 2] = -1.0
-    return K.reshape(6 * n, 2 * n), k0.reshape(6 * n)
+
+@kernel
+def constraint_matrix_into(geometry: np.ndarray, steering: np.ndarray, C: np.ndarray) -> None:
+    """C (Eq. 5, shape (2n, 3)) at these steering angles into C, wheel by wheel (Eq. 4); geometry: the rows
+    (x, y, r, b), shape (4, n). Row 2i: (c, s, x s - y c) / r; row 2i + 1: (-s, c, x c + y s) / b - (0, 0, 1)."""
+    for i in range(steering.shape[0]):
+        x, y, r, b = geometry[0, i], geometry[1, i], geometry[2, i], geometry[3, i]
+        c, s = math.cos(steering[i]), math.sin(steering[i])
+        C[2 * i, 0] = c / r
+        C[2 * i, 1] = s / r
+        C[2 * i, 2] = (x * s - y * c) / r
+        C[2 * i + 1, 0] = -s / b
+        C[2 * i + 1, 1] = c / b
+        C[2 * i + 1, 2] = (x * c + y * s) / b - 1.0
+
+
+@kernel
+def constraint_matrices_into(geometry: np.ndarray, steering: np.ndarray, C: np.ndarray) -> None:
+    """C of N states (steering (N, n)) into C (N, 2n, 3)."""
+    for k in range(steering.shape[0]):
+        constraint_matrix_into(geometry, steering[k], C[k])
 
 
 def constraint_matrix_derivative(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.ndarray,

@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from .compiled import kernel, kernel_arrays
 from .criteria import Criterion
 from .energy import Power
 from .traction import Contact
@@ -131,12 +132,24 @@ def joint_saturation(torques, lower, upper) -> np.ndarray:
     up = np.asarray(upper, dtype=float)
     if tau.shape != lo.shape or tau.shape != up.shape:
         raise ValueError(f"torques {tau.shape}, lower {lo.shape} and upper {up.shape} must have one shape")
-    # in Python floats, joint by joint (the same IEEE operations as numpy's, so the same flags): a dozen numpy
-    # calls on a handful of joints cost ~9 us per result, this ~2 us
-    tol = SATURATION_TOL
-    flags = [-1 if t <= lj + tol * (1.0 + abs(lj)) else 1 if t >= uj - tol * (1.0 + abs(uj)) else 0
-             for t, lj, uj in zip(tau.ravel().tolist(), lo.ravel().tolist(), up.ravel().tolist())]
-    return np.array(flags, dtype=np.int8).reshape(tau.shape)
+    flags = np.empty(tau.shape, dtype=np.int8)
+    t, l, u = kernel_arrays(tau.ravel(), lo.ravel(), up.ravel())
+    saturation_flags(t, l, u, flags.reshape(-1))
+    return flags
+
+
+@kernel
+def saturation_flags(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray, flags: np.ndarray) -> None:
+    """joint_saturation's flags into flags (int8): -1 within SATURATION_TOL (1 + |l|) of the lower limit, else +1
+    within SATURATION_TOL (1 + |u|) of the upper one, else 0."""
+    for j in range(tau.shape[0]):
+        t, lj, uj = tau[j], lower[j], upper[j]
+        if t <= lj + SATURATION_TOL * (1.0 + abs(lj)):
+            flags[j] = -1
+        elif t >= uj - SATURATION_TOL * (1.0 + abs(uj)):
+            flags[j] = 1
+        else:
+            flags[j] = 0
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ import numpy as np
 from . import dynamics, kinematics, loads, rigid, traction
 from . import transmission as transmission_module
 from .bodies import DYNAMICS_MODELS, MASS_TOL, Bodies, bodies_of, lumped_parameters, parse_wheel_bodies
+from .compiled import kernel, kernel_arrays
 from .energy import ROLLING_KAPPA_A, ROLLING_KAPPA_B, STEERING_KAPPA_A, STEERING_KAPPA_B
 from .errors import RobotDescriptionError
 from .motors import MotorCurves, motor_curves, parse_curve
@@ -135,7 +136,7 @@ class Robot:
     limits_depend_on_velocity: bool = field(init=False)  # Eq. 33's viscous traction term is non-zero
     limits_depend_on_steering: bool = field(init=False)  # rigid: the loads of Eq. 33 move with the contact points
     static_limits: tuple = field(init=False, repr=False)  # the limits at zero joint velocity (Eq. 33)
-    _C_map: tuple = field(init=False, repr=False)  # kinematics.constraint_matrix_linear_map of the geometry
+    geometry: np.ndarray = field(init=False, repr=False)  # rows (x, y, r, b), (4, n): what Eq. 4's kernel reads
     # the paper's load split (at the steering axes): A = [1; x; y], its least-norm split A^+, rank(A) == 3
     _balance: tuple = field(init=False, repr=False)
     # valid but implausible parameters (plausibility_warnings), reported with every result
@@ -166,7 +167,7 @@ class Robot:
         set_(self, "has_friction", bool(np.any(self.friction_coulomb) or np.any(self.friction_viscous)))
         set_(self, "limits_depend_on_velocity", self.explicit_lower is None and self.traction_model == "box"
              and (self.traction_viscous != 0 or self.motor_curves is not None))
-        set_(self, "_C_map", kinematics.constraint_matrix_linear_map(self.x, self.y, self.radius, self.offset))
+        set_(self, "geometry", kinematics.wheel_geometry(self.x, self.y, self.radius, self.offset))
         lower, upper = self.torque_limits(None)
         set_(self, "static_limits", (lower, upper))
         set_(self, "warnings", plausibility_warnings(self.x, self.y, self.radius, self.offset, self.wheel_mass,
@@ -196,17 +197,16 @@ class Robot:
         return self.constraint_matrix_of(self._steering(steering))
 
     def constraint_matrix_of(self, phi: np.ndarray) -> np.ndarray:
-        """C for steering angles already checked (the per-step path): one product with the robot's linear
-        map of Eq. 4 (kinematics.constraint_matrix_linear_map), equal to kinematics.constraint_matrix."""
-        K, k0 = self._C_map
-        return (K @ np.concatenate((np.cos(phi), np.sin(phi))) + k0).reshape(-1, 3)
+        """C for steering angles already checked (the per-step path), by the compiled Eq. 4 of every wheel."""
+        C = np.empty((self.m, 3))
+        kinematics.constraint_matrix_into(self.geometry, phi, C)
+        return C
 
     def constraint_matrices_of(self, phi: np.ndarray) -> np.ndarray:
-        """C of N states at once, shape (N, 2n, 3), from steering angles already checked, shape (N, n): the same
-        linear map of Eq. 4 as constraint_matrix_of, one product for the whole batch."""
-        K, k0 = self._C_map
-        trig = np.concatenate((np.cos(phi), np.sin(phi)), axis=1)
-        return (trig @ K.T + k0).reshape(phi.shape[0], self.m, 3)
+        """C of N states at once, shape (N, 2n, 3), from steering angles already checked, shape (N, n)."""
+        C = np.empty((phi.shape[0], self.m, 3))
+        kinematics.constraint_matrices_into(self.geometry, np.ascontiguousarray(phi, dtype=float), C)
+        return C
 
     def constraint_matrix_dot(self, steering, steering_rate) -> np.ndarray:
         """Cdot given steering rates, shape (2n, 3)."""
@@ -479,15 +479,27 @@ def static_normal_forces(x, y, total_mass, com) -> np.ndarray:
 
 def traction_limits(motor_limit: np.ndarray, normal_force: np.ndarray, coulomb: np.ndarray, viscous: np.ndarray,
                     lever: np.ndarray, joint_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 33: tau_max = min(motor, traction), tau_min = max(-motor, -traction), per joint.
+    """Eq. 33: tau_max = min(motor, traction), tau_min = max(-motor, -traction), per joint (traction_limits_into)."""
+    m = np.shape(motor_limit)[0]
+    arrays = kernel_arrays(*(np.broadcast_to(np.asarray(v, dtype=float), (m,))
+                             for v in (motor_limit, normal_force, coulomb, lever, joint_velocity)))
+    lower, upper = np.empty(m), np.empty(m)
+    traction_limits_into(*arrays, float(viscous), lower, upper)
+    return lower, upper
 
-    traction = N (mu_c + mu_v |v_c|) * lever, with the contact speed v_c = lever * |qdot| and the lever r_i
-    for rolling joints, b_i for steering joints (a contact force becomes a joint torque through it).
-    """
-    contact_speed = lever * np.abs(joint_velocity)
-    traction = normal_force * (coulomb + viscous * contact_speed) * lever
-    upper = np.minimum(motor_limit, traction)
-    return -upper, upper
+
+@kernel
+def traction_limits_into(motor_limit: np.ndarray, normal_force: np.ndarray, coulomb: np.ndarray,
+                         lever: np.ndarray, joint_velocity: np.ndarray, viscous: float, lower: np.ndarray,
+                         upper: np.ndarray) -> None:
+    """Eq. 33 into (lower, upper): traction = N (mu_c + mu_v |v_c|) * lever, with the contact speed v_c = lever *
+    |qdot| and the lever r_i for rolling joints, b_i for steering joints (a contact force becomes a joint torque
+    through it); upper = min(motor, traction), lower = -upper."""
+    for j in range(motor_limit.shape[0]):
+        speed = lever[j] * abs(joint_velocity[j])
+        t = normal_force[j] * (coulomb[j] + viscous * speed) * lever[j]
+        upper[j] = min(motor_limit[j], t)
+        lower[j] = -upper[j]
 
 
 def circle_box(lower: np.ndarray, upper: np.ndarray, joint_bound: np.ndarray,

@@ -46,6 +46,15 @@ def _vector_of_length(values, length: int) -> np.ndarray | None:
     return arr if arr.shape == (length,) else None
 
 
+def state_vector(values, length: int) -> np.ndarray | None:
+    """values as a writable, contiguous float array of shape (length,) (the compiled control step's input, whose
+    own check bounds the values), or None when it is not one (the Python path's checks then name the field)."""
+    arr = _vector_of_length(values, length)
+    if arr is not None and not (arr.flags.c_contiguous and arr.flags.writeable):
+        arr = arr.copy()
+    return arr
+
+
 def bounded_vector(values, length: int, field: str) -> np.ndarray:
     """finite_vector, and every value at most MAX_MAGNITUDE in magnitude (one reduction when all is well:
     this runs on every control step)."""

@@ -13,33 +13,21 @@ from __future__ import annotations
 import numpy as np
 
 from allocator.criteria import Criterion
-from allocator.feasibility import POLISHED
-from allocator.problem import AllocationProblem, Solution
+from allocator.problem import AllocationProblem, Options, Solution
+from allocator.robot import Robot
+from allocator.separable import separable_form
 from solvers import dual_kernel as K
+from solvers.dual_step import MAX_NEWTON_STEPS, RESIDUAL_RTOL, STALL_RTOL, CompiledStep
 from solvers.newton import newton_direction
 from solvers.nullspace import descend
-from solvers.qp import accept, check_convex, classify_failure, energy_coefficients
+from solvers.qp import accept, check_convex, classify_failure
 
-MAX_ITERATIONS = 100  # Newton steps (a warm step takes 0-2, a cold one 3-10 on the agreement corpus)
-STALL_RTOL = 1e-9  # a stalled line search is accepted when max |F - C^T tau| <= STALL_RTOL (1 + max |F|)
-# converged: max |F - C^T tau| within half the residual the shared polish leaves alone (feasibility.POLISHED), so
-# that a converged answer is handed over as it is
-RESIDUAL_RTOL = 0.5 * POLISHED
+MAX_ITERATIONS = MAX_NEWTON_STEPS
 
 
 def joint_terms(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """(q, c, lin, zw) of h_j(tau) = q_j tau^2 + c_j A_delta(tau) + lin_j tau + zw / g_j(tau) (+ a constant),
-    the kernel's form of the criterion, from its parts (CriterionInfo: quadratic, energy, barrier)."""
-    info = crit.info
-    m = crit.lower.shape[0]
-    q, c, lin = np.zeros(m), np.zeros(m), np.zeros(m)
-    if info.quadratic and crit.weights is not None:
-        q = q + crit.weights
-    if info.energy:
-        kb, ce, le = energy_coefficients(crit)
-        q, c, lin = q + kb, c + ce, lin + le
-    zw = crit.barrier_weight if info.barrier else 0.0
-    return q, c, lin, float(zw)
+    """(q, c, lin, zw) of the kernel's form of the criterion (allocator.separable.separable_form)."""
+    return separable_form(crit)[:4]
 
 
 def degenerate_joints(q: np.ndarray, c: np.ndarray, zw: float, delta: float) -> np.ndarray:
@@ -56,10 +44,25 @@ class DualBackend:
     def __init__(self, name: str = "dual") -> None:
         self.name = name
         self._multipliers: dict = {}  # structure -> the last optimal step's lambda
+        self._steps: list[CompiledStep] = []  # the compiled steps made for Allocators (reset with the backend)
 
     def reset(self) -> None:
         """Forget the multipliers: the next solve starts cold, as a new backend's."""
         self._multipliers.clear()
+        for step in self._steps:
+            step.reset()
+
+    def compiled_step(self, robot: Robot, crit: Criterion, options: Options,
+                      failed: tuple[int, ...]) -> CompiledStep | None:
+        """The compiled control step (solvers/dual_step.py) of an Allocator on this robot, criterion, options and
+        failed joints, or None where the robot's step needs what it does not compute (friction circles,
+        transmissions, torque-speed curves, joint friction, loads that move with the steering)."""
+        if not crit.convex or robot.traction_model != "box" or robot.transmission is not None \
+                or robot.motor_curves is not None or robot.has_friction or robot.limits_depend_on_steering:
+            return None
+        step = CompiledStep(robot, crit, options, failed, self.name)
+        self._steps.append(step)
+        return step
 
     def solve(self, problem: AllocationProblem) -> Solution:
         refused = check_convex(problem, self.name)
@@ -114,32 +117,6 @@ class DualBackend:
                 sol.message = f"{message}; finished by Newton's method in the null space"
                 return sol
         return classify_failure(problem, self.name, message)
-
-
-    def solve_batch(self, C: np.ndarray, F: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                    crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """N independent problems (C: N x m x 3, F: N x 3) on one box (lower, upper: m) under crit (its joint
-        velocities N x m), each from a cold start, in one compiled loop (Allocator.step_batch): (torques N x m,
-        which states the dual method solved (the others, beyond reach or not converged, go through solve),
-        Newton steps N)."""
-        N, m = C.shape[0], C.shape[1]
-        if check_convex_criterion(crit) is not None:
-            return np.zeros((N, m)), np.zeros(N, dtype=bool), np.full(N, -1)
-        q, c, lin, zw = joint_terms(crit)
-        delta = float(crit.delta) if crit.info.energy else 0.0
-        qs, cs, lins, los, ups = (np.ascontiguousarray(np.broadcast_to(v, (N, m))) for v in (q, c, lin, lower, upper))
-        tau, lam = np.empty((N, m)), np.empty((N, 3))
-        outcome, iterations, residual = np.empty(N, dtype=np.int64), np.empty(N, dtype=np.int64), np.empty(N)
-        K.dual_solve_batch(np.ascontiguousarray(C), np.ascontiguousarray(F), qs, cs, lins, los, ups, zw, delta,
-                           MAX_ITERATIONS, RESIDUAL_RTOL, tau, lam, outcome, iterations, residual)
-        solved = outcome == K.OPTIMAL
-        degenerate = degenerate_joints(qs, cs, zw, delta).any(axis=1)
-        return tau, solved & ~degenerate, iterations
-
-
-def check_convex_criterion(crit: Criterion) -> str | None:
-    """A reason the dual method cannot take this criterion (non-convex), or None."""
-    return None if crit.convex else f"{crit.name!r} is non-convex"
 
 
 def create(name: str = "dual") -> DualBackend:

@@ -1,13 +1,12 @@
 """The dual method's kernels: every separable criterion under C^T tau = F and per-joint boxes, through its
 three-unknown dual (docs/solvers.md, "The dual method", has the derivation and the convergence argument).
 
-Each joint's term is h_j(tau) = q_j tau^2 + c_j A_delta(tau) + lin_j tau + zw / ((u_j - tau)(tau - l_j)) (the
-last term only when zw > 0), which covers min_norm (q = w), the energy (q = kappa_b, c = kappa_a + |qd|/2,
-lin = qd/2: solvers.qp.energy_coefficients' split), feasible_zone (zw = 1) and energy_zone. For a multiplier
-lambda in R^3 with y = C lambda, tau_j(y_j) = argmin over [l_j, u_j] of h_j(tau) - y_j tau: closed form for the
-box criteria, a safeguarded one-dimensional Newton root of h_j'(tau) = y_j for the barriers. The dual function
-g(lambda) = sum_j [h_j(tau_j) - y_j tau_j] + lambda^T F is concave with gradient F - C^T tau(lambda); it is
-maximised by a regularised semismooth Newton method with an Armijo line search.
+Each joint's term is h_j(tau) = q_j tau^2 + c_j s_delta(tau) + lin_j tau + zw / ((u_j - tau)(tau - l_j)), the
+separable form of the convex criteria (allocator/separable.py, whose per-joint functions these kernels call). For a
+multiplier lambda in R^3 with y = C lambda, tau_j(y_j) = argmin over [l_j, u_j] of h_j(tau) - y_j tau: closed form
+for the box criteria, a safeguarded one-dimensional Newton root of h_j'(tau) = y_j for the barriers. The dual
+function g(lambda) = sum_j [h_j(tau_j) - y_j tau_j] + lambda^T F is concave with gradient F - C^T tau(lambda); it
+is maximised by a regularised semismooth Newton method with an Armijo line search.
 
 Written in the subset of Python that numba compiles (solvers.compiled.kernel): scalars, loops and arrays.
 """
@@ -18,6 +17,7 @@ import math
 
 import numpy as np
 
+from allocator.separable import joint_slope, joint_value, zone
 from solvers.compiled import kernel
 
 # the outcome of dual_solve, defined once
@@ -32,46 +32,6 @@ ARMIJO = 1e-4  # sufficient ascent of the line search
 LINE_SEARCH_HALVINGS = 80
 STEP_GROWTH = 10.0  # a Newton step moves lambda by at most this times max(|lambda|, (1 + |F|) / the Newton scale)
 ROOT_ITERATIONS = 200  # cap of a barrier joint's safeguarded Newton (bisection alone needs ~1100 at most)
-
-
-@kernel
-def envelope(t: float, delta: float) -> tuple[float, float, float]:
-    """A_delta(t) (the Moreau envelope of |.|, |.| at delta = 0) and its first and second derivatives."""
-    a = abs(t)
-    sign = 1.0 if t > 0.0 else (-1.0 if t < 0.0 else 0.0)
-    if delta <= 0.0:
-        return a, sign, 0.0
-    if a <= delta:
-        return t * t / (2.0 * delta), t / delta, 1.0 / delta
-    return a - 0.5 * delta, sign, 0.0
-
-
-@kernel
-def zone(t: float, lo: float, up: float) -> tuple[float, float, float]:
-    """1/g (Eq. 37's term) with g = (u - t)(t - l), and its first and second derivatives (inside the box)."""
-    g = (up - t) * (t - lo)
-    g1 = up + lo - 2.0 * t
-    return 1.0 / g, -g1 / (g * g), (2.0 * g1 * g1 + 2.0 * g) / (g * g * g)
-
-
-@kernel
-def joint_value(t: float, q: float, c: float, lin: float, lo: float, up: float, zw: float, delta: float) -> float:
-    """h_j(t)."""
-    h = q * t * t + lin * t
-    if c != 0.0:
-        h += c * envelope(t, delta)[0]
-    if zw > 0.0:
-        h += zw * zone(t, lo, up)[0]
-    return h
-
-
-@kernel
-def joint_slope(t: float, q: float, c: float, lin: float, lo: float, up: float, zw: float,
-                delta: float) -> tuple[float, float]:
-    """h_j'(t) and h_j''(t) of a barrier joint, strictly inside its box (away from the kink at delta = 0)."""
-    _, a1, a2 = envelope(t, delta)
-    _, z1, z2 = zone(t, lo, up)
-    return 2.0 * q * t + c * a1 + lin + zw * z1, 2.0 * q + c * a2 + zw * z2
 
 
 @kernel
@@ -298,21 +258,3 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     if residual <= tol:
         return OPTIMAL, max_iterations + first, residual
     return NOT_CONVERGED, max_iterations + first, residual
-
-
-@kernel
-def dual_solve_batch(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray,
-                     lo: np.ndarray, up: np.ndarray, zw: float, delta: float, max_iterations: int, rtol: float,
-                     tau: np.ndarray, lam: np.ndarray, outcome: np.ndarray, iterations: np.ndarray,
-                     residual: np.ndarray) -> None:
-    """dual_solve for N independent problems (C: N x m x 3; F: N x 3; q, c, lin, lo, up: N x m), each from a
-    cold start, on one core; results into tau (N x m), lam (N x 3), outcome, iterations and residual (N)."""
-    certificate = np.empty(3)
-    for k in range(C.shape[0]):
-        for j in range(C.shape[1]):
-            tau[k, j] = 0.5 * (lo[k, j] + up[k, j])
-        o, its, r = dual_solve(C[k], F[k], q[k], c[k], lin[k], lo[k], up[k], zw, delta, lam[k], False, tau[k],
-                               max_iterations, rtol, certificate)
-        outcome[k] = o
-        iterations[k] = its
-        residual[k] = r

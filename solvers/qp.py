@@ -54,6 +54,7 @@ from numpy.typing import ArrayLike
 from allocator.criteria import CRITERIA, Criterion
 from allocator.feasibility import closest_wrench, strictly_feasible_point
 from allocator.problem import AllocationProblem, Solution, max_abs
+from allocator.separable import energy_terms
 from allocator.traction import gauge, polygon_normals
 
 INF = np.inf
@@ -70,9 +71,9 @@ def envelope_abs(x: ArrayLike, delta: float) -> np.ndarray:
 
 
 def energy_coefficients(crit: Criterion) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-joint (kb, c, lin) with P_j(tau) = kb tau^2 + c A_delta(tau) + lin tau + const_j (energy_constant)."""
-    c = crit.kappa_a + 0.5 * crit.abs_joint_velocity
-    return crit.kappa_b, c, 0.5 * crit.joint_velocity
+    """Per-joint (kb, c, lin) with P_j(tau) = kb tau^2 + c A_delta(tau) + lin tau + const_j (energy_constant):
+    allocator.separable's energy terms (A_delta = s_delta - delta / 2 outside the smoothing zone)."""
+    return energy_terms(crit)
 
 
 def energy_constant(crit: Criterion) -> float:

@@ -1,0 +1,239 @@
+"""The compiled control step of the `dual` backend: one `Allocator.step` from the state to the result's fields in
+one compiled call (issue 29, item 2), and the same step over a batch of states (`Allocator.step_batch`).
+
+`control_step` runs the per-step path of every backend, written once in compiled form and called from here:
+C from the steering (allocator.kinematics, Eq. 4), the box (allocator.robot's Eq. 33, failed joints at 0),
+the criterion's separable terms (allocator.separable), the dual solve (solvers.dual_kernel), and the shared
+checks of postprocess.finish: the wrench within the one tolerance, the torques inside their limits (by
+construction), the objective, the certificate (allocator.certificate.separable_gap), the saturation flags and
+the exact power. A step it does not certify (a wrench beyond reach, a residual the polish would correct, a
+bound the fast fit cannot decide, non-finite input) returns FALLBACK: the Allocator then runs the Python path
+(allocator.interface.run: the saturation step, numpy's exact fit, the fallbacks), so every result passes the
+same checks whichever path answered it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from allocator.certificate import CERTIFICATE_ATOL, CERTIFICATE_RTOL, SMALL_COND, separable_gap
+from allocator.criteria import Criterion
+from allocator.energy import Power, exact_power
+from allocator.feasibility import POLISHED, WRENCH_FLOOR, WRENCH_RTOL, kkt_residual
+from allocator.kinematics import constraint_matrix_into
+from allocator.problem import AllocationResult, Options, saturation_flags
+from allocator.robot import Robot, traction_limits_into
+from allocator.separable import joint_value
+from allocator.validation import MAX_MAGNITUDE
+from solvers import dual_kernel as K
+from solvers.compiled import kernel
+
+CERTIFIED = 0  # the result's fields are in the outputs
+FALLBACK = 1  # the Python path decides this step
+
+# rows of `model` (m columns): the robot's and the criterion's per-joint data, fixed for an Allocator
+KAPPA_A, KAPPA_B, WEIGHTS, LOWER, UPPER, MOTOR, NORMAL, COULOMB, LEVER, FIXED = range(10)
+MODEL_ROWS = 10
+# entries of `params`
+ZONE_WEIGHT, DELTA, QUADRATIC, ENERGY, VISCOUS, VELOCITY_LIMITS, MAX_ITERATIONS, PARAMS = 0, 1, 2, 3, 4, 5, 6, 7
+# entries of `out`
+ITERATIONS, RESIDUAL, R0, OBJECTIVE, GAP, POWER_OUT, POWER_LOSS, OUTCOME, OUT = 0, 1, 2, 5, 6, 7, 8, 9, 10
+MAX_NEWTON_STEPS = 100  # a warm step takes 0-2, a cold one 3-10 on the agreement corpus
+# converged: max |F - C^T tau| within half the residual the shared polish leaves alone (feasibility.POLISHED), so
+# that a converged answer is handed over as it is
+RESIDUAL_RTOL = 0.5 * POLISHED
+STALL_RTOL = 1e-9  # a stalled ascent is accepted when max |F - C^T tau| <= STALL_RTOL (1 + max |F|)
+
+
+@kernel
+def within_magnitude(v: np.ndarray) -> bool:
+    """Every value finite and at most MAX_MAGNITUDE in magnitude (allocator.validation's bound)."""
+    for k in range(v.shape[0]):
+        if not abs(v[k]) <= MAX_MAGNITUDE:
+            return False
+    return True
+
+
+@kernel
+def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
+                 qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, C: np.ndarray,
+                 lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray,
+                 out: np.ndarray) -> int:
+    """One control step (module docstring) into C, lower, upper, tau, flags (int8) and out (ITERATIONS ...
+    OUTCOME); lam: the multiplier, read when warm and left at this step's. Returns CERTIFIED or FALLBACK."""
+    m = C.shape[0]
+    if not (within_magnitude(phi) and within_magnitude(F) and (not velocity_known or within_magnitude(qd))):
+        return FALLBACK  # the Python path names the field
+    constraint_matrix_into(geometry, phi, C)
+    zw, delta = params[ZONE_WEIGHT], params[DELTA]
+    if params[VELOCITY_LIMITS] > 0.0 and velocity_known:
+        traction_limits_into(model[MOTOR], model[NORMAL], model[COULOMB], model[LEVER], qd, params[VISCOUS],
+                             lower, upper)
+    else:
+        lower[:] = model[LOWER]
+        upper[:] = model[UPPER]
+    q, c, lin = np.empty(m), np.empty(m), np.empty(m)
+    for j in range(m):
+        if model[FIXED, j] > 0.0:
+            lower[j] = upper[j] = 0.0
+        if zw > 0.0 and not lower[j] < upper[j]:
+            return FALLBACK  # a barrier on a fixed joint: the Python path takes the joint out
+        v = qd[j] if velocity_known else 0.0
+        q[j] = params[QUADRATIC] * model[WEIGHTS, j] + params[ENERGY] * model[KAPPA_B, j]
+        c[j] = params[ENERGY] * (model[KAPPA_A, j] + 0.5 * abs(v))
+        lin[j] = params[ENERGY] * 0.5 * v
+        if zw <= 0.0 and q[j] <= 0.0 and (delta <= 0.0 or c[j] <= 0.0):
+            return FALLBACK  # no curvature: solvers.dual_ refuses it by name
+        tau[j] = 0.5 * (lower[j] + upper[j])
+    certificate = np.empty(3)
+    cap = int(params[MAX_ITERATIONS])
+    outcome, its, residual = K.dual_solve(C, F, q, c, lin, lower, upper, zw, delta, lam, warm, tau, cap,
+                                          RESIDUAL_RTOL, certificate)
+    if warm and (outcome == K.NOT_CONVERGED or outcome == K.STALLED):  # as solvers.dual_: once more, cold
+        for j in range(m):
+            tau[j] = 0.5 * (lower[j] + upper[j])
+        outcome, more, residual = K.dual_solve(C, F, q, c, lin, lower, upper, zw, delta, lam, False, tau, cap,
+                                               RESIDUAL_RTOL, certificate)
+        its += more
+    out[ITERATIONS] = its
+    out[OUTCOME] = outcome
+    f_max = max(abs(F[0]), abs(F[1]), abs(F[2]))
+    if outcome != K.OPTIMAL and not (outcome != K.INFEASIBLE and residual <= STALL_RTOL * (1.0 + f_max)):
+        return FALLBACK
+    # postprocess.finish's checks: the residual (no polish needed), the torques inside the limits
+    r = np.empty(3)
+    rmax = K.wrench_gap(C, F, tau, r)
+    out[R0], out[R0 + 1], out[R0 + 2] = r[0], r[1], r[2]
+    if not rmax <= POLISHED * (1.0 + f_max):
+        return FALLBACK
+    for j in range(m):
+        if not lower[j] <= tau[j] <= upper[j] or (zw > 0.0 and not lower[j] < tau[j] < upper[j]):
+            return FALLBACK
+    capacity = 0.0
+    for k in range(3):
+        s = 0.0
+        for j in range(m):
+            s += abs(C[j, k]) * max(abs(lower[j]), abs(upper[j]))
+        capacity = max(capacity, s)
+    if rmax > WRENCH_RTOL * f_max + WRENCH_FLOOR * (1.0 + capacity):
+        return FALLBACK
+    h = 0.0  # the objective on the joints left free (a fixed joint's term is no choice)
+    for j in range(m):
+        if lower[j] < upper[j]:
+            h += joint_value(tau[j], q[j], c[j], lin[j], lower[j], upper[j], zw, delta)
+    if not math.isfinite(h):
+        return FALLBACK
+    gap = separable_gap(C, lower, upper, tau, r, q, c, lin, zw, delta, SMALL_COND)
+    if not (gap >= 0.0 and gap <= CERTIFICATE_RTOL * abs(h) + CERTIFICATE_ATOL):
+        return FALLBACK
+    saturation_flags(tau, lower, upper, flags)
+    out[RESIDUAL] = rmax
+    out[OBJECTIVE] = h
+    out[GAP] = gap
+    if velocity_known:
+        out[POWER_OUT], out[POWER_LOSS] = exact_power(tau, qd, model[KAPPA_A], model[KAPPA_B])
+    return CERTIFIED
+
+
+@kernel
+def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
+                  qd: np.ndarray, velocity_known: bool, C: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                  tau: np.ndarray, flags: np.ndarray, out: np.ndarray, codes: np.ndarray) -> None:
+    """control_step for N independent states (phi (N, n), F (N, 3), qd (N, m)), each from a cold start, on one
+    core, into C (N, m, 3), lower, upper, tau, flags (N, m), out (N, OUT) and codes (N)."""
+    lam = np.zeros(3)
+    for k in range(phi.shape[0]):
+        codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, False, lam, C[k],
+                                lower[k], upper[k], tau[k], flags[k], out[k])
+
+
+class CompiledStep:
+    """The compiled step of one Allocator (its robot, criterion, options and failed joints), with its workspace:
+    `step` returns the AllocationResult of a certified step, or None where the Python path decides."""
+
+    def __init__(self, robot: Robot, crit: Criterion, options: Options, failed: tuple[int, ...], name: str) -> None:
+        m = robot.m
+        info = crit.info
+        self.robot, self.criterion, self.name = robot, crit, name
+        model = np.zeros((MODEL_ROWS, m))
+        model[KAPPA_A], model[KAPPA_B] = robot.kappa_a, robot.kappa_b
+        model[WEIGHTS] = crit.weights
+        model[LOWER], model[UPPER] = robot.static_limits
+        model[MOTOR], model[NORMAL] = robot.motor_limit, np.repeat(robot.normal_force, 2)
+        model[COULOMB], model[LEVER] = robot.traction_coulomb, robot.lever
+        model[FIXED, list(failed)] = 1.0
+        self.model = model
+        params = np.zeros(PARAMS)
+        params[ZONE_WEIGHT] = crit.barrier_weight if info.barrier else 0.0
+        params[DELTA] = crit.delta if info.energy else 0.0
+        params[QUADRATIC], params[ENERGY] = float(info.quadratic), float(info.energy)
+        params[VISCOUS], params[VELOCITY_LIMITS] = robot.traction_viscous, float(robot.limits_depend_on_velocity)
+        params[MAX_ITERATIONS] = min(MAX_NEWTON_STEPS, options.max_iterations)
+        self.params = params
+        self.static = not robot.limits_depend_on_velocity
+        lower, upper = (v.copy() for v in robot.static_limits)
+        lower[list(failed)] = upper[list(failed)] = 0.0
+        for v in (lower, upper):
+            v.flags.writeable = False
+        self.static_limits = (lower, upper)  # what the results of static limits carry (shared, read-only)
+        self.fixed_joints = tuple(int(j) for j in np.flatnonzero(lower == upper))
+        self.labels: dict[str, Any] = {k: v for k, v in (("joint_names", robot.joint_names),
+                                                         ("warnings", robot.warnings)) if v}
+        self.lam = np.zeros(3)
+        self.warm = False
+        self._zeros = np.zeros(m)
+
+    def reset(self) -> None:
+        """Forget the multiplier: the next step starts cold."""
+        self.warm = False
+
+    def step(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None, t0: float) -> AllocationResult | None:
+        """The certified result of this state, or None (the Python path decides: module docstring)."""
+        m = self.robot.m
+        C, lower, upper, tau = np.empty((m, 3)), np.empty(m), np.empty(m), np.empty(m)
+        flags, out = np.empty(m, dtype=np.int8), np.empty(OUT)
+        known = qd is not None
+        velocity = self._zeros if qd is None else qd
+        code = control_step(self.robot.geometry, self.model, self.params, phi, F, velocity, known, self.warm,
+                            self.lam, C, lower, upper, tau, flags, out)
+        if code != CERTIFIED:
+            self.warm = False
+            return None
+        self.warm = True
+        if self.static:
+            lower, upper = self.static_limits
+        power = None
+        if known:
+            power = Power(float(out[POWER_OUT]), float(out[POWER_LOSS]), float(out[POWER_OUT] + out[POWER_LOSS]))
+        return AllocationResult(
+            torques=tau, status="optimal", criterion=self.criterion.name, backend=self.name,
+            iterations=int(out[ITERATIONS]), wrench_residual=float(out[RESIDUAL]),
+            solve_time_ms=(time.perf_counter() - t0) * 1e3, certified=True, optimality_gap=float(out[GAP]),
+            optimality_measure=partial(self._optimality, C, lower, upper, tau, qd), lower=lower, upper=upper,
+            fixed_joints=self.fixed_joints, objective_measure=float(out[OBJECTIVE]), power_measure=power,
+            **self.labels)
+
+    def _optimality(self, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
+                    qd: np.ndarray | None) -> float:
+        """The result's KKT residual (feasibility.kkt_residual), on the free joints."""
+        crit = self.criterion.on(lower, upper, self._zeros if qd is None else qd)
+        return kkt_residual(crit, C, lower, upper, tau)
+
+    def steps(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """control_steps over N states, each cold: (certified (N), tau (N, m), lower, upper (N, m), objective,
+        Newton steps (N)); the rows of the states not certified are for the caller to fill."""
+        N, m = F.shape[0], self.robot.m
+        known = qd is not None
+        C, lower, upper, tau = np.empty((N, m, 3)), np.empty((N, m)), np.empty((N, m)), np.empty((N, m))
+        flags, out, codes = np.empty((N, m), dtype=np.int8), np.empty((N, OUT)), np.empty(N, dtype=np.int64)
+        phi, F = np.ascontiguousarray(phi, dtype=float), np.ascontiguousarray(F, dtype=float)
+        velocity = np.ascontiguousarray(qd, dtype=float) if known else np.zeros((N, m))
+        control_steps(self.robot.geometry, self.model, self.params, phi, F, velocity, known, C, lower, upper, tau,
+                      flags, out, codes)
+        return codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(), out[:, ITERATIONS].astype(np.int64)
