@@ -16,7 +16,7 @@ from .errors import (
     UnknownBackendError,
     UnsupportedCriterionError,
 )
-from .interface import Allocator, allocate, build_problem, make_options, solve_with
+from .interface import Allocator, allocate, build_problem, make_options, solve_with, warm_up
 from .presets import PRESETS
 from .problem import STARTS, AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, load_robot
@@ -32,7 +32,7 @@ def _version() -> str:
 
 
 __all__ = [
-    "Allocator", "BatchResult", "allocate", "load_robot", "build_problem", "make_options", "solve_with",
+    "Allocator", "BatchResult", "allocate", "load_robot", "build_problem", "make_options", "solve_with", "warm_up",
     "Robot", "AllocationProblem", "AllocationResult", "Options", "Solution", "Criterion", "CriterionInfo",
     "CRITERIA", "STARTS", "PRESETS", "backend_specs", "installed_backends",
     "AllocatorError", "AllocationInputError", "BackendFailure", "TimeLimitReached",

@@ -76,6 +76,9 @@ class BackendSpec:
     # criteria on the QP solvers, cvxpy's per-solve canonicalisation. The service runs these solves in worker
     # processes, apart from the event loop and the fast solves (docs/api.md, "CPU-heavy solves")
     python_loop: frozenset = frozenset()
+    # the backend's control step is compiled (numba, cached on disk): its first use compiles or loads the kernels,
+    # which a service does before it answers (interface.warm_up)
+    compiled_step: bool = False
 
     def runs_python_loop(self, criterion: str) -> bool:
         """Whether solving `criterion` on this backend is a Python loop (python_loop)."""
@@ -91,13 +94,13 @@ class BackendSpec:
 
 
 def _spec(entry: str, name: str, criteria: frozenset, exact: bool, requires: tuple, description: str,
-          circle: str = "", python_loop: frozenset = BARRIER_CRITERIA) -> BackendSpec:
+          circle: str = "", python_loop: frozenset = BARRIER_CRITERIA, compiled_step: bool = False) -> BackendSpec:
     """A spec whose module and factory come from the entry point `entry` of BACKEND_GROUP (python_loop: by
     default the barrier criteria, which a QP solver solves by SQP)."""
     ep = _entry_points(BACKEND_GROUP).get(entry)
     module, _, factory = (ep.value if ep is not None else "").partition(":")
     return BackendSpec(name, module, factory or "create", criteria, exact, requires, description, circle,
-                       python_loop & criteria)
+                       python_loop & criteria, compiled_step)
 
 
 # qpsolvers solvers we know of and whether they take the QP as sparse or dense; solvers installed at run
@@ -129,7 +132,7 @@ def _static_specs() -> tuple:
                     "roots for the barriers) of the multiplier lambda of C^T tau = F, a semismooth Newton ascent "
                     "in R^3 warm-started from the previous step's lambda, a Farkas certificate when the wrench is "
                     "out of reach; compiled by numba. Box traction only.",
-                    python_loop=frozenset()),  # numba's compiled kernel, not the interpreter
+                    python_loop=frozenset(), compiled_step=True),  # numba's compiled step, not the interpreter
         _spec("clarabel", "clarabel", CONVEX_CRITERIA, True, ("clarabel",),
                     "Clarabel (interior-point conic solver) through its own API.", circle="cone",
                     python_loop=frozenset()),  # the barrier criteria as cones, in Clarabel's compiled code

@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 
+from .compiled import kernel, kernel_arrays
 from .criteria import Criterion
 from .problem import AllocationProblem
 from .traction import Contact
@@ -19,8 +20,24 @@ FIXED_WIDTH = 1e-7
 
 
 def fixed_mask(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Joints whose torque is fixed (failed motors, limits with lower == upper)."""
-    return (upper - lower) <= FIXED_WIDTH + 1e-9 * (np.abs(lower) + np.abs(upper))
+    """Joints whose torque is fixed (failed motors, limits with lower == upper): is_fixed per joint."""
+    lo, up = kernel_arrays(np.ravel(lower), np.ravel(upper))
+    out = np.empty(lo.shape, dtype=bool)
+    fixed_into(lo, up, out)
+    return out.reshape(np.shape(lower))
+
+
+@kernel
+def fixed_into(lower: np.ndarray, upper: np.ndarray, out: np.ndarray) -> None:
+    """is_fixed of every joint into out."""
+    for j in range(lower.shape[0]):
+        out[j] = is_fixed(lower[j], upper[j])
+
+
+@kernel
+def is_fixed(lower: float, upper: float) -> bool:
+    """Whether a joint's limits lie within FIXED_WIDTH + 1e-9 (|l| + |u|) of each other (fixed at their midpoint)."""
+    return upper - lower <= FIXED_WIDTH + 1e-9 * (abs(lower) + abs(upper))
 
 
 def reduce_fixed(problem: AllocationProblem, fixed: np.ndarray) -> tuple[AllocationProblem, np.ndarray]:

@@ -38,7 +38,7 @@ from .validation import bounded_vector, bounded_vectors, finite_vector, state_ve
 __all__ = ["Allocator", "allocate", "build_problem", "solve_with", "run", "make_options", "finish", "saturate",
            "fixed_mask", "reduce_fixed", "FIXED_WIDTH", "OPTION_CHECKS", "OPTION_NAMES", "DEFAULT_OPTIONS",
            "START_NAMES", "circle_backends", "step_limits", "check_failed_joints", "bound_criterion",
-           "circle_limits"]
+           "circle_limits", "warm_up"]
 
 VectorLike = Sequence[float] | np.ndarray
 _T = TypeVar("_T")
@@ -374,15 +374,16 @@ class Allocator:
         the wrench's force over the total mass).
         """
         compiled = self._compiled
-        if compiled is not None and twist is None and limits is None and warm_start is None \
-                and failed_joints is None and acceleration is None:
+        if compiled is not None and twist is None and limits is None and failed_joints is None \
+                and acceleration is None:
             t0 = time.perf_counter()
             phi, F = state_vector(steering, self.robot.n), state_vector(wrench, 3)
             qd = None if joint_velocity is None else state_vector(joint_velocity, self.robot.m)
             if time_limit is not None:
                 _positive(time_limit, "time_limit")
+            ws = None if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")
             if phi is not None and F is not None and (qd is not None or joint_velocity is None):
-                result = compiled.step(phi, F, qd, t0)
+                result = compiled.step(phi, F, qd, t0, ws)
                 if result is not None:
                     self._previous = result.torques
                     return result
@@ -489,6 +490,24 @@ class Allocator:
 
 def _with_warm_start(problem: AllocationProblem, tau: np.ndarray) -> AllocationProblem:
     return _replace(problem, warm_start=np.asarray(tau, dtype=float))
+
+
+def warm_up(robot: Robot | str | Mapping = "paper-4pcw") -> dict[str, float]:
+    """One step of every installed backend whose control step is compiled (BackendSpec.compiled_step): numba
+    compiles its kernels, or loads them from its on-disk cache, now rather than in a control loop's or a
+    service's first step (which the service does before it answers). Returns {backend: seconds taken}."""
+    taken = {}
+    specs = backend_specs(include_missing=False)
+    for name in installed_backends():
+        spec = specs.get(name)
+        if spec is None or not spec.compiled_step:
+            continue
+        t0 = time.perf_counter()
+        alloc = Allocator(robot, "energy", name)
+        alloc.step(np.zeros(alloc.robot.n), [1.0, 0.0, 0.0], np.zeros(alloc.robot.m))
+        alloc.step_batch(np.zeros((1, alloc.robot.n)), [[1.0, 0.0, 0.0]], np.zeros((1, alloc.robot.m)))
+        taken[name] = time.perf_counter() - t0
+    return taken
 
 
 def allocate(robot: Robot | str | Mapping, steering: VectorLike | None = None, wrench: VectorLike | None = None,

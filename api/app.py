@@ -170,6 +170,15 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     """The solve processes start with the server, which answers once they are ready (so that the first
     CPU-heavy request does not wait for their imports), and stop with it."""
     processes = app.state.admission.processes
+    # the compiled control steps (numba) compiled or loaded from their cache before the first request, whose
+    # deadline they would otherwise spend (a fresh install's first dual request: 503 at the 10 s deadline)
+    try:
+        taken = await anyio.to_thread.run_sync(allocator.warm_up)
+    except Exception:  # a failing warm-up must not stop the server: the first step reports the error
+        log.exception("the compiled control steps' warm-up failed; serving anyway")
+    else:
+        if taken:
+            log.info("compiled control steps ready: %s", ", ".join(f"{k} {v:.2f} s" for k, v in taken.items()))
     if processes is not None and not await processes.wait_ready(PROCESS_START_TIMEOUT):
         log.warning("the solve processes were not ready within %s s; serving anyway (CPU-heavy requests wait "
                     "for them)", PROCESS_START_TIMEOUT)

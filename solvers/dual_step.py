@@ -25,6 +25,7 @@ from allocator.certificate import CERTIFICATE_ATOL, CERTIFICATE_RTOL, SMALL_COND
 from allocator.criteria import Criterion
 from allocator.energy import Power, exact_power
 from allocator.feasibility import POLISHED, WRENCH_FLOOR, WRENCH_RTOL, kkt_residual
+from allocator.fixed import fixed_mask, is_fixed
 from allocator.kinematics import constraint_matrix_into
 from allocator.problem import AllocationResult, Options, saturation_flags
 from allocator.robot import Robot, traction_limits_into
@@ -37,8 +38,8 @@ CERTIFIED = 0  # the result's fields are in the outputs
 FALLBACK = 1  # the Python path decides this step
 
 # rows of `model` (m columns): the robot's and the criterion's per-joint data, fixed for an Allocator
-KAPPA_A, KAPPA_B, WEIGHTS, LOWER, UPPER, MOTOR, NORMAL, COULOMB, LEVER, FIXED = range(10)
-MODEL_ROWS = 10
+KAPPA_A, KAPPA_B, WEIGHTS, LOWER, UPPER, MOTOR, NORMAL, COULOMB, LEVER, FAILED, FIXED = range(11)
+MODEL_ROWS = 11
 # entries of `params`
 ZONE_WEIGHT, DELTA, QUADRATIC, ENERGY, VISCOUS, VELOCITY_LIMITS, MAX_ITERATIONS, PARAMS = 0, 1, 2, 3, 4, 5, 6, 7
 # entries of `out`
@@ -61,11 +62,12 @@ def within_magnitude(v: np.ndarray) -> bool:
 
 @kernel
 def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
-                 qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, C: np.ndarray,
+                 qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray,
                  out: np.ndarray) -> int:
     """One control step (module docstring) into C, lower, upper, tau, flags (int8) and out (ITERATIONS ...
-    OUTCOME); lam: the multiplier, read when warm and left at this step's. Returns CERTIFIED or FALLBACK."""
+    OUTCOME); lam: the multiplier, read when warm and left at this step's; guessed: tau holds a warm start
+    (the barrier joints' first guesses, clipped into the box). Returns CERTIFIED or FALLBACK."""
     m = C.shape[0]
     if not (within_magnitude(phi) and within_magnitude(F) and (not velocity_known or within_magnitude(qd))):
         return FALLBACK  # the Python path names the field
@@ -78,26 +80,32 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
         lower[:] = model[LOWER]
         upper[:] = model[UPPER]
     q, c, lin = np.empty(m), np.empty(m), np.empty(m)
+    lo, up = np.empty(m), np.empty(m)  # the box solved in: a fixed joint at its midpoint (allocator.fixed)
     for j in range(m):
-        if model[FIXED, j] > 0.0:
+        if model[FAILED, j] > 0.0:
             lower[j] = upper[j] = 0.0
-        if zw > 0.0 and not lower[j] < upper[j]:
-            return FALLBACK  # a barrier on a fixed joint: the Python path takes the joint out
+        fixed = is_fixed(lower[j], upper[j])
+        if fixed != (model[FIXED, j] > 0.0) or (fixed and zw > 0.0):
+            return FALLBACK  # another set of fixed joints than the Allocator's, or a barrier on one: Python's
+        if fixed:
+            lo[j] = up[j] = 0.5 * (lower[j] + upper[j])
+        else:
+            lo[j], up[j] = lower[j], upper[j]
         v = qd[j] if velocity_known else 0.0
         q[j] = params[QUADRATIC] * model[WEIGHTS, j] + params[ENERGY] * model[KAPPA_B, j]
         c[j] = params[ENERGY] * (model[KAPPA_A, j] + 0.5 * abs(v))
         lin[j] = params[ENERGY] * 0.5 * v
         if zw <= 0.0 and q[j] <= 0.0 and (delta <= 0.0 or c[j] <= 0.0):
             return FALLBACK  # no curvature: solvers.dual_ refuses it by name
-        tau[j] = 0.5 * (lower[j] + upper[j])
+        tau[j] = min(max(tau[j], lo[j]), up[j]) if guessed else 0.5 * (lo[j] + up[j])
     certificate = np.empty(3)
     cap = int(params[MAX_ITERATIONS])
-    outcome, its, residual = K.dual_solve(C, F, q, c, lin, lower, upper, zw, delta, lam, warm, tau, cap,
+    outcome, its, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, lam, warm, tau, cap,
                                           RESIDUAL_RTOL, certificate)
     if warm and (outcome == K.NOT_CONVERGED or outcome == K.STALLED):  # as solvers.dual_: once more, cold
         for j in range(m):
-            tau[j] = 0.5 * (lower[j] + upper[j])
-        outcome, more, residual = K.dual_solve(C, F, q, c, lin, lower, upper, zw, delta, lam, False, tau, cap,
+            tau[j] = 0.5 * (lo[j] + up[j])
+        outcome, more, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, lam, False, tau, cap,
                                                RESIDUAL_RTOL, certificate)
         its += more
     out[ITERATIONS] = its
@@ -112,7 +120,7 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
     if not rmax <= POLISHED * (1.0 + f_max):
         return FALLBACK
     for j in range(m):
-        if not lower[j] <= tau[j] <= upper[j] or (zw > 0.0 and not lower[j] < tau[j] < upper[j]):
+        if not lo[j] <= tau[j] <= up[j] or (zw > 0.0 and not lo[j] < tau[j] < up[j]):
             return FALLBACK
     capacity = 0.0
     for k in range(3):
@@ -124,11 +132,11 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
         return FALLBACK
     h = 0.0  # the objective on the joints left free (a fixed joint's term is no choice)
     for j in range(m):
-        if lower[j] < upper[j]:
-            h += joint_value(tau[j], q[j], c[j], lin[j], lower[j], upper[j], zw, delta)
+        if lo[j] < up[j]:
+            h += joint_value(tau[j], q[j], c[j], lin[j], lo[j], up[j], zw, delta)
     if not math.isfinite(h):
         return FALLBACK
-    gap = separable_gap(C, lower, upper, tau, r, q, c, lin, zw, delta, SMALL_COND)
+    gap = separable_gap(C, lo, up, tau, r, q, c, lin, zw, delta, SMALL_COND)
     if not (gap >= 0.0 and gap <= CERTIFICATE_RTOL * abs(h) + CERTIFICATE_ATOL):
         return FALLBACK
     saturation_flags(tau, lower, upper, flags)
@@ -148,8 +156,8 @@ def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, p
     core, into C (N, m, 3), lower, upper, tau, flags (N, m), out (N, OUT) and codes (N)."""
     lam = np.zeros(3)
     for k in range(phi.shape[0]):
-        codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, False, lam, C[k],
-                                lower[k], upper[k], tau[k], flags[k], out[k])
+        codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, False, lam, False,
+                                C[k], lower[k], upper[k], tau[k], flags[k], out[k])
 
 
 class CompiledStep:
@@ -166,7 +174,7 @@ class CompiledStep:
         model[LOWER], model[UPPER] = robot.static_limits
         model[MOTOR], model[NORMAL] = robot.motor_limit, np.repeat(robot.normal_force, 2)
         model[COULOMB], model[LEVER] = robot.traction_coulomb, robot.lever
-        model[FIXED, list(failed)] = 1.0
+        model[FAILED, list(failed)] = 1.0
         self.model = model
         params = np.zeros(PARAMS)
         params[ZONE_WEIGHT] = crit.barrier_weight if info.barrier else 0.0
@@ -181,7 +189,9 @@ class CompiledStep:
         for v in (lower, upper):
             v.flags.writeable = False
         self.static_limits = (lower, upper)  # what the results of static limits carry (shared, read-only)
-        self.fixed_joints = tuple(int(j) for j in np.flatnonzero(lower == upper))
+        fixed = fixed_mask(lower, upper)
+        model[FIXED] = fixed
+        self.fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
         self.labels: dict[str, Any] = {k: v for k, v in (("joint_names", robot.joint_names),
                                                          ("warnings", robot.warnings)) if v}
         self.lam = np.zeros(3)
@@ -192,15 +202,18 @@ class CompiledStep:
         """Forget the multiplier: the next step starts cold."""
         self.warm = False
 
-    def step(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None, t0: float) -> AllocationResult | None:
-        """The certified result of this state, or None (the Python path decides: module docstring)."""
+    def step(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None, t0: float,
+             warm_start: np.ndarray | None = None) -> AllocationResult | None:
+        """The certified result of this state, or None (the Python path decides: module docstring);
+        warm_start: torques to start the barrier joints' one-dimensional solves from."""
         m = self.robot.m
-        C, lower, upper, tau = np.empty((m, 3)), np.empty(m), np.empty(m), np.empty(m)
+        C, lower, upper = np.empty((m, 3)), np.empty(m), np.empty(m)
+        tau = np.empty(m) if warm_start is None else np.array(warm_start, dtype=float)
         flags, out = np.empty(m, dtype=np.int8), np.empty(OUT)
         known = qd is not None
         velocity = self._zeros if qd is None else qd
         code = control_step(self.robot.geometry, self.model, self.params, phi, F, velocity, known, self.warm,
-                            self.lam, C, lower, upper, tau, flags, out)
+                            self.lam, warm_start is not None, C, lower, upper, tau, flags, out)
         if code != CERTIFIED:
             self.warm = False
             return None

@@ -86,7 +86,7 @@ def test_failed_joints_and_velocity_dependent_traction_are_in_the_compiled_step(
     failed = (1, 6)
     alloc = Allocator(robot, "energy", "dual", failed_joints=failed)
     rng = np.random.default_rng(3)
-    for k in range(8):
+    for _ in range(8):
         phi = rng.uniform(-np.pi, np.pi, 4)
         qd = rng.normal(size=8) * 4
         F = rng.normal(size=3) * [8, 8, 2]
@@ -142,7 +142,7 @@ def test_the_compiled_step_is_the_python_function_it_compiles():
         m = robot.m
         C, lo, up, tau = np.empty((m, 3)), np.empty(m), np.empty(m), np.empty(m)
         flags, out = np.empty(m, dtype=np.int8), np.empty(S.OUT)
-        code = fn(robot.geometry, step.model, step.params, phi, F, qd, True, False, np.zeros(3), C, lo, up, tau,
+        code = fn(robot.geometry, step.model, step.params, phi, F, qd, True, False, np.zeros(3), False, C, lo, up, tau,
                   flags, out)
         outs.append((code, tau, out, flags))
     assert outs[0][0] == outs[1][0] == S.CERTIFIED
