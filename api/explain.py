@@ -20,7 +20,7 @@ from allocator.trajectory import trajectory_states
 from allocator.urdf import urdf_description
 
 from .errors import InputError
-from .models import BatchItem
+from .models import BatchItem, State
 
 SCHEMES = {  # name -> (equation, torques of C and F for a robot)
     "scheme1": ("Eq. 28", lambda robot, C, F: scheme1(C, F)),
@@ -41,10 +41,14 @@ def beyond_limits(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list
 
 
 def scheme_item(robot: Robot, item: BatchItem, k: int) -> dict:
-    """Scheme 1 and Scheme 2 at one state: torques, exact power (when the joint velocities are known), the
-    wrench residual, the robot's limits at that velocity and which joints the baseline drives beyond them."""
-    st = item.state
-    where = f"items[{k}].state"
+    """Scheme 1 and Scheme 2 at one item of POST /v1/schemes (`schemes_at`)."""
+    return schemes_at(robot, item.state, item.wrench, f"items[{k}].state", tuple(SCHEMES))
+
+
+def schemes_at(robot: Robot, st: State, wrench: list[float], where: str, names: tuple[str, ...]) -> dict:
+    """The baselines `names` (of SCHEMES) at one state: torques, exact power (when the joint velocities are
+    known), the wrench residual, the robot's limits at that velocity and which joints the baseline drives
+    beyond them. Errors name the state's fields under `where`."""
     if st.joint_velocity is not None and st.twist is not None:
         raise InputError(where, "give joint_velocity or twist, not both")
     C = _checked(lambda: robot.constraint_matrix(st.steering), f"{where}.steering")
@@ -53,18 +57,20 @@ def scheme_item(robot: Robot, item: BatchItem, k: int) -> dict:
         qd = C @ np.asarray(st.twist, dtype=float)
     elif st.joint_velocity is not None:
         qd = _checked(lambda: robot._per_joint(st.joint_velocity, "joint_velocity"), f"{where}.joint_velocity")
-    F = np.asarray(item.wrench, dtype=float)
+    F = np.asarray(wrench, dtype=float)
     lower, upper = robot.torque_limits(qd)
     gear = robot.transmission
     if gear is not None:  # the baselines on the motors (Eq. G3): C_m = G C, q_dot_m = G q_dot, motor limits
         C, qd = gear.motor_matrix(C), None if qd is None else gear.motor_velocity(qd)
     out = {}
-    for name, (equation, torques) in SCHEMES.items():
+    for name in names:
+        equation, torques = SCHEMES[name]
         tau = np.asarray(torques(robot, C, F), dtype=float)
         flags = beyond_limits(tau, lower, upper)
         d: dict = {"equation": equation, "torques": tau.tolist(),
                    "wrench_residual": float(np.abs(C.T @ tau - F).max()), "beyond_limits": flags,
-                   "within_limits": not any(flags), "limits": {"lower": lower.tolist(), "upper": upper.tolist()}}
+                   "within_limits": not any(flags), "limits": {"lower": lower.tolist(), "upper": upper.tolist()},
+                   "joint_torques": None, "power": None}  # the fields of routers/explain.SchemeResult, all
         if gear is not None:
             d["joint_torques"] = gear.joint_torques(tau).tolist()
         if qd is not None:

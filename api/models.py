@@ -407,6 +407,11 @@ class StreamConfig(_Common):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"robot": "paper-4pcw", "criterion": "energy", "backend": "osqp"}]})
 
+    baselines: Annotated[list[Literal["scheme1", "scheme2"]], Field(max_length=2)] | None = Field(
+        None, description="the paper's baselines to carry in every step's answer, as its `baselines` object "
+        "(`scheme1`: Eq. 28, `scheme2`: Eq. 29; each as POST /v1/schemes gives it at the step's state); "
+        "default none (the answer is /v1/allocate's alone)")
+
 
 StepId = Annotated[int, Field(strict=True)] | Annotated[str, Field(strict=True, max_length=200)]
 

@@ -1,19 +1,26 @@
 """Benchmark of the service's page (GET /ui, issue 31): `measure(quick) -> dict`, called by `pcw-allocator bench`.
 
 A real uvicorn server (`studies.servers.Server`) and the page in Debian's Chromium, headless, driven by
-playwright. The page times each interaction itself (`window.pcwUi.latencies`): from the input event (a
-pointer move of the wrench's handle) to the answer drawn, which is one step on each of its two streams (the
-primary allocator, energy / osqp by default, and the compared one, feasible_zone / clarabel) and one
-POST /v1/schemes for Scheme 1, all three awaited, then the top view, the cards and the bars redrawn.
+playwright. The page times each interaction itself (`window.pcwUi.latencies`, and User Timing measures
+`pcw:interaction`, `pcw:answers`, `pcw:render` for Chromium's traces): from the input event's own time
+(`event.timeStamp`: when the browser received the pointer move) to the answer drawn, which is one step on
+each of its two streams (the primary allocator, energy / osqp by default, whose answer carries Scheme 1 as
+the stream's `baselines`, and the compared one, feasible_zone / clarabel), sent together and both awaited,
+then the top view, the cards and the bars updated in place.
 
 - `ui_interaction_p50_ms`: isolated interactions (one pointer move, then the answer awaited), p50; goal
   <= 16.7 ms, one animation frame at 60 Hz. The p99 beside it.
-- `parts`: what an interaction is made of, measured after it in the same run: a /v1/stream step and a
-  POST /v1/schemes from the page's JavaScript alone (no drawing), and the same stream step from a Python
-  client (`api.client.StreamClient`), p50 and p99 each.
+- `page_parts`: the page's own split of those interactions: `queued` (the input's time to the steps sent),
+  `primary` and `compare` (sent to answered, each), `render` (the redraw), and `to_frame` (the input to the
+  next animation frame after the redraw: the frame that shows the answer).
+- `parts`: what an interaction is made of, measured after it in the same run from the page's JavaScript
+  without the page's code: one step of each stream alone and the two sent together; the same steps from a
+  Python client (`api.client.StreamClient`); and the compared allocator's solve alone, in process
+  (`Allocator.step`, the floor under its stream's step). p50 and p99 each.
 - `drag`: a continuous drag, a pointer move every 16.7 ms (a 60 Hz pointer): the latency of each answered
   input (the page keeps one step in flight per stream and answers the latest input: a move that arrives
-  while one is being answered waits for it), p50 and p99, and the answers drawn per second.
+  while one is being answered waits for it), p50 and p99, and the answers drawn per second (at most the
+  pointer's 60: "an interaction answers within one animation frame at the stream's rate").
 
 Without playwright or a chromium the target is reported as not measured, with the reason. Run alone:
 `python -m studies.bench_ui [--quick]` prints the JSON.
@@ -32,7 +39,10 @@ from .benchtools import loadavg, not_measured, target
 from .servers import Server
 
 NAME = "ui_interaction_p50_ms"
-DESCRIPTION = "the page's input event to the answer drawn (two stream steps and Scheme 1), isolated, p50 (ms)"
+DESCRIPTION = ("the page's input event to the answer drawn (two stream steps, Scheme 1 carried in the primary's), "
+               "isolated, p50 (ms)")
+STATE = {"steering": [0.05, -0.05, -0.05, 0.05], "twist": [0.5, 0.0, 0.1]}
+STREAMS = {"primary": ("energy", "osqp"), "compare": ("feasible_zone", "clarabel")}  # the page's defaults
 FRAME_MS = 1000.0 / 60.0
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -92,46 +102,68 @@ def _drag(page, seconds: float) -> tuple[list[float], float]:
     return lat, len(lat) / elapsed
 
 
-RAW = """async (count) => {
-  const state = {steering: [0.05, -0.05, -0.05, 0.05], twist: [0.5, 0, 0.1]};
-  const scheme = location.protocol === "https:" ? "wss://" : "ws://";
-  const ws = new WebSocket(scheme + location.host + "/v1/stream", ["pcw.v1"]);
-  await new Promise((r) => { ws.onopen = r; });
-  const next = () => new Promise((r) => { ws.onmessage = (e) => r(e.data); });
-  ws.send(JSON.stringify({robot: "paper-4pcw", criterion: "energy", backend: "osqp"}));
-  await next();
-  const out = {stream: [], schemes: []};
+RAW = """async ([count, state, streams]) => {
+  const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/v1/stream";
+  const open = async ([criterion, backend], extra) => {
+    const ws = new WebSocket(url, ["pcw.v1"]);
+    await new Promise((r) => { ws.onopen = r; });
+    const next = () => new Promise((r) => { ws.onmessage = (e) => r(JSON.parse(e.data)); });
+    ws.send(JSON.stringify({robot: "paper-4pcw", criterion, backend, ...extra}));
+    await next();
+    return {ws, next};
+  };
+  const a = await open(streams.primary, {baselines: ["scheme1"]}), b = await open(streams.compare, {});
+  const step = (s, k) => {
+    const p = s.next();
+    s.ws.send(JSON.stringify({id: k, state, wrench: [120 + k % 40, -40, 10]}));
+    return p;
+  };
+  const out = {primary: [], compare: [], both: []};
   for (let k = 0; k < count; k++) {
     let t = performance.now();
-    ws.send(JSON.stringify({id: k, state, wrench: [120 + k, -40, 10]}));
-    JSON.parse(await next());
-    out.stream.push(performance.now() - t);
+    await step(a, k);
+    out.primary.push(performance.now() - t);
     t = performance.now();
-    await fetch("/v1/schemes", {method: "POST", headers: {"Content-Type": "application/json"},
-      body: JSON.stringify({robot: "paper-4pcw", items: [{state, wrench: [120 + k, -40, 10]}]})}).then((r) => r.json());
-    out.schemes.push(performance.now() - t);
+    await step(b, k);
+    out.compare.push(performance.now() - t);
+    t = performance.now();
+    await Promise.all([step(a, k), step(b, k)]);
+    out.both.push(performance.now() - t);
   }
-  ws.close();
+  a.ws.close(); b.ws.close();
   return out;
 }"""
 
 
-def _python_stream(url: str, count: int) -> list[float]:
+def _python_stream(url: str, count: int, criterion: str, backend: str) -> list[float]:
     """The same stream step from a Python client (api.client.StreamClient), outside the browser."""
     from api.client import StreamClient
 
     out = []
-    with StreamClient(url, robot="paper-4pcw", criterion="energy", backend="osqp") as s:
+    with StreamClient(url, robot="paper-4pcw", criterion=criterion, backend=backend) as s:
         for k in range(count):
             t = time.perf_counter()
-            s.step({"steering": [0.05, -0.05, -0.05, 0.05], "twist": [0.5, 0.0, 0.1]}, [120.0 + k, -40.0, 10.0])
+            s.step(STATE, [120.0 + k % 40, -40.0, 10.0])
             out.append((time.perf_counter() - t) * 1e3)
-    return out
+    return out[min(5, count // 4):]  # the first steps set the solver up
+
+
+def _in_process(count: int, criterion: str, backend: str) -> list[float]:
+    """The allocator's solve itself: Allocator.step in this process, warm, on the same inputs."""
+    from allocator import Allocator, load_robot
+
+    alloc = Allocator(load_robot("paper-4pcw"), criterion, backend)
+    out = []
+    for k in range(count + 5):
+        t = time.perf_counter()
+        alloc.step(STATE["steering"], [120.0 + k % 40, -40.0, 10.0], twist=STATE["twist"])
+        out.append((time.perf_counter() - t) * 1e3)
+    return out[5:]
 
 
 def measure(quick: bool) -> dict:
-    """The page's interaction latency (module docstring) as a dict: `targets` ([ui_interaction_p50_ms]) and
-    `drag` (continuous dragging at 60 Hz)."""
+    """The page's interaction latency (module docstring) as a dict: `targets` ([ui_interaction_p50_ms]),
+    `page_parts`, `parts`, `drag` and `setup`."""
     try:
         from playwright.sync_api import sync_playwright
     except ModuleNotFoundError:
@@ -141,6 +173,7 @@ def measure(quick: bool) -> dict:
         return {"targets": [not_measured(NAME, "no chromium (apt-get install chromium)", DESCRIPTION)]}
     count = 40 if quick else 200
     seconds = 3.0 if quick else 10.0
+    load_before = loadavg()
     with Server() as server, sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=FLAGS)
         try:
@@ -148,27 +181,37 @@ def measure(quick: bool) -> dict:
             page.goto(server.url + "/ui")
             _settle(page, 90.0)
             _isolated(page, 10)  # warm-up: the streams' solvers set up, the page's code compiled
+            first = page.evaluate("window.pcwUi.parts.length")
             isolated = _stats(_isolated(page, count))
+            page_parts = page.evaluate(f"window.pcwUi.parts.slice({first})")
             drag_lat, rate = _drag(page, seconds)
             set_up = page.evaluate("[document.getElementById('criterion').value, document.getElementById('backend')"
                                    ".value, document.getElementById('cmp-criterion').value, "
                                    "document.getElementById('cmp-backend').value]")
-            raw = page.evaluate(RAW, count)
-            python = _python_stream(server.url, count)
+            raw = page.evaluate(RAW, [count, STATE, STREAMS])
         finally:
             browser.close()
+        python = {side: _python_stream(server.url, count, *STREAMS[side]) for side in STREAMS}
+    solve = _in_process(count, *STREAMS["compare"])
     drag = {**_stats(drag_lat), "answers_per_s": rate, "pointer_hz": 1000.0 / FRAME_MS, "seconds": seconds}
     t = target(NAME, isolated["median_ms"], DESCRIPTION, goal=round(FRAME_MS, 1), op="<=",
                ours=("page interaction", isolated), method="the page's own timing (performance.now) from the "
-               "pointer event to the redraw with the answers; isolated moves", value_p99=isolated["p99_ms"])
-    parts = {"browser_stream_step": _stats(raw["stream"]), "browser_schemes_post": _stats(raw["schemes"]),
-             "python_stream_step": _stats(python)}
-    return {"targets": [t], "drag": drag, "parts": parts,
+               "pointer event's timeStamp to the redraw with both answers; isolated moves",
+               value_p99=isolated["p99_ms"])
+    split = {k: _stats([q[k] for q in page_parts if k in q]) for k in ("queued", "primary", "compare", "render",
+                                                                        "to_frame")}
+    parts = {"browser_primary_step": _stats(raw["primary"]), "browser_compare_step": _stats(raw["compare"]),
+             "browser_both_steps": _stats(raw["both"]),
+             "python_primary_step": _stats(python["primary"]), "python_compare_step": _stats(python["compare"]),
+             "compare_solve_in_process": _stats(solve)}
+    return {"targets": [t], "page_parts": split, "parts": parts, "drag": drag,
             "setup": {"primary": set_up[:2], "compare": set_up[2:], "isolated_moves": count, "quick": bool(quick),
-                      "browser": "Debian chromium, headless", "loadavg": loadavg(),
-                      "notes": "parts, measured after the interactions in the same run: one /v1/stream step "
-                               "(energy / osqp) and one POST /v1/schemes from the page's JavaScript without the "
-                               "page's code, and the same stream step from a Python client"}}
+                      "browser": "Debian chromium, headless", "loadavg_before": load_before,
+                      "loadavg": loadavg(),
+                      "notes": "parts, measured after the interactions in the same run: each stream's step "
+                               "alone and both together from the page's JavaScript without the page's code, "
+                               "the same steps from a Python client, the compared allocator's Allocator.step "
+                               "in process"}}
 
 
 def main(argv=None) -> int:

@@ -7,7 +7,8 @@ Protocol (docs/api.md):
   (`api.models.StreamReady`). `{"config": {...}}` later replaces it (a new Allocator: the warm start
   starts afresh).
 - Each later message `{"id": k, "state": {...}, "wrench": [...]}` (`api.models.StreamStep`) is answered, in
-  the order received, by `{"id": k, <the /v1/allocate response>}` or `{"id": k, "error": <error body of
+  the order received, by `{"id": k, <the /v1/allocate response>}` (with `baselines`, the paper's Scheme 1
+  and 2 at the step's state, when the configuration asks for them) or `{"id": k, "error": <error body of
   docs/spec.md section 6>}`; the stream goes on after an error frame.
 - A frame that is not JSON, or not a JSON object, closes the stream with 1007; a configuration that cannot
   be used sends `{"error": <body>}` and closes with 1008; a frame over PCW_STREAM_MAX_FRAME_BYTES closes
@@ -46,7 +47,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from allocator import Allocator
 
-from .. import service, subprotocols
+from .. import explain, service, subprotocols
 from ..errors import InputError, ServiceError, error_body, validation_body
 from ..models import StreamConfig, StreamReady, StreamStep, validate_json
 from ..settings import Settings
@@ -308,6 +309,9 @@ class Session:
         try:
             response = service.step_one(self.alloc, step.state, step.wrench, self.limits, step.warm_start,
                                         self.settings)
+            if self.config is not None and self.config.baselines:  # the paper's baselines beside it, if asked
+                response["baselines"] = explain.schemes_at(self.alloc.robot, step.state, step.wrench, "state",
+                                                           tuple(self.config.baselines))
         except ServiceError as e:
             return _error_frame(step.id, e.body())
         except Exception:  # a bug of ours: logged; the client gets an error frame that leaks nothing

@@ -1,18 +1,13 @@
 // Drawing: the top view (platform, casters, contact forces, grip limits, the wrench arrow and m_z dial), the
-// torque bars against their limits, the mission's time line. SVG built by hand, no library.
+// torque bars against their limits, the mission's time line. SVG by hand, no library; each redraw updates
+// the elements drawn the last time (retained.js) instead of building them again.
 // Conventions (docs/spec.md section 1): x forward, y left; e_i = (cos phi, sin phi); the wheel trails its axis, its
 // contact at p_i - b_i e_i; the contact force is f_i = (tau_roll / r) e_i + (tau_steer / b) n_i with
 // n_i = (-sin phi, cos phi) (the force rows of C_i^T).
 
-const NS = "http://www.w3.org/2000/svg";
-export const SIZE = 560;
+import { sceneOf } from "./retained.js";
 
-export function el(name, attrs = {}, parent = null) {
-  const e = document.createElementNS(NS, name);
-  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-  if (parent) parent.appendChild(e);
-  return e;
-}
+export const SIZE = 560;
 
 /** The joints' torques of an answer: `joint_torques` (G^T tau_m) with a transmission, else its torques. */
 export function jointTorques(answer) {
@@ -86,12 +81,14 @@ export function scales(robot, motorLimits) {
 
 const toPx = (sc, x, y) => [SIZE / 2 + x * sc.px, SIZE / 2 - y * sc.px];
 
-function arrow(g, x0, y0, x1, y1, cls) {
+const r1 = (v) => Math.round(v * 10) / 10;  // pixels to a tenth: attributes that did not move stay the same
+
+function arrow(sc, g, x0, y0, x1, y1, cls) {
   const dx = x1 - x0, dy = y1 - y0, len = Math.hypot(dx, dy);
   if (len < 1) return;
   const ux = dx / len, uy = dy / len, h = Math.min(10, len * 0.5);
-  el("line", { x1: x0, y1: y0, x2: x1 - ux * h * 0.8, y2: y1 - uy * h * 0.8, class: cls }, g);
-  el("polygon", { points: `${x1},${y1} ${x1 - ux * h - uy * h * 0.5},${y1 - uy * h + ux * h * 0.5} ${x1 - ux * h + uy * h * 0.5},${y1 - uy * h - ux * h * 0.5}`, class: cls + "-head" }, g);
+  sc.el("line", { x1: r1(x0), y1: r1(y0), x2: r1(x1 - ux * h * 0.8), y2: r1(y1 - uy * h * 0.8), class: cls }, g);
+  sc.el("polygon", { points: `${r1(x1)},${r1(y1)} ${r1(x1 - ux * h - uy * h * 0.5)},${r1(y1 - uy * h + ux * h * 0.5)} ${r1(x1 - ux * h + uy * h * 0.5)},${r1(y1 - uy * h - ux * h * 0.5)}`, class: cls + "-head" }, g);
 }
 
 /**
@@ -101,7 +98,9 @@ function arrow(g, x0, y0, x1, y1, cls) {
 export function drawTop(svg, view) {
   const { robot, steering, wrench, answer } = view;
   const sc = view.scales;
-  svg.replaceChildren();
+  const S = sceneOf(svg);
+  const el = (name, attrs, parent = svg) => S.el(name, attrs, parent);
+  const label = (attrs, text) => S.text("text", attrs, svg, text);
   const ws = robot.wheels;
   const xs = ws.map((w) => w.x), ys = ws.map((w) => w.y);
   const m = 0.06;
@@ -115,9 +114,9 @@ export function drawTop(svg, view) {
   const frac = Math.max(-0.999, Math.min(0.999, wrench[2] / sc.moment));
   const a = frac * Math.PI;  // counter-clockwise positive, from +y (up on the screen)
   const hx = cx - R * Math.sin(a), hy = cy - R * Math.cos(a);
-  if (Math.abs(frac) > 1e-3) el("path", { d: `M ${cx} ${cy - R} A ${R} ${R} 0 ${Math.abs(a) > Math.PI ? 1 : 0} ${a > 0 ? 0 : 1} ${hx} ${hy}`, class: "dial-arc" }, svg);
+  el("path", { d: Math.abs(frac) > 1e-3 ? `M ${r1(cx)} ${r1(cy - R)} A ${r1(R)} ${r1(R)} 0 ${Math.abs(a) > Math.PI ? 1 : 0} ${a > 0 ? 0 : 1} ${r1(hx)} ${r1(hy)}` : "", class: "dial-arc" }, svg);
   el("circle", { cx: hx, cy: hy, r: 8, class: "dial-handle", "data-drag": "dial" }, svg);
-  el("text", { x: cx + 6, y: cy - R - 6 }, svg).textContent = `m_z ${wrench[2].toFixed(2)} N·m`;
+  label({ x: r1(cx + 6), y: r1(cy - R - 6) }, `m_z ${wrench[2].toFixed(2)} N·m`);
   // casters
   const util = answer ? utilisation(answer) : null;
   const forces = answer ? contactForces(robot, steering, jointTorques(answer)) : null;
@@ -144,18 +143,19 @@ export function drawTop(svg, view) {
     el("circle", { cx: px, cy: py, r: 3.5, class: "axis" }, svg);
     if (answer) {
       const [fx, fy] = forces[i];
-      arrow(svg, qx, qy, qx + fx * sc.force * sc.px, qy - fy * sc.force * sc.px, "force");
-      const t = el("text", { x: px + (w.x >= 0 ? 8 : -70), y: py + (w.y >= 0 ? -10 : 20), class: "util", "data-util": i }, svg);
-      t.textContent = isFinite(util[i]) ? `${(100 * util[i]).toFixed(0)} % grip` : "∞ (lifted)";
+      arrow(S, svg, qx, qy, qx + fx * sc.force * sc.px, qy - fy * sc.force * sc.px, "force");
+      label({ x: r1(px + (w.x >= 0 ? 8 : -70)), y: r1(py + (w.y >= 0 ? -10 : 20)), class: "util", "data-util": i },
+        isFinite(util[i]) ? `${(100 * util[i]).toFixed(0)} % grip` : "∞ (lifted)");
     }
   });
   // the wrench arrow (f_x, f_y) from the reference point, its tip a handle
   const [tx, ty] = toPx(sc, wrench[0] * sc.wrench, wrench[1] * sc.wrench);
-  arrow(svg, cx, cy, tx, ty, "wrench");
+  arrow(S, svg, cx, cy, tx, ty, "wrench");
   el("circle", { cx: tx, cy: ty, r: 10, class: "handle", "data-drag": "wrench" }, svg);
-  el("text", { x: tx + 12, y: ty - 6 }, svg).textContent = `(${wrench[0].toFixed(1)}, ${wrench[1].toFixed(1)}) N`;
-  el("text", { x: 8, y: SIZE - 24, class: "scale" }, svg).textContent = `contact forces: ${(50 / (sc.force * sc.px)).toFixed(0)} N per 50 px`;
-  el("text", { x: 8, y: SIZE - 8, class: "scale" }, svg).textContent = `wrench: ${(50 / (sc.wrench * sc.px)).toFixed(0)} N per 50 px; dial half-turn = ${sc.moment.toFixed(0)} N·m`;
+  label({ x: r1(tx + 12), y: r1(ty - 6) }, `(${wrench[0].toFixed(1)}, ${wrench[1].toFixed(1)}) N`);
+  label({ x: 8, y: SIZE - 24, class: "scale" }, `contact forces: ${(50 / (sc.force * sc.px)).toFixed(0)} N per 50 px`);
+  label({ x: 8, y: SIZE - 8, class: "scale" }, `wrench: ${(50 / (sc.wrench * sc.px)).toFixed(0)} N per 50 px; dial half-turn = ${sc.moment.toFixed(0)} N·m`);
+  S.end();
 }
 
 /** The pointer position in the top view's metres. */
@@ -174,43 +174,41 @@ export function dialMoment(sc, x, y) {
  * The torque bars: one row per joint, the track spanning [lower, upper] (the widest limit of the joints
  * sets the scale), the primary answer's bar, ticks for the compared answer and Scheme 1.
  */
-export function drawBars(box, names, primary, compare, scheme) {
-  box.replaceChildren();
-  if (!primary) return;
+export function drawBars(box, names, primary, compare, scheme, twin = null) {
+  const S = sceneOf(box);
+  if (!primary) return S.end();
   const { lower, upper } = primary.limits;
   const span = Math.max(...upper.map(Math.abs), ...lower.map(Math.abs), ...(scheme ? scheme.torques.map(Math.abs) : [0]));
-  const W = 300, X = (t) => W / 2 + (t / span) * (W / 2 - 4);
+  const W = 300, X = (t) => r1(W / 2 + (t / span) * (W / 2 - 4));
+  const tick = (svg, t, cls) => S.el("line", { x1: X(t), y1: 2, x2: X(t), y2: 20, class: cls }, svg);
   primary.torques.forEach((t, j) => {
-    const name = document.createElement("div");
-    name.className = "name";
-    name.textContent = names[j];
-    name.title = names[j];
-    const svg = el("svg", { viewBox: `0 0 ${W} 22`, preserveAspectRatio: "none" });
-    el("rect", { x: X(lower[j]), y: 3, width: X(upper[j]) - X(lower[j]), height: 16, class: "track" }, svg);
+    S.text("div", { class: "name", title: names[j] }, box, names[j]);
+    const svg = S.el("svg", { viewBox: `0 0 ${W} 22`, preserveAspectRatio: "none" }, box);
+    S.el("rect", { x: X(lower[j]), y: 3, width: r1(X(upper[j]) - X(lower[j])), height: 16, class: "track" }, svg);
     const flag = primary.joint_saturation ? primary.joint_saturation[j] : 0;
-    el("rect", { x: Math.min(X(0), X(t)), y: 6, width: Math.abs(X(t) - X(0)), height: 10, class: "bar" + (flag ? " at-limit" : "") }, svg);
-    el("line", { x1: X(0), y1: 1, x2: X(0), y2: 21, class: "zero" }, svg);
-    if (compare && compare.torques) el("line", { x1: X(compare.torques[j]), y1: 2, x2: X(compare.torques[j]), y2: 20, class: "tick-compare" }, svg);
-    if (scheme) el("line", { x1: X(scheme.torques[j]), y1: 2, x2: X(scheme.torques[j]), y2: 20, class: "tick-scheme" }, svg);
-    const val = document.createElement("div");
-    val.className = "val";
-    val.dataset.joint = j;
-    val.dataset.torque = String(t);
-    val.dataset.saturation = String(flag);
-    val.innerHTML = `${t.toFixed(3)} ${flag > 0 ? '<span class="flag" title="at its upper limit">▲</span>' : flag < 0 ? '<span class="flag" title="at its lower limit">▼</span>' : ""}`;
-    box.append(name, svg, val);
+    S.el("rect", { x: Math.min(X(0), X(t)), y: 6, width: r1(Math.abs(X(t) - X(0))), height: 10, class: "bar" + (flag ? " at-limit" : "") }, svg);
+    S.el("line", { x1: X(0), y1: 1, x2: X(0), y2: 21, class: "zero" }, svg);
+    if (compare && compare.torques) tick(svg, compare.torques[j], "tick-compare");
+    if (scheme) tick(svg, scheme.torques[j], "tick-scheme");
+    if (twin) tick(svg, twin[j], "tick-twin");
+    const val = S.el("div", { class: "val", "data-joint": j, "data-torque": String(t), "data-saturation": String(flag) }, box);
+    S.text("span", {}, val, t.toFixed(3) + " ");
+    if (flag) S.text("span", { class: "flag", title: flag > 0 ? "at its upper limit" : "at its lower limit" }, val, flag > 0 ? "▲" : "▼");
   });
+  S.end();
 }
 
-/** The mission's time line: the computed part shaded, per lane (primary, compared, Scheme 1) a mark at
- * each step where something saturates, sits at a limit or slips, and the play head. */
+/** The mission's time line: the computed part shaded, per lane (primary, compared, Scheme 1, and the twin's
+ * run when one is loaded) a mark at each step where something saturates, sits at a limit or slips, and the
+ * play head. */
 export function drawTimeline(svg, steps, lanes, done, head) {
-  svg.replaceChildren();
-  const W = 1000, H = 70, lh = H / 3, X = (k) => (steps > 1 ? (k / (steps - 1)) * W : 0);
-  if (done > 0) el("rect", { x: 0, y: 0, width: X(done - 1), height: H, class: "done" }, svg);
-  for (let l = 1; l < 3; l++) el("line", { x1: 0, y1: l * lh, x2: W, y2: l * lh, class: "lane" }, svg);
+  const S = sceneOf(svg);
+  const W = 1000, H = 70, lh = H / lanes.length, X = (k) => r1(steps > 1 ? (k / (steps - 1)) * W : 0);
+  S.el("rect", { x: 0, y: 0, width: done > 0 ? X(done - 1) : 0, height: H, class: "done" }, svg);
+  for (let l = 1; l < lanes.length; l++) S.el("line", { x1: 0, y1: r1(l * lh), x2: W, y2: r1(l * lh), class: "lane" }, svg);
   lanes.forEach((marks, l) => {
-    for (const [k, kind] of marks) el("line", { x1: X(k), y1: l * lh + 2, x2: X(k), y2: (l + 1) * lh - 2, class: kind }, svg);
+    for (const [k, kind] of marks) S.el("line", { x1: X(k), y1: r1(l * lh + 2), x2: X(k), y2: r1((l + 1) * lh - 2), class: kind }, svg);
   });
-  el("line", { x1: X(head), y1: 0, x2: X(head), y2: H, class: "head" }, svg);
+  S.el("line", { x1: X(head), y1: 0, x2: X(head), y2: H, class: "head" }, svg);
+  S.end();
 }

@@ -1,5 +1,6 @@
 // The page's controller: the set-up, the interaction loop over /v1/stream, the missions. docs/ui.md.
 import { api, Stream, ServiceError, Unauthorized, token } from "./net.js";
+import { sceneOf } from "./retained.js";
 import { drawBars, drawTimeline, drawTop, dialMoment, fromPx, scales, contactForces, jointTorques } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
@@ -192,7 +193,8 @@ async function reconfigure() {
     side.error = null;
     if (!criterion) { side.stream.close(); return; }
     try {
-      await side.stream.configure({ robot, criterion, backend });
+      // the primary's answers carry Scheme 1 at the same state (the stream's `baselines`): no request of its own
+      await side.stream.configure({ robot, criterion, backend, ...(side === S.primary ? { baselines: ["scheme1"] } : {}) });
       side.ready = true;
     } catch (e) {
       side.error = e;
@@ -229,10 +231,10 @@ for (const id of ["criterion", "cmp-criterion"]) {
 for (const id of ["backend", "cmp-backend", "traction", "mu"]) $(id).addEventListener("change", setUpChanged);
 
 // --- the interaction loop: at most one step in flight per stream, the latest input wins ----------------
-function changed() {
-  if (S.since === null) S.since = performance.now();
+function changed(at = performance.now()) {
+  if (S.since === null) S.since = at;
+  kick();  // the steps are sent first, then the input itself is drawn (the arrow, the dial, the wheel)
   render();
-  kick();
 }
 
 async function kick() {
@@ -244,26 +246,30 @@ async function kick() {
   S.since = null;
   const state = { steering: [...S.steering], twist: [...S.twist] };
   const wrench = [...S.wrench];
-  const robot = robotRef();
   const t0 = performance.now();
   const parts = { queued: t0 - (since === null ? t0 : since) };  // where an interaction's time goes (ms)
   const timed = (name, promise) => promise.then((a) => { parts[name] = performance.now() - t0; return a; });
-  const [p, c, s] = await Promise.allSettled([
+  const [p, c] = await Promise.allSettled([
     S.primary.ready ? timed("primary", S.primary.stream.step(state, wrench)) : Promise.resolve(null),
-    S.compare.ready ? timed("compare", S.compare.stream.step(state, wrench)) : Promise.resolve(null),
-    timed("schemes", api.post("/v1/schemes", { robot, items: [{ state, wrench }] }))]);
+    S.compare.ready ? timed("compare", S.compare.stream.step(state, wrench)) : Promise.resolve(null)]);
   const t1 = performance.now();
   for (const [side, r] of [[S.primary, p], [S.compare, c]]) {
     side.answer = r.status === "fulfilled" ? r.value : null;
     side.error = r.status === "rejected" ? r.reason : null;
   }
-  S.scheme = s.status === "fulfilled" ? s.value.results[0].scheme1 : null;
-  S.schemeError = s.status === "rejected" ? s.reason : null;
+  S.scheme = S.primary.answer && S.primary.answer.baselines ? S.primary.answer.baselines.scheme1 : null;
+  S.schemeError = S.primary.error;
   render();
-  parts.render = performance.now() - t1;
+  const t2 = performance.now();
+  parts.render = t2 - t1;
   S.parts.push(parts);
+  // User Timing marks for Chromium's performance panel and traces (docs/ui.md "Speed")
+  performance.measure("pcw:answers", { start: t0, end: t1 });
+  performance.measure("pcw:render", { start: t1, end: t2 });
   if (since !== null) {
-    S.latencies.push(performance.now() - since);
+    requestAnimationFrame(() => { parts.to_frame = performance.now() - since; });  // the frame that shows it
+    performance.measure("pcw:interaction", { start: since, end: t2 });
+    S.latencies.push(t2 - since);
     const sorted = [...S.latencies].sort((a, b) => a - b);
     $("footer").textContent = `interaction (input to answer drawn): last ${S.latencies.at(-1).toFixed(1)} ms, median ${sorted[sorted.length >> 1].toFixed(1)} ms over ${sorted.length}`;
   }
@@ -274,11 +280,11 @@ async function kick() {
 // --- the inputs ------------------------------------------------------------------------------------
 const numberInputs = { fx: ["wrench", 0], fy: ["wrench", 1], mz: ["wrench", 2], vx: ["twist", 0], vy: ["twist", 1], wz: ["twist", 2] };
 for (const [id, [key, k]] of Object.entries(numberInputs)) {
-  $(id).addEventListener("input", () => {
+  $(id).addEventListener("input", (ev) => {
     const v = Number($(id).value);
     if ($(id).value === "" || !isFinite(v)) return;
     S[key][k] = v;
-    changed();
+    changed(ev.timeStamp);
   });
 }
 
@@ -302,11 +308,11 @@ function buildSteeringInputs() {
     inp.type = "number";
     inp.step = "5";
     inp.id = "phi-" + i;
-    inp.addEventListener("input", () => {
+    inp.addEventListener("input", (ev) => {
       const v = Number(inp.value);
       if (inp.value === "" || !isFinite(v)) return;
       S.steering[i] = (v * Math.PI) / 180;
-      changed();
+      changed(ev.timeStamp);
     });
     label.appendChild(inp);
     box.appendChild(label);
@@ -321,7 +327,7 @@ function alignCasters() {
   });
 }
 
-$("align").addEventListener("click", () => { alignCasters(); changed(); });
+$("align").addEventListener("click", (ev) => { alignCasters(); changed(ev.timeStamp); });
 
 // dragging in the top view: the wrench's tip, the m_z dial, a wheel (its steering angle)
 let drag = null;
@@ -345,7 +351,7 @@ $("top").addEventListener("pointermove", (ev) => {
     const w = S.desc.wheels[drag.wheel];
     S.steering[drag.wheel] = Math.atan2(w.y - y, w.x - x);  // the wheel trails its axis: e = (p - c) / b
   }
-  changed();
+  changed(ev.timeStamp);  // the input's own time (when the browser received it), not the handler's
 });
 const endDrag = () => { drag = null; };
 $("top").addEventListener("pointerup", endDrag);
@@ -356,37 +362,31 @@ function fmt(v, d = 3) {
   return v === null || v === undefined ? "–" : Math.abs(v) >= 1e4 ? v.toExponential(2) : v.toFixed(d);
 }
 
-function card(cls, title, a, err, ref) {
-  const div = document.createElement("div");
-  div.className = "card " + cls;
-  div.dataset.card = cls;
-  const h = document.createElement("h4");
-  h.textContent = title;
-  div.appendChild(h);
-  if (err) {
-    const p = document.createElement("div");
-    p.className = "err";
-    p.textContent = (err.field ? err.field + ": " : "") + err.message;
-    div.appendChild(p);
-    return div;
-  }
-  if (!a) { div.append("–"); return div; }
+/** One answer's card: its rows drawn into the cards' scene (retained.js: updated in place at each answer). */
+function card(sc, parent, cls, title, a, err, ref) {
+  const div = sc.el("div", { class: "card " + cls, "data-card": cls }, parent);
+  sc.text("h4", {}, div, title);
+  if (err) return sc.text("div", { class: "err" }, div, (err.field ? err.field + ": " : "") + err.message);
+  if (!a) return sc.text("div", {}, div, "–");
   const status = a.status || (a.within_limits ? "within limits" : "beyond limits");
-  const rows = [["status", `<span class="status" data-status="${status}">${status}</span>`]];
+  const rows = [["status", status, { class: "status", "data-status": status }]];  // [term, text, its attributes]
   if (a.unallocated_wrench) rows.push(["unallocated", a.unallocated_wrench.map((v) => fmt(v, 1)).join(", ")]);
   if (a.power) {
-    rows.push(["output", fmt(a.power.output, 2) + " W"], ["loss", fmt(a.power.loss, 2) + " W"], ["total", `<b data-power="${a.power.total}">${fmt(a.power.total, 2)} W</b>`]);
+    rows.push(["output", fmt(a.power.output, 2) + " W"], ["loss", fmt(a.power.loss, 2) + " W"],
+      ["total", `${fmt(a.power.total, 2)} W`, { class: "total", "data-power": a.power.total }]);
     if (ref && ref.power && a !== ref) {
       const d = a.power.total - ref.power.total;
-      rows.push(["Δ total", `<span data-delta="${d}">${d >= 0 ? "+" : "−"}${Math.abs(d) >= 0.01 ? Math.abs(d).toFixed(2) : Math.abs(d).toPrecision(2)} W</span>`]);
+      rows.push(["Δ total", `${d >= 0 ? "+" : "−"}${Math.abs(d) >= 0.01 ? Math.abs(d).toFixed(2) : Math.abs(d).toPrecision(2)} W`, { "data-delta": d }]);
     }
   }
   if (a.solve_time_ms !== undefined) rows.push(["solve", fmt(a.solve_time_ms, 2) + " ms"]);
   if (a.iterations !== undefined && a.iterations !== null) rows.push(["iterations", String(a.iterations)]);
   if (a.wrench_residual !== undefined) rows.push(["‖Cᵀτ − F‖∞", a.wrench_residual < 1e-9 ? "< 1e-9" : fmt(a.wrench_residual, 3)]);
-  const dl = document.createElement("dl");
-  dl.innerHTML = rows.map(([k, v]) => `<dt>${k}</dt><dd>${v}</dd>`).join("");
-  div.appendChild(dl);
+  const dl = sc.el("dl", {}, div);
+  for (const [term, text, attrs] of rows) {
+    sc.text("dt", {}, dl, term);
+    sc.text("span", attrs || {}, sc.el("dd", {}, dl), text);
+  }
   return div;
 }
 
@@ -400,12 +400,12 @@ function render() {
     S.view = { desc: S.desc, limits, limitsKey: JSON.stringify(limits.upper), scales: scales(S.desc, limits) };
   }
   drawTop($("top"), { robot: S.desc, steering: S.steering, wrench: S.wrench, answer: primary, mu: Number($("mu").value) || 0.6, scales: S.view.scales });
-  const cards = $("cards");
+  const cards = sceneOf($("cards"));
   const cmpTitle = $("cmp-criterion").value ? `${$("cmp-criterion").value} / ${$("cmp-backend").value}` : "compare: none";
-  cards.replaceChildren(
-    card("primary", `${$("criterion").value} / ${$("backend").value}`, primary, S.primary.error, primary),
-    card("compare", cmpTitle, S.compare.answer, S.compare.error, primary),
-    card("scheme", "Scheme 1 (Eq. 28)", S.scheme, S.schemeError, primary));
+  card(cards, cards.root, "primary", `${$("criterion").value} / ${$("backend").value}`, primary, S.primary.error, primary);
+  card(cards, cards.root, "compare", cmpTitle, S.compare.answer, S.compare.error, primary);
+  card(cards, cards.root, "scheme", "Scheme 1 (Eq. 28)", S.scheme, S.schemeError, primary);
+  cards.end();
   // with a transmission the bars are the motors' torques against the motors' limits (docs/model.md)
   $("bars-title").textContent = S.desc && S.desc.wheels.some((w) => w.transmission) ? "Motor torques" : "Joint torques";
   drawBars($("bars"), jointNames(), primary, S.compare.answer, S.scheme);

@@ -208,6 +208,7 @@ def test_binary_frame_of_json_is_read_and_of_bad_utf8_closes(server):
     ({"robot": ROBOT, "limits": {"lower": [-1.0] * 8, "upper": [1.0] * 9}}, "limits.upper"),
     ({"robot": ROBOT, "limits": {"lower": [-1.0] * 4 + [2.0] + [-1.0] * 3, "upper": [1.0] * 8}}, "limits.lower[4]"),
     ({"robot": ROBOT, "criterion": "min_norm", "options": {"weights": [1.0, 2.0]}}, "options.weights"),
+    ({"robot": ROBOT, "baselines": ["scheme3"]}, "baselines[0]"),
 ])
 def test_configuration_error_closes_with_1008_after_an_error_frame(server, config, field):
     with connect(ws_url(server)) as ws:
