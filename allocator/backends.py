@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 
 from .criteria import CRITERIA, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached  # noqa: F401 - re-exported
-from .extras import QPSOLVERS_PACKAGES, missing_message
+from .extras import QPSOLVERS_PACKAGES, InstallAdvice, install_advice, missing_message
 from .problem import AllocationProblem, Solution
 
 ALL_CRITERIA = frozenset(CRITERIA)
@@ -199,6 +199,12 @@ def _missing_package(spec: BackendSpec) -> str:
         solver = spec.name.split(":", 1)[1]
         return QPSOLVERS_PACKAGES.get(solver, solver)
     return next((p for p in spec.requires if importlib.util.find_spec(p) is None), spec.requires[0])
+
+
+def backend_install_advice(spec: BackendSpec) -> InstallAdvice | None:
+    """For a backend not installed here, the package it lacks, the extra that brings it and the pip command
+    (what the error on using it says, and GET /v1/backends); None when it is installed."""
+    return None if backend_installed(spec) else install_advice(_missing_package(spec))
 
 
 @functools.cache

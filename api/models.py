@@ -555,6 +555,15 @@ class ErrorResponse(BaseModel):
 # --- backends, robots, health -----------------------------------------------------------------------
 
 
+class MissingPackage(BaseModel):
+    """What a backend that is not installed lacks, and how to install it (allocator/extras.py: the same words
+    as the 422 its use gets)."""
+
+    package: str = Field(description="the package it needs that is not installed here")
+    extra: str | None = Field(description="the extra of pcw-allocator that brings it (null: none does)")
+    install: str = Field(description="the pip command that installs it")
+
+
 class BackendInfo(BaseModel):
     name: str
     installed: bool = Field(description="usable on this server")
@@ -562,6 +571,8 @@ class BackendInfo(BaseModel):
     exact: bool = Field(description="solves the exact (delta = 0) energy criteria")
     local_only: list[str] = Field(description="criteria it solves only locally (non-convex)")
     description: str
+    missing: MissingPackage | None = Field(
+        default=None, description="null when installed; else the package it lacks, its extra and the pip command")
 
 
 class BackendsResponse(BaseModel):

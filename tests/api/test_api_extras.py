@@ -95,8 +95,24 @@ def test_http_422_names_the_backend_and_the_extra(start_server, tmp_path):
         assert r.status_code == 422, r.text
         text = r.text
         assert "qpsolvers:piqp" in text and "[solvers]" in text and "pip install" in text
-        listed = c.get("/v1/backends").json()
-    assert "qpsolvers:piqp" not in [b["name"] for b in listed.get("backends", listed) if b.get("installed")]
+        listed = {b["name"]: b for b in c.get("/v1/backends").json()["backends"]}
+    piqp = listed["qpsolvers:piqp"]
+    assert piqp["installed"] is False
+    # GET /v1/backends says what the 422 says: the package, its extra and the same pip command
+    assert piqp["missing"] == {"package": "piqp", "extra": "solvers", "install": "pip install 'pcw-allocator[solvers]'"}
+    assert piqp["missing"]["install"] in text
+    assert all(b["missing"] is None for b in listed.values() if b["installed"])
+
+
+def test_backends_list_names_the_package_of_a_backend_no_extra_brings(client):
+    """qpsolvers knows solvers that no extra of ours installs (cvxopt here): the pip command of the package."""
+    import importlib.util
+
+    if importlib.util.find_spec("cvxopt") is not None:
+        pytest.skip("cvxopt is installed here")
+    cvxopt = {b["name"]: b for b in client.get("/v1/backends").json()["backends"]}["qpsolvers:cvxopt"]
+    assert cvxopt["installed"] is False
+    assert cvxopt["missing"] == {"package": "cvxopt", "extra": None, "install": "pip install cvxopt"}
 
 
 @pytest.mark.parametrize("package,extra", [("mujoco", "twin"), ("pyinstrument", "bench"), ("dask.distributed",

@@ -64,7 +64,7 @@ def test_no_file_cites_a_document_the_repository_lacks():
 
 
 # pages another lane of this session writes (issue 25's physics twin): named before they land
-PENDING = {"docs/twin.md"}
+PENDING: set[str] = set()
 PATH = re.compile(r"(?<![\w/.-])((?:allocator|solvers|api|studies|tests|docs|twin)/[\w./-]+)")
 
 
