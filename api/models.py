@@ -407,6 +407,11 @@ class StreamConfig(_Common):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"robot": "paper-4pcw", "criterion": "energy", "backend": "osqp"}]})
 
+    baselines: Annotated[list[Literal["scheme1", "scheme2"]], Field(max_length=2)] | None = Field(
+        None, description="the paper's baselines to carry in every step's answer, as its `baselines` object "
+        "(`scheme1`: Eq. 28, `scheme2`: Eq. 29; each as POST /v1/schemes gives it at the step's state); "
+        "default none (the answer is /v1/allocate's alone)")
+
 
 StepId = Annotated[int, Field(strict=True)] | Annotated[str, Field(strict=True, max_length=200)]
 
@@ -555,6 +560,15 @@ class ErrorResponse(BaseModel):
 # --- backends, robots, health -----------------------------------------------------------------------
 
 
+class MissingPackage(BaseModel):
+    """What a backend that is not installed lacks, and how to install it (allocator/extras.py: the same words
+    as the 422 its use gets)."""
+
+    package: str = Field(description="the package it needs that is not installed here")
+    extra: str | None = Field(description="the extra of pcw-allocator that brings it (null: none does)")
+    install: str = Field(description="the pip command that installs it")
+
+
 class BackendInfo(BaseModel):
     name: str
     installed: bool = Field(description="usable on this server")
@@ -562,6 +576,8 @@ class BackendInfo(BaseModel):
     exact: bool = Field(description="solves the exact (delta = 0) energy criteria")
     local_only: list[str] = Field(description="criteria it solves only locally (non-convex)")
     description: str
+    missing: MissingPackage | None = Field(
+        default=None, description="null when installed; else the package it lacks, its extra and the pip command")
 
 
 class BackendsResponse(BaseModel):
