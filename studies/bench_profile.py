@@ -8,6 +8,7 @@ target profiles that section's `measure(quick=True)`.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,14 +17,22 @@ from allocator import Allocator, allocate
 PROFILE_INTERVAL = 0.0002  # s
 
 
+MIN_PROFILE_S = 0.2  # a step loop runs at least this long (a compiled step of 20 us gives few samples otherwise)
+
+
 def step_loop(paper, backend: str, steps: int) -> Callable[[], None]:
-    """Allocator.step (energy) along the first `steps` states, one Allocator warmed up before."""
+    """Allocator.step (energy) along the first `steps` states (again from the start until MIN_PROFILE_S has
+    passed), one Allocator warmed up before."""
     alloc = Allocator(paper.robot, "energy", backend)
     alloc.step(**paper.state(0))
 
     def loop():
-        for k in range(1, min(steps, len(paper))):
-            alloc.step(**paper.state(k))
+        start = time.perf_counter()
+        while True:
+            for k in range(1, min(steps, len(paper))):
+                alloc.step(**paper.state(k))
+            if time.perf_counter() - start >= MIN_PROFILE_S:
+                return
     return loop
 
 
