@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+CONTACT_TRANSIENT_S = 0.02  # twin.simulation.CONTACT_TRANSIENT (without importing the twin here)
 MAX_GAIN_PERIOD = 0.25  # the PD's natural frequency times the control period (measured: 1.0 diverges)
 TARGETS = {"twin_tracking_rms_mm": 1.0, "twin_energy_prediction_error": 0.01}  # paper mission, rigid feed-forward
 ALLOCATORS = {  # the side-by-side study: name -> (label, criterion or scheme, backend, options)
@@ -46,6 +47,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--control-rate", type=float, default=100.0, help="control rate (Hz, default 100)")
     parser.add_argument("--gain", type=float, default=20.0, help="PD natural frequency (rad/s, default 20)")
     parser.add_argument("--duration", type=float, default=None, help="cut the mission to this many seconds")
+    parser.add_argument("--hold", type=float, default=None, help="seconds at the last pose after the mission "
+                        "(default: the mission's when it runs to its end; the dash 1 s, the paper mission 0)")
+    parser.add_argument("--min-load", type=float, default=0.05, help="the demand limit: every wheel keeps this "
+                        "fraction of its static load M g / n (default 0.05; docs/twin.md)")
+    parser.add_argument("--no-demand-limit", action="store_true", help="allocate every command as the PD "
+                        "asks, even one the floor cannot give (the closed loop before the demand limit)")
     parser.add_argument("--mu", type=float, default=None, help="the floor's friction coefficient (default: "
                         "the robot's traction mu, else its rolling Coulomb coefficient)")
     parser.add_argument("--mcap", default=None, help="also record the run as MCAP (docs/mcap.md) to this file")
@@ -108,18 +115,32 @@ def settings_for(args):
 
 
 # --- one run ------------------------------------------------------------------------------------------------
+def demand_limit(args):
+    """--min-load / --no-demand-limit: the loop's twin.demand.DemandLimit, or None."""
+    from twin.demand import DemandLimit
+
+    return None if args.no_demand_limit else DemandLimit(min_load=args.min_load)
+
+
 def run_one(robot, mission, make_allocate, ff_kind, settings, *, control_rate=100.0, gain=20.0, duration=None,
-            progress=True, label="simulate", on_tick=None, predict=True) -> dict:
-    """One closed-loop run and its summary (dict), with the Run under "_run"."""
+            progress=True, label="simulate", on_tick=None, predict=True, hold=None, limit="default") -> dict:
+    """One closed-loop run and its summary (dict), with the Run under "_run". hold: s at the goal after the
+    mission (None: the mission's own); limit: a twin.demand.DemandLimit, None (none) or "default"."""
     from tqdm import tqdm
 
     from twin.control import Gains, TaskSpaceController
+    from twin.demand import DEFAULT_LIMIT
     from twin.simulation import predicted_energy, simulate
 
     model = feedforward_model(robot, ff_kind)
     tr = mission.trajectory
     total = tr.duration if duration is None else min(float(duration), tr.duration)
-    steps = int(round(total / settings.timestep))
+    if hold is None:  # the mission's own hold when it runs to its end (a cut mission stops where it is cut)
+        hold = getattr(mission, "hold", 0.0) if total >= tr.duration else 0.0
+    hold = float(hold)
+    if hold < 0:
+        raise ValueError(f"--hold: must be >= 0 s, got {hold:g}")
+    steps = int(round((total + hold) / settings.timestep))
     bar = tqdm(total=steps, desc=label, unit="step", unit_scale=True, disable=not progress, leave=False)
     done = [0]
 
@@ -129,7 +150,8 @@ def run_one(robot, mission, make_allocate, ff_kind, settings, *, control_rate=10
 
     t0 = time.perf_counter()
     run = simulate(robot, tr, make_allocate(), TaskSpaceController(model, Gains(gain)), settings=settings,
-                   control_period=1.0 / control_rate, duration=total, on_tick=on_tick, progress=advance)
+                   control_period=1.0 / control_rate, duration=total, hold=hold, on_tick=on_tick, progress=advance,
+                   limit=DEFAULT_LIMIT if limit == "default" else limit)
     wall = time.perf_counter() - t0
     bar.close()
     predicted = predicted_energy(model, tr, make_allocate(), step=1.0 / control_rate,
@@ -139,8 +161,31 @@ def run_one(robot, mission, make_allocate, ff_kind, settings, *, control_rate=10
     return out
 
 
+def normal_force_agreement(run) -> dict:
+    """The load split the allocator used (the model's N at the acceleration allocated) against MuJoCo's normal
+    forces, per control tick along the trajectory after the contacts' first CONTACT_TRANSIENT s (the start's
+    step in acceleration, which MuJoCo's soft contacts take ~10 ms to carry), relative to the static load
+    M g / n; the start's ticks reported beside them."""
+    from twin.simulation import CONTACT_TRANSIENT
+
+    d = run.data
+    static = run.robot.total_mass * 9.81 / run.robot.n
+    err = np.abs(d["model_normal_force"] - d["contact_force"][..., 2]).max(axis=1)
+    t = d["time"]
+    along = (t >= CONTACT_TRANSIENT - 1e-9) & (t <= run.reference_end + 1e-9)
+    start = t < CONTACT_TRANSIENT - 1e-9
+    worst = int(np.nanargmax(np.where(along, err, -np.inf)))
+    return {"static_load_n": static, "max_error_n": float(np.nanmax(err[along])),
+            "max_error_of_static": float(np.nanmax(err[along]) / static), "worst_tick_s": float(t[worst]),
+            "median_error_n": float(np.nanmedian(err[along])), "ticks": int(along.sum()),
+            "ticks_tipping": int(np.isnan(err).sum()),
+            "start_max_error_n": float(np.nanmax(err[start])) if start.any() else None,
+            "after_max_error_n": float(np.nanmax(err[t > run.reference_end + 1e-9]))
+            if (t > run.reference_end + 1e-9).any() else None}
+
+
 def summary(run, predicted: float | None) -> dict:
-    """Tracking, energy, saturation and slip of a run (docs/twin.md)."""
+    """Tracking, energy, saturation, slip, the demand limit and the normal forces of a run (docs/twin.md)."""
     d = run.data
     pos, head = run.position_error, run.heading_error
     util = run.utilisation()
@@ -167,6 +212,11 @@ def summary(run, predicted: float | None) -> dict:
                  "ticks_a_loaded_wheel_slides": int(sliding.any(axis=1).sum()),
                  "min_normal_force_n": float(d["contact_force"][..., 2].min()),
                  "mu": run.mu},
+        "demand": {"ticks_limited": int((d["demand_scale"] < 1.0).sum()),
+                   "min_scale": float(d["demand_scale"].min())},
+        "normal_forces": normal_force_agreement(run),
+        "end": {"position_error_mm": 1e3 * float(pos[-1]), "heading_error_mrad": 1e3 * float(head[-1]),
+                "trajectory_end_position_error_mm": 1e3 * float(pos[d["time"] <= run.reference_end + 1e-9][-1])},
         "solve_time_ms_median": float(np.median(d["solve_time_ms"])),
     }
     return out
@@ -190,6 +240,11 @@ def print_summary(label: str, r: dict) -> None:
           f"{sl['max_slip_speed_loaded_mm_s']:.3g} mm/s on a loaded wheel, friction use up to "
           f"{sl['max_utilisation_loaded']:.3f} of mu N, {sl['ticks_a_loaded_wheel_slides']} ticks with a loaded "
           f"wheel sliding; wall {r['wall_s']:.1f} s")
+    dm, nf, end = r["demand"], r["normal_forces"], r["end"]
+    print(f"  demand limited on {dm['ticks_limited']} ticks (smallest fraction {dm['min_scale']:.3f}); normal "
+          f"forces against MuJoCo's: max {nf['max_error_n']:.3g} N ({100 * nf['max_error_of_static']:.2f} % of "
+          f"the static load) along the mission after its first {1e3 * CONTACT_TRANSIENT_S:.0f} ms; position "
+          f"error at the end {end['position_error_mm']:.3g} mm")
 
 
 # --- the command ----------------------------------------------------------------------------------------------
@@ -230,12 +285,13 @@ def run(args) -> int:
                               backend=args.backend, options=options or None) as client:
                 result = run_one(robot, m, lambda: OverStream(client, robot.traction_model == "circle"), ff,
                                  settings, control_rate=args.control_rate, gain=args.gain, duration=args.duration,
-                                 progress=not args.no_progress, on_tick=on_tick, predict=False)
+                                 progress=not args.no_progress, on_tick=on_tick, predict=False, hold=args.hold,
+                                 limit=demand_limit(args))
             result["energy"]["predicted_j"] = None
         else:
             result = run_one(robot, m, lambda: in_process(robot, args.criterion, args.backend, options), ff,
                              settings, control_rate=args.control_rate, gain=args.gain, duration=args.duration,
-                             progress=not args.no_progress, on_tick=on_tick)
+                             progress=not args.no_progress, on_tick=on_tick, hold=args.hold, limit=demand_limit(args))
     finally:
         if writer is not None:
             writer.close()
@@ -243,11 +299,15 @@ def run(args) -> int:
                   criterion=args.criterion, allocation="stream" if args.stream else "in process")
     print_summary(f"{m.name} ({args.backend}/{args.criterion})", result)
     from .outputs import publish, updating_docs
-    from .simulate_figures import animation, run_figure
+    from .simulate_figures import animation, loads_figure, run_figure
 
     paths = [run_figure(result["_run"], m.title, out / f"twin_{m.name}.png")]
     if updating_docs(args):
         paths.append(publish(paths[0], "figures", f"twin_{m.name}.png"))
+    if robot.com_height > 0:  # load transfer: the normal forces against MuJoCo's
+        paths.append(loads_figure(result["_run"], m.title, out / f"twin_{m.name}_loads.png"))
+        if updating_docs(args):
+            paths.append(publish(paths[-1], "figures", paths[-1].name))
     if not args.no_animation:
         paths.append(animation(result["_run"], m.title, out / f"twin_{m.name}"))
         if updating_docs(args):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 def compare(args, mission, robot, settings, out: Path) -> int:
-    from .simulate import ALLOCATORS, in_process, print_summary, public, run_one
+    from .simulate import ALLOCATORS, demand_limit, in_process, print_summary, public, run_one
 
     options = json.loads(args.options) if args.options else {}
     rows: dict[str, dict] = {}
@@ -32,7 +32,7 @@ def compare(args, mission, robot, settings, out: Path) -> int:
         name = f"{args.backend}_{args.criterion}_ff_{ff}"
         r = run_one(robot, mission, lambda: in_process(robot, args.criterion, args.backend, options), ff, settings,
                     control_rate=args.control_rate, gain=args.gain, duration=args.duration,
-                    progress=not args.no_progress, label=name)
+                    progress=not args.no_progress, label=name, hold=args.hold, limit=demand_limit(args))
         print_summary(name, r)
         rows[name] = {"label": f"{args.backend}/{args.criterion}, {ff} feed-forward", **public(r)}
         runs.append((name, r["_run"]))
@@ -40,7 +40,7 @@ def compare(args, mission, robot, settings, out: Path) -> int:
     for name, (label, criterion, backend, opts) in ALLOCATORS.items():
         r = run_one(robot, mission, lambda: in_process(robot, criterion, backend, opts), ff_own,  # noqa: B023
                     settings, control_rate=args.control_rate, gain=args.gain, duration=args.duration,
-                    progress=not args.no_progress, label=name)
+                    progress=not args.no_progress, label=name, hold=args.hold, limit=demand_limit(args))
         print_summary(name, r)
         rows[name] = {"label": f"{label}, {ff_own} feed-forward", **public(r)}
         runs.append((name, r["_run"]))

@@ -62,6 +62,59 @@ def run_figure(run, title: str, path: Path) -> Path:
     return path
 
 
+def loads_figure(run, title: str, path: Path) -> Path:
+    """The normal forces along a run: MuJoCo's per wheel against the load split the allocator used (top); the
+    largest difference per tick as a share of the static load, beside the fraction of the controller's
+    command the demand limit let through (bottom)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from twin.simulation import CONTACT_TRANSIENT
+
+    d, robot = run.data, run.robot
+    t = d["time"]
+    static = robot.total_mass * 9.81 / robot.n
+    fig, ax = plt.subplots(2, 1, figsize=(11, 7.5), sharex=True, constrained_layout=True,
+                           gridspec_kw={"height_ratios": [3, 2]})
+    a = ax[0]
+    for i in range(robot.n):
+        c = WHEEL_COLORS[i % len(WHEEL_COLORS)]
+        a.plot(t, d["contact_force"][:, i, 2], color=c, lw=1.6, label=f"wheel {i + 1}: MuJoCo")
+        a.plot(t, d["model_normal_force"][:, i], color="k", lw=0.8, ls="--",
+               label="the allocator's load split" if i == 0 else None)
+    a.axhline(static, color="0.6", lw=0.8, ls=":", label=f"static load M g / n = {static:.1f} N")
+    a.set_ylabel("normal force (N)")
+    a.set_title("normal forces: MuJoCo's contacts against the load split at the allocated acceleration")
+    a.legend(ncol=3, fontsize=8, loc="upper left")
+    a = ax[1]
+    err = np.abs(d["model_normal_force"] - d["contact_force"][..., 2]).max(axis=1)
+    a.plot(t, 100 * err / static, color="tab:purple", lw=1.2, label="max over wheels |N_model - N_MuJoCo|")
+    a.axhline(1.0, color="tab:purple", ls=":", lw=1, label="1 % of the static load")
+    a.axvspan(0, CONTACT_TRANSIENT, color="0.85", label=f"first {1e3 * CONTACT_TRANSIENT:.0f} ms (contacts settle)")
+    a.set_ylim(0, max(3.0, 1.1 * float(np.nanmax(100 * err[t >= CONTACT_TRANSIENT] / static))))
+    a.set_ylabel("difference (% of static load)")
+    a.set_xlabel("time (s)")
+    b = a.twinx()
+    b.plot(t, d["demand_scale"], color="tab:green", lw=1.0, label="demand limit: fraction of the command allocated")
+    b.set_ylim(0, 1.05)
+    b.set_ylabel("fraction of the command", color="tab:green")
+    if np.isfinite(run.reference_end) and run.reference_end < t[-1]:
+        for x in ax:
+            x.axvline(run.reference_end, color="k", lw=0.8, ls="-.")
+        ax[0].text(run.reference_end, ax[0].get_ylim()[1], " end of the trajectory (then: hold)", fontsize=8,
+                   va="top")
+    lines = a.get_legend_handles_labels()
+    more = b.get_legend_handles_labels()
+    a.legend(lines[0] + more[0], lines[1] + more[1], fontsize=8, loc="upper right")
+    fig.suptitle(f"physics twin: {title}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _outline(robot) -> np.ndarray:
     """The platform drawn as the box around its steering axes (platform frame), closed polygon."""
     lo = np.array([robot.x.min(), robot.y.min()]) - 0.03

@@ -31,6 +31,7 @@ import numpy as np
 
 MISSIONS = ("paper", "dash")
 DASH_COM_HEIGHT = 0.5  # m: the traction study's dash (docs/traction.md)
+DASH_HOLD = 1.0  # s at the goal after the dash: the stop the floor can give ends late (docs/twin.md, "The dash")
 # the paper's robot with the mass split of docs/paper-4pcw.urdf (caster 3.4 kg on the steering axis, wheel
 # 1.6 kg at its centre): the robot whose physics the twin simulates by default
 DEFAULT_ROBOT = "paper-4pcw-rigid"
@@ -73,6 +74,7 @@ class Mission:
     title: str
     trajectory: Any
     robot: Any  # a preset name, a URDF path, an inline description or a Robot
+    hold: float = 0.0  # s at the last pose after the trajectory (the robot settles; `simulate --hold`)
 
 
 def paper_mission(speed: float = 1.0, robot: Any = DEFAULT_ROBOT) -> Mission:
@@ -96,7 +98,7 @@ def dash_mission(robot: Any = None, distance: float | None = None, time: float |
     if robot is None:
         robot = study_robot("circle", DASH_COM_HEIGHT, base=DEFAULT_ROBOT)
     return Mission("dash", f"diagonal dash {tr.distance:g} m in {tr.time:g} s, turning {tr.turn:g} rad",
-                   tr, robot)
+                   tr, robot, DASH_HOLD)
 
 
 def _numbers(raw: dict, key: str) -> list[float]:

@@ -86,17 +86,20 @@ class Allocation:
 
 
 class Allocate(Protocol):
-    """An allocator the loop calls once per control tick."""
+    """An allocator the loop calls once per control tick (or a few times, twin.demand): `acceleration` is the
+    platform's true body-frame acceleration (R^T a_world, omega_dot), what circle traction's load transfer
+    uses (twin.demand.load_acceleration; not the body twist's derivative the wrench is computed for)."""
 
     def __call__(self, steering: np.ndarray, wrench: np.ndarray, joint_velocity: np.ndarray,
                  acceleration: np.ndarray) -> Allocation: ...
 
 
 class InProcess:
-    """An Allocator in this process; the body-frame acceleration goes to the circle model's load transfer.
-    A commanded acceleration that would tip the robot (no N >= 0 balances it) is not one the floor can give:
-    that tick's normal forces are then the wrench's, capped at the verge of tipping (Robot.normal_forces
-    without an acceleration), and the tick is counted in `tipping_ticks`. A tick whose backend fails
+    """An Allocator in this process; the true body-frame acceleration goes to the circle model's load
+    transfer. An acceleration that would tip the robot (no N >= 0 balances it; the loop's demand limit,
+    twin.demand, never asks for one) is not one the floor can give: that call's normal forces are then the
+    wrench's, capped at the verge of tipping (Robot.normal_forces without an acceleration), and it is
+    counted in `tipping_ticks`. A tick whose backend fails
     (BackendFailure) holds the previous torques, as a motor controller holds its last command, with status
     "failed"."""
 
