@@ -97,7 +97,7 @@ def dash_mission(robot: Any = None, distance: float | None = None, time: float |
                         DASH["turn_rad"] if turn is None else float(turn))
     if robot is None:
         robot = study_robot("circle", DASH_COM_HEIGHT, base=DEFAULT_ROBOT)
-    return Mission("dash", f"diagonal dash {tr.distance:g} m in {tr.time:g} s, turning {tr.turn:g} rad",
+    return Mission("dash", f"diagonal dash {tr.distance:g} m in {tr.time:g} s, turning {math.degrees(tr.turn):.4g} deg",
                    tr, robot, DASH_HOLD)
 
 

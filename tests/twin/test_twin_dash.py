@@ -151,3 +151,18 @@ def test_simulate_dash_reports_the_demand_limit_and_the_normal_forces(tmp_path):
     nf = r["normal_forces"]
     assert nf["max_error_of_static"] < 0.01 and nf["static_load_n"] == pytest.approx(72.0 * GRAVITY / 4)
     assert (tmp_path / "twin_dash_loads.png").is_file()
+
+
+@pytest.mark.slow
+def test_a_dash_planned_within_the_floors_limits_is_tracked_as_the_model_predicts():
+    """The same dash in 1.8 s (peak 2.46 m/s^2, below the stop's no-lift limit): never limited, tracked to
+    < 1 mm, the normal forces within 1 % of the static load of MuJoCo's, no loaded wheel sliding."""
+    m = dash_mission(time=1.8)
+    robot = m.robot
+    run = simulate(robot, m.trajectory, InProcess(Allocator(robot, "energy", "clarabel")),
+                   TaskSpaceController(robot, Gains(20.0)), control_period=0.01)
+    t = run.data["time"]
+    assert (run.data["demand_scale"] == 1.0).all()
+    assert run.position_error.max() < 1e-3
+    assert normal_force_error(run)[t >= CONTACT_TRANSIENT - 1e-9].max() < 0.01 * static_load(robot)
+    assert not loaded_wheels_sliding(run, robot).any()
