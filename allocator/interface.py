@@ -29,7 +29,7 @@ from .feasibility import wrench_tolerance
 from .fixed import FIXED_WIDTH, fixed_mask, reduce_fixed
 from .options import DEFAULT_OPTIONS, OPTION_CHECKS, OPTION_NAMES, START_NAMES, _positive, make_options
 from .postprocess import finish, recovered, saturate
-from .problem import AllocationProblem, AllocationResult, Options, Solution, assemble, max_abs
+from .problem import AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError
 from .validation import bounded_vector, bounded_vectors, finite_vector, state_vector
@@ -166,10 +166,9 @@ def _problem(robot: Robot, base: Criterion, options: Options, steering, wrench, 
     key: tuple = (robot.m, crit.name, options.delta > 0, qd is not None)
     if contact is not None:
         key += (contact.signature,)
-    return assemble(AllocationProblem, dict(
-        C=C, wrench=F, lower=lower, upper=upper, joint_velocity=qdz, criterion=crit, options=options, warm_start=ws,
-        scaling=robot.motor_lever, structure_key=key, velocity_known=qd is not None, contact=contact,
-        wrench_magnitude=max_abs(F), transmission=gear))
+    return AllocationProblem(C=C, wrench=F, lower=lower, upper=upper, joint_velocity=qdz, criterion=crit,
+                             options=options, warm_start=ws, scaling=robot.motor_lever, structure_key=key,
+                             velocity_known=qd is not None, contact=contact, transmission=gear)
 
 
 def circle_limits(robot: Robot, limits: object, qd: np.ndarray | None, wrench: np.ndarray,
@@ -355,8 +354,8 @@ class Allocator:
         none_fixed = self._static_free and problem.lower is static[0] and problem.upper is static[1]
         result = run(self._backend, self.spec.name, problem, none_fixed)
         self._previous = result.torques
-        if self._labels:  # the robot's joint names and warnings (most robots have neither: nothing to do)
-            result.__dict__.update(self._labels)
+        if self._labels:  # the robot's joint names and warnings
+            result = _replace(result, **self._labels)
         return result
 
     def step(self, steering: VectorLike, wrench: VectorLike, joint_velocity: VectorLike | None = None, *,

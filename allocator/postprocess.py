@@ -30,7 +30,7 @@ from .feasibility import (
     strictly_feasible_point,
     wrench_tolerance,
 )
-from .problem import DEFAULT_TOLERANCE, AllocationProblem, AllocationResult, Solution, assemble
+from .problem import DEFAULT_TOLERANCE, AllocationProblem, AllocationResult, Solution
 from .traction import Contact, into_circles, polygon_normals
 
 _T = TypeVar("_T")
@@ -93,13 +93,11 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
         if residual > tol:
             raise BackendFailure(name, f"returned torques that miss the wrench by {residual:.3g} (tolerance "
                                  f"{tol:.3g})")
-    # the objective is evaluated lazily (AllocationResult.objective); only a barrier criterion can be infinite
-    # at torques within the limits (on a limit), so only there is it needed now, for the check
-    objective: Callable[[], float] | float = partial(_objective, crit, tau)
-    if crit.barrier:
-        objective = _objective(crit, tau)
-        if status == "optimal" and not np.isfinite(objective):
-            raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
+    # H(tau) on the joints left free; only a barrier criterion can be infinite at torques within the limits (on
+    # a limit): an "optimal" answer there is refused
+    objective = _objective(crit, tau)
+    if crit.barrier and status == "optimal" and not np.isfinite(objective):
+        raise BackendFailure(name, f"returned torques where the {crit.name} criterion is not finite")
     # the optimality measure is computed on first access (AllocationResult.optimality): a control loop that
     # does not read it does not pay for the gradient and the multiplier fit
     optimality = partial(kkt_residual, crit, C, lo, up, tau) if status == "optimal" else None
@@ -126,15 +124,13 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     if status == "optimal" and contact is None:
         inside = bool((tau >= lo).all() and (tau <= up).all())
         sub_tau = tau if full is None else tau[~full[1]]
-        value = None if callable(objective) else objective  # known for the barriers (checked above)
         if inside:
-            certified_ok, gap = certified(sub_crit, sub_C, sub_lo, sub_up, sub_tau, r, value)
+            certified_ok, gap = certified(sub_crit, sub_C, sub_lo, sub_up, sub_tau, r, objective)
         if not certified_ok:
-            h = objective() if callable(objective) else objective
             message = (message + "; " if message else "") + (
                 f"not certified optimal: the bound on H - H* is {gap:.3g} (tolerance "
-                f"{certificate_tolerance(h):.3g})" if inside else "torques outside the limits")
-    power = partial(crit.exact_power, tau) if problem.velocity_known else None
+                f"{certificate_tolerance(objective):.3g})" if inside else "torques outside the limits")
+    power = crit.exact_power(tau) if problem.velocity_known else None
     traction_fields: dict = {}
     whole_contact = problem.contact
     if whole_contact is not None:
@@ -149,13 +145,13 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     strict = problem.options.tolerance <= DEFAULT_TOLERANCE
     converged = sol.status != "max_iterations" and (status != "optimal" or contact is not None or certified_ok
                                                     or not strict)
-    return assemble(AllocationResult, dict(
+    return AllocationResult(
         torques=tau, status=status, criterion=crit.name, backend=name, iterations=sol.iterations,
         wrench_residual=residual, solve_time_ms=elapsed_ms, unallocated_wrench=unallocated, message=message,
         converged=converged, certified=certified_ok, optimality_gap=gap, optimality_measure=optimality,
         lower=lo, upper=up,
         fixed_joints=fixed_joints, lost_directions=lost, objective_measure=objective, power_measure=power,
-        **traction_fields))
+        **traction_fields)
 
 
 def _not_above_raw(crit: Criterion, C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray, raw: np.ndarray,

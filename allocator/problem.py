@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 
@@ -181,8 +181,8 @@ class AllocationResult:
     contact_utilisation: np.ndarray | None = None  # circle traction: ||f_i|| / (mu N_i) per wheel
     joint_names: tuple[str, ...] | None = None  # the robot's joint names, when it has them (joint order)
     warnings: tuple[str, ...] = ()  # valid but implausible input (the robot's plausibility warnings)
-    # the objective and the power are evaluated on first access (a control loop that reads only the torques
-    # does not pay for them); either may be given as a value instead
+    # H(tau) and the exact power (postprocess.finish and the compiled step give values; a callable is evaluated
+    # on first access)
     objective_measure: Callable[[], float] | float = field(default=float("nan"), repr=False, compare=False)
     power_measure: Callable[[], Power | None] | Power | None = field(default=None, repr=False, compare=False)
     # with a transmission (docs/spec.md section 9): `torques` are the motors' and these the joints', G^T tau_m (N m)
@@ -262,28 +262,3 @@ class AllocationResult:
         d["certified"] = self.certified
         d["optimality_gap"] = self.optimality_gap
         return d
-
-
-# --- the control step's construction of the frozen types -----------------------------------------------
-_Frozen = TypeVar("_Frozen", "AllocationProblem", "AllocationResult")
-_DEFAULTS: dict[type, dict[str, Any]] = {
-    cls: {f.name: f.default for f in fields(cls) if f.default is not MISSING}
-    for cls in (AllocationProblem, AllocationResult)}
-_FIELD_COUNT: dict[type, int] = {cls: len(fields(cls)) for cls in _DEFAULTS}
-
-
-def assemble(cls: type[_Frozen], values: dict[str, Any]) -> _Frozen:
-    """cls(**values) for AllocationProblem or AllocationResult, with every field set in one update of the
-    instance's dict instead of one object.__setattr__ each (what a frozen dataclass's __init__ does: three
-    times the cost, on the path of every control step). values: the fields without a default, any others,
-    and what __post_init__ would derive (AllocationProblem's wrench_magnitude); the defaults fill the rest.
-    An unknown or a missing field is a TypeError, as from the constructor."""
-    state = dict(_DEFAULTS[cls])
-    state.update(values)
-    if len(state) != _FIELD_COUNT[cls]:
-        names = {f.name for f in fields(cls)}
-        raise TypeError(f"{cls.__name__}: unknown fields {sorted(set(state) - names)}, missing "
-                        f"{sorted(names - set(state))}")
-    obj = object.__new__(cls)
-    obj.__dict__.update(state)
-    return obj

@@ -150,13 +150,14 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
 
 @kernel
 def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
-                  qd: np.ndarray, velocity_known: bool, C: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                  tau: np.ndarray, flags: np.ndarray, out: np.ndarray, codes: np.ndarray) -> None:
-    """control_step for N independent states (phi (N, n), F (N, 3), qd (N, m)), each from a cold start, on one
-    core, into C (N, m, 3), lower, upper, tau, flags (N, m), out (N, OUT) and codes (N)."""
-    lam = np.zeros(3)
+                  qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
+                  lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray, out: np.ndarray,
+                  codes: np.ndarray) -> None:
+    """control_step for N states (phi (N, n), F (N, 3), qd (N, m), lam (N, 3)) on one core, into C (N, m, 3),
+    lower, upper, tau, flags (N, m), out (N, OUT) and codes (N). The one entry point from Python: a single step
+    is a batch of one (each entry point compiles the whole step again: one is the cheapest first use)."""
     for k in range(phi.shape[0]):
-        codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, False, lam, False,
+        codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, warm, lam[k], guessed,
                                 C[k], lower[k], upper[k], tau[k], flags[k], out[k])
 
 
@@ -194,7 +195,7 @@ class CompiledStep:
         self.fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
         self.labels: dict[str, Any] = {k: v for k, v in (("joint_names", robot.joint_names),
                                                          ("warnings", robot.warnings)) if v}
-        self.lam = np.zeros(3)
+        self.lam = np.zeros((1, 3))  # the last step's multiplier
         self.warm = False
         self._zeros = np.zeros(m)
 
@@ -207,13 +208,16 @@ class CompiledStep:
         """The certified result of this state, or None (the Python path decides: module docstring);
         warm_start: torques to start the barrier joints' one-dimensional solves from."""
         m = self.robot.m
-        C, lower, upper = np.empty((m, 3)), np.empty(m), np.empty(m)
-        tau = np.empty(m) if warm_start is None else np.array(warm_start, dtype=float)
-        flags, out = np.empty(m, dtype=np.int8), np.empty(OUT)
+        C, lower, upper = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m))
+        tau = np.empty((1, m)) if warm_start is None else np.array(warm_start, dtype=float).reshape(1, m)
+        flags, out, codes = np.empty((1, m), dtype=np.int8), np.empty((1, OUT)), np.empty(1, dtype=np.int64)
         known = qd is not None
         velocity = self._zeros if qd is None else qd
-        code = control_step(self.robot.geometry, self.model, self.params, phi, F, velocity, known, self.warm,
-                            self.lam, warm_start is not None, C, lower, upper, tau, flags, out)
+        control_steps(self.robot.geometry, self.model, self.params, phi.reshape(1, -1), F.reshape(1, 3),
+                      velocity.reshape(1, -1), known, self.warm, self.lam, warm_start is not None, C, lower, upper,
+                      tau, flags, out, codes)
+        code = codes[0]
+        C, lower, upper, tau, out = C[0], lower[0], upper[0], tau[0], out[0]
         if code != CERTIFIED:
             self.warm = False
             return None
@@ -247,6 +251,6 @@ class CompiledStep:
         flags, out, codes = np.empty((N, m), dtype=np.int8), np.empty((N, OUT)), np.empty(N, dtype=np.int64)
         phi, F = np.ascontiguousarray(phi, dtype=float), np.ascontiguousarray(F, dtype=float)
         velocity = np.ascontiguousarray(qd, dtype=float) if known else np.zeros((N, m))
-        control_steps(self.robot.geometry, self.model, self.params, phi, F, velocity, known, C, lower, upper, tau,
-                      flags, out, codes)
+        control_steps(self.robot.geometry, self.model, self.params, phi, F, velocity, known, False, np.zeros((N, 3)),
+                      False, C, lower, upper, tau, flags, out, codes)
         return codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(), out[:, ITERATIONS].astype(np.int64)

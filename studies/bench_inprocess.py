@@ -585,11 +585,55 @@ def run(cfg, paper: Paper, log) -> dict:
     shared = shared_path(paper, min(cfg.steps, 600))
     log(f"shared per-step path: {_ms(shared['shared']['median_ms'])} ms of osqp's "
         f"{_ms(shared['osqp_step']['median_ms'])} ms step")
+    first = first_use(empty_cache=not cfg.quick)
+    for label, t in first.items():
+        if "error" not in t:
+            log(f"first use ({label}): import {t['import_s']:.2f} s, Allocator {t['allocator_s']:.2f} s, first step "
+                f"{t['first_step_s']:.3f} s (CPU {t['cpu_s']:.2f} s in all)")
     gap = idle_gap(paper, min(cfg.steps, 600))
     log(f"idle gap: step {_ms(gap['back_to_back']['median_ms'])} ms back to back, "
         f"{_ms(gap['after_idle']['median_ms'])} ms after {gap['gap_s'] * 1e3:g} ms idle")
     return {"robot": PAPER_ROBOT, "trajectory_steps": len(paper), "steps_requested": len(items),
-            "latency": rows, "newton_vs_gpm": gpm, "shared_path": shared, "idle_gap": gap, "targets": targets}
+            "latency": rows, "newton_vs_gpm": gpm, "shared_path": shared, "idle_gap": gap, "first_use": first,
+            "targets": targets}
+
+
+# --- the compiled step's first use --------------------------------------------------------------------------
+FIRST_USE = """
+import json, time
+t0 = time.perf_counter()
+import allocator
+t1 = time.perf_counter()
+alloc = allocator.Allocator("paper-4pcw", "energy", "dual")
+t2 = time.perf_counter()
+alloc.step([0.1] * 4, [10.0, 0.0, 1.0], [0.5] * 8)
+t3 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "allocator_s": t2 - t1, "first_step_s": t3 - t2,
+                  "cpu_s": time.process_time()}))
+"""
+
+
+def first_use(empty_cache: bool) -> dict:
+    """`import allocator`, the first Allocator (dual) and its first step, each in a fresh interpreter: with numba's
+    on-disk cache as it is, with the compiler off (PCW_NO_COMPILE=1: the same functions as Python) and, when
+    empty_cache, with an empty cache (NUMBA_CACHE_DIR a new folder: the whole compilation, as on a fresh clone)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    runs = {"cached": {}, "python_fallback": {"PCW_NO_COMPILE": "1"}}
+    out = {}
+    with tempfile.TemporaryDirectory() as empty:
+        if empty_cache:
+            runs["empty_cache"] = {"NUMBA_CACHE_DIR": empty}
+        for label, env in runs.items():
+            done = subprocess.run([sys.executable, "-W", "ignore", "-c", FIRST_USE], capture_output=True, text=True,
+                                  env={**os.environ, **env}, timeout=900)
+            out[label] = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else \
+                {"error": done.stderr.strip().splitlines()[-1:] or ["failed"]}
+    return out
 
 
 def _ms(v) -> str:

@@ -88,6 +88,15 @@ def sections(report: dict, markdown: bool) -> list[str]:
                     f"{ms_p99(sh['shared'])}, against {ms_p99(sh['osqp_step'])} for osqp's whole step "
                     f"({fmt(100 * sh['shared_fraction_p50'], 0)} %): input checks, C, the problem, fixed joints, "
                     f"accept's checks, polish and the result, the same for every QP backend.", ""]
+        first = ip.get("first_use") or {}
+        if first:
+            heading("The compiled step's first use (fresh interpreters: dual, paper robot)")
+            out += table(["numba cache", "import allocator s", "Allocator() s", "first step s", "CPU s in all"],
+                         [(label, *(("error: " + " ".join(t["error"]), "-", "-", "-") if "error" in t else
+                                    (fmt(t["import_s"]), fmt(t["allocator_s"]), fmt(t["first_step_s"]),
+                                     fmt(t["cpu_s"]))))
+                          for label, t in first.items()], markdown)
+            out.append("")
         gap = ip.get("idle_gap")
         if gap:
             heading("A control loop's idle gap (diagnostic)")

@@ -357,27 +357,3 @@ def test_the_wrench_magnitude_follows_the_wrench():
     assert p.wrench_magnitude == 7.5
     assert dataclasses.replace(p, wrench=np.array([0.5, 0.25, -2.0])).wrench_magnitude == 2.0
     assert np.isnan(dataclasses.replace(p, wrench=np.array([0.5, np.nan, 1.0])).wrench_magnitude)
-
-
-def test_assemble_builds_what_the_constructor_builds():
-    """allocator.problem.assemble (the control step's construction of the frozen problem and result types)
-    gives the instance the constructor gives, field for field, fills the defaults, and refuses an unknown or a
-    missing field as the constructor does (TypeError)."""
-    import dataclasses
-
-    from allocator.problem import AllocationProblem, assemble
-
-    p = Allocator("paper-4pcw").problem([0.1, 0.2, 0.3, 0.4], [3.0, -7.5, 1.0])
-    given = {f.name: getattr(p, f.name) for f in dataclasses.fields(AllocationProblem) if f.init}
-    a, b = assemble(AllocationProblem, dict(given, wrench_magnitude=7.5)), AllocationProblem(**given)
-    for f in dataclasses.fields(AllocationProblem):
-        assert getattr(a, f.name) is getattr(b, f.name) or getattr(a, f.name) == getattr(b, f.name), f.name
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        a.wrench = None  # type: ignore[misc]
-    r = assemble(AllocationResult, dict(torques=np.zeros(2), status="optimal", criterion="energy", backend="x",
-                                        iterations=1, wrench_residual=0.0, solve_time_ms=0.1))
-    assert r.message == "" and r.converged and r.fixed_joints == () and r.traction_model == "box"
-    with pytest.raises(TypeError, match="missing"):
-        assemble(AllocationProblem, given)  # without what __post_init__ derives
-    with pytest.raises(TypeError, match="unknown"):
-        assemble(AllocationResult, dict(r.__dict__, colour="red"))

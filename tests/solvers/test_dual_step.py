@@ -132,19 +132,19 @@ def test_bad_state_is_refused_naming_the_field(field, kwargs):
 
 
 def test_the_compiled_step_is_the_python_function_it_compiles():
-    """control_step compiled and as Python (numba's py_func): the same outputs, bit for bit up to rounding."""
+    """control_steps compiled and as Python (numba's py_func): the same outputs, up to rounding."""
     robot = load_robot("paper-4pcw")
     alloc = Allocator(robot, "energy_zone", "dual")
     step = alloc._compiled
     phi, F, qd = random_case(5, robot, scale=0.3)
     outs = []
-    for fn in (S.control_step, S.control_step.py_func):
+    for fn in (S.control_steps, S.control_steps.py_func):
         m = robot.m
-        C, lo, up, tau = np.empty((m, 3)), np.empty(m), np.empty(m), np.empty(m)
-        flags, out = np.empty(m, dtype=np.int8), np.empty(S.OUT)
-        code = fn(robot.geometry, step.model, step.params, phi, F, qd, True, False, np.zeros(3), False, C, lo, up, tau,
-                  flags, out)
-        outs.append((code, tau, out, flags))
+        C, lo, up, tau = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m)), np.empty((1, m))
+        flags, out, codes = np.empty((1, m), dtype=np.int8), np.empty((1, S.OUT)), np.empty(1, dtype=np.int64)
+        fn(robot.geometry, step.model, step.params, phi[None], F[None], qd[None], True, False, np.zeros((1, 3)),
+           False, C, lo, up, tau, flags, out, codes)
+        outs.append((codes[0], tau, out, flags))
     assert outs[0][0] == outs[1][0] == S.CERTIFIED
     np.testing.assert_allclose(outs[0][1], outs[1][1], atol=1e-12)
     np.testing.assert_allclose(outs[0][2], outs[1][2], rtol=1e-9, atol=1e-12)
