@@ -8,9 +8,14 @@ problem: C^T tau = F, l <= tau <= u)
 so with d_j the subgradient of h_j(x) - (C lam)_j x at tau_j nearest to 0 and mu_j a lower bound on h_j''
 (the criterion's strong convexity: 2 kappa_b for the energy, 2 w_j for min_norm, 32 w / (u - l)^4 for the
 barrier), each joint's term is at most min(d_j^2 / (2 mu_j), |d_j| x (distance from tau_j to the bound d_j
-points away from)), and
+points away from)), and with r = F - C^T tau
 
-    H(tau) - H* <= sum_j that + |lam^T (C^T tau - F)|.
+    H(tau) - H* <= sum_j that - lam^T r + |lam|^T rho,
+
+the residual's term signed (an answer that uses the wrench tolerance to go below H* is not charged for it:
+daqp's feasible_zone answer 5.7e-4 below the optimum at 0.999 of the reach was refused by a |lam^T r|)
+and rho = m eps (2 |C|^T |tau| + |r|) bounding the rounding of r's evaluation in floating point (at
+cond(C) ~ 1e12 the multiplier reaches 1e9 and one ulp of the wrench is worth 1e-7 of H).
 
 Any lam gives a valid bound; the least-squares fit of grad H on the joints off their limits gives a tight one
 at an optimum. No active set is guessed and no threshold decides which joint sits on a limit. A joint within
@@ -33,6 +38,7 @@ from .feasibility import three_column_least_squares
 
 CERTIFICATE_RTOL = 1e-6
 CERTIFICATE_ATOL = 1e-9
+EPS = float(np.finfo(float).eps)
 KINK_BAND = 1e-7  # Criterion.subgradient_interval's default kink_tol
 
 
@@ -109,7 +115,8 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
     with np.errstate(divide="ignore", invalid="ignore"):
         quad = np.where(mu > 0, d * d / (2.0 * np.where(mu > 0, mu, 1.0)), np.inf)
     terms = np.minimum(quad, np.abs(d) * room)
-    total = float(terms.sum()) + abs(float(lam @ residual))
+    rho = tau.size * EPS * (2.0 * (np.abs(C).T @ np.abs(tau)) + np.abs(residual))
+    total = float(terms.sum()) - float(lam @ residual) + float(np.abs(lam) @ rho)
     if lo is not hi:  # the exact energy's kink band: the subdifferential at 0, so the slack of |tau_j| off it
         kink = lo != hi
         if kink.any():
@@ -119,17 +126,17 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
 
 def certified(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
               residual: np.ndarray, objective: float | None = None) -> tuple[bool, float]:
-    """(whether tau is certified optimal, the bound): the fast fit first, numpy's lstsq when it fails.
+    """(whether tau is certified optimal, the bound, at least 0): the fast fit first, numpy's lstsq when it fails.
     objective: H(tau) if known; else the tolerance is taken on a lower bound of it (stricter), which the fast
     path computes on the way (the energy's sum of kappa_b tau^2 + kappa_a |tau|, min_norm's exactly)."""
     bound, h_low = _bound(crit, C, lower, upper, tau, residual)
     if objective is None:
         objective = h_low if h_low is not None else float(crit.values(tau).sum())
     tol = _tolerance(crit, tau, objective)
-    if bound <= tol:
-        return True, bound
-    bound = min(bound, gap_bound(crit, C, lower, upper, tau, residual, exact_fit=True))
-    return bound <= tol, bound
+    if bound > tol:
+        bound = min(bound, gap_bound(crit, C, lower, upper, tau, residual, exact_fit=True))
+    # below 0 where the answer uses the wrench tolerance to go below H*: the reported gap is then 0
+    return bound <= tol, max(bound, 0.0)
 
 
 def _tolerance(crit: Criterion, tau: np.ndarray, objective: float) -> float:
@@ -170,16 +177,22 @@ def _gap_small(crit: Criterion, lo: list, hi: list, C: list, lower: list, upper:
     if lam is None:
         return None
     l0, l1, l2 = lam
-    total = abs(l0 * residual[0] + l1 * residual[1] + l2 * residual[2])
+    r0, r1, r2 = residual
+    total = -(l0 * r0 + l1 * r1 + l2 * r2)
     ka = crit.kappa_a.tolist() if info.energy else []
     h_low = 0.0
+    s0 = s1 = s2 = 0.0  # |C|^T |tau|, for the rounding term
     for j in range(m):
         t = tau[j]
+        c0, c1, c2 = C[j]
+        at = abs(t)
+        s0 += abs(c0) * at
+        s1 += abs(c1) * at
+        s2 += abs(c2) * at
         if kb is not None:
             h_low += kb[j] * t * t + ka[j] * abs(t)
         if w is not None:
             h_low += w[j] * t * t
-        c0, c1, c2 = C[j]
         g = c0 * l0 + c1 * l1 + c2 * l2
         a, b = lo[j] - g, hi[j] - g
         d = a if a > 0.0 else b if b < 0.0 else 0.0  # the subgradient nearest to 0
@@ -197,4 +210,6 @@ def _gap_small(crit: Criterion, lo: list, hi: list, C: list, lower: list, upper:
             total += min(d * d / (2.0 * mu), linear) if mu > 0.0 else linear
         if lo[j] != hi[j]:  # the kink band: the subdifferential at 0, so the slack of |tau_j| off it
             total += (max(abs(lo[j]), abs(hi[j])) + abs(g)) * abs(tau[j])
+    me = m * EPS
+    total += me * (abs(l0) * (2.0 * s0 + abs(r0)) + abs(l1) * (2.0 * s1 + abs(r1)) + abs(l2) * (2.0 * s2 + abs(r2)))
     return (total, None if info.barrier else h_low) if isfinite(total) else None

@@ -19,6 +19,8 @@ SUBCOMMANDS = {
     "gpm-study": ("studies.gpm_study", "GPM iterations per starting point along the paper trajectory (Table 3)"),
     "traction-study": ("studies.traction_study", "box traction (Eq. 33) vs friction circles with load transfer: "
                        "energy, contact-force utilisation, slip, lift-off"),
+    "fuzz-reference": ("studies.fuzz_reference_cli", "the fuzz of issue 26: every backend against the outside "
+                       "reference (cvxpy + Clarabel) on the classes that broke, resumable"),
     "robot": ("studies.robot_cli", "robot descriptions: import a URDF as an inline description"),
     "simulate": ("studies.simulate", "the physics twin: the robot in MuJoCo, a task-space controller and the "
                  "allocator in closed loop (needs the [twin] extra)"),

@@ -1,29 +1,25 @@
-"""The fuzz against the outside reference (issue 26): every backend's result on the corpus of
-studies/fuzz_classes.py compared with studies/reference.py, per backend and class.
-
-Three steps, each writing JSON lines so that a long run goes in pieces (seed ranges) and the same corpus runs
-on two versions of the library (before and after a fix):
-
-    python -m studies.fuzz_reference reference --start 0 --count 20000 --out ref.jsonl
-    python -m studies.fuzz_reference run --start 0 --count 20000 --backends osqp,clarabel,... --out run.jsonl
-    python -m studies.fuzz_reference report --reference ref*.jsonl --runs run*.jsonl [--runs-before ...]
+"""The fuzz against the outside reference (issue 26): every backend's result on the corpora of
+studies/fuzz_classes.py (the classes that broke) and studies/fuzz_targeted.py (the issue's two reports)
+compared with studies/reference.py, per backend and class. The command is `pcw-allocator fuzz-reference`
+(studies/fuzz_reference_cli.py: resumable JSON lines, the report, --update-docs).
 
 A result counts as
 - a **false optimal**: status "optimal", converged, and H(tau) (the reference's own evaluation) above the
-  reference's optimum by more than OBJECTIVE_RTOL |H*| + OBJECTIVE_ATOL, or "optimal" where the reference finds
-  the wrench out of reach;
+  reference's optimum by more than OBJECTIVE_RTOL |H*| + OBJECTIVE_ATOL plus the reference's resolution
+  (studies/reference.py: |lam|^T (|r| + rho), what the rounding of its own wrench residual is worth; ~1e-12
+  of H but on nearly rank-deficient statics), or "optimal" where the reference finds the wrench out of reach;
 - a **false saturated**: "saturated" where the reference meets the wrench (informational: a barrier
   criterion saturates a wrench met only on the boundary);
 - **out of limits**: any torque outside [lower, upper] (failed joints: exactly 0);
 - a **failure**: BackendFailure (TimeLimitReached included) on a case the reference decides; an **escaped**
   exception: anything outside the library's error tree.
+
+Lines are keyed by (corpus, seed); a line without "corpus" is of the class corpus ("classes").
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 import time
 import warnings
 from collections import defaultdict
@@ -32,10 +28,23 @@ import numpy as np
 
 from . import reference as R
 from .fuzz_classes import CLASSES, Case, make_case
+from .fuzz_targeted import TARGETED, barrier_nearly_failed_case, failed_220_case
 
 OBJECTIVE_RTOL = 1e-6  # the certificate's tolerance (docs/solvers.md): H(tau) - H* <= 1e-6 |H*| + 1e-9
 OBJECTIVE_ATOL = 1e-9
 DEFAULT_BACKENDS = "osqp,clarabel,daqp,newton,gpm,qpsolvers:piqp"
+# corpus name -> case maker (seed -> Case); the classes' rows first, then the targeted corpora's
+CORPORA = {"classes": make_case, "failed_220": failed_220_case, "barrier_nearly_failed": barrier_nearly_failed_case}
+KINDS = CLASSES + TARGETED
+
+
+def case_of(corpus: str, seed: int) -> Case:
+    return CORPORA[corpus](seed)
+
+
+def key_of(line: dict) -> tuple[str, int]:
+    """A line's case: (corpus, seed)."""
+    return line.get("corpus", "classes"), int(line["seed"])
 
 
 def step_of(case: Case) -> R.Step:
@@ -51,23 +60,24 @@ def step_of(case: Case) -> R.Step:
                   case.criterion, case.delta)
 
 
-def reference_line(case: Case) -> dict:
+def reference_line(case: Case, corpus: str = "classes") -> dict:
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ref = R.solve(step_of(case))
-    return {"seed": case.seed, "kind": case.kind, "criterion": case.criterion, "delta": case.delta,
+    return {"corpus": corpus, "seed": case.seed, "kind": case.kind, "criterion": case.criterion, "delta": case.delta,
             "reachable": ref.reachable, "objective": ref.objective, "miss": ref.miss, "solvers": ref.solvers,
+            "resolution": ref.resolution,
             "torques": None if ref.torques is None else ref.torques.tolist(), "seconds": time.perf_counter() - t0}
 
 
-def run_line(case: Case, backend: str, time_limit: float = 1.0) -> dict:
+def run_line(case: Case, backend: str, time_limit: float | None = None, corpus: str = "classes") -> dict:
     """One allocation of a case on a backend, through the public one-shot call (allocate), with the outcome's
     class: optimal / saturated / unsupported / input_error / failure / time_limit / escaped."""
     from allocator import AllocationInputError, BackendFailure, TimeLimitReached, allocate
     from allocator.errors import UnsupportedCriterionError
 
-    out: dict = {"seed": case.seed, "backend": backend}
+    out: dict = {"corpus": corpus, "seed": case.seed, "backend": backend}
     t0 = time.perf_counter()
     try:
         r = allocate(case.robot, case.steering, case.wrench, case.joint_velocity, criterion=case.criterion,
@@ -87,18 +97,16 @@ def run_line(case: Case, backend: str, time_limit: float = 1.0) -> dict:
             "message": (r.message or "")[:200], "seconds": time.perf_counter() - t0}
 
 
-def _write_lines(path: str, lines) -> None:
-    with open(path, "w") as f:
-        for line in lines:
-            f.write(json.dumps(line) + "\n")
-            f.flush()
-
-
-def _read(paths: list[str]) -> list[dict]:
+def read_lines(paths: list) -> list[dict]:
+    """Every JSON line of the files (a last line cut by an interrupted run is skipped)."""
     out = []
     for p in paths:
         with open(p) as f:
-            out += [json.loads(line) for line in f if line.strip()]
+            for text in f:
+                try:
+                    out.append(json.loads(text))
+                except json.JSONDecodeError:
+                    continue
     return out
 
 
@@ -123,7 +131,7 @@ def judge(case: Case, step: R.Step, ref: dict, line: dict) -> list[str]:
             verdicts.append("false_optimal")
         elif ref["reachable"]:
             h, best = R.objective(step, tau), ref["objective"]
-            if not (h <= best + OBJECTIVE_RTOL * abs(best) + OBJECTIVE_ATOL):
+            if not (h <= best + OBJECTIVE_RTOL * abs(best) + OBJECTIVE_ATOL + ref.get("resolution", 0.0)):
                 verdicts.append("false_optimal")
     elif kind == "saturated" and ref["reachable"]:
         verdicts.append("false_saturated")
@@ -135,18 +143,22 @@ COLUMNS = ("allocations", "optimal", "saturated", "false_optimal", "unconverged"
 
 
 def tally(cases: dict, refs: dict, lines: list[dict]) -> tuple[dict, list[dict]]:
-    """Counts per (backend, class) and the list of bad results (with their seeds)."""
+    """Counts per (backend, class) and the list of bad results (with their seeds); refs and cases keyed by
+    (corpus, seed)."""
     table: dict = defaultdict(lambda: defaultdict(int))
     bad = []
     steps: dict = {}
     for line in lines:
-        seed = line["seed"]
-        if seed not in refs:
+        key = key_of(line)
+        if key not in refs:
             continue
-        case = cases.setdefault(seed, make_case(seed))
-        if seed not in steps:
-            steps[seed] = step_of(case)
-        verdicts = judge(case, steps[seed], refs[seed], line)
+        if key not in cases:
+            cases[key] = case_of(*key)
+        case = cases[key]
+        if key not in steps:
+            steps[key] = step_of(case)
+        seed = key[1]
+        verdicts = judge(case, steps[key], refs[key], line)
         if "unsupported" in verdicts or "input_error" in verdicts:
             continue
         row = table[(line["backend"], case.kind)]
@@ -156,7 +168,7 @@ def tally(cases: dict, refs: dict, lines: list[dict]) -> tuple[dict, list[dict]]
         for v in verdicts:
             row[v] += 1
         if set(verdicts) - {"unconverged", "false_saturated"}:
-            bad.append({"seed": seed, "kind": case.kind, "backend": line["backend"], "criterion": case.criterion,
+            bad.append({"corpus": key[0], "seed": seed, "kind": case.kind, "backend": line["backend"], "criterion": case.criterion,
                         "delta": case.delta, "verdicts": verdicts,
                         "detail": line.get("detail") or line.get("message", "")})
     return table, bad
@@ -167,7 +179,7 @@ def format_table(table: dict, title: str) -> str:
              "|---|---|" + "---:|" * len(COLUMNS)]
     for backend in sorted({b for b, _ in table}):
         total: dict = defaultdict(int)
-        for kind in CLASSES:
+        for kind in KINDS:
             row = table.get((backend, kind))
             if row is None:
                 continue
@@ -178,66 +190,3 @@ def format_table(table: dict, title: str) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    for name in ("reference", "run"):
-        p = sub.add_parser(name)
-        p.add_argument("--start", type=int, default=0)
-        p.add_argument("--count", type=int, default=1000)
-        p.add_argument("--out", required=True, help="JSON-lines file to write")
-        if name == "run":
-            p.add_argument("--backends", default=DEFAULT_BACKENDS)
-            p.add_argument("--time-limit", type=float, default=1.0)
-    p = sub.add_parser("report")
-    p.add_argument("--reference", nargs="+", required=True)
-    p.add_argument("--runs", nargs="+", required=True)
-    p.add_argument("--runs-before", nargs="*", default=None)
-    p.add_argument("--out", default=None, help="file for the markdown report and the list of bad results (JSON)")
-    args = ap.parse_args(argv)
-    from tqdm import tqdm
-
-    if args.command == "reference":
-        seeds = range(args.start, args.start + args.count)
-        _write_lines(args.out, (reference_line(make_case(s)) for s in tqdm(seeds, unit="case", mininterval=30)))
-        return 0
-    if args.command == "run":
-        backends = args.backends.split(",")
-        seeds = range(args.start, args.start + args.count)
-
-        def lines():
-            for s in tqdm(seeds, unit="case", mininterval=30):
-                case = make_case(s)
-                for b in backends:
-                    yield run_line(case, b, args.time_limit)
-        _write_lines(args.out, lines())
-        return 0
-    refs = {r["seed"]: r for r in _read(args.reference)}
-    cases: dict = {}
-    text = []
-    undecided = sum(r["reachable"] is None for r in refs.values())
-    text.append(f"Reference: {len(refs)} cases, {undecided} undecided (both solvers failed: left out of the "
-                f"failure counts).")
-    bad_all = {}
-    runs = {label: _read(paths) for label, paths in (("before", args.runs_before), ("after", args.runs)) if paths}
-    common = set(refs)
-    for lines in runs.values():  # the same cases before and after: those every run (and the reference) has
-        common &= {line["seed"] for line in lines}
-    text.append(f"Cases compared: {len(common)} (seeds run by every run given and by the reference).")
-    for label, lines in runs.items():
-        table, bad = tally(cases, {s: refs[s] for s in common}, lines)
-        allocations = sum(row["allocations"] for row in table.values())
-        text += ["", format_table(table, f"{label}: {allocations} allocations")]
-        bad_all[label] = bad
-    report = "\n".join(text)
-    print(report)
-    if args.out:
-        with open(args.out + ".md", "w") as f:
-            f.write(report + "\n")
-        with open(args.out + ".bad.json", "w") as f:
-            json.dump(bad_all, f, indent=1)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

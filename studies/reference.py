@@ -19,6 +19,11 @@ the closest in-limit wrench misses it by at most WRENCH_ATOL (1 + |F|) (stage 1:
 otherwise the reference reports the smallest miss and no optimum (the allocation is saturated). The
 reference's optimum is the lower of the two solvers' objectives at answers meeting the wrench to 1e-7, each
 evaluated by `objective` (numpy, the same formulas).
+
+Its resolution: the reference's torques meet the wrench to a residual r (rounding, at least), and the optimum
+moves with the wrench by the multiplier lam (dH*/dF, fitted to the criterion's gradient by `multiplier`), so
+the optimum of the exact wrench is known to |lam|^T (|r| + rho), rho the rounding of r's evaluation. At
+cond(C) ~ 1e12 lam reaches 1e9 and that is ~1e-5 of H; elsewhere it is ~1e-12 of H.
 """
 
 from __future__ import annotations
@@ -56,6 +61,8 @@ class Reference:
     miss: float = math.nan  # ||C^T tau - F||_2 at the closest in-limit wrench
     solvers: str = ""  # which solvers answered, and their objectives' spread
     spread: float = math.nan  # |H_clarabel - H_scs| / (1 + |H|) where both answered
+    resolution: float = 0.0  # how far the exact wrench's optimum may be above `objective` (module docstring)
+    multiplier: np.ndarray | None = None  # lam at the reference's torques (dH*/dF)
 
 
 def smooth_abs(x: np.ndarray, delta: float) -> np.ndarray:
@@ -82,6 +89,50 @@ def objective(step: Step, tau: np.ndarray) -> float:
     terms = {"energy": energy, "min_norm": tau ** 2, "feasible_zone": zone,
              "energy_zone": energy + ZONE_WEIGHT * zone}[step.criterion]
     return float(terms[free].sum())
+
+
+def gradient(step: Step, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(dH/dtau of `objective`'s formulas, whether each joint is smooth there: off its limits and off a kink of
+    the delta = 0 energy)."""
+    tau = np.asarray(tau, dtype=float)
+    l, u, qd, d = step.lower, step.upper, step.joint_velocity, step.delta
+    sg = np.sign(qd)
+    y = sg * tau
+    if d == 0:
+        ds, dp = np.sign(tau), (y > 0).astype(float)
+        smooth = np.abs(tau) > 1e-9
+    else:
+        ds = np.where(np.abs(tau) <= d, tau / d, np.sign(tau))
+        dp = np.where(y < -d, 0.0, np.where(y > d, 1.0, (y + d) / (2 * d)))
+        smooth = np.ones(tau.shape, dtype=bool)
+    energy = 2 * step.kappa_b * tau + step.kappa_a * ds + np.abs(qd) * sg * dp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = (u - tau) * (tau - l)
+        zone = np.where(g > 0, (2 * tau - u - l) / np.where(g > 0, g, 1.0) ** 2, 0.0)
+    grad = {"energy": energy, "min_norm": 2 * tau, "feasible_zone": zone,
+            "energy_zone": energy + ZONE_WEIGHT * zone}[step.criterion]
+    if step.criterion in ("min_norm", "feasible_zone"):
+        smooth = np.ones(tau.shape, dtype=bool)
+    band = 1e-9 * (1 + u - l)
+    return grad, smooth & (tau > l + band) & (tau < u - band)
+
+
+def multiplier(step: Step, tau: np.ndarray) -> np.ndarray:
+    """lam with C lam = grad H on the joints where H is smooth and off the limits (least squares, numpy's
+    minimum-norm lstsq where fewer than three are)."""
+    grad, rows = gradient(step, tau)
+    if not rows.any():
+        return np.zeros(step.C.shape[1])
+    return np.linalg.lstsq(step.C[rows], grad[rows], rcond=None)[0]
+
+
+def resolution(step: Step, tau: np.ndarray, lam: np.ndarray) -> float:
+    """|lam|^T (|r| + rho): how much the optimum of the exact wrench may differ from H at tau, a point that
+    meets the wrench to r = F - C^T tau (rho = m eps (2 |C|^T |tau| + |r|), the rounding of r)."""
+    tau = np.asarray(tau, dtype=float)
+    r = np.abs(step.wrench - step.C.T @ tau)
+    rho = tau.size * np.finfo(float).eps * (2 * np.abs(step.C).T @ np.abs(tau) + r)
+    return float(np.abs(lam) @ (r + rho))
 
 
 def _expression(step: Step, tau):
@@ -190,7 +241,9 @@ def solve(step: Step, solvers: tuple[str, ...] = ("CLARABEL", "SCS"), tie_break:
     best = min(answers, key=lambda k: answers[k][0])
     h, t = answers[best]
     hs = [v[0] for v in answers.values()]
-    return Reference(True, h, t, 0.0, ",".join(sorted(answers)), (max(hs) - min(hs)) / (1 + abs(h)))
+    lam = multiplier(step, t)
+    return Reference(True, h, t, 0.0, ",".join(sorted(answers)), (max(hs) - min(hs)) / (1 + abs(h)),
+                     resolution(step, t, lam), lam)
 
 
 def _unreachable(step: Step, wtol: float) -> Reference:

@@ -54,7 +54,7 @@ def test_every_convex_configuration_ran(convex_report):
 # (the SQP on its QP) is within 3e-8 N m of every other backend's but its barrier value is beyond the objective
 # tolerance, and the certificate rightly refuses to certify it (converged = False, bound 5.7e-4 > 3.6e-4).
 # Listed by case, so that any other failure still fails the test.
-KNOWN_UNCERTIFIED = {("feasible_zone", "random#8 n=3 frac=0.999")}
+KNOWN_UNCERTIFIED: set = set()
 
 
 @pytest.mark.parametrize("config", [A.config_label(c, d) for c, d in A.CONFIGS])
