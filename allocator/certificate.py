@@ -104,7 +104,13 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
     rows = off & (lo == hi)  # joints off their limits and off a kink, where grad H = C lam is to hold
     if int(rows.sum()) < C.shape[1]:
         rows = off if off.any() else np.ones(tau.shape, dtype=bool)  # any multiplier is valid: fit what there is
-    lam = multiplier(C, mid, rows, exact_fit)
+    if exact_fit:  # rows weighted by 1/sqrt(h_j''): lam minimising sum_j d_j^2 / h_j'', the terms' second order
+        with np.errstate(divide="ignore", invalid="ignore"):
+            curv = crit.hessian_diagonal(tau) if crit.convex else np.ones(tau.shape)
+            w = np.where(np.isfinite(curv) & (curv > 0), 1.0 / np.sqrt(np.where(curv > 0, curv, 1.0)), 1.0)
+        lam = multiplier(C * w[:, None], mid * w, rows, True)
+    else:
+        lam = multiplier(C, mid, rows, exact_fit)
     g = C @ lam
     d = np.clip(0.0, lo - g, hi - g)  # the subgradient of h_j - g_j x at tau_j nearest to 0
     if not crit.convex:
@@ -115,6 +121,8 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
     with np.errstate(divide="ignore", invalid="ignore"):
         quad = np.where(mu > 0, d * d / (2.0 * np.where(mu > 0, mu, 1.0)), np.inf)
     terms = np.minimum(quad, np.abs(d) * room)
+    if exact_fit:
+        terms = np.minimum(terms, exact_terms(crit, lower, upper, tau, g, d))
     rho = tau.size * EPS * (2.0 * (np.abs(C).T @ np.abs(tau)) + np.abs(residual))
     total = float(terms.sum()) - float(lam @ residual) + float(np.abs(lam) @ rho)
     if lo is not hi:  # the exact energy's kink band: the subdifferential at 0, so the slack of |tau_j| off it
@@ -122,6 +130,36 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
         if kink.any():
             total += float(((np.maximum(np.abs(lo), np.abs(hi)) + np.abs(g)) * np.abs(tau))[kink].sum())
     return total
+
+
+BISECTIONS = 60  # halvings of each joint's box that locate the minimiser of h_j(x) - g_j x (to 1e-18 of it)
+
+
+def exact_terms(crit: Criterion, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, g: np.ndarray,
+                d: np.ndarray) -> np.ndarray:
+    """Each joint's term phi_j(tau_j) - min_{l_j <= x <= u_j} phi_j(x), phi_j = h_j - g_j x, bounded from above
+    without a curvature floor (the barrier's 32 w / (u - l)^4 is the curvature at the box's centre; near a limit
+    it is ~1e8 times more, and the floor's bound 3.1 on an answer within 5e-8 of the optimum): the minimiser
+    bracketed in [a, b] by bisection on the subdifferential, min phi_j >= phi_j(a) - |d_a| (b - a) (convexity),
+    plus the rounding of the difference. +inf where it cannot be formed (the default term stands there)."""
+    a, b = lower.astype(float).copy(), upper.astype(float).copy()
+    todo = d != 0.0
+    for _ in range(BISECTIONS):
+        x = 0.5 * (a + b)
+        lo, hi = crit.subgradient_interval(x, kink_tol=0.0)
+        right, left = lo - g > 0.0, hi - g < 0.0
+        b = np.where(todo & right, x, b)
+        a = np.where(todo & left, x, a)
+        hit = todo & ~right & ~left  # 0 in the subdifferential at x: x is the minimiser
+        a, b = np.where(hit, x, a), np.where(hit, x, b)
+    with np.errstate(invalid="ignore", over="ignore"):
+        lo, hi = crit.subgradient_interval(a, kink_tol=0.0)
+        d_a = np.clip(0.0, lo - g, hi - g)
+        h_tau, h_a = crit.values(tau), crit.values(a)
+        phi_tau, phi_a = h_tau - g * tau, h_a - g * a
+        slack = 4.0 * EPS * (np.abs(h_tau) + np.abs(h_a) + np.abs(g) * (np.abs(tau) + np.abs(a)))
+        out = phi_tau - (phi_a - np.abs(d_a) * (b - a)) + slack
+    return np.where(todo & np.isfinite(out), np.maximum(out, 0.0), np.where(todo, np.inf, 0.0))
 
 
 def certified(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,

@@ -168,8 +168,8 @@ def tally(cases: dict, refs: dict, lines: list[dict]) -> tuple[dict, list[dict]]
         for v in verdicts:
             row[v] += 1
         if set(verdicts) - {"unconverged", "false_saturated"}:
-            bad.append({"corpus": key[0], "seed": seed, "kind": case.kind, "backend": line["backend"], "criterion": case.criterion,
-                        "delta": case.delta, "verdicts": verdicts,
+            bad.append({"corpus": key[0], "seed": seed, "kind": case.kind, "backend": line["backend"],
+                        "criterion": case.criterion, "delta": case.delta, "verdicts": verdicts,
                         "detail": line.get("detail") or line.get("message", "")})
     return table, bad
 

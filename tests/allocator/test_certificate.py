@@ -132,9 +132,10 @@ def test_gap_bound_bounds_the_distance_to_the_reference_optimum():
             tau = np.clip(tau, step.lower + 1e-12, step.upper - 1e-12) if crit.barrier else np.clip(tau, step.lower,
                                                                                                    step.upper)
             r = step.wrench - step.C.T @ tau
-            bound = gap_bound(crit, step.C, step.lower, step.upper, tau, r)
             excess = R.objective(step, tau) - ref.objective
-            assert bound >= excess - 1e-9 * (1 + abs(ref.objective)), (seed, scale, bound, excess)
+            for exact in (False, True):  # the control step's fit, and the weighted fit with exact 1-D terms
+                bound = gap_bound(crit, step.C, step.lower, step.upper, tau, r, exact_fit=exact)
+                assert bound >= excess - 1e-9 * (1 + abs(ref.objective)), (seed, scale, exact, bound, excess)
             checked += 1
     assert checked >= 15
 

@@ -23,10 +23,13 @@ def cases():
     return A.corpus()[::SUBSET_STEP]
 
 
+REFERENCE_EVERY = 4  # of the subset: the outside reference on 56 cases x 6 configurations
+
+
 @pytest.fixture(scope="module")
 def convex_report(cases):
     names = sorted({n for c, d in A.CONFIGS for n in A.available_backends(c, 0.01 if d is None else d)} - set(LOCAL))
-    return A.run_suite(cases=cases, backends=names, include_paper=False)
+    return A.run_suite(cases=cases, backends=names, include_paper=False, reference_every=REFERENCE_EVERY)
 
 
 def test_corpus_is_fixed_and_large():
@@ -50,11 +53,17 @@ def test_every_convex_configuration_ran(convex_report):
         assert s["saturated"] > 0, key  # the corpus reaches beyond the limits
 
 
-# Known and open (issue 26, left open in session 8): on this 0.999-of-reach sliver, daqp's feasible_zone answer
-# (the SQP on its QP) is within 3e-8 N m of every other backend's but its barrier value is beyond the objective
-# tolerance, and the certificate rightly refuses to certify it (converged = False, bound 5.7e-4 > 3.6e-4).
-# Listed by case, so that any other failure still fails the test.
-KNOWN_UNCERTIFIED: set = set()
+def test_every_backend_at_most_the_outside_reference(convex_report):
+    """Every convex backend's converged optimal answer against the outside reference (cvxpy + Clarabel on the
+    spec's formulas, studies/reference.py), not only against the other backends: none above its optimum by more
+    than the certificate's tolerance plus the reference's own resolution, on every configuration."""
+    compared = {k: s["reference_cases"] for k, s in convex_report.singles.items()}
+    assert all(n >= 40 for n in compared.values()), compared
+    above = {k: s["above_reference"][:3] for k, s in convex_report.singles.items() if s["above_reference"]}
+    assert not above
+    worst = max(s["max_above_reference"] for s in convex_report.singles.values())
+    assert worst <= 1e-6, worst
+    assert convex_report.ok
 
 
 @pytest.mark.parametrize("config", [A.config_label(c, d) for c, d in A.CONFIGS])
@@ -63,8 +72,6 @@ def test_convex_pairs_agree(convex_report, config):
     for (label, a, b), ps in convex_report.pairs.items():
         if label != config:
             continue
-        ps.failures = [f for f in ps.failures
-                       if not ((label, f[0]) in KNOWN_UNCERTIFIED and f[1].startswith("unconverged"))]
         assert ps.max_dtau <= A.TORQUE_TOL, (a, b, ps.worst)
         assert ps.max_dH <= A.OBJECTIVE_TOL, (a, b)
         assert ps.max_dwrench <= A.WRENCH_TOL * 1e3, (a, b)
