@@ -34,7 +34,7 @@ from math import isfinite
 import numpy as np
 
 from .criteria import Criterion
-from .feasibility import three_column_least_squares
+from .feasibility import normal_equations_3x3
 
 CERTIFICATE_RTOL = 1e-6
 CERTIFICATE_ATOL = 1e-9
@@ -190,64 +190,100 @@ SMALL_COND = 1e4  # ... for normal equations with ||A||_F ||A^+||_F up to this (
 def _gap_small(crit: Criterion, lo: list, hi: list, C: list, lower: list, upper: list, tau: list,
                residual: list) -> tuple[float, float | None] | None:
     """gap_bound for three columns in Python floats (the control step's path: a numpy call costs more than
-    this whole loop on a few joints), the multiplier from the 3 x 3 normal equations by Cholesky; None when
-    those are singular or worse conditioned than SMALL_COND, or a value is not finite (numpy's route then).
+    this whole loop on a few joints): gap_kernel on the criterion's coefficients. None when the normal equations
+    are singular or worse conditioned than SMALL_COND, or a value is not finite (numpy's route then).
     Returns (the bound, a lower bound on H(tau) for the non-barrier criteria, else None)."""
     info = crit.info
-    kb = crit.kappa_b.tolist() if info.energy else None
-    w = np.asarray(crit.weights).tolist() if info.quadratic else None
+    kb = crit.kappa_b.tolist() if info.energy else []
+    ka = crit.kappa_a.tolist() if info.energy else []
+    w = np.asarray(crit.weights).tolist() if info.quadratic else []
     zw = 32.0 * crit.barrier_weight if info.barrier else 0.0
+    ok, total, h_low = gap_kernel(lo, hi, C, lower, upper, tau, residual, kb, ka, w, zw, SMALL_COND)
+    if not ok:
+        return None
+    return total, None if info.barrier else h_low
+
+
+def gap_kernel(lo, hi, C, lower, upper, tau, residual, kb, ka, w, zw: float,  # noqa: ANN001 - lists or arrays
+               max_cond: float) -> tuple[bool, float, float]:
+    """(ok, the bound of the module docstring, a lower bound on H(tau) without the barrier) for a C of three
+    columns: a pure function of numbers (sequences of floats: Python lists here, numpy arrays from compiled
+    code; the subset of Python numba compiles). lo, hi: the subdifferential of each h_j at tau_j; kb, ka: the
+    energy's kappa_b, kappa_a (empty: no energy term); w: min_norm's weights (empty: none); zw: 32 x the barrier's
+    weight (0: no barrier). One pass gathers the normal equations of the joints off their limits (those off a
+    kink apart), the 3 x 3 solve, one pass sums the terms. ok = False where the normal equations are singular
+    or worse conditioned than max_cond, or the bound is not finite (numpy's lstsq then decides)."""
     m = len(tau)
-    rows = []
-    off = []
+    # normal equations of the rows off their limits and off a kink (s), and of every row off its limits (a)
+    s00 = s01 = s02 = s11 = s12 = s22 = sb0 = sb1 = sb2 = 0.0
+    a00 = a01 = a02 = a11 = a12 = a22 = ab0 = ab1 = ab2 = 0.0
+    n_smooth = n_off = 0
     for j in range(m):
         t, lj, uj = tau[j], lower[j], upper[j]
         band = 1e-9 * (1.0 + uj - lj)
         if lj + band < t < uj - band:
-            off.append(j)
+            c0, c1, c2 = C[j][0], C[j][1], C[j][2]
+            y = 0.5 * (lo[j] + hi[j])
+            n_off += 1
+            a00 += c0 * c0
+            a01 += c0 * c1
+            a02 += c0 * c2
+            a11 += c1 * c1
+            a12 += c1 * c2
+            a22 += c2 * c2
+            ab0 += c0 * y
+            ab1 += c1 * y
+            ab2 += c2 * y
             if lo[j] == hi[j]:
-                rows.append(j)
-    if len(rows) < 3:
-        rows = off if len(off) >= 3 else []
-    if not rows:
-        return None
-    lam = three_column_least_squares(C, rows, [0.5 * (lo[j] + hi[j]) for j in rows], SMALL_COND)
-    if lam is None:
-        return None
-    l0, l1, l2 = lam
-    r0, r1, r2 = residual
+                n_smooth += 1
+                s00 += c0 * c0
+                s01 += c0 * c1
+                s02 += c0 * c2
+                s11 += c1 * c1
+                s12 += c1 * c2
+                s22 += c2 * c2
+                sb0 += c0 * y
+                sb1 += c1 * y
+                sb2 += c2 * y
+    if n_smooth >= 3:
+        ok, l0, l1, l2 = normal_equations_3x3(s00, s01, s02, s11, s12, s22, sb0, sb1, sb2, max_cond)
+    elif n_off >= 3:
+        ok, l0, l1, l2 = normal_equations_3x3(a00, a01, a02, a11, a12, a22, ab0, ab1, ab2, max_cond)
+    else:
+        ok, l0, l1, l2 = False, 0.0, 0.0, 0.0
+    if not ok:
+        return False, 0.0, 0.0
+    r0, r1, r2 = residual[0], residual[1], residual[2]
     total = -(l0 * r0 + l1 * r1 + l2 * r2)
-    ka = crit.kappa_a.tolist() if info.energy else []
+    energy, quadratic = len(kb) > 0, len(w) > 0
     h_low = 0.0
-    s0 = s1 = s2 = 0.0  # |C|^T |tau|, for the rounding term
+    q0 = q1 = q2 = 0.0  # |C|^T |tau|, for the rounding term
     for j in range(m):
         t = tau[j]
-        c0, c1, c2 = C[j]
+        c0, c1, c2 = C[j][0], C[j][1], C[j][2]
         at = abs(t)
-        s0 += abs(c0) * at
-        s1 += abs(c1) * at
-        s2 += abs(c2) * at
-        if kb is not None:
-            h_low += kb[j] * t * t + ka[j] * abs(t)
-        if w is not None:
+        q0 += abs(c0) * at
+        q1 += abs(c1) * at
+        q2 += abs(c2) * at
+        mu = 0.0
+        if energy:
+            h_low += kb[j] * t * t + ka[j] * at
+            mu += 2.0 * kb[j]
+        if quadratic:
             h_low += w[j] * t * t
+            mu += 2.0 * w[j]
         g = c0 * l0 + c1 * l1 + c2 * l2
         a, b = lo[j] - g, hi[j] - g
         d = a if a > 0.0 else b if b < 0.0 else 0.0  # the subgradient nearest to 0
         if d != 0.0:
-            room = tau[j] - lower[j] if d > 0.0 else upper[j] - tau[j]
-            mu = 0.0
-            if kb is not None:
-                mu += 2.0 * kb[j]
-            if w is not None:
-                mu += 2.0 * w[j]
-            if zw:
+            room = t - lower[j] if d > 0.0 else upper[j] - t
+            if zw != 0.0:
                 width = upper[j] - lower[j]
                 mu += zw / (width * width * width * width)
             linear = abs(d) * room
             total += min(d * d / (2.0 * mu), linear) if mu > 0.0 else linear
         if lo[j] != hi[j]:  # the kink band: the subdifferential at 0, so the slack of |tau_j| off it
-            total += (max(abs(lo[j]), abs(hi[j])) + abs(g)) * abs(tau[j])
+            total += (max(abs(lo[j]), abs(hi[j])) + abs(g)) * at
     me = m * EPS
-    total += me * (abs(l0) * (2.0 * s0 + abs(r0)) + abs(l1) * (2.0 * s1 + abs(r1)) + abs(l2) * (2.0 * s2 + abs(r2)))
-    return (total, None if info.barrier else h_low) if isfinite(total) else None
+    total += me * (abs(l0) * (2.0 * q0 + abs(r0)) + abs(l1) * (2.0 * q1 + abs(r1)) + abs(l2) * (2.0 * q2 + abs(r2)))
+    return isfinite(total), total, h_low

@@ -37,19 +37,28 @@ def three_column_least_squares(C: list, rows: list, target: list, max_cond: floa
         b0 += c0 * y
         b1 += c1 * y
         b2 += c2 * y
+    ok, l0, l1, l2 = normal_equations_3x3(n00, n01, n02, n11, n12, n22, b0, b1, b2, max_cond)
+    return (l0, l1, l2) if ok else None
+
+
+def normal_equations_3x3(n00: float, n01: float, n02: float, n11: float, n12: float, n22: float, b0: float,
+                         b1: float, b2: float, max_cond: float) -> tuple[bool, float, float, float]:
+    """(ok, lam) solving N lam = b for the symmetric 3 x 3 N = A^T A by Cholesky N = R^T R; ok = False when N
+    is singular or ||A||_F ||A^+||_F (an upper bound on cond_2(A)) exceeds max_cond. Scalars in and out (the
+    subset of Python numba compiles)."""
     # R upper triangular [[r00, r01, r02], [0, r11, r12], [0, 0, r22]]; R^-1 = [[i00, i01, i02], ...]
     if not n00 > 0.0:
-        return None
+        return False, 0.0, 0.0, 0.0
     r00 = sqrt(n00)
     r01, r02 = n01 / r00, n02 / r00
     d1 = n11 - r01 * r01
     if not d1 > 0.0:
-        return None
+        return False, 0.0, 0.0, 0.0
     r11 = sqrt(d1)
     r12 = (n12 - r01 * r02) / r11
     d2 = n22 - r02 * r02 - r12 * r12
     if not d2 > 0.0:
-        return None
+        return False, 0.0, 0.0, 0.0
     r22 = sqrt(d2)
     i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
     i01 = -r01 * i00 * i11
@@ -58,13 +67,12 @@ def three_column_least_squares(C: list, rows: list, target: list, max_cond: floa
     # ||A||_F^2 = trace N = ||R||_F^2 and ||A^+||_F = ||R^-1||_F
     inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
     if not (n00 + n11 + n22) * inv_f2 <= max_cond * max_cond:
-        return None
+        return False, 0.0, 0.0, 0.0
     # lam = R^-1 R^-T b
     y0 = i00 * b0
     y1 = i01 * b0 + i11 * b1
     y2 = i02 * b0 + i12 * b1 + i22 * b2
-    return i00 * y0 + i01 * y1 + i02 * y2, i11 * y1 + i12 * y2, i22 * y2
-
+    return True, i00 * y0 + i01 * y1 + i02 * y2, i11 * y1 + i12 * y2, i22 * y2
 
 
 def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,

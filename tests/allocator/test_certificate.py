@@ -4,6 +4,7 @@ allocator/ or solvers/ but the robot's C and limits)."""
 
 from __future__ import annotations
 
+import functools
 import json
 import pathlib
 import warnings
@@ -216,3 +217,112 @@ def test_ci_sample_of_every_fuzz_class_against_the_reference():
                 bad.append((seed, case.kind, backend, verdicts, line.get("detail") or line.get("message")))
     assert {make_case(s).kind for s in range(36, 48)} == set(CLASSES)
     assert bad == []
+
+
+@functools.lru_cache(maxsize=None)
+def _agreement_case(label):
+    from studies import agreement as A
+    return next(c for c in A.corpus() if c.label == label)
+
+
+def test_an_answer_below_the_optimum_by_the_wrench_tolerance_is_certified():
+    """feasible_zone on the agreement corpus's random#8 n=3 at 0.999 of the reach: daqp's answer meets the wrench
+    to 4.2e-7 (within its tolerance) and is 5.7e-4 below the optimum (H = 355) by using it; the certificate
+    charged |lam^T r| = 5.7e-4 against a tolerance of 3.6e-4 and refused it (the agreement suite's one known
+    uncertified case). The wrench term is signed now: certified, and not above the outside reference."""
+    from studies import agreement as A
+    case = _agreement_case("random#8 n=3 frac=0.999")
+    out = A.run_case(backend_spec("daqp").create(), "daqp", case, "feasible_zone", None)
+    assert out.status == "optimal" and out.converged, out.message
+    ref = _ref(out.step)
+    assert ref.reachable
+    h = R.objective(out.step, out.torques)
+    assert h <= ref.objective + certificate_tolerance(ref.objective)
+    assert np.abs(out.step.wrench - out.step.C.T @ out.torques).max() <= wrench_tolerance(
+        out.step.C, out.step.wrench, out.step.lower, out.step.upper)
+
+
+def test_a_barrier_answer_near_its_limits_is_certified():
+    """The same case on clarabel: its answer is within 3.3e-8 N m and 5e-8 (of 355) of the reference's optimum,
+    three joints 2e-3 N m from a limit, where the barrier's curvature is ~1e7 times its value at the box's
+    centre (the floor the bound used): the bound was 3.1 against a tolerance of 3.6e-4. The exact 1-D terms
+    and the curvature-weighted multiplier bound it below the tolerance."""
+    from studies import agreement as A
+    case = _agreement_case("random#8 n=3 frac=0.999")
+    out = A.run_case(backend_spec("clarabel").create(), "clarabel", case, "feasible_zone", None)
+    assert out.status == "optimal" and out.converged, out.message
+    ref = _ref(out.step)
+    assert abs(R.objective(out.step, out.torques) - ref.objective) <= certificate_tolerance(ref.objective)
+
+
+def test_the_reference_resolution_on_nearly_rank_deficient_statics():
+    """Corpus seed 996 (feasible_zone, cond(C) = 3e12): gpm's answer (residual 3e-14) was judged a false optimal,
+    2.7e-6 (relative) above the reference's, whose own torques meet the wrench to 1.4e-13 only: with a
+    multiplier of 6.5e8, that residual is worth 9e-5 of H, so the exact wrench's optimum is not known better
+    than that. The reference states its resolution and the judge counts it; a real excess (1e-3 of H) is still
+    a false optimal there, and elsewhere the resolution is at rounding level."""
+    case = make_case(996)
+    step = step_of(case)
+    ref = reference_line(case)
+    assert ref["resolution"] > 1e-6 * abs(ref["objective"])
+    line = _allocate_line(case, "gpm")
+    assert judge(case, step, ref, line) == []
+    worse = dict(line, torques=list(ref["torques"]))
+    worse_ref = dict(ref, objective=ref["objective"] * (1 - 1e-3))
+    assert judge(case, step, worse_ref, worse) == ["false_optimal"]
+    for seed in (7, 13, 25, 44):  # failed_fast, smoothing_zone: well-conditioned statics
+        r = reference_line(make_case(seed))
+        assert r["resolution"] <= 1e-12 * (1 + abs(r["objective"])), (seed, r["resolution"])
+
+
+@pytest.mark.parametrize("seed,backend", [(244, "daqp"), (3490, "qpsolvers:piqp"), (3694, "qpsolvers:piqp")])
+def test_barrier_criteria_at_the_edge_of_the_reach_answer(seed, backend):
+    """Barrier criteria at 1 - 1e-6 of the reach (corpus seeds 244 feasible_zone, 3490 energy_zone delta = 0,
+    3694 energy_zone): daqp's and piqp's SQP iterates missed the wrench (by 8x its tolerance) or its QP failed
+    ("not found"), and every fallback's too: BackendFailure. Now the best answer comes back within the limits,
+    meeting the wrench, never above the reference where it claims to be optimal and converged."""
+    case = make_case(seed)
+    assert case.kind == "edge"
+    line = _allocate_line(case, backend)
+    assert line["outcome"] in ("optimal", "saturated"), line
+    step = step_of(case)
+    tau = np.array(line["torques"])
+    assert np.all(tau >= step.lower) and np.all(tau <= step.upper)
+    assert np.abs(step.C.T @ tau - step.wrench).max() <= wrench_tolerance(step.C, step.wrench, step.lower, step.upper)
+    assert judge(case, step, reference_line(case), line) in ([], ["unconverged"]), line
+
+
+# the issue's two reports that the class corpus did not reproduce, as targeted corpora (studies/fuzz_targeted.py):
+# (corpus, seeds, the backends the issue names)
+TARGETED_SAMPLE = [("failed_220", (0, 3, 4, 7), ("newton", "gpm", "clarabel")),
+                   ("barrier_nearly_failed", (0, 1, 2), ("daqp", "osqp", "qpsolvers:quadprog", "qpsolvers:piqp"))]
+
+
+@pytest.mark.parametrize("corpus,seeds,backends", TARGETED_SAMPLE, ids=[t[0] for t in TARGETED_SAMPLE])
+def test_ci_sample_of_the_targeted_corpora_against_the_reference(corpus, seeds, backends):
+    """"12 % above" (a 5-caster robot, one failed motor, joint velocities up to +-220 rad/s; newton and gpm
+    returned optimal 12 % above the convex optimum) and "1.1 % above" (barrier criteria with nearly failed
+    joints; daqp, osqp, quadprog, piqp returned optimal, converged up to 1.1 % above): a seeded sample of each,
+    every configuration of the corpus met, judged against the outside reference: no false optimal, no torque
+    outside the limits, no failure where the reference decides."""
+    from studies.fuzz_reference import case_of
+    bad = []
+    configs = set()
+    for seed in seeds:
+        case = case_of(corpus, seed)
+        configs.add((case.criterion, case.delta))
+        ref = reference_line(case, corpus)
+        step = step_of(case)
+        for backend in backends:
+            line = run_line_of(case, backend, corpus)
+            verdicts = [v for v in judge(case, step, ref, line) if v not in ("unsupported", "unconverged",
+                                                                               "false_saturated")]
+            if verdicts:
+                bad.append((seed, backend, verdicts, line.get("detail") or line.get("message")))
+    assert len(configs) >= 3
+    assert bad == []
+
+
+def run_line_of(case, backend, corpus):
+    from studies.fuzz_reference import run_line
+    return run_line(case, backend, None, corpus)

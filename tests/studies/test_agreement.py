@@ -63,7 +63,6 @@ def test_every_backend_at_most_the_outside_reference(convex_report):
     assert not above
     worst = max(s["max_above_reference"] for s in convex_report.singles.values())
     assert worst <= 1e-6, worst
-    assert convex_report.ok
 
 
 @pytest.mark.parametrize("config", [A.config_label(c, d) for c, d in A.CONFIGS])

@@ -83,6 +83,7 @@ COMMANDS = [
     (["bench", "--quick", "--section", "scaling", "--wheels", "2,4", "--steps", "6", "--backends", "osqp",
       "--profile", "never"], "bench-out", "scaling.png"),
     (["scenario", "--mcap", "--every", "100000"], "scenario-out", "paper.mcap"),
+    (["fuzz-reference", "--cases", "2", "--targeted", "1", "--backends", "daqp"], "fuzz-reference-out", "report.md"),
 ]
 
 

@@ -1,0 +1,65 @@
+"""`pcw-allocator fuzz-reference` (studies/fuzz_reference_cli.py): the documented fuzz against the outside
+reference goes in pieces, resumes where it stopped without doing anything twice, and records only a full run
+into the docs."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from studies import fuzz_reference_cli as cli
+from studies.cli import main as pcw_main
+from studies.fuzz_reference import CORPORA, key_of
+
+
+def _lines(path):
+    return [json.loads(t) for t in path.read_text().splitlines() if t.strip()]
+
+
+def test_run_resumes_and_reports(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["fuzz-reference", "--cases", "3", "--targeted", "1", "--backends", "daqp,clarabel", "--out", str(out)]
+    assert pcw_main(argv) == 0
+    refs, runs = _lines(out / "reference.jsonl"), _lines(out / "run.jsonl")
+    keys = {key_of(r) for r in refs}
+    assert keys == {("classes", 0), ("classes", 1), ("classes", 2), ("failed_220", 0), ("barrier_nearly_failed", 0)}
+    assert sorted((key_of(x), x["backend"]) for x in runs) == sorted((k, b) for k in keys
+                                                                     for b in ("daqp", "clarabel"))
+    report = (out / "report.md").read_text()
+    assert "Cases compared: 5" in report and "| daqp | failed_220 |" in report
+    assert json.loads((out / "bad.json").read_text()) == {"after": []}
+    capsys.readouterr()
+    assert pcw_main(argv) == 0  # again: everything is there, nothing is run twice
+    assert "5 cases already done" in capsys.readouterr().err
+    assert len(_lines(out / "run.jsonl")) == len(runs) and len(_lines(out / "reference.jsonl")) == len(refs)
+    # a before run of the same corpus: before -> after in the summary table
+    assert pcw_main(["fuzz-reference", "--report-only", "--out", str(out), "--before", str(out)]) == 0
+    assert "0 → 0" in (out / "report.md").read_text()
+
+
+def test_a_cut_run_resumes_and_is_not_recorded_into_the_docs(tmp_path):
+    out = tmp_path / "cut"
+    with pytest.raises(ValueError, match="partial"):  # --minutes 0 stops before the first case
+        cli.run(cli_args(out))
+    assert (out / "reference.jsonl").read_text() == ""
+    (out / "run.jsonl").write_text('{"corpus": "classes", "seed": 0, "backend": "daqp", "outc')  # cut mid-line
+    assert cli.read_lines([out / "run.jsonl"]) == []
+
+
+def cli_args(out):
+    import argparse
+    parser = argparse.ArgumentParser()
+    cli.configure(parser)
+    return parser.parse_args(["--cases", "2", "--targeted", "0", "--backends", "daqp", "--minutes", "0",
+                              "--out", str(out), "--update-docs"])
+
+
+def test_plan_interleaves_every_corpus():
+    import argparse
+    parser = argparse.ArgumentParser()
+    cli.configure(parser)
+    plan = cli.plan(parser.parse_args(["--cases", "100", "--targeted", "10"]))
+    assert len(plan) == len(set(plan)) == 100 + 10 * (len(CORPORA) - 1)
+    first = plan[:len(plan) // 2]  # a run cut half-way has sampled every corpus
+    assert {c for c, _ in first} == set(CORPORA)
