@@ -219,7 +219,7 @@ def test_ci_sample_of_every_fuzz_class_against_the_reference():
     assert bad == []
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _agreement_case(label):
     from studies import agreement as A
     return next(c for c in A.corpus() if c.label == label)
