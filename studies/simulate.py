@@ -119,7 +119,11 @@ def demand_limit(args):
     """--min-load / --no-demand-limit: the loop's twin.demand.DemandLimit, or None."""
     from twin.demand import DemandLimit
 
-    return None if args.no_demand_limit else DemandLimit(min_load=args.min_load)
+    if args.no_demand_limit:
+        return None
+    if not 0.0 <= args.min_load < 1.0:
+        raise ValueError(f"--min-load: a fraction of the static load in [0, 1), got {args.min_load:g}")
+    return DemandLimit(min_load=args.min_load)
 
 
 def run_one(robot, mission, make_allocate, ff_kind, settings, *, control_rate=100.0, gain=20.0, duration=None,

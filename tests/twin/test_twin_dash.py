@@ -166,3 +166,11 @@ def test_a_dash_planned_within_the_floors_limits_is_tracked_as_the_model_predict
     assert run.position_error.max() < 1e-3
     assert normal_force_error(run)[t >= CONTACT_TRANSIENT - 1e-9].max() < 0.01 * static_load(robot)
     assert not loaded_wheels_sliding(run, robot).any()
+
+
+def test_a_min_load_outside_zero_to_one_is_refused_by_name(tmp_path, capsys):
+    from studies.cli import main
+
+    assert main(["simulate", "--mission", "dash", "--min-load", "1.5", "--out", str(tmp_path), "--no-progress",
+                 "--no-animation"]) == 2
+    assert "--min-load" in capsys.readouterr().err
