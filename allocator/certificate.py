@@ -8,12 +8,20 @@ problem: C^T tau = F, l <= tau <= u)
 so with d_j the subgradient of h_j(x) - (C lam)_j x at tau_j nearest to 0 and mu_j a lower bound on h_j''
 (the criterion's strong convexity: 2 kappa_b for the energy, 2 w_j for min_norm, 32 w / (u - l)^4 for the
 barrier), each joint's term is at most min(d_j^2 / (2 mu_j), |d_j| x (distance from tau_j to the bound d_j
-points away from)), and
+points away from)), and with r = F - C^T tau
 
-    H(tau) - H* <= sum_j that + |lam^T (C^T tau - F)|.
+    H(tau) - H* <= sum_j that - lam^T r + |lam|^T rho,
+
+the residual's term signed (an answer that uses the wrench tolerance to go below H* is not charged for it:
+daqp's feasible_zone answer 5.7e-4 below the optimum at 0.999 of the reach was refused by a |lam^T r|)
+and rho = m eps (2 |C|^T |tau| + |r|) bounding the rounding of r's evaluation in floating point (at
+cond(C) ~ 1e12 the multiplier reaches 1e9 and one ulp of the wrench is worth 1e-7 of H). A bound below 0 is
+reported as 0.
 
 Any lam gives a valid bound; the least-squares fit of grad H on the joints off their limits gives a tight one
-at an optimum. No active set is guessed and no threshold decides which joint sits on a limit. A joint within
+at an optimum. Where that bound is above the tolerance, a second is tried (exact_fit): lam fitted with each row
+weighted by 1/sqrt(h_j''), and each joint's term computed exactly (exact_terms), without the curvature floor.
+No active set is guessed and no threshold decides which joint sits on a limit. A joint within
 the kink band of the exact energy (|tau_j| <= 1e-7, Criterion.subgradient_interval) takes the
 subdifferential at the kink plus its Lipschitz slack times |tau_j|. The non-convex `paper` criterion gets no
 global bound: its certificate is stationarity, max_j |d_j| <= CERTIFICATE_RTOL (1 + ||grad H||_inf).
@@ -35,6 +43,7 @@ from .separable import joint_curvature_floor, joint_subgradient, separable_form
 
 CERTIFICATE_RTOL = 1e-6
 CERTIFICATE_ATOL = 1e-9
+EPS = float(np.finfo(float).eps)
 
 
 def certificate_tolerance(objective: float) -> float:
@@ -101,7 +110,13 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
     rows = off & (lo == hi)  # joints off their limits and off a kink, where grad H = C lam is to hold
     if int(rows.sum()) < C.shape[1]:
         rows = off if off.any() else np.ones(tau.shape, dtype=bool)  # any multiplier is valid: fit what there is
-    lam = multiplier(C, mid, rows, exact_fit)
+    if exact_fit:  # rows weighted by 1/sqrt(h_j''): lam minimising sum_j d_j^2 / h_j'', the terms' second order
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            curv = crit.hessian_diagonal(tau) if crit.convex else np.ones(tau.shape)
+            w = np.where(np.isfinite(curv) & (curv > 0), 1.0 / np.sqrt(np.where(curv > 0, curv, 1.0)), 1.0)
+        lam = multiplier(C * w[:, None], mid * w, rows, True)
+    else:
+        lam = multiplier(C, mid, rows, exact_fit)
     g = C @ lam
     d = np.clip(0.0, lo - g, hi - g)  # the subgradient of h_j - g_j x at tau_j nearest to 0
     if not crit.convex:
@@ -112,7 +127,10 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
     with np.errstate(divide="ignore", invalid="ignore"):
         quad = np.where(mu > 0, d * d / (2.0 * np.where(mu > 0, mu, 1.0)), np.inf)
     terms = np.minimum(quad, np.abs(d) * room)
-    total = float(terms.sum()) + abs(float(lam @ residual))
+    if exact_fit:
+        terms = np.minimum(terms, exact_terms(crit, lower, upper, tau, g, d))
+    rho = tau.size * EPS * (2.0 * (np.abs(C).T @ np.abs(tau)) + np.abs(residual))
+    total = float(terms.sum()) - float(lam @ residual) + float(np.abs(lam) @ rho)
     if lo is not hi:  # the exact energy's kink band: the subdifferential at 0, so the slack of |tau_j| off it
         kink = lo != hi
         if kink.any():
@@ -120,18 +138,48 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
     return total
 
 
+BISECTIONS = 60  # halvings of each joint's box that locate the minimiser of h_j(x) - g_j x (to 1e-18 of it)
+
+
+def exact_terms(crit: Criterion, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, g: np.ndarray,
+                d: np.ndarray) -> np.ndarray:
+    """Each joint's term phi_j(tau_j) - min_{l_j <= x <= u_j} phi_j(x), phi_j = h_j - g_j x, bounded from above
+    without a curvature floor (the barrier's 32 w / (u - l)^4 is the curvature at the box's centre; near a limit
+    it is ~1e7 times more, and the floor's bound was 3.1 on an answer within 5e-8 of the optimum): the minimiser
+    bracketed in [a, b] by bisection on the subdifferential, min phi_j >= phi_j(a) - |d_a| (b - a) (convexity),
+    plus the rounding of the difference. +inf where it cannot be formed (the default term stands there)."""
+    a, b = lower.astype(float).copy(), upper.astype(float).copy()
+    todo = d != 0.0
+    for _ in range(BISECTIONS):
+        x = 0.5 * (a + b)
+        lo, hi = crit.subgradient_interval(x, kink_tol=0.0)
+        right, left = lo - g > 0.0, hi - g < 0.0
+        b = np.where(todo & right, x, b)
+        a = np.where(todo & left, x, a)
+        hit = todo & ~right & ~left  # 0 in the subdifferential at x: x is the minimiser
+        a, b = np.where(hit, x, a), np.where(hit, x, b)
+    with np.errstate(invalid="ignore", over="ignore"):
+        lo, hi = crit.subgradient_interval(a, kink_tol=0.0)
+        d_a = np.clip(0.0, lo - g, hi - g)
+        h_tau, h_a = crit.values(tau), crit.values(a)
+        phi_tau, phi_a = h_tau - g * tau, h_a - g * a
+        slack = 4.0 * EPS * (np.abs(h_tau) + np.abs(h_a) + np.abs(g) * (np.abs(tau) + np.abs(a)))
+        out = phi_tau - (phi_a - np.abs(d_a) * (b - a)) + slack
+    return np.where(todo & np.isfinite(out), np.maximum(out, 0.0), np.where(todo, np.inf, 0.0))
+
+
 def certified(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
               residual: np.ndarray, objective: float | None = None) -> tuple[bool, float]:
-    """(whether tau is certified optimal, the bound): the compiled fit first, numpy's lstsq when it fails.
-    objective: H(tau) if known (else computed)."""
+    """(whether tau is certified optimal, the bound, at least 0): the compiled fit first, then the weighted fit
+    with exact terms where that one is above the tolerance. objective: H(tau) if known (else computed)."""
     bound = _bound(crit, C, lower, upper, tau, residual)
     if objective is None:
         objective = float(crit.values(tau).sum())
     tol = _tolerance(crit, tau, objective)
-    if bound <= tol:
-        return True, bound
-    bound = min(bound, gap_bound(crit, C, lower, upper, tau, residual, exact_fit=True))
-    return bound <= tol, bound
+    if bound > tol:
+        bound = min(bound, gap_bound(crit, C, lower, upper, tau, residual, exact_fit=True))
+    # below 0 where the answer uses the wrench tolerance to go below H*: the reported gap is then 0
+    return bound <= tol, max(bound, 0.0)
 
 
 def _tolerance(crit: Criterion, tau: np.ndarray, objective: float) -> float:
@@ -149,7 +197,8 @@ def separable_gap(C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.n
     """gap_bound of a convex criterion in its separable form (allocator/separable.py) on three columns, the
     multiplier fitted on the joints off their limits (and off a kink) by the 3 x 3 normal equations
     (feasibility.three_column_fit). -1 where this fit cannot decide: fewer than three joints off their limits,
-    a singular fit or one worse conditioned than max_cond, a torque on a barrier's limit, a value not finite."""
+    a singular fit or one worse conditioned than max_cond, a torque on a barrier's limit, a value not finite.
+    A bound below 0 (the answer below H* by using the wrench tolerance) is returned as 0."""
     m = tau.shape[0]
     rows = np.empty(m, dtype=np.int64)
     off = np.empty(m, dtype=np.int64)
@@ -178,9 +227,13 @@ def separable_gap(C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.n
     lam = np.empty(3)
     if not three_column_fit(C, rows, mids, n_rows, max_cond, lam):
         return -1.0
-    total = abs(lam[0] * residual[0] + lam[1] * residual[1] + lam[2] * residual[2])
+    total = -(lam[0] * residual[0] + lam[1] * residual[1] + lam[2] * residual[2])
+    q0 = q1 = q2 = 0.0  # |C|^T |tau|, for the rounding of the residual
     for j in range(m):
         t = tau[j]
+        q0 += abs(C[j, 0] * t)
+        q1 += abs(C[j, 1] * t)
+        q2 += abs(C[j, 2] * t)
         g = C[j, 0] * lam[0] + C[j, 1] * lam[1] + C[j, 2] * lam[2]
         glo, ghi = joint_subgradient(t, q[j], c[j], lin[j], lower[j], upper[j], zw, delta)
         a, b = glo - g, ghi - g
@@ -192,6 +245,8 @@ def separable_gap(C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.n
             total += min(d * d / (2.0 * mu), linear) if mu > 0.0 else linear
         if glo != ghi:  # the kink band: the subdifferential at 0, so the slack of |tau_j| off it
             total += (max(abs(glo), abs(ghi)) + abs(g)) * abs(t)
+    total += m * EPS * (abs(lam[0]) * (2.0 * q0 + abs(residual[0])) + abs(lam[1]) * (2.0 * q1 + abs(residual[1]))
+                        + abs(lam[2]) * (2.0 * q2 + abs(residual[2])))
     if not math.isfinite(total):
         return -1.0
-    return total
+    return max(total, 0.0)  # below 0: the answer uses the wrench tolerance to go below H*
