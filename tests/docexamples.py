@@ -189,9 +189,9 @@ SKIP_REASON = re.compile(r"""next\s+(["'])(?P<reason>.+)\1\s*$""")
 FLAGS_ARGUMENTS = re.compile(r"""(?P<flags>[\w, -]+?)(?:\s+(["'])(?P<reason>.+)\2)?\s*$""")
 
 
-def parse_page(page: str) -> list[Block]:
+def parse_page(page: str, root: Path = ROOT) -> list[Block]:
     """The page's regions as Blocks, each code block carrying the directives before it."""
-    path = ROOT / page
+    path = root / page
     document = Document.parse(str(path), _Fenced(), _directive_parser("skip"), _directive_parser("docs-example"))
     blocks: list[Block] = []
     pending: dict = {"flags": set(), "skip": None, "parse_only": None}
@@ -342,9 +342,9 @@ def _open(command: str) -> bool:
 class PageRun:
     """One page's run: its work directory, namespace, servers and the port of each port it names."""
 
-    def __init__(self, page: str) -> None:
-        self.page = page
-        self.blocks = parse_page(page)
+    def __init__(self, page: str, root: Path = ROOT) -> None:
+        self.page, self.root = page, root
+        self.blocks = parse_page(page, root)
         self.workdir = Path(tempfile.mkdtemp(prefix="docs-" + page.replace("/", "-").replace(".md", "") + "-"))
         shutil.copytree(ROOT / "docs", self.workdir / "docs")
         (self.workdir / ".venv").symlink_to(Path(sys.executable).parent.parent)
@@ -396,7 +396,7 @@ class PageRun:
     def _python(self, index: int, block: Block) -> None:
         source = self.to_real(block.source)
         example = block.example
-        code = compile("\n" * (example.line + example.parsed.line_offset) + source, str(ROOT / self.page), "exec")
+        code = compile("\n" * (example.line + example.parsed.line_offset) + source, str(self.root / self.page), "exec")
         out = io.StringIO()
         cwd, path = os.getcwd(), os.environ.get("PATH", "")
         try:
@@ -479,10 +479,10 @@ class PageRun:
 
     def write_updates(self) -> int:
         """Write the outputs that differ into the page (last first, so the offsets hold)."""
-        text = (ROOT / self.page).read_text()
+        text = (self.root / self.page).read_text()
         for start, end, new in sorted(self.updates.values(), reverse=True):
             text = text[:start] + new + text[end:]
-        (ROOT / self.page).write_text(text)
+        (self.root / self.page).write_text(text)
         return len(self.updates)
 
 

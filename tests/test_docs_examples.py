@@ -103,6 +103,91 @@ def test_outputs_that_do_not_match(shown, actual):
     assert matches(shown, actual) is not None
 
 
+PAGE = """# A page
+
+<!-- invisible-code-block: python
+x = 2
+-->
+```python
+print(x + 1, "apples")
+```
+
+prints
+
+```text
+3 apples
+```
+
+```console
+$ echo 'v = 1.0000000001'; echo 'took 3.2 ms'
+v = 1.0
+took 0.5 ms
+$ echo 'count 7'
+count 8
+```
+
+<!-- skip: next "nothing of this can run" -->
+```bash
+exit 1
+```
+"""
+
+
+def _page(tmp_path, text: str) -> PageRun:
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "page.md").write_text(text)
+    return PageRun("page.md", root=tmp_path)
+
+
+def test_a_stale_output_fails_and_update_writes_it(tmp_path):
+    """End to end on a page of its own: a python block and its printed output, a console block with a timing and
+    float noise (both match) and a wrong count (fails), a skipped block; --update writes the count."""
+    run = _page(tmp_path, PAGE)
+    try:
+        kinds = [(b.language, b.skip) for b in run.blocks if b.runnable]
+        assert kinds == [("python", None), ("python", None), ("console", None), ("bash", "nothing of this can run")]
+        assert run.blocks[1].output is not None
+        run.run(1)  # the invisible block first, then 3 apples
+        with pytest.raises(AssertionError, match="number 1 of the output is 7"):
+            run.run(3)
+        assert run.write_updates() == 1
+        text = (tmp_path / "page.md").read_text()
+        assert "count 7\n```" in text and "count 8" not in text and "took 0.5 ms" in text
+        assert parse_page("page.md", tmp_path)[3].source.endswith("count 7\n")
+    finally:
+        run.close()
+
+
+def test_wrong_printed_output_fails(tmp_path):
+    run = _page(tmp_path, PAGE.replace("3 apples", "4 apples"))
+    try:
+        with pytest.raises(AssertionError, match="number 1 of the output is 3"):
+            run.run(1)
+    finally:
+        run.close()
+
+
+@pytest.mark.parametrize("directive,message", [
+    ('<!-- skip: next -->', "needs its reason"),
+    ('<!-- docs-example: fast -->', "unknown docs-example directive"),
+    ('<!-- docs-example: parse-only -->', "parse-only needs its reason"),
+])
+def test_directives_say_why(tmp_path, directive, message):
+    (tmp_path / "page.md").write_text(f"{directive}\n```bash\ntrue\n```\n")
+    with pytest.raises(ValueError, match=message):
+        parse_page("page.md", tmp_path)
+
+
+def test_parse_only_catches_an_option_the_command_line_does_not_have(tmp_path):
+    page = '<!-- docs-example: parse-only "minutes" -->\n```sh\npcw-allocator reproduce --out o --fast\n```\n'
+    run = _page(tmp_path, page)
+    try:
+        with pytest.raises(AssertionError, match="is not a command line"):
+            run.run(0)
+    finally:
+        run.close()
+
+
 def test_examples_left_the_repository_clean():
     """Runs last in this module: every block ran in a temporary directory (--update-docs ones included)."""
     if STATUS_BEFORE is None:
