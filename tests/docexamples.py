@@ -24,7 +24,8 @@ Directives (an HTML comment right before the block)
 - `<!-- docs-example: server -->`: the block starts a server (`pcw-allocator serve`, uvicorn): it runs in the
   background on a free port that stands for the port it names (8000 when it names none), is waited for
   until it listens (uvicorn listens once the application has started; no request is sent, so a page's
-  metrics start from zero), and is stopped when the page is done.
+  metrics start from zero), and is stopped when the page is done. The plain `pcw-allocator serve` (default
+  settings, default port) is the shared server below, unless the directive says `server, fresh`.
 - `<!-- docs-example: parse-only "why" -->`: each `pcw-allocator` command of the block is read by the
   command line's own parser (the subcommand and its options exist, the values parse) and not run: for runs
   of minutes, whose quick forms run elsewhere (tests/studies/test_outputs.py).
@@ -77,7 +78,8 @@ RUN_LANGUAGES = ("python", "console", "bash", "sh")
 DEFAULT_PORT = 8000
 COMMAND_TIMEOUT_S = 300
 SERVER_START_TIMEOUT_S = 120
-FLAGS = ("slow", "server", "parse-only")
+FLAGS = ("slow", "server", "fresh", "parse-only")
+DEFAULT_SERVE = re.compile(r"(?:\S*/)?pcw-allocator serve")  # the README's command, default settings
 
 # --- comparing outputs (rules 1-4 of the module docstring) -----------------------------------------------------
 NUMBER = r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?"
@@ -439,6 +441,9 @@ class PageRun:
                 continue
             m = re.search(r"--port[ =](\d+)", command)
             page_port = int(m.group(1)) if m else DEFAULT_PORT
+            if DEFAULT_SERVE.fullmatch(command) and "fresh" not in block.flags:
+                self.ports[page_port] = shared_server().port
+                continue
             real = free_port()
             command = re.sub(r"--port[ =]\d+", f"--port {real}", command) if m else f"{command} --port {real}"
             self.ports[page_port] = real
