@@ -24,7 +24,8 @@ Directives (an HTML comment right before the block)
 - `<!-- docs-example: server -->`: the block starts a server (`pcw-allocator serve`, uvicorn): it runs in the
   background on a free port that stands for the port it names (8000 when it names none), is waited for
   until it listens (uvicorn listens once the application has started; no request is sent, so a page's
-  metrics start from zero), and is stopped when the page is done.
+  metrics start from zero), and is stopped when the page is done. The plain `pcw-allocator serve` (default
+  settings, default port) is the shared server below, unless the directive says `server, fresh`.
 - `<!-- docs-example: parse-only "why" -->`: each `pcw-allocator` command of the block is read by the
   command line's own parser (the subcommand and its options exist, the values parse) and not run: for runs
   of minutes, whose quick forms run elsewhere (tests/studies/test_outputs.py).
@@ -77,7 +78,8 @@ RUN_LANGUAGES = ("python", "console", "bash", "sh")
 DEFAULT_PORT = 8000
 COMMAND_TIMEOUT_S = 300
 SERVER_START_TIMEOUT_S = 120
-FLAGS = ("slow", "server", "parse-only")
+FLAGS = ("slow", "server", "fresh", "parse-only")
+DEFAULT_SERVE = re.compile(r"(?:\S*/)?pcw-allocator serve")  # the README's command, default settings
 
 # --- comparing outputs (rules 1-4 of the module docstring) -----------------------------------------------------
 NUMBER = r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?"
@@ -189,9 +191,9 @@ SKIP_REASON = re.compile(r"""next\s+(["'])(?P<reason>.+)\1\s*$""")
 FLAGS_ARGUMENTS = re.compile(r"""(?P<flags>[\w, -]+?)(?:\s+(["'])(?P<reason>.+)\2)?\s*$""")
 
 
-def parse_page(page: str) -> list[Block]:
+def parse_page(page: str, root: Path = ROOT) -> list[Block]:
     """The page's regions as Blocks, each code block carrying the directives before it."""
-    path = ROOT / page
+    path = root / page
     document = Document.parse(str(path), _Fenced(), _directive_parser("skip"), _directive_parser("docs-example"))
     blocks: list[Block] = []
     pending: dict = {"flags": set(), "skip": None, "parse_only": None}
@@ -342,9 +344,9 @@ def _open(command: str) -> bool:
 class PageRun:
     """One page's run: its work directory, namespace, servers and the port of each port it names."""
 
-    def __init__(self, page: str) -> None:
-        self.page = page
-        self.blocks = parse_page(page)
+    def __init__(self, page: str, root: Path = ROOT) -> None:
+        self.page, self.root = page, root
+        self.blocks = parse_page(page, root)
         self.workdir = Path(tempfile.mkdtemp(prefix="docs-" + page.replace("/", "-").replace(".md", "") + "-"))
         shutil.copytree(ROOT / "docs", self.workdir / "docs")
         (self.workdir / ".venv").symlink_to(Path(sys.executable).parent.parent)
@@ -396,7 +398,7 @@ class PageRun:
     def _python(self, index: int, block: Block) -> None:
         source = self.to_real(block.source)
         example = block.example
-        code = compile("\n" * (example.line + example.parsed.line_offset) + source, str(ROOT / self.page), "exec")
+        code = compile("\n" * (example.line + example.parsed.line_offset) + source, str(self.root / self.page), "exec")
         out = io.StringIO()
         cwd, path = os.getcwd(), os.environ.get("PATH", "")
         try:
@@ -439,6 +441,9 @@ class PageRun:
                 continue
             m = re.search(r"--port[ =](\d+)", command)
             page_port = int(m.group(1)) if m else DEFAULT_PORT
+            if DEFAULT_SERVE.fullmatch(command) and "fresh" not in block.flags:
+                self.ports[page_port] = shared_server().port
+                continue
             real = free_port()
             command = re.sub(r"--port[ =]\d+", f"--port {real}", command) if m else f"{command} --port {real}"
             self.ports[page_port] = real
@@ -479,10 +484,10 @@ class PageRun:
 
     def write_updates(self) -> int:
         """Write the outputs that differ into the page (last first, so the offsets hold)."""
-        text = (ROOT / self.page).read_text()
+        text = (self.root / self.page).read_text()
         for start, end, new in sorted(self.updates.values(), reverse=True):
             text = text[:start] + new + text[end:]
-        (ROOT / self.page).write_text(text)
+        (self.root / self.page).write_text(text)
         return len(self.updates)
 
 
