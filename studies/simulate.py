@@ -264,6 +264,10 @@ def run(args) -> int:
             v["met"] = bool(v["value"] < v["target"])
             print(f"  target {k}: {v['value']:.4g} (< {v['target']:g}: {'met' if v['met'] else 'missed'})")
     (out / "simulate.json").write_text(json.dumps(report, indent=2))
+    from .twin_run import run_record  # the run step by step, for the service's page (docs/ui.md)
+
+    paths.append(out / "simulate_run.json")
+    paths[-1].write_text(json.dumps(run_record(result["_run"], report), separators=(",", ":")))
     for p in paths:
         print(f"wrote {p}", file=sys.stderr)
     return 0

@@ -92,8 +92,8 @@ function arrow(sc, g, x0, y0, x1, y1, cls) {
 }
 
 /**
- * The top view. `view` = {robot, steering, wrench, answer, mu, scales}; `answer` may be null (no answer
- * yet). Handles carry data-drag = "wrench" | "dial" | "wheel" (with data-wheel) for the pointer code.
+ * The top view. `view` = {robot, steering, wrench, answer, mu, scales, twin}; `answer` may be null (no answer
+ * yet); `twin` ({steering, torques}: the physics twin's tick, during a mission) adds its contact forces. Handles carry data-drag = "wrench" | "dial" | "wheel" (with data-wheel) for the pointer code.
  */
 export function drawTop(svg, view) {
   const { robot, steering, wrench, answer } = view;
@@ -120,6 +120,7 @@ export function drawTop(svg, view) {
   // casters
   const util = answer ? utilisation(answer) : null;
   const forces = answer ? contactForces(robot, steering, jointTorques(answer)) : null;
+  const twinForces = view.twin ? contactForces(robot, view.twin.steering, view.twin.torques) : null;
   ws.forEach((w, i) => {
     const c = Math.cos(steering[i]), s = Math.sin(steering[i]);
     const [px, py] = toPx(sc, w.x, w.y);
@@ -141,6 +142,12 @@ export function drawTop(svg, view) {
     const wheel = el("g", { transform: `translate(${qx} ${qy}) rotate(${deg})` }, svg);
     el("rect", { x: -w.radius * sc.px, y: -Math.max(4, 0.35 * w.radius * sc.px), width: 2 * w.radius * sc.px, height: 2 * Math.max(4, 0.35 * w.radius * sc.px), rx: 2, class: "wheel", "data-drag": "wheel", "data-wheel": i }, wheel);
     el("circle", { cx: px, cy: py, r: 3.5, class: "axis" }, svg);
+    if (view.twin) {  // the physics twin's contact force at its own steering angle (its tick at this step)
+      const ct = Math.cos(view.twin.steering[i]), st = Math.sin(view.twin.steering[i]);
+      const [tx0, ty0] = toPx(sc, w.x - w.offset * ct, w.y - w.offset * st);
+      const [gx, gy] = twinForces[i];
+      arrow(S, svg, tx0, ty0, tx0 + gx * sc.force * sc.px, ty0 - gy * sc.force * sc.px, "twin-force");
+    }
     if (answer) {
       const [fx, fy] = forces[i];
       arrow(S, svg, qx, qy, qx + fx * sc.force * sc.px, qy - fy * sc.force * sc.px, "force");

@@ -1,6 +1,7 @@
 // The page's controller: the set-up, the interaction loop over /v1/stream, the missions. docs/ui.md.
 import { api, Stream, ServiceError, Unauthorized, token } from "./net.js";
 import { sceneOf } from "./retained.js";
+import { readTwinFile, tickAt, tickIndex, twinCounts, twinMarks } from "./twin.js";
 import { drawBars, drawTimeline, drawTop, dialMoment, fromPx, scales, contactForces, jointTorques } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
@@ -19,7 +20,8 @@ const S = {
   scheme: null, schemeError: null,
   busy: false, dirty: false, since: null, latencies: [], parts: [], configGen: 0, configuring: true,
   mission: null,
-  twin: null,  // a loaded simulate.json of the physics twin
+  twin: null,  // a loaded run of the physics twin: {file, summary, run (its ticks, or null for a simulate.json)}
+  twinStep: null,  // the twin's tick at the mission's step shown (twin.js tickAt), when a run of it is loaded
 };
 window.pcwUi = S;  // for the browser tests and the bench: the state and the measured latencies
 
@@ -382,12 +384,36 @@ function card(sc, parent, cls, title, a, err, ref) {
   if (a.solve_time_ms !== undefined) rows.push(["solve", fmt(a.solve_time_ms, 2) + " ms"]);
   if (a.iterations !== undefined && a.iterations !== null) rows.push(["iterations", String(a.iterations)]);
   if (a.wrench_residual !== undefined) rows.push(["‖Cᵀτ − F‖∞", a.wrench_residual < 1e-9 ? "< 1e-9" : fmt(a.wrench_residual, 3)]);
+  return rowsInto(sc, div, rows);
+}
+
+/** A card's rows: [term, text, the value's attributes (optional)]. */
+function rowsInto(sc, div, rows) {
   const dl = sc.el("dl", {}, div);
   for (const [term, text, attrs] of rows) {
     sc.text("dt", {}, dl, term);
     sc.text("span", attrs || {}, sc.el("dd", {}, dl), text);
   }
   return div;
+}
+
+/** The physics twin's card at the mission's step: its tick's status, tracking error, power, energy, grip. */
+function twinCard(sc, parent, at, ref) {
+  const div = sc.el("div", { class: "card twin", "data-card": "twin" }, parent);
+  sc.text("h4", {}, div, `physics twin (MuJoCo), t = ${at.time.toFixed(2)} s`);
+  const grip = Math.max(...at.utilisation);
+  const sliding = at.sliding.map((v, i) => (v ? i + 1 : 0)).filter((i) => i);
+  const rows = [["status", at.status, { class: "status", "data-status": at.status }],
+    ["tracking", `${at.positionError.toFixed(2)} mm`, { "data-tracking": at.positionError }],
+    ["total", `${fmt(at.power, 2)} W`, { class: "total", "data-power": at.power }]];
+  if (ref && ref.power) {
+    const d = at.power - ref.power.total;
+    rows.push(["Δ total", `${d >= 0 ? "+" : "−"}${Math.abs(d).toFixed(2)} W`, { "data-delta": d }]);
+  }
+  rows.push(["energy so far", `${at.energy.toFixed(3)} J`], ["grip used", `${(100 * grip).toFixed(0)} %`],
+    ["normal forces", at.normal.map((v) => v.toFixed(0)).join(", ") + " N"],
+    ["sliding", sliding.length ? "wheel " + sliding.join(", ") : "none", { "data-sliding": sliding.length }]);
+  return rowsInto(sc, div, rows);
 }
 
 function render() {
@@ -399,16 +425,18 @@ function render() {
   if (!S.view || S.view.desc !== S.desc || S.view.limitsKey !== JSON.stringify(limits.upper)) {
     S.view = { desc: S.desc, limits, limitsKey: JSON.stringify(limits.upper), scales: scales(S.desc, limits) };
   }
-  drawTop($("top"), { robot: S.desc, steering: S.steering, wrench: S.wrench, answer: primary, mu: Number($("mu").value) || 0.6, scales: S.view.scales });
+  const twin = S.mission ? S.twinStep : null;
+  drawTop($("top"), { robot: S.desc, steering: S.steering, wrench: S.wrench, answer: primary, mu: Number($("mu").value) || 0.6, scales: S.view.scales, twin });
   const cards = sceneOf($("cards"));
   const cmpTitle = $("cmp-criterion").value ? `${$("cmp-criterion").value} / ${$("cmp-backend").value}` : "compare: none";
   card(cards, cards.root, "primary", `${$("criterion").value} / ${$("backend").value}`, primary, S.primary.error, primary);
   card(cards, cards.root, "compare", cmpTitle, S.compare.answer, S.compare.error, primary);
   card(cards, cards.root, "scheme", "Scheme 1 (Eq. 28)", S.scheme, S.schemeError, primary);
+  if (twin) twinCard(cards, cards.root, twin, primary);
   cards.end();
   // with a transmission the bars are the motors' torques against the motors' limits (docs/model.md)
   $("bars-title").textContent = S.desc && S.desc.wheels.some((w) => w.transmission) ? "Motor torques" : "Joint torques";
-  drawBars($("bars"), jointNames(), primary, S.compare.answer, S.scheme);
+  drawBars($("bars"), jointNames(), primary, S.compare.answer, S.scheme, twin ? twin.torques : null);
 }
 
 // --- missions ------------------------------------------------------------------------------------------
@@ -562,6 +590,7 @@ $("mission-exit").addEventListener("click", async () => {
   $("mission-exit").disabled = true;
   $("mission-info").dataset.state = "";
   $("mission-info").textContent = "Load a mission to play it step by step through the stream.";
+  S.twinStep = null;
   drawTimeline($("timeline"), 1, [[], [], []], 0, 0);
   if (S.inline) useRobot(S.inline);
   else await chooseRobot(S.preset);
@@ -579,9 +608,12 @@ function showStep() {
   S.primary.answer = t.primary.answers[k] || null;
   S.compare.answer = t.compare.answers[k] || null;
   S.scheme = t.scheme.answers[k] || null;
+  const tw = twinOf(M);
+  S.twinStep = tw && tw.index[k] >= 0 ? tickAt(tw.run, tw.index[k]) : null;
   $("scrub").value = String(k);
   render();
-  drawTimeline($("timeline"), d.steps, [t.primary.marks, t.compare.marks, t.scheme.marks], playable(M), k);
+  const lanes = [t.primary.marks, t.compare.marks, t.scheme.marks];
+  drawTimeline($("timeline"), d.steps, tw ? [...lanes, tw.marks] : lanes, playable(M), k);
   const rows = [["primary", `${$("criterion").value} / ${$("backend").value}`, t.primary]];
   if (S.compare.ready) rows.push(["compare", `${$("cmp-criterion").value} / ${$("cmp-backend").value}`, t.compare]);
   rows.push(["scheme", "Scheme 1 (Eq. 28)", t.scheme]);
@@ -591,7 +623,7 @@ function showStep() {
   info.dataset.state = state;
   info.dataset.step = String(k);
   info.innerHTML = `<div>${d.title}: step ${k + 1} of ${d.steps}, t = ${d.time[k].toFixed(2)} s (${state}; computed ${playable(M)} of ${d.steps});
-    ${S.twin ? "" : "a simulated run of the physics twin: load its simulate.json (below the buttons)"}</div>
+    ${S.twin ? "" : "a simulated run of the physics twin: load its simulate_run.json (below the buttons)"}</div>
     <table><tr><th>allocator</th><th>energy so far (J)</th><th>vs primary (J)</th><th>saturated</th><th>at a limit</th><th>slips</th></tr>
     ${rows.map(([cls, name, tr]) => {
       const e = tr.done > k ? tr.energy[k] : null;
@@ -600,7 +632,27 @@ function showStep() {
       return `<tr data-track="${cls}" data-energy="${e === null ? "" : e}"><th>${name}</th><td>${e === null ? "…" : e.toFixed(3)}</td>
         <td>${e === null || ref === null || cls === "primary" ? "" : (e - ref >= 0 ? "+" : "") + (e - ref).toFixed(3)}</td>
         <td>${count("sat")}</td><td>${count("limit")}</td><td>${count("slip")}</td></tr>`;
-    }).join("")}</table>`;
+    }).join("")}${tw ? twinRow(tw, S.twinStep, ref) : ""}</table>`;
+}
+
+/** The loaded twin run when it is a run of mission M step by step: its tick per step and its marks (cached). */
+function twinOf(M) {
+  const tw = S.twin;
+  if (!tw || !tw.run || tw.run.mission !== M.data.name) return null;
+  if (!M.twin || M.twin.source !== tw) {
+    const index = tickIndex(tw.run, M.data);
+    M.twin = { source: tw, run: tw.run, index, marks: twinMarks(tw.run, index) };
+  }
+  return M.twin;
+}
+
+function twinRow(tw, at, ref) {
+  const name = `physics twin: ${tw.run.backend} / ${tw.run.criterion} on ${tw.run.summary.robot || "its robot"} (MuJoCo, closed loop; ticks)`;
+  if (!at) return `<tr data-track="twin-steps" data-energy=""><th>${name}</th><td colspan="5">(the run ended before this step)</td></tr>`;
+  const c = twinCounts(tw.run, at.tick);
+  const d = ref === null ? "" : (at.energy - ref >= 0 ? "+" : "") + (at.energy - ref).toFixed(3);
+  return `<tr data-track="twin-steps" data-energy="${at.energy}" data-tick="${at.tick}"><th>${name}</th><td>${at.energy.toFixed(3)}</td>
+    <td>${d}</td><td>${c.sat}</td><td>${c.limit}</td><td>${c.slip}</td></tr>`;
 }
 
 // --- a simulated run of the physics twin, beside the model's ------------------------------------------
@@ -612,22 +664,23 @@ $("twin-file").addEventListener("change", async () => {
   const box = $("twin-info");
   box.dataset.state = "";
   if (!file) { box.textContent = ""; return; }
-  let run;
+  let twin;
   try {
-    run = JSON.parse(await file.text());
-    if (!run.energy || typeof run.energy.measured_j !== "number") throw new Error("no energy.measured_j: not a simulate.json");
+    twin = { file: file.name, ...readTwinFile(await file.text()) };
   } catch (e) {
     box.dataset.state = "error";
     box.textContent = `${file.name}: ${e.message}`;
     return;
   }
-  S.twin = run;
+  S.twin = twin;
   showTwin();
+  if (S.mission && S.mission.tracks) showStep();
 });
 
 function showTwin() {
-  const run = S.twin, box = $("twin-info");
-  if (!run) return;
+  const box = $("twin-info");
+  if (!S.twin) return;
+  const run = S.twin.summary, steps = S.twin.run;
   const M = S.mission;
   const same = M && run.mission === M.data.name;
   let model = null, upto = null;  // the page's energy over the run's duration (a run may be cut short)
@@ -648,7 +701,12 @@ function showTwin() {
     <td data-model="${model === null ? "" : model}">${model !== null ? `${num(model)} (this page, open loop, to t = ${upto.toFixed(2)} s)` : num(run.energy.predicted_j) + " (the twin's prediction)"}</td>
     <td>${run.saturation ? run.saturation.ticks_saturated : "–"}</td><td>${run.slip ? run.slip.ticks_a_loaded_wheel_slides : "–"}</td>
     <td>${run.tracking ? num(run.tracking.position_rms_mm, 2) : "–"}</td></tr></table>
-    ${M && !same ? `<div>(a run of mission ${run.mission}, not of the one loaded here)</div>` : ""}`;
+    ${M && !same ? `<div>(a run of mission ${run.mission}, not of the one loaded here)</div>` : ""}
+    <div data-steps="${steps ? "yes" : "no"}">${steps
+    ? `Step by step: the twin's tick at each of the mission's steps (${steps.ticks.time.length} ticks every ${(1e3 * steps.control_period).toFixed(0)} ms)
+       in the table above, on the time line's lowest row, in the top view (teal arrows: its contact forces) and the bars (teal ticks: its torques).
+       Its energy so far is the ticks' (torques held over each period); the total above is measured at every physics step.`
+    : `This file is the run's summary; its step by step is in simulate_run.json beside it.`}</div>`;
 }
 
 // contact forces are exported for the tests' use of the page's own drawing functions

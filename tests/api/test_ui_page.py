@@ -257,17 +257,19 @@ def test_a_file_that_is_not_a_simulated_run_is_refused_by_name(tab, tmp_path):
 
 @pytest.mark.slow
 def test_the_physics_twins_run_is_shown_beside_the_models(tab, tmp_path, shots):
-    """A real closed-loop run of the twin (MuJoCo, `pcw-allocator simulate`, cut to 0.4 s) loaded into the page."""
+    """A real closed-loop run of the twin (MuJoCo, `pcw-allocator simulate`, the whole dash) loaded into the page:
+    its summary (simulate.json), then step by step (simulate_run.json)."""
     import subprocess
     import sys
 
     pytest.importorskip("mujoco")
     out = tmp_path / "sim"
     subprocess.run([sys.executable, "-m", "studies.cli", "simulate", "--mission", "dash", "--backend", "clarabel",
-                    "--duration", "0.4", "--no-animation", "--no-progress", "--out", str(out)], check=True,
+                    "--no-animation", "--no-progress", "--out", str(out)], check=True,
                    cwd=Path(__file__).resolve().parents[2], capture_output=True, timeout=600)
     run = json.loads((out / "simulate.json").read_text())
     tab.choose("#backend", "clarabel")
+    tab.choose("#traction", "circle")  # the dash's robot's traction, as the twin's
     tab.settled()
     tab.choose("#mission-select", "dash")
     tab.page.click("#mission-load")
@@ -277,9 +279,107 @@ def test_the_physics_twins_run_is_shown_beside_the_models(tab, tmp_path, shots):
     assert float(tab.js("document.getElementById('twin-info').dataset.measured")) == run["energy"]["measured_j"]
     row = tab.page.inner_text("[data-track=twin]")
     assert f"{run['energy']['measured_j']:.3f}" in row and "dash: clarabel / energy" in row
-    # the page's energy beside it covers the run's duration only (the run is cut to 0.4 s)
+    # the page's energy beside it covers the run's duration: the whole dash
     model = float(tab.js("document.querySelector('[data-track=twin] [data-model]').dataset.model"))
-    k = int(tab.js(f"window.pcwUi.mission.data.time.filter(t => t <= {run['duration_s']} + 1e-9).length")) - 1
-    assert model == pytest.approx(tab.js(f"window.pcwUi.mission.tracks.primary.energy[{k}]"))
-    assert 0 < model < tab.js("window.pcwUi.mission.tracks.primary.energy.at(-1)")  # not the whole dash's
+    assert model == pytest.approx(tab.js("window.pcwUi.mission.tracks.primary.energy.at(-1)"))
+    # the same run step by step (simulate_run.json beside it): the page shows tick 110 (t = 1.1 s) at step 55
+    steps = json.loads((out / "simulate_run.json").read_text())
+    ticks = steps["ticks"]
+    assert steps["summary"] == run and len(ticks["time"]) == run["ticks"] == 140
+    tab.page.set_input_files("#twin-file", str(out / "simulate_run.json"))
+    tab.wait("document.querySelector('#twin-info [data-steps]').dataset.steps === 'yes'")
+    tab.page.fill("#scrub", "55")
+    tab.wait("document.getElementById('mission-info').dataset.step === '55' && window.pcwUi.twinStep")
+    assert tab.js("window.pcwUi.twinStep.tick") == 110 and ticks["time"][110] == pytest.approx(1.1)
+    assert tab.js("window.pcwUi.twinStep.torques") == ticks["torques"][110]
+    assert float(tab.page.get_attribute("[data-track=twin-steps]", "data-energy")) == ticks["energy"][110]
+    # the twin's row of the time line: a mark for each step where a tick saturated, had a joint at a limit or
+    # a loaded wheel sliding (the summary counts 29 saturated ticks and 38 sliding on this run, docs/twin.md)
+    assert run["saturation"]["ticks_saturated"] > 0 and run["slip"]["ticks_a_loaded_wheel_slides"] > 0
+    marks = {tuple(m) for m in twin_lane_marks(tab)}
+    assert {kind for _, kind in marks} >= {"sat", "slip"}
+    # the file's power is the exact power of the tick's torques at its joint velocities (summed here), and the
+    # ticks' energy is within 3 % of the energy MuJoCo's physics steps measured
+    twin_robot = load_robot(steps["robot"])
+    tau, qd = np.array(ticks["torques"][110]), np.array(ticks["joint_velocity"][110])
+    p = np.sum(np.maximum(tau * qd, 0) + twin_robot.kappa_a * np.abs(tau) + twin_robot.kappa_b * tau ** 2)
+    assert ticks["power"][110] == pytest.approx(p, rel=1e-4, abs=1e-4)
+    total = ticks["energy"][-1] + ticks["power"][-1] * steps["control_period"]
+    assert total == pytest.approx(run["energy"]["measured_j"], rel=0.03)
     tab.shot(shots, "ui-mission-twin.png")
+
+
+def synthetic_run(mission: dict, seconds: float = 1.0, period: float = 0.01) -> dict:
+    """A hand-made twin run of `mission` (the format of studies/twin_run.py), cut short at `seconds`: tick j's
+    torques are j/100 on every joint, ticks 5-7 saturate, tick 30 has wheel 2 sliding, tick 50 a joint at its
+    limit; the energy so far is j J and the power j W."""
+    n = int(round(seconds / period))
+    status = ["saturated" if 5 <= j <= 7 else "optimal" for j in range(n)]
+    ticks = {"time": [j * period for j in range(n)], "pose": [[0.0, 0.0, 0.0]] * n, "torques": [[j / 100] * 8 for j in range(n)],
+             "steering": [mission["steering"][0]] * n, "status": status,
+             "joint_saturation": [[1 if j == 50 else 0] + [0] * 7 for j in range(n)],
+             "energy": [float(j) for j in range(n)], "power": [float(j) for j in range(n)],
+             "normal_force": [[44.0] * 4] * n, "utilisation": [[0.5] * 4] * n,
+             "sliding": [[0, 1 if j == 30 else 0, 0, 0] for j in range(n)],
+             "position_error_mm": [j / 10 for j in range(n)]}
+    summary = {"mission": mission["name"], "backend": "clarabel", "criterion": "energy", "robot": "paper-4pcw-rigid",
+               "duration_s": seconds, "ticks": n, "energy": {"measured_j": float(n), "predicted_j": None}}
+    return {"format": "pcw-allocator twin run 1", "mission": mission["name"], "backend": "clarabel",
+            "criterion": "energy", "control_period": period, "summary": summary, "ticks": ticks}
+
+
+def twin_lane_marks(tab) -> list[tuple[float, str]]:
+    """The time line's marks on its fourth row (the twin's): (x, kind)."""
+    return tab.js("""[...document.querySelectorAll('#timeline line')].filter(l => l.getAttribute('y1') === '54.5')
+        .map(l => [Number(l.getAttribute('x1')), l.getAttribute('class')])""")
+
+
+def test_a_twin_run_plays_step_by_step_at_the_missions_steps(tab, server, tmp_path):
+    mission = httpx.get(server.url + "/v1/missions/dash", timeout=60).json()
+    path = tmp_path / "simulate_run.json"
+    path.write_text(json.dumps(synthetic_run(mission)))
+    tab.choose("#mission-select", "dash")
+    tab.page.click("#mission-load")
+    tab.wait("document.getElementById('mission-info').dataset.state === 'ready'", timeout=60)
+    tab.page.set_input_files("#twin-file", str(path))
+    tab.wait("document.querySelector('#twin-info [data-steps]') && "
+             "document.querySelector('#twin-info [data-steps]').dataset.steps === 'yes'")
+    # the summary's model energy beside the run's covers the run's 1.0 s only: step 50 (t = 1.0 s), hand-derived
+    model = float(tab.js("document.querySelector('[data-track=twin] [data-model]').dataset.model"))
+    assert model == tab.js("window.pcwUi.mission.tracks.primary.energy[50]")
+    assert 0 < model < tab.js("window.pcwUi.mission.tracks.primary.energy.at(-1)")
+    # step 10 is at t = 0.2 s: the twin's tick 20 (ticks every 10 ms), hand-derived
+    tab.page.fill("#scrub", "10")
+    tab.wait("document.getElementById('mission-info').dataset.step === '10'")
+    row = tab.page.locator("[data-track=twin-steps]")
+    assert row.get_attribute("data-tick") == "20" and float(row.get_attribute("data-energy")) == 20.0
+    assert row.inner_text().split("\t")[-3:] == ["3", "0", "0"]  # ticks 5, 6, 7 saturated so far; no limit, no slip
+    assert float(tab.page.get_attribute("[data-card=twin] [data-power]", "data-power")) == 20.0
+    assert float(tab.page.get_attribute("[data-card=twin] [data-tracking]", "data-tracking")) == 2.0
+    assert tab.js("window.pcwUi.twinStep.torques") == [0.2] * 8
+    assert tab.page.locator("#bars .tick-twin").count() == 8
+    assert tab.page.locator("#top .twin-force").count() == 4
+    # the twin's row of the time line: saturated at steps 3 (ticks 5, 6) and 4 (tick 7), sliding at step 15
+    # (tick 30), a joint at its limit at step 25 (tick 50); x = k / 70 * 1000, to a tenth of a pixel
+    x = lambda k: round(k / 70 * 1000, 1)  # noqa: E731
+    assert sorted(map(tuple, twin_lane_marks(tab))) == [(x(3), "sat"), (x(4), "sat"), (x(15), "slip"), (x(25), "limit")]
+    # after the run's end (it was cut at 1.0 s) the row says so and the top view and bars show no twin
+    tab.page.fill("#scrub", "60")
+    tab.wait("document.getElementById('mission-info').dataset.step === '60'")
+    assert "ended before this step" in tab.page.inner_text("[data-track=twin-steps]")
+    assert tab.page.locator("[data-card=twin]").count() == 0 and tab.page.locator("#bars .tick-twin").count() == 0
+    tab.page.click("#mission-exit")
+    tab.settled()
+    assert tab.page.locator("#top .twin-force").count() == 0
+    assert tab.errors == []
+
+
+def test_a_twin_run_file_without_its_ticks_is_refused_by_name(tab, server, tmp_path):
+    run = synthetic_run(httpx.get(server.url + "/v1/missions/dash", timeout=60).json())
+    del run["ticks"]["torques"]
+    bad = tmp_path / "simulate_run.json"
+    bad.write_text(json.dumps(run))
+    tab.page.set_input_files("#twin-file", str(bad))
+    tab.wait("document.getElementById('twin-info').dataset.state === 'error'")
+    assert tab.page.inner_text("#twin-info") == "simulate_run.json: no ticks.torques: not a whole simulate_run.json"
+    assert tab.errors == []
