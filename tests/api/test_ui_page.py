@@ -315,8 +315,8 @@ def synthetic_run(mission: dict, seconds: float = 1.0, period: float = 0.01) -> 
     limit; the energy so far is j J and the power j W."""
     n = int(round(seconds / period))
     status = ["saturated" if 5 <= j <= 7 else "optimal" for j in range(n)]
-    ticks = {"time": [j * period for j in range(n)], "pose": [[0.0, 0.0, 0.0]] * n, "torques": [[j / 100] * 8 for j in range(n)],
-             "steering": [mission["steering"][0]] * n, "status": status,
+    ticks = {"time": [j * period for j in range(n)], "pose": [[0.0, 0.0, 0.0]] * n,
+             "torques": [[j / 100] * 8 for j in range(n)], "steering": [mission["steering"][0]] * n, "status": status,
              "joint_saturation": [[1 if j == 50 else 0] + [0] * 7 for j in range(n)],
              "energy": [float(j) for j in range(n)], "power": [float(j) for j in range(n)],
              "normal_force": [[44.0] * 4] * n, "utilisation": [[0.5] * 4] * n,
