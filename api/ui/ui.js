@@ -236,7 +236,7 @@ for (const id of ["backend", "cmp-backend", "traction", "mu"]) $(id).addEventLis
 function changed(at = performance.now()) {
   if (S.since === null) S.since = at;
   kick();  // the steps are sent first, then the input itself is drawn (the arrow, the dial, the wheel)
-  render();
+  render(false);
 }
 
 async function kick() {
@@ -416,7 +416,8 @@ function twinCard(sc, parent, at, ref) {
   return rowsInto(sc, div, rows);
 }
 
-function render() {
+/** Draws the page; `answers` false: the inputs and the top view only (an input moved, its answer to come). */
+function render(answers = true) {
   if (!S.desc) return;
   showInputs();
   const primary = S.primary.answer;
@@ -427,6 +428,7 @@ function render() {
   }
   const twin = S.mission ? S.twinStep : null;
   drawTop($("top"), { robot: S.desc, steering: S.steering, wrench: S.wrench, answer: primary, mu: Number($("mu").value) || 0.6, scales: S.view.scales, twin });
+  if (!answers) return;
   const cards = sceneOf($("cards"));
   const cmpTitle = $("cmp-criterion").value ? `${$("cmp-criterion").value} / ${$("cmp-backend").value}` : "compare: none";
   card(cards, cards.root, "primary", `${$("criterion").value} / ${$("backend").value}`, primary, S.primary.error, primary);
