@@ -63,6 +63,8 @@ def run_record(run, summary: dict) -> dict:
         "utilisation": rounded(run.utilisation(), 5), "slip_speed": rounded(d["slip"], 6),
         "sliding": sliding_wheels(run).astype(int).tolist(),
     }
+    if "demand_scale" in d:  # the demand limit's fraction of the PD's command kept (twin.demand; 1: all of it)
+        ticks["demand_scale"] = rounded(d["demand_scale"], 5)
     return {"format": FORMAT, "mission": summary.get("mission"), "mission_title": summary.get("mission_title"),
             "backend": summary.get("backend"), "criterion": summary.get("criterion"),
             "robot": robot.to_description(), "mu": run.mu, "control_period": run.control_period,

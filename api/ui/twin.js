@@ -46,6 +46,7 @@ export function tickAt(run, j) {
     tick: j, time: t.time[j], torques: t.torques[j], steering: t.steering[j], status: t.status[j],
     jointSaturation: t.joint_saturation[j], power: t.power[j], energy: t.energy[j], normal: t.normal_force[j],
     utilisation: t.utilisation[j], sliding: t.sliding[j], positionError: t.position_error_mm[j],
+    demand: t.demand_scale ? t.demand_scale[j] : null,
   };
 }
 

@@ -413,6 +413,7 @@ function twinCard(sc, parent, at, ref) {
   rows.push(["energy so far", `${at.energy.toFixed(3)} J`], ["grip used", `${(100 * grip).toFixed(0)} %`],
     ["normal forces", at.normal.map((v) => v.toFixed(0)).join(", ") + " N"],
     ["sliding", sliding.length ? "wheel " + sliding.join(", ") : "none", { "data-sliding": sliding.length }]);
+  if (at.demand !== null) rows.push(["command kept", `${(100 * at.demand).toFixed(0)} %`, { "data-demand": at.demand }]);
   return rowsInto(sc, div, rows);
 }
 

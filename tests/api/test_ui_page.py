@@ -285,7 +285,7 @@ def test_the_physics_twins_run_is_shown_beside_the_models(tab, tmp_path, shots):
     # the same run step by step (simulate_run.json beside it): the page shows tick 110 (t = 1.1 s) at step 55
     steps = json.loads((out / "simulate_run.json").read_text())
     ticks = steps["ticks"]
-    assert steps["summary"] == run and len(ticks["time"]) == run["ticks"] == 140
+    assert steps["summary"] == run and len(ticks["time"]) == run["ticks"] >= 140  # the dash, and its hold
     tab.page.set_input_files("#twin-file", str(out / "simulate_run.json"))
     tab.wait("document.querySelector('#twin-info [data-steps]').dataset.steps === 'yes'")
     tab.page.fill("#scrub", "55")
@@ -293,11 +293,21 @@ def test_the_physics_twins_run_is_shown_beside_the_models(tab, tmp_path, shots):
     assert tab.js("window.pcwUi.twinStep.tick") == 110 and ticks["time"][110] == pytest.approx(1.1)
     assert tab.js("window.pcwUi.twinStep.torques") == ticks["torques"][110]
     assert float(tab.page.get_attribute("[data-track=twin-steps]", "data-energy")) == ticks["energy"][110]
-    # the twin's row of the time line: a mark for each step where a tick saturated, had a joint at a limit or
-    # a loaded wheel sliding (the summary counts 29 saturated ticks and 38 sliding on this run, docs/twin.md)
-    assert run["saturation"]["ticks_saturated"] > 0 and run["slip"]["ticks_a_loaded_wheel_slides"] > 0
-    marks = {tuple(m) for m in twin_lane_marks(tab)}
-    assert {kind for _, kind in marks} >= {"sat", "slip"}
+    # the twin's row of the time line: a mark at each step k for the ticks after step k - 1's up to step k's
+    # that saturated, had a joint at a limit or a loaded wheel sliding, derived here from the file
+    time = tab.js("window.pcwUi.mission.data.time")
+    expected, j0 = set(), 0
+    for k, tk in enumerate(time):
+        j1 = max(j for j, t in enumerate(ticks["time"]) if t <= tk + 1e-9)
+        for j in range(j0, j1 + 1):
+            if ticks["status"][j] == "saturated":
+                expected.add((round(k / (len(time) - 1) * 1000, 1), "sat"))
+            elif any(ticks["joint_saturation"][j]):
+                expected.add((round(k / (len(time) - 1) * 1000, 1), "limit"))
+            if any(ticks["sliding"][j]):
+                expected.add((round(k / (len(time) - 1) * 1000, 1), "slip"))
+        j0 = j1 + 1
+    assert {tuple(m) for m in twin_lane_marks(tab)} == expected
     # the file's power is the exact power of the tick's torques at its joint velocities (summed here), and the
     # ticks' energy is within 3 % of the energy MuJoCo's physics steps measured
     twin_robot = load_robot(steps["robot"])
