@@ -21,6 +21,7 @@ from .errors import AllocationInputError
 from .feasibility import WRENCH_FLOOR, WRENCH_RTOL
 from .problem import AllocationResult, joint_saturation
 from .robot import Robot
+from .transmission import Transmission
 from .validation import MAX_MAGNITUDE
 
 
@@ -40,6 +41,9 @@ class BatchResult:
     criterion: str
     backend: str
     solve_time_ms: float  # the whole batch
+    # (N, m) N m: with a transmission, the joint torques G^T tau_m of each row (`torques` are then the motors');
+    # None without one (docs/spec.md section 9)
+    joint_torques: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.torques.shape[0])
@@ -93,9 +97,10 @@ def wrench_tolerances(C: np.ndarray, F: np.ndarray, lower: np.ndarray, upper: np
 
 def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.ndarray, iterations: np.ndarray,
                    crit: Criterion, lower: np.ndarray, upper: np.ndarray,
-                   step: Callable[[int], AllocationResult], name: str, elapsed: Callable[[], float]) -> BatchResult:
+                   step: Callable[[int], AllocationResult], name: str, elapsed: Callable[[], float],
+                   transmission: Transmission | None = None) -> BatchResult:
     """The BatchResult of a batch solve: the states in `solved` as the batch solver left them, every other one
-    by step(k) (the control step path)."""
+    by step(k) (the control step path); with a transmission, each row's joint torques G^T tau_m (Eq. G2)."""
     N, m = tau.shape
     status = np.full(N, "optimal", dtype=object)
     objective = np.empty(N)
@@ -116,8 +121,9 @@ def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.nda
         if r.lower is not None and r.upper is not None:
             lo[k], up[k] = r.lower, r.upper
     residual = np.abs(residuals(C, F, tau)).max(axis=1)
+    joints = None if transmission is None else tau @ transmission.block  # row k: G^T tau_m,k
     return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lo, up), unallocated,
-                       iterations, lo, up, crit.name, name, elapsed())
+                       iterations, lo, up, crit.name, name, elapsed(), joints)
 
 
 def _on_rows(crit: Criterion, rows: np.ndarray) -> Criterion:

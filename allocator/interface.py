@@ -432,7 +432,8 @@ class Allocator:
         """N independent states at once (docs/spec.md section 9): steering (N, n), wrench (N, 3), joint_velocity (N, m)
         or twist (N, 3). No state is warm-started from another (nor from the previous step); each answer is the
         one `step` gives that state. A backend with a batch solver (dual) solves the states it can take whole in
-        one compiled loop (allocator/batch.py); the others go through `step`'s path one by one."""
+        one compiled loop (allocator/batch.py); the others go through `step`'s path one by one. With a transmission
+        `torques` are the motor torques and `joint_torques` each row's G^T tau_m, as `step`'s."""
         t0 = time.perf_counter()
         robot = self.robot
         C, F, phi, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
@@ -465,7 +466,7 @@ class Allocator:
                 raise
 
         return assemble_batch(C, F, tau, solved, iterations, crit, lower, upper, step, self.spec.name,
-                              lambda: (time.perf_counter() - t0) * 1e3)
+                              lambda: (time.perf_counter() - t0) * 1e3, gear)
 
     def reset(self) -> None:
         """Forget the warm start and whatever the backend carried over: the next step answers as a fresh

@@ -308,3 +308,33 @@ def test_step_batch_on_the_motors_equals_step(backend):
         np.testing.assert_allclose(batch.torques[k], one.torques, atol=1e-7)
         assert batch.wrench_residual[k] == pytest.approx(
             np.abs((G @ robot.constraint_matrix(phi[k])).T @ batch.torques[k] - F[k]).max(), abs=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["dual", "osqp"])
+def test_step_batch_reports_the_joint_torques_as_step_does(backend):
+    """BatchResult.joint_torques on a robot with coupled and direct wheels: each row equals `step`'s
+    joint_torques, meets the joints' own statics C^T tau = F (Eq. 4's C, no G) and carries the motors' power
+    (tau_joint . qd_joint = tau_m . qd_m through the hand-built G); without a transmission it is None."""
+    from allocator import installed_backends
+    if backend not in installed_backends():
+        pytest.skip(f"{backend} not installed")
+    robot = _robot([COUPLED, COUPLED, None, COUPLED], motor=MOTOR)
+    G = _gears([COUPLED_G, COUPLED_G, np.eye(2), COUPLED_G])
+    rng = np.random.default_rng(31)
+    N = 10
+    phi = rng.uniform(-np.pi, np.pi, (N, 4))
+    F = rng.normal(size=(N, 3)) * [10, 10, 3]
+    F[3] *= 100  # beyond reach: saturated, through the step path
+    qd = rng.normal(size=(N, 8))
+    batch = Allocator(robot, "energy", backend).step_batch(phi, F, qd)
+    assert batch.joint_torques is not None and batch.joint_torques.shape == (N, 8)
+    assert "saturated" in set(batch.status)
+    for k in range(N):
+        one = Allocator(robot, "energy", backend).step(phi[k], F[k], qd[k])
+        np.testing.assert_allclose(batch.joint_torques[k], one.joint_torques, atol=1e-7)
+        C = robot.constraint_matrix(phi[k])
+        miss = np.zeros(3) if batch.status[k] == "optimal" else batch.unallocated_wrench[k]
+        np.testing.assert_allclose(C.T @ batch.joint_torques[k], F[k] - miss, atol=1e-6)
+        assert batch.joint_torques[k] @ qd[k] == pytest.approx(batch.torques[k] @ (G @ qd[k]), rel=1e-12, abs=1e-12)
+    plain = Allocator("paper-4pcw", "energy", backend).step_batch(phi, F / 10, qd)
+    assert plain.joint_torques is None
