@@ -69,7 +69,8 @@ class BackendSpec:
     requires: tuple  # importable modules the backend needs
     description: str
     # friction circles (traction.model = "circle"): "cone" exact (second-order cones), "interior" exact (the
-    # null-space interior path, solvers.circles), "polygon" inscribed polygons, "" not solved
+    # null-space interior path, solvers.circles), "projection" exact (the dual's per-wheel responses within box
+    # and circle), "polygon" inscribed polygons, "" not solved
     circle: str = ""
     # the criteria whose solve is an iterative method written in Python, holding the interpreter (the GIL) for
     # its whole run rather than for a call into a solver's compiled code: gpm and newton, the SQP of the barrier
@@ -128,8 +129,9 @@ def _static_specs() -> tuple:
                     "The three-unknown dual method for the separable criteria: per-joint closed forms (or 1-D "
                     "roots for the barriers) of the multiplier lambda of C^T tau = F, a semismooth Newton ascent "
                     "in R^3 warm-started from the previous step's lambda, a Farkas certificate when the wrench is "
-                    "out of reach; compiled by numba. Box traction only.",
-                    python_loop=frozenset()),  # numba's compiled kernel, not the interpreter
+                    "out of reach; compiled by numba. Friction circles exactly: each wheel's two torques answer "
+                    "their prices within box and circle (a one-dimensional secular equation).",
+                    circle="projection", python_loop=frozenset()),  # numba's compiled kernel, not the interpreter
         _spec("clarabel", "clarabel", CONVEX_CRITERIA, True, ("clarabel",),
                     "Clarabel (interior-point conic solver) through its own API.", circle="cone",
                     python_loop=frozenset()),  # the barrier criteria as cones, in Clarabel's compiled code

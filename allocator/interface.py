@@ -249,9 +249,9 @@ def _run_once(backend: Backend, name: str, problem: AllocationProblem, none_fixe
 
 
 def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> tuple[AllocationProblem, str]:
-    """The problem as this backend solves the friction circles: "cone" backends (second-order cones) and
-    "interior" backends (gpm, newton: solvers.circles) exactly ("circle"), "polygon" backends with the
-    inscribed options.polygon_sides-gon ("polygon"); others cannot."""
+    """The problem as this backend solves the friction circles: "cone" backends (second-order cones),
+    "interior" backends (gpm, newton: solvers.circles) and "projection" (dual) exactly ("circle"), "polygon"
+    backends with the inscribed options.polygon_sides-gon ("polygon"); others cannot."""
     kind = getattr(backend, "circle", "")
     contact = problem.contact
     if kind == "polygon" and contact is not None:
@@ -265,7 +265,7 @@ def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> t
                                f"circles); backends that can: {circle_backends()}")
 
 
-EXACT_CIRCLE_KINDS = ("cone", "interior")  # backend.circle values that solve the circles exactly
+EXACT_CIRCLE_KINDS = ("cone", "interior", "projection")  # backend.circle values that solve the circles exactly
 
 
 def circle_backends() -> list[str]:

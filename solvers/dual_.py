@@ -1,5 +1,6 @@
 """The `dual` backend: the three-unknown dual method for the separable convex criteria (min_norm, energy,
-feasible_zone, energy_zone; smoothed, and exact at delta = 0) under C^T tau = F and per-joint boxes.
+feasible_zone, energy_zone; smoothed, and exact at delta = 0) under C^T tau = F and per-joint boxes, and under
+friction circles (each wheel's pair of torques answers its prices within box and circle together).
 
 Whatever the number of casters, the unknown is the multiplier lambda in R^3 of C^T tau = F; each joint's torque
 is a closed-form or one-dimensional function of (C lambda)_j (solvers.dual_kernel). The kernel is compiled by
@@ -50,8 +51,30 @@ def degenerate_joints(q: np.ndarray, c: np.ndarray, zw: float, delta: float) -> 
     return (q <= 0.0) & ((delta <= 0.0) | (c <= 0.0))
 
 
+def circle_arrays(problem: AllocationProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The kernel's friction circles (dual_kernel.respond): wheels (k, 2) joint indices, inv_lever (k, 2), bound
+    (k,) and member (m,): the circle of each joint, -1 for a joint with its box alone (box traction: k = 0)."""
+    member = np.full(problem.m, -1, dtype=np.int64)
+    contact = problem.contact
+    if contact is None or not len(contact.bound):
+        return np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2)), np.zeros(0), member
+    wheels = np.ascontiguousarray(contact.joints, dtype=np.int64)
+    member[wheels[:, 0]] = member[wheels[:, 1]] = np.arange(len(wheels))
+    return wheels, np.ascontiguousarray(contact.inv_lever, dtype=float), \
+        np.ascontiguousarray(contact.bound, dtype=float), member
+
+
+def circles_without_room(lower: np.ndarray, upper: np.ndarray, wheels: np.ndarray, inv_lever: np.ndarray,
+                         bound: np.ndarray) -> np.ndarray:
+    """The wheels whose box and circle share no point strictly inside the circle (the box's point nearest 0 is
+    on or beyond it: a limits override away from 0, or a circle of radius 0): no Slater point, so no multiplier
+    of the circle need exist and the secular equation has no root to bracket."""
+    nearest = np.minimum(np.maximum(0.0, lower[wheels]), upper[wheels])  # (k, 2)
+    return np.flatnonzero(np.hypot(*(nearest * inv_lever).T) >= bound)
+
+
 class DualBackend:
-    circle = ""  # friction circles: not solved (docs/solvers.md)
+    circle = "projection"  # friction circles exactly: each wheel's response within box and circle (docs/solvers.md)
 
     def __init__(self, name: str = "dual") -> None:
         self.name = name
@@ -73,6 +96,11 @@ class DualBackend:
             return Solution(None, "failed", message=f"{self.name}: joint {int(bad[0])}'s criterion term is not "
                             "strictly convex (kappa_b = 0 and, at delta = 0 or with kappa_a = qd = 0, no "
                             "curvature): the dual method needs one; use daqp, osqp or clarabel")
+        wheels, inv_lever, bound, member = circle_arrays(problem)
+        tight = circles_without_room(problem.lower, problem.upper, wheels, inv_lever, bound) if len(bound) else ()
+        if len(tight):
+            return Solution(None, "failed", message=f"{self.name}: the circle of contact wheel {int(tight[0])} leaves "
+                            "its joints' limits no point strictly inside it; use clarabel")
         key = (problem.structure_key, crit.name)
         previous = self._multipliers.get(key)
         lam = np.zeros(3) if previous is None else previous.copy()
@@ -83,14 +111,15 @@ class DualBackend:
         cap = min(MAX_ITERATIONS, problem.options.max_iterations)
         C = np.ascontiguousarray(problem.C)
         start = tau.copy()
-        outcome, its, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, lam,
+        circles = (wheels, inv_lever, bound, member)
+        outcome, its, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, *circles, lam,
                                               previous is not None, tau, cap, RESIDUAL_RTOL, certificate)
         if previous is not None and outcome in (K.NOT_CONVERGED, K.STALLED):
             # a multiplier far from this step's (after a saturated step's boundary target, say) can leave the
             # barrier joints pinned at their limits, where the Newton matrix is tiny: start again cold
             tau = start
-            outcome, more, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, lam, False,
-                                                   tau, cap, RESIDUAL_RTOL, certificate)
+            outcome, more, residual = K.dual_solve(C, problem.wrench, q, c, lin, lo, up, zw, delta, *circles, lam,
+                                                   False, tau, cap, RESIDUAL_RTOL, certificate)
             its += more
         info = {"outcome": K.OUTCOMES[outcome], "multiplier": lam}
         if outcome == K.INFEASIBLE:
@@ -105,7 +134,7 @@ class DualBackend:
             return sol
         self._multipliers.pop(key, None)
         message = f"{K.OUTCOMES[outcome]} after {its} Newton steps (max |F - C^T tau| = {residual:.3g})"
-        if crit.barrier and crit.smooth:
+        if crit.barrier and crit.smooth and problem.contact is None:
             # a barrier optimum in a sliver of the box (wrenches at 0.999 of reach): tau_j - l_j ~ y_j^(-1/2) makes
             # the dual's Newton steps undershoot, by a constant amount of lambda each; the primal Newton method
             # in the null space (solvers.newton) converges there (docs/solvers.md)

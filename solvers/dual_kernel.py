@@ -9,6 +9,12 @@ box criteria, a safeguarded one-dimensional Newton root of h_j'(tau) = y_j for t
 g(lambda) = sum_j [h_j(tau_j) - y_j tau_j] + lambda^T F is concave with gradient F - C^T tau(lambda); it is
 maximised by a regularised semismooth Newton method with an Armijo line search.
 
+Friction circles (traction.model = "circle"): a wheel's two joints (a, b) also share its circle
+||(s_a tau_a, s_b tau_b)|| <= beta (s = 1 / lever, beta = mu N); their response is the minimiser over box and
+circle together (wheel_response: a one-dimensional secular equation in the circle's multiplier nu, each joint's
+response taken with q_j + nu s_j^2 / 2), with a 2 x 2 block of d tau / d y (a rank-one downdate of the diagonal).
+The box criteria are the wheels arrays of length 0.
+
 Written in the subset of Python that numba compiles (solvers.compiled.kernel): scalars, loops and arrays.
 """
 
@@ -32,6 +38,9 @@ ARMIJO = 1e-4  # sufficient ascent of the line search
 LINE_SEARCH_HALVINGS = 80
 STEP_GROWTH = 10.0  # a Newton step moves lambda by at most this times max(|lambda|, (1 + |F|) / the Newton scale)
 ROOT_ITERATIONS = 200  # cap of a barrier joint's safeguarded Newton (bisection alone needs ~1100 at most)
+CIRCLE_RTOL = 1e-15  # a wheel's secular equation: | ||f|| - beta | <= CIRCLE_RTOL beta, or the bracket that narrow
+CIRCLE_ITERATIONS = 200  # its cap (each step at least a bisection of the bracket)
+CIRCLE_GROWTH_STEPS = 200  # x4 each: the bracket's upper end where 0 is outside a joint's box
 
 
 @kernel
@@ -125,17 +134,161 @@ def joint_response(y: float, q: float, c: float, lin: float, lo: float, up: floa
 
 
 @kernel
+def wheel_at(nu: float, ya: float, yb: float, a: int, b: int, q: np.ndarray, c: np.ndarray, lin: np.ndarray,
+             lo: np.ndarray, up: np.ndarray, zw: float, delta: float, sa: float, sb: float,
+             tau: np.ndarray) -> tuple[float, float, float, float]:
+    """(tau_a, D_a, tau_b, D_b) at the circle's multiplier nu: each joint's response to its price with the
+    circle's term (nu / 2) s_j^2 tau^2 added to its quadratic (Eq. W2 of docs/solvers.md)."""
+    ta, da = joint_response(ya, q[a] + 0.5 * nu * sa * sa, c[a], lin[a], lo[a], up[a], zw, delta, tau[a])
+    tb, db = joint_response(yb, q[b] + 0.5 * nu * sb * sb, c[b], lin[b], lo[b], up[b], zw, delta, tau[b])
+    return ta, da, tb, db
+
+
+@kernel
+def circle_multiplier_bound(ya: float, yb: float, a: int, b: int, lin: np.ndarray, lo: np.ndarray,
+                            up: np.ndarray, zw: float, sa: float, sb: float, beta: float) -> float:
+    """A nu at which both responses lie in the circle when 0 is inside the box: |tau_j(nu)| <= |y_j - h_j'(0)| /
+    (nu s_j^2) (h_j' rises), so nu = ||((y_j - h_j'(0)) / s_j)_j|| / beta (Eq. W4; the kink's c only helps)."""
+    total = 0.0
+    for j, y, s in ((a, ya, sa), (b, yb, sb)):
+        base = lin[j]
+        if zw > 0.0 and lo[j] < 0.0 < up[j]:
+            base += zw * zone(0.0, lo[j], up[j])[1]
+        total += ((y - base) / s) ** 2
+    bound = math.sqrt(total) / beta
+    return bound if bound > 0.0 else 1.0
+
+
+@kernel
+def toward_inside(ta: float, tb: float, pa: float, pb: float, sa: float, sb: float, beta: float) -> float:
+    """The t in [0, 1] with ||s o (p + t (tau - p))|| = beta (p = the box's point nearest 0, inside the circle):
+    the segment's crossing of the circle, 1 when tau is inside."""
+    ua, ub = sa * pa, sb * pb
+    va, vb = sa * (ta - pa), sb * (tb - pb)
+    A = va * va + vb * vb
+    B = ua * va + ub * vb
+    Cc = ua * ua + ub * ub - beta * beta  # < 0
+    if A <= 0.0 or (ua + va) ** 2 + (ub + vb) ** 2 <= beta * beta:
+        return 1.0
+    return max(0.0, min(1.0, (-B + math.sqrt(max(B * B - A * Cc, 0.0))) / A))
+
+
+@kernel
+def wheel_response(ya: float, yb: float, a: int, b: int, q: np.ndarray, c: np.ndarray, lin: np.ndarray,
+                   lo: np.ndarray, up: np.ndarray, zw: float, delta: float, sa: float, sb: float, beta: float,
+                   tau: np.ndarray) -> tuple[float, float, float, float, float]:
+    """A wheel's response (tau_a, tau_b) to its prices (Eq. W1): the minimiser of h_a + h_b - y_a tau_a - y_b tau_b
+    over its joints' boxes and its circle ||(s_a tau_a, s_b tau_b)|| <= beta, and the 2 x 2 block (D_aa, D_ab,
+    D_bb) of d tau / d y (Eq. W5). tau[a], tau[b]: the barrier joints' Newton starts.
+
+    nu = 0 when the two box responses lie in the circle; otherwise the root of the secular equation
+    psi(nu) = 1 / ||f(nu)|| - 1 / beta = 0 (Eq. W3; f = s o tau(nu), psi rises), by Newton's method safeguarded
+    by bisection on a bracket [nu_lo, nu_hi]; the answer is moved onto the circle along the segment to the box's
+    point nearest 0, so it never leaves the circle."""
+    ta, da, tb, db = wheel_at(0.0, ya, yb, a, b, q, c, lin, lo, up, zw, delta, sa, sb, tau)
+    norm = math.hypot(sa * ta, sb * tb)
+    if norm <= beta:
+        return ta, tb, da, 0.0, db
+    nu_lo, nu_hi = 0.0, circle_multiplier_bound(ya, yb, a, b, lin, lo, up, zw, sa, sb, beta)
+    for _ in range(CIRCLE_GROWTH_STEPS):  # the bound holds when 0 is in the box; else grow it
+        ha, _, hb, _ = wheel_at(nu_hi, ya, yb, a, b, q, c, lin, lo, up, zw, delta, sa, sb, tau)
+        if math.hypot(sa * ha, sb * hb) <= beta:
+            break
+        nu_lo, nu_hi = nu_hi, 4.0 * nu_hi
+    nu = nu_lo
+    if nu > 0.0:
+        ta, da, tb, db = wheel_at(nu, ya, yb, a, b, q, c, lin, lo, up, zw, delta, sa, sb, tau)
+        norm = math.hypot(sa * ta, sb * tb)
+    for _ in range(CIRCLE_ITERATIONS):
+        if norm > beta:
+            nu_lo = nu
+        else:
+            nu_hi = nu
+        if abs(norm - beta) <= CIRCLE_RTOL * beta or nu_hi - nu_lo <= CIRCLE_RTOL * nu_hi:
+            break
+        ga, gb = sa * sa * ta, sb * sb * tb
+        slope = (ga * ga * da + gb * gb * db) / (norm * norm * norm)  # psi'(nu) >= 0
+        step = nu - (1.0 / norm - 1.0 / beta) / slope if slope > 0.0 else -1.0
+        if not nu_lo < step < nu_hi:
+            step = 0.5 * (nu_lo + nu_hi)
+        if step == nu:
+            break
+        nu = step
+        ta, da, tb, db = wheel_at(nu, ya, yb, a, b, q, c, lin, lo, up, zw, delta, sa, sb, tau)
+        norm = math.hypot(sa * ta, sb * tb)
+    if norm > beta:  # onto the circle (by at most CIRCLE_RTOL of it): never outside
+        pa, pb = min(max(0.0, lo[a]), up[a]), min(max(0.0, lo[b]), up[b])
+        t = toward_inside(ta, tb, pa, pb, sa, sb, beta)
+        ea, eb = ta - pa, tb - pb
+        ta, tb = pa + t * ea, pb + t * eb
+        for _ in range(8):  # rounding can leave it an ulp outside: step back by a few ulps of t
+            if math.hypot(sa * ta, sb * tb) <= beta:
+                break
+            t *= 1.0 - 8.0 * 2.220446049250313e-16
+            ta, tb = pa + t * ea, pb + t * eb
+    ga, gb = sa * sa * ta, sb * sb * tb
+    den = ga * ga * da + gb * gb * db
+    if den <= 0.0:
+        return ta, tb, da, 0.0, db
+    return ta, tb, da - (da * ga) ** 2 / den, -(da * ga) * (db * gb) / den, db - (db * gb) ** 2 / den
+
+
+@kernel
+def wheel_support(ya: float, yb: float, loa: float, upa: float, lob: float, upb: float, sa: float, sb: float,
+                  beta: float) -> float:
+    """max of y_a tau_a + y_b tau_b over the wheel's box and circle (Eq. W6): the circle's own maximiser when it
+    lies in the box, else the best end of the box's four edges cut by the circle (-inf when they miss it)."""
+    wa, wb = ya / sa, yb / sb
+    w = math.hypot(wa, wb)
+    if w > 0.0:
+        ta, tb = beta * wa / (w * sa), beta * wb / (w * sb)
+        if loa <= ta <= upa and lob <= tb <= upb:
+            return beta * w
+    best = -math.inf
+    for fixed, s_f, y_f, lo_o, up_o, s_o, y_o in ((loa, sa, ya, lob, upb, sb, yb), (upa, sa, ya, lob, upb, sb, yb),
+                                                  (lob, sb, yb, loa, upa, sa, ya), (upb, sb, yb, loa, upa, sa, ya)):
+        room = beta * beta - (s_f * fixed) ** 2
+        if room < 0.0:
+            continue
+        half = math.sqrt(room) / s_o
+        first, last = max(lo_o, -half), min(up_o, half)
+        if first <= last:
+            best = max(best, y_f * fixed + max(y_o * first, y_o * last))
+    return best
+
+
+@kernel
+def price(C: np.ndarray, lam: np.ndarray, j: int) -> float:
+    """y_j = (C lambda)_j, joint j's price."""
+    return C[j, 0] * lam[0] + C[j, 1] * lam[1] + C[j, 2] * lam[2]
+
+
+@kernel
 def respond(C: np.ndarray, lam: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
-            up: np.ndarray, zw: float, delta: float, tau: np.ndarray, D: np.ndarray) -> float:
-    """tau(lambda) and D = d tau / d y into tau (read first as the barrier joints' guesses) and D; returns
-    sum_j [h_j(tau_j) - y_j tau_j], the dual function without lambda^T F."""
+            up: np.ndarray, zw: float, delta: float, wheels: np.ndarray, inv_lever: np.ndarray, bound: np.ndarray,
+            member: np.ndarray, tau: np.ndarray, D: np.ndarray, off: np.ndarray) -> float:
+    """tau(lambda) and d tau / d y into tau (read first as the barrier joints' guesses), D (its diagonal) and off
+    (each wheel's off-diagonal entry); returns sum_j [h_j(tau_j) - y_j tau_j], the dual function without
+    lambda^T F. Joints with member[j] < 0 have their box alone; wheels[k] = (a, b) share circle k,
+    ||(inv_lever[k, 0] tau_a, inv_lever[k, 1] tau_b)|| <= bound[k]."""
     value = 0.0
     for j in range(C.shape[0]):
-        y = C[j, 0] * lam[0] + C[j, 1] * lam[1] + C[j, 2] * lam[2]
+        if member[j] >= 0:
+            continue
+        y = price(C, lam, j)
         t, d = joint_response(y, q[j], c[j], lin[j], lo[j], up[j], zw, delta, tau[j])
         tau[j] = t
         D[j] = d
         value += joint_value(t, q[j], c[j], lin[j], lo[j], up[j], zw, delta) - y * t
+    for k in range(wheels.shape[0]):
+        a, b = wheels[k, 0], wheels[k, 1]
+        ya, yb = price(C, lam, a), price(C, lam, b)
+        ta, tb, daa, dab, dbb = wheel_response(ya, yb, a, b, q, c, lin, lo, up, zw, delta, inv_lever[k, 0],
+                                               inv_lever[k, 1], bound[k], tau)
+        tau[a], tau[b] = ta, tb
+        D[a], D[b], off[k] = daa, dbb, dab
+        value += joint_value(ta, q[a], c[a], lin[a], lo[a], up[a], zw, delta) - ya * ta
+        value += joint_value(tb, q[b], c[b], lin[b], lo[b], up[b], zw, delta) - yb * tb
     return value
 
 
@@ -153,25 +306,31 @@ def wrench_gap(C: np.ndarray, F: np.ndarray, tau: np.ndarray, out: np.ndarray) -
 
 
 @kernel
-def farkas_excess(C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray,
-                  v: np.ndarray) -> tuple[float, float]:
-    """(F^T v - sigma(C v), scale): sigma(y) = max over the box of y^T tau; an excess above
-    CERTIFICATE_RTOL * scale proves that no tau in the box meets F (Farkas' lemma)."""
+def farkas_excess(C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray, wheels: np.ndarray,
+                  inv_lever: np.ndarray, bound: np.ndarray, member: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """(F^T v - sigma(C v), size): sigma(y) = max over the feasible set (the box, and each wheel's circle) of
+    y^T tau; an excess above CERTIFICATE_RTOL * size proves that no feasible tau meets F (Farkas' lemma)."""
     fv = F[0] * v[0] + F[1] * v[1] + F[2] * v[2]
     support = 0.0
-    scale = abs(fv)
+    size = abs(fv)
     for j in range(C.shape[0]):
-        y = C[j, 0] * v[0] + C[j, 1] * v[1] + C[j, 2] * v[2]
-        support += up[j] * y if y > 0.0 else lo[j] * y
-        scale += abs(y) * max(abs(lo[j]), abs(up[j]))
-    return fv - support, scale
+        y = price(C, v, j)
+        if member[j] < 0:
+            support += up[j] * y if y > 0.0 else lo[j] * y
+        size += abs(y) * max(abs(lo[j]), abs(up[j]))
+    for k in range(wheels.shape[0]):
+        a, b = wheels[k, 0], wheels[k, 1]
+        support += wheel_support(price(C, v, a), price(C, v, b), lo[a], up[a], lo[b], up[b], inv_lever[k, 0],
+                                 inv_lever[k, 1], bound[k])
+    return fv - support, size
 
 
 @kernel
-def newton_direction(C: np.ndarray, D: np.ndarray, grad: np.ndarray, rho: float, floor: float,
-                     d: np.ndarray) -> None:
-    """d = (M + mu I)^-1 grad with M = C^T diag(D) C and mu = rho max(trace(M) / 3, floor) (the regularisation
-    relative to M's own scale), by the Cholesky factors of the 3x3 matrix (positive definite)."""
+def newton_direction(C: np.ndarray, D: np.ndarray, wheels: np.ndarray, off: np.ndarray, grad: np.ndarray,
+                     rho: float, floor: float, d: np.ndarray) -> None:
+    """d = (M + mu I)^-1 grad with M = C^T (d tau / d y) C (diag(D), and each wheel's off-diagonal entry off[k]
+    between its joints wheels[k]) and mu = rho max(trace(M) / 3, floor) (the regularisation relative to M's own
+    scale), by the Cholesky factors of the 3x3 matrix (positive definite)."""
     M = np.zeros((3, 3))
     for j in range(C.shape[0]):
         w = D[j]
@@ -179,6 +338,13 @@ def newton_direction(C: np.ndarray, D: np.ndarray, grad: np.ndarray, rho: float,
             for a in range(3):
                 for b in range(a + 1):
                     M[a, b] += w * C[j, a] * C[j, b]
+    for k in range(wheels.shape[0]):
+        w = off[k]
+        if w != 0.0:
+            ja, jb = wheels[k, 0], wheels[k, 1]
+            for a in range(3):
+                for b in range(a + 1):
+                    M[a, b] += w * (C[ja, a] * C[jb, b] + C[jb, a] * C[ja, b])
     mu = rho * max((M[0, 0] + M[1, 1] + M[2, 2]) / 3.0, floor)
     for a in range(3):
         M[a, a] += mu
@@ -222,10 +388,12 @@ def reference_curvature(C: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.nda
 
 @kernel
 def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
-               up: np.ndarray, zw: float, delta: float, lam: np.ndarray, warm: bool, tau: np.ndarray,
-               max_iterations: int, rtol: float, certificate: np.ndarray) -> tuple[int, int, float]:
+               up: np.ndarray, zw: float, delta: float, wheels: np.ndarray, inv_lever: np.ndarray, bound: np.ndarray,
+               member: np.ndarray, lam: np.ndarray, warm: bool, tau: np.ndarray, max_iterations: int, rtol: float,
+               certificate: np.ndarray) -> tuple[int, int, float]:
     """Maximise the dual g(lambda) from lam (warm) or from one Newton step of the all-free model (cold), until
-    max |F - C^T tau| <= rtol (1 + max |F|).
+    max |F - C^T tau| <= rtol (1 + max |F|). wheels, inv_lever, bound, member: the friction circles (respond; no
+    rows and member = -1 for box traction).
 
     lam (3) and tau (m; read as the barrier joints' guesses) are overwritten with the last iterate; certificate
     (3) receives the Farkas direction (max |v_k| = 1) when the outcome is INFEASIBLE. Returns (outcome, iterations,
@@ -238,6 +406,8 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     grad = np.empty(3)
     grad_t = np.empty(3)
     d = np.empty(3)
+    off = np.zeros(wheels.shape[0])
+    off_t = np.zeros(wheels.shape[0])
     f_max = max(abs(F[0]), abs(F[1]), abs(F[2]))
     capacity = 0.0
     for k in range(3):
@@ -253,17 +423,19 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     first = 0 if warm else 1  # the cold start's step counts as an iteration
     if not warm:  # lambda_0: the Newton step from 0 of the model in which every joint is free
         lam[:] = 0.0
-        respond(C, lam, q, c, lin, lo, up, zw, delta, tau, D_t)
+        respond(C, lam, q, c, lin, lo, up, zw, delta, wheels, inv_lever, bound, member, tau, D_t, off_t)
         wrench_gap(C, F, tau, grad)
-        newton_direction(C, D, grad, 1e-12, m_ref, lam)
-    value = respond(C, lam, q, c, lin, lo, up, zw, delta, tau, D) + lam[0] * F[0] + lam[1] * F[1] + lam[2] * F[2]
+        off_t[:] = 0.0  # (the all-free model: no circle either)
+        newton_direction(C, D, wheels, off_t, grad, 1e-12, m_ref, lam)
+    value = respond(C, lam, q, c, lin, lo, up, zw, delta, wheels, inv_lever, bound, member, tau, D, off)
+    value += lam[0] * F[0] + lam[1] * F[1] + lam[2] * F[2]
     residual = wrench_gap(C, F, tau, grad)
     for it in range(max_iterations):
         if residual <= tol:
             return OPTIMAL, it + first, residual
-        newton_direction(C, D, grad, 1e-12 + min(1e-10, residual / scale), 1e-10 * m_ref, d)
+        newton_direction(C, D, wheels, off, grad, 1e-12 + min(1e-10, residual / scale), 1e-10 * m_ref, d)
         for v in (d, lam):
-            excess, size = farkas_excess(C, F, lo, up, v)
+            excess, size = farkas_excess(C, F, lo, up, wheels, inv_lever, bound, member, v)
             if size > 0.0 and excess > CERTIFICATE_RTOL * size:
                 certificate[:] = v / max(abs(v[0]), abs(v[1]), abs(v[2]))
                 return INFEASIBLE, it + first, residual
@@ -278,7 +450,8 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
             for k in range(3):
                 lam_t[k] = lam[k] + step * d[k]
             tau_t[:] = tau
-            value_t = respond(C, lam_t, q, c, lin, lo, up, zw, delta, tau_t, D_t)
+            value_t = respond(C, lam_t, q, c, lin, lo, up, zw, delta, wheels, inv_lever, bound, member, tau_t, D_t,
+                              off_t)
             value_t += lam_t[0] * F[0] + lam_t[1] * F[1] + lam_t[2] * F[2]
             residual_t = wrench_gap(C, F, tau_t, grad_t)
             if value_t >= value + ARMIJO * step * slope:
@@ -293,6 +466,7 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
         lam[:] = lam_t
         tau[:] = tau_t
         D[:] = D_t
+        off[:] = off_t
         grad[:] = grad_t
         value, residual = value_t, residual_t
     if residual <= tol:
@@ -308,11 +482,15 @@ def dual_solve_batch(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray,
     """dual_solve for N independent problems (C: N x m x 3; F: N x 3; q, c, lin, lo, up: N x m), each from a
     cold start, on one core; results into tau (N x m), lam (N x 3), outcome, iterations and residual (N)."""
     certificate = np.empty(3)
+    wheels = np.zeros((0, 2), dtype=np.int64)  # box traction: no circles
+    inv_lever = np.zeros((0, 2))
+    bound = np.zeros(0)
+    member = np.full(C.shape[1], -1, dtype=np.int64)
     for k in range(C.shape[0]):
         for j in range(C.shape[1]):
             tau[k, j] = 0.5 * (lo[k, j] + up[k, j])
-        o, its, r = dual_solve(C[k], F[k], q[k], c[k], lin[k], lo[k], up[k], zw, delta, lam[k], False, tau[k],
-                               max_iterations, rtol, certificate)
+        o, its, r = dual_solve(C[k], F[k], q[k], c[k], lin[k], lo[k], up[k], zw, delta, wheels, inv_lever, bound,
+                               member, lam[k], False, tau[k], max_iterations, rtol, certificate)
         outcome[k] = o
         iterations[k] = its
         residual[k] = r

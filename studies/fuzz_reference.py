@@ -8,13 +8,17 @@ on two versions of the library (before and after a fix):
     python -m studies.fuzz_reference run --start 0 --count 20000 --backends osqp,clarabel,... --out run.jsonl
     python -m studies.fuzz_reference report --reference ref*.jsonl --runs run*.jsonl [--runs-before ...]
 
+`--corpus circle` (reference and run) takes studies/fuzz_circle.py's circle-traction cases instead (run them
+into files of their own: the report tells the corpora apart by the cases' class).
+
 A result counts as
 - a **false optimal**: status "optimal", converged, and H(tau) (the reference's own evaluation) above the
   reference's optimum by more than OBJECTIVE_RTOL |H*| + OBJECTIVE_ATOL, or "optimal" where the reference finds
   the wrench out of reach;
 - a **false saturated**: "saturated" where the reference meets the wrench (informational: a barrier
   criterion saturates a wrench met only on the boundary);
-- **out of limits**: any torque outside [lower, upper] (failed joints: exactly 0);
+- **out of limits**: any torque outside [lower, upper] (failed joints: exactly 0), or under circle traction a
+  contact force beyond its friction circle by more than CIRCLE_ATOL;
 - a **failure**: BackendFailure (TimeLimitReached included) on a case the reference decides; an **escaped**
   exception: anything outside the library's error tree.
 """
@@ -31,24 +35,39 @@ from collections import defaultdict
 import numpy as np
 
 from . import reference as R
+from .fuzz_circle import CIRCLE_CLASSES, make_circle_case
 from .fuzz_classes import CLASSES, Case, make_case
 
 OBJECTIVE_RTOL = 1e-6  # the certificate's tolerance (docs/solvers.md): H(tau) - H* <= 1e-6 |H*| + 1e-9
 OBJECTIVE_ATOL = 1e-9
+CIRCLE_ATOL = 1e-9  # N: a contact force beyond mu N_i by more is out of its limits
 DEFAULT_BACKENDS = "osqp,clarabel,daqp,newton,gpm,qpsolvers:piqp"
 
 
 def step_of(case: Case) -> R.Step:
     """The reference's data for a case: C and the energy coefficients from the robot, the limits with the
-    failed joints at 0."""
+    failed joints at 0; under circle traction also each wheel's circle (mu N_i with the step's loads), and the
+    limits within the circles' box |tau_j| <= mu N_i lever_j (the limits the barrier criteria are taken on)."""
     from allocator import load_robot
 
     robot = load_robot(case.robot)
     lo, up = np.array(case.lower), np.array(case.upper)
     lo[case.failed_joints] = up[case.failed_joints] = 0.0
+    circles: tuple = ()
+    traction = case.robot.get("traction") or {}
+    if traction.get("model") == "circle":
+        N = np.asarray(robot.normal_forces(None, case.wrench, case.steering)[0], dtype=float)
+        wheels = case.robot["wheels"]
+        reach = traction["mu"] * np.repeat(N, 2) * np.ravel([[w["radius"], w["offset"]] for w in wheels])
+        lo, up = np.maximum(lo, -reach), np.minimum(up, reach)
+        circles = tuple((2 * i, 2 * i + 1, w["radius"], w["offset"], traction["mu"] * N[i])
+                        for i, w in enumerate(wheels))
     return R.Step(robot.constraint_matrix(case.steering), np.array(case.wrench), lo, up,
                   np.array(case.joint_velocity), np.asarray(robot.kappa_a, float), np.asarray(robot.kappa_b, float),
-                  case.criterion, case.delta)
+                  case.criterion, case.delta, circles)
+
+
+CORPORA = {"issue26": make_case, "circle": make_circle_case}  # --corpus: the seeded case of each seed
 
 
 def reference_line(case: Case) -> dict:
@@ -114,7 +133,7 @@ def judge(case: Case, step: R.Step, ref: dict, line: dict) -> list[str]:
         return [kind + ("_on_decided" if decided else "_undecided")]
     tau = np.array(line["torques"])
     verdicts = []
-    if np.any(tau < step.lower) or np.any(tau > step.upper):
+    if np.any(tau < step.lower) or np.any(tau > step.upper) or R.circle_excess(step, tau) > CIRCLE_ATOL:
         verdicts.append("out_of_limits")
     if kind == "optimal":
         if not line.get("converged", True):
@@ -143,7 +162,8 @@ def tally(cases: dict, refs: dict, lines: list[dict]) -> tuple[dict, list[dict]]
         seed = line["seed"]
         if seed not in refs:
             continue
-        case = cases.setdefault(seed, make_case(seed))
+        make = make_circle_case if str(refs[seed].get("kind", "")).startswith("circle") else make_case
+        case = cases.setdefault(seed, make(seed))
         if seed not in steps:
             steps[seed] = step_of(case)
         verdicts = judge(case, steps[seed], refs[seed], line)
@@ -167,7 +187,7 @@ def format_table(table: dict, title: str) -> str:
              "|---|---|" + "---:|" * len(COLUMNS)]
     for backend in sorted({b for b, _ in table}):
         total: dict = defaultdict(int)
-        for kind in CLASSES:
+        for kind in CLASSES + CIRCLE_CLASSES:
             row = table.get((backend, kind))
             if row is None:
                 continue
@@ -186,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--start", type=int, default=0)
         p.add_argument("--count", type=int, default=1000)
         p.add_argument("--out", required=True, help="JSON-lines file to write")
+        p.add_argument("--corpus", choices=sorted(CORPORA), default="issue26",
+                       help="issue26: studies/fuzz_classes.py (box traction); circle: studies/fuzz_circle.py")
         if name == "run":
             p.add_argument("--backends", default=DEFAULT_BACKENDS)
             p.add_argument("--time-limit", type=float, default=1.0)
@@ -199,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "reference":
         seeds = range(args.start, args.start + args.count)
-        _write_lines(args.out, (reference_line(make_case(s)) for s in tqdm(seeds, unit="case", mininterval=30)))
+        make = CORPORA[args.corpus]
+        _write_lines(args.out, (reference_line(make(s)) for s in tqdm(seeds, unit="case", mininterval=30)))
         return 0
     if args.command == "run":
         backends = args.backends.split(",")
@@ -207,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def lines():
             for s in tqdm(seeds, unit="case", mininterval=30):
-                case = make_case(s)
+                case = CORPORA[args.corpus](s)
                 for b in backends:
                     yield run_line(case, b, args.time_limit)
         _write_lines(args.out, lines())

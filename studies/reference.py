@@ -14,6 +14,10 @@ interior-point method) and SCS (a first-order splitting method) as the tie-break
 - energy_zone: energy + w feasible_zone, w = 1 (docs/model.md's default);
 - min_norm: sum_j w_j tau^2.
 
+Friction circles (docs/spec.md section 8, circle traction): each given as (rolling joint, steering joint, r, b,
+mu N), the constraint ||(tau_roll / r, tau_steer / b)||_2 <= mu N as one second-order cone (mu N = 0: a lifted
+wheel, whose joints the cone holds at 0); the normal forces are the step's data, as C is.
+
 A joint with lower == upper (a failed motor) is fixed there and leaves the barrier. The wrench is met when
 the closest in-limit wrench misses it by at most WRENCH_ATOL (1 + |F|) (stage 1: a bounded least squares);
 otherwise the reference reports the smallest miss and no optimum (the allocation is saturated). The
@@ -29,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 WRENCH_ATOL = 1e-6  # stage 1: a wrench is reachable when the closest in-limit wrench is this close (x (1 + |F|))
+CIRCLE_ATOL = 1e-7  # an answer beyond a friction circle by more than this (N) is not one
 ZONE_WEIGHT = 1.0  # energy_zone's w (docs/model.md)
 CRITERIA = ("energy", "energy_zone", "feasible_zone", "min_norm")
 
@@ -46,6 +51,21 @@ class Step:
     kappa_b: np.ndarray
     criterion: str
     delta: float = 0.01
+    circles: tuple = ()  # circle traction: (rolling joint, steering joint, r, b, mu N) per wheel
+
+
+def circle_constraints(step: Step, tau) -> list:
+    """The friction circles as cvxpy cones: ||(tau_a / r, tau_b / b)||_2 <= mu N per wheel."""
+    import cvxpy as cp
+
+    return [cp.norm(cp.hstack([tau[int(a)] / float(r), tau[int(b)] / float(off)]), 2) <= float(bound)
+            for a, b, r, off, bound in step.circles]
+
+
+def circle_excess(step: Step, tau: np.ndarray) -> float:
+    """max over the wheels of ||(tau_a / r, tau_b / b)|| - mu N (<= 0 inside every circle; -inf without any)."""
+    return max((float(np.hypot(tau[int(a)] / r, tau[int(b)] / off)) - bound for a, b, r, off, bound in step.circles),
+               default=-math.inf)
 
 
 @dataclass
@@ -133,12 +153,13 @@ def _solve(problem, solver: str) -> bool:
 
 
 def closest_miss(step: Step) -> tuple[float, np.ndarray | None]:
-    """Stage 1: min ||C^T tau - F||_2 over l <= tau <= u (Clarabel, then SCS if it fails)."""
+    """Stage 1: min ||C^T tau - F||_2 over l <= tau <= u and the circles (Clarabel, then SCS if it fails)."""
     import cvxpy as cp
 
     m = step.C.shape[0]
     tau = cp.Variable(m)
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(step.C.T @ tau - step.wrench)), [tau >= step.lower, tau <= step.upper])
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(step.C.T @ tau - step.wrench)),
+                      [tau >= step.lower, tau <= step.upper] + circle_constraints(step, tau))
     for solver in ("CLARABEL", "SCS"):
         if _solve(prob, solver) and tau.value is not None:
             t = np.clip(tau.value, step.lower, step.upper)
@@ -169,13 +190,16 @@ def solve(step: Step, solvers: tuple[str, ...] = ("CLARABEL", "SCS"), tie_break:
         return _unreachable(step, wtol)
     y = cp.Variable(max(Z.shape[1], 1))
     tau = tau_p + (Z @ y if Z.shape[1] else 0 * y[0])
-    prob = cp.Problem(cp.Minimize(_expression(step, tau)), [tau >= step.lower, tau <= step.upper])
+    prob = cp.Problem(cp.Minimize(_expression(step, tau)),
+                      [tau >= step.lower, tau <= step.upper] + circle_constraints(step, tau))
     answers = {}
     for solver in solvers:
         if not _solve(prob, solver) or y.value is None:
             continue
         t = np.clip(tau_p + (Z @ np.asarray(y.value, dtype=float) if Z.shape[1] else 0.0), step.lower, step.upper)
         if float(np.abs(step.C.T @ t - F).max()) > 1e-7 * (1 + float(np.abs(F).max())):
+            continue
+        if circle_excess(step, t) > CIRCLE_ATOL:  # (SCS left 1.4e-4 N beyond a circle at the edge of reach)
             continue
         h = objective(step, t)
         if math.isfinite(h):

@@ -17,7 +17,7 @@ from allocator.interface import make_options, solve_with
 from allocator.trajectory import trajectory_states
 from robotgen import random_case, random_description
 from solvers import dual_kernel as K
-from solvers.dual_ import DualBackend, joint_terms
+from solvers.dual_ import DualBackend, circle_arrays, joint_terms
 
 KAPPA_ZONE = 1.0  # energy_zone's default w (docs/spec.md section 4: a documented default)
 
@@ -178,7 +178,8 @@ def test_the_compiled_kernel_is_the_python_one():
         out = []
         for fn in (K.dual_solve, K.dual_solve.py_func):
             lam, tau, cert = np.zeros(3), 0.5 * (p.lower + p.upper), np.zeros(3)
-            o, _, _ = fn(p.C, p.wrench, q, c, lin, p.lower, p.upper, zw, delta, lam, False, tau, 100, 5e-13, cert)
+            o, _, _ = fn(p.C, p.wrench, q, c, lin, p.lower, p.upper, zw, delta, *circle_arrays(p), lam, False, tau,
+                         100, 5e-13, cert)
             out.append((o, tau))
         assert out[0][0] == out[1][0]
         np.testing.assert_allclose(out[0][1], out[1][1], atol=1e-10)
@@ -198,13 +199,9 @@ def test_a_joint_without_curvature_is_refused_with_a_clear_message():
     assert "strictly convex" in r.message and "answered by" in r.message
 
 
-def test_paper_and_circle_traction_are_refused_by_name():
+def test_paper_is_refused_by_name():
     with pytest.raises(AllocationInputError, match="non-convex"):
         Allocator("paper-4pcw", "paper", "dual")
-    desc = random_description(np.random.default_rng(2), 3)
-    desc["traction"] = {"model": "circle", "mu": 0.8}
-    with pytest.raises(AllocationInputError, match="circle"):
-        Allocator(desc, "energy", "dual")
 
 
 def test_a_barrier_optimum_in_a_sliver_of_the_box_is_found():
