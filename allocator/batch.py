@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import energy as E
 from .criteria import Criterion
 from .errors import AllocationInputError
 from .feasibility import WRENCH_FLOOR, WRENCH_RTOL
@@ -44,6 +45,8 @@ class BatchResult:
     # (N, m) N m: with a transmission, the joint torques G^T tau_m of each row (`torques` are then the motors');
     # None without one (docs/spec.md section 9)
     joint_torques: np.ndarray | None = None
+    # (N, 3) W: each row's exact (delta = 0) power (output, loss, total), Eq. 14, when joint velocities are known
+    power: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.torques.shape[0])
@@ -98,9 +101,11 @@ def wrench_tolerances(C: np.ndarray, F: np.ndarray, lower: np.ndarray, upper: np
 def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.ndarray, iterations: np.ndarray,
                    crit: Criterion, lower: np.ndarray, upper: np.ndarray,
                    step: Callable[[int], AllocationResult], name: str, elapsed: Callable[[], float],
-                   transmission: Transmission | None = None) -> BatchResult:
+                   transmission: Transmission | None = None, velocity_known: bool = False) -> BatchResult:
     """The BatchResult of a batch solve: the states in `solved` as the batch solver left them, every other one
-    by step(k) (the control step path); with a transmission, each row's joint torques G^T tau_m (Eq. G2)."""
+    by step(k) (the control step path); with a transmission, each row's joint torques G^T tau_m (Eq. G2); with
+    joint velocities, each row's exact power (Eq. 14: crit's joint velocities and energy coefficients, the
+    motors' with a transmission)."""
     N, m = tau.shape
     status = np.full(N, "optimal", dtype=object)
     objective = np.empty(N)
@@ -122,8 +127,13 @@ def assemble_batch(C: np.ndarray, F: np.ndarray, tau: np.ndarray, solved: np.nda
             lo[k], up[k] = r.lower, r.upper
     residual = np.abs(residuals(C, F, tau)).max(axis=1)
     joints = None if transmission is None else tau @ transmission.block  # row k: G^T tau_m,k
+    power = None
+    if velocity_known:
+        out = E.output_power(tau, crit.joint_velocity).sum(axis=1)
+        loss = E.loss_power(tau, crit.kappa_a, crit.kappa_b).sum(axis=1)
+        power = np.column_stack([out, loss, out + loss])
     return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lo, up), unallocated,
-                       iterations, lo, up, crit.name, name, elapsed(), joints)
+                       iterations, lo, up, crit.name, name, elapsed(), joints, power)
 
 
 def _on_rows(crit: Criterion, rows: np.ndarray) -> Criterion:

@@ -466,7 +466,7 @@ class Allocator:
                 raise
 
         return assemble_batch(C, F, tau, solved, iterations, crit, lower, upper, step, self.spec.name,
-                              lambda: (time.perf_counter() - t0) * 1e3, gear)
+                              lambda: (time.perf_counter() - t0) * 1e3, gear, qd is not None)
 
     def reset(self) -> None:
         """Forget the warm start and whatever the backend carried over: the next step answers as a fresh

@@ -378,7 +378,8 @@ class BatchItem(_Strict):
 
 class BatchRequest(_Common):
     """POST /v1/allocate/batch: many steps of one robot, solved in order; each step's warm start is the
-    previous step's torques (the first step's is `warm_start`, if given)."""
+    previous step's torques (the first step's is `warm_start`, if given); or, with `independent`, independent
+    states solved together (Allocator.step_batch)."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{
         "robot": "paper-4pcw",
@@ -395,6 +396,11 @@ class BatchRequest(_Common):
         description="the steps, in order (at most PCW_MAX_BATCH)")
     warm_start: Vector | None = Field(None, description="warm start of the first item (N m): m = 2n values, two "
                                       "per wheel of the robot." + ROBOT_LENGTH)
+    independent: bool = Field(False, strict=True, description="true: the items are independent states (docs/spec.md "
+                              "section 9): none is warm-started from another (so `warm_start` must be absent), each "
+                              "result is what /v1/allocate gives that item alone, and a backend with a batch solver "
+                              "(dual) solves them together by Allocator.step_batch (docs/api.md says which fields its "
+                              "results carry); false (default): in order, each warm-started from the one before")
 
 
 # --- the stream (WebSocket /v1/stream, docs/spec.md section 8) ----------------------------------------------

@@ -24,6 +24,7 @@ from allocator import (
     AllocationResult,
     Allocator,
     BackendFailure,
+    BatchResult,
     Robot,
     TimeLimitReached,
     installed_backends,
@@ -289,6 +290,109 @@ def _check_time(total_ms: float, settings: Settings, backend: str, k: int, count
                              f"(PCW_SOLVE_TIME_LIMIT)", backend=backend, item=None if count == 1 else k)
 
 
+def batch_arrays(req: BatchRequest) -> tuple[list, list, list | None, list | None] | None:
+    """(steering, wrench, joint_velocity, twist) of independent items as step_batch takes them, or None when
+    the items do not fit its arrays: mixed kinds of velocity (some joint velocities, some twists, some neither),
+    an acceleration (circle traction's load transfer), or a limits override (step_batch takes the robot's)."""
+    states = [it.state for it in req.items]
+    if req.limits is not None or any(st.acceleration is not None for st in states):
+        return None
+    kinds = {(st.joint_velocity is not None, st.twist is not None) for st in states}
+    if len(kinds) != 1:
+        return None
+    with_qd, with_twist = kinds.pop()
+    return ([st.steering for st in states], [it.wrench for it in req.items],
+            [st.joint_velocity for st in states] if with_qd else None,
+            [st.twist for st in states] if with_twist else None)
+
+
+def batch_row_response(batch: BatchResult, k: int, labels: dict) -> dict:
+    """Row k of a BatchResult as a /v1/allocate response (the fields of `to_response` a batch row has, in the
+    model's order; the optimality measure and certificate are not computed for batch rows, docs/api.md)."""
+    objective = _finite(batch.objective[k])
+    d: dict = {"torques": batch.torques[k].tolist()}
+    if batch.joint_torques is not None:
+        d["joint_torques"] = batch.joint_torques[k].tolist()
+    status = str(batch.status[k])
+    d["status"] = status
+    if status == "saturated":
+        d["unallocated_wrench"] = batch.unallocated_wrench[k].tolist()
+    d["objective"] = objective
+    d["criterion"] = batch.criterion
+    d["backend"] = batch.backend
+    d["iterations"] = None if batch.iterations[k] < 0 else int(batch.iterations[k])
+    d["solve_time_ms"] = batch.solve_time_ms / len(batch)
+    d["wrench_residual"] = float(batch.wrench_residual[k])
+    if batch.power is not None:
+        out, loss, total = (float(v) for v in batch.power[k])
+        d["power"] = {"output": out, "loss": loss, "total": total}
+    d["converged"] = True
+    d["certified"] = False
+    d["limits"] = {"lower": batch.lower[k].tolist(), "upper": batch.upper[k].tolist()}
+    d["joint_saturation"] = batch.joint_saturation[k].tolist()
+    d.update(labels)
+    if objective is None:
+        d["message"] = (f"objective is {batch.objective[k]} (not finite): the torques touch a limit, where the "
+                        f"{batch.criterion} barrier is infinite")
+    return d
+
+
+def _check_items(alloc: Allocator, req: BatchRequest, limits: tuple | None) -> None:
+    """Each item's problem built (and so validated) in turn: the first bad one raises the 422 naming it
+    (`items[3].state.steering`), as Allocator.step_many does."""
+    for k, it in enumerate(req.items):
+        try:
+            alloc.problem(it.state.steering, it.wrench, it.state.joint_velocity, twist=it.state.twist,
+                          limits=limits, acceleration=it.state.acceleration)
+        except AllocationInputError as e:
+            raise service_error(AllocationInputError(f"items[{k}].{e.field}", e.message)) from None
+
+
+def _allocate_independent(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, settings: Settings,
+                          budget_s: float) -> dict:
+    """Independent items (`independent: true`): by Allocator.step_batch where the backend has a batch solver,
+    the robot has box traction and the items fit its arrays (batch_arrays); otherwise item by item, each from
+    a fresh start (the Allocator reset before each), with what is left of the budget. Either way each result is
+    the one /v1/allocate gives the item alone."""
+    if req.warm_start is not None:
+        raise InputError("warm_start", "must be absent with independent items: no item starts from another's "
+                         "torques")
+    backend = backend_of(req, settings)
+    count = len(req.items)
+    with borrowed(req, cache, pool, settings) as alloc:
+        arrays = batch_arrays(req)
+        if arrays is not None and alloc.solves_batches and alloc.robot.traction_model == "box":
+            steering, wrench, qd, twist = arrays
+            try:
+                batch = alloc.step_batch(steering, wrench, qd, twist=twist)
+            except AllocationInputError as e:  # the item at fault, named as the chained path names it
+                _check_items(alloc, req, None)
+                raise service_error(e) from None
+            except BackendFailure as e:
+                raise service_error(e, backend=backend, item=getattr(e, "item", None)) from None
+            _check_time(batch.solve_time_ms, settings, backend, count - 1, count)
+            labels = {k: list(v) for k, v in (("joint_names", alloc.robot.joint_names),
+                                              ("warnings", alloc.robot.warnings)) if v}
+            out = [batch_row_response(batch, k, labels) for k in range(count)]
+            return {"results": out, "solve_time_ms": batch.solve_time_ms}
+        limits = _limits(req)
+        total = 0.0
+        out = []
+        _check_items(alloc, req, limits)  # every item validated first, as the chained path does
+        for k, it in enumerate(req.items):
+            alloc.reset()
+            left = max(budget_s - total / 1e3, 1e-9)
+            try:
+                r = alloc.step(it.state.steering, it.wrench, it.state.joint_velocity, twist=it.state.twist,
+                               limits=limits, time_limit=left, acceleration=it.state.acceleration)
+            except (AllocationInputError, BackendFailure) as e:
+                raise service_error(e, backend=backend, item=k) from None
+            total += r.solve_time_ms
+            _check_time(total, settings, backend, k, count)
+            out.append(to_response(r, r.lower.tolist(), r.upper.tolist()))
+    return {"results": out, "solve_time_ms": total}
+
+
 def _state_args(state: State) -> dict:
     return {"joint_velocity": state.joint_velocity, "twist": state.twist}
 
@@ -333,6 +437,8 @@ def allocate_batch(req: BatchRequest, cache: RobotCache, pool: AllocatorPool, se
     budget_s = backend_budget(settings.solve_time_limit if time_left is None else time_left)
     if len(req.items) > settings.max_batch:
         raise InputError("items", f"at most {settings.max_batch} items per batch, got {len(req.items)}")
+    if req.independent:
+        return _allocate_independent(req, cache, pool, settings, budget_s)
     count = len(req.items)
     total = [0.0]
 

@@ -114,6 +114,8 @@ async def allocate(request: Request, req: AllocateRequest = Body(openapi_example
 async def allocate_batch(request: Request, req: BatchRequest) -> Response:
     """Items are solved in order; each item's warm start is the previous item's torques. The result is what
     the same items posted one by one to /v1/allocate, each with the previous torques as `warm_start`, give.
+    With `independent: true` the items are independent states: each result is what /v1/allocate gives the
+    item alone, solved together by Allocator.step_batch where the backend has a batch solver (docs/api.md).
     Every item is validated before any is solved."""
     return _json(await _allocate_batch(request.app.state, req, arrival(request)))
 

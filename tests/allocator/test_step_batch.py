@@ -89,3 +89,22 @@ def test_bad_batches_are_refused_naming_the_entry(args, field):
     with pytest.raises(AllocationInputError) as e:
         Allocator("paper-4pcw", "energy", "dual").step_batch(*args)
     assert e.value.field == field
+
+
+@pytest.mark.parametrize("backend", ["dual", "osqp"])
+def test_each_rows_power_is_eq_14_at_its_torques(backend):
+    """BatchResult.power (output, loss, total) per row: Eq. 14 written here from docs/spec.md section 3
+    (sum [tau qd]+, sum kappa_a |tau| + kappa_b tau^2) at the row's torques, and the power `step` reports for
+    that state; None without joint velocities."""
+    robot = load_robot("paper-4pcw")
+    phi, F, qd = _states(robot, 12, seed=5)
+    b = Allocator(robot, "energy", backend).step_batch(phi, F, qd)
+    assert b.power is not None and b.power.shape == (12, 3)
+    for k in range(12):
+        tau = b.torques[k]
+        out = np.maximum(tau * qd[k], 0.0).sum()
+        loss = (robot.kappa_a * np.abs(tau) + robot.kappa_b * tau ** 2).sum()
+        np.testing.assert_allclose(b.power[k], [out, loss, out + loss], rtol=1e-12, atol=1e-12)
+        r = Allocator(robot, "energy", backend).step(phi[k], F[k], qd[k])
+        np.testing.assert_allclose(b.power[k], [r.power.output, r.power.loss, r.power.total], rtol=1e-6, atol=1e-6)
+    assert Allocator(robot, "energy", backend).step_batch(phi, F).power is None
