@@ -1,13 +1,12 @@
 """The dual method's kernels: every separable criterion under C^T tau = F and per-joint boxes, through its
 three-unknown dual (docs/solvers.md, "The dual method", has the derivation and the convergence argument).
 
-Each joint's term is h_j(tau) = q_j tau^2 + c_j A_delta(tau) + lin_j tau + zw / ((u_j - tau)(tau - l_j)) (the
-last term only when zw > 0), which covers min_norm (q = w), the energy (q = kappa_b, c = kappa_a + |qd|/2,
-lin = qd/2: solvers.qp.energy_coefficients' split), feasible_zone (zw = 1) and energy_zone. For a multiplier
-lambda in R^3 with y = C lambda, tau_j(y_j) = argmin over [l_j, u_j] of h_j(tau) - y_j tau: closed form for the
-box criteria, a safeguarded one-dimensional Newton root of h_j'(tau) = y_j for the barriers. The dual function
-g(lambda) = sum_j [h_j(tau_j) - y_j tau_j] + lambda^T F is concave with gradient F - C^T tau(lambda); it is
-maximised by a regularised semismooth Newton method with an Armijo line search.
+Each joint's term is h_j(tau) = q_j tau^2 + c_j s_delta(tau) + lin_j tau + zw / ((u_j - tau)(tau - l_j)), the
+separable form of the convex criteria (allocator/separable.py, whose per-joint functions these kernels call). For a
+multiplier lambda in R^3 with y = C lambda, tau_j(y_j) = argmin over [l_j, u_j] of h_j(tau) - y_j tau: closed form
+for the box criteria, a safeguarded one-dimensional Newton root of h_j'(tau) = y_j for the barriers. The dual
+function g(lambda) = sum_j [h_j(tau_j) - y_j tau_j] + lambda^T F is concave with gradient F - C^T tau(lambda); it
+is maximised by a regularised semismooth Newton method with an Armijo line search.
 
 Friction circles (traction.model = "circle"): a wheel's two joints (a, b) also share its circle
 ||(s_a tau_a, s_b tau_b)|| <= beta (s = 1 / lever, beta = mu N); their response is the minimiser over box and
@@ -24,6 +23,7 @@ import math
 
 import numpy as np
 
+from allocator.separable import joint_slope, joint_value, zone
 from solvers.compiled import kernel
 
 # the outcome of dual_solve, defined once
@@ -41,46 +41,11 @@ ROOT_ITERATIONS = 200  # cap of a barrier joint's safeguarded Newton (bisection 
 CIRCLE_RTOL = 1e-15  # a wheel's secular equation: | ||f|| - beta | <= CIRCLE_RTOL beta, or the bracket that narrow
 CIRCLE_ITERATIONS = 200  # its cap (each step at least a bisection of the bracket)
 CIRCLE_GROWTH_STEPS = 200  # x4 each: the bracket's upper end where 0 is outside a joint's box
-
-
-@kernel
-def envelope(t: float, delta: float) -> tuple[float, float, float]:
-    """A_delta(t) (the Moreau envelope of |.|, |.| at delta = 0) and its first and second derivatives."""
-    a = abs(t)
-    sign = 1.0 if t > 0.0 else (-1.0 if t < 0.0 else 0.0)
-    if delta <= 0.0:
-        return a, sign, 0.0
-    if a <= delta:
-        return t * t / (2.0 * delta), t / delta, 1.0 / delta
-    return a - 0.5 * delta, sign, 0.0
-
-
-@kernel
-def zone(t: float, lo: float, up: float) -> tuple[float, float, float]:
-    """1/g (Eq. 37's term) with g = (u - t)(t - l), and its first and second derivatives (inside the box)."""
-    g = (up - t) * (t - lo)
-    g1 = up + lo - 2.0 * t
-    return 1.0 / g, -g1 / (g * g), (2.0 * g1 * g1 + 2.0 * g) / (g * g * g)
-
-
-@kernel
-def joint_value(t: float, q: float, c: float, lin: float, lo: float, up: float, zw: float, delta: float) -> float:
-    """h_j(t)."""
-    h = q * t * t + lin * t
-    if c != 0.0:
-        h += c * envelope(t, delta)[0]
-    if zw > 0.0:
-        h += zw * zone(t, lo, up)[0]
-    return h
-
-
-@kernel
-def joint_slope(t: float, q: float, c: float, lin: float, lo: float, up: float, zw: float,
-                delta: float) -> tuple[float, float]:
-    """h_j'(t) and h_j''(t) of a barrier joint, strictly inside its box (away from the kink at delta = 0)."""
-    _, a1, a2 = envelope(t, delta)
-    _, z1, z2 = zone(t, lo, up)
-    return 2.0 * q * t + c * a1 + lin + zw * z1, 2.0 * q + c * a2 + zw * z2
+# box traction's circle arguments (wheels, inv_lever, bound, member): no circles (compiled as constants)
+NO_WHEELS = np.zeros((0, 2), dtype=np.int64)
+NO_LEVERS = np.zeros((0, 2))
+NO_BOUNDS = np.zeros(0)
+NO_MEMBERS = np.zeros(0, dtype=np.int64)
 
 
 @kernel
@@ -269,11 +234,13 @@ def respond(C: np.ndarray, lam: np.ndarray, q: np.ndarray, c: np.ndarray, lin: n
             member: np.ndarray, tau: np.ndarray, D: np.ndarray, off: np.ndarray) -> float:
     """tau(lambda) and d tau / d y into tau (read first as the barrier joints' guesses), D (its diagonal) and off
     (each wheel's off-diagonal entry); returns sum_j [h_j(tau_j) - y_j tau_j], the dual function without
-    lambda^T F. Joints with member[j] < 0 have their box alone; wheels[k] = (a, b) share circle k,
+    lambda^T F. Joints with member[j] < 0 (or every joint, when member is empty) have their box alone;
+    wheels[k] = (a, b) share circle k,
     ||(inv_lever[k, 0] tau_a, inv_lever[k, 1] tau_b)|| <= bound[k]."""
     value = 0.0
+    boxed = member.shape[0] == 0
     for j in range(C.shape[0]):
-        if member[j] >= 0:
+        if not boxed and member[j] >= 0:
             continue
         y = price(C, lam, j)
         t, d = joint_response(y, q[j], c[j], lin[j], lo[j], up[j], zw, delta, tau[j])
@@ -313,9 +280,10 @@ def farkas_excess(C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray, 
     fv = F[0] * v[0] + F[1] * v[1] + F[2] * v[2]
     support = 0.0
     size = abs(fv)
+    boxed = member.shape[0] == 0
     for j in range(C.shape[0]):
         y = price(C, v, j)
-        if member[j] < 0:
+        if boxed or member[j] < 0:
             support += up[j] * y if y > 0.0 else lo[j] * y
         size += abs(y) * max(abs(lo[j]), abs(up[j]))
     for k in range(wheels.shape[0]):
@@ -392,8 +360,8 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
                member: np.ndarray, lam: np.ndarray, warm: bool, tau: np.ndarray, max_iterations: int, rtol: float,
                certificate: np.ndarray) -> tuple[int, int, float]:
     """Maximise the dual g(lambda) from lam (warm) or from one Newton step of the all-free model (cold), until
-    max |F - C^T tau| <= rtol (1 + max |F|). wheels, inv_lever, bound, member: the friction circles (respond; no
-    rows and member = -1 for box traction).
+    max |F - C^T tau| <= rtol (1 + max |F|). wheels, inv_lever, bound, member: the friction circles (respond; for
+    box traction NO_WHEELS, NO_LEVERS, NO_BOUNDS, NO_MEMBERS).
 
     lam (3) and tau (m; read as the barrier joints' guesses) are overwritten with the last iterate; certificate
     (3) receives the Farkas direction (max |v_k| = 1) when the outcome is INFEASIBLE. Returns (outcome, iterations,
@@ -472,25 +440,3 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     if residual <= tol:
         return OPTIMAL, max_iterations + first, residual
     return NOT_CONVERGED, max_iterations + first, residual
-
-
-@kernel
-def dual_solve_batch(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray,
-                     lo: np.ndarray, up: np.ndarray, zw: float, delta: float, max_iterations: int, rtol: float,
-                     tau: np.ndarray, lam: np.ndarray, outcome: np.ndarray, iterations: np.ndarray,
-                     residual: np.ndarray) -> None:
-    """dual_solve for N independent problems (C: N x m x 3; F: N x 3; q, c, lin, lo, up: N x m), each from a
-    cold start, on one core; results into tau (N x m), lam (N x 3), outcome, iterations and residual (N)."""
-    certificate = np.empty(3)
-    wheels = np.zeros((0, 2), dtype=np.int64)  # box traction: no circles
-    inv_lever = np.zeros((0, 2))
-    bound = np.zeros(0)
-    member = np.full(C.shape[1], -1, dtype=np.int64)
-    for k in range(C.shape[0]):
-        for j in range(C.shape[1]):
-            tau[k, j] = 0.5 * (lo[k, j] + up[k, j])
-        o, its, r = dual_solve(C[k], F[k], q[k], c[k], lin[k], lo[k], up[k], zw, delta, wheels, inv_lever, bound,
-                               member, lam[k], False, tau[k], max_iterations, rtol, certificate)
-        outcome[k] = o
-        iterations[k] = its
-        residual[k] = r
