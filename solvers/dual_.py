@@ -101,8 +101,8 @@ class DualBackend:
                             "strictly convex (kappa_b = 0 and, at delta = 0 or with kappa_a = qd = 0, no "
                             "curvature): the dual method needs one; use daqp, osqp or clarabel")
         wheels, inv_lever, bound, member = circle_arrays(problem)
-        tight = circles_without_room(problem.lower, problem.upper, wheels, inv_lever, bound) if len(bound) else ()
-        if len(tight):
+        tight = circles_without_room(problem.lower, problem.upper, wheels, inv_lever, bound)
+        if tight.size:
             return Solution(None, "failed", message=f"{self.name}: the circle of contact wheel {int(tight[0])} leaves "
                             "its joints' limits no point strictly inside it; use clarabel")
         key = (problem.structure_key, crit.name)
