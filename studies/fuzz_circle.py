@@ -1,5 +1,6 @@
 """The fuzz corpus under circle traction (issue 29: the dual backend's friction circles), as seeded plain data in
-the form of studies/fuzz_classes.Case, for studies/fuzz_reference.py (`--corpus circle`) and the tests.
+the form of studies/fuzz_classes.Case, for studies/fuzz_reference.py (its corpus
+`circle`) and the tests.
 
 Each case is a random 3-8 caster robot with `traction = {"model": "circle", "mu": ...}` and explicit limits, so
 that the circles bind (mu from 0.05 to 1.2). Classes (seed % 5):
