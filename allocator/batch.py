@@ -15,9 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import energy as E
 from .errors import AllocationInputError
 from .problem import AllocationResult, joint_saturation
 from .robot import Robot
+from .transmission import Transmission
 from .validation import MAX_MAGNITUDE
 
 
@@ -37,6 +39,11 @@ class BatchResult:
     criterion: str
     backend: str
     solve_time_ms: float  # the whole batch
+    # (N, m) N m: with a transmission, the joint torques G^T tau_m of each row (`torques` are then the motors');
+    # None without one (docs/spec.md section 9)
+    joint_torques: np.ndarray | None = None
+    # (N, 3) W: each row's exact (delta = 0) power (output, loss, total), Eq. 14, when joint velocities are known
+    power: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.torques.shape[0])
@@ -84,9 +91,13 @@ def residuals(C: np.ndarray, F: np.ndarray, tau: np.ndarray) -> np.ndarray:
 def assemble_batch(C: np.ndarray, F: np.ndarray, solved: np.ndarray, tau: np.ndarray, lower: np.ndarray,
                    upper: np.ndarray, objective: np.ndarray, iterations: np.ndarray,
                    step: Callable[[int], AllocationResult], criterion: str, name: str,
-                   elapsed: Callable[[], float]) -> BatchResult:
+                   elapsed: Callable[[], float], transmission: Transmission | None = None,
+                   motor_velocity: np.ndarray | None = None,
+                   kappa: tuple[np.ndarray, np.ndarray] | None = None) -> BatchResult:
     """The BatchResult of a batch: the states in `solved` as the compiled control step left them (tau, lower,
-    upper, objective, iterations), every other one by step(k) (the Python control step path)."""
+    upper, objective, iterations), every other one by step(k) (the Python control step path). With a
+    transmission, each row's joint torques G^T tau_m (Eq. G2); with the motors' velocities (N, m) and energy
+    coefficients kappa = (kappa_a, kappa_b), each row's exact power (Eq. 14)."""
     N = tau.shape[0]
     status = np.full(N, "optimal", dtype=object)
     unallocated = np.zeros((N, 3))
@@ -101,5 +112,11 @@ def assemble_batch(C: np.ndarray, F: np.ndarray, solved: np.ndarray, tau: np.nda
         if r.lower is not None and r.upper is not None:
             lower[k], upper[k] = r.lower, r.upper
     residual = np.abs(residuals(C, F, tau)).max(axis=1)
+    joints = None if transmission is None else tau @ transmission.block  # row k: G^T tau_m,k
+    power = None
+    if motor_velocity is not None and kappa is not None:
+        out = E.output_power(tau, motor_velocity).sum(axis=1)
+        loss = E.loss_power(tau, kappa[0], kappa[1]).sum(axis=1)
+        power = np.column_stack([out, loss, out + loss])
     return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lower, upper), unallocated,
-                       iterations, lower, upper, criterion, name, elapsed())
+                       iterations, lower, upper, criterion, name, elapsed(), joints, power)

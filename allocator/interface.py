@@ -248,9 +248,9 @@ def _run_once(backend: Backend, name: str, problem: AllocationProblem, none_fixe
 
 
 def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> tuple[AllocationProblem, str]:
-    """The problem as this backend solves the friction circles: "cone" backends (second-order cones) and
-    "interior" backends (gpm, newton: solvers.circles) exactly ("circle"), "polygon" backends with the
-    inscribed options.polygon_sides-gon ("polygon"); others cannot."""
+    """The problem as this backend solves the friction circles: "cone" backends (second-order cones),
+    "interior" backends (gpm, newton: solvers.circles) and "projection" (dual) exactly ("circle"), "polygon"
+    backends with the inscribed options.polygon_sides-gon ("polygon"); others cannot."""
     kind = getattr(backend, "circle", "")
     contact = problem.contact
     if kind == "polygon" and contact is not None:
@@ -264,7 +264,7 @@ def _with_traction(backend: Backend, name: str, problem: AllocationProblem) -> t
                                f"circles); backends that can: {circle_backends()}")
 
 
-EXACT_CIRCLE_KINDS = ("cone", "interior")  # backend.circle values that solve the circles exactly
+EXACT_CIRCLE_KINDS = ("cone", "interior", "projection")  # backend.circle values that solve the circles exactly
 
 
 def circle_backends() -> list[str]:
@@ -449,7 +449,8 @@ class Allocator:
         """N independent states at once (docs/spec.md section 9): steering (N, n), wrench (N, 3), joint_velocity (N, m)
         or twist (N, 3). No state is warm-started from another (nor from the previous step); each answer is the
         one `step` gives that state. A backend with a batch solver (dual) solves the states it can take whole in
-        one compiled loop (allocator/batch.py); the others go through `step`'s path one by one."""
+        one compiled loop (allocator/batch.py); the others go through `step`'s path one by one. With a transmission
+        `torques` are the motor torques and `joint_torques` each row's G^T tau_m, as `step`'s."""
         t0 = time.perf_counter()
         robot = self.robot
         C, F, phi, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
@@ -472,8 +473,12 @@ class Allocator:
                 e.item = k
                 raise
 
+        gear = robot.transmission
+        motor_qd = None if qd is None or gear is None else qd @ gear.block.T  # q_dot_m = G q_dot per row
+        crit = self._criterion
         return assemble_batch(C, F, solved, tau, lower, upper, objective, iterations, step, self.info.name,
-                              self.spec.name, lambda: (time.perf_counter() - t0) * 1e3)
+                              self.spec.name, lambda: (time.perf_counter() - t0) * 1e3, gear,
+                              qd if motor_qd is None else motor_qd, (crit.kappa_a, crit.kappa_b))
 
     def reset(self) -> None:
         """Forget the warm start and whatever the backend carried over: the next step answers as a fresh

@@ -100,13 +100,14 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
         tau[j] = min(max(tau[j], lo[j]), up[j]) if guessed else 0.5 * (lo[j] + up[j])
     certificate = np.empty(3)
     cap = int(params[MAX_ITERATIONS])
-    outcome, its, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, lam, warm, tau, cap,
-                                          RESIDUAL_RTOL, certificate)
+    outcome, its, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS, K.NO_BOUNDS,
+                                          K.NO_MEMBERS, lam, warm, tau, cap, RESIDUAL_RTOL, certificate)
     if warm and (outcome == K.NOT_CONVERGED or outcome == K.STALLED):  # as solvers.dual_: once more, cold
         for j in range(m):
             tau[j] = 0.5 * (lo[j] + up[j])
-        outcome, more, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, lam, False, tau, cap,
-                                               RESIDUAL_RTOL, certificate)
+        outcome, more, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS,
+                                               K.NO_BOUNDS, K.NO_MEMBERS, lam, False, tau, cap, RESIDUAL_RTOL,
+                                               certificate)
         its += more
     out[ITERATIONS] = its
     out[OUTCOME] = outcome

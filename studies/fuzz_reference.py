@@ -10,7 +10,8 @@ A result counts as
   of H but on nearly rank-deficient statics), or "optimal" where the reference finds the wrench out of reach;
 - a **false saturated**: "saturated" where the reference meets the wrench (informational: a barrier
   criterion saturates a wrench met only on the boundary);
-- **out of limits**: any torque outside [lower, upper] (failed joints: exactly 0);
+- **out of limits**: any torque outside [lower, upper] (failed joints: exactly 0), or under circle traction a
+  contact force beyond its friction circle by more than CIRCLE_ATOL;
 - a **failure**: BackendFailure (TimeLimitReached included) on a case the reference decides; an **escaped**
   exception: anything outside the library's error tree.
 
@@ -27,15 +28,18 @@ from collections import defaultdict
 import numpy as np
 
 from . import reference as R
+from .fuzz_circle import CIRCLE_CLASSES, make_circle_case
 from .fuzz_classes import CLASSES, Case, make_case
 from .fuzz_targeted import TARGETED, barrier_nearly_failed_case, failed_220_case
 
 OBJECTIVE_RTOL = 1e-6  # the certificate's tolerance (docs/solvers.md): H(tau) - H* <= 1e-6 |H*| + 1e-9
 OBJECTIVE_ATOL = 1e-9
+CIRCLE_ATOL = 1e-9  # N: a contact force beyond mu N_i by more is out of its limits
 DEFAULT_BACKENDS = "osqp,clarabel,daqp,newton,gpm,qpsolvers:piqp"
 # corpus name -> case maker (seed -> Case); the classes' rows first, then the targeted corpora's
-CORPORA = {"classes": make_case, "failed_220": failed_220_case, "barrier_nearly_failed": barrier_nearly_failed_case}
-KINDS = CLASSES + TARGETED
+CORPORA = {"classes": make_case, "failed_220": failed_220_case, "barrier_nearly_failed": barrier_nearly_failed_case,
+           "circle": make_circle_case}
+KINDS = CLASSES + TARGETED + CIRCLE_CLASSES
 
 
 def case_of(corpus: str, seed: int) -> Case:
@@ -49,15 +53,25 @@ def key_of(line: dict) -> tuple[str, int]:
 
 def step_of(case: Case) -> R.Step:
     """The reference's data for a case: C and the energy coefficients from the robot, the limits with the
-    failed joints at 0."""
+    failed joints at 0; under circle traction also each wheel's circle (mu N_i with the step's loads), and the
+    limits within the circles' box |tau_j| <= mu N_i lever_j (the limits the barrier criteria are taken on)."""
     from allocator import load_robot
 
     robot = load_robot(case.robot)
     lo, up = np.array(case.lower), np.array(case.upper)
     lo[case.failed_joints] = up[case.failed_joints] = 0.0
+    circles: tuple = ()
+    traction = case.robot.get("traction") or {}
+    if traction.get("model") == "circle":
+        N = np.asarray(robot.normal_forces(None, case.wrench, case.steering)[0], dtype=float)
+        wheels = case.robot["wheels"]
+        reach = traction["mu"] * np.repeat(N, 2) * np.ravel([[w["radius"], w["offset"]] for w in wheels])
+        lo, up = np.maximum(lo, -reach), np.minimum(up, reach)
+        circles = tuple((2 * i, 2 * i + 1, w["radius"], w["offset"], traction["mu"] * N[i])
+                        for i, w in enumerate(wheels))
     return R.Step(robot.constraint_matrix(case.steering), np.array(case.wrench), lo, up,
                   np.array(case.joint_velocity), np.asarray(robot.kappa_a, float), np.asarray(robot.kappa_b, float),
-                  case.criterion, case.delta)
+                  case.criterion, case.delta, circles)
 
 
 def reference_line(case: Case, corpus: str = "classes") -> dict:
@@ -122,7 +136,7 @@ def judge(case: Case, step: R.Step, ref: dict, line: dict) -> list[str]:
         return [kind + ("_on_decided" if decided else "_undecided")]
     tau = np.array(line["torques"])
     verdicts = []
-    if np.any(tau < step.lower) or np.any(tau > step.upper):
+    if np.any(tau < step.lower) or np.any(tau > step.upper) or R.circle_excess(step, tau) > CIRCLE_ATOL:
         verdicts.append("out_of_limits")
     if kind == "optimal":
         if not line.get("converged", True):
