@@ -23,15 +23,16 @@ def test_run_resumes_and_reports(tmp_path, capsys):
     assert pcw_main(argv) == 0
     refs, runs = _lines(out / "reference.jsonl"), _lines(out / "run.jsonl")
     keys = {key_of(r) for r in refs}
-    assert keys == {("classes", 0), ("classes", 1), ("classes", 2), ("failed_220", 0), ("barrier_nearly_failed", 0)}
+    assert keys == {("classes", 0), ("classes", 1), ("classes", 2), ("failed_220", 0), ("barrier_nearly_failed", 0),
+                    ("circle", 0)}
     assert sorted((key_of(x), x["backend"]) for x in runs) == sorted((k, b) for k in keys
                                                                      for b in ("daqp", "clarabel"))
     report = (out / "report.md").read_text()
-    assert "Cases compared: 5" in report and "| daqp | failed_220 |" in report
+    assert "Cases compared: 6" in report and "| daqp | failed_220 |" in report
     assert json.loads((out / "bad.json").read_text()) == {"after": []}
     capsys.readouterr()
     assert pcw_main(argv) == 0  # again: everything is there, nothing is run twice
-    assert "5 cases already done" in capsys.readouterr().err
+    assert "6 cases already done" in capsys.readouterr().err
     assert len(_lines(out / "run.jsonl")) == len(runs) and len(_lines(out / "reference.jsonl")) == len(refs)
     # a before run of the same corpus: before -> after in the summary table
     assert pcw_main(["fuzz-reference", "--report-only", "--out", str(out), "--before", str(out)]) == 0
