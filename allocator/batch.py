@@ -44,6 +44,10 @@ class BatchResult:
     joint_torques: np.ndarray | None = None
     # (N, 3) W: each row's exact (delta = 0) power (output, loss, total), Eq. 14, when joint velocities are known
     power: np.ndarray | None = None
+    # (N,) bool: the row is "optimal" and its certificate holds (allocator/certificate.py), as
+    # AllocationResult.certified; (N,) the certificate's bound on H(tau) - H* (nan where not certified)
+    certified: np.ndarray | None = None
+    optimality_gap: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.torques.shape[0])
@@ -89,20 +93,23 @@ def residuals(C: np.ndarray, F: np.ndarray, tau: np.ndarray) -> np.ndarray:
 
 
 def assemble_batch(C: np.ndarray, F: np.ndarray, solved: np.ndarray, tau: np.ndarray, lower: np.ndarray,
-                   upper: np.ndarray, objective: np.ndarray, iterations: np.ndarray,
+                   upper: np.ndarray, objective: np.ndarray, iterations: np.ndarray, gap: np.ndarray,
                    step: Callable[[int], AllocationResult], criterion: str, name: str,
                    elapsed: Callable[[], float], transmission: Transmission | None = None,
                    motor_velocity: np.ndarray | None = None,
                    kappa: tuple[np.ndarray, np.ndarray] | None = None) -> BatchResult:
     """The BatchResult of a batch: the states in `solved` as the compiled control step left them (tau, lower,
-    upper, objective, iterations), every other one by step(k) (the Python control step path). With a
+    upper, objective, iterations, certificate gap: each of them certified), every other one by step(k) (the Python control step path). With a
     transmission, each row's joint torques G^T tau_m (Eq. G2); with the motors' velocities (N, m) and energy
     coefficients kappa = (kappa_a, kappa_b), each row's exact power (Eq. 14)."""
     N = tau.shape[0]
     status = np.full(N, "optimal", dtype=object)
     unallocated = np.zeros((N, 3))
+    certified = solved.copy()
+    gap = np.where(solved, gap, np.nan)
     for k in np.flatnonzero(~solved):
         r = step(int(k))
+        certified[k], gap[k] = r.certified, r.optimality_gap
         tau[k] = r.torques
         status[k] = r.status
         objective[k] = r.objective
@@ -119,4 +126,4 @@ def assemble_batch(C: np.ndarray, F: np.ndarray, solved: np.ndarray, tau: np.nda
         loss = E.loss_power(tau, kappa[0], kappa[1]).sum(axis=1)
         power = np.column_stack([out, loss, out + loss])
     return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lower, upper), unallocated,
-                       iterations, lower, upper, criterion, name, elapsed(), joints, power)
+                       iterations, lower, upper, criterion, name, elapsed(), joints, power, certified, gap)

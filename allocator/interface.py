@@ -458,11 +458,12 @@ class Allocator:
             C = robot.transmission.block @ C
         compiled = self._compiled
         if compiled is not None:
-            solved, tau, lower, upper, objective, iterations = compiled.steps(phi, F, qd)
+            solved, tau, lower, upper, objective, iterations, gap = compiled.steps(phi, F, qd)
         else:
             N, m = F.shape[0], robot.m
             solved, tau, objective = np.zeros(N, dtype=bool), np.zeros((N, m)), np.zeros(N)
             lower, upper, iterations = np.zeros((N, m)), np.zeros((N, m)), np.full(N, -1)
+            gap = np.full(N, np.nan)
 
         def step(k: int) -> AllocationResult:
             try:
@@ -476,7 +477,7 @@ class Allocator:
         gear = robot.transmission
         motor_qd = None if qd is None or gear is None else qd @ gear.block.T  # q_dot_m = G q_dot per row
         crit = self._criterion
-        return assemble_batch(C, F, solved, tau, lower, upper, objective, iterations, step, self.info.name,
+        return assemble_batch(C, F, solved, tau, lower, upper, objective, iterations, gap, step, self.info.name,
                               self.spec.name, lambda: (time.perf_counter() - t0) * 1e3, gear,
                               qd if motor_qd is None else motor_qd, (crit.kappa_a, crit.kappa_b))
 

@@ -308,7 +308,7 @@ def batch_arrays(req: BatchRequest) -> tuple[list, list, list | None, list | Non
 
 def batch_row_response(batch: BatchResult, k: int, labels: dict) -> dict:
     """Row k of a BatchResult as a /v1/allocate response (the fields of `to_response` a batch row has, in the
-    model's order; the optimality measure and certificate are not computed for batch rows, docs/api.md)."""
+    model's order; each row certified as a step is, docs/api.md; the KKT measure `optimality` is not computed)."""
     objective = _finite(batch.objective[k])
     d: dict = {"torques": batch.torques[k].tolist()}
     if batch.joint_torques is not None:
@@ -327,7 +327,10 @@ def batch_row_response(batch: BatchResult, k: int, labels: dict) -> dict:
         out, loss, total = (float(v) for v in batch.power[k])
         d["power"] = {"output": out, "loss": loss, "total": total}
     d["converged"] = True
-    d["certified"] = False
+    certified = batch.certified is not None and bool(batch.certified[k])
+    d["certified"] = certified
+    if certified and batch.optimality_gap is not None:
+        d["optimality_gap"] = _finite(batch.optimality_gap[k])
     d["limits"] = {"lower": batch.lower[k].tolist(), "upper": batch.upper[k].tolist()}
     d["joint_saturation"] = batch.joint_saturation[k].tolist()
     d.update(labels)

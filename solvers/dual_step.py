@@ -243,9 +243,9 @@ class CompiledStep:
         return kkt_residual(crit, C, lower, upper, tau)
 
     def steps(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """control_steps over N states, each cold: (certified (N), tau (N, m), lower, upper (N, m), objective,
-        Newton steps (N)); the rows of the states not certified are for the caller to fill."""
+        Newton steps, the certificate's gap (N)); the rows of the states not certified are for the caller to fill."""
         N, m = F.shape[0], self.robot.m
         known = qd is not None
         C, lower, upper, tau = np.empty((N, m, 3)), np.empty((N, m)), np.empty((N, m)), np.empty((N, m))
@@ -254,4 +254,5 @@ class CompiledStep:
         velocity = np.ascontiguousarray(qd, dtype=float) if known else np.zeros((N, m))
         control_steps(self.robot.geometry, self.model, self.params, phi, F, velocity, known, False, np.zeros((N, 3)),
                       False, C, lower, upper, tau, flags, out, codes)
-        return codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(), out[:, ITERATIONS].astype(np.int64)
+        return (codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(), out[:, ITERATIONS].astype(np.int64),
+                out[:, GAP].copy())

@@ -44,6 +44,9 @@ def test_each_state_gets_the_answer_step_gives_it_alone(backend, criterion):
     for k in range(40):
         r = Allocator(robot, criterion, backend).step(phi[k], F[k], qd[k])
         assert b.status[k] == r.status
+        assert b.certified[k] == r.certified  # the certificate of docs/solvers.md on every row
+        if r.certified:
+            assert 0 <= b.optimality_gap[k] <= 1e-6 * max(1.0, abs(r.objective))
         np.testing.assert_allclose(b.torques[k], r.torques, atol=1e-8)
         assert b.objective[k] == pytest.approx(r.objective, rel=1e-9, abs=1e-9)
         np.testing.assert_array_equal(b.joint_saturation[k], r.joint_saturation)

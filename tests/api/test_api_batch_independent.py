@@ -33,6 +33,7 @@ def _assert_each_is_the_single_answer(client, robot, body: dict, results: list[d
         assert one.status_code == 200, one.text
         one = one.json()
         assert res["status"] == one["status"]
+        assert res["certified"] == one["certified"]  # a batch row is certified as the step is
         np.testing.assert_allclose(res["torques"], one["torques"], rtol=0, atol=atol)
         assert res["objective"] == pytest.approx(one["objective"], rel=1e-7, abs=1e-7)
         assert res["joint_saturation"] == one["joint_saturation"]
@@ -60,7 +61,8 @@ def test_independent_items_on_the_batch_solver_are_the_single_answers(client, ro
     assert r.status_code == 200, r.text
     out = r.json()
     assert {res["status"] for res in out["results"]} == {"optimal", "saturated"}
-    assert all(res["certified"] is False and "optimality" not in res for res in out["results"])  # batch rows
+    assert all("optimality" not in res for res in out["results"])  # batch rows: no KKT measure
+    assert all(res["certified"] == ("optimality_gap" in res) == (res["status"] == "optimal") for res in out["results"])
     _assert_each_is_the_single_answer(client, robot, body, out["results"])
 
 
