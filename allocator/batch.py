@@ -99,9 +99,9 @@ def assemble_batch(C: np.ndarray, F: np.ndarray, solved: np.ndarray, tau: np.nda
                    motor_velocity: np.ndarray | None = None,
                    kappa: tuple[np.ndarray, np.ndarray] | None = None) -> BatchResult:
     """The BatchResult of a batch: the states in `solved` as the compiled control step left them (tau, lower,
-    upper, objective, iterations, certificate gap: each of them certified), every other one by step(k) (the Python control step path). With a
-    transmission, each row's joint torques G^T tau_m (Eq. G2); with the motors' velocities (N, m) and energy
-    coefficients kappa = (kappa_a, kappa_b), each row's exact power (Eq. 14)."""
+    upper, objective, iterations, certificate gap: each of them certified), every other one by step(k) (the
+    Python control step path). With a transmission, each row's joint torques G^T tau_m (Eq. G2); with the motors'
+    velocities (N, m) and energy coefficients kappa = (kappa_a, kappa_b), each row's exact power (Eq. 14)."""
     N = tau.shape[0]
     status = np.full(N, "optimal", dtype=object)
     unallocated = np.zeros((N, 3))
