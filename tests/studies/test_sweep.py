@@ -396,8 +396,12 @@ def test_sweep_report_reproduces_the_sensitivity_table(tmp_path, monkeypatch):
     """`pcw-allocator sweep` then `pcw-allocator sweep-report` on a small sensitivity sweep: the table and the
     JSON are those of the in-process study (studies.sensitivity.sweep: run_scenario, allocate() per step) on
     the same points, and the report's own point-by-point comparison finds nothing beyond rounding."""
+    from solvers import deadlines
     from studies import sensitivity
 
+    # the two runs are compared to 1e-9: gpm must take the same iterations in both, not stop at its 0.9 s
+    # wall-clock budget on a loaded machine (paper criterion at 12 m/s; seen in CI beside a fuzz run)
+    monkeypatch.setattr(deadlines, "DEFAULT_SOLVE_BUDGET", 120.0)
     monkeypatch.setitem(sensitivity.SWEEPS, "speed", ([1.0, 12.0],) + sensitivity.SWEEPS["speed"][1:])
     monkeypatch.setitem(sensitivity.SWEEPS, "rolling_coulomb",
                         ([0.0, 0.1],) + sensitivity.SWEEPS["rolling_coulomb"][1:])
