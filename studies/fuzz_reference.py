@@ -8,8 +8,13 @@ A result counts as
   reference's optimum by more than OBJECTIVE_RTOL |H*| + OBJECTIVE_ATOL plus the reference's resolution
   (studies/reference.py: |lam|^T (|r| + rho), what the rounding of its own wrench residual is worth; ~1e-12
   of H but on nearly rank-deficient statics), or "optimal" where the reference finds the wrench out of reach;
+- **polygon above** (informational): under circle traction, a backend that takes the circles as their inscribed
+  polygon (daqp, osqp, the qpsolvers backends) above the circles' optimum: the polygon's optimum, as documented;
+- **at the tolerance** (informational): "optimal" where the reference finds the wrench out of reach, but by less
+  than the library's stated wrench tolerance, and the answer meets it within that;
 - a **false saturated**: "saturated" where the reference meets the wrench (informational: a barrier
   criterion saturates a wrench met only on the boundary);
+- **misses the wrench**: "optimal" torques whose max |C^T tau - F| is above the library's stated wrench tolerance;
 - **out of limits**: any torque outside [lower, upper] (failed joints: exactly 0), or under circle traction a
   contact force beyond its friction circle by more than CIRCLE_ATOL;
 - a **failure**: BackendFailure (TimeLimitReached included) on a case the reference decides; an **escaped**
@@ -139,21 +144,53 @@ def judge(case: Case, step: R.Step, ref: dict, line: dict) -> list[str]:
     if np.any(tau < step.lower) or np.any(tau > step.upper) or R.circle_excess(step, tau) > CIRCLE_ATOL:
         verdicts.append("out_of_limits")
     if kind == "optimal":
+        if _wrench_miss(step, tau) > _wrench_tolerance(step):
+            verdicts.append("misses_wrench")
         if not line.get("converged", True):
             verdicts.append("unconverged")
         elif ref["reachable"] is False:
-            verdicts.append("false_optimal")
+            verdicts.append("at_tolerance" if _within_wrench_tolerance(step, ref, tau) else "false_optimal")
         elif ref["reachable"]:
             h, best = R.objective(step, tau), ref["objective"]
             if not (h <= best + OBJECTIVE_RTOL * abs(best) + OBJECTIVE_ATOL + ref.get("resolution", 0.0)):
-                verdicts.append("false_optimal")
+                verdicts.append("polygon_above" if step.circles and _polygon(line["backend"]) else "false_optimal")
     elif kind == "saturated" and ref["reachable"]:
         verdicts.append("false_saturated")
     return verdicts
 
 
+def _within_wrench_tolerance(step: R.Step, ref: dict, tau: np.ndarray) -> bool:
+    """An "optimal" answer to a wrench the reference finds out of reach by less than the library's stated wrench
+    tolerance (allocator.feasibility.wrench_tolerance, docs/solvers.md, a max-norm bound), the answer meeting it
+    within that: both "optimal" and "saturated" are right there (the reference's own threshold is 1e-6 (1 + |F|)).
+    The reference's miss is a 2-norm, so it is compared with sqrt(3) times the tolerance; the answer, within
+    its limits (judged apart), is the witness that the max-norm miss is within the tolerance."""
+    tol = _wrench_tolerance(step)
+    return bool(ref.get("miss", np.inf) <= np.sqrt(3.0) * tol and _wrench_miss(step, tau) <= tol)
+
+
+def _wrench_tolerance(step: R.Step) -> float:
+    from allocator.feasibility import wrench_tolerance
+
+    return wrench_tolerance(step.C, step.wrench, step.lower, step.upper)
+
+
+def _wrench_miss(step: R.Step, tau: np.ndarray) -> float:
+    """max |C^T tau - F| (the library's tolerance is a max-norm bound)."""
+    return float(np.abs(step.C.T @ tau - step.wrench).max())
+
+
+def _polygon(backend: str) -> bool:
+    """Whether the backend takes friction circles as their inscribed polygon (BackendSpec.circle): its optimum
+    is the polygon's, above the circles' by up to the polygon's approximation, by design (docs/traction.md)."""
+    from allocator.backends import backend_spec
+
+    return backend_spec(backend).circle == "polygon"
+
+
 COLUMNS = ("allocations", "optimal", "saturated", "false_optimal", "unconverged", "false_saturated",
-           "failure_on_decided", "time_limit_on_decided", "out_of_limits", "escaped")
+           "failure_on_decided", "time_limit_on_decided", "out_of_limits", "escaped", "polygon_above", "at_tolerance",
+           "misses_wrench")
 
 
 def tally(cases: dict, refs: dict, lines: list[dict]) -> tuple[dict, list[dict]]:
@@ -181,7 +218,7 @@ def tally(cases: dict, refs: dict, lines: list[dict]) -> tuple[dict, list[dict]]
             row[line["outcome"]] += 1
         for v in verdicts:
             row[v] += 1
-        if set(verdicts) - {"unconverged", "false_saturated"}:
+        if set(verdicts) - {"unconverged", "false_saturated", "polygon_above", "at_tolerance"}:
             bad.append({"corpus": key[0], "seed": seed, "kind": case.kind, "backend": line["backend"],
                         "criterion": case.criterion, "delta": case.delta, "verdicts": verdicts,
                         "detail": line.get("detail") or line.get("message", "")})

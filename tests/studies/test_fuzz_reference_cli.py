@@ -10,7 +10,7 @@ import pytest
 
 from studies import fuzz_reference_cli as cli
 from studies.cli import main as pcw_main
-from studies.fuzz_reference import CORPORA, key_of
+from studies.fuzz_reference import CORPORA, case_of, key_of, step_of
 
 
 def _lines(path):
@@ -64,3 +64,24 @@ def test_plan_interleaves_every_corpus():
     assert len(plan) == len(set(plan)) == 100 + 10 * (len(CORPORA) - 1)
     first = plan[:len(plan) // 2]  # a run cut half-way has sampled every corpus
     assert {c for c, _ in first} == set(CORPORA)
+
+
+def test_the_judge_tells_polygons_and_the_wrench_tolerance_from_false_optimals():
+    """Circle corpus seed 11 (a lifted wheel): daqp takes the circles as their inscribed polygon, so its optimum is
+    above the circles' (polygon_above, by design); seed 63 (at 1 + 1e-6 of the circles' reach): dual answers
+    "optimal" within the library's wrench tolerance of a wrench the reference finds out of reach by 6.1e-5 N
+    (at_tolerance). Neither is a false optimal; an answer of the same cases moved off its optimum still is."""
+    import numpy as np
+
+    from studies.fuzz_reference import judge, reference_line, run_line
+
+    for seed, backend, verdict in ((11, "daqp", "polygon_above"), (63, "dual", "at_tolerance")):
+        case = case_of("circle", seed)
+        ref, line, step = reference_line(case, "circle"), run_line(case, backend, None, "circle"), step_of(case)
+        assert line["outcome"] == "optimal" and line["converged"], line
+        assert judge(case, step, ref, line) == [verdict]
+    case = case_of("circle", 11)
+    ref, line, step = reference_line(case, "circle"), run_line(case, "dual", None, "circle"), step_of(case)
+    assert judge(case, step, ref, line) == []  # dual solves the circles themselves
+    half = dict(line, torques=list(np.array(line["torques"]) * 0.5))  # inside every limit, below the optimum
+    assert judge(case, step, ref, half) == ["misses_wrench"]
