@@ -29,6 +29,8 @@ from .service import AllocatorPool, RobotCache, installed_backends
 from .settings import Settings
 
 log = logging.getLogger("api")
+# what the operator should see at start-up, in uvicorn's own log (configured at INFO by uvicorn; "api" is not)
+startup_log = logging.getLogger("uvicorn.error")
 PROCESS_START_TIMEOUT = 120.0  # s the server waits at start-up for its solve processes (their imports)
 
 DESCRIPTION = """Energy-optimal torque allocation for robots with powered caster wheels (docs/spec.md section 6).
@@ -172,13 +174,16 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     processes = app.state.admission.processes
     # the compiled control steps (numba) compiled or loaded from their cache before the first request, whose
     # deadline they would otherwise spend (a fresh install's first dual request: 503 at the 10 s deadline)
+    startup_log.info("loading the compiled control steps (after a fresh install numba compiles them once: up to "
+                     "a minute)")
     try:
         taken = await anyio.to_thread.run_sync(allocator.warm_up)
     except Exception:  # a failing warm-up must not stop the server: the first step reports the error
         log.exception("the compiled control steps' warm-up failed; serving anyway")
     else:
         if taken:
-            log.info("compiled control steps ready: %s", ", ".join(f"{k} {v:.2f} s" for k, v in taken.items()))
+            startup_log.info("compiled control steps ready: %s",
+                             ", ".join(f"{k} {v:.2f} s" for k, v in taken.items()))
     if processes is not None and not await processes.wait_ready(PROCESS_START_TIMEOUT):
         log.warning("the solve processes were not ready within %s s; serving anyway (CPU-heavy requests wait "
                     "for them)", PROCESS_START_TIMEOUT)
