@@ -8,6 +8,15 @@ from allocator import load_robot
 
 
 @pytest.fixture(scope="session")
+def slow_stride() -> int:
+    """The seed stride of the long corpus loops marked slow: a sample of every 4th case (the suite stays near 15
+    min on two cores), every case with PCW_SLOW_FULL=1 (README, "Tests")."""
+    import os
+
+    return 1 if os.environ.get("PCW_SLOW_FULL") == "1" else 4
+
+
+@pytest.fixture(scope="session")
 def paper_robot():
     return load_robot("paper-4pcw")
 

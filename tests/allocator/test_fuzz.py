@@ -38,8 +38,8 @@ def test_fuzz_with_the_slow_backends():
 
 
 @pytest.mark.slow
-def test_longer_fuzz_run():
-    report = _run(range(280, 2280), QUICK)
+def test_longer_fuzz_run(slow_stride):
+    report = _run(range(280, 2280, slow_stride), QUICK)
     assert report.violations == []
 
 

@@ -177,9 +177,10 @@ def test_random_circle_robots_agree_with_the_outside_reference():
 
 
 @pytest.mark.slow
-def test_more_random_circle_robots_agree_with_the_outside_reference():
-    decided, _ = _against_the_reference(range(20, 300))
-    assert decided >= 250
+def test_more_random_circle_robots_agree_with_the_outside_reference(slow_stride):
+    seeds = range(20, 300, slow_stride)
+    decided, _ = _against_the_reference(seeds)
+    assert decided >= 0.89 * len(seeds)  # the reference decides 250 of the 280
 
 
 @pytest.mark.parametrize("factor", [1 - 1e-3, 1 + 1e-3])
