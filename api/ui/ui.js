@@ -340,7 +340,10 @@ $("top").addEventListener("pointerdown", (ev) => {
   $("top").setPointerCapture(ev.pointerId);
   ev.preventDefault();
 });
-$("top").addEventListener("pointermove", (ev) => {
+// Chromium delivers pointermove aligned to the next animation frame (a wait of up to a frame before the handler
+// runs); pointerrawupdate, where the browser has it (secure contexts: localhost or https), as the input arrives
+const POINTER_MOVE = "onpointerrawupdate" in window ? "pointerrawupdate" : "pointermove";
+$("top").addEventListener(POINTER_MOVE, (ev) => {
   if (!drag || !S.view) return;
   const [x, y] = fromPx($("top"), S.view.scales, ev);
   const sc = S.view.scales;
