@@ -287,7 +287,9 @@ def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callabl
               result: AllocationResult | None, failure: BackendFailure | None) -> AllocationResult:
     """After backend `name` failed (failure) or returned an uncertified "optimal" (result): the first fallback
     whose answer is certified (or saturated), labelled with `name` and a message saying who answered; else the
-    best uncertified answer, converged = False; else the original failure is raised again."""
+    best uncertified answer, converged = False; else the original failure is raised again, as TimeLimitReached
+    when options.time_limit ran out before the fallbacks could answer (the caller's limit decided, not the
+    backend's failure alone)."""
     from .backends import backend_spec, check_supports  # the registry: backends are loaded by name
 
     deadline = None if problem.options.time_limit is None else t0 + problem.options.time_limit
@@ -295,11 +297,13 @@ def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callabl
     why = f"{name} failed ({failure})" if failure is not None else f"{name}'s answer was {result.message}" \
         if result is not None else name
     best = result
+    out_of_time = False
     for fb in FALLBACKS:
         if fb == name:
             continue
         left = _left(deadline)
         if left == 0.0:
+            out_of_time = True
             break
         try:
             spec = backend_spec(fb)
@@ -316,6 +320,9 @@ def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callabl
             best = answer
     if best is None:
         assert failure is not None
+        if out_of_time and not isinstance(failure, TimeLimitReached):
+            raise TimeLimitReached(name, f"{failure.message}; options.time_limit ({problem.options.time_limit:g} s) "
+                                   "ran out before a fallback could answer") from failure
         raise failure
     note = f"{why}; no fallback ({', '.join(f for f in FALLBACKS if f != name)}) certified an answer"
     return _replace(best, backend=name, converged=False, message=note,

@@ -326,3 +326,27 @@ def test_ci_sample_of_the_targeted_corpora_against_the_reference(corpus, seeds, 
 def run_line_of(case, backend, corpus):
     from studies.fuzz_reference import run_line
     return run_line(case, backend, None, corpus)
+
+
+def test_a_failure_the_time_limit_left_no_fallback_for_is_a_time_limit():
+    """Fuzz-reference seeds 6538 and 10858 (daqp, energy_zone at the edge of reach, time_limit 1 s on a loaded
+    machine): the SQP failed after ~1 s and the fallbacks had no time left, and the call raised the SQP's
+    BackendFailure ("returned torques that miss the wrench"), which reads as a failure on a problem other
+    methods solve (without the limit, clarabel answers them certified). A failure whose recovery the caller's
+    time limit cut is TimeLimitReached, saying so; with time left the fallback answers."""
+    import time
+
+    from allocator.errors import BackendFailure, TimeLimitReached
+    from allocator.interface import build_problem, make_options, run
+    from allocator.postprocess import recovered
+
+    robot = load_robot("paper-4pcw")
+    failure = BackendFailure("daqp", "returned torques that miss the wrench by 0.000349 (tolerance 0.000257)")
+    problem = build_problem(robot, [0.1, 0.2, 0.3, 0.4], [20.0, -10.0, 3.0], None, "energy_zone",
+                            options=make_options(time_limit=1.0))
+    run_one = functools.partial(run, recover=False)
+    with pytest.raises(TimeLimitReached, match="ran out before a fallback could answer") as info:
+        recovered("daqp", problem, time.perf_counter() - 5.0, run_one, None, failure)  # the second is long gone
+    assert "miss the wrench" in str(info.value) and info.value.__cause__ is failure
+    answer = recovered("daqp", problem, time.perf_counter(), run_one, None, failure)
+    assert answer.status == "optimal" and answer.certified and "answered by clarabel" in answer.message
