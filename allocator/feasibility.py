@@ -129,6 +129,18 @@ def wrench_capacity(C: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> floa
     return float((np.abs(C) * bound[:, None]).sum(axis=0).max()) if C.size else 0.0
 
 
+@kernel
+def capacity_of(C: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """wrench_capacity for a C of three columns, in the compiled kernels' loops."""
+    capacity = 0.0
+    for k in range(3):
+        s = 0.0
+        for j in range(C.shape[0]):
+            s += abs(C[j, k]) * max(abs(lower[j]), abs(upper[j]))
+        capacity = max(capacity, s)
+    return capacity
+
+
 def wrench_tolerance(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """The one wrench tolerance (docs/solvers.md): relative to |F|, with a floor relative to the capacity."""
     return WRENCH_RTOL * float(np.abs(wrench).max()) + WRENCH_FLOOR * (1.0 + wrench_capacity(C, lower, upper))

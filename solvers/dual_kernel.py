@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from allocator.feasibility import capacity_of
 from allocator.separable import joint_slope, joint_value, zone
 from solvers.compiled import kernel
 
@@ -377,12 +378,7 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     off = np.zeros(wheels.shape[0])
     off_t = np.zeros(wheels.shape[0])
     f_max = max(abs(F[0]), abs(F[1]), abs(F[2]))
-    capacity = 0.0
-    for k in range(3):
-        s = 0.0
-        for j in range(m):
-            s += abs(C[j, k]) * max(abs(lo[j]), abs(up[j]))
-        capacity = max(capacity, s)
+    capacity = capacity_of(C, lo, up)
     scale = 1.0 + f_max + capacity
     tol = rtol * (1.0 + f_max)
     m_ref = reference_curvature(C, q, c, lin, lo, up, zw, delta, D)

@@ -24,7 +24,7 @@ import numpy as np
 from allocator.certificate import CERTIFICATE_ATOL, CERTIFICATE_RTOL, SMALL_COND, separable_gap
 from allocator.criteria import Criterion
 from allocator.energy import Power, exact_power
-from allocator.feasibility import POLISHED, WRENCH_FLOOR, WRENCH_RTOL, kkt_residual
+from allocator.feasibility import POLISHED, WRENCH_FLOOR, WRENCH_RTOL, capacity_of, kkt_residual
 from allocator.fixed import fixed_mask, is_fixed
 from allocator.kinematics import constraint_matrix_into
 from allocator.problem import AllocationResult, Options, saturation_flags
@@ -123,12 +123,7 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
     for j in range(m):
         if not lo[j] <= tau[j] <= up[j] or (zw > 0.0 and not lo[j] < tau[j] < up[j]):
             return FALLBACK
-    capacity = 0.0
-    for k in range(3):
-        s = 0.0
-        for j in range(m):
-            s += abs(C[j, k]) * max(abs(lower[j]), abs(upper[j]))
-        capacity = max(capacity, s)
+    capacity = capacity_of(C, lower, upper)
     if rmax > WRENCH_RTOL * f_max + WRENCH_FLOOR * (1.0 + capacity):
         return FALLBACK
     h = 0.0  # the objective on the joints left free (a fixed joint's term is no choice)
