@@ -213,8 +213,7 @@ def run(backend: Backend, name: str, problem: AllocationProblem, none_fixed: boo
         if not recover or (isinstance(failure, TimeLimitReached) and problem.options.time_limit is not None):
             raise
         return recovered(name, problem, t0, partial(run, recover=False), None, failure)
-    if recover and result.status == "optimal" and not result.certified and not result.converged \
-            and problem.contact is None:
+    if recover and result.status == "optimal" and not result.certified and not result.converged:
         return recovered(name, problem, t0, partial(run, recover=False), result, None)
     return result
 

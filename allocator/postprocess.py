@@ -16,6 +16,7 @@ import numpy as np
 
 from .backends import Backend
 from .certificate import certificate_tolerance, certified
+from .contact_certificate import certified_under_contact
 from .criteria import Criterion
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import (
@@ -121,11 +122,14 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     gap = float("nan")
     certified_ok = False
     message = sol.message
-    if status == "optimal" and contact is None:
+    if status == "optimal":
         inside = bool((tau >= lo).all() and (tau <= up).all())
         sub_tau = tau if full is None else tau[~full[1]]
-        if inside:
+        if inside and contact is None:
             certified_ok, gap = certified(sub_crit, sub_C, sub_lo, sub_up, sub_tau, r, objective)
+        elif inside and contact is not None:  # the circles (or the backend's polygons): contact_certificate.py
+            certified_ok, gap = certified_under_contact(sub_crit, sub_C, sub_lo, sub_up, sub_tau, r, contact,
+                                                        objective)
         if not certified_ok:
             message = (message + "; " if message else "") + (
                 f"not certified optimal: the bound on H - H* is {gap:.3g} (tolerance "
@@ -143,8 +147,7 @@ def finish(sol: Solution, name: str, problem: AllocationProblem, elapsed_ms: flo
     # a looser options.tolerance than the default asks for a looser answer: the certificate is reported, and
     # only decides `converged` (and the recovery) at the default tolerance or a tighter one
     strict = problem.options.tolerance <= DEFAULT_TOLERANCE
-    converged = sol.status != "max_iterations" and (status != "optimal" or contact is not None or certified_ok
-                                                    or not strict)
+    converged = sol.status != "max_iterations" and (status != "optimal" or certified_ok or not strict)
     return AllocationResult(
         torques=tau, status=status, criterion=crit.name, backend=name, iterations=sol.iterations,
         wrench_residual=residual, solve_time_ms=elapsed_ms, unallocated_wrench=unallocated, message=message,
@@ -283,6 +286,13 @@ def _replace(obj: _T, **changes: object) -> _T:
 FALLBACKS = ("clarabel", "newton", "osqp")
 
 
+def _same_traction(result: AllocationResult | None, answer: AllocationResult) -> bool:
+    """Whether a fallback's answer solved the friction circles as exactly as the original backend: a polygon
+    answer (certified on its polygons, or saturated at the polygons' reach) does not stand in for an exact one."""
+    polygon = answer.traction_model == "polygon"
+    return not polygon or (result is not None and result.traction_model == "polygon")
+
+
 def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callable[..., AllocationResult],
               result: AllocationResult | None, failure: BackendFailure | None) -> AllocationResult:
     """After backend `name` failed (failure) or returned an uncertified "optimal" (result): the first fallback
@@ -313,7 +323,7 @@ def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callabl
             answer = run_one(spec.create(), fb, _with_time(problem, left))
         except (BackendFailure, AllocationInputError):
             continue
-        if answer.status == "saturated" or answer.certified:
+        if (answer.status == "saturated" or answer.certified) and _same_traction(result, answer):
             note = f"{why}; answered by {fb}" + (" (certified)" if answer.certified else "")
             return _replace(answer, backend=name, message=note, solve_time_ms=(time.perf_counter() - t0) * 1e3)
         if best is None or answer.objective < best.objective:

@@ -503,7 +503,8 @@ class AllocateResponse(BaseModel):
     converged: bool = Field(True, description="false when the backend stopped at its iteration or time cap, or "
                             "when an optimal answer failed its certificate (see message)")
     certified: bool = Field(False, description="the optimality certificate holds: the objective is within the "
-                            "tolerance of docs/solvers.md of the optimum (status optimal, box traction)")
+                            "tolerance of docs/solvers.md of the optimum (status optimal; under circle traction "
+                            "over the circles, or the polygons where traction_model is polygon)")
     optimality_gap: float | None = Field(None, description="the certificate's bound on objective - optimum "
                                          "(the criterion's unit: W for the energy); null when not computed")
     limits: LimitsOut | None = Field(None, description="the torque limits the torques respect")

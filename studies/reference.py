@@ -27,7 +27,9 @@ evaluated by `objective` (numpy, the same formulas).
 Its resolution: the reference's torques meet the wrench to a residual r (rounding, at least), and the optimum
 moves with the wrench by the multiplier lam (dH*/dF, fitted to the criterion's gradient by `multiplier`), so
 the optimum of the exact wrench is known to |lam|^T (|r| + rho), rho the rounding of r's evaluation. At
-cond(C) ~ 1e12 lam reaches 1e9 and that is ~1e-5 of H; elsewhere it is ~1e-12 of H.
+cond(C) ~ 1e12 lam reaches 1e9 and that is ~1e-5 of H; elsewhere it is ~1e-12 of H. Under friction circles the
+conic solver's answer may also lie beyond a circle by its tolerance, worth nu_i times that (nu_i the circle's
+multiplier, fitted with lam): at the edge of the circles' reach ~5e-6 of H.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import numpy as np
 
 WRENCH_ATOL = 1e-6  # stage 1: a wrench is reachable when the closest in-limit wrench is this close (x (1 + |F|))
 CIRCLE_ATOL = 1e-7  # an answer beyond a friction circle by more than this (N) is not one
+ACTIVE_CIRCLE = 1e-6  # relative: a circle this close to its bound (or beyond) has a multiplier in `multipliers`
 ZONE_WEIGHT = 1.0  # energy_zone's w (docs/model.md)
 CRITERIA = ("energy", "energy_zone", "feasible_zone", "min_norm")
 
@@ -138,21 +141,48 @@ def gradient(step: Step, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def multiplier(step: Step, tau: np.ndarray) -> np.ndarray:
-    """lam with C lam = grad H on the joints where H is smooth and off the limits (least squares, numpy's
-    minimum-norm lstsq where fewer than three are)."""
+    """lam (dH*/dF) of `multipliers`."""
+    return multipliers(step, tau)[0]
+
+
+def multipliers(step: Step, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lam, nu): grad H = C lam - sum_i nu_i grad c_i on the joints where H is smooth and off the limits (least
+    squares, numpy's minimum-norm lstsq where fewer rows than unknowns), c_i(tau) = ||(tau_a / r, tau_b / b)||
+    - mu N the friction circles at (or beyond) their bound, within ACTIVE_CIRCLE of it (nu_i = 0 elsewhere)."""
     grad, rows = gradient(step, tau)
+    nu = np.zeros(len(step.circles))
+    active = [i for i, (a, b, r, off, bound) in enumerate(step.circles)
+              if float(np.hypot(tau[int(a)] / r, tau[int(b)] / off)) >= (1.0 - ACTIVE_CIRCLE) * bound > 0.0]
+    cols = []
+    for i in active:
+        a, b, r, off, _ = step.circles[i]
+        a, b = int(a), int(b)
+        norm = float(np.hypot(tau[a] / r, tau[b] / off))
+        col = np.zeros(tau.shape)
+        col[a], col[b] = -tau[a] / (r * r * norm), -tau[b] / (off * off * norm)
+        cols.append(col)
     if not rows.any():
-        return np.zeros(step.C.shape[1])
-    return np.linalg.lstsq(step.C[rows], grad[rows], rcond=None)[0]
+        return np.zeros(step.C.shape[1]), nu
+    A = np.column_stack([step.C] + cols)
+    sol = np.linalg.lstsq(A[rows], grad[rows], rcond=None)[0]
+    nu[active] = sol[step.C.shape[1]:]
+    return sol[:step.C.shape[1]], nu
 
 
-def resolution(step: Step, tau: np.ndarray, lam: np.ndarray) -> float:
-    """|lam|^T (|r| + rho): how much the optimum of the exact wrench may differ from H at tau, a point that
-    meets the wrench to r = F - C^T tau (rho = m eps (2 |C|^T |tau| + |r|), the rounding of r)."""
+def resolution(step: Step, tau: np.ndarray, lam: np.ndarray, nu: np.ndarray | None = None) -> float:
+    """|lam|^T (|r| + rho) + sum_i |nu_i| max(c_i(tau), 0): how much the optimum of the exact problem may differ
+    from H at tau, a point that meets the wrench to r = F - C^T tau (rho = m eps (2 |C|^T |tau| + |r|), the
+    rounding of r) and may lie beyond a friction circle by c_i(tau) (the conic solver's tolerance: at the edge
+    of the circles' reach nu reaches 1e4 and 5e-8 N beyond a circle is worth 5e-6 of H)."""
     tau = np.asarray(tau, dtype=float)
     r = np.abs(step.wrench - step.C.T @ tau)
     rho = tau.size * np.finfo(float).eps * (2 * np.abs(step.C).T @ np.abs(tau) + r)
-    return float(np.abs(lam) @ (r + rho))
+    out = float(np.abs(lam) @ (r + rho))
+    if nu is not None:
+        for i, (a, b, rad, off, bound) in enumerate(step.circles):
+            excess = float(np.hypot(tau[int(a)] / rad, tau[int(b)] / off)) - bound
+            out += abs(float(nu[i])) * max(excess, 0.0)
+    return out
 
 
 def _expression(step: Step, tau):
@@ -265,9 +295,9 @@ def solve(step: Step, solvers: tuple[str, ...] = ("CLARABEL", "SCS"), tie_break:
     best = min(answers, key=lambda k: answers[k][0])
     h, t = answers[best]
     hs = [v[0] for v in answers.values()]
-    lam = multiplier(step, t)
+    lam, nu = multipliers(step, t)
     return Reference(True, h, t, 0.0, ",".join(sorted(answers)), (max(hs) - min(hs)) / (1 + abs(h)),
-                     resolution(step, t, lam), lam)
+                     resolution(step, t, lam, nu), lam)
 
 
 def _unreachable(step: Step, wtol: float) -> Reference:
