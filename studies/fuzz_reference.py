@@ -154,8 +154,8 @@ def judge(case: Case, step: R.Step, ref: dict, line: dict) -> list[str]:
             h, best = R.objective(step, tau), ref["objective"]
             if not (h <= best + OBJECTIVE_RTOL * abs(best) + OBJECTIVE_ATOL + ref.get("resolution", 0.0)):
                 verdicts.append("polygon_above" if step.circles and _polygon(line["backend"]) else "false_optimal")
-    elif kind == "saturated" and ref["reachable"]:
-        verdicts.append("false_saturated")
+    elif kind == "saturated" and ref["reachable"]:  # a polygon reaches less than its circle: by design there
+        verdicts.append("polygon_saturated" if step.circles and _polygon(line["backend"]) else "false_saturated")
     return verdicts
 
 
@@ -189,8 +189,8 @@ def _polygon(backend: str) -> bool:
 
 
 COLUMNS = ("allocations", "optimal", "saturated", "false_optimal", "unconverged", "false_saturated",
-           "failure_on_decided", "time_limit_on_decided", "out_of_limits", "escaped", "polygon_above", "at_tolerance",
-           "misses_wrench")
+           "failure_on_decided", "time_limit_on_decided", "out_of_limits", "escaped", "polygon_above",
+           "polygon_saturated", "at_tolerance", "misses_wrench")
 
 
 def tally(cases: dict, refs: dict, lines: list[dict]) -> tuple[dict, list[dict]]:

@@ -113,11 +113,12 @@ def execute(keys: list[tuple[str, int]], backends: list[str], out: Path, time_li
 
 def summary_table(after: dict, before: dict | None) -> str:
     """One row per backend: the counts over every class, before -> after where a before run is given."""
-    cols = ("false_optimal", "failure_on_decided", "time_limit_on_decided", "unconverged", "out_of_limits",
-            "escaped", "misses_wrench", "polygon_above", "at_tolerance")
-    heads = ("false optimal", "BackendFailure on decided cases", "TimeLimitReached on decided cases",
-             "uncertified, said so (`converged = False`)", "out of limits", "escaped", "optimal, missing the wrench",
-             "circles as a polygon, above the circles' optimum (by design)",
+    cols = ("false_optimal", "false_saturated", "failure_on_decided", "time_limit_on_decided", "unconverged",
+            "out_of_limits", "escaped", "misses_wrench", "polygon_above", "polygon_saturated", "at_tolerance")
+    heads = ("false optimal", "saturated, though reachable", "BackendFailure on decided cases",
+             "TimeLimitReached on decided cases", "uncertified, said so (`converged = False`)", "out of limits",
+             "escaped", "optimal, missing the wrench", "circles as a polygon, above the circles' optimum (by design)",
+             "circles as a polygon, saturated within the circles' reach (by design)",
              "optimal within the wrench tolerance of a wrench just out of reach")
     arrow = " before → after" if before is not None else ""
 

@@ -85,3 +85,17 @@ def test_the_judge_tells_polygons_and_the_wrench_tolerance_from_false_optimals()
     assert judge(case, step, ref, line) == []  # dual solves the circles themselves
     half = dict(line, torques=list(np.array(line["torques"]) * 0.5))  # inside every limit, below the optimum
     assert judge(case, step, ref, half) == ["misses_wrench"]
+
+
+def test_a_polygon_saturated_within_the_circles_reach_is_by_design():
+    """A polygon backend (daqp) saturated where the circles reach the wrench: its inscribed polygon reaches
+    less (polygon_saturated, by design); the same answer from an exact circle backend is a false saturation."""
+    from studies.fuzz_reference import judge, reference_line, run_line
+
+    case = case_of("circle", 11)
+    ref, step = reference_line(case, "circle"), step_of(case)
+    assert ref["reachable"]
+    line = run_line(case, "daqp", None, "circle")
+    saturated = dict(line, outcome="saturated")
+    assert judge(case, step, ref, saturated) == ["polygon_saturated"]
+    assert judge(case, step, ref, dict(saturated, backend="dual")) == ["false_saturated"]
