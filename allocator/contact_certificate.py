@@ -27,6 +27,8 @@ circles' normals in the fit.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
 from .certificate import EPS, _tolerance, curvature_floor
@@ -44,16 +46,18 @@ def certified_under_contact(crit: Criterion, C: np.ndarray, lower: np.ndarray, u
     if objective is None:
         objective = float(crit.values(tau).sum())
     tol = _tolerance(crit, tau, objective)
-    bound = contact_gap_bound(crit, C, lower, upper, tau, residual, contact)
+    bound = contact_gap_bound(crit, C, lower, upper, tau, residual, contact, tol=tol)
     if bound > tol and crit.convex:
-        bound = min(bound, contact_gap_bound(crit, C, lower, upper, tau, residual, contact, weighted=True))
+        bound = min(bound, contact_gap_bound(crit, C, lower, upper, tau, residual, contact, weighted=True, tol=tol))
     return bound <= tol, max(bound, 0.0)
 
 
 def contact_gap_bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
-                      residual: np.ndarray, contact: Contact, weighted: bool = False) -> float:
+                      residual: np.ndarray, contact: Contact, weighted: bool = False,
+                      tol: float = -np.inf) -> float:
     """The bound on H(tau) - H* of the module docstring (+inf where it cannot be formed); for `paper` the
-    stationarity measure instead. residual: F - C^T tau."""
+    stationarity measure instead. residual: F - C^T tau. The least over the multipliers tried, stopping at the
+    first at most tol."""
     tau = np.asarray(tau, dtype=float)
     kink = crit.subgradient_interval(tau)
     band = kink[0] != kink[1]  # the exact energy's kink band: the subgradient is taken at 0
@@ -61,8 +65,12 @@ def contact_gap_bound(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: 
     lo, hi = crit.subgradient_interval(at, kink_tol=0.0) if band.any() else kink
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         return float("inf")
-    return min(_bound_at(lam, crit, C, lower, upper, tau, at, lo, hi, residual, contact)
-               for lam in _multipliers(crit, C, lower, upper, tau, lo, hi, contact, weighted))
+    bound = np.inf
+    for lam in _multipliers(crit, C, lower, upper, tau, lo, hi, contact, weighted):
+        bound = min(bound, _bound_at(lam, crit, C, lower, upper, tau, at, lo, hi, residual, contact))
+        if bound <= tol:
+            break
+    return float(bound)
 
 
 def _bound_at(lam: np.ndarray, crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -85,21 +93,19 @@ def _bound_at(lam: np.ndarray, crit: Criterion, C: np.ndarray, lower: np.ndarray
     quad = np.where(s == 0.0, 0.0, quad)
     # linear terms: a joint in no wheel, its box: min_{l<=x<=u} s x = s l (s > 0) or s u
     linear = s * at - np.where(s > 0, s * lower, s * upper)
+    J = contact.joints
+    real = J >= 0
+    Jc = np.where(real, J, 0)
+    S, X = np.where(real, s[Jc], 0.0), np.where(real, at[Jc], 0.0)  # (k, 2): a fixed joint's column at 0
+    lo_w, up_w = np.where(real, lower[Jc], 0.0), np.where(real, upper[Jc], 0.0)
+    low = wheel_linear_minima(S, lo_w, up_w, contact.inv_lever, contact.bound, contact.polygon)
+    lin_w = (S * X).sum(axis=1) - low \
+        + 4.0 * EPS * (np.abs(S) * (np.abs(X) + np.maximum(np.abs(lo_w), np.abs(up_w)))).sum(axis=1)
+    quad_w = np.where(real, quad[Jc], 0.0).sum(axis=1)
     grouped = np.zeros(tau.shape, dtype=bool)
-    total = 0.0
-    for k in range(contact.joints.shape[0]):
-        ja, jb = contact.joints[k]
-        js = [j for j in (ja, jb) if j >= 0]
-        grouped[js] = True
-        sk = np.array([s[j] if j >= 0 else 0.0 for j in (ja, jb)])
-        xk = np.array([at[j] if j >= 0 else 0.0 for j in (ja, jb)])
-        box = np.array([[lower[j], upper[j]] if j >= 0 else [0.0, 0.0] for j in (ja, jb)])
-        low = wheel_linear_minimum(sk, box, contact.inv_lever[k], float(contact.bound[k]), contact.polygon)
-        lin_k = float(sk @ xk) - low + 4.0 * EPS * float(np.abs(sk) @ (np.abs(xk) + np.abs(box).max(axis=1)))
-        quad_k = float(quad[js].sum())
-        total += float(shift[js].sum() + slack[js].sum()) + min(lin_k, quad_k)
-    free = ~grouped
-    total += float((shift[free] + slack[free] + np.minimum(np.maximum(linear[free], 0.0), quad[free])).sum())
+    grouped[J[real]] = True
+    single = np.where(grouped, 0.0, np.minimum(np.maximum(linear, 0.0), quad))
+    total = float((shift + slack + single).sum()) + float(np.minimum(lin_w, quad_w).sum())
     rho = tau.size * EPS * (2.0 * (np.abs(C).T @ np.abs(tau)) + np.abs(residual))
     total += -float(lam @ residual) + float(np.abs(lam) @ rho)
     return total if np.isfinite(total) else float("inf")
@@ -107,62 +113,74 @@ def _bound_at(lam: np.ndarray, crit: Criterion, C: np.ndarray, lower: np.ndarray
 
 def wheel_linear_minimum(s: np.ndarray, box: np.ndarray, inv_lever: np.ndarray, beta: float,
                          polygon: int) -> float:
-    """min s^T x over x in box (2 x [low, high]) with f = inv_lever * x in the circle of radius beta (polygon 0)
-    or in its inscribed polygon: the least value over the set's extreme points (in force coordinates:
-    the circle's point along -w, the box's corners, the crossings of the box's edges with the boundary), each
-    admitted within SLACK of the set (which can only lower the minimum: the bound stays valid). +inf where
-    the set is empty."""
+    """One wheel's wheel_linear_minima: s (2), box (2 x [low, high])."""
+    return float(wheel_linear_minima(s[None], box[None, :, 0], box[None, :, 1], inv_lever[None],
+                                     np.array([beta]), polygon)[0])
+
+
+def wheel_linear_minima(s: np.ndarray, lower: np.ndarray, upper: np.ndarray, inv_lever: np.ndarray,
+                        beta: np.ndarray, polygon: int) -> np.ndarray:
+    """Per wheel (rows), min s^T x over lower <= x <= upper with f = inv_lever * x in the circle of radius beta
+    (polygon 0) or in its inscribed polygon: the least value over the set's extreme points, in force
+    coordinates (w = s / inv_lever): the circle's point along -w, the box's corners, the crossings of the box's
+    edges with the circle; for a polygon, the crossings of every pair of its and the box's lines. Each is
+    admitted within SLACK of the set (which can only lower the minimum: the bound stays valid); +inf where the
+    set is empty."""
     lev = np.where(inv_lever > 0, inv_lever, 1.0)
     w = s / lev  # s^T x = w^T f
-    R = box * lev[:, None]  # the box in force coordinates
-    scale = max(beta, float(np.abs(R).max()), 1e-300)
-    tol = SLACK * scale
+    R_lo, R_hi = lower * lev, upper * lev  # the box in force coordinates
+    beta = np.asarray(beta, dtype=float)
+    tol = SLACK * np.maximum(np.maximum(beta, np.maximum(np.abs(R_lo), np.abs(R_hi)).max(axis=1)), 1e-300)
     if polygon:
-        pts = _polygon_points(R, beta, polygon, tol)
+        P, inside = _polygon_points(R_lo, R_hi, beta, polygon, tol)
     else:
-        pts = _circle_points(w, R, beta, tol)
-    if pts.shape[0] == 0:
-        return float("inf")
-    return float((pts @ w).min())
+        P, inside = _circle_points(w, R_lo, R_hi, beta, tol)
+    values = np.where(inside, np.einsum("kcd,kd->kc", P, w), np.inf)
+    return values.min(axis=1)
 
 
-def _circle_points(w: np.ndarray, R: np.ndarray, beta: float, tol: float) -> np.ndarray:
-    """The candidates for the minimiser of w^T f over the box R cut by the circle of radius beta."""
-    cands = []
-    nw = float(np.hypot(w[0], w[1]))
-    if nw > 0.0:
-        cands.append(-beta * w / nw)
-    for x in R[0]:
-        for y in R[1]:
-            cands.append(np.array([x, y]))
-    for axis in (0, 1):  # the circle's crossings of the edges f_axis = e
-        other = 1 - axis
-        for e in R[axis]:
-            if abs(e) <= beta + tol:
-                h = float(np.sqrt(max(beta * beta - e * e, 0.0)))
-                for v in (h, -h):
-                    p = np.empty(2)
-                    p[axis], p[other] = e, v
-                    cands.append(p)
-    P = np.array(cands)
-    inside = (np.hypot(P[:, 0], P[:, 1]) <= beta + tol) \
-        & (P[:, 0] >= R[0, 0] - tol) & (P[:, 0] <= R[0, 1] + tol) \
-        & (P[:, 1] >= R[1, 0] - tol) & (P[:, 1] <= R[1, 1] + tol)
-    return P[inside]
+def _circle_points(w: np.ndarray, R_lo: np.ndarray, R_hi: np.ndarray, beta: np.ndarray,
+                   tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(candidates (k, 13, 2), which lie in the set) for the minimiser of w^T f over the box cut by the circle:
+    the circle's point along -w, the 4 corners, the 8 crossings of the edges f_axis = e with the circle."""
+    k = w.shape[0]
+    nw = np.hypot(w[:, 0], w[:, 1])
+    along = -beta[:, None] * w / np.where(nw > 0, nw, 1.0)[:, None]
+    corners = np.stack([np.column_stack([R_lo[:, 0], R_lo[:, 1]]), np.column_stack([R_lo[:, 0], R_hi[:, 1]]),
+                        np.column_stack([R_hi[:, 0], R_lo[:, 1]]), np.column_stack([R_hi[:, 0], R_hi[:, 1]])], axis=1)
+    crossings = np.empty((k, 8, 2))
+    meets = np.ones((k, 13), dtype=bool)
+    c = 0
+    for axis in (0, 1):
+        for e in (R_lo[:, axis], R_hi[:, axis]):
+            h = np.sqrt(np.maximum(beta * beta - e * e, 0.0))
+            meets[:, 5 + c:7 + c] = (np.abs(e) <= beta + tol)[:, None]  # the edge's line meets the circle
+            for v in (h, -h):
+                crossings[:, c, axis], crossings[:, c, 1 - axis] = e, v
+                c += 1
+    P = np.concatenate([along[:, None, :], corners, crossings], axis=1)
+    t = tol[:, None]
+    inside = meets & (np.hypot(P[..., 0], P[..., 1]) <= beta[:, None] + t) \
+        & (P[..., 0] >= R_lo[:, None, 0] - t) & (P[..., 0] <= R_hi[:, None, 0] + t) \
+        & (P[..., 1] >= R_lo[:, None, 1] - t) & (P[..., 1] <= R_hi[:, None, 1] + t)
+    return P, inside
 
 
-def _polygon_points(R: np.ndarray, beta: float, sides: int, tol: float) -> np.ndarray:
-    """The vertices of the box R cut by the inscribed polygon n_i . f <= cos(pi / k) beta: the crossings of
-    every pair of their lines that satisfy all of them (within tol)."""
+def _polygon_points(R_lo: np.ndarray, R_hi: np.ndarray, beta: np.ndarray, sides: int,
+                    tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(candidates (k, pairs, 2), which lie in the set): the crossings of every pair of the lines of the box
+    and of the inscribed polygon n_i . f <= cos(pi / k) beta; those satisfying all of them are its vertices."""
     normals, apothem = polygon_normals(sides)
     A = np.vstack([normals, [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]])
-    b = np.concatenate([np.full(sides, apothem * beta), [R[0, 1], -R[0, 0], R[1, 1], -R[1, 0]]])
+    b = np.column_stack([np.outer(beta, np.full(sides, apothem)), R_hi[:, 0], -R_lo[:, 0], R_hi[:, 1], -R_lo[:, 1]])
     i, j = np.triu_indices(A.shape[0], 1)
     det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
     ok = np.abs(det) > 1e-12
     i, j, det = i[ok], j[ok], det[ok]
-    P = np.column_stack([(b[i] * A[j, 1] - b[j] * A[i, 1]) / det, (A[i, 0] * b[j] - A[j, 0] * b[i]) / det])
-    return P[(P @ A.T <= b + tol).all(axis=1)]
+    P = np.stack([(b[:, i] * A[j, 1] - b[:, j] * A[i, 1]) / det, (A[i, 0] * b[:, j] - A[j, 0] * b[:, i]) / det],
+                 axis=2)
+    inside = (np.einsum("kcd,ld->kcl", P, A) <= b[:, None, :] + tol[:, None, None]).all(axis=2)
+    return P, inside
 
 
 def _band(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -179,8 +197,8 @@ def _on_active_wheel(tau: np.ndarray, contact: Contact) -> np.ndarray:
 
 
 def _multipliers(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
-                 lo: np.ndarray, hi: np.ndarray, contact: Contact, weighted: bool) -> list[np.ndarray]:
-    """Candidates for lam (3): least-squares fits of the subgradient's middle beside a column per active circle
+                 lo: np.ndarray, hi: np.ndarray, contact: Contact, weighted: bool) -> Iterator[np.ndarray]:
+    """Candidates for lam (3), in turn: least-squares fits of the subgradient's middle beside a column per active circle
     (its normal, in torque coordinates) or active polygon facet, on the joints off their limits and off a kink,
     and on the joints off their limits (a joint at the exact energy's kink, or a wheel whose only free joint
     sits there, leaves the first fit short of rows). A column without an entry on the rows is dropped."""
@@ -193,7 +211,7 @@ def _multipliers(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.nd
             curv = crit.hessian_diagonal(tau)
             w = np.where(np.isfinite(curv) & (curv > 0), 1.0 / np.sqrt(np.where(curv > 0, curv, 1.0)), 1.0)
     normals = _active_normals(tau, contact)
-    out = []
+    tried = False
     for rows in (off & (lo == hi), off):
         if not rows.any():
             continue
@@ -202,8 +220,10 @@ def _multipliers(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.nd
         sol = np.linalg.lstsq(A[rows] * w[rows, None], mid[rows] * w[rows], rcond=None)[0]
         lam = sol[:C.shape[1]]
         if np.isfinite(lam).all():
-            out.append(lam)
-    return out or [np.zeros(C.shape[1])]
+            tried = True
+            yield lam
+    if not tried:
+        yield np.zeros(C.shape[1])
 
 
 def _active_normals(tau: np.ndarray, contact: Contact) -> list[np.ndarray]:
