@@ -230,3 +230,24 @@ def test_the_reference_counts_its_own_excess_beyond_a_circle():
         line = run_line(case, backend, None, "circle")
         assert line["outcome"] == "optimal"
         assert judge(case, step, line_ref, line) == [], backend
+
+
+# verdicts of the fuzz's judge that are not defects: by design (polygons), said so, or not applicable
+ALLOWED = {"polygon_above", "polygon_saturated", "at_tolerance", "unconverged", "unsupported"}
+
+
+def test_ci_sample_of_the_circle_corpus_against_the_reference():
+    """A seeded sample of every class of the circle corpus (studies/fuzz_circle.py, the edge of the circles'
+    reach included) through an exact conic backend, the dual, the null-space Newton method and a polygon QP
+    backend, judged by the fuzz's judge against the outside reference: no false optimal (the certificate now
+    acts under circles), no false saturation, no failure, nothing outside the limits or the circles."""
+    seen = set()
+    for seed in range(25):
+        case = make_circle_case(seed)
+        ref, step = reference_line(case, "circle"), step_of(case)
+        for backend in ("dual", "clarabel", "newton", "daqp"):
+            line = run_line(case, backend, None, "circle")
+            verdicts = set(judge(case, step, ref, line))
+            assert verdicts <= ALLOWED, (seed, case.kind, backend, verdicts, line.get("message") or line.get("detail"))
+            seen.add(case.kind)
+    assert len(seen) == 5
