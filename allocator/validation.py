@@ -35,24 +35,23 @@ def finite_vector(values, length: int, field: str) -> np.ndarray:
 
 
 def _vector_of_length(values, length: int) -> np.ndarray | None:
-    """values as a float array of shape (length,) when it is a list, tuple or array that converts to one, else
-    None (the quick conversion of the control-step path; finite_vector says what is wrong)."""
+    """values as a new float array of shape (length,) when it is a list, tuple or array that converts to one, else
+    None (the quick conversion of the control-step path; finite_vector says what is wrong). A copy: a result's
+    lazily computed fields (its optimality) read the step's joint velocities after the step, when the caller may
+    have written its next tick's into the same array."""
     if not isinstance(values, (list, tuple, np.ndarray)):
         return None
     try:
-        arr = np.asarray(values, dtype=float)
+        arr = np.array(values, dtype=float)
     except (TypeError, ValueError, OverflowError):
         return None
     return arr if arr.shape == (length,) else None
 
 
 def state_vector(values, length: int) -> np.ndarray | None:
-    """values as a writable, contiguous float array of shape (length,) (the compiled control step's input, whose
-    own check bounds the values), or None when it is not one (the Python path's checks then name the field)."""
-    arr = _vector_of_length(values, length)
-    if arr is not None and not (arr.flags.c_contiguous and arr.flags.writeable):
-        arr = arr.copy()
-    return arr
+    """values as a new (writable, contiguous) float array of shape (length,) (the compiled control step's input,
+    whose own check bounds the values), or None when it is not one (the Python path's checks then name the field)."""
+    return _vector_of_length(values, length)
 
 
 def bounded_vector(values, length: int, field: str) -> np.ndarray:
