@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from functools import cached_property
 from typing import Any
 
@@ -188,6 +188,17 @@ class AllocationResult:
     # with a transmission (docs/spec.md section 9): `torques` are the motors' and these the joints', G^T tau_m (N m)
     joint_torques: np.ndarray | None = None
 
+    @classmethod
+    def of(cls, fields: dict[str, Any], **values: Any) -> AllocationResult:
+        """AllocationResult(**fields, **values), every field written at once: fields is result_fields' (every field,
+        checked there once: what the results of one compiled step share), values this result's own. The frozen
+        __init__'s one assignment per field cost ~9 us of a ~40 us compiled step (docs/benchmarks.md)."""
+        result = object.__new__(cls)
+        state = result.__dict__
+        state.update(fields)
+        state.update(values)
+        return result
+
     def __repr__(self) -> str:
         return (f"AllocationResult(status={self.status!r}, torques={self.torques!r}, objective={self.objective!r}, "
                 f"criterion={self.criterion!r}, backend={self.backend!r}, iterations={self.iterations!r}, "
@@ -262,3 +273,19 @@ class AllocationResult:
         d["certified"] = self.certified
         d["optimality_gap"] = self.optimality_gap
         return d
+
+
+# every field of an AllocationResult, those without a default, and the defaults of the others (all immutable)
+_RESULT_FIELDS = frozenset(f.name for f in fields(AllocationResult))
+_RESULT_REQUIRED = frozenset(f.name for f in fields(AllocationResult) if f.default is MISSING)
+_RESULT_DEFAULTS = {f.name: f.default for f in fields(AllocationResult) if f.default is not MISSING}
+
+
+def result_fields(*per_result: str, **values: Any) -> dict[str, Any]:
+    """The fields of AllocationResult.of: the defaults, then values; per_result names the fields each result
+    gives of its own (with the values, the required ones). A name that is no field is a TypeError."""
+    unknown = sorted((values.keys() | set(per_result)) - _RESULT_FIELDS)
+    missing = sorted(_RESULT_REQUIRED - values.keys() - set(per_result))
+    if unknown or missing:
+        raise TypeError(f"AllocationResult fields: unknown {unknown}, missing {missing}")
+    return {**_RESULT_DEFAULTS, **values}

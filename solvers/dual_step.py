@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import time
 from functools import partial
-from typing import Any
 
 import numpy as np
 
@@ -27,7 +26,7 @@ from allocator.energy import Power, exact_power
 from allocator.feasibility import POLISHED, WRENCH_FLOOR, WRENCH_RTOL, capacity_of, kkt_residual
 from allocator.fixed import fixed_mask, is_fixed
 from allocator.kinematics import constraint_matrix_into
-from allocator.problem import AllocationResult, Options, saturation_flags
+from allocator.problem import AllocationResult, Options, result_fields, saturation_flags
 from allocator.robot import Robot, traction_limits_into
 from allocator.separable import joint_value
 from allocator.validation import MAX_MAGNITUDE
@@ -49,6 +48,9 @@ MAX_NEWTON_STEPS = 100  # a warm step takes 0-2, a cold one 3-10 on the agreemen
 # that a converged answer is handed over as it is
 RESIDUAL_RTOL = 0.5 * POLISHED
 STALL_RTOL = 1e-9  # a stalled ascent is accepted when max |F - C^T tau| <= STALL_RTOL (1 + max |F|)
+# the fields of a certified result that are its own (CompiledStep.step), beside what all of them share
+STEP_FIELDS = ("torques", "iterations", "wrench_residual", "solve_time_ms", "optimality_gap", "optimality_measure",
+               "objective_measure", "power_measure", "lower", "upper")
 
 
 @kernel
@@ -189,11 +191,21 @@ class CompiledStep:
         fixed = fixed_mask(lower, upper)
         model[FIXED] = fixed
         self.fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
-        self.labels: dict[str, Any] = {k: v for k, v in (("joint_names", robot.joint_names),
-                                                         ("warnings", robot.warnings)) if v}
         self.lam = np.zeros((1, 3))  # the last step's multiplier
         self.warm = False
         self._zeros = np.zeros(m)
+        # step's workspace, a batch of one: what no result keeps (the limits a result keeps are the shared static
+        # ones or copies, its torques and C fresh arrays of each step)
+        self._lower, self._upper = np.empty((1, m)), np.empty((1, m))
+        self._flags, self._out = np.empty((1, m), dtype=np.int8), np.empty((1, OUT))
+        self._codes = np.empty(1, dtype=np.int64)
+        self._no_velocity = np.zeros((1, m))
+        labels = {k: v for k, v in (("joint_names", robot.joint_names), ("warnings", robot.warnings)) if v}
+        # what every certified result of this step shares (AllocationResult.of)
+        self._fields = result_fields(*STEP_FIELDS, status="optimal", criterion=crit.name, backend=name,
+                                     certified=True, fixed_joints=self.fixed_joints, **labels)
+        if self.static:
+            self._fields["lower"], self._fields["upper"] = self.static_limits
 
     def reset(self) -> None:
         """Forget the multiplier: the next step starts cold."""
@@ -204,32 +216,33 @@ class CompiledStep:
         """The certified result of this state, or None (the Python path decides: module docstring);
         warm_start: torques to start the barrier joints' one-dimensional solves from."""
         m = self.robot.m
-        C, lower, upper = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m))
+        C = np.empty((1, m, 3))  # the result's own (its optimality is computed from it on first access)
         tau = np.empty((1, m)) if warm_start is None else np.array(warm_start, dtype=float).reshape(1, m)
-        flags, out, codes = np.empty((1, m), dtype=np.int8), np.empty((1, OUT)), np.empty(1, dtype=np.int64)
         known = qd is not None
-        velocity = self._zeros if qd is None else qd
-        control_steps(self.robot.geometry, self.model, self.params, phi.reshape(1, -1), F.reshape(1, 3),
-                      velocity.reshape(1, -1), known, self.warm, self.lam, warm_start is not None, C, lower, upper,
-                      tau, flags, out, codes)
-        code = codes[0]
-        C, lower, upper, tau, out = C[0], lower[0], upper[0], tau[0], out[0]
-        if code != CERTIFIED:
+        velocity = self._no_velocity if qd is None else qd.reshape(1, -1)
+        control_steps(self.robot.geometry, self.model, self.params, phi.reshape(1, -1), F.reshape(1, 3), velocity,
+                      known, self.warm, self.lam, warm_start is not None, C, self._lower, self._upper, tau,
+                      self._flags, self._out, self._codes)
+        if self._codes[0] != CERTIFIED:
             self.warm = False
             return None
         self.warm = True
-        if self.static:
-            lower, upper = self.static_limits
+        out = self._out[0].tolist()
         power = None
         if known:
-            power = Power(float(out[POWER_OUT]), float(out[POWER_LOSS]), float(out[POWER_OUT] + out[POWER_LOSS]))
-        return AllocationResult(
-            torques=tau, status="optimal", criterion=self.criterion.name, backend=self.name,
-            iterations=int(out[ITERATIONS]), wrench_residual=float(out[RESIDUAL]),
-            solve_time_ms=(time.perf_counter() - t0) * 1e3, certified=True, optimality_gap=float(out[GAP]),
-            optimality_measure=partial(self._optimality, C, lower, upper, tau, qd), lower=lower, upper=upper,
-            fixed_joints=self.fixed_joints, objective_measure=float(out[OBJECTIVE]), power_measure=power,
-            **self.labels)
+            power = Power(out[POWER_OUT], out[POWER_LOSS], out[POWER_OUT] + out[POWER_LOSS])
+        C, tau = C[0], tau[0]
+        if self.static:
+            lower, upper = self.static_limits
+            limits = {}
+        else:
+            lower, upper = self._lower[0].copy(), self._upper[0].copy()
+            limits = {"lower": lower, "upper": upper}
+        return AllocationResult.of(
+            self._fields, torques=tau, iterations=int(out[ITERATIONS]), wrench_residual=out[RESIDUAL],
+            solve_time_ms=(time.perf_counter() - t0) * 1e3, optimality_gap=out[GAP],
+            optimality_measure=partial(self._optimality, C, lower, upper, tau, qd), objective_measure=out[OBJECTIVE],
+            power_measure=power, **limits)
 
     def _optimality(self, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
                     qd: np.ndarray | None) -> float:

@@ -5,14 +5,16 @@ here in numpy, and the Python function numba compiles."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from allocator import AllocationInputError, Allocator, load_robot
+from allocator import AllocationInputError, AllocationResult, Allocator, load_robot
 from allocator import interface as interface_module
 from allocator.presets import PAPER_4PCW
+from allocator.problem import result_fields
 from robotgen import random_case, random_description
 from solvers import dual_step as S
 from studies import reference
@@ -149,3 +151,60 @@ def test_the_compiled_step_is_the_python_function_it_compiles():
     np.testing.assert_allclose(outs[0][1], outs[1][1], atol=1e-12)
     np.testing.assert_allclose(outs[0][2], outs[1][2], rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(outs[0][3], outs[1][3])
+
+
+def _fields_of(result):
+    return {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+
+
+def test_a_certified_result_holds_what_the_dataclass_init_would():
+    """AllocationResult.of (the compiled step's construction): every field what __init__ gives from the same values,
+    the defaults where none is given; result_fields refuses a name that is no field, or a required one missing."""
+    alloc = Allocator("paper-4pcw", "energy", "dual")
+    res = alloc.step([0.1, 0.2, 0.3, 0.4], [10.0, 2.0, 1.0], [0.5] * 8)
+    assert res.certified and res.backend == "dual"
+    built = AllocationResult(**_fields_of(res))
+    assert vars(built).keys() == vars(res).keys() - {"objective", "power"}  # the cached properties read
+    for name, value in _fields_of(built).items():
+        mine = getattr(res, name)
+        assert type(mine) is type(value) and (mine is value or np.array_equal(mine, value)), name
+    assert res.objective == built.objective and res.power == built.power
+    with pytest.raises(TypeError, match="unknown"):
+        result_fields("torques", "iterations", "wrench_residual", "solve_time_ms", status="optimal",
+                      criterion="energy", backend="dual", torque=1)
+    with pytest.raises(TypeError, match="missing"):
+        result_fields(status="optimal")
+
+
+@pytest.mark.parametrize("backend", ["dual", "osqp"])
+def test_a_result_keeps_none_of_the_callers_arrays(backend):
+    """A control loop that writes each tick's state into the same arrays: a result's lazily computed fields (its
+    optimality) are those of its own step (they read the joint velocities after the step: a defect, the caller's
+    array was kept), for the compiled step (dual) and the Python path (osqp) alike."""
+    robot = load_robot("paper-4pcw")
+    phi, F, qd = random_case(11, robot, scale=0.3)
+    fresh = Allocator(robot, "energy", backend).step(phi.copy(), F.copy(), qd.copy())
+    alloc = Allocator(robot, "energy", backend)
+    buffers = phi.copy(), F.copy(), qd.copy()
+    res = alloc.step(*buffers)
+    for b in buffers:
+        b[:] = 3.0
+    assert res.optimality == fresh.optimality
+    np.testing.assert_array_equal(res.torques, fresh.torques)
+
+
+def test_the_next_step_overwrites_nothing_a_result_holds():
+    """The compiled step's workspace is reused from step to step: a result's torques, limits (velocity-dependent:
+    the step's own) and lazily computed optimality are the same after the next steps as before them."""
+    desc = copy.deepcopy(PAPER_4PCW)
+    desc["traction"] = dict(desc["traction"], viscous=0.8)
+    robot = load_robot(desc)
+    alloc = Allocator(robot, "energy", "dual")
+    first = alloc.step(*random_case(1, robot, scale=0.3))
+    kept = first.torques.copy(), first.lower.copy(), first.upper.copy()
+    reference = Allocator(robot, "energy", "dual").step(*random_case(1, robot, scale=0.3)).optimality
+    for seed in range(2, 6):
+        assert alloc.step(*random_case(seed, robot, scale=0.3)).certified
+    for held, before in zip((first.torques, first.lower, first.upper), kept):
+        np.testing.assert_array_equal(held, before)
+    assert first.optimality == reference
