@@ -299,42 +299,43 @@ def newton_direction(C: np.ndarray, D: np.ndarray, wheels: np.ndarray, off: np.n
                      rho: float, floor: float, d: np.ndarray) -> None:
     """d = (M + mu I)^-1 grad with M = C^T (d tau / d y) C (diag(D), and each wheel's off-diagonal entry off[k]
     between its joints wheels[k]) and mu = rho max(trace(M) / 3, floor) (the regularisation relative to M's own
-    scale), by the Cholesky factors of the 3x3 matrix (positive definite)."""
-    M = np.zeros((3, 3))
+    scale), by the Cholesky factors of the 3x3 matrix (positive definite). M's lower triangle and its factor are
+    scalars (m_ab, l_ab): no array is allocated in the Newton loop."""
+    m00 = m10 = m11 = m20 = m21 = m22 = 0.0
     for j in range(C.shape[0]):
         w = D[j]
         if w != 0.0:
-            for a in range(3):
-                for b in range(a + 1):
-                    M[a, b] += w * C[j, a] * C[j, b]
+            c0, c1, c2 = w * C[j, 0], w * C[j, 1], w * C[j, 2]
+            m00 += c0 * C[j, 0]
+            m10 += c1 * C[j, 0]
+            m11 += c1 * C[j, 1]
+            m20 += c2 * C[j, 0]
+            m21 += c2 * C[j, 1]
+            m22 += c2 * C[j, 2]
     for k in range(wheels.shape[0]):
         w = off[k]
         if w != 0.0:
-            ja, jb = wheels[k, 0], wheels[k, 1]
-            for a in range(3):
-                for b in range(a + 1):
-                    M[a, b] += w * (C[ja, a] * C[jb, b] + C[jb, a] * C[ja, b])
-    mu = rho * max((M[0, 0] + M[1, 1] + M[2, 2]) / 3.0, floor)
-    for a in range(3):
-        M[a, a] += mu
-    L = np.zeros((3, 3))
-    for a in range(3):
-        for b in range(a + 1):
-            s = M[a, b]
-            for k in range(b):
-                s -= L[a, k] * L[b, k]
-            L[a, b] = math.sqrt(max(s, 1e-300)) if a == b else s / L[b, b]
-    z = np.zeros(3)
-    for a in range(3):
-        s = grad[a]
-        for k in range(a):
-            s -= L[a, k] * z[k]
-        z[a] = s / L[a, a]
-    for a in range(2, -1, -1):
-        s = z[a]
-        for k in range(a + 1, 3):
-            s -= L[k, a] * d[k]
-        d[a] = s / L[a, a]
+            a, b = wheels[k, 0], wheels[k, 1]
+            m00 += w * (C[a, 0] * C[b, 0] + C[b, 0] * C[a, 0])
+            m10 += w * (C[a, 1] * C[b, 0] + C[b, 1] * C[a, 0])
+            m11 += w * (C[a, 1] * C[b, 1] + C[b, 1] * C[a, 1])
+            m20 += w * (C[a, 2] * C[b, 0] + C[b, 2] * C[a, 0])
+            m21 += w * (C[a, 2] * C[b, 1] + C[b, 2] * C[a, 1])
+            m22 += w * (C[a, 2] * C[b, 2] + C[b, 2] * C[a, 2])
+    mu = rho * max((m00 + m11 + m22) / 3.0, floor)
+    m00, m11, m22 = m00 + mu, m11 + mu, m22 + mu
+    l00 = math.sqrt(max(m00, 1e-300))  # M + mu I = L L^T
+    l10 = m10 / l00
+    l11 = math.sqrt(max(m11 - l10 * l10, 1e-300))
+    l20 = m20 / l00
+    l21 = (m21 - l20 * l10) / l11
+    l22 = math.sqrt(max(m22 - l20 * l20 - l21 * l21, 1e-300))
+    z0 = grad[0] / l00  # L z = grad
+    z1 = (grad[1] - l10 * z0) / l11
+    z2 = (grad[2] - l20 * z0 - l21 * z1) / l22
+    d[2] = z2 / l22  # L^T d = z
+    d[1] = (z1 - l21 * d[2]) / l11
+    d[0] = (z0 - l10 * d[1] - l20 * d[2]) / l00
 
 
 @kernel
