@@ -368,16 +368,36 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     lam (3) and tau (m; read as the barrier joints' guesses) are overwritten with the last iterate; certificate
     (3) receives the Farkas direction (max |v_k| = 1) when the outcome is INFEASIBLE. Returns (outcome, iterations,
     max |F - C^T tau|)."""
+    return dual_solve_in(C, F, q, c, lin, lo, up, zw, delta, wheels, inv_lever, bound, member, lam, warm, tau,
+                         max_iterations, rtol, certificate, workspace(C.shape[0]))
+
+
+# the rows of dual_solve_in's workspace, each max(m, 3) long: the iterate's and the trial point's curvatures, the
+# trial torques, the wheels' off-diagonal curvatures (iterate, trial), the trial multiplier, the gradients (iterate,
+# trial) and the Newton direction
+W_D, W_TAU_T, W_D_T, W_OFF, W_OFF_T, W_LAM_T, W_GRAD, W_GRAD_T, W_DIR = range(9)
+WORK_ROWS = 9
+
+
+@kernel
+def workspace(m: int) -> np.ndarray:
+    """A workspace of dual_solve_in for m joints."""
+    return np.empty((WORK_ROWS, max(m, 3)))
+
+
+@kernel
+def dual_solve_in(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
+                  up: np.ndarray, zw: float, delta: float, wheels: np.ndarray, inv_lever: np.ndarray,
+                  bound: np.ndarray, member: np.ndarray, lam: np.ndarray, warm: bool, tau: np.ndarray,
+                  max_iterations: int, rtol: float, certificate: np.ndarray, work: np.ndarray) -> tuple[int, int, float]:
+    """dual_solve in a workspace of its own (workspace(m), overwritten): a loop over many problems allocates it
+    once."""
     m = C.shape[0]
-    D = np.empty(m)
-    tau_t = np.empty(m)
-    D_t = np.empty(m)
-    lam_t = np.empty(3)
-    grad = np.empty(3)
-    grad_t = np.empty(3)
-    d = np.empty(3)
-    off = np.zeros(wheels.shape[0])
-    off_t = np.zeros(wheels.shape[0])
+    D, tau_t, D_t = work[W_D, :m], work[W_TAU_T, :m], work[W_D_T, :m]
+    lam_t, grad, grad_t, d = work[W_LAM_T, :3], work[W_GRAD, :3], work[W_GRAD_T, :3], work[W_DIR, :3]
+    off, off_t = work[W_OFF, :wheels.shape[0]], work[W_OFF_T, :wheels.shape[0]]
+    off[:] = 0.0
+    off_t[:] = 0.0
     f_max = max(abs(F[0]), abs(F[1]), abs(F[2]))
     capacity = capacity_of(C, lo, up)
     scale = 1.0 + f_max + capacity

@@ -41,6 +41,10 @@ KAPPA_A, KAPPA_B, WEIGHTS, LOWER, UPPER, MOTOR, NORMAL, COULOMB, LEVER, FAILED, 
 MODEL_ROWS = 11
 # entries of `params`
 ZONE_WEIGHT, DELTA, QUADRATIC, ENERGY, VISCOUS, VELOCITY_LIMITS, MAX_ITERATIONS, PARAMS = 0, 1, 2, 3, 4, 5, 6, 7
+# rows of control_step's workspace (each max(m, 3) long): the criterion's separable terms q, c, lin, the box solved
+# in, the Farkas certificate, the wrench residual; then the dual solve's (solvers.dual_kernel.dual_solve_in)
+S_Q, S_C, S_LIN, S_LO, S_UP, S_CERTIFICATE, S_RESIDUAL = range(7)
+STEP_ROWS = 7
 # entries of `out`
 ITERATIONS, RESIDUAL, R0, OBJECTIVE, GAP, POWER_OUT, POWER_LOSS, OUTCOME, OUT = 0, 1, 2, 5, 6, 7, 8, 9, 10
 MAX_NEWTON_STEPS = 100  # a warm step takes 0-2, a cold one 3-10 on the agreement corpus
@@ -66,10 +70,11 @@ def within_magnitude(v: np.ndarray) -> bool:
 def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
                  qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray,
-                 out: np.ndarray) -> int:
+                 out: np.ndarray, work: np.ndarray) -> int:
     """One control step (module docstring) into C, lower, upper, tau, flags (int8) and out (ITERATIONS ...
     OUTCOME); lam: the multiplier, read when warm and left at this step's; guessed: tau holds a warm start
-    (the barrier joints' first guesses, clipped into the box). Returns CERTIFIED or FALLBACK."""
+    (the barrier joints' first guesses, clipped into the box); work: step_workspace(m), overwritten. Returns
+    CERTIFIED or FALLBACK."""
     m = C.shape[0]
     if not (within_magnitude(phi) and within_magnitude(F) and (not velocity_known or within_magnitude(qd))):
         return FALLBACK  # the Python path names the field
@@ -81,8 +86,8 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
     else:
         lower[:] = model[LOWER]
         upper[:] = model[UPPER]
-    q, c, lin = np.empty(m), np.empty(m), np.empty(m)
-    lo, up = np.empty(m), np.empty(m)  # the box solved in: a fixed joint at its midpoint (allocator.fixed)
+    q, c, lin = work[S_Q, :m], work[S_C, :m], work[S_LIN, :m]
+    lo, up = work[S_LO, :m], work[S_UP, :m]  # the box solved in: a fixed joint at its midpoint (allocator.fixed)
     for j in range(m):
         if model[FAILED, j] > 0.0:
             lower[j] = upper[j] = 0.0
@@ -100,16 +105,17 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
         if zw <= 0.0 and q[j] <= 0.0 and (delta <= 0.0 or c[j] <= 0.0):
             return FALLBACK  # no curvature: solvers.dual_ refuses it by name
         tau[j] = min(max(tau[j], lo[j]), up[j]) if guessed else 0.5 * (lo[j] + up[j])
-    certificate = np.empty(3)
+    certificate, dual_work = work[S_CERTIFICATE, :3], work[STEP_ROWS:]
     cap = int(params[MAX_ITERATIONS])
-    outcome, its, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS, K.NO_BOUNDS,
-                                          K.NO_MEMBERS, lam, warm, tau, cap, RESIDUAL_RTOL, certificate)
+    outcome, its, residual = K.dual_solve_in(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS,
+                                             K.NO_BOUNDS, K.NO_MEMBERS, lam, warm, tau, cap, RESIDUAL_RTOL, certificate,
+                                             dual_work)
     if warm and (outcome == K.NOT_CONVERGED or outcome == K.STALLED):  # as solvers.dual_: once more, cold
         for j in range(m):
             tau[j] = 0.5 * (lo[j] + up[j])
-        outcome, more, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS,
-                                               K.NO_BOUNDS, K.NO_MEMBERS, lam, False, tau, cap, RESIDUAL_RTOL,
-                                               certificate)
+        outcome, more, residual = K.dual_solve_in(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS,
+                                                  K.NO_BOUNDS, K.NO_MEMBERS, lam, False, tau, cap, RESIDUAL_RTOL,
+                                                  certificate, dual_work)
         its += more
     out[ITERATIONS] = its
     out[OUTCOME] = outcome
@@ -117,7 +123,7 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
     if outcome != K.OPTIMAL and not (outcome != K.INFEASIBLE and residual <= STALL_RTOL * (1.0 + f_max)):
         return FALLBACK
     # postprocess.finish's checks: the residual (no polish needed), the torques inside the limits
-    r = np.empty(3)
+    r = work[S_RESIDUAL, :3]
     rmax = K.wrench_gap(C, F, tau, r)
     out[R0], out[R0 + 1], out[R0 + 2] = r[0], r[1], r[2]
     if not rmax <= POLISHED * (1.0 + f_max):
@@ -153,10 +159,18 @@ def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, p
                   codes: np.ndarray) -> None:
     """control_step for N states (phi (N, n), F (N, 3), qd (N, m), lam (N, 3)) on one core, into C (N, m, 3),
     lower, upper, tau, flags (N, m), out (N, OUT) and codes (N). The one entry point from Python: a single step
-    is a batch of one (each entry point compiles the whole step again: one is the cheapest first use)."""
+    is a batch of one (each entry point compiles the whole step again: one is the cheapest first use). One
+    workspace serves every state."""
+    work = step_workspace(C.shape[1])
     for k in range(phi.shape[0]):
         codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, warm, lam[k], guessed,
-                                C[k], lower[k], upper[k], tau[k], flags[k], out[k])
+                                C[k], lower[k], upper[k], tau[k], flags[k], out[k], work)
+
+
+@kernel
+def step_workspace(m: int) -> np.ndarray:
+    """A workspace of control_step for m joints: its own rows, then the dual solve's."""
+    return np.empty((STEP_ROWS + K.WORK_ROWS, max(m, 3)))
 
 
 class CompiledStep:
