@@ -54,24 +54,38 @@ def joint_response(y: float, q: float, c: float, lin: float, lo: float, up: floa
                    guess: float) -> tuple[float, float]:
     """(tau_j, d tau_j / d y_j): the minimiser of h_j(tau) - y tau over the box and its derivative (0 where
     tau_j sits on a limit or at the kink of the exact energy). guess: a barrier joint's Newton start."""
-    s = y - lin
-    if zw <= 0.0:  # a box criterion: closed form, then clipped
-        sign = 1.0 if s > 0.0 else -1.0
-        if delta > 0.0 and (2.0 * q + c / delta) * delta >= abs(s):  # inside the smoothing zone
-            a = 2.0 * q + c / delta
-            t, d = (s / a, 1.0 / a) if a > 0.0 else (0.0, 0.0)
-        elif delta <= 0.0 and abs(s) <= c:  # the kink of |.|: tau = 0 for a whole interval of prices
-            t, d = 0.0, 0.0
-        elif q > 0.0:
-            t, d = (s - c * sign) / (2.0 * q), 0.5 / q
-        else:  # no curvature beyond the smoothing zone: the limit in the price's direction
-            t, d = sign * math.inf, 0.0
-        if t < lo:
-            return lo, 0.0
-        if t > up:
-            return up, 0.0
-        return t, d
-    a, b = lo, up  # the root of h'(t) = y in the open box, bracketed
+    if zw <= 0.0:
+        return box_response(y - lin, q, c, lo, up, delta)
+    return barrier_response(y, q, c, lin, lo, up, zw, delta, guess)
+
+
+@kernel
+def box_response(s: float, q: float, c: float, lo: float, up: float, delta: float) -> tuple[float, float]:
+    """joint_response of a box criterion at the price s = y - lin: the closed form, then clipped (a few lines:
+    compiled into the loops that call it)."""
+    sign = 1.0 if s > 0.0 else -1.0
+    if delta > 0.0 and (2.0 * q + c / delta) * delta >= abs(s):  # inside the smoothing zone
+        a = 2.0 * q + c / delta
+        t, d = (s / a, 1.0 / a) if a > 0.0 else (0.0, 0.0)
+    elif delta <= 0.0 and abs(s) <= c:  # the kink of |.|: tau = 0 for a whole interval of prices
+        t, d = 0.0, 0.0
+    elif q > 0.0:
+        t, d = (s - c * sign) / (2.0 * q), 0.5 / q
+    else:  # no curvature beyond the smoothing zone: the limit in the price's direction
+        t, d = sign * math.inf, 0.0
+    if t < lo:
+        return lo, 0.0
+    if t > up:
+        return up, 0.0
+    return t, d
+
+
+@kernel
+def barrier_response(y: float, q: float, c: float, lin: float, lo: float, up: float, zw: float, delta: float,
+                     guess: float) -> tuple[float, float]:
+    """joint_response of a barrier criterion: the root of h'(t) = y in the open box, by a safeguarded Newton
+    method from guess."""
+    a, b = lo, up  # the root, bracketed
     if delta <= 0.0 and c > 0.0 and lo < 0.0 < up:  # the exact energy's kink at 0 lies inside
         base = lin + zw * zone(0.0, lo, up)[1]
         if base - c <= y <= base + c:
