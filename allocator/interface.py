@@ -32,7 +32,7 @@ from .postprocess import finish, recovered, saturate
 from .problem import AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError
-from .validation import bounded_vector, bounded_vectors, finite_vector, state_vector
+from .validation import bounded_vector, bounded_vectors, finite_vector, state_row
 
 # re-exported: the names callers have imported from here (the options, the fixed-joint reduction, finish)
 __all__ = ["Allocator", "allocate", "build_problem", "solve_with", "run", "make_options", "finish", "saturate",
@@ -376,13 +376,13 @@ class Allocator:
         if compiled is not None and twist is None and limits is None and failed_joints is None \
                 and acceleration is None:
             t0 = time.perf_counter()
-            phi, F = state_vector(steering, self.robot.n), state_vector(wrench, 3)
-            qd = None if joint_velocity is None else state_vector(joint_velocity, self.robot.m)
+            known = joint_velocity is not None
+            state = state_row((steering, wrench, joint_velocity if known else compiled.at_rest), compiled.lengths)
             if time_limit is not None:
                 _positive(time_limit, "time_limit")
             ws = None if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")
-            if phi is not None and F is not None and (qd is not None or joint_velocity is None):
-                result = compiled.step(phi, F, qd, t0, ws)
+            if state is not None:
+                result = compiled.step(state, known, t0, ws)
                 if result is not None:
                     self._previous = result.torques
                     return result

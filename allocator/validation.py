@@ -48,10 +48,19 @@ def _vector_of_length(values, length: int) -> np.ndarray | None:
     return arr if arr.shape == (length,) else None
 
 
-def state_vector(values, length: int) -> np.ndarray | None:
-    """values as a new (writable, contiguous) float array of shape (length,) (the compiled control step's input,
-    whose own check bounds the values), or None when it is not one (the Python path's checks then name the field)."""
-    return _vector_of_length(values, length)
+def state_row(parts: tuple, lengths: tuple[int, ...]) -> np.ndarray | None:
+    """The vectors `parts` (lists, tuples or arrays of the `lengths`) end to end as one new float array: the state
+    of the compiled control step, whose own check bounds the values; None when one of them is not such a vector
+    (the Python path's checks then name the field). One conversion for the whole state: three cost 8 of a 33 us
+    step (docs/benchmarks.md)."""
+    try:
+        for values, length in zip(parts, lengths):
+            if len(values) != length:
+                return None
+        row = np.concatenate(parts, dtype=float)  # a string, mapping or scalar is no 1-d vector: ValueError
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return row if row.shape == (sum(lengths),) else None
 
 
 def bounded_vector(values, length: int, field: str) -> np.ndarray:

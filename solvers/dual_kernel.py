@@ -403,7 +403,8 @@ def workspace(m: int) -> np.ndarray:
 def dual_solve_in(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
                   up: np.ndarray, zw: float, delta: float, wheels: np.ndarray, inv_lever: np.ndarray,
                   bound: np.ndarray, member: np.ndarray, lam: np.ndarray, warm: bool, tau: np.ndarray,
-                  max_iterations: int, rtol: float, certificate: np.ndarray, work: np.ndarray) -> tuple[int, int, float]:
+                  max_iterations: int, rtol: float, certificate: np.ndarray,
+                  work: np.ndarray) -> tuple[int, int, float]:
     """dual_solve in a workspace of its own (workspace(m), overwritten): a loop over many problems allocates it
     once."""
     m = C.shape[0]

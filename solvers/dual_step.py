@@ -153,18 +153,21 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
 
 
 @kernel
-def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
-                  qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
+def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, states: np.ndarray,
+                  velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
                   lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray, out: np.ndarray,
                   codes: np.ndarray) -> None:
-    """control_step for N states (phi (N, n), F (N, 3), qd (N, m), lam (N, 3)) on one core, into C (N, m, 3),
+    """control_step for N states (the rows of states (N, n + 3 + m): steering, wrench, joint velocities (zeros when
+    not known); lam (N, 3)) on one core, into C (N, m, 3),
     lower, upper, tau, flags (N, m), out (N, OUT) and codes (N). The one entry point from Python: a single step
     is a batch of one (each entry point compiles the whole step again: one is the cheapest first use). One
     workspace serves every state."""
+    n = geometry.shape[1]
     work = step_workspace(C.shape[1])
-    for k in range(phi.shape[0]):
-        codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, warm, lam[k], guessed,
-                                C[k], lower[k], upper[k], tau[k], flags[k], out[k], work)
+    for k in range(states.shape[0]):
+        phi, F, qd = states[k, :n], states[k, n:n + 3], states[k, n + 3:]
+        codes[k] = control_step(geometry, model, params, phi, F, qd, velocity_known, warm, lam[k], guessed, C[k],
+                                lower[k], upper[k], tau[k], flags[k], out[k], work)
 
 
 @kernel
@@ -208,12 +211,13 @@ class CompiledStep:
         self.lam = np.zeros((1, 3))  # the last step's multiplier
         self.warm = False
         self._zeros = np.zeros(m)
+        self.at_rest = self._zeros  # the joint velocities of a state that gives none (unknown: not used)
+        self.lengths = (robot.n, 3, m)  # a state: steering, wrench, joint velocities (allocator.validation.state_row)
         # step's workspace, a batch of one: what no result keeps (the limits a result keeps are the shared static
         # ones or copies, its torques and C fresh arrays of each step)
         self._lower, self._upper = np.empty((1, m)), np.empty((1, m))
         self._flags, self._out = np.empty((1, m), dtype=np.int8), np.empty((1, OUT))
         self._codes = np.empty(1, dtype=np.int64)
-        self._no_velocity = np.zeros((1, m))
         labels = {k: v for k, v in (("joint_names", robot.joint_names), ("warnings", robot.warnings)) if v}
         # what every certified result of this step shares (AllocationResult.of)
         self._fields = result_fields(*STEP_FIELDS, status="optimal", criterion=crit.name, backend=name,
@@ -225,18 +229,16 @@ class CompiledStep:
         """Forget the multiplier: the next step starts cold."""
         self.warm = False
 
-    def step(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None, t0: float,
+    def step(self, state: np.ndarray, known: bool, t0: float,
              warm_start: np.ndarray | None = None) -> AllocationResult | None:
-        """The certified result of this state, or None (the Python path decides: module docstring);
+        """The certified result of this state (steering, wrench, joint velocities: state_row's, this step's own
+        array), or None (the Python path decides: module docstring); known: the joint velocities were given;
         warm_start: torques to start the barrier joints' one-dimensional solves from."""
         m = self.robot.m
         C = np.empty((1, m, 3))  # the result's own (its optimality is computed from it on first access)
         tau = np.empty((1, m)) if warm_start is None else np.array(warm_start, dtype=float).reshape(1, m)
-        known = qd is not None
-        velocity = self._no_velocity if qd is None else qd.reshape(1, -1)
-        control_steps(self.robot.geometry, self.model, self.params, phi.reshape(1, -1), F.reshape(1, 3), velocity,
-                      known, self.warm, self.lam, warm_start is not None, C, self._lower, self._upper, tau,
-                      self._flags, self._out, self._codes)
+        control_steps(self.robot.geometry, self.model, self.params, state.reshape(1, -1), known, self.warm, self.lam,
+                      warm_start is not None, C, self._lower, self._upper, tau, self._flags, self._out, self._codes)
         if self._codes[0] != CERTIFIED:
             self.warm = False
             return None
@@ -255,7 +257,8 @@ class CompiledStep:
         return AllocationResult.of(
             self._fields, torques=tau, iterations=int(out[ITERATIONS]), wrench_residual=out[RESIDUAL],
             solve_time_ms=(time.perf_counter() - t0) * 1e3, optimality_gap=out[GAP],
-            optimality_measure=partial(self._optimality, C, lower, upper, tau, qd), objective_measure=out[OBJECTIVE],
+            optimality_measure=partial(self._optimality, C, lower, upper, tau, state[-m:] if known else None),
+            objective_measure=out[OBJECTIVE],
             power_measure=power, **limits)
 
     def _optimality(self, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
@@ -272,9 +275,8 @@ class CompiledStep:
         known = qd is not None
         C, lower, upper, tau = np.empty((N, m, 3)), np.empty((N, m)), np.empty((N, m)), np.empty((N, m))
         flags, out, codes = np.empty((N, m), dtype=np.int8), np.empty((N, OUT)), np.empty(N, dtype=np.int64)
-        phi, F = np.ascontiguousarray(phi, dtype=float), np.ascontiguousarray(F, dtype=float)
-        velocity = np.ascontiguousarray(qd, dtype=float) if known else np.zeros((N, m))
-        control_steps(self.robot.geometry, self.model, self.params, phi, F, velocity, known, False, np.zeros((N, 3)),
+        states = np.hstack((phi, F, np.zeros((N, m)) if qd is None else qd), dtype=np.float64)
+        control_steps(self.robot.geometry, self.model, self.params, states, known, False, np.zeros((N, 3)),
                       False, C, lower, upper, tau, flags, out, codes)
         return (codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(), out[:, ITERATIONS].astype(np.int64),
                 out[:, GAP].copy())

@@ -15,6 +15,7 @@ from allocator import AllocationInputError, AllocationResult, Allocator, load_ro
 from allocator import interface as interface_module
 from allocator.presets import PAPER_4PCW
 from allocator.problem import result_fields
+from allocator.validation import state_row
 from robotgen import random_case, random_description
 from solvers import dual_step as S
 from studies import reference
@@ -144,8 +145,8 @@ def test_the_compiled_step_is_the_python_function_it_compiles():
         m = robot.m
         C, lo, up, tau = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m)), np.empty((1, m))
         flags, out, codes = np.empty((1, m), dtype=np.int8), np.empty((1, S.OUT)), np.empty(1, dtype=np.int64)
-        fn(robot.geometry, step.model, step.params, phi[None], F[None], qd[None], True, False, np.zeros((1, 3)),
-           False, C, lo, up, tau, flags, out, codes)
+        fn(robot.geometry, step.model, step.params, np.concatenate([phi, F, qd])[None], True, False,
+           np.zeros((1, 3)), False, C, lo, up, tau, flags, out, codes)
         outs.append((codes[0], tau, out, flags))
     assert outs[0][0] == outs[1][0] == S.CERTIFIED
     np.testing.assert_allclose(outs[0][1], outs[1][1], atol=1e-12)
@@ -208,3 +209,16 @@ def test_the_next_step_overwrites_nothing_a_result_holds():
     for held, before in zip((first.torques, first.lower, first.upper), kept):
         np.testing.assert_array_equal(held, before)
     assert first.optimality == reference
+
+
+def test_a_state_row_is_the_three_vectors_end_to_end_or_none():
+    """state_row (the compiled step's one conversion of the state): lists, tuples and arrays of the lengths end to end
+    as a new float array; anything that is not three such vectors is None (the Python path then names the field)."""
+    qd = np.arange(8.0)
+    row = state_row(([0, 1, 2, 3], (1.5, 2.5, 3.5), qd), (4, 3, 8))
+    np.testing.assert_array_equal(row, np.r_[0.0, 1, 2, 3, 1.5, 2.5, 3.5, qd])
+    assert row.dtype == np.float64 and not np.shares_memory(row, qd)
+    for parts in ((np.zeros(4), np.zeros(3), np.zeros(7)), ("abcd", [1, 2, 3], qd), ({0: 1, 1: 2, 2: 3, 3: 4},
+                  [1, 2, 3], qd), (np.zeros((4, 1)), np.zeros(3), qd), (np.zeros((4, 2)), np.zeros((3, 2)),
+                  np.zeros((8, 2))), (None, [1, 2, 3], qd), ([0, 1, 2, 1j], [1, 2, 3], qd), (0.0, [1, 2, 3], qd)):
+        assert state_row(parts, (4, 3, 8)) is None, parts
