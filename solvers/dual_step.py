@@ -215,8 +215,9 @@ class CompiledStep:
         self.lengths = (robot.n, 3, m)  # a state: steering, wrench, joint velocities (allocator.validation.state_row)
         # step's workspace, a batch of one: what no result keeps (the limits a result keeps are the shared static
         # ones or copies, its torques and C fresh arrays of each step)
-        self._lower, self._upper = np.empty((1, m)), np.empty((1, m))
+        self._C, self._lower, self._upper = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m))
         self._flags, self._out = np.empty((1, m), dtype=np.int8), np.empty((1, OUT))
+        self._outputs = self._out[0]
         self._codes = np.empty(1, dtype=np.int64)
         labels = {k: v for k, v in (("joint_names", robot.joint_names), ("warnings", robot.warnings)) if v}
         # what every certified result of this step shares (AllocationResult.of)
@@ -235,19 +236,19 @@ class CompiledStep:
         array), or None (the Python path decides: module docstring); known: the joint velocities were given;
         warm_start: torques to start the barrier joints' one-dimensional solves from."""
         m = self.robot.m
-        C = np.empty((1, m, 3))  # the result's own (its optimality is computed from it on first access)
         tau = np.empty((1, m)) if warm_start is None else np.array(warm_start, dtype=float).reshape(1, m)
         control_steps(self.robot.geometry, self.model, self.params, state.reshape(1, -1), known, self.warm, self.lam,
-                      warm_start is not None, C, self._lower, self._upper, tau, self._flags, self._out, self._codes)
+                      warm_start is not None, self._C, self._lower, self._upper, tau, self._flags, self._out,
+                      self._codes)
         if self._codes[0] != CERTIFIED:
             self.warm = False
             return None
         self.warm = True
-        out = self._out[0].tolist()
+        out = self._outputs.tolist()
         power = None
         if known:
             power = Power(out[POWER_OUT], out[POWER_LOSS], out[POWER_OUT] + out[POWER_LOSS])
-        C, tau = C[0], tau[0]
+        tau = tau[0]
         if self.static:
             lower, upper = self.static_limits
             limits = {}
@@ -257,15 +258,16 @@ class CompiledStep:
         return AllocationResult.of(
             self._fields, torques=tau, iterations=int(out[ITERATIONS]), wrench_residual=out[RESIDUAL],
             solve_time_ms=(time.perf_counter() - t0) * 1e3, optimality_gap=out[GAP],
-            optimality_measure=partial(self._optimality, C, lower, upper, tau, state[-m:] if known else None),
-            objective_measure=out[OBJECTIVE],
-            power_measure=power, **limits)
+            optimality_measure=partial(self._optimality, state, known, lower, upper, tau),
+            objective_measure=out[OBJECTIVE], power_measure=power, **limits)
 
-    def _optimality(self, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
-                    qd: np.ndarray | None) -> float:
-        """The result's KKT residual (feasibility.kkt_residual), on the free joints."""
-        crit = self.criterion.on(lower, upper, self._zeros if qd is None else qd)
-        return kkt_residual(crit, C, lower, upper, tau)
+    def _optimality(self, state: np.ndarray, known: bool, lower: np.ndarray, upper: np.ndarray,
+                    tau: np.ndarray) -> float:
+        """The KKT residual (feasibility.kkt_residual, on the free joints) of the result of this state (its own
+        array): C computed again from its steering, as the step computed it."""
+        n = self.robot.n
+        crit = self.criterion.on(lower, upper, state[n + 3:] if known else self._zeros)
+        return kkt_residual(crit, self.robot.constraint_matrix_of(state[:n]), lower, upper, tau)
 
     def steps(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
