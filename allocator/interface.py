@@ -377,7 +377,8 @@ class Allocator:
                 and acceleration is None:
             t0 = time.perf_counter()
             known = joint_velocity is not None
-            state = state_row((steering, wrench, joint_velocity if known else compiled.at_rest), compiled.lengths)
+            state = state_row(steering, wrench, joint_velocity if known else compiled.at_rest, self.robot.n,
+                              self.robot.m)
             if time_limit is not None:
                 _positive(time_limit, "time_limit")
             ws = None if warm_start is None else finite_vector(warm_start, self.robot.m, "warm_start")

@@ -48,19 +48,18 @@ def _vector_of_length(values, length: int) -> np.ndarray | None:
     return arr if arr.shape == (length,) else None
 
 
-def state_row(parts: tuple, lengths: tuple[int, ...]) -> np.ndarray | None:
-    """The vectors `parts` (lists, tuples or arrays of the `lengths`) end to end as one new float array: the state
-    of the compiled control step, whose own check bounds the values; None when one of them is not such a vector
-    (the Python path's checks then name the field). One conversion for the whole state: three cost 8 of a 33 us
-    step (docs/benchmarks.md)."""
+def state_row(steering, wrench, joint_velocity, n: int, m: int) -> np.ndarray | None:
+    """The state of one control step, steering (n), wrench (3) and joint velocities (m: lists, tuples or arrays)
+    end to end as one new float array: the compiled control step's input, whose own check bounds the values; None
+    when one of them is not such a vector (the Python path's checks then name the field). One conversion for the
+    whole state: three cost 8 of a 33 us step (docs/benchmarks.md)."""
     try:
-        for values, length in zip(parts, lengths):
-            if len(values) != length:
-                return None
-        row = np.concatenate(parts, dtype=float)  # a string, mapping or scalar is no 1-d vector: ValueError
+        if len(steering) != n or len(wrench) != 3 or len(joint_velocity) != m:
+            return None
+        row = np.concatenate((steering, wrench, joint_velocity), dtype=float)  # a string or mapping: ValueError
     except (TypeError, ValueError, OverflowError):
         return None
-    return row if row.shape == (sum(lengths),) else None
+    return row if row.shape == (n + 3 + m,) else None
 
 
 def bounded_vector(values, length: int, field: str) -> np.ndarray:

@@ -156,18 +156,21 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
 def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, states: np.ndarray,
                   velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
                   lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray, out: np.ndarray,
-                  codes: np.ndarray) -> None:
+                  codes: np.ndarray) -> int:
     """control_step for N states (the rows of states (N, n + 3 + m): steering, wrench, joint velocities (zeros when
     not known); lam (N, 3)) on one core, into C (N, m, 3),
     lower, upper, tau, flags (N, m), out (N, OUT) and codes (N). The one entry point from Python: a single step
     is a batch of one (each entry point compiles the whole step again: one is the cheapest first use). One
-    workspace serves every state."""
+    workspace serves every state. Returns how many states are certified."""
     n = geometry.shape[1]
     work = step_workspace(C.shape[1])
+    certified = 0
     for k in range(states.shape[0]):
         phi, F, qd = states[k, :n], states[k, n:n + 3], states[k, n + 3:]
         codes[k] = control_step(geometry, model, params, phi, F, qd, velocity_known, warm, lam[k], guessed, C[k],
                                 lower[k], upper[k], tau[k], flags[k], out[k], work)
+        certified += codes[k] == CERTIFIED
+    return certified
 
 
 @kernel
@@ -212,7 +215,6 @@ class CompiledStep:
         self.warm = False
         self._zeros = np.zeros(m)
         self.at_rest = self._zeros  # the joint velocities of a state that gives none (unknown: not used)
-        self.lengths = (robot.n, 3, m)  # a state: steering, wrench, joint velocities (allocator.validation.state_row)
         # step's workspace, a batch of one: what no result keeps (the limits a result keeps are the shared static
         # ones or copies, its torques and C fresh arrays of each step)
         self._C, self._lower, self._upper = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m))
@@ -237,10 +239,10 @@ class CompiledStep:
         warm_start: torques to start the barrier joints' one-dimensional solves from."""
         m = self.robot.m
         tau = np.empty((1, m)) if warm_start is None else np.array(warm_start, dtype=float).reshape(1, m)
-        control_steps(self.robot.geometry, self.model, self.params, state.reshape(1, -1), known, self.warm, self.lam,
-                      warm_start is not None, self._C, self._lower, self._upper, tau, self._flags, self._out,
-                      self._codes)
-        if self._codes[0] != CERTIFIED:
+        certified = control_steps(self.robot.geometry, self.model, self.params, state.reshape(1, -1), known,
+                                  self.warm, self.lam, warm_start is not None, self._C, self._lower, self._upper, tau,
+                                  self._flags, self._out, self._codes)
+        if not certified:
             self.warm = False
             return None
         self.warm = True

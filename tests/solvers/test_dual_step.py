@@ -215,10 +215,11 @@ def test_a_state_row_is_the_three_vectors_end_to_end_or_none():
     """state_row (the compiled step's one conversion of the state): lists, tuples and arrays of the lengths end to end
     as a new float array; anything that is not three such vectors is None (the Python path then names the field)."""
     qd = np.arange(8.0)
-    row = state_row(([0, 1, 2, 3], (1.5, 2.5, 3.5), qd), (4, 3, 8))
+    row = state_row([0, 1, 2, 3], (1.5, 2.5, 3.5), qd, 4, 8)
     np.testing.assert_array_equal(row, np.r_[0.0, 1, 2, 3, 1.5, 2.5, 3.5, qd])
     assert row.dtype == np.float64 and not np.shares_memory(row, qd)
     for parts in ((np.zeros(4), np.zeros(3), np.zeros(7)), ("abcd", [1, 2, 3], qd), ({0: 1, 1: 2, 2: 3, 3: 4},
                   [1, 2, 3], qd), (np.zeros((4, 1)), np.zeros(3), qd), (np.zeros((4, 2)), np.zeros((3, 2)),
-                  np.zeros((8, 2))), (None, [1, 2, 3], qd), ([0, 1, 2, 1j], [1, 2, 3], qd), (0.0, [1, 2, 3], qd)):
-        assert state_row(parts, (4, 3, 8)) is None, parts
+                  np.zeros((8, 2))), (None, [1, 2, 3], qd), ([0, 1, 2, 1j], [1, 2, 3], qd), (0.0, [1, 2, 3], qd),
+                  (np.zeros(5), np.zeros(2), qd)):
+        assert state_row(*parts, 4, 8) is None, parts
