@@ -35,24 +35,31 @@ def finite_vector(values, length: int, field: str) -> np.ndarray:
 
 
 def _vector_of_length(values, length: int) -> np.ndarray | None:
-    """values as a float array of shape (length,) when it is a list, tuple or array that converts to one, else
-    None (the quick conversion of the control-step path; finite_vector says what is wrong)."""
+    """values as a new float array of shape (length,) when it is a list, tuple or array that converts to one, else
+    None (the quick conversion of the control-step path; finite_vector says what is wrong). A copy: a result's
+    lazily computed fields (its optimality) read the step's joint velocities after the step, when the caller may
+    have written its next tick's into the same array."""
     if not isinstance(values, (list, tuple, np.ndarray)):
         return None
     try:
-        arr = np.asarray(values, dtype=float)
+        arr = np.array(values, dtype=float)
     except (TypeError, ValueError, OverflowError):
         return None
     return arr if arr.shape == (length,) else None
 
 
-def state_vector(values, length: int) -> np.ndarray | None:
-    """values as a writable, contiguous float array of shape (length,) (the compiled control step's input, whose
-    own check bounds the values), or None when it is not one (the Python path's checks then name the field)."""
-    arr = _vector_of_length(values, length)
-    if arr is not None and not (arr.flags.c_contiguous and arr.flags.writeable):
-        arr = arr.copy()
-    return arr
+def state_row(steering, wrench, joint_velocity, n: int, m: int) -> np.ndarray | None:
+    """The state of one control step, steering (n), wrench (3) and joint velocities (m: lists, tuples or arrays)
+    end to end as one new float array: the compiled control step's input, whose own check bounds the values; None
+    when one of them is not such a vector (the Python path's checks then name the field). One conversion for the
+    whole state: three cost 8 of a 33 us step (docs/benchmarks.md)."""
+    try:
+        if len(steering) != n or len(wrench) != 3 or len(joint_velocity) != m:
+            return None
+        row = np.concatenate((steering, wrench, joint_velocity), dtype=float)  # a string or mapping: ValueError
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return row if row.shape == (n + 3 + m,) else None
 
 
 def bounded_vector(values, length: int, field: str) -> np.ndarray:

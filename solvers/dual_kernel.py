@@ -54,24 +54,38 @@ def joint_response(y: float, q: float, c: float, lin: float, lo: float, up: floa
                    guess: float) -> tuple[float, float]:
     """(tau_j, d tau_j / d y_j): the minimiser of h_j(tau) - y tau over the box and its derivative (0 where
     tau_j sits on a limit or at the kink of the exact energy). guess: a barrier joint's Newton start."""
-    s = y - lin
-    if zw <= 0.0:  # a box criterion: closed form, then clipped
-        sign = 1.0 if s > 0.0 else -1.0
-        if delta > 0.0 and (2.0 * q + c / delta) * delta >= abs(s):  # inside the smoothing zone
-            a = 2.0 * q + c / delta
-            t, d = (s / a, 1.0 / a) if a > 0.0 else (0.0, 0.0)
-        elif delta <= 0.0 and abs(s) <= c:  # the kink of |.|: tau = 0 for a whole interval of prices
-            t, d = 0.0, 0.0
-        elif q > 0.0:
-            t, d = (s - c * sign) / (2.0 * q), 0.5 / q
-        else:  # no curvature beyond the smoothing zone: the limit in the price's direction
-            t, d = sign * math.inf, 0.0
-        if t < lo:
-            return lo, 0.0
-        if t > up:
-            return up, 0.0
-        return t, d
-    a, b = lo, up  # the root of h'(t) = y in the open box, bracketed
+    if zw <= 0.0:
+        return box_response(y - lin, q, c, lo, up, delta)
+    return barrier_response(y, q, c, lin, lo, up, zw, delta, guess)
+
+
+@kernel
+def box_response(s: float, q: float, c: float, lo: float, up: float, delta: float) -> tuple[float, float]:
+    """joint_response of a box criterion at the price s = y - lin: the closed form, then clipped (a few lines:
+    compiled into the loops that call it)."""
+    sign = 1.0 if s > 0.0 else -1.0
+    if delta > 0.0 and (2.0 * q + c / delta) * delta >= abs(s):  # inside the smoothing zone
+        a = 2.0 * q + c / delta
+        t, d = (s / a, 1.0 / a) if a > 0.0 else (0.0, 0.0)
+    elif delta <= 0.0 and abs(s) <= c:  # the kink of |.|: tau = 0 for a whole interval of prices
+        t, d = 0.0, 0.0
+    elif q > 0.0:
+        t, d = (s - c * sign) / (2.0 * q), 0.5 / q
+    else:  # no curvature beyond the smoothing zone: the limit in the price's direction
+        t, d = sign * math.inf, 0.0
+    if t < lo:
+        return lo, 0.0
+    if t > up:
+        return up, 0.0
+    return t, d
+
+
+@kernel
+def barrier_response(y: float, q: float, c: float, lin: float, lo: float, up: float, zw: float, delta: float,
+                     guess: float) -> tuple[float, float]:
+    """joint_response of a barrier criterion: the root of h'(t) = y in the open box, by a safeguarded Newton
+    method from guess."""
+    a, b = lo, up  # the root, bracketed
     if delta <= 0.0 and c > 0.0 and lo < 0.0 < up:  # the exact energy's kink at 0 lies inside
         base = lin + zw * zone(0.0, lo, up)[1]
         if base - c <= y <= base + c:
@@ -299,42 +313,43 @@ def newton_direction(C: np.ndarray, D: np.ndarray, wheels: np.ndarray, off: np.n
                      rho: float, floor: float, d: np.ndarray) -> None:
     """d = (M + mu I)^-1 grad with M = C^T (d tau / d y) C (diag(D), and each wheel's off-diagonal entry off[k]
     between its joints wheels[k]) and mu = rho max(trace(M) / 3, floor) (the regularisation relative to M's own
-    scale), by the Cholesky factors of the 3x3 matrix (positive definite)."""
-    M = np.zeros((3, 3))
+    scale), by the Cholesky factors of the 3x3 matrix (positive definite). M's lower triangle and its factor are
+    scalars (m_ab, l_ab): no array is allocated in the Newton loop."""
+    m00 = m10 = m11 = m20 = m21 = m22 = 0.0
     for j in range(C.shape[0]):
         w = D[j]
         if w != 0.0:
-            for a in range(3):
-                for b in range(a + 1):
-                    M[a, b] += w * C[j, a] * C[j, b]
+            c0, c1, c2 = w * C[j, 0], w * C[j, 1], w * C[j, 2]
+            m00 += c0 * C[j, 0]
+            m10 += c1 * C[j, 0]
+            m11 += c1 * C[j, 1]
+            m20 += c2 * C[j, 0]
+            m21 += c2 * C[j, 1]
+            m22 += c2 * C[j, 2]
     for k in range(wheels.shape[0]):
         w = off[k]
         if w != 0.0:
-            ja, jb = wheels[k, 0], wheels[k, 1]
-            for a in range(3):
-                for b in range(a + 1):
-                    M[a, b] += w * (C[ja, a] * C[jb, b] + C[jb, a] * C[ja, b])
-    mu = rho * max((M[0, 0] + M[1, 1] + M[2, 2]) / 3.0, floor)
-    for a in range(3):
-        M[a, a] += mu
-    L = np.zeros((3, 3))
-    for a in range(3):
-        for b in range(a + 1):
-            s = M[a, b]
-            for k in range(b):
-                s -= L[a, k] * L[b, k]
-            L[a, b] = math.sqrt(max(s, 1e-300)) if a == b else s / L[b, b]
-    z = np.zeros(3)
-    for a in range(3):
-        s = grad[a]
-        for k in range(a):
-            s -= L[a, k] * z[k]
-        z[a] = s / L[a, a]
-    for a in range(2, -1, -1):
-        s = z[a]
-        for k in range(a + 1, 3):
-            s -= L[k, a] * d[k]
-        d[a] = s / L[a, a]
+            a, b = wheels[k, 0], wheels[k, 1]
+            m00 += w * (C[a, 0] * C[b, 0] + C[b, 0] * C[a, 0])
+            m10 += w * (C[a, 1] * C[b, 0] + C[b, 1] * C[a, 0])
+            m11 += w * (C[a, 1] * C[b, 1] + C[b, 1] * C[a, 1])
+            m20 += w * (C[a, 2] * C[b, 0] + C[b, 2] * C[a, 0])
+            m21 += w * (C[a, 2] * C[b, 1] + C[b, 2] * C[a, 1])
+            m22 += w * (C[a, 2] * C[b, 2] + C[b, 2] * C[a, 2])
+    mu = rho * max((m00 + m11 + m22) / 3.0, floor)
+    m00, m11, m22 = m00 + mu, m11 + mu, m22 + mu
+    l00 = math.sqrt(max(m00, 1e-300))  # M + mu I = L L^T
+    l10 = m10 / l00
+    l11 = math.sqrt(max(m11 - l10 * l10, 1e-300))
+    l20 = m20 / l00
+    l21 = (m21 - l20 * l10) / l11
+    l22 = math.sqrt(max(m22 - l20 * l20 - l21 * l21, 1e-300))
+    z0 = grad[0] / l00  # L z = grad
+    z1 = (grad[1] - l10 * z0) / l11
+    z2 = (grad[2] - l20 * z0 - l21 * z1) / l22
+    d[2] = z2 / l22  # L^T d = z
+    d[1] = (z1 - l21 * d[2]) / l11
+    d[0] = (z0 - l10 * d[1] - l20 * d[2]) / l00
 
 
 @kernel
@@ -367,16 +382,37 @@ def dual_solve(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: 
     lam (3) and tau (m; read as the barrier joints' guesses) are overwritten with the last iterate; certificate
     (3) receives the Farkas direction (max |v_k| = 1) when the outcome is INFEASIBLE. Returns (outcome, iterations,
     max |F - C^T tau|)."""
+    return dual_solve_in(C, F, q, c, lin, lo, up, zw, delta, wheels, inv_lever, bound, member, lam, warm, tau,
+                         max_iterations, rtol, certificate, workspace(C.shape[0]))
+
+
+# the rows of dual_solve_in's workspace, each max(m, 3) long: the iterate's and the trial point's curvatures, the
+# trial torques, the wheels' off-diagonal curvatures (iterate, trial), the trial multiplier, the gradients (iterate,
+# trial) and the Newton direction
+W_D, W_TAU_T, W_D_T, W_OFF, W_OFF_T, W_LAM_T, W_GRAD, W_GRAD_T, W_DIR = range(9)
+WORK_ROWS = 9
+
+
+@kernel
+def workspace(m: int) -> np.ndarray:
+    """A workspace of dual_solve_in for m joints."""
+    return np.empty((WORK_ROWS, max(m, 3)))
+
+
+@kernel
+def dual_solve_in(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
+                  up: np.ndarray, zw: float, delta: float, wheels: np.ndarray, inv_lever: np.ndarray,
+                  bound: np.ndarray, member: np.ndarray, lam: np.ndarray, warm: bool, tau: np.ndarray,
+                  max_iterations: int, rtol: float, certificate: np.ndarray,
+                  work: np.ndarray) -> tuple[int, int, float]:
+    """dual_solve in a workspace of its own (workspace(m), overwritten): a loop over many problems allocates it
+    once."""
     m = C.shape[0]
-    D = np.empty(m)
-    tau_t = np.empty(m)
-    D_t = np.empty(m)
-    lam_t = np.empty(3)
-    grad = np.empty(3)
-    grad_t = np.empty(3)
-    d = np.empty(3)
-    off = np.zeros(wheels.shape[0])
-    off_t = np.zeros(wheels.shape[0])
+    D, tau_t, D_t = work[W_D, :m], work[W_TAU_T, :m], work[W_D_T, :m]
+    lam_t, grad, grad_t, d = work[W_LAM_T, :3], work[W_GRAD, :3], work[W_GRAD_T, :3], work[W_DIR, :3]
+    off, off_t = work[W_OFF, :wheels.shape[0]], work[W_OFF_T, :wheels.shape[0]]
+    off[:] = 0.0
+    off_t[:] = 0.0
     f_max = max(abs(F[0]), abs(F[1]), abs(F[2]))
     capacity = capacity_of(C, lo, up)
     scale = 1.0 + f_max + capacity

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 import time
 from functools import partial
-from typing import Any
 
 import numpy as np
 
@@ -27,7 +26,7 @@ from allocator.energy import Power, exact_power
 from allocator.feasibility import POLISHED, WRENCH_FLOOR, WRENCH_RTOL, capacity_of, kkt_residual
 from allocator.fixed import fixed_mask, is_fixed
 from allocator.kinematics import constraint_matrix_into
-from allocator.problem import AllocationResult, Options, saturation_flags
+from allocator.problem import AllocationResult, Options, result_fields, saturation_flags
 from allocator.robot import Robot, traction_limits_into
 from allocator.separable import joint_value
 from allocator.validation import MAX_MAGNITUDE
@@ -42,6 +41,10 @@ KAPPA_A, KAPPA_B, WEIGHTS, LOWER, UPPER, MOTOR, NORMAL, COULOMB, LEVER, FAILED, 
 MODEL_ROWS = 11
 # entries of `params`
 ZONE_WEIGHT, DELTA, QUADRATIC, ENERGY, VISCOUS, VELOCITY_LIMITS, MAX_ITERATIONS, PARAMS = 0, 1, 2, 3, 4, 5, 6, 7
+# rows of control_step's workspace (each max(m, 3) long): the criterion's separable terms q, c, lin, the box solved
+# in, the Farkas certificate, the wrench residual; then the dual solve's (solvers.dual_kernel.dual_solve_in)
+S_Q, S_C, S_LIN, S_LO, S_UP, S_CERTIFICATE, S_RESIDUAL = range(7)
+STEP_ROWS = 7
 # entries of `out`
 ITERATIONS, RESIDUAL, R0, OBJECTIVE, GAP, POWER_OUT, POWER_LOSS, OUTCOME, OUT = 0, 1, 2, 5, 6, 7, 8, 9, 10
 MAX_NEWTON_STEPS = 100  # a warm step takes 0-2, a cold one 3-10 on the agreement corpus
@@ -49,6 +52,9 @@ MAX_NEWTON_STEPS = 100  # a warm step takes 0-2, a cold one 3-10 on the agreemen
 # that a converged answer is handed over as it is
 RESIDUAL_RTOL = 0.5 * POLISHED
 STALL_RTOL = 1e-9  # a stalled ascent is accepted when max |F - C^T tau| <= STALL_RTOL (1 + max |F|)
+# the fields of a certified result that are its own (CompiledStep.step), beside what all of them share
+STEP_FIELDS = ("torques", "iterations", "wrench_residual", "solve_time_ms", "optimality_gap", "optimality_measure",
+               "objective_measure", "power_measure", "lower", "upper")
 
 
 @kernel
@@ -64,10 +70,11 @@ def within_magnitude(v: np.ndarray) -> bool:
 def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
                  qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray,
-                 out: np.ndarray) -> int:
+                 out: np.ndarray, work: np.ndarray) -> int:
     """One control step (module docstring) into C, lower, upper, tau, flags (int8) and out (ITERATIONS ...
     OUTCOME); lam: the multiplier, read when warm and left at this step's; guessed: tau holds a warm start
-    (the barrier joints' first guesses, clipped into the box). Returns CERTIFIED or FALLBACK."""
+    (the barrier joints' first guesses, clipped into the box); work: step_workspace(m), overwritten. Returns
+    CERTIFIED or FALLBACK."""
     m = C.shape[0]
     if not (within_magnitude(phi) and within_magnitude(F) and (not velocity_known or within_magnitude(qd))):
         return FALLBACK  # the Python path names the field
@@ -79,8 +86,8 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
     else:
         lower[:] = model[LOWER]
         upper[:] = model[UPPER]
-    q, c, lin = np.empty(m), np.empty(m), np.empty(m)
-    lo, up = np.empty(m), np.empty(m)  # the box solved in: a fixed joint at its midpoint (allocator.fixed)
+    q, c, lin = work[S_Q, :m], work[S_C, :m], work[S_LIN, :m]
+    lo, up = work[S_LO, :m], work[S_UP, :m]  # the box solved in: a fixed joint at its midpoint (allocator.fixed)
     for j in range(m):
         if model[FAILED, j] > 0.0:
             lower[j] = upper[j] = 0.0
@@ -98,16 +105,17 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
         if zw <= 0.0 and q[j] <= 0.0 and (delta <= 0.0 or c[j] <= 0.0):
             return FALLBACK  # no curvature: solvers.dual_ refuses it by name
         tau[j] = min(max(tau[j], lo[j]), up[j]) if guessed else 0.5 * (lo[j] + up[j])
-    certificate = np.empty(3)
+    certificate, dual_work = work[S_CERTIFICATE, :3], work[STEP_ROWS:]
     cap = int(params[MAX_ITERATIONS])
-    outcome, its, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS, K.NO_BOUNDS,
-                                          K.NO_MEMBERS, lam, warm, tau, cap, RESIDUAL_RTOL, certificate)
+    outcome, its, residual = K.dual_solve_in(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS,
+                                             K.NO_BOUNDS, K.NO_MEMBERS, lam, warm, tau, cap, RESIDUAL_RTOL, certificate,
+                                             dual_work)
     if warm and (outcome == K.NOT_CONVERGED or outcome == K.STALLED):  # as solvers.dual_: once more, cold
         for j in range(m):
             tau[j] = 0.5 * (lo[j] + up[j])
-        outcome, more, residual = K.dual_solve(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS,
-                                               K.NO_BOUNDS, K.NO_MEMBERS, lam, False, tau, cap, RESIDUAL_RTOL,
-                                               certificate)
+        outcome, more, residual = K.dual_solve_in(C, F, q, c, lin, lo, up, zw, delta, K.NO_WHEELS, K.NO_LEVERS,
+                                                  K.NO_BOUNDS, K.NO_MEMBERS, lam, False, tau, cap, RESIDUAL_RTOL,
+                                                  certificate, dual_work)
         its += more
     out[ITERATIONS] = its
     out[OUTCOME] = outcome
@@ -115,7 +123,7 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
     if outcome != K.OPTIMAL and not (outcome != K.INFEASIBLE and residual <= STALL_RTOL * (1.0 + f_max)):
         return FALLBACK
     # postprocess.finish's checks: the residual (no polish needed), the torques inside the limits
-    r = np.empty(3)
+    r = work[S_RESIDUAL, :3]
     rmax = K.wrench_gap(C, F, tau, r)
     out[R0], out[R0 + 1], out[R0 + 2] = r[0], r[1], r[2]
     if not rmax <= POLISHED * (1.0 + f_max):
@@ -145,16 +153,30 @@ def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, ph
 
 
 @kernel
-def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
-                  qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
+def control_steps(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, states: np.ndarray,
+                  velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
                   lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray, out: np.ndarray,
-                  codes: np.ndarray) -> None:
-    """control_step for N states (phi (N, n), F (N, 3), qd (N, m), lam (N, 3)) on one core, into C (N, m, 3),
+                  codes: np.ndarray) -> int:
+    """control_step for N states (the rows of states (N, n + 3 + m): steering, wrench, joint velocities (zeros when
+    not known); lam (N, 3)) on one core, into C (N, m, 3),
     lower, upper, tau, flags (N, m), out (N, OUT) and codes (N). The one entry point from Python: a single step
-    is a batch of one (each entry point compiles the whole step again: one is the cheapest first use)."""
-    for k in range(phi.shape[0]):
-        codes[k] = control_step(geometry, model, params, phi[k], F[k], qd[k], velocity_known, warm, lam[k], guessed,
-                                C[k], lower[k], upper[k], tau[k], flags[k], out[k])
+    is a batch of one (each entry point compiles the whole step again: one is the cheapest first use). One
+    workspace serves every state. Returns how many states are certified."""
+    n = geometry.shape[1]
+    work = step_workspace(C.shape[1])
+    certified = 0
+    for k in range(states.shape[0]):
+        phi, F, qd = states[k, :n], states[k, n:n + 3], states[k, n + 3:]
+        codes[k] = control_step(geometry, model, params, phi, F, qd, velocity_known, warm, lam[k], guessed, C[k],
+                                lower[k], upper[k], tau[k], flags[k], out[k], work)
+        certified += codes[k] == CERTIFIED
+    return certified
+
+
+@kernel
+def step_workspace(m: int) -> np.ndarray:
+    """A workspace of control_step for m joints: its own rows, then the dual solve's."""
+    return np.empty((STEP_ROWS + K.WORK_ROWS, max(m, 3)))
 
 
 class CompiledStep:
@@ -189,53 +211,65 @@ class CompiledStep:
         fixed = fixed_mask(lower, upper)
         model[FIXED] = fixed
         self.fixed_joints = tuple(int(j) for j in np.flatnonzero(fixed))
-        self.labels: dict[str, Any] = {k: v for k, v in (("joint_names", robot.joint_names),
-                                                         ("warnings", robot.warnings)) if v}
         self.lam = np.zeros((1, 3))  # the last step's multiplier
         self.warm = False
         self._zeros = np.zeros(m)
+        self.at_rest = self._zeros  # the joint velocities of a state that gives none (unknown: not used)
+        # step's workspace, a batch of one: what no result keeps (the limits a result keeps are the shared static
+        # ones or copies, its torques and C fresh arrays of each step)
+        self._C, self._lower, self._upper = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m))
+        self._flags, self._out = np.empty((1, m), dtype=np.int8), np.empty((1, OUT))
+        self._outputs = self._out[0]
+        self._codes = np.empty(1, dtype=np.int64)
+        labels = {k: v for k, v in (("joint_names", robot.joint_names), ("warnings", robot.warnings)) if v}
+        # what every certified result of this step shares (AllocationResult.of)
+        self._fields = result_fields(*STEP_FIELDS, status="optimal", criterion=crit.name, backend=name,
+                                     certified=True, fixed_joints=self.fixed_joints, **labels)
+        if self.static:
+            self._fields["lower"], self._fields["upper"] = self.static_limits
 
     def reset(self) -> None:
         """Forget the multiplier: the next step starts cold."""
         self.warm = False
 
-    def step(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None, t0: float,
+    def step(self, state: np.ndarray, known: bool, t0: float,
              warm_start: np.ndarray | None = None) -> AllocationResult | None:
-        """The certified result of this state, or None (the Python path decides: module docstring);
+        """The certified result of this state (steering, wrench, joint velocities: state_row's, this step's own
+        array), or None (the Python path decides: module docstring); known: the joint velocities were given;
         warm_start: torques to start the barrier joints' one-dimensional solves from."""
         m = self.robot.m
-        C, lower, upper = np.empty((1, m, 3)), np.empty((1, m)), np.empty((1, m))
         tau = np.empty((1, m)) if warm_start is None else np.array(warm_start, dtype=float).reshape(1, m)
-        flags, out, codes = np.empty((1, m), dtype=np.int8), np.empty((1, OUT)), np.empty(1, dtype=np.int64)
-        known = qd is not None
-        velocity = self._zeros if qd is None else qd
-        control_steps(self.robot.geometry, self.model, self.params, phi.reshape(1, -1), F.reshape(1, 3),
-                      velocity.reshape(1, -1), known, self.warm, self.lam, warm_start is not None, C, lower, upper,
-                      tau, flags, out, codes)
-        code = codes[0]
-        C, lower, upper, tau, out = C[0], lower[0], upper[0], tau[0], out[0]
-        if code != CERTIFIED:
+        certified = control_steps(self.robot.geometry, self.model, self.params, state.reshape(1, -1), known,
+                                  self.warm, self.lam, warm_start is not None, self._C, self._lower, self._upper, tau,
+                                  self._flags, self._out, self._codes)
+        if not certified:
             self.warm = False
             return None
         self.warm = True
-        if self.static:
-            lower, upper = self.static_limits
+        out = self._outputs.tolist()
         power = None
         if known:
-            power = Power(float(out[POWER_OUT]), float(out[POWER_LOSS]), float(out[POWER_OUT] + out[POWER_LOSS]))
-        return AllocationResult(
-            torques=tau, status="optimal", criterion=self.criterion.name, backend=self.name,
-            iterations=int(out[ITERATIONS]), wrench_residual=float(out[RESIDUAL]),
-            solve_time_ms=(time.perf_counter() - t0) * 1e3, certified=True, optimality_gap=float(out[GAP]),
-            optimality_measure=partial(self._optimality, C, lower, upper, tau, qd), lower=lower, upper=upper,
-            fixed_joints=self.fixed_joints, objective_measure=float(out[OBJECTIVE]), power_measure=power,
-            **self.labels)
+            power = Power(out[POWER_OUT], out[POWER_LOSS], out[POWER_OUT] + out[POWER_LOSS])
+        tau = tau[0]
+        if self.static:
+            lower, upper = self.static_limits
+            limits = {}
+        else:
+            lower, upper = self._lower[0].copy(), self._upper[0].copy()
+            limits = {"lower": lower, "upper": upper}
+        return AllocationResult.of(
+            self._fields, torques=tau, iterations=int(out[ITERATIONS]), wrench_residual=out[RESIDUAL],
+            solve_time_ms=(time.perf_counter() - t0) * 1e3, optimality_gap=out[GAP],
+            optimality_measure=partial(self._optimality, state, known, lower, upper, tau),
+            objective_measure=out[OBJECTIVE], power_measure=power, **limits)
 
-    def _optimality(self, C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray,
-                    qd: np.ndarray | None) -> float:
-        """The result's KKT residual (feasibility.kkt_residual), on the free joints."""
-        crit = self.criterion.on(lower, upper, self._zeros if qd is None else qd)
-        return kkt_residual(crit, C, lower, upper, tau)
+    def _optimality(self, state: np.ndarray, known: bool, lower: np.ndarray, upper: np.ndarray,
+                    tau: np.ndarray) -> float:
+        """The KKT residual (feasibility.kkt_residual, on the free joints) of the result of this state (its own
+        array): C computed again from its steering, as the step computed it."""
+        n = self.robot.n
+        crit = self.criterion.on(lower, upper, state[n + 3:] if known else self._zeros)
+        return kkt_residual(crit, self.robot.constraint_matrix_of(state[:n]), lower, upper, tau)
 
     def steps(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -245,9 +279,8 @@ class CompiledStep:
         known = qd is not None
         C, lower, upper, tau = np.empty((N, m, 3)), np.empty((N, m)), np.empty((N, m)), np.empty((N, m))
         flags, out, codes = np.empty((N, m), dtype=np.int8), np.empty((N, OUT)), np.empty(N, dtype=np.int64)
-        phi, F = np.ascontiguousarray(phi, dtype=float), np.ascontiguousarray(F, dtype=float)
-        velocity = np.ascontiguousarray(qd, dtype=float) if known else np.zeros((N, m))
-        control_steps(self.robot.geometry, self.model, self.params, phi, F, velocity, known, False, np.zeros((N, 3)),
+        states = np.hstack((phi, F, np.zeros((N, m)) if qd is None else qd), dtype=np.float64)
+        control_steps(self.robot.geometry, self.model, self.params, states, known, False, np.zeros((N, 3)),
                       False, C, lower, upper, tau, flags, out, codes)
         return (codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(), out[:, ITERATIONS].astype(np.int64),
                 out[:, GAP].copy())
