@@ -293,6 +293,15 @@ def _same_traction(result: AllocationResult | None, answer: AllocationResult) ->
     return not polygon or (result is not None and result.traction_model == "polygon")
 
 
+def _rank(result: AllocationResult | None, answer: AllocationResult) -> tuple[int, float]:
+    """The order of the uncertified answers recovered() may fall back on: optimal answers of the original's own
+    traction by their objective, then the others (a polygon's answer under circles, conservative: a saturated
+    answer misses the wrench, and its objective is not comparable with an optimal one's; circle seed 633, at the
+    edge of the circles' reach, came back osqp's polygon saturation where clarabel's optimal answer stood)."""
+    same = answer.status == "optimal" and (answer is result or _same_traction(result, answer))
+    return (0 if same else 1, answer.objective)
+
+
 def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callable[..., AllocationResult],
               result: AllocationResult | None, failure: BackendFailure | None) -> AllocationResult:
     """After backend `name` failed (failure) or returned an uncertified "optimal" (result): the first fallback
@@ -326,7 +335,7 @@ def recovered(name: str, problem: AllocationProblem, t0: float, run_one: Callabl
         if (answer.status == "saturated" or answer.certified) and _same_traction(result, answer):
             note = f"{why}; answered by {fb}" + (" (certified)" if answer.certified else "")
             return _replace(answer, backend=name, message=note, solve_time_ms=(time.perf_counter() - t0) * 1e3)
-        if best is None or answer.objective < best.objective:
+        if best is None or _rank(result, answer) < _rank(result, best):
             best = answer
     if best is None:
         assert failure is not None

@@ -251,3 +251,18 @@ def test_ci_sample_of_the_circle_corpus_against_the_reference():
             assert verdicts <= ALLOWED, (seed, case.kind, backend, verdicts, line.get("message") or line.get("detail"))
             seen.add(case.kind)
     assert len(seen) == 5
+
+
+def test_a_polygons_saturation_does_not_stand_in_for_an_optimal_answer():
+    """Circle corpus seed 633 (energy, at 1 - 1e-6 of the circles' reach, which the reference reaches): dual stalls,
+    clarabel's answer is uncertified and no exact fallback certifies one; the best uncertified answer is
+    clarabel's `optimal` one (converged = False, said so), not osqp's saturation on the inscribed polygons,
+    which the fuzz counted as a false saturation of dual, clarabel and newton (its objective is lower because it
+    misses the wrench)."""
+    case = make_circle_case(633)
+    ref, step = reference_line(case, "circle"), step_of(case)
+    assert ref["reachable"]
+    for backend in ("dual", "clarabel"):
+        line = run_line(case, backend, None, "circle")
+        assert line["outcome"] == "optimal" and not line["converged"], line.get("message")
+        assert judge(case, step, ref, line) == ["unconverged"]
