@@ -15,9 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import energy as E
 from .errors import AllocationInputError
-from .problem import AllocationResult, joint_saturation
+from .problem import AllocationResult
 from .robot import Robot
 from .transmission import Transmission
 from .validation import MAX_MAGNITUDE
@@ -72,58 +71,76 @@ def state_array(values: object, columns: int, field: str, rows: int | None = Non
 
 
 def batch_states(robot: Robot, steering: object, wrench: object, joint_velocity: object = None,
-                 twist: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """(C (N, m, 3), F (N, 3), steering (N, n), joint velocities (N, m) or None), checked."""
+                 twist: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(steering (N, n), F (N, 3), joint velocities (N, m) or None), checked; a twist (N, 3) becomes each row's
+    joint velocities C_k twist_k (Eq. 5)."""
     if joint_velocity is not None and twist is not None:
         raise AllocationInputError("twist", "give joint_velocity or twist, not both")
     phi = state_array(steering, robot.n, "steering")
     F = state_array(wrench, 3, "wrench", phi.shape[0])
-    C = robot.constraint_matrices_of(phi)
     qd = None
     if joint_velocity is not None:
         qd = state_array(joint_velocity, robot.m, "joint_velocity", phi.shape[0])
     elif twist is not None:
-        qd = np.einsum("kjc,kc->kj", C, state_array(twist, 3, "twist", phi.shape[0]))
-    return C, F, phi, qd
+        qd = np.einsum("kjc,kc->kj", robot.constraint_matrices_of(phi),
+                       state_array(twist, 3, "twist", phi.shape[0]))
+    return phi, F, qd
 
 
-def residuals(C: np.ndarray, F: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """F - C^T tau per state, (N, 3)."""
-    return F - np.einsum("kjc,kj->kc", C, tau)
+STATUS_DTYPE = "<U9"  # BatchResult.status: AllocationResult's statuses, "optimal" or "saturated", as fixed-width text
 
 
-def assemble_batch(C: np.ndarray, F: np.ndarray, solved: np.ndarray, tau: np.ndarray, lower: np.ndarray,
-                   upper: np.ndarray, objective: np.ndarray, iterations: np.ndarray, gap: np.ndarray,
-                   step: Callable[[int], AllocationResult], criterion: str, name: str,
-                   elapsed: Callable[[], float], transmission: Transmission | None = None,
-                   motor_velocity: np.ndarray | None = None,
-                   kappa: tuple[np.ndarray, np.ndarray] | None = None) -> BatchResult:
-    """The BatchResult of a batch: the states in `solved` as the compiled control step left them (tau, lower,
-    upper, objective, iterations, certificate gap: each of them certified), every other one by step(k) (the
-    Python control step path). With a transmission, each row's joint torques G^T tau_m (Eq. G2); with the motors'
-    velocities (N, m) and energy coefficients kappa = (kappa_a, kappa_b), each row's exact power (Eq. 14)."""
-    N = tau.shape[0]
-    status = np.full(N, "optimal", dtype=object)
+@dataclass(frozen=True, eq=False)
+class BatchRows:
+    """The rows of a batch as a batch solver (the compiled control step) left them, each array row k for state k:
+    the rows in `solved` are whole, certified answers; assemble_batch fills the others (their content here is
+    not read)."""
+
+    solved: np.ndarray  # (N,) bool
+    torques: np.ndarray  # (N, m)
+    lower: np.ndarray  # (N, m)
+    upper: np.ndarray  # (N, m)
+    objective: np.ndarray  # (N,)
+    iterations: np.ndarray  # (N,) int
+    gap: np.ndarray  # (N,) the certificate's bound
+    residual: np.ndarray  # (N,) max |F - C^T tau|
+    saturation: np.ndarray  # (N, m) int8, joint_saturation's flags
+    power: np.ndarray | None  # (N, 3) (output, loss, total) when the joint velocities are known
+
+    @classmethod
+    def none_solved(cls, N: int, m: int, velocity_known: bool) -> BatchRows:
+        """The rows of a backend without a batch solver: every one for assemble_batch to fill."""
+        return cls(np.zeros(N, dtype=bool), np.zeros((N, m)), np.zeros((N, m)), np.zeros((N, m)), np.zeros(N),
+                   np.full(N, -1), np.full(N, np.nan), np.zeros(N), np.zeros((N, m), dtype=np.int8),
+                   np.zeros((N, 3)) if velocity_known else None)
+
+
+def assemble_batch(rows: BatchRows, step: Callable[[int], AllocationResult], criterion: str, name: str,
+                   elapsed: Callable[[], float], transmission: Transmission | None = None) -> BatchResult:
+    """The BatchResult of a batch: the rows in rows.solved as the batch solver left them (each certified: the
+    same checks as one step's), every other one from step(k) (the Python control step path), field by field as
+    that step's result gives it. With a transmission, each row's joint torques G^T tau_m (Eq. G2)."""
+    N = rows.solved.shape[0]
+    tau, lower, upper, power = rows.torques, rows.lower, rows.upper, rows.power
+    status = np.full(N, "optimal", dtype=STATUS_DTYPE)
     unallocated = np.zeros((N, 3))
-    certified = solved.copy()
-    gap = np.where(solved, gap, np.nan)
-    for k in np.flatnonzero(~solved):
+    certified = rows.solved.copy()
+    gap = np.where(rows.solved, rows.gap, np.nan)
+    for k in np.flatnonzero(~rows.solved):
         r = step(int(k))
         certified[k], gap[k] = r.certified, r.optimality_gap
         tau[k] = r.torques
         status[k] = r.status
-        objective[k] = r.objective
-        iterations[k] = -1 if r.iterations is None else r.iterations
+        rows.objective[k] = r.objective
+        rows.iterations[k] = -1 if r.iterations is None else r.iterations
+        rows.residual[k] = r.wrench_residual
         if r.unallocated_wrench is not None:
             unallocated[k] = r.unallocated_wrench
         if r.lower is not None and r.upper is not None:
             lower[k], upper[k] = r.lower, r.upper
-    residual = np.abs(residuals(C, F, tau)).max(axis=1)
+        rows.saturation[k] = r.joint_saturation
+        if power is not None and r.power is not None:
+            power[k] = r.power
     joints = None if transmission is None else tau @ transmission.block  # row k: G^T tau_m,k
-    power = None
-    if motor_velocity is not None and kappa is not None:
-        out = E.output_power(tau, motor_velocity).sum(axis=1)
-        loss = E.loss_power(tau, kappa[0], kappa[1]).sum(axis=1)
-        power = np.column_stack([out, loss, out + loss])
-    return BatchResult(tau, status.astype(str), objective, residual, joint_saturation(tau, lower, upper), unallocated,
-                       iterations, lower, upper, criterion, name, elapsed(), joints, power, certified, gap)
+    return BatchResult(tau, status, rows.objective, rows.residual, rows.saturation, unallocated, rows.iterations,
+                       lower, upper, criterion, name, elapsed(), joints, power, certified, gap)

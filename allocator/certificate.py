@@ -36,9 +36,9 @@ import math
 
 import numpy as np
 
-from .compiled import kernel, kernel_arrays
+from .compiled import inline_kernel, kernel, kernel_arrays
 from .criteria import Criterion
-from .feasibility import three_column_fit
+from .feasibility import NO_ROWS, normal_equations_fit, with_row
 from .separable import joint_curvature_floor, joint_subgradient, separable_form
 
 CERTIFICATE_RTOL = 1e-6
@@ -188,45 +188,49 @@ def _tolerance(crit: Criterion, tau: np.ndarray, objective: float) -> float:
     return CERTIFICATE_RTOL * (1.0 + float(np.abs(crit.gradient(tau)).max()))
 
 
+@kernel
+def off_limits(t: float, lower: float, upper: float) -> bool:
+    """A torque away from both its limits by more than 1e-9 (1 + u - l): its joint's row enters the fit."""
+    band = 1e-9 * (1.0 + upper - lower)
+    return lower + band < t < upper - band
+
+
 SMALL_COND = 1e4  # separable_gap's normal equations with ||A||_F ||A^+||_F up to this (else numpy's route decides)
 
 
-@kernel
+@inline_kernel
 def separable_gap(C: np.ndarray, lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, residual: np.ndarray,
                   q: np.ndarray, c: np.ndarray, lin: np.ndarray, zw: float, delta: float, max_cond: float) -> float:
     """gap_bound of a convex criterion in its separable form (allocator/separable.py) on three columns, the
     multiplier fitted on the joints off their limits (and off a kink) by the 3 x 3 normal equations
-    (feasibility.three_column_fit). -1 where this fit cannot decide: fewer than three joints off their limits,
-    a singular fit or one worse conditioned than max_cond, a torque on a barrier's limit, a value not finite.
-    A bound below 0 (the answer below H* by using the wrench tolerance) is returned as 0."""
+    (feasibility.normal_equations_fit; no array is allocated). -1 where this fit cannot decide: fewer than three
+    joints off their limits, a singular fit or one worse conditioned than max_cond, a torque on a barrier's
+    limit, a value not finite. A bound below 0 (the answer below H* by using the wrench tolerance) is returned as 0."""
     m = tau.shape[0]
-    rows = np.empty(m, dtype=np.int64)
-    off = np.empty(m, dtype=np.int64)
-    mids = np.empty(m)
-    n_rows = n_off = 0
+    n_rows = n_off = 0  # the joints off their limits, and those of them off a kink
     for j in range(m):
         t, lj, uj = tau[j], lower[j], upper[j]
         if zw > 0.0 and not lj < t < uj:
             return -1.0
-        band = 1e-9 * (1.0 + uj - lj)
-        if lj + band < t < uj - band:
-            off[n_off] = j
+        if off_limits(t, lj, uj):
             n_off += 1
             glo, ghi = joint_subgradient(t, q[j], c[j], lin[j], lj, uj, zw, delta)
             if glo == ghi:
-                rows[n_rows] = j
                 n_rows += 1
-    if n_rows < 3:
-        if n_off < 3:
-            return -1.0
-        rows, n_rows = off, n_off
-    for k in range(n_rows):
-        j = rows[k]
-        glo, ghi = joint_subgradient(tau[j], q[j], c[j], lin[j], lower[j], upper[j], zw, delta)
-        mids[k] = 0.5 * (glo + ghi)
-    lam = np.empty(3)
-    if not three_column_fit(C, rows, mids, n_rows, max_cond, lam):
+    if n_rows < 3 and n_off < 3:
         return -1.0
+    smooth = n_rows >= 3  # the fit's rows: the joints off their limits and off a kink, or all off their limits
+    sums = NO_ROWS  # its normal equations, rows in joint order
+    for j in range(m):
+        if not off_limits(tau[j], lower[j], upper[j]):
+            continue
+        glo, ghi = joint_subgradient(tau[j], q[j], c[j], lin[j], lower[j], upper[j], zw, delta)
+        if not smooth or glo == ghi:
+            sums = with_row(sums, C[j, 0], C[j, 1], C[j, 2], 0.5 * (glo + ghi))
+    ok, l0, l1, l2 = normal_equations_fit(sums, max_cond)
+    if not ok:
+        return -1.0
+    lam = (l0, l1, l2)
     total = -(lam[0] * residual[0] + lam[1] * residual[1] + lam[2] * residual[2])
     q0 = q1 = q2 = 0.0  # |C|^T |tau|, for the rounding of the residual
     for j in range(m):

@@ -35,10 +35,23 @@ def kernel(function: _F) -> _F:
     """`function` compiled by numba (nopython, cached to disk beside the module, no Python objects), or
     `function` itself when numba is missing or PCW_NO_COMPILE is set. The compiled function keeps the Python
     one as `.py_func` (numba's own attribute; the fallback sets it too, so tests can compare the two)."""
+    return _compiled(function, False)
+
+
+def inline_kernel(function: _F) -> _F:
+    """A kernel that LLVM always inlines into the kernels that call it (numba's `forceinline`): for the small
+    kernels with array arguments that run in the control step's per-iteration loops. A compiled call that is
+    not inlined adds 1 to every array argument's reference count on entry and subtracts it on exit, two atomic
+    operations per array and call (a third of the batch's time before, docs/benchmarks.md); inlined, numba's
+    reference-count pruning removes them. Otherwise exactly `kernel`."""
+    return _compiled(function, True)
+
+
+def _compiled(function: _F, inline: bool) -> _F:
     if not COMPILED:
         function.py_func = function  # type: ignore[attr-defined]
         return function
-    compiled: _F = numba.njit(cache=True, nogil=True)(function)
+    compiled: _F = numba.njit(cache=True, nogil=True, forceinline=inline)(function)
     return compiled
 
 

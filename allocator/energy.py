@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.integrate import trapezoid
 
-from .compiled import kernel
+from .compiled import inline_kernel
 
 # Table 1 of the paper: electrical power loss coefficients (W/(N m), W/(N m)^2).
 ROLLING_KAPPA_A, ROLLING_KAPPA_B = 3.39, 2.31
@@ -93,7 +93,7 @@ class Power(NamedTuple):
     total: float
 
 
-@kernel
+@inline_kernel
 def exact_power(tau: np.ndarray, joint_velocity: np.ndarray, kappa_a: np.ndarray,
                 kappa_b: np.ndarray) -> tuple[float, float]:
     """(output, loss) of Eq. 14 at delta = 0, summed over the joints (W): sum_j [tau_j qdot_j]+ (Eq. 15) and

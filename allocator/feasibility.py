@@ -16,7 +16,7 @@ import numpy as np
 from scipy.linalg import lstsq
 from scipy.optimize import linprog, lsq_linear, minimize
 
-from .compiled import kernel
+from .compiled import inline_kernel, kernel
 from .criteria import Criterion
 from .traction import Contact, gauge, into_contact, polygon_normals
 
@@ -37,34 +37,49 @@ def three_column_least_squares(C: list, rows: list, target: list, max_cond: floa
 def three_column_fit(C: np.ndarray, rows: np.ndarray, target: np.ndarray, count: int, max_cond: float,
                      lam: np.ndarray) -> bool:
     """lam (3) = the least-squares solution of C[rows[:count]] lam = target[:count] for a C of three columns, by
-    Cholesky of the 3 x 3 normal equations N = R^T R. False when N is singular or ||A||_F ||A^+||_F (an upper
-    bound on cond_2(A)) exceeds max_cond (numpy's lstsq decides then)."""
-    n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
+    Cholesky of the 3 x 3 normal equations (normal_equations_fit). False when they are singular or worse
+    conditioned than max_cond (numpy's lstsq decides then)."""
+    sums = NO_ROWS
     for k in range(count):
-        j, y = rows[k], target[k]
-        c0, c1, c2 = C[j, 0], C[j, 1], C[j, 2]
-        n00 += c0 * c0
-        n01 += c0 * c1
-        n02 += c0 * c2
-        n11 += c1 * c1
-        n12 += c1 * c2
-        n22 += c2 * c2
-        b0 += c0 * y
-        b1 += c1 * y
-        b2 += c2 * y
+        j = rows[k]
+        sums = with_row(sums, C[j, 0], C[j, 1], C[j, 2], target[k])
+    ok, l0, l1, l2 = normal_equations_fit(sums, max_cond)
+    if ok:
+        lam[0], lam[1], lam[2] = l0, l1, l2
+    return ok
+
+
+NO_ROWS = (0.0,) * 9  # the normal equations of no row: N's upper triangle n00, n01, n02, n11, n12, n22, then b
+
+
+@kernel
+def with_row(sums: tuple, c0: float, c1: float, c2: float, y: float) -> tuple:
+    """The normal equations (N = A^T A's upper triangle, then b = A^T y) with one more row (c0, c1, c2) of A and
+    its target y."""
+    n00, n01, n02, n11, n12, n22, b0, b1, b2 = sums
+    return (n00 + c0 * c0, n01 + c0 * c1, n02 + c0 * c2, n11 + c1 * c1, n12 + c1 * c2, n22 + c2 * c2,
+            b0 + c0 * y, b1 + c1 * y, b2 + c2 * y)
+
+
+@kernel
+def normal_equations_fit(sums: tuple, max_cond: float) -> tuple[bool, float, float, float]:
+    """(ok, lam) with N lam = b, the 3 x 3 normal equations of a least-squares fit A lam = y (sums: with_row's),
+    by Cholesky N = R^T R. ok is False when N is singular or ||A||_F ||A^+||_F (an upper bound on cond_2(A))
+    exceeds max_cond."""
+    n00, n01, n02, n11, n12, n22, b0, b1, b2 = sums
     # R upper triangular [[r00, r01, r02], [0, r11, r12], [0, 0, r22]]; R^-1 = [[i00, i01, i02], ...]
     if not n00 > 0.0:
-        return False
+        return False, 0.0, 0.0, 0.0
     r00 = sqrt(n00)
     r01, r02 = n01 / r00, n02 / r00
     d1 = n11 - r01 * r01
     if not d1 > 0.0:
-        return False
+        return False, 0.0, 0.0, 0.0
     r11 = sqrt(d1)
     r12 = (n12 - r01 * r02) / r11
     d2 = n22 - r02 * r02 - r12 * r12
     if not d2 > 0.0:
-        return False
+        return False, 0.0, 0.0, 0.0
     r22 = sqrt(d2)
     i00, i11, i22 = 1.0 / r00, 1.0 / r11, 1.0 / r22
     i01 = -r01 * i00 * i11
@@ -73,15 +88,12 @@ def three_column_fit(C: np.ndarray, rows: np.ndarray, target: np.ndarray, count:
     # ||A||_F^2 = trace N = ||R||_F^2 and ||A^+||_F = ||R^-1||_F
     inv_f2 = i00 * i00 + i01 * i01 + i02 * i02 + i11 * i11 + i12 * i12 + i22 * i22
     if not (n00 + n11 + n22) * inv_f2 <= max_cond * max_cond:
-        return False
+        return False, 0.0, 0.0, 0.0
     # lam = R^-1 R^-T b
     y0 = i00 * b0
     y1 = i01 * b0 + i11 * b1
     y2 = i02 * b0 + i12 * b1 + i22 * b2
-    lam[0] = i00 * y0 + i01 * y1 + i02 * y2
-    lam[1] = i11 * y1 + i12 * y2
-    lam[2] = i22 * y2
-    return True
+    return True, i00 * y0 + i01 * y1 + i02 * y2, i11 * y1 + i12 * y2, i22 * y2
 
 
 def strictly_feasible_point(C: np.ndarray, wrench: np.ndarray, lower: np.ndarray,
@@ -129,7 +141,7 @@ def wrench_capacity(C: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> floa
     return float((np.abs(C) * bound[:, None]).sum(axis=0).max()) if C.size else 0.0
 
 
-@kernel
+@inline_kernel
 def capacity_of(C: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
     """wrench_capacity for a C of three columns, in the compiled kernels' loops."""
     capacity = 0.0

@@ -22,7 +22,7 @@ from typing import TypeVar
 import numpy as np
 
 from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_supports, installed_backends
-from .batch import BatchResult, assemble_batch, batch_states
+from .batch import BatchResult, BatchRows, assemble_batch, batch_states
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import wrench_tolerance
@@ -453,17 +453,10 @@ class Allocator:
         `torques` are the motor torques and `joint_torques` each row's G^T tau_m, as `step`'s."""
         t0 = time.perf_counter()
         robot = self.robot
-        C, F, phi, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
-        if robot.transmission is not None:  # the residuals of the motors' problem (Eq. G3): C_m = G C
-            C = robot.transmission.block @ C
+        phi, F, qd = batch_states(robot, steering, wrench, joint_velocity, twist)
         compiled = self._compiled
-        if compiled is not None:
-            solved, tau, lower, upper, objective, iterations, gap = compiled.steps(phi, F, qd)
-        else:
-            N, m = F.shape[0], robot.m
-            solved, tau, objective = np.zeros(N, dtype=bool), np.zeros((N, m)), np.zeros(N)
-            lower, upper, iterations = np.zeros((N, m)), np.zeros((N, m)), np.full(N, -1)
-            gap = np.full(N, np.nan)
+        rows = compiled.steps(phi, F, qd) if compiled is not None else \
+            BatchRows.none_solved(F.shape[0], robot.m, qd is not None)
 
         def step(k: int) -> AllocationResult:
             try:
@@ -474,12 +467,8 @@ class Allocator:
                 e.item = k
                 raise
 
-        gear = robot.transmission
-        motor_qd = None if qd is None or gear is None else qd @ gear.block.T  # q_dot_m = G q_dot per row
-        crit = self._criterion
-        return assemble_batch(C, F, solved, tau, lower, upper, objective, iterations, gap, step, self.info.name,
-                              self.spec.name, lambda: (time.perf_counter() - t0) * 1e3, gear,
-                              qd if motor_qd is None else motor_qd, (crit.kappa_a, crit.kappa_b))
+        return assemble_batch(rows, step, self.info.name, self.spec.name,
+                              lambda: (time.perf_counter() - t0) * 1e3, robot.transmission)
 
     def reset(self) -> None:
         """Forget the warm start and whatever the backend carried over: the next step answers as a fresh

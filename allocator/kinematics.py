@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .compiled import kernel
+from .compiled import inline_kernel, kernel
 
 
 def steering_axis_velocity(x: np.ndarray, y: np.ndarray, twist: np.ndarray) -> np.ndarray:
@@ -47,7 +47,7 @@ def wheel_geometry(x: np.ndarray, y: np.ndarray, radius: np.ndarray, offset: np.
     return np.array([x, y, radius, offset], dtype=float).reshape(4, -1)
 
 
-@kernel
+@inline_kernel
 def constraint_matrix_into(geometry: np.ndarray, steering: np.ndarray, C: np.ndarray) -> None:
     """C (Eq. 5, shape (2n, 3)) at these steering angles into C, wheel by wheel (Eq. 4); geometry: the rows
     (x, y, r, b), shape (4, n). Row 2i: (c, s, x s - y c) / r; row 2i + 1: (-s, c, x c + y s) / b - (0, 0, 1)."""

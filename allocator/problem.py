@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .compiled import kernel, kernel_arrays
+from .compiled import inline_kernel, kernel_arrays
 from .criteria import Criterion
 from .energy import Power
 from .traction import Contact
@@ -138,7 +138,7 @@ def joint_saturation(torques, lower, upper) -> np.ndarray:
     return flags
 
 
-@kernel
+@inline_kernel
 def saturation_flags(tau: np.ndarray, lower: np.ndarray, upper: np.ndarray, flags: np.ndarray) -> None:
     """joint_saturation's flags into flags (int8): -1 within SATURATION_TOL (1 + |l|) of the lower limit, else +1
     within SATURATION_TOL (1 + |u|) of the upper one, else 0."""

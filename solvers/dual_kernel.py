@@ -25,7 +25,7 @@ import numpy as np
 
 from allocator.feasibility import capacity_of
 from allocator.separable import joint_slope, joint_value, zone
-from solvers.compiled import kernel
+from solvers.compiled import inline_kernel, kernel
 
 # the outcome of dual_solve, defined once
 OPTIMAL = 0  # max |F - C^T tau| within the tolerance
@@ -113,7 +113,7 @@ def barrier_response(y: float, q: float, c: float, lin: float, lo: float, up: fl
     return t, 1.0 / joint_slope(t, q, c, lin, lo, up, zw, delta)[1]
 
 
-@kernel
+@inline_kernel
 def wheel_at(nu: float, ya: float, yb: float, a: int, b: int, q: np.ndarray, c: np.ndarray, lin: np.ndarray,
              lo: np.ndarray, up: np.ndarray, zw: float, delta: float, sa: float, sb: float,
              tau: np.ndarray) -> tuple[float, float, float, float]:
@@ -237,13 +237,13 @@ def wheel_support(ya: float, yb: float, loa: float, upa: float, lob: float, upb:
     return best
 
 
-@kernel
+@inline_kernel
 def price(C: np.ndarray, lam: np.ndarray, j: int) -> float:
     """y_j = (C lambda)_j, joint j's price."""
     return C[j, 0] * lam[0] + C[j, 1] * lam[1] + C[j, 2] * lam[2]
 
 
-@kernel
+@inline_kernel
 def respond(C: np.ndarray, lam: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
             up: np.ndarray, zw: float, delta: float, wheels: np.ndarray, inv_lever: np.ndarray, bound: np.ndarray,
             member: np.ndarray, tau: np.ndarray, D: np.ndarray, off: np.ndarray) -> float:
@@ -274,7 +274,7 @@ def respond(C: np.ndarray, lam: np.ndarray, q: np.ndarray, c: np.ndarray, lin: n
     return value
 
 
-@kernel
+@inline_kernel
 def wrench_gap(C: np.ndarray, F: np.ndarray, tau: np.ndarray, out: np.ndarray) -> float:
     """out = F - C^T tau (the dual gradient); returns max |out|."""
     worst = 0.0
@@ -287,7 +287,7 @@ def wrench_gap(C: np.ndarray, F: np.ndarray, tau: np.ndarray, out: np.ndarray) -
     return worst
 
 
-@kernel
+@inline_kernel
 def farkas_excess(C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray, wheels: np.ndarray,
                   inv_lever: np.ndarray, bound: np.ndarray, member: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     """(F^T v - sigma(C v), size): sigma(y) = max over the feasible set (the box, and each wheel's circle) of
@@ -308,7 +308,7 @@ def farkas_excess(C: np.ndarray, F: np.ndarray, lo: np.ndarray, up: np.ndarray, 
     return fv - support, size
 
 
-@kernel
+@inline_kernel
 def newton_direction(C: np.ndarray, D: np.ndarray, wheels: np.ndarray, off: np.ndarray, grad: np.ndarray,
                      rho: float, floor: float, d: np.ndarray) -> None:
     """d = (M + mu I)^-1 grad with M = C^T (d tau / d y) C (diag(D), and each wheel's off-diagonal entry off[k]
@@ -352,7 +352,7 @@ def newton_direction(C: np.ndarray, D: np.ndarray, wheels: np.ndarray, off: np.n
     d[0] = (z0 - l10 * d[1] - l20 * d[2]) / l00
 
 
-@kernel
+@inline_kernel
 def reference_curvature(C: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
                         up: np.ndarray, zw: float, delta: float, D: np.ndarray) -> float:
     """D_j = 1 / h_j'' at the box's centre as if no limit and no kink were active (the scale of the Newton
@@ -399,7 +399,7 @@ def workspace(m: int) -> np.ndarray:
     return np.empty((WORK_ROWS, max(m, 3)))
 
 
-@kernel
+@inline_kernel
 def dual_solve_in(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, lin: np.ndarray, lo: np.ndarray,
                   up: np.ndarray, zw: float, delta: float, wheels: np.ndarray, inv_lever: np.ndarray,
                   bound: np.ndarray, member: np.ndarray, lam: np.ndarray, warm: bool, tau: np.ndarray,
@@ -421,10 +421,11 @@ def dual_solve_in(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, li
     if m_ref <= 0.0:
         m_ref = 1.0
     first = 0 if warm else 1  # the cold start's step counts as an iteration
+    previous = math.inf  # the residual before the last step (Farkas test below)
     if not warm:  # lambda_0: the Newton step from 0 of the model in which every joint is free
         lam[:] = 0.0
         respond(C, lam, q, c, lin, lo, up, zw, delta, wheels, inv_lever, bound, member, tau, D_t, off_t)
-        wrench_gap(C, F, tau, grad)
+        previous = wrench_gap(C, F, tau, grad)
         off_t[:] = 0.0  # (the all-free model: no circle either)
         newton_direction(C, D, wheels, off_t, grad, 1e-12, m_ref, lam)
     value = respond(C, lam, q, c, lin, lo, up, zw, delta, wheels, inv_lever, bound, member, tau, D, off)
@@ -434,11 +435,12 @@ def dual_solve_in(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, li
         if residual <= tol:
             return OPTIMAL, it + first, residual
         newton_direction(C, D, wheels, off, grad, 1e-12 + min(1e-10, residual / scale), 1e-10 * m_ref, d)
-        for v in (d, lam):
-            excess, size = farkas_excess(C, F, lo, up, wheels, inv_lever, bound, member, v)
-            if size > 0.0 and excess > CERTIFICATE_RTOL * size:
-                certificate[:] = v / max(abs(v[0]), abs(v[1]), abs(v[2]))
-                return INFEASIBLE, it + first, residual
+        if not residual <= 0.5 * previous:  # a wrench beyond reach keeps the residual from halving
+            for v in (d, lam):
+                excess, size = farkas_excess(C, F, lo, up, wheels, inv_lever, bound, member, v)
+                if size > 0.0 and excess > CERTIFICATE_RTOL * size:
+                    certificate[:] = v / max(abs(v[0]), abs(v[1]), abs(v[2]))
+                    return INFEASIBLE, it + first, residual
         slope = grad[0] * d[0] + grad[1] * d[1] + grad[2] * d[2]
         # a step at most STEP_GROWTH times the multiplier's size (or its natural scale F / M): where the Newton
         # matrix is (nearly) singular, every joint at a limit or at a kink, d is long along the flat directions
@@ -468,7 +470,7 @@ def dual_solve_in(C: np.ndarray, F: np.ndarray, q: np.ndarray, c: np.ndarray, li
         D[:] = D_t
         off[:] = off_t
         grad[:] = grad_t
-        value, residual = value_t, residual_t
+        value, residual, previous = value_t, residual_t, residual
     if residual <= tol:
         return OPTIMAL, max_iterations + first, residual
     return NOT_CONVERGED, max_iterations + first, residual

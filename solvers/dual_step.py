@@ -20,6 +20,7 @@ from functools import partial
 
 import numpy as np
 
+from allocator.batch import BatchRows
 from allocator.certificate import CERTIFICATE_ATOL, CERTIFICATE_RTOL, SMALL_COND, separable_gap
 from allocator.criteria import Criterion
 from allocator.energy import Power, exact_power
@@ -31,7 +32,7 @@ from allocator.robot import Robot, traction_limits_into
 from allocator.separable import joint_value
 from allocator.validation import MAX_MAGNITUDE
 from solvers import dual_kernel as K
-from solvers.compiled import kernel
+from solvers.compiled import inline_kernel, kernel
 
 CERTIFIED = 0  # the result's fields are in the outputs
 FALLBACK = 1  # the Python path decides this step
@@ -57,7 +58,7 @@ STEP_FIELDS = ("torques", "iterations", "wrench_residual", "solve_time_ms", "opt
                "objective_measure", "power_measure", "lower", "upper")
 
 
-@kernel
+@inline_kernel
 def within_magnitude(v: np.ndarray) -> bool:
     """Every value finite and at most MAX_MAGNITUDE in magnitude (allocator.validation's bound)."""
     for k in range(v.shape[0]):
@@ -66,7 +67,7 @@ def within_magnitude(v: np.ndarray) -> bool:
     return True
 
 
-@kernel
+@inline_kernel
 def control_step(geometry: np.ndarray, model: np.ndarray, params: np.ndarray, phi: np.ndarray, F: np.ndarray,
                  qd: np.ndarray, velocity_known: bool, warm: bool, lam: np.ndarray, guessed: bool, C: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, tau: np.ndarray, flags: np.ndarray,
@@ -271,10 +272,10 @@ class CompiledStep:
         crit = self.criterion.on(lower, upper, state[n + 3:] if known else self._zeros)
         return kkt_residual(crit, self.robot.constraint_matrix_of(state[:n]), lower, upper, tau)
 
-    def steps(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """control_steps over N states, each cold: (certified (N), tau (N, m), lower, upper (N, m), objective,
-        Newton steps, the certificate's gap (N)); the rows of the states not certified are for the caller to fill."""
+    def steps(self, phi: np.ndarray, F: np.ndarray, qd: np.ndarray | None) -> BatchRows:
+        """control_steps over N states, each cold: the rows it certified whole (torques, limits, objective, Newton
+        steps, the certificate's gap, the residual, the saturation flags and, with joint velocities, the power);
+        the others are for the caller to fill (allocator.batch.assemble_batch)."""
         N, m = F.shape[0], self.robot.m
         known = qd is not None
         C, lower, upper, tau = np.empty((N, m, 3)), np.empty((N, m)), np.empty((N, m)), np.empty((N, m))
@@ -282,5 +283,11 @@ class CompiledStep:
         states = np.hstack((phi, F, np.zeros((N, m)) if qd is None else qd), dtype=np.float64)
         control_steps(self.robot.geometry, self.model, self.params, states, known, False, np.zeros((N, 3)),
                       False, C, lower, upper, tau, flags, out, codes)
-        return (codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(), out[:, ITERATIONS].astype(np.int64),
-                out[:, GAP].copy())
+        power = None
+        if known:
+            power = np.empty((N, 3))
+            power[:, 0], power[:, 1] = out[:, POWER_OUT], out[:, POWER_LOSS]
+            power[:, 2] = power[:, 0] + power[:, 1]
+        return BatchRows(codes == CERTIFIED, tau, lower, upper, out[:, OBJECTIVE].copy(),
+                         out[:, ITERATIONS].astype(np.int64), out[:, GAP].copy(), out[:, RESIDUAL].copy(), flags,
+                         power)

@@ -148,6 +148,41 @@ def test_a_wrench_beyond_reach_ends_with_a_farkas_certificate_and_the_closest_wr
     assert np.all(r.torques >= lo - 1e-12) and np.all(r.torques <= up + 1e-12)
 
 
+@pytest.mark.parametrize("criterion", ["energy", "min_norm", "energy_zone"])
+def test_just_beyond_reach_the_farkas_test_still_ends_the_ascent(criterion):
+    """The Farkas test runs only after a step that did not halve the residual (docs/solvers.md, "Infeasibility"):
+    at (1 + eps) times the reach along random directions (the reach found by an LP: max alpha with C^T tau =
+    alpha F inside the box), eps from 1e-2 down to 1e-6, cold and warm, the dual still ends `infeasible` with a
+    direction the LP confirms, well before its iteration cap; at (1 - 1e-3) of the reach it ends optimal."""
+    robot = load_robot("paper-4pcw")
+    rng = np.random.default_rng(29)
+    backend = DualBackend()
+    for _ in range(6):
+        phi = rng.uniform(-np.pi, np.pi, robot.n)
+        direction = rng.normal(size=3) * np.array([300.0, 300.0, 100.0])
+        C = robot.constraint_matrix(phi)
+        lo, up = (np.asarray(v, dtype=float) for v in robot.torque_limits(None))
+        m = robot.m  # max alpha over (tau, alpha): C^T tau - alpha F = 0, lo <= tau <= up
+        lp = linprog(np.r_[np.zeros(m), -1.0], A_eq=np.c_[C.T, -direction], b_eq=np.zeros(3),
+                     bounds=list(zip(lo, up)) + [(0, None)], method="highs")
+        reach = -lp.fun
+        for eps in (1e-2, 1e-4, 1e-6):
+            F = (1.0 + eps) * reach * direction
+            problem = build_problem(robot, phi, F, None, criterion)
+            for start in ("cold", "warm"):
+                if start == "cold":
+                    backend.reset()
+                sol = backend.solve(problem)
+                assert sol.status == "infeasible", (eps, start, sol.status, sol.message)
+                assert sol.iterations < 60
+                v = sol.info["certificate"]
+                best = linprog(-(C @ v), bounds=list(zip(lo, up)), method="highs")
+                assert F @ v > -best.fun, (eps, start)
+        backend.reset()
+        inside = backend.solve(build_problem(robot, phi, (1.0 - 1e-3) * reach * direction, None, criterion))
+        assert inside.status == "optimal"
+
+
 def test_warm_started_steps_answer_as_cold_ones_with_fewer_newton_steps():
     """Along the paper trajectory each step starts from the previous multiplier: the torques equal a reset
     backend's (1e-9 N m) and the warm steps need fewer Newton steps
