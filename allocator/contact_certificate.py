@@ -210,7 +210,7 @@ def _multipliers(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.nd
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             curv = crit.hessian_diagonal(tau)
             w = np.where(np.isfinite(curv) & (curv > 0), 1.0 / np.sqrt(np.where(curv > 0, curv, 1.0)), 1.0)
-    normals = _active_normals(tau, contact)
+    normals = active_normals(tau, contact)
     tried = False
     for rows in (off & (lo == hi), off):
         if not rows.any():
@@ -226,7 +226,7 @@ def _multipliers(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.nd
         yield np.zeros(C.shape[1])
 
 
-def _active_normals(tau: np.ndarray, contact: Contact) -> list[np.ndarray]:
+def active_normals(tau: np.ndarray, contact: Contact) -> list[np.ndarray]:
     """Per active circle (or polygon facet), -n in torque coordinates: grad h = C lam - nu n with nu >= 0."""
     f = contact.forces(tau)
     cols = []

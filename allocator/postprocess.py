@@ -16,7 +16,7 @@ import numpy as np
 
 from .backends import Backend
 from .certificate import certificate_tolerance, certified
-from .contact_certificate import certified_under_contact
+from .contact_certificate import active_normals, certified_under_contact
 from .criteria import Criterion
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
 from .feasibility import (
@@ -32,7 +32,7 @@ from .feasibility import (
     wrench_tolerance,
 )
 from .problem import DEFAULT_TOLERANCE, AllocationProblem, AllocationResult, Solution
-from .traction import Contact, into_circles, polygon_normals
+from .traction import Contact, into_circles
 
 _T = TypeVar("_T")
 
@@ -182,24 +182,13 @@ def _objective(crit: Criterion, tau: np.ndarray) -> float:
 
 def _circle_kkt(crit: Criterion, C: np.ndarray, lo: np.ndarray, up: np.ndarray, tau: np.ndarray,
                 contact: Contact) -> float:
-    """kkt_residual with the normals of the circles (or polygon facets) that are active at tau (within 1e-7
-    of the bound) added to C's columns: the gradient may also lean on an active circle (the multipliers' signs are not
-    checked for the circles' columns)."""
-    f = contact.forces(tau)
-    if contact.polygon:  # the active facets' normals n_j (per wheel: the facets within 1e-7 of the bound)
-        normals, apothem = polygon_normals(contact.polygon)
-        act = (f @ normals.T) >= (1.0 - 1e-7) * apothem * contact.bound[:, None]
-        cols = [(k, normals[j]) for k, j in zip(*np.nonzero(act))]
-    else:
-        act = np.sqrt((f * f).sum(axis=1)) >= (1.0 - 1e-7) * contact.bound
-        cols = [(k, f[k]) for k in np.flatnonzero(act)]
-    if not cols:
+    """kkt_residual with the normals of the circles (or polygon facets) that are active at tau
+    (contact_certificate.active_normals, the certificate's own) added to C's columns: the gradient may also lean
+    on an active circle (the multipliers' signs are not checked for the circles' columns)."""
+    normals = active_normals(tau, contact)
+    if not normals:
         return kkt_residual(crit, C, lo, up, tau)
-    G = np.zeros((C.shape[0], len(cols)))
-    for c, (k, direction) in enumerate(cols):
-        for side in range(2):
-            G[contact.joints[k, side], c] = direction[side] * contact.inv_lever[k, side]
-    return kkt_residual(crit, np.hstack([C, G]), lo, up, tau)
+    return kkt_residual(crit, np.hstack([C, np.column_stack(normals)]), lo, up, tau)
 
 
 def saturate(backend: Backend, name: str, problem: AllocationProblem, sol: Solution,
