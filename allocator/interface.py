@@ -25,14 +25,14 @@ from .backends import Backend, BackendSpec, backend_spec, backend_specs, check_s
 from .batch import BatchResult, BatchRows, assemble_batch, batch_states
 from .criteria import DEFAULT_ZONE_WEIGHT, Criterion, CriterionInfo, criterion_info
 from .errors import AllocationInputError, BackendFailure, TimeLimitReached
-from .feasibility import wrench_tolerance
+from .feasibility import wrench_capacity, wrench_tolerance
 from .fixed import FIXED_WIDTH, fixed_mask, reduce_fixed
 from .options import DEFAULT_OPTIONS, OPTION_CHECKS, OPTION_NAMES, START_NAMES, _positive, make_options
 from .postprocess import finish, recovered, saturate
 from .problem import AllocationProblem, AllocationResult, Options, Solution
 from .robot import Robot, circle_box, load_robot
 from .traction import Contact, TippingError
-from .validation import bounded_vector, bounded_vectors, finite_vector, state_row
+from .validation import MAX_MAGNITUDE, bounded_vector, bounded_vectors, finite_vector, state_row
 
 # re-exported: the names callers have imported from here (the options, the fixed-joint reduction, finish)
 __all__ = ["Allocator", "allocate", "build_problem", "solve_with", "run", "make_options", "finish", "saturate",
@@ -487,9 +487,12 @@ def _with_warm_start(problem: AllocationProblem, tau: np.ndarray) -> AllocationP
 
 
 def warm_up(robot: Robot | str | Mapping = "paper-4pcw") -> dict[str, float]:
-    """One step of every installed backend whose control step is compiled (BackendSpec.compiled_step): numba
+    """Steps of every installed backend whose control step is compiled (BackendSpec.compiled_step): numba
     compiles its kernels, or loads them from its on-disk cache, now rather than in a control loop's or a
-    service's first step (which the service does before it answers). Returns {backend: seconds taken}."""
+    service's first step (which the service does before it answers). One step within reach and a batch of one
+    (the compiled step), and one step beyond reach (the Python path the compiled step hands it to: the
+    backend's own kernel entry and the saturation step, ~15 s to compile on a fresh install, longer than a
+    request's deadline). Returns {backend: seconds taken}."""
     taken = {}
     specs = backend_specs(include_missing=False)
     for name in installed_backends():
@@ -498,8 +501,11 @@ def warm_up(robot: Robot | str | Mapping = "paper-4pcw") -> dict[str, float]:
             continue
         t0 = time.perf_counter()
         alloc = Allocator(robot, "energy", name)
-        alloc.step(np.zeros(alloc.robot.n), [1.0, 0.0, 0.0], np.zeros(alloc.robot.m))
-        alloc.step_batch(np.zeros((1, alloc.robot.n)), [[1.0, 0.0, 0.0]], np.zeros((1, alloc.robot.m)))
+        n, m = alloc.robot.n, alloc.robot.m
+        alloc.step(np.zeros(n), [1.0, 0.0, 0.0], np.zeros(m))
+        alloc.step_batch(np.zeros((1, n)), [[1.0, 0.0, 0.0]], np.zeros((1, m)))
+        beyond = 2.0 * wrench_capacity(alloc.robot.constraint_matrix_of(np.zeros(n)), *alloc.robot.static_limits)
+        alloc.step(np.zeros(n), [min(beyond + 1.0, MAX_MAGNITUDE), 0.0, 0.0], np.zeros(m))
         taken[name] = time.perf_counter() - t0
     return taken
 

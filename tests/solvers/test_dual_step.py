@@ -6,7 +6,11 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -18,6 +22,7 @@ from allocator.problem import result_fields
 from allocator.validation import state_row
 from robotgen import random_case, random_description
 from solvers import dual_step as S
+from solvers.compiled import COMPILED
 from studies import reference
 
 CASES = [("energy", 0.01), ("energy", 0.0), ("min_norm", 0.01), ("feasible_zone", 0.01), ("energy_zone", 0.01)]
@@ -119,6 +124,28 @@ def test_a_wrench_beyond_reach_is_answered_by_the_saturation_step():
     assert np.all(res.torques >= lo) and np.all(res.torques <= up)
     again = alloc.step(phi, np.array([5.0, 0.0, 0.0]))  # and the next step is the compiled one's again
     assert again.status == "optimal" and again.certified
+
+
+WARMED = """
+import json
+from allocator import warm_up
+from solvers import dual_kernel as K, dual_step as S
+warm_up()
+print(json.dumps({"control_steps": len(S.control_steps.signatures), "dual_solve": len(K.dual_solve.signatures)}))
+"""
+
+
+@pytest.mark.skipif(not COMPILED, reason="the kernels run as Python (PCW_NO_COMPILE or no numba)")
+def test_the_warm_up_compiles_the_saturation_path_too():
+    """A service's first request beyond reach after a fresh install waited ~15 s for numba to compile the path
+    the compiled step hands it to (the dual's own kernel entry, dual_solve), past the request's 10 s deadline
+    (503): the warm-up ran steps within reach only. In a fresh interpreter (nothing else has called the
+    kernels), warm_up leaves both entries compiled (or loaded from numba's cache)."""
+    done = subprocess.run([sys.executable, "-c", WARMED], capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    entries = json.loads(done.stdout.strip().splitlines()[-1])
+    assert entries == {"control_steps": 1, "dual_solve": 1}
 
 
 @pytest.mark.parametrize("field,kwargs", [
