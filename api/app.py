@@ -174,8 +174,8 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
     processes = app.state.admission.processes
     # the compiled control steps (numba) compiled or loaded from their cache before the first request, whose
     # deadline they would otherwise spend (a fresh install's first dual request: 503 at the 10 s deadline)
-    startup_log.info("loading the compiled control steps (after a fresh install numba compiles them once: up to "
-                     "a minute)")
+    startup_log.info("loading the compiled control steps (after a fresh install numba compiles them once: about "
+                     "a minute, longer on a busy machine)")
     try:
         taken = await anyio.to_thread.run_sync(allocator.warm_up)
     except Exception:  # a failing warm-up must not stop the server: the first step reports the error
