@@ -43,6 +43,7 @@ from .separable import joint_curvature_floor, joint_subgradient, separable_form
 
 CERTIFICATE_RTOL = 1e-6
 CERTIFICATE_ATOL = 1e-9
+LIMIT_BAND = 1e-9  # a torque within LIMIT_BAND (1 + u - l) of a limit is on it: its joint's row is not fitted
 EPS = float(np.finfo(float).eps)
 
 
@@ -105,7 +106,7 @@ def _gap_numpy(crit: Criterion, C: np.ndarray, lower: np.ndarray, upper: np.ndar
     mid = 0.5 * (lo + hi)
     if not np.isfinite(mid).all():
         return float("inf")
-    band = 1e-9 * (1.0 + upper - lower)
+    band = LIMIT_BAND * (1.0 + upper - lower)
     off = (tau > lower + band) & (tau < upper - band)
     rows = off & (lo == hi)  # joints off their limits and off a kink, where grad H = C lam is to hold
     if int(rows.sum()) < C.shape[1]:
@@ -190,8 +191,8 @@ def _tolerance(crit: Criterion, tau: np.ndarray, objective: float) -> float:
 
 @kernel
 def off_limits(t: float, lower: float, upper: float) -> bool:
-    """A torque away from both its limits by more than 1e-9 (1 + u - l): its joint's row enters the fit."""
-    band = 1e-9 * (1.0 + upper - lower)
+    """A torque away from both its limits by more than LIMIT_BAND (1 + u - l): its joint's row enters the fit."""
+    band = LIMIT_BAND * (1.0 + upper - lower)
     return lower + band < t < upper - band
 
 

@@ -31,7 +31,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from .certificate import EPS, _tolerance, curvature_floor
+from .certificate import EPS, LIMIT_BAND, _tolerance, curvature_floor
 from .criteria import Criterion
 from .traction import Contact, gauge, polygon_normals
 
@@ -184,7 +184,7 @@ def _polygon_points(R_lo: np.ndarray, R_hi: np.ndarray, beta: np.ndarray, sides:
 
 
 def _band(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    return 1e-9 * (1.0 + upper - lower)
+    return LIMIT_BAND * (1.0 + upper - lower)
 
 
 def _on_active_wheel(tau: np.ndarray, contact: Contact) -> np.ndarray:
